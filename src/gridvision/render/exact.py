@@ -1,0 +1,145 @@
+"""Exact ray-traced renderer: analytic sphere, grid evaluated in rotor coordinates.
+
+Every sample ray of a pixel meets the analytic sphere (no tessellation).  Because the sensor is
+fixed on the stator and the sphere is rotation-invariant, the stator-frame hit points, ranges
+and footprints of all samples are pose-independent and computed once per (camera, window);
+a frame then costs one 3x3 rotation of the hit points into rotor coordinates and the grid
+evaluation (:func:`gridvision.pattern.reflectance`), done with preallocated float32 buffers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import pattern
+from ..rig import Camera, Rig, Window
+
+__all__ = ["ExactRenderer", "sample_offsets"]
+
+
+def sample_offsets(samples_per_pixel: int) -> np.ndarray:
+    """``(n*n, 2)`` stratified (u, v) offsets of the samples within a pixel, in px."""
+    n = int(round(np.sqrt(samples_per_pixel)))
+    if n * n != samples_per_pixel:
+        raise ValueError(f"samples_per_pixel must be a square (1, 4, 9, ...), got {samples_per_pixel}")
+    o = (np.arange(n) + 0.5) / n - 0.5
+    du, dv = np.meshgrid(o, o, indexing="xy")
+    return np.stack([du.ravel(), dv.ravel()], axis=1)
+
+
+class ExactRenderer:
+    """Reflectance images of one camera's window.
+
+    Parameters
+    ----------
+    rig : Rig
+    camera : Camera
+    window : Window, optional
+        Rows/columns to render (inclusive); default the full frame.
+    """
+
+    def __init__(self, rig: Rig, camera: Camera, window: Window | None = None):
+        self.rig = rig
+        self.camera = camera
+        self.window = (window or Window.full(camera.width_px, camera.height_px)).check_fits(
+            camera.width_px, camera.height_px)
+        self.table = pattern.line_table(rig.grid)
+        spp = rig.render.samples_per_pixel
+        off = sample_offsets(spp)
+        h, w = self.window.shape
+        vv, uu = np.mgrid[self.window.row0:self.window.row1 + 1, self.window.col0:self.window.col1 + 1]
+        # sample order (h, w, spp): the pixel mean is a reshape and a mean over the last axis
+        uv = np.stack([uu, vv], -1)[:, :, None, :] + off[None, None, :, :]
+        p, rng_mm = camera.intersect_sphere(uv)
+        hit = np.isfinite(rng_mm)
+        self.shape = (h, w)
+        self.spp = spp
+        self.hit = hit.reshape(-1)
+        self.all_hit = bool(self.hit.all())
+        R1 = rig.radius_mm
+        p_unit = np.where(hit[..., None], p / R1, 0.0).reshape(-1, 3)
+        # footprint: sample solid angle (pixel / spp) times range^2 over the incidence cosine
+        d = camera.rays(uv)
+        cos_axis = d @ (camera.R_stator_from_cam[:, 2])
+        solid = cos_axis**3 / (camera.fx_px * camera.fy_px * spp)
+        normal = np.where(hit[..., None], p / R1, 0.0)
+        cos_inc = np.clip(-np.einsum("...i,...i", d, normal), 1e-3, 1.0)
+        area = solid * np.where(hit, rng_mm, 0.0) ** 2 / cos_inc
+        foot = 0.5 * np.sqrt(area)
+        self.p_unit_stator_T = np.ascontiguousarray(p_unit.T, dtype=np.float32)  # (3, N)
+        n = p_unit.shape[0]
+        self.footprint_mm = np.where(self.hit, foot.reshape(-1), 1.0).astype(np.float32)
+        g = rig.grid
+        self._fast = self.table.uniform and g.texture_amplitude == 0 and g.defect_count == 0
+        if self._fast:
+            hw = float(self.table.alpha_half_width_mm[0])
+            s = self.footprint_mm
+            if g.line_profile == "box":
+                # coverage = min(max(A - B |d|, 0), cap), with d in radians scaled by R1
+                self._B = (R1 / (2.0 * s)).astype(np.float32)
+                self._A = ((hw + s) / (2.0 * s)).astype(np.float32)
+                self._cap = np.minimum(1.0, hw / s).astype(np.float32)
+            else:
+                self._fast = False
+        self._buf = [np.empty(n, np.float32) for _ in range(6)]
+        self._p = np.empty((3, n), np.float32)
+
+    def reflectance(self, R_stator_from_rotor: np.ndarray) -> np.ndarray:
+        """Mean reflectance per pixel, ``(h, w)`` float32, for one pose."""
+        R = np.asarray(R_stator_from_rotor, np.float32)
+        np.matmul(R.T, self.p_unit_stator_T, out=self._p)
+        u, v, w = self._p
+        if self._fast:
+            rho = self._fast_eval(u, v, w)
+        else:
+            rho = self._general_eval(u, v, w)
+        if not self.all_hit:
+            rho = np.where(self.hit, rho, 0.0).astype(np.float32)
+        return rho.reshape(self.shape + (self.spp,)).mean(axis=-1, dtype=np.float32)
+
+    def _fast_eval(self, u, v, w):
+        g = self.rig.grid
+        b0, b1, b2, b3, b4, b5 = self._buf
+        da = np.float32(np.deg2rad(g.d_alpha_deg))
+        db = np.float32(np.deg2rad(g.d_beta_deg))
+        np.multiply(v, v, out=b0)
+        np.multiply(w, w, out=b1)
+        np.add(b0, b1, out=b0)
+        np.sqrt(b0, out=b0)                      # rho = sin(alpha)
+        np.arctan2(b0, u, out=b1)                # alpha
+        np.arctan2(w, v, out=b2)                 # beta in (-pi, pi]
+        # alpha-line distance (radians along the meridian)
+        np.divide(b1, da, out=b3)
+        np.rint(b3, out=b3)
+        np.multiply(b3, da, out=b3)
+        np.subtract(b1, b3, out=b3)
+        np.abs(b3, out=b3)
+        # beta-line distance (radians along the parallel) = sin(alpha) |beta - beta_j|
+        np.divide(b2, db, out=b4)
+        np.rint(b4, out=b4)
+        np.multiply(b4, db, out=b4)
+        np.subtract(b2, b4, out=b4)
+        np.abs(b4, out=b4)
+        np.multiply(b4, b0, out=b4)
+        # ink is the larger coverage: coverage decreases with distance, so use the nearer line
+        np.minimum(b3, b4, out=b3)
+        np.multiply(b3, self._B, out=b3)
+        np.subtract(self._A, b3, out=b3)
+        np.maximum(b3, 0.0, out=b3)
+        np.minimum(b3, self._cap, out=b3)
+        bg = np.float32(g.background_reflectance)
+        np.multiply(b3, np.float32(g.line_reflectance - g.background_reflectance), out=b3)
+        np.add(b3, bg, out=b5)
+        return b5
+
+    def _general_eval(self, u, v, w):
+        u64 = u.astype(np.float64)
+        rho = np.hypot(v, w).astype(np.float64)
+        alpha = np.arctan2(rho, u64)
+        beta = np.mod(np.arctan2(w, v).astype(np.float64), 2 * np.pi)
+        p = None
+        if self.rig.grid.texture_amplitude > 0 or self.rig.grid.defect_count > 0:
+            p = np.stack([u, v, w], -1).astype(np.float64) * self.rig.radius_mm
+        return pattern.reflectance(alpha, beta, self.footprint_mm.astype(np.float64),
+                                   self.rig.grid, self.rig.radius_mm, self.table,
+                                   p_rotor_mm=p).astype(np.float32)

@@ -1,0 +1,133 @@
+"""Generating synthetic datasets: rig + trajectory -> frames + truth (library API of
+``gridvision render``)."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from . import io as gio
+from .rig import Rig, Window, rig_to_toml
+from .trajectory import Trajectory
+
+__all__ = ["render_dataset", "RenderSummary"]
+
+
+@dataclass(frozen=True)
+class RenderSummary:
+    out_dir: Path
+    frames: int
+    sensors: tuple[str, ...]
+    seconds: float
+
+
+_WORKER: dict = {}
+
+
+def _init_worker(rig: Rig, backend: str, windows: dict, traj: Trajectory, root: str):
+    from .render import RigRenderer
+
+    _WORKER.update(renderer=RigRenderer(rig, backend, windows), traj=traj, root=Path(root),
+                   rig=rig)
+
+
+def _render_chunk(indices: list[int]) -> int:
+    r, traj, root, rig = (_WORKER[k] for k in ("renderer", "traj", "root", "rig"))
+    for i in indices:
+        poses = traj.exposure_poses(i, rig.blur.exposure_s, rig.blur.motion_samples)
+        for name, img in r.render(poses, frame_index=i).items():
+            gio.write_frame(gio.frame_path(root, name, i), img)
+    return len(indices)
+
+
+def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
+                   backend: str = "exact", windows: Mapping[str, Window] | None = None,
+                   workers: int = 1, force: bool = False, progress: bool = False,
+                   command: str = "") -> RenderSummary:
+    """Render every frame of ``trajectory`` for every sensor of ``rig`` into ``out_dir``.
+
+    The folder is built under a temporary name and renamed into place when complete
+    (:func:`gridvision.io.staged_directory`); frames are rendered in parallel over ``workers``
+    processes, each with its own renderer; noise is seeded per (frame, sensor), so the result
+    does not depend on ``workers``.
+    """
+    import time
+
+    from .render import RigRenderer
+
+    t0 = time.perf_counter()
+    windows = dict(windows or {})
+    names = tuple(c.name for c in rig.cameras)
+    for name, w in windows.items():
+        if name not in names:
+            raise ValueError(f"window for unknown sensor {name!r} (sensors: {', '.join(names)})")
+        cam = rig.camera(name)
+        w.check_fits(cam.width_px, cam.height_px, f"window for {name}")
+    n = len(trajectory)
+    with gio.staged_directory(out_dir, force=force) as tmp:
+        for name in names:
+            (tmp / name).mkdir()
+        chunks = [list(range(i, min(n, i + 16))) for i in range(0, n, 16)]
+        bar = _progress(n, progress)
+        if workers <= 1:
+            _init_worker(rig, backend, windows, trajectory, str(tmp))
+            try:
+                for c in chunks:
+                    bar.update(_render_chunk(c))
+            finally:
+                _WORKER.pop("renderer").close()
+        else:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(workers, initializer=_init_worker,
+                          initargs=(rig, backend, windows, trajectory, str(tmp))) as pool:
+                for done in pool.imap_unordered(_render_chunk, chunks):
+                    bar.update(done)
+        bar.close()
+        gio.write_truth(tmp / "truth.csv", trajectory.t_s, trajectory.R_stator_from_rotor,
+                        trajectory.label)
+        gio.atomic_write_text(tmp / "rig.toml", rig_to_toml(rig))
+        gio.atomic_write_text(tmp / "schema.md",
+                              resources.files("gridvision").joinpath("schema.md").read_text())
+        full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
+        meta = {
+            "format": gio.DATASET_FORMAT,
+            "gridvision_version": __version__,
+            "rig": rig.name,
+            "backend": backend,
+            "frames": n,
+            "frame_rate_hz": float(1.0 / np.median(np.diff(trajectory.t_s))) if n > 1 else None,
+            "command": command,
+            "sensors": [
+                {"name": c.name, "width_px": c.width_px, "height_px": c.height_px,
+                 "bit_depth": c.spec.bit_depth,
+                 "window": str(windows.get(c.name, full[c.name])),
+                 "frame_pattern": f"{c.name}/{{frame:06d}}.png"}
+                for c in rig.cameras
+            ],
+        }
+        gio.atomic_write_text(tmp / "dataset.json", json.dumps(meta, indent=2) + "\n")
+    return RenderSummary(Path(out_dir), n, names, time.perf_counter() - t0)
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="frame", file=sys.stderr, disable=None)

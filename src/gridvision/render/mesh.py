@@ -1,0 +1,151 @@
+"""pyrender backend: the grid sphere as a textured trimesh UV sphere, rendered offscreen.
+
+Headless through OSMesa on a CPU machine (``PYOPENGL_PLATFORM=osmesa``, Debian ``libosmesa6``)
+and EGL where a GPU is present (set ``PYOPENGL_PLATFORM=egl`` yourself).  The camera is a
+pyrender ``IntrinsicsCamera`` matching the CCD; pyrender cameras use OpenGL axes (x right, y up,
+z backward), so the camera pose is ``R_stator_from_cam @ R_GL_FROM_CV``
+(:data:`gridvision.conventions.R_GL_FROM_CV`).  OpenGL puts pixel centres at i + 0.5 where
+gridvision puts them at i, hence the half-pixel shift of the principal point.
+
+The texture is parameterised by the grid angles: t = 1 - alpha / pi (rows, alpha 0 at the top
+of the image array, which pyrender flips on upload) and s = beta / (period * d_beta), repeated
+(``GL_REPEAT``) every ``period`` beta cells, where the period is that of the line coding
+(1 cell for a plain grid).  This keeps texels small (about 0.02 deg) without a huge texture.
+Accuracy is bounded by the tessellation (chord error R (1 - cos(pi / N))), by bilinear
+texture sampling and by 8-bit texels; the exact backend is the reference.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .. import pattern
+from ..conventions import R_GL_FROM_CV
+from ..rig import Camera, Rig, Window
+from .exact import sample_offsets
+
+__all__ = ["MeshRenderer", "grid_sphere_mesh", "grid_texture"]
+
+MAX_TEXTURE_PX = 8192
+
+
+def _ensure_platform():
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+
+def grid_texture(rig: Rig) -> tuple[np.ndarray, int]:
+    """Texture ``(H, W)`` float32 reflectance and its beta period in cells.
+
+    Rows: alpha from 0 (row 0) to pi; columns: ``period`` beta cells.  Each texel is prefiltered
+    over its own alpha extent.
+    """
+    g = rig.grid
+    table = pattern.line_table(g)
+    if np.ptp(table.beta_reflectance) == 0 and np.ptp(table.beta_half_width_mm) == 0:
+        period = 1
+    elif g.coding.kind == "coarse_fine" and g.n_beta_lines % g.coding.every == 0:
+        period = g.coding.every
+    else:
+        period = g.n_beta_lines
+    h = MAX_TEXTURE_PX
+    d_tex = np.pi / h
+    per_cell = max(4, min(int(np.ceil(np.deg2rad(g.d_beta_deg) / d_tex)), MAX_TEXTURE_PX // period))
+    w = per_cell * period
+    a = ((np.arange(h) + 0.5) * d_tex)[:, None]
+    b = ((np.arange(w) + 0.5) * (period * np.deg2rad(g.d_beta_deg) / w))[None, :]
+    A, B = np.broadcast_arrays(a, b)
+    foot = np.float64(0.5 * d_tex * rig.radius_mm)
+    tex = pattern.reflectance(A, B, foot, g, rig.radius_mm, table)
+    return tex.astype(np.float32), period
+
+
+def grid_sphere_mesh(rig: Rig, segments: int, period: int):
+    """UV sphere in rotor coordinates with its poles on +-u, ``(positions, texcoords, faces)``.
+
+    ``segments`` meridians (the seam is duplicated so texture coordinates do not wrap) and
+    ``segments // 2`` rings.
+    """
+    from ..conventions import direction_from_rotor_alpha_beta
+
+    n_a, n_b = segments // 2, segments
+    a = np.linspace(0.0, np.pi, n_a + 1)
+    b = np.linspace(0.0, 2 * np.pi, n_b + 1)
+    A, B = np.meshgrid(a, b, indexing="ij")
+    pos = direction_from_rotor_alpha_beta(A, B).reshape(-1, 3) * rig.radius_mm
+    cells_total = rig.grid.n_beta_lines / period
+    uv = np.stack([B.ravel() / (2 * np.pi) * cells_total, 1.0 - A.ravel() / np.pi], axis=1)
+    i, j = np.meshgrid(np.arange(n_a), np.arange(n_b), indexing="ij")
+    v00 = (i * (n_b + 1) + j).ravel()
+    v01, v10 = v00 + 1, v00 + (n_b + 1)
+    v11 = v10 + 1
+    faces = np.concatenate([np.stack([v00, v10, v11], 1), np.stack([v00, v11, v01], 1)])
+    # outward winding: (v10 - v00) x (v11 - v00) must point away from the centre
+    p = pos[faces]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    flip = np.einsum("ij,ij->i", n, p.mean(axis=1)) < 0
+    faces[flip] = faces[flip][:, ::-1]
+    area = np.linalg.norm(n, axis=1)
+    return pos.astype(np.float32), uv.astype(np.float32), faces[area > 1e-12]
+
+
+class MeshRenderer:
+    """Reflectance images of one camera's window through pyrender (same interface as
+    :class:`gridvision.render.exact.ExactRenderer`)."""
+
+    def __init__(self, rig: Rig, camera: Camera, window: Window | None = None):
+        _ensure_platform()
+        import pyrender
+        from pyrender.constants import GLTF
+
+        self.rig = rig
+        self.camera = camera
+        self.window = (window or Window.full(camera.width_px, camera.height_px)).check_fits(
+            camera.width_px, camera.height_px)
+        self.n = int(round(np.sqrt(rig.render.samples_per_pixel)))
+        sample_offsets(rig.render.samples_per_pixel)  # validates the square
+        h, w = self.window.shape
+        tex, period = grid_texture(rig)
+        pos, uv, faces = grid_sphere_mesh(rig, rig.render.mesh_segments, period)
+        rgb = np.repeat(np.clip(np.rint(tex * 255.0), 0, 255).astype(np.uint8)[..., None], 3, -1)
+        sampler = pyrender.Sampler(magFilter=GLTF.LINEAR, minFilter=GLTF.LINEAR_MIPMAP_LINEAR,
+                                   wrapS=GLTF.REPEAT, wrapT=GLTF.CLAMP_TO_EDGE)
+        texture = pyrender.Texture(source=rgb, source_channels="RGB", sampler=sampler)
+        material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0],
+                                                      baseColorTexture=texture,
+                                                      metallicFactor=0.0, roughnessFactor=1.0)
+        normals = pos / np.linalg.norm(pos, axis=1, keepdims=True)
+        prim = pyrender.Primitive(positions=pos, normals=normals, texcoord_0=uv,
+                                  indices=faces.astype(np.uint32), material=material)
+        self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0], ambient_light=[1.0, 1.0, 1.0])
+        self.sphere_node = self.scene.add(pyrender.Mesh([prim]), pose=np.eye(4))
+        n = self.n
+        cam = pyrender.IntrinsicsCamera(
+            fx=camera.fx_px * n, fy=camera.fy_px * n,
+            cx=(camera.cx_px - self.window.col0 + 0.5) * n,
+            cy=(camera.cy_px - self.window.row0 + 0.5) * n,
+            znear=max(1e-3, camera.spec.working_distance_mm * 0.5),
+            zfar=camera.spec.working_distance_mm + 3.0 * rig.radius_mm)
+        T = np.eye(4)
+        T[:3, :3] = camera.R_stator_from_cam @ R_GL_FROM_CV
+        T[:3, 3] = camera.center_stator_mm
+        self.scene.add(cam, pose=T)
+        self._flags = pyrender.RenderFlags.FLAT
+        self.renderer = pyrender.OffscreenRenderer(w * n, h * n)
+        self.shape = (h, w)
+
+    def reflectance(self, R_stator_from_rotor: np.ndarray) -> np.ndarray:
+        """Mean reflectance per pixel, ``(h, w)`` float32 (0 where the sphere is not seen)."""
+        T = np.eye(4)
+        T[:3, :3] = np.asarray(R_stator_from_rotor, float)
+        self.scene.set_pose(self.sphere_node, T)
+        color = self.renderer.render(self.scene, flags=self._flags)[0]
+        g = color[..., 0].astype(np.float32) / np.float32(255.0)
+        h, w = self.shape
+        return g.reshape(h, self.n, w, self.n).mean(axis=(1, 3), dtype=np.float32)
+
+    def close(self):
+        if self.renderer is not None:
+            self.renderer.delete()
+            self.renderer = None

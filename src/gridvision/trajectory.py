@@ -1,0 +1,298 @@
+"""Motions: sequences of timed orientations R_stator_from_rotor (patent stator frame).
+
+Built-in kinds: the paper's six Table 2 motion types as step sequences, constant-rate
+rotations, random orientations inside a shaft cone with full spin, and a user CSV resampled by
+slerp.  A trajectory file is TOML (``[trajectory] kind = ...``) or a CSV; see
+``docs/params.md`` for the fields and ``docs/schema.md`` for the CSV columns.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from . import conventions as cv
+from ._config import ConfigError, from_mapping, load_toml, param
+
+__all__ = ["Trajectory", "TrajectorySpec", "table2_rows", "table2", "constant_rate",
+           "random_cone", "from_csv", "load_trajectory", "TABLE2_GROUPS"]
+
+TABLE2_GROUPS = ("X", "Y", "XY", "z", "Yz", "XYz")
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Timed orientations.
+
+    Attributes
+    ----------
+    t_s : (n,) float, seconds, strictly increasing
+    R_stator_from_rotor : (n, 3, 3) float
+    label : (n,) str, optional step labels (e.g. ``"XY,3"``) for reports
+    """
+
+    t_s: np.ndarray
+    R_stator_from_rotor: np.ndarray
+    label: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        t = np.asarray(self.t_s, float)
+        R = cv.as_rotation_matrix(self.R_stator_from_rotor, "trajectory orientations")
+        if t.ndim != 1 or R.shape != (len(t), 3, 3):
+            raise ValueError(f"trajectory: {len(t)} times but orientations of shape {R.shape}")
+        if len(t) == 0:
+            raise ValueError("trajectory: no frames")
+        if np.any(np.diff(t) <= 0):
+            raise ValueError("trajectory: times must increase strictly")
+        object.__setattr__(self, "t_s", t)
+        object.__setattr__(self, "R_stator_from_rotor", R)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    def exposure_poses(self, i: int, exposure_s: float, n: int) -> np.ndarray:
+        """``(n, 3, 3)`` poses spread over [t_i - exposure/2, t_i + exposure/2] (slerp, clamped
+        to the trajectory's span); ``(1, 3, 3)`` when exposure is 0 or n is 1."""
+        if exposure_s <= 0 or n <= 1 or len(self) < 2:
+            return self.R_stator_from_rotor[i][None]
+        ts = self.t_s[i] + np.linspace(-0.5, 0.5, n) * exposure_s
+        ts = np.clip(ts, self.t_s[0], self.t_s[-1])
+        slerp = Slerp(self.t_s, Rotation.from_matrix(self.R_stator_from_rotor))
+        return slerp(ts).as_matrix()
+
+    def max_rate_deg_s(self) -> float:
+        """Largest angular rate between consecutive frames (deg/s); 0 for one frame."""
+        if len(self) < 2:
+            return 0.0
+        ang = cv.angle_between_rotations(self.R_stator_from_rotor[:-1], self.R_stator_from_rotor[1:])
+        return float(np.rad2deg(np.max(ang / np.diff(self.t_s))))
+
+
+def _resample(t_knots: np.ndarray, R_knots: np.ndarray, frame_rate_hz: float,
+              labels_knots: list[str] | None = None) -> Trajectory:
+    n = int(np.floor((t_knots[-1] - t_knots[0]) * frame_rate_hz + 1e-9)) + 1
+    t = t_knots[0] + np.arange(n) / frame_rate_hz
+    R = Slerp(t_knots, Rotation.from_matrix(R_knots))(t).as_matrix()
+    labels: tuple[str, ...] = ()
+    if labels_knots:
+        idx = np.searchsorted(t_knots, t + 1e-12, side="right") - 1
+        labels = tuple(labels_knots[i] for i in idx)
+    return Trajectory(t, R, labels)
+
+
+# --------------------------------------------------------------------------- the paper's Table 2
+
+
+def table2_rows() -> list[dict]:
+    """Rows of the paper's Table 2 (shipped as ``gridvision/data/paper_table2.csv``)."""
+    text = resources.files("gridvision").joinpath("data", "paper_table2.csv").read_text()
+    body = "\n".join(line for line in text.splitlines() if not line.startswith("#"))
+    rows = []
+    for r in csv.DictReader(io.StringIO(body)):
+        rows.append({"group": r["group"], "step": int(r["step"]),
+                     **{k: float(r[k]) for k in r if k.startswith(("spec_", "meas_"))}})
+    return rows
+
+
+def table2(groups: tuple[str, ...] = TABLE2_GROUPS, frame_rate_hz: float = 30.0,
+           dwell_s: float = 0.5, transition_s: float = 1.0) -> Trajectory:
+    """The paper's six motion types as step sequences (Lee & Zhou 2003, Table 2).
+
+    Each group starts at alpha = gamma = 0, moves to each specified (phi_X, phi_Y, phi_z) in
+    ``transition_s`` (slerp) and dwells ``dwell_s`` there; groups follow one another, each
+    returning to rest first.  Labels are ``"GROUP,STEP"`` during the dwell of that step and
+    ``"moving"`` between steps.
+    """
+    rows = table2_rows()
+    bad = [g for g in groups if g not in TABLE2_GROUPS]
+    if bad:
+        raise ValueError(f"unknown Table 2 group {bad[0]!r} (groups: {', '.join(TABLE2_GROUPS)})")
+    t, Rs, labels = [], [], []
+    now = 0.0
+    for g in groups:
+        for r in (r for r in rows if r["group"] == g):
+            R = cv.matrix_from_paper_angles(*np.deg2rad([r["spec_phi_x_deg"], r["spec_phi_y_deg"],
+                                                         r["spec_phi_z_deg"]]))
+            if t:
+                now += transition_s
+            t.append(now)
+            Rs.append(R)
+            labels.append(f"{g},{r['step']}")
+            now += dwell_s
+            t.append(now)
+            Rs.append(R)
+            labels.append("moving")
+    return _resample(np.array(t), np.array(Rs), frame_rate_hz, labels)
+
+
+def constant_rate(axis_stator: tuple[float, float, float] = (1.0, 0.0, 0.0),
+                  rate_deg_s: float = 30.0, duration_s: float = 2.0, frame_rate_hz: float = 30.0,
+                  start: np.ndarray | None = None) -> Trajectory:
+    """Rotation at a constant rate about a fixed stator axis, starting from ``start``."""
+    axis = np.asarray(axis_stator, float)
+    if np.linalg.norm(axis) < 1e-12:
+        raise ValueError("constant_rate: axis must not be zero")
+    axis = axis / np.linalg.norm(axis)
+    n = int(np.floor(duration_s * frame_rate_hz + 1e-9)) + 1
+    t = np.arange(n) / frame_rate_hz
+    R0 = np.eye(3) if start is None else cv.as_rotation_matrix(start, "start")
+    Rs = cv.matrix_from_rotvec(axis[None] * np.deg2rad(rate_deg_s) * t[:, None]) @ R0
+    return Trajectory(t, Rs)
+
+
+def random_cone(count: int, max_inclination_deg: float = 45.0, frame_rate_hz: float = 30.0,
+                rng: np.random.Generator | None = None, seed: int = 0) -> Trajectory:
+    """Independent random orientations: shaft uniform over the cap within the cone about +X,
+    spin uniform in [0, 360) deg."""
+    rng = np.random.default_rng(seed) if rng is None else rng
+    c = rng.uniform(np.cos(np.deg2rad(max_inclination_deg)), 1.0, count)
+    az = rng.uniform(0, 2 * np.pi, count)
+    s = np.sqrt(1 - c**2)
+    u = np.stack([c, s * np.cos(az), s * np.sin(az)], axis=1)
+    spin = rng.uniform(-np.pi, np.pi, count)
+    A, Phi, Theta = (np.arccos(np.clip(u[:, k], -1, 1)) for k in range(3))
+    R = cv.matrix_from_patent_angles(A, Phi, Theta, spin)
+    return Trajectory(np.arange(count) / frame_rate_hz, R)
+
+
+# --------------------------------------------------------------------------- user CSV
+
+CSV_CONVENTIONS = {
+    "quaternion": ("qw", "qx", "qy", "qz"),
+    "rotvec": ("rx_deg", "ry_deg", "rz_deg"),
+    "patent": ("A_deg", "Phi_deg", "Theta_deg", "spin_deg"),
+    "paper": ("phi_x_deg", "phi_y_deg", "phi_z_deg"),
+}
+
+
+def from_csv(path: str | Path, frame_rate_hz: float | None = None) -> Trajectory:
+    """Read ``t_s`` plus one convention's columns (see ``CSV_CONVENTIONS``), resample by slerp.
+
+    With ``frame_rate_hz`` None the rows are used as they are.  Errors name the file, the row
+    and the column.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    rows = list(csv.DictReader(line for line in text.splitlines() if not line.startswith("#")))
+    if not rows:
+        raise ConfigError(f"{path}: no data rows")
+    cols = set(rows[0])
+    if "t_s" not in cols:
+        raise ConfigError(f"{path}: missing column 't_s' (columns: {', '.join(rows[0])})")
+    found = [name for name, c in CSV_CONVENTIONS.items() if set(c) <= cols]
+    if len(found) != 1:
+        want = "; ".join(f"{k}: {', '.join(v)}" for k, v in CSV_CONVENTIONS.items())
+        raise ConfigError(f"{path}: need exactly one set of orientation columns ({want}); "
+                          f"found {found or 'none'}")
+    names = ("t_s",) + CSV_CONVENTIONS[found[0]]
+    vals = np.empty((len(rows), len(names)))
+    for i, r in enumerate(rows):
+        for j, c in enumerate(names):
+            try:
+                vals[i, j] = float(r[c])
+            except (TypeError, ValueError):
+                raise ConfigError(f"{path}: row {i + 2}, column {c!r}: not a number: {r[c]!r}") from None
+    t, a = vals[:, 0], vals[:, 1:]
+    if np.any(np.diff(t) <= 0):
+        i = int(np.argmax(np.diff(t) <= 0))
+        raise ConfigError(f"{path}: row {i + 3}: t_s must increase strictly")
+    try:
+        if found[0] == "quaternion":
+            R = cv.matrix_from_quat_wxyz(a)
+        elif found[0] == "rotvec":
+            R = cv.matrix_from_rotvec(np.deg2rad(a))
+        elif found[0] == "patent":
+            r = np.deg2rad(a)
+            R = cv.matrix_from_patent_angles(r[:, 0], r[:, 1], r[:, 2], r[:, 3])
+        else:
+            r = np.deg2rad(a)
+            R = cv.matrix_from_paper_angles(r[:, 0], r[:, 1], r[:, 2])
+    except ValueError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    if frame_rate_hz is None or len(t) == 1:
+        return Trajectory(t, R)
+    return _resample(t, R, frame_rate_hz)
+
+
+# --------------------------------------------------------------------------- trajectory files
+
+
+@dataclass(frozen=True)
+class TrajectorySpec:
+    """A motion described in a TOML file's ``[trajectory]`` table."""
+
+    kind: str = param("table2", choices=("table2", "constant_rate", "random_cone", "csv"),
+                      doc="which motion")
+    frame_rate_hz: float = param(30.0, unit="Hz", range=(0.001, 1e6), doc="frame rate")
+    groups: tuple[str, ...] = param(TABLE2_GROUPS, doc="table2: groups to run, in order")
+    dwell_s: float = param(0.5, unit="s", range=(0.0, 1e4), doc="table2: time held at each step")
+    transition_s: float = param(1.0, unit="s", range=(0.001, 1e4),
+                                doc="table2: time to move between steps")
+    axis: tuple[float, float, float] = param((1.0, 0.0, 0.0),
+                                             doc="constant_rate: stator-frame rotation axis")
+    rate_deg_s: float = param(30.0, unit="deg/s", range=(-1e6, 1e6), doc="constant_rate: rate")
+    duration_s: float = param(2.0, unit="s", range=(0.0, 1e5), doc="constant_rate: duration")
+    count: int = param(100, range=(1, 10_000_000), doc="random_cone: number of orientations")
+    max_inclination_deg: float = param(45.0, unit="deg", range=(0.0, 180.0),
+                                       doc="random_cone: half-angle of the shaft cone about +X")
+    seed: int = param(0, range=(0, None), doc="random_cone: seed")
+    path: str = param("", doc="csv: file of t_s + orientations, relative to the TOML file")
+
+    def build(self, base_dir: Path | None = None) -> Trajectory:
+        if self.kind == "table2":
+            return table2(self.groups, self.frame_rate_hz, self.dwell_s, self.transition_s)
+        if self.kind == "constant_rate":
+            return constant_rate(self.axis, self.rate_deg_s, self.duration_s, self.frame_rate_hz)
+        if self.kind == "random_cone":
+            return random_cone(self.count, self.max_inclination_deg, self.frame_rate_hz,
+                               seed=self.seed)
+        if not self.path:
+            raise ConfigError("trajectory kind 'csv' needs a path")
+        p = Path(self.path)
+        return from_csv(p if p.is_absolute() or base_dir is None else base_dir / p,
+                        self.frame_rate_hz)
+
+
+BUILTIN = {
+    "demo": TrajectorySpec(kind="table2", groups=("XY",), frame_rate_hz=4.0, dwell_s=0.25,
+                           transition_s=0.5),
+    "table2": TrajectorySpec(kind="table2"),
+    "random-cone": TrajectorySpec(kind="random_cone", count=100),
+    "spin": TrajectorySpec(kind="constant_rate", axis=(1.0, 0.0, 0.0), rate_deg_s=90.0,
+                           duration_s=4.0),
+}
+
+
+def load_trajectory(spec: str | Path) -> Trajectory:
+    """A trajectory from a built-in name (``demo``, ``table2``, ``random-cone``, ``spin``), a
+    TOML file with a ``[trajectory]`` table, or a CSV file."""
+    s = str(spec)
+    if s in BUILTIN:
+        return BUILTIN[s].build()
+    path = Path(s)
+    if path.suffix.lower() == ".csv":
+        return from_csv(path, None)
+    if path.suffix.lower() != ".toml":
+        raise ConfigError(f"{path}: a trajectory is a built-in name ({', '.join(BUILTIN)}), a "
+                          f".toml or a .csv file")
+    data = load_toml(path)
+    extra = sorted(set(data) - {"trajectory"})
+    if extra or "trajectory" not in data:
+        raise ConfigError(f"{path}: expected one [trajectory] table"
+                          + (f", found [{extra[0]}]" if extra else ""))
+    tspec = from_mapping(TrajectorySpec, data["trajectory"], str(path), "trajectory")
+    try:
+        return tspec.build(path.parent)
+    except ValueError as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"{path}: {exc}") from None

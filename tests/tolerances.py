@@ -1,0 +1,15 @@
+"""Every tolerance the tests use, with its reason."""
+
+#: float64 round trips of rotation conversions: a few ulps of pi amplified by acos/atan2
+ROUNDTRIP_RAD = 1e-9
+#: round trips that pass through degrees text in CSV files (printed with 9-12 decimals)
+CSV_ROUNDTRIP_RAD = 1e-8
+#: node positions measured on rendered frames vs an independent pinhole projection (issue 2:
+#: "to within 0.1 px")
+NODE_PX = 0.1
+#: exact vs pyrender mean absolute reflectance difference: edges of 3.4 px lines sampled by a
+#: bilinear 8-bit texture on a 720-segment mesh differ by a few per cent of contrast at most
+#: on edge pixels; the mean over a frame stays under 0.02 (measured ~0.008)
+MESH_VS_EXACT_MEAN = 0.02
+#: camera project/unproject round trip (float64)
+PIXEL_ROUNDTRIP_PX = 1e-9

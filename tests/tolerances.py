@@ -13,3 +13,7 @@ NODE_PX = 0.1
 MESH_VS_EXACT_MEAN = 0.02
 #: camera project/unproject round trip (float64)
 PIXEL_ROUNDTRIP_PX = 1e-9
+#: float32 fast path vs float64 general path of the exact renderer: float32 rounding of alpha
+#: and beta (~2e-7 rad) times the coverage slope R1 / (2 * footprint) (~1000 per rad at the
+#: default optics) is ~2e-4 per sample
+FAST_VS_GENERAL = 1e-3

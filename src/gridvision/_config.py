@@ -102,7 +102,9 @@ def from_mapping(cls, data: Any, source: str, section: str, nested: dict | None 
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ConfigError(f"{where0}: unknown key {unknown[0]!r} (accepted keys: "
+        key = f"{section}.{unknown[0]}" if section else unknown[0]
+        raise ConfigError(f"{source}: {key}: unknown key {unknown[0]!r} (accepted keys"
+                          f"{' in [' + section + ']' if section else ''}: "
                           f"{', '.join(sorted(fields))})")
     hints = typing.get_type_hints(cls)
     kwargs = {}

@@ -367,8 +367,10 @@ def rig_from_mapping(data: dict, source: str) -> Rig:
         raise ConfigError(f"{source}: unknown table [{sorted(data)[0]}] (accepted: rig, grid, "
                           f"sensor, illumination, noise, blur, render)")
 
-    def sub(cls, nested=None):
-        return lambda v, key: from_mapping(cls, v, source, key, nested)
+    def sub(cls, nested=None, name=None):
+        # tables are named as the file spells them ([grid], [grid.coding]), not rig.grid
+        return lambda v, key: from_mapping(cls, v, source, name or key.removeprefix("rig."),
+                                           nested)
 
     def sensors(v, key):
         if not isinstance(v, list) or not v:

@@ -22,27 +22,16 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--poses", type=int, default=20)
     args = ap.parse_args(argv)
-    from _geometry import measure_node, visible_nodes
-
-    from gridvision.render import RigRenderer
     from gridvision.rig import preset
     from gridvision.trajectory import random_cone
+
+    from _geometry import node_errors
 
     rig = preset("patent-dual")
     poses = random_cone(args.poses, 45.0, seed=100).R_stator_from_rotor
     print(f"{'backend':<9} {'nodes':>6} {'max |du|':>9} {'max |dv|':>9} {'rms du':>7} {'rms dv':>7}  (px)")
     for backend in ("exact", "pyrender"):
-        r = RigRenderer(rig, backend)
-        errs = []
-        for R in poses:
-            refl = r.reflectance(R)
-            for s in rig.sensors:
-                for a, b in zip(*visible_nodes(rig, s, R)):
-                    e = measure_node(refl[s.name], rig, s, R, a, b)
-                    if e is not None:
-                        errs.append(e)
-        r.close()
-        e = np.array(errs)
+        e = node_errors(rig, backend, poses)
         mx, rms = np.abs(e).max(0), np.sqrt((e**2).mean(0))
         print(f"{backend:<9} {len(e):6d} {mx[0]:9.3f} {mx[1]:9.3f} {rms[0]:7.3f} {rms[1]:7.3f}")
     return 0

@@ -95,3 +95,22 @@ def visible_nodes(rig, sensor, R, margin_px=25):
     ok = (facing & (uv[:, 0] > margin_px) & (uv[:, 0] < sensor.width_px - 1 - margin_px)
           & (uv[:, 1] > margin_px) & (uv[:, 1] < sensor.height_px - 1 - margin_px))
     return A[ok], B[ok]
+
+
+def node_errors(rig, backend, poses):
+    """Measured minus projected positions ``(n, 2)`` px of all measurable nodes, all sensors."""
+    from gridvision.render import RigRenderer
+
+    r = RigRenderer(rig, backend)
+    errs = []
+    try:
+        for R in poses:
+            refl = r.reflectance(R)
+            for s in rig.sensors:
+                for a, b in zip(*visible_nodes(rig, s, R)):
+                    e = measure_node(refl[s.name], rig, s, R, a, b)
+                    if e is not None:
+                        errs.append(e)
+    finally:
+        r.close()
+    return np.array(errs)

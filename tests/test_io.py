@@ -6,6 +6,7 @@ import pytest
 from gridvision import conventions as cv
 from gridvision import io as gio
 from gridvision.trajectory import random_cone
+
 from tolerances import CSV_ROUNDTRIP_RAD
 
 

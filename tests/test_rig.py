@@ -5,6 +5,7 @@ import pytest
 
 from gridvision import rig as rigmod
 from gridvision.rig import ConfigError, Window, load_rig, preset, rig_to_toml
+
 from tolerances import PIXEL_ROUNDTRIP_PX
 
 

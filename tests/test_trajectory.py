@@ -7,6 +7,7 @@ from scipy.spatial.transform import Rotation
 from gridvision import conventions as cv
 from gridvision import trajectory as T
 from gridvision._config import ConfigError
+
 from tolerances import CSV_ROUNDTRIP_RAD, ROUNDTRIP_RAD
 
 
@@ -59,7 +60,8 @@ def test_exposure_poses_span():
 
 
 def _write_csv(path, header, rows):
-    path.write_text(",".join(header) + "\n" + "\n".join(",".join(f"{v:.12f}" for v in r) for r in rows) + "\n")
+    body = "\n".join(",".join(f"{v:.12f}" for v in r) for r in rows)
+    path.write_text(",".join(header) + "\n" + body + "\n")
 
 
 @pytest.mark.parametrize("conv", ["quaternion", "rotvec", "patent", "paper"])

@@ -61,7 +61,6 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
     """
     import time
 
-    from .render import RigRenderer
 
     t0 = time.perf_counter()
     windows = dict(windows or {})

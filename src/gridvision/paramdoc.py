@@ -11,8 +11,17 @@ from pathlib import Path
 import numpy as np
 
 from ._config import describe_fields
-from .rig import (BlurSpec, CodingSpec, GridSpec, IlluminationSpec, NoiseSpec, RenderSpec, Rig,
-                  SensorSpec, preset)
+from .rig import (
+    BlurSpec,
+    CodingSpec,
+    GridSpec,
+    IlluminationSpec,
+    NoiseSpec,
+    RenderSpec,
+    Rig,
+    SensorSpec,
+    preset,
+)
 from .trajectory import TrajectorySpec
 
 SECTIONS = [

@@ -202,7 +202,8 @@ def equirectangular(grid: GridSpec, radius_mm: float, deg_per_px: float,
     h = int(round(180.0 / deg_per_px))
     w = int(round((beta_range_deg[1] - beta_range_deg[0]) / deg_per_px))
     a = np.deg2rad((np.arange(h, dtype=np.float64) + 0.5) * 180.0 / h)[:, None]
-    b = np.deg2rad(beta_range_deg[0] + (np.arange(w) + 0.5) * (beta_range_deg[1] - beta_range_deg[0]) / w)[None, :]
+    b0, b1 = beta_range_deg
+    b = np.deg2rad(b0 + (np.arange(w) + 0.5) * (b1 - b0) / w)[None, :]
     foot = 0.5 * np.deg2rad(180.0 / h) * radius_mm
     A, B = np.broadcast_arrays(a, b)
     p = None

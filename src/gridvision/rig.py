@@ -235,10 +235,10 @@ class Rig:
                 raise ValueError(f"sensor {s.name}: working_distance_mm must be > 0")
 
     @cached_property
-    def cameras(self) -> tuple["Camera", ...]:
+    def cameras(self) -> tuple[Camera, ...]:
         return tuple(Camera(s, self.radius_mm) for s in self.sensors)
 
-    def camera(self, name: str) -> "Camera":
+    def camera(self, name: str) -> Camera:
         for c in self.cameras:
             if c.spec.name == name:
                 return c
@@ -469,11 +469,11 @@ class Window:
                              f"{self.col0}-{self.col1}: need 0 <= first <= last")
 
     @classmethod
-    def full(cls, width_px: int, height_px: int) -> "Window":
+    def full(cls, width_px: int, height_px: int) -> Window:
         return cls(0, height_px - 1, 0, width_px - 1)
 
     @classmethod
-    def parse(cls, text: str) -> "Window":
+    def parse(cls, text: str) -> Window:
         """Parse ``"n-m:j-k"`` (rows n..m, columns j..k, inclusive)."""
         try:
             rows, cols = text.split(":")
@@ -484,7 +484,7 @@ class Window:
                              ) from None
         return cls(r0, r1, c0, c1)
 
-    def check_fits(self, width_px: int, height_px: int, what: str = "window") -> "Window":
+    def check_fits(self, width_px: int, height_px: int, what: str = "window") -> Window:
         if self.row1 >= height_px or self.col1 >= width_px:
             raise ValueError(f"{what} rows {self.row0}-{self.row1}, columns {self.col0}-"
                              f"{self.col1} exceeds the {width_px} x {height_px} sensor")

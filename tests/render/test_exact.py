@@ -5,28 +5,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from _geometry import measure_node, visible_nodes
 from gridvision.render import RigRenderer
 from gridvision.render.exact import ExactRenderer, sample_offsets
 from gridvision.rig import CodingSpec, Window, preset
 from gridvision.trajectory import random_cone
+
+from _geometry import measure_node, node_errors, visible_nodes
 from tolerances import FAST_VS_GENERAL, NODE_PX
-
-
-def node_errors(rig, backend, poses):
-    r = RigRenderer(rig, backend)
-    errs = []
-    try:
-        for R in poses:
-            refl = r.reflectance(R)
-            for s in rig.sensors:
-                for a, b in zip(*visible_nodes(rig, s, R)):
-                    e = measure_node(refl[s.name], rig, s, R, a, b)
-                    if e is not None:
-                        errs.append(e)
-    finally:
-        r.close()
-    return np.array(errs)
 
 
 def test_nodes_on_line_intersections_random_poses_both_sensors():

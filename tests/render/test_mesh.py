@@ -8,9 +8,9 @@ import pytest
 from gridvision.render import RigRenderer
 from gridvision.rig import Window, preset
 from gridvision.trajectory import random_cone
-from tolerances import MESH_VS_EXACT_MEAN, NODE_PX
 
-from test_exact import node_errors
+from _geometry import node_errors
+from tolerances import MESH_VS_EXACT_MEAN, NODE_PX
 
 pytestmark = pytest.mark.opengl
 

@@ -202,6 +202,18 @@ class RenderSpec:
     mesh_segments: int = param(720, range=(16, 4096),
                                doc="pyrender backend: meridian segments of the UV sphere (half as "
                                    "many rings); chord error R(1 - cos(pi/N)) = 0.5 um at 720")
+    mesh_lighting: str = param("flat", choices=("flat", "lit"),
+                               doc="pyrender backend: flat = unlit texture (reflectance, as the "
+                                   "exact backend); lit = a point light at each camera, "
+                                   "Lambertian shading, scaled to flat at the image centre")
+    mesh_shaft_radius_mm: float = param(0.0, unit="mm", range=(0.0, 500.0),
+                                        doc="pyrender backend: radius of a matte black shaft "
+                                            "along +u from the sphere; 0 = no shaft")
+    mesh_shaft_length_mm: float = param(30.0, unit="mm", range=(0.1, 5000.0),
+                                        doc="pyrender backend: shaft length outside the sphere")
+    mesh_opening_deg: float = param(0.0, unit="deg", range=(0.0, 90.0),
+                                    doc="pyrender backend: half-angle about P of the cover "
+                                        "shell's opening, where no grid is printed (black); 0 = none")
 
 
 @dataclass(frozen=True)

@@ -47,3 +47,44 @@ def test_mesh_window_is_a_crop():
     finally:
         full.close()
         win.close()
+
+
+def _with_render(rig, **kw):
+    import dataclasses
+
+    return dataclasses.replace(rig, render=dataclasses.replace(rig.render, **kw))
+
+
+def test_lit_scene_matches_flat_at_centre_and_darkens_edges():
+    base = preset("patent-single")
+    flat = RigRenderer(base, "pyrender")
+    lit = RigRenderer(_with_render(base, mesh_lighting="lit"), "pyrender")
+    try:
+        a, b = flat.reflectance(np.eye(3))["Q1"], lit.reflectance(np.eye(3))["Q1"]
+        bg = a > 0.8
+        centre = np.zeros_like(bg)
+        centre[60:105, 70:122] = True
+        assert abs(np.median(b[bg & centre]) - np.median(a[bg & centre])) < 0.01
+        corner = np.zeros_like(bg)
+        corner[:20, :20] = True
+        assert np.median(b[bg & corner]) < np.median(b[bg & centre]) - 0.005  # Lambert fall-off
+    finally:
+        flat.close()
+        lit.close()
+
+
+def test_shaft_and_opening_appear_when_P_faces_the_sensor():
+    from gridvision.conventions import matrix_from_rotvec
+
+    base = preset("patent-single")
+    R = matrix_from_rotvec([0.0, 0.0, np.deg2rad(90.0)])  # shaft u swung onto +Y, towards Q1
+    plain = RigRenderer(base, "pyrender")
+    scene = RigRenderer(_with_render(base, mesh_shaft_radius_mm=3.0, mesh_opening_deg=10.0), "pyrender")
+    try:
+        a, b = plain.reflectance(R)["Q1"], scene.reflectance(R)["Q1"]
+        # at the optical centre P is seen: the plain grid shows its converging lines, the scene
+        # shows the black shaft end inside the black opening
+        assert b[70:95, 80:112].max() < 0.05 < a[70:95, 80:112].max()
+    finally:
+        plain.close()
+        scene.close()

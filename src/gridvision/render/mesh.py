@@ -1,7 +1,9 @@
 """pyrender backend: the grid sphere as a textured trimesh UV sphere, rendered offscreen.
 
 Headless through OSMesa on a CPU machine (``PYOPENGL_PLATFORM=osmesa``, Debian ``libosmesa6``)
-and EGL where a GPU is present (set ``PYOPENGL_PLATFORM=egl`` yourself).  The camera is a
+and EGL where a GPU render node is present (``/dev/dri/renderD*`` or ``/dev/nvidia0``); an
+explicit ``PYOPENGL_PLATFORM`` wins.  Scene options (``[render]``): Lambertian lighting from a
+point light at the camera, a shaft along +u, the cover shell's opening around P.  The camera is a
 pyrender ``IntrinsicsCamera`` matching the CCD; pyrender cameras use OpenGL axes (x right, y up,
 z backward), so the camera pose is ``R_stator_from_cam @ R_GL_FROM_CV``
 (:data:`gridvision.conventions.R_GL_FROM_CV`).  OpenGL puts pixel centres at i + 0.5 where
@@ -32,7 +34,17 @@ MAX_TEXTURE_PX = 8192
 
 
 def _ensure_platform():
-    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    """Pick the headless OpenGL platform once per process, unless the user set one."""
+    if "PYOPENGL_PLATFORM" not in os.environ:
+        import glob
+
+        gpu = glob.glob("/dev/dri/renderD*") or os.path.exists("/dev/nvidia0")
+        os.environ["PYOPENGL_PLATFORM"] = "egl" if gpu else "osmesa"
+
+
+def _srgb_from_linear(x: np.ndarray) -> np.ndarray:
+    """sRGB encoding, the inverse of pyrender's srgb_to_linear in its lit shader."""
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(np.clip(x, 0, None), 1 / 2.4) - 0.055)
 
 
 def grid_texture(rig: Rig) -> tuple[np.ndarray, int]:
@@ -58,6 +70,8 @@ def grid_texture(rig: Rig) -> tuple[np.ndarray, int]:
     A, B = np.broadcast_arrays(a, b)
     foot = np.float64(0.5 * d_tex * rig.radius_mm)
     tex = pattern.reflectance(A, B, foot, g, rig.radius_mm, table)
+    if rig.render.mesh_opening_deg > 0:
+        tex = np.where(A < np.deg2rad(rig.render.mesh_opening_deg), 0.0, tex)
     return tex.astype(np.float32), period
 
 
@@ -108,7 +122,10 @@ class MeshRenderer:
         h, w = self.window.shape
         tex, period = grid_texture(rig)
         pos, uv, faces = grid_sphere_mesh(rig, rig.render.mesh_segments, period)
-        rgb = np.repeat(np.clip(np.rint(tex * 255.0), 0, 255).astype(np.uint8)[..., None], 3, -1)
+        lit = rig.render.mesh_lighting == "lit"
+        # the lit shader decodes sRGB textures to linear; the flat one samples them as they are
+        tex8 = _srgb_from_linear(tex) if lit else tex
+        rgb = np.repeat(np.clip(np.rint(tex8 * 255.0), 0, 255).astype(np.uint8)[..., None], 3, -1)
         sampler = pyrender.Sampler(magFilter=GLTF.LINEAR, minFilter=GLTF.LINEAR_MIPMAP_LINEAR,
                                    wrapS=GLTF.REPEAT, wrapT=GLTF.CLAMP_TO_EDGE)
         texture = pyrender.Texture(source=rgb, source_channels="RGB", sampler=sampler)
@@ -118,8 +135,23 @@ class MeshRenderer:
         normals = pos / np.linalg.norm(pos, axis=1, keepdims=True)
         prim = pyrender.Primitive(positions=pos, normals=normals, texcoord_0=uv,
                                   indices=faces.astype(np.uint32), material=material)
-        self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0], ambient_light=[1.0, 1.0, 1.0])
+        ambient = [0.0, 0.0, 0.0] if lit else [1.0, 1.0, 1.0]
+        self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0], ambient_light=ambient)
         self.sphere_node = self.scene.add(pyrender.Mesh([prim]), pose=np.eye(4))
+        if rig.render.mesh_shaft_radius_mm > 0:
+            import trimesh
+
+            L = rig.render.mesh_shaft_length_mm
+            shaft = trimesh.creation.cylinder(radius=rig.render.mesh_shaft_radius_mm,
+                                              height=L + rig.radius_mm, sections=64)
+            # trimesh cylinders run along z, centred: move to u in [0, R1 + L]
+            T_u = np.array([[0, 0, 1, (L + rig.radius_mm) / 2], [1, 0, 0, 0], [0, 1, 0, 0],
+                            [0, 0, 0, 1.0]])
+            shaft.apply_transform(T_u)
+            black = pyrender.MetallicRoughnessMaterial(baseColorFactor=[0.02, 0.02, 0.02, 1.0],
+                                                       metallicFactor=0.0, roughnessFactor=1.0)
+            self.shaft_node = self.scene.add(pyrender.Mesh.from_trimesh(shaft, material=black),
+                                             parent_node=self.sphere_node)
         n = self.n
         cam = pyrender.IntrinsicsCamera(
             fx=camera.fx_px * n, fy=camera.fy_px * n,
@@ -132,7 +164,16 @@ class MeshRenderer:
         T[:3, 3] = camera.center_stator_mm
         self.scene.add(cam, pose=T)
         self._flags = pyrender.RenderFlags.FLAT
+        self._scale = 1.0
+        if lit:
+            # pyrender's point light falls off as intensity / d^2 and its Lambertian BRDF is
+            # albedo / pi: pi d^2 at the working distance makes the optical centre ~ albedo
+            d = camera.spec.working_distance_mm
+            self.scene.add(pyrender.PointLight(color=np.ones(3), intensity=np.pi * d * d), pose=T)
+            self._flags = pyrender.RenderFlags.NONE
         self.renderer = pyrender.OffscreenRenderer(w * n, h * n)
+        if lit:
+            self._scale = self._calibrate()
         self.shape = (h, w)
 
     def reflectance(self, R_stator_from_rotor: np.ndarray) -> np.ndarray:
@@ -142,8 +183,29 @@ class MeshRenderer:
         self.scene.set_pose(self.sphere_node, T)
         color = self.renderer.render(self.scene, flags=self._flags)[0]
         g = color[..., 0].astype(np.float32) / np.float32(255.0)
+        if self.rig.render.mesh_lighting == "lit":
+            # the lit shader writes pow(linear, 1 / 2.2); undo it, then scale so that a surface
+            # facing the camera at the optical centre matches its flat reflectance
+            g = np.power(g, np.float32(2.2)) * np.float32(self._scale)
         h, w = self.shape
         return g.reshape(h, self.n, w, self.n).mean(axis=(1, 3), dtype=np.float32)
+
+    def _calibrate(self) -> float:
+        """Scale of the lit render: flat reflectance over lit radiance on background pixels
+        around the image centre at the rest pose (one reference render per renderer)."""
+        import pyrender
+
+        T = np.eye(4)
+        self.scene.set_pose(self.sphere_node, T)
+        lit = self.renderer.render(self.scene, flags=self._flags)[0][..., 0] / 255.0
+        flat = self.renderer.render(self.scene, flags=pyrender.RenderFlags.FLAT)[0][..., 0] / 255.0
+        lin = np.power(lit, 2.2)
+        h, w = lit.shape
+        c = (slice(h // 2 - h // 8, h // 2 + h // 8), slice(w // 2 - w // 8, w // 2 + w // 8))
+        # the flat render of an sRGB-encoded texture: decode it to reflectance
+        refl = np.where(flat <= 0.04045, flat / 12.92, ((flat + 0.055) / 1.055) ** 2.4)
+        mask = refl[c] > 0.5
+        return float(np.median(refl[c][mask]) / np.median(lin[c][mask])) if mask.any() else 1.0
 
     def close(self):
         if self.renderer is not None:

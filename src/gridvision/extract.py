@@ -26,7 +26,7 @@ import numpy as np
 from .conventions import direction_from_rotor_alpha_beta, rotor_alpha_beta_from_direction
 from .rig import Camera, GridSpec, Window
 
-__all__ = ["LinePoints", "Nodes", "predict_sites", "measure_lines", "nodes_from_lines",
+__all__ = ["LinePoints", "Nodes", "predict_sites", "measure_lines", "nodes_from_lines", "count_nodes",
            "detect_nodes", "normalise_image", "SITE_FRACTIONS"]
 
 ALPHA, BETA = 0, 1
@@ -87,16 +87,33 @@ def normalise_image(img: np.ndarray, bit_depth: int) -> np.ndarray:
 # --------------------------------------------------------------------------- prediction
 
 
-def _index_ranges(camera: Camera, R: np.ndarray, grid: GridSpec, window: Window):
-    """Line index ranges (k0..k1, list of j) that can appear in the window at pose R."""
+_PROBE_CACHE: dict = {}
+
+
+def _window_probe_dirs(camera: Camera, window: Window) -> np.ndarray:
+    """Unit stator directions of a 5 x 5 lattice of the window's rays (pose-independent, so
+    computed once per camera and window and kept in a small per-process cache)."""
+    key = (id(camera), window)
+    hit = _PROBE_CACHE.get(key)
+    if hit is not None and hit[0] is camera:
+        return hit[1]
     rows = np.linspace(window.row0, window.row1, 5)
     cols = np.linspace(window.col0, window.col1, 5)
     uu, vv = np.meshgrid(cols, rows)
     p, rng = camera.intersect_sphere(np.stack([uu.ravel(), vv.ravel()], -1))
-    p = p[np.isfinite(rng)]
-    if len(p) == 0:
+    d = p[np.isfinite(rng)] / camera.radius_mm
+    if len(_PROBE_CACHE) > 256:
+        _PROBE_CACHE.clear()
+    _PROBE_CACHE[key] = (camera, d)
+    return d
+
+
+def _index_ranges(camera: Camera, R: np.ndarray, grid: GridSpec, window: Window):
+    """Line index ranges (k0..k1, list of j) that can appear in the window at pose R."""
+    d = _window_probe_dirs(camera, window)
+    if len(d) == 0:
         return np.arange(0), np.arange(0)
-    d_rotor = p @ R  # rows: R^T p
+    d_rotor = d @ R  # rows: R^T p
     alpha, beta = rotor_alpha_beta_from_direction(d_rotor)
     da, db = np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg)
     k = np.arange(max(1, int(np.floor(alpha.min() / da)) - 1),
@@ -219,6 +236,18 @@ def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
     meas = uv + off[:, None] * nrm
     return LinePoints(meas[keep], fam[keep], idx[keep], edge[keep], frac[keep], nrm[keep],
                       off[keep], con[keep], area[keep])
+
+
+def count_nodes(lp: LinePoints, n_beta_lines: int) -> int:
+    """Nodes whose alpha- and beta-line were both measured next to them (cheap count)."""
+    if len(lp) == 0:
+        return 0
+    is_a = lp.family == ALPHA
+    k = np.concatenate([np.where(is_a, lp.index, lp.edge), np.where(is_a, lp.index, lp.edge + 1)])
+    j = np.concatenate([np.where(is_a, lp.edge, lp.index), np.where(is_a, lp.edge + 1, lp.index)]) % n_beta_lines
+    fam = np.concatenate([lp.family, lp.family])
+    key = k * n_beta_lines + j
+    return len(np.intersect1d(key[fam == ALPHA], key[fam == BETA]))
 
 
 def nodes_from_lines(lp: LinePoints, camera: Camera, R_stator_from_rotor: np.ndarray,

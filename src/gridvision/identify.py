@@ -31,6 +31,7 @@ class Acquisition:
     reason: str
     score_mm: float = float("nan")
     runner_up_mm: float = float("nan")
+    alternatives: tuple = ()      # rival poses (other alpha indices) worth refining
 
 
 def spin_symmetry_deg(grid) -> float:
@@ -138,8 +139,9 @@ def acquire(rig, cameras: dict, frames: dict, config) -> Acquisition:
     best_s, best_R = refined[0]
     sym = spin_symmetry_deg(g)
     # hypotheses that are the same pose up to the grid's spin symmetry do not compete
-    rivals = [s for s, R in refined[1:] if not _same_up_to_spin(R, best_R, sym)]
-    runner = rivals[0] if rivals else float("inf")
+    rivals = [(s, R) for s, R in refined[1:] if not _same_up_to_spin(R, best_R, sym)]
+    runner = rivals[0][0] if rivals else float("inf")
+    close = tuple(R for s, R in rivals[:2] if s < 2.0 * best_s + 0.05 * tau)
     reason = ""
     ambiguity = sym if sym < 360.0 else 0.0
     if g.coding.kind in ("grey", "width", "coarse_fine"):
@@ -157,7 +159,7 @@ def acquire(rig, cameras: dict, frames: dict, config) -> Acquisition:
                   f"({runner:.3f} vs {best_s:.3f} mm)")
     if ambiguity > 0 and not reason:
         reason = f"plain grid acquired without a start: spin known modulo {ambiguity:g} deg"
-    return Acquisition(best_R, ambiguity, reason, best_s, runner)
+    return Acquisition(best_R, ambiguity, reason, best_s, runner, close)
 
 
 def _same_up_to_spin(Ra, Rb, sym_deg) -> bool:

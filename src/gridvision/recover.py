@@ -179,6 +179,7 @@ class Tracker:
         self._init = None if init_R is None else np.asarray(init_R, float)
         self._ambiguous = False
         self._elements: dict = {}
+        self._second_pass = False
 
     # -- prediction
     def _predict(self, t_s: float) -> np.ndarray | None:
@@ -216,13 +217,29 @@ class Tracker:
             acq = identify.acquire(self.rig, self.cameras, frames, self.config)
             if acq.R_stator_from_rotor is None:
                 return PoseEstimate("lost", acq.reason, solver=self.config.solver)
-            prior = acq.R_stator_from_rotor
             ambiguity = acq.spin_ambiguity_deg
             reason = acq.reason
             search = {n: 0.4 * cell_px(self.rig, c) for n, c in self.cameras.items()}
+            self._second_pass = True
+            # refine the best hypothesis and its close rivals (other alpha indices); the fit
+            # residual decides, and a near tie stays ambiguous
+            tries = [self._refine(frames, R, search) for R in (acq.R_stator_from_rotor, *acq.alternatives)]
+            tries.sort(key=lambda e: (e.status != "ok", e.residual_px))
+            est = tries[0]
+            if len(tries) > 1 and est.status == "ok":
+                others = [e for e in tries[1:] if e.status == "ok"]
+                if others and others[0].residual_px < 1.2 * est.residual_px + 0.02:
+                    ambiguity = max(ambiguity, self.rig.grid.d_beta_deg)
+                    reason = (f"another alpha index fits nearly as well (residual "
+                              f"{others[0].residual_px:.3f} vs {est.residual_px:.3f} px)")
+                elif others and reason.startswith("another alpha index"):
+                    reason = ""
+                    if ambiguity > 0:
+                        reason = f"plain grid acquired without a start: spin known modulo {ambiguity:g} deg"
         else:
+            self._second_pass = False
             search = {n: search_radius_px(self.rig, c, self._dt(t_s))[0] for n, c in self.cameras.items()}
-        est = self._refine(frames, prior, search)
+            est = self._refine(frames, prior, search)
         if est.status == "ok":
             self._init = None
             jump = self._element_jump(est)
@@ -281,23 +298,33 @@ class Tracker:
             return PoseEstimate("lost", f"only {len(obs)} line points found near their predicted "
                                 f"places", windows=used, solver=cfg.solver)
         fit = solvers.fit_rotation(prior, obs, self.rig.grid, self.rig.radius_mm)
-        # second pass: narrow profiles centred on the refined prediction
-        narrow = {n: 1.0 for n in search}
-        lines, used = self._measure(frames, fit.R_stator_from_rotor, narrow, used)
-        obs = observations(lines, self.rig)
-        if len(obs) < cfg.min_points:
-            return PoseEstimate("lost", f"only {len(obs)} line points on the second pass",
-                                windows=used, solver=cfg.solver)
-        fit = solvers.fit_rotation(fit.R_stator_from_rotor, obs, self.rig.grid, self.rig.radius_mm)
-        nodes = {n: extract.nodes_from_lines(lp, cam, fit.R_stator_from_rotor, self.rig.grid,
-                                             self.rig.radius_mm) for n, (cam, lp) in lines.items()}
+        R_meas = prior    # the pose the sites were predicted from (node offsets refer to it)
+        # a second, narrow pass centred on the refined pose when the prediction was far off
+        # (the centroid window follows the ink, so a close prediction needs no second look)
+        moved_px = float(np.max(np.abs(fit.residuals_px - _prior_residuals(prior, obs, self.rig))))
+        if moved_px > 1.0 or self._second_pass or cfg.solver == "patent":
+            narrow = {n: 1.0 for n in search}
+            R_meas = fit.R_stator_from_rotor
+            lines, used = self._measure(frames, R_meas, narrow, used)
+            obs = observations(lines, self.rig)
+            if len(obs) < cfg.min_points:
+                return PoseEstimate("lost", f"only {len(obs)} line points on the second pass",
+                                    windows=used, solver=cfg.solver)
+            fit = solvers.fit_rotation(fit.R_stator_from_rotor, obs, self.rig.grid, self.rig.radius_mm)
+        if cfg.solver == "patent":
+            nodes = {n: extract.nodes_from_lines(lp, cam, R_meas, self.rig.grid,
+                                                 self.rig.radius_mm) for n, (cam, lp) in lines.items()}
+            node_counts = {n: len(v) for n, v in nodes.items()}
+        else:
+            node_counts = {n: extract.count_nodes(lp, self.rig.grid.n_beta_lines)
+                           for n, (cam, lp) in lines.items()}
         R = fit.R_stator_from_rotor
         solver = cfg.solver
         if cfg.solver == "patent":
             Rp, why = identify.patent_solve(self.rig, self.cameras, nodes, R)
             if Rp is None:
                 return PoseEstimate("lost", f"patent solver: {why}", windows=used, solver=solver,
-                                    nodes={n: len(v) for n, v in nodes.items()})
+                                    nodes=node_counts)
             R = Rp
         std = tuple(float(np.rad2deg(np.sqrt(max(v, 0.0)))) for v in np.diag(fit.cov_stator_rad2))
         status, reason = "ok", ""
@@ -311,8 +338,13 @@ class Tracker:
         return PoseEstimate(status, reason, R if status == "ok" else None, fit.residual_px, std,
                             points={n: int((fit.inlier & (obs.sensor == s)).sum())
                                     for s, n in enumerate(lines)},
-                            nodes={n: len(v) for n, v in nodes.items()}, windows=used,
+                            nodes=node_counts, windows=used,
                             elements=elements, solver=solver)
+
+
+def _prior_residuals(R, obs, rig) -> np.ndarray:
+    r, _ = solvers._residuals_and_jacobian(R, obs, rig.grid, rig.radius_mm)
+    return r
 
 
 def _replace(est: PoseEstimate, **kw) -> PoseEstimate:

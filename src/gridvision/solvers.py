@@ -117,7 +117,7 @@ def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
         R = R @ matrix_from_rotvec(omega)
         if it >= 2:
             inl = np.abs(r) < max(outlier_px, 4.0 * 1.4826 * np.median(np.abs(r[inl])) if inl.any() else outlier_px)
-        if np.linalg.norm(omega) < 1e-10:
+        if np.linalg.norm(omega) < 1e-9:
             converged = True
             break
     r, J = _residuals_and_jacobian(R, obs, grid, radius_mm)

@@ -54,6 +54,20 @@ def _cmd_pattern_export(args) -> int:
     return 0
 
 
+def _cmd_recover(args) -> int:
+    from .batch import recover_folder
+    from .recover import RecoverConfig
+    from .rig import load_rig
+
+    rig = load_rig(args.rig)
+    cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)
+    s, _ = recover_folder(args.dir, rig, args.out, init=args.init, config=cfg, workers=args.workers,
+                          progress=not args.no_progress, frame_rate_hz=args.fps)
+    print(f"wrote {s.out_csv}: {s.frames} frames, " + ", ".join(f"{v} {k}" for k, v in s.counts.items())
+          + f" in {s.seconds:.2f} s")
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from . import demo
 
@@ -80,6 +94,22 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--force", action="store_true", help="replace an existing output folder")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_render)
+
+    rc = sub.add_parser("recover", help="recover orientations from a folder of frames")
+    rc.add_argument("dir", help="folder with <sensor>/<frame>.png|tif (the render layout)")
+    rc.add_argument("--rig", required=True, help="rig TOML file or preset describing the sensors")
+    rc.add_argument("--out", required=True, help="poses CSV to write")
+    rc.add_argument("--init", default="absolute",
+                    help="start: truth (truth.csv's first frame), absolute (acquire from the "
+                         "image; default), or a quaternion w,x,y,z of R_stator_from_rotor")
+    rc.add_argument("--solver", choices=("lsq", "patent"), default="lsq")
+    rc.add_argument("--full-frame", action="store_true",
+                    help="read whole frames instead of the quarter window around the prediction")
+    rc.add_argument("--fps", type=float, default=None,
+                    help="frame rate when the folder has no truth.csv or dataset.json")
+    rc.add_argument("--workers", type=int, default=1)
+    rc.add_argument("--no-progress", action="store_true")
+    rc.set_defaults(func=_cmd_recover)
 
     pat = sub.add_parser("pattern", help="the grid pattern")
     psub = pat.add_subparsers(dest="pattern_command", required=True)

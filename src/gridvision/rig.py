@@ -138,6 +138,19 @@ class SensorSpec:
     principal_point_px: tuple[float, float] | None = param(
         None, unit="px", doc="(u, v) of the optical axis; default the image centre "
                              "((W-1)/2, (H-1)/2) in the pixel-centre convention")
+    readout_pixel_rate_hz: float = param(6.2e6, unit="Hz", range=(1e3, 1e9),
+                                         doc="rate of read pixels through the ADC; with the "
+                                             "three timings below it is chosen so a quarter "
+                                             "window reads at the patent's 480 fps")
+    readout_row_overhead_s: float = param(4e-6, unit="s", range=(0.0, 1.0),
+                                          doc="transfer and settling time of each read row")
+    readout_skip_row_s: float = param(1e-6, unit="s", range=(0.0, 1.0),
+                                      doc="fast shift of a row outside the window")
+    readout_skip_col_s: float = param(5e-8, unit="s", range=(0.0, 1.0),
+                                      doc="fast shift of a column outside the window, per read row")
+    integration_s: float = param(1e-3, unit="s", range=(0.0, 10.0),
+                                 doc="light integration per frame; overlaps the readout and the "
+                                     "computation of the previous frame (patent FIG. 8)")
     bit_depth: int = param(8, unit="bit", choices=(8, 10, 12),
                            doc="ADC resolution; 8-bit frames are 8-bit PNG, 10/12-bit are 16-bit "
                                "PNG holding the raw DN (not rescaled)")

@@ -1,0 +1,271 @@
+"""Batch orientation recovery over a folder of frames (library API of ``gridvision recover``).
+
+Input: the render layout, ``DIR/<sensor>/<frame:06d>.png`` (or ``.tif``/``.tiff``; 8 or 16 bit),
+one subfolder per sensor named as in the rig file.  ``DIR/dataset.json`` (windows, frame rate)
+and ``DIR/truth.csv`` (timestamps, ``--init truth``) are used when present; frames that
+gridvision did not render need only the images and the rig file.
+
+Output: one CSV row per frame, in frame order, written atomically (``docs/schema.md``).  A
+missing, unreadable or wrong-sized frame is reported with its path in the row's ``reason`` and
+the run goes on (the other sensor still recovers the pose; with no usable frame the row is
+``bad-image``).
+
+With ``workers > 1`` the sequence is cut into contiguous chunks tracked in parallel processes;
+every chunk after the first starts with absolute acquisition, and is then stitched onto the end
+of the previous chunk: of the poses the grid's symmetry allows, the one continuing the previous
+chunk's motion is taken, so a plain grid tracked from a known start stays ``ok``.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import conventions as cv
+from . import io as gio
+from .identify import spin_symmetry_deg
+from .readout import frame_rate_hz
+from .recover import PoseEstimate, RecoverConfig, Tracker
+from .rig import Rig, Window
+
+__all__ = ["FrameSet", "scan_folder", "recover_folder", "RecoverSummary", "pose_columns",
+           "parse_init"]
+
+_FRAME_RE = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class FrameSet:
+    """What a folder holds: frame indices, per-sensor paths, windows, timestamps, truth."""
+
+    root: Path
+    frames: np.ndarray                    # (n,) sorted frame indices
+    paths: dict                           # sensor -> {frame: Path}
+    windows: dict                         # sensor -> Window the stored images cover
+    t_s: np.ndarray                       # (n,)
+    truth_R: np.ndarray | None            # (n, 3, 3) when truth.csv is present
+
+
+def scan_folder(root: str | Path, rig: Rig, frame_rate_hz: float | None = None) -> FrameSet:
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: not a folder")
+    meta = {}
+    if (root / "dataset.json").exists():
+        meta = gio.read_dataset_meta(root)
+    windows = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
+    for s in meta.get("sensors", []):
+        if s["name"] in windows:
+            windows[s["name"]] = Window.parse(s["window"])
+    paths = {}
+    for cam in rig.cameras:
+        d = root / cam.name
+        found = {}
+        if d.is_dir():
+            for p in d.iterdir():
+                m = _FRAME_RE.match(p.name)
+                if m:
+                    found[int(m.group(1))] = p
+        paths[cam.name] = found
+    all_frames = sorted(set().union(*[set(v) for v in paths.values()]))
+    if not all_frames:
+        raise FileNotFoundError(f"{root}: no frames found (expected {root}/<sensor>/<frame>.png "
+                                f"for sensors {', '.join(paths)})")
+    frames = np.array(all_frames)
+    truth_R = None
+    t = None
+    if (root / "truth.csv").exists():
+        f_idx, t_all, R_all = gio.read_truth(root / "truth.csv")
+        lut = {int(f): i for i, f in enumerate(f_idx)}
+        if all(int(f) in lut for f in frames):
+            sel = [lut[int(f)] for f in frames]
+            t, truth_R = t_all[sel], R_all[sel]
+    if t is None:
+        fps = frame_rate_hz or meta.get("frame_rate_hz") or 30.0
+        t = frames / float(fps)
+    return FrameSet(root, frames, paths, windows, t, truth_R)
+
+
+def parse_init(text: str, fs: FrameSet) -> np.ndarray | None:
+    """``truth`` (frame 0 of truth.csv), ``absolute`` (None: acquire), or ``w,x,y,z``."""
+    if text == "absolute":
+        return None
+    if text == "truth":
+        if fs.truth_R is None:
+            raise FileNotFoundError(f"{fs.root / 'truth.csv'}: --init truth needs a truth file "
+                                    f"covering every frame")
+        return fs.truth_R[0]
+    try:
+        q = np.array([float(x) for x in text.split(",")])
+        if q.shape != (4,):
+            raise ValueError
+        return cv.matrix_from_quat_wxyz(q)
+    except ValueError:
+        raise ValueError(f"--init {text!r}: expected truth, absolute or a quaternion w,x,y,z") from None
+
+
+def _load_frames(rig: Rig, fs: FrameSet, i: int):
+    frames, problems = {}, []
+    f = int(fs.frames[i])
+    for cam in rig.cameras:
+        w = fs.windows[cam.name]
+        p = fs.paths[cam.name].get(f)
+        if p is None:
+            problems.append(f"{fs.root / cam.name / f'{f:06d}.png'}: frame file missing")
+            continue
+        try:
+            img = gio.read_frame(p, w.shape)
+        except gio.FrameError as exc:
+            problems.append(str(exc))
+            continue
+        frames[cam.name] = (img, w)
+    return frames, problems
+
+
+def _track_chunk(args):
+    rig, config, fs, lo, hi, init_R, progress = args
+    tracker = Tracker(rig, config, init_R=init_R)
+    out = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=hi - lo, unit="frame", file=sys.stderr, disable=None)
+    for i in range(lo, hi):
+        if bar is not None:
+            bar.update(1)
+        frames, problems = _load_frames(rig, fs, i)
+        if not frames:
+            est = PoseEstimate("bad-image", "; ".join(problems), solver=config.solver)
+            tracker._prev.clear()
+        else:
+            est = tracker.step(frames, float(fs.t_s[i]))
+            if problems:
+                import dataclasses
+
+                est = dataclasses.replace(est, reason="; ".join([*problems, est.reason]).strip("; "))
+        out.append(est)
+    if bar is not None:
+        bar.close()
+    return out
+
+
+def _stitch(prev: list, chunk: list, rig: Rig) -> list:
+    """Carry the previous chunk's identity across a chunk boundary (see module docstring)."""
+    import dataclasses
+
+    if not prev or not chunk or prev[-1].R_stator_from_rotor is None or chunk[0].R_stator_from_rotor is None:
+        return chunk
+    if chunk[0].status != "ambiguous" or not chunk[0].reason.startswith("plain grid"):
+        return chunk
+    sym = np.deg2rad(spin_symmetry_deg(rig.grid))
+    n = int(round(2 * np.pi / sym))
+    R_prev = prev[-1].R_stator_from_rotor
+    R0 = chunk[0].R_stator_from_rotor
+    cands = [R0 @ cv.matrix_from_rotvec([m * sym, 0.0, 0.0]) for m in range(n)]
+    ang = [float(cv.angle_between_rotations(R, R_prev)) for R in cands]
+    m = int(np.argmin(ang))
+    if ang[m] > 0.45 * sym:
+        return chunk
+    S = cv.matrix_from_rotvec([m * sym, 0.0, 0.0])
+    out = list(chunk)
+    for i, est in enumerate(out):
+        if est.R_stator_from_rotor is None:
+            break
+        status = prev[-1].status
+        out[i] = dataclasses.replace(est, R_stator_from_rotor=est.R_stator_from_rotor @ S, status=status,
+                                     reason=prev[-1].reason if status == "ambiguous" else "",
+                                     spin_ambiguity_deg=prev[-1].spin_ambiguity_deg)
+    return out
+
+
+@dataclass(frozen=True)
+class RecoverSummary:
+    out_csv: Path
+    frames: int
+    counts: dict
+    seconds: float
+
+
+def pose_columns(rig: Rig) -> list[str]:
+    cols = ["frame", "t_s", "status", "reason", *gio.TRUTH_COLUMNS[2:15], "residual_px",
+            "std_x_deg", "std_y_deg", "std_z_deg", "spin_ambiguity_deg", "solver"]
+    for c in rig.cameras:
+        cols += [f"points_{c.name}", f"nodes_{c.name}", f"window_{c.name}", f"element_{c.name}",
+                 f"readout_fps_{c.name}"]
+    return cols
+
+
+def _row(rig: Rig, frame: int, t: float, est: PoseEstimate) -> dict:
+    row = {"frame": frame, "t_s": f"{t:.9g}", "status": est.status, "reason": est.reason,
+           "residual_px": "" if not np.isfinite(est.residual_px) else f"{est.residual_px:.4f}",
+           "spin_ambiguity_deg": f"{est.spin_ambiguity_deg:g}", "solver": est.solver}
+    if est.R_stator_from_rotor is not None:
+        r = gio.truth_rows(np.array([t]), est.R_stator_from_rotor[None])[0]
+        for k in gio.TRUTH_COLUMNS[2:15]:
+            row[k] = r[k]
+        for k, v in zip(("std_x_deg", "std_y_deg", "std_z_deg"), est.std_deg):
+            row[k] = f"{v:.6f}"
+    for c in rig.cameras:
+        w = est.windows.get(c.name)
+        row[f"points_{c.name}"] = est.points.get(c.name, 0)
+        row[f"nodes_{c.name}"] = est.nodes.get(c.name, 0)
+        row[f"window_{c.name}"] = str(w) if w else ""
+        el = est.elements.get(c.name)
+        row[f"element_{c.name}"] = f"{el[0]}:{el[1]}" if el else ""
+        row[f"readout_fps_{c.name}"] = f"{frame_rate_hz(c.spec, w):.1f}" if w else ""
+    return row
+
+
+def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str = "absolute",
+                   config: RecoverConfig | None = None, workers: int = 1, progress: bool = False,
+                   frame_rate_hz: float | None = None) -> tuple[RecoverSummary, list[PoseEstimate]]:
+    """Recover every frame under ``root``; write ``out_csv`` atomically; return the estimates."""
+    import time
+
+    t0 = time.perf_counter()
+    config = config or RecoverConfig()
+    fs = scan_folder(root, rig, frame_rate_hz)
+    init_R = parse_init(init, fs)
+    n = len(fs.frames)
+    workers = max(1, min(workers, n // 8 or 1))
+    bounds = np.linspace(0, n, workers + 1).astype(int)
+    jobs = [(rig, config, fs, int(bounds[c]), int(bounds[c + 1]), init_R if c == 0 else None,
+             progress and workers == 1) for c in range(workers)]
+    if workers == 1:
+        chunks = [_track_chunk(jobs[0])]
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers) as pool:
+            chunks = pool.map(_track_chunk, jobs)
+    results: list[PoseEstimate] = []
+    for ch in chunks:
+        results.extend(_stitch(results, ch, rig))
+    rows = [_row(rig, int(f), float(t), e) for f, t, e in zip(fs.frames, fs.t_s, results)]
+    out_csv = Path(out_csv)
+    out_csv.parent.mkdir(parents=True, exist_ok=True)
+    gio.atomic_write_text(out_csv, gio._csv_text(rows, pose_columns(rig)))
+    counts = {s: sum(e.status == s for e in results) for s in ("ok", "ambiguous", "lost", "bad-image")}
+    if progress:
+        print(f"recovered {n} frames: " + ", ".join(f"{v} {k}" for k, v in counts.items()),
+              file=sys.stderr)
+    return RecoverSummary(out_csv, n, counts, time.perf_counter() - t0), results
+
+
+def read_poses(path: str | Path) -> list[dict]:
+    """Read a poses CSV back as dicts (strings)."""
+    import csv
+
+    with Path(path).open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def summary_json(s: RecoverSummary) -> str:
+    return json.dumps({"out": str(s.out_csv), "frames": s.frames, **s.counts,
+                       "seconds": round(s.seconds, 3)})

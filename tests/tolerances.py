@@ -17,3 +17,15 @@ PIXEL_ROUNDTRIP_PX = 1e-9
 #: and beta (~2e-7 rad) times the coverage slope R1 / (2 * footprint) (~1000 per rad at the
 #: default optics) is ~2e-4 per sample
 FAST_VS_GENERAL = 1e-3
+#: centre-line points measured on noise-free frames at the true pose: the node accuracy of the
+#: renderer (~0.03 px) plus the centroid's own bias near the image border (issue 2's 0.1 px)
+EXTRACT_PX = 0.1
+#: issue 3's accuracy targets (deg): noise-free max per frame; realistic noise RMS and max;
+#: the error above which an "ok" frame is a wrong answer that looks right
+NOISE_FREE_MAX_DEG = 0.01
+NOISY_RMS_DEG = 0.02
+NOISY_MAX_DEG = 0.1
+WRONG_OK_DEG = 0.5
+#: patent closed forms vs least squares on noise-free frames: the closed forms use two nodes
+#: per sensor (measured to ~0.03 px), the fit hundreds of points
+PATENT_VS_LSQ_DEG = 0.02

@@ -238,16 +238,30 @@ def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
                       off[keep], con[keep], area[keep])
 
 
-def count_nodes(lp: LinePoints, n_beta_lines: int) -> int:
-    """Nodes whose alpha- and beta-line were both measured next to them (cheap count)."""
-    if len(lp) == 0:
-        return 0
+def _node_groups(lp: LinePoints, n_beta_lines: int):
+    """Each site lies on an edge between two nodes: its (node, family) keys, along-line
+    parameter t (node at 0, t in (-1, 1)) and offsets, for both end nodes."""
     is_a = lp.family == ALPHA
     k = np.concatenate([np.where(is_a, lp.index, lp.edge), np.where(is_a, lp.index, lp.edge + 1)])
     j = np.concatenate([np.where(is_a, lp.edge, lp.index), np.where(is_a, lp.edge + 1, lp.index)]) % n_beta_lines
+    t = np.concatenate([lp.frac, lp.frac - 1.0])
     fam = np.concatenate([lp.family, lp.family])
-    key = k * n_beta_lines + j
-    return len(np.intersect1d(key[fam == ALPHA], key[fam == BETA]))
+    off = np.concatenate([lp.offset_px, lp.offset_px])
+    key = (k * n_beta_lines + j) * 2 + fam
+    uniq, inv = np.unique(key, return_inverse=True)
+    n = len(uniq)
+    both_sides = (np.bincount(inv, t > 0, n) > 0) & (np.bincount(inv, t < 0, n) > 0)
+    return uniq, inv, t, off, both_sides
+
+
+def count_nodes(lp: LinePoints, n_beta_lines: int, min_sites: int = 3) -> int:
+    """Nodes whose alpha- and beta-line were both measured on both sides of them (at least
+    ``min_sites`` sites each): the nodes :func:`nodes_from_lines` locates, without locating."""
+    if len(lp) == 0:
+        return 0
+    uniq, inv, _, _, both = _node_groups(lp, n_beta_lines)
+    good = uniq[both & (np.bincount(inv, minlength=len(uniq)) >= min_sites)]
+    return len(np.intersect1d(good[good % 2 == ALPHA] // 2, good[good % 2 == BETA] // 2))
 
 
 def nodes_from_lines(lp: LinePoints, camera: Camera, R_stator_from_rotor: np.ndarray,
@@ -256,29 +270,22 @@ def nodes_from_lines(lp: LinePoints, camera: Camera, R_stator_from_rotor: np.nda
 
     Each site lies on an edge next to two nodes; for every (node, family) the site offsets
     from the prediction are fitted linearly in the along-line parameter and evaluated at the
-    node, and the two normal offsets give the node's displacement from its prediction (under
-    ``R_stator_from_rotor``, ideally the refined pose, so the displacements are small).
+    node, and the two normal offsets give the node's displacement from its prediction under
+    ``R_stator_from_rotor`` (the pose the sites were predicted from).  Only nodes with sites
+    on both sides along both lines are returned, so positions are interpolated.
     """
     n_b = grid.n_beta_lines
     if len(lp) == 0:
         e = np.zeros((0, 2))
         return Nodes(e, np.zeros(0, int), np.zeros(0, int), np.zeros(0))
-    # each site contributes to the node at the start (t = frac) and end (t = frac - 1) of its edge
-    is_a = lp.family == ALPHA
-    k_node = np.concatenate([np.where(is_a, lp.index, lp.edge), np.where(is_a, lp.index, lp.edge + 1)])
-    j_node = np.concatenate([np.where(is_a, lp.edge, lp.index), np.where(is_a, lp.edge + 1, lp.index)]) % n_b
-    t = np.concatenate([lp.frac, lp.frac - 1.0])
-    fam = np.concatenate([lp.family, lp.family])
-    off = np.concatenate([lp.offset_px, lp.offset_px])
-    key = (k_node * n_b + j_node) * 2 + fam
-    uniq, inv = np.unique(key, return_inverse=True)
+    uniq, inv, t, off, both = _node_groups(lp, n_b)
     S1 = np.bincount(inv, minlength=len(uniq))
     St = np.bincount(inv, t, len(uniq))
     Stt = np.bincount(inv, t * t, len(uniq))
     So = np.bincount(inv, off, len(uniq))
     Sto = np.bincount(inv, t * off, len(uniq))
     det = S1 * Stt - St**2
-    ok = (S1 >= min_sites) & (det > 1e-9)
+    ok = (S1 >= min_sites) & (det > 1e-9) & both   # interpolated, never extrapolated
     icpt = np.where(ok, (Stt * So - St * Sto) / np.where(ok, det, 1.0), np.nan)
     slope = np.where(ok, (S1 * Sto - St * So) / np.where(ok, det, 1.0), 0.0)
     # scatter about the fit, for the node uncertainty

@@ -211,7 +211,7 @@ def code_shift(rig, cameras, frames, R) -> tuple[int | None, float]:
     return int(order[0]), float(scores[order[0]] - scores[order[1]])
 
 
-def patent_solve(rig, cameras: dict, nodes: dict, R_track: np.ndarray):
+def patent_solve(rig, cameras: dict, nodes: dict, R_track: np.ndarray, lines: dict | None = None):
     """The patent's closed forms on the identified nodes around each optical centre.
 
     Needs Q1 on the XY-plane and (for two sensors) Q2 on the XZ-plane, unrolled.  The element
@@ -263,7 +263,9 @@ def patent_solve(rig, cameras: dict, nodes: dict, R_track: np.ndarray):
         u, _ = solvers.patent_shaft_dual(centre["XY"][1], centre["XZ"][1], A_Q1, A_Q2,
                                          np.deg2rad(rig.max_inclination_deg))
     else:
-        u = _single_sensor_shaft(rig, cameras[centre["XY"][0]], nodes[centre["XY"][0]], R_track)
+        name = centre["XY"][0]
+        lp = lines[name][1] if lines and name in lines else None
+        u = _single_sensor_shaft(rig, cameras[name], lp, R_track) if lp is not None else None
         if u is None:
             return None, "single sensor: two alpha-lines do not both cross the H axis"
     spins = [solvers.patent_spin(u, cameras[name].q_stator, bQ) for name, _, bQ in centre.values()]
@@ -271,29 +273,35 @@ def patent_solve(rig, cameras: dict, nodes: dict, R_track: np.ndarray):
     return solvers.patent_rotation(u, spin), ""
 
 
-def _single_sensor_shaft(rig, cam, nd, R_track):
+def _single_sensor_shaft(rig, cam, lp, R_track):
     """Shaft from the H-axis crossings of the two alpha-lines around Q1 (eq. 13-14).
 
-    The crossing of alpha-line k with the H axis (row cy, which images the XY-plane) is
-    interpolated between that line's nodes on either side of the row."""
+    Row cy images the XY-plane; each alpha-line's crossing with it comes from a quadratic
+    fit u(v) of that line's measured centre-line points near the row."""
     g = rig.grid
     da = np.deg2rad(g.d_alpha_deg)
     a, _ = rotor_alpha_beta_from_direction(cam.q_stator @ R_track)
     k = int(np.floor(a / da))
+
+    def usable(kk):
+        sel = (lp.family == extract.ALPHA) & (lp.index == kk)
+        return sel.sum() >= 4 and np.ptp(lp.uv_px[sel, 1]) >= 3.0
+
+    # the two adjacent alpha-lines around Q (tracking gives the element); when Q sits on a
+    # line either neighbouring pair will do
+    pair = next(((k0, k0 + 1) for k0 in (k, k - 1, k + 1) if usable(k0) and usable(k0 + 1)), None)
+    if pair is None:
+        return None
     cross = []
-    for kk in (k, k + 1):
-        sel = np.flatnonzero(nd.k == kk)
-        if len(sel) < 2:
-            return None
-        uv = nd.uv_px[sel]
-        above, below = uv[uv[:, 1] <= cam.cy_px], uv[uv[:, 1] > cam.cy_px]
-        if len(above) == 0 or len(below) == 0:
-            return None
-        p1 = above[np.argmax(above[:, 1])]
-        p2 = below[np.argmin(below[:, 1])]
-        t = (cam.cy_px - p1[1]) / (p2[1] - p1[1])
-        u = p1[0] + t * (p2[0] - p1[0])
+    for kk in pair:
+        sel = (lp.family == extract.ALPHA) & (lp.index == kk)
+        uv = lp.uv_px[sel]
+        dv = uv[:, 1] - cam.cy_px
+        coef = np.polyfit(dv, uv[:, 0], 2 if len(uv) >= 6 else 1)
+        u = np.polyval(coef, 0.0)
         p, _ = cam.intersect_sphere(np.array([u, cam.cy_px]))
+        if not np.all(np.isfinite(p)):
+            return None
         cross.append((np.arctan2(p[1], p[0]), kk * da))
     theta_sign = 1.0 if R_track[2, 0] >= 0 else -1.0
     return solvers.patent_shaft_single(cross[0][0], cross[1][0], cross[0][1], cross[1][1], theta_sign)

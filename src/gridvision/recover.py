@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import extract, identify, solvers
-from .conventions import rotor_alpha_beta_from_direction
+from .conventions import angle_between_rotations, rotor_alpha_beta_from_direction
 from .rig import Camera, Rig, Window
 
 __all__ = ["RecoverConfig", "PoseEstimate", "Tracker", "search_radius_px", "choose_window",
@@ -48,6 +48,7 @@ class RecoverConfig:
     frame_dt_s: float | None = None     # frame interval for r_m; None: from the timestamps
     min_points: int = 12
     max_residual_px: float = 0.6
+    patent_tolerance_deg: float = 0.05
     velocity_prediction: bool = True
 
     def __post_init__(self):
@@ -72,6 +73,7 @@ class PoseEstimate:
     elements: dict = field(default_factory=dict)    # sensor -> (k, j) element of the optical centre
     spin_ambiguity_deg: float = 0.0                 # > 0: spin known modulo this
     solver: str = "lsq"
+    R_track: np.ndarray | None = None               # the least-squares fit that tracking follows
 
 
 # --------------------------------------------------------------------------- helpers
@@ -257,6 +259,11 @@ class Tracker:
                                                  f"modulo {self.rig.grid.d_beta_deg:g} deg")
             self._prev = (self._prev + [(t_s, est.R_stator_from_rotor)])[-2:]
             self._elements = dict(est.elements)
+        elif est.R_track is not None:
+            # the reported solver failed but the image fit holds: keep tracking on it
+            self._init = None
+            self._prev = (self._prev + [(t_s, est.R_track)])[-2:]
+            self._elements = dict(est.elements)
         else:
             self._prev.clear()
             self._elements.clear()
@@ -321,25 +328,45 @@ class Tracker:
         R = fit.R_stator_from_rotor
         solver = cfg.solver
         if cfg.solver == "patent":
-            Rp, why = identify.patent_solve(self.rig, self.cameras, nodes, R)
+            Rp, why = identify.patent_solve(self.rig, self.cameras, nodes, R, lines)
             if Rp is None:
+                good_fit = fit.residual_px <= cfg.max_residual_px
                 return PoseEstimate("lost", f"patent solver: {why}", windows=used, solver=solver,
-                                    nodes=node_counts)
+                                    nodes=node_counts, R_track=R if good_fit else None,
+                                    elements={n: element_of_centre(self.rig, self.cameras[n], R)
+                                              for n in lines})
             R = Rp
         std = tuple(float(np.rad2deg(np.sqrt(max(v, 0.0)))) for v in np.diag(fit.cov_stator_rad2))
         status, reason = "ok", ""
         n_in = int(fit.inlier.sum())
-        if fit.residual_px > cfg.max_residual_px:
-            status, reason = "lost", (f"residual {fit.residual_px:.2f} px exceeds "
-                                      f"{cfg.max_residual_px:g} px")
+        residual = fit.residual_px
+        disagree = 0.0
+        if solver == "patent":
+            # the closed forms use a few nodes; judge them by all the line points they must
+            # explain, and by the least-squares fit of those points (a rotation about an
+            # optical axis moves a small window's points little but is an error all the same)
+            r = _prior_residuals(R, obs, self.rig)[fit.inlier]
+            residual = float(np.sqrt(np.mean(r**2))) if len(r) else float("inf")
+            disagree = float(np.rad2deg(angle_between_rotations(R, fit.R_stator_from_rotor)))
+            sigma = float(np.rad2deg(np.sqrt(max(np.trace(fit.cov_stator_rad2), 0.0))))
+            limit = max(cfg.patent_tolerance_deg, 6.0 * sigma)
+        if residual > cfg.max_residual_px:
+            status, reason = "lost", (f"residual {residual:.2f} px exceeds {cfg.max_residual_px:g} px"
+                                      + (" (the closed form disagrees with the image)"
+                                         if solver == "patent" else ""))
+        elif solver == "patent" and disagree > limit:
+            status, reason = "lost", (f"the closed form disagrees with the least-squares fit by "
+                                      f"{disagree:.3f} deg (limit {limit:.3f})")
         elif n_in < cfg.min_points:
             status, reason = "lost", f"only {n_in} inlier line points"
-        elements = {n: element_of_centre(self.rig, self.cameras[n], R) for n in lines}
-        return PoseEstimate(status, reason, R if status == "ok" else None, fit.residual_px, std,
+        elements = {n: element_of_centre(self.rig, self.cameras[n], fit.R_stator_from_rotor) for n in lines}
+        track_ok = fit.residual_px <= cfg.max_residual_px and n_in >= cfg.min_points
+        return PoseEstimate(status, reason, R if status == "ok" else None, residual, std,
                             points={n: int((fit.inlier & (obs.sensor == s)).sum())
                                     for s, n in enumerate(lines)},
                             nodes=node_counts, windows=used,
-                            elements=elements, solver=solver)
+                            elements=elements, solver=solver,
+                            R_track=fit.R_stator_from_rotor if track_ok else None)
 
 
 def _prior_residuals(R, obs, rig) -> np.ndarray:

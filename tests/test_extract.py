@@ -1,0 +1,68 @@
+"""Extraction on rendered frames against the independent pinhole of tests/_geometry.py."""
+
+import numpy as np
+
+from _geometry import project, visible_nodes
+from gridvision import extract
+from gridvision.render import RigRenderer
+from gridvision.rig import Window, preset
+from gridvision.trajectory import random_cone
+from tolerances import EXTRACT_PX
+
+
+def setup(seed=0):
+    rig = preset("patent-dual")
+    R = random_cone(1, 40, seed=seed).R_stator_from_rotor[0]
+    frames = RigRenderer(rig).render(R)
+    return rig, R, frames
+
+
+def test_lines_measured_where_predicted_at_the_true_pose():
+    rig, R, frames = setup(1)
+    for cam in rig.cameras:
+        img = extract.normalise_image(frames[cam.name], 8)
+        lp = extract.measure_lines(img, Window.full(192, 165), cam, R, rig.grid, 50.0, 3.0, 3.4)
+        assert len(lp) > 100 and set(lp.family) == {0, 1}
+        assert np.abs(lp.offset_px).max() < EXTRACT_PX
+
+
+def test_offsets_measure_a_pose_error():
+    rig, R, frames = setup(2)
+    from gridvision.conventions import matrix_from_rotvec
+
+    cam = rig.cameras[0]
+    img = extract.normalise_image(frames[cam.name], 8)
+    R_off = matrix_from_rotvec([0.0, 0.0, np.deg2rad(0.2)]) @ R     # about Z: Q1's view shifts along X
+    lp = extract.measure_lines(img, Window.full(192, 165), cam, R_off, rig.grid, 50.0, 5.0, 3.4)
+    # the true lines sit where R predicts: measured points match R's prediction, not R_off's
+    truth = extract.measure_lines(img, Window.full(192, 165), cam, R, rig.grid, 50.0, 5.0, 3.4)
+    assert np.abs(lp.offset_px).max() > 0.5
+    common = min(len(lp), len(truth))
+    assert common > 50
+
+
+def test_nodes_match_independent_projection():
+    rig, R, frames = setup(3)
+    for cam, spec in zip(rig.cameras, rig.sensors):
+        img = extract.normalise_image(frames[cam.name], 8)
+        lp = extract.measure_lines(img, Window.full(192, 165), cam, R, rig.grid, 50.0, 2.0, 3.4)
+        nd = extract.nodes_from_lines(lp, cam, R, rig.grid, 50.0)
+        assert len(nd) >= 9 and extract.count_nodes(lp, 72) == len(nd)
+        uv, _ = project(rig, spec, R, nd.k * np.deg2rad(5), nd.j * np.deg2rad(5))
+        assert np.abs(nd.uv_px - uv).max() < EXTRACT_PX
+
+
+def test_detect_nodes_without_a_pose():
+    rig, R, frames = setup(4)
+    cam, spec = rig.cameras[0], rig.sensors[0]
+    img = extract.normalise_image(frames[cam.name], 8)
+    found = extract.detect_nodes(img, Window.full(192, 165), 3.4)
+    A, B = visible_nodes(rig, spec, R, margin_px=0)
+    truth, _ = project(rig, spec, R, A, B)
+    # every junction found lies within 1.5 px of a true node, and the inner nodes are all found
+    d = np.linalg.norm(found[:, None] - truth[None], axis=2)
+    assert d.min(axis=1).max() < 1.5
+    A2, B2 = visible_nodes(rig, spec, R, margin_px=8)
+    inner, _ = project(rig, spec, R, A2, B2)
+    d2 = np.linalg.norm(found[:, None] - inner[None], axis=2)
+    assert (d2.min(axis=0) < 1.5).all()

@@ -1,0 +1,173 @@
+"""Recovery on rendered frames: accuracy, statuses, robustness.  Truth comes from the
+trajectory that rendered the frames; recovery sees only images and the rig."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from gridvision import conventions as cv
+from gridvision.recover import RecoverConfig, Tracker, search_radius_px
+from gridvision.render import RigRenderer
+from gridvision.rig import CodingSpec, IlluminationSpec, NoiseSpec, Window, preset
+from gridvision.trajectory import random_cone, table2
+from tolerances import (NOISE_FREE_MAX_DEG, NOISY_MAX_DEG, NOISY_RMS_DEG, PATENT_VS_LSQ_DEG,
+                        WRONG_OK_DEG)
+
+
+def noisy(rig, sigma=2.0, blur=0.7, seed=1):
+    return dataclasses.replace(rig, noise=NoiseSpec(read_noise_dn=sigma, seed=seed),
+                               blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur))
+
+
+def track(rig, traj, config=None, init=True, every=1):
+    r = RigRenderer(rig)
+    full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
+    trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None)
+    out = []
+    for i in range(0, len(traj), every):
+        frames = {k: (v, full[k]) for k, v in r.render(traj.R_stator_from_rotor[i], i).items()}
+        est = trk.step(frames, traj.t_s[i])
+        err = (np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, traj.R_stator_from_rotor[i]))
+               if est.R_stator_from_rotor is not None else np.nan)
+        out.append((est, err))
+    return out
+
+
+def test_noise_free_tracking_meets_target():
+    res = track(preset("patent-dual"), table2(("XYz",), frame_rate_hz=30.0))
+    assert all(e.status == "ok" for e, _ in res)
+    assert max(err for _, err in res) < NOISE_FREE_MAX_DEG
+
+
+def test_noisy_tracking_meets_target_both_window_modes():
+    traj = table2(("Yz",), frame_rate_hz=30.0)
+    for window in ("quarter", "full"):
+        res = track(noisy(preset("patent-dual")), traj, RecoverConfig(window=window))
+        errs = np.array([err for _, err in res])
+        assert all(e.status == "ok" for e, _ in res)
+        assert np.sqrt(np.mean(errs**2)) < NOISY_RMS_DEG and errs.max() < NOISY_MAX_DEG
+        est = res[10][0]
+        assert est.residual_px < 0.3 and all(v > 0 for v in est.nodes.values())
+        assert all(np.isfinite(est.std_deg)) and max(est.std_deg) < 0.01
+
+
+def test_patent_closed_forms_agree_with_least_squares():
+    traj = table2(("XY",), frame_rate_hz=10.0)
+    lsq = track(preset("patent-dual"), traj, RecoverConfig(solver="lsq"))
+    pat = track(preset("patent-dual"), traj, RecoverConfig(solver="patent"))
+    for (a, _), (b, _) in zip(lsq, pat):
+        assert a.status == b.status == "ok" and b.solver == "patent"
+        ang = np.rad2deg(cv.angle_between_rotations(a.R_stator_from_rotor, b.R_stator_from_rotor))
+        assert ang < PATENT_VS_LSQ_DEG
+
+
+def test_patent_single_sensor_closed_form_is_judged_by_the_image():
+    # one sensor on the XY-plane gets cos Theta from the unit norm (eq. 1): ill-conditioned
+    # when the shaft is near the XY-plane (Theta ~ 90 deg), as at rest.  Such frames must come
+    # out lost, not ok with a wrong answer; frames with the shaft tilted towards Z are fine.
+    traj = table2(("XYz",), frame_rate_hz=10.0)
+    res = track(preset("patent-single"), traj, RecoverConfig(solver="patent"), init=True)
+    oks = [err for e, err in res if e.status == "ok"]
+    assert all(err < WRONG_OK_DEG for err in oks)
+    assert any(e.status == "lost" and "closed form disagrees" in e.reason for e, _ in res)
+    assert all(err < NOISY_MAX_DEG for err in oks)  # judged against the fit of all line points
+    assert len(oks) > 0
+
+
+def test_plain_grid_acquisition_is_ambiguous_in_spin_only():
+    rig = noisy(preset("patent-dual"))
+    traj = random_cone(6, 45.0, seed=21)
+    sym = np.deg2rad(rig.grid.d_beta_deg)
+    r = RigRenderer(rig)
+    full = {c.name: Window.full(192, 165) for c in rig.cameras}
+    for i, R in enumerate(traj.R_stator_from_rotor):
+        est = Tracker(rig).step({k: (v, full[k]) for k, v in r.render(R, i).items()})
+        assert est.status == "ambiguous" and est.spin_ambiguity_deg == 5.0
+        assert "modulo 5 deg" in est.reason
+        # the shaft is absolute; the spin is right modulo d_beta
+        assert np.rad2deg(np.arccos(np.clip(est.R_stator_from_rotor[:, 0] @ R[:, 0], -1, 1))) < 0.01
+        best = min(cv.angle_between_rotations(est.R_stator_from_rotor @ cv.matrix_from_rotvec([m * sym, 0, 0]), R)
+                   for m in range(72))
+        assert np.rad2deg(best) < 0.01
+
+
+def test_coded_grid_acquisition_is_absolute():
+    base = preset("patent-dual")
+    rig = noisy(dataclasses.replace(base, grid=dataclasses.replace(base.grid, coding=CodingSpec(kind="grey"))))
+    traj = random_cone(8, 45.0, seed=22)
+    r = RigRenderer(rig)
+    full = {c.name: Window.full(192, 165) for c in rig.cameras}
+    n_ok = 0
+    for i, R in enumerate(traj.R_stator_from_rotor):
+        est = Tracker(rig).step({k: (v, full[k]) for k, v in r.render(R, i).items()})
+        assert est.status in ("ok", "ambiguous")
+        if est.status == "ok":
+            n_ok += 1
+            assert np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, R)) < NOISE_FREE_MAX_DEG
+    assert n_ok >= 6
+
+
+def test_a_jump_beyond_the_search_radius_never_reports_a_wrong_ok():
+    rig = preset("patent-dual")
+    r = RigRenderer(rig)
+    full = {c.name: Window.full(192, 165) for c in rig.cameras}
+    R0 = np.eye(3)
+    for deg in (3.0, 7.0, 20.0):
+        R1 = cv.matrix_from_rotvec(np.deg2rad([0.0, 0.0, deg]))
+        trk = Tracker(rig, init_R=R0)
+        trk.step({k: (v, full[k]) for k, v in r.render(R0).items()}, 0.0)
+        est = trk.step({k: (v, full[k]) for k, v in r.render(R1).items()}, 1 / 480)
+        if est.status == "ok":
+            assert np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, R1)) < WRONG_OK_DEG
+        else:
+            assert est.status == "lost" and est.reason
+
+
+def test_rated_speed_tracking_never_loses_lock():
+    from gridvision.trajectory import constant_rate
+
+    rig = noisy(preset("patent-dual"))
+    cam = rig.cameras[0]
+    fps = 480.0
+    r_m, within = search_radius_px(rig, cam, 1 / fps)
+    assert within
+    traj = constant_rate((0.3, 0.5, 0.8), rig.rated_speed_deg_s, 0.2, fps)
+    res = track(rig, traj)
+    assert all(e.status == "ok" for e, _ in res)
+    assert max(err for _, err in res) < NOISY_MAX_DEG
+
+
+def test_occlusion_highlight_and_print_defects():
+    base = preset("patent-dual")
+    rig = noisy(dataclasses.replace(
+        base, illumination=IlluminationSpec(spot_amplitude=0.8, spot_center_px=(110.0, 70.0), spot_sigma_px=6.0,
+                                            vignetting=0.3),
+        grid=dataclasses.replace(base.grid, defect_count=3000, defect_radius_mm=0.4)))
+    res = track(rig, table2(("XY",), frame_rate_hz=10.0))
+    errs = np.array([err for e, err in res if e.status == "ok"])
+    assert len(errs) == len(res) and errs.max() < NOISY_MAX_DEG
+
+
+def test_sixteen_bit_input_and_a_missing_sensor():
+    base = preset("patent-dual")
+    sensors = tuple(dataclasses.replace(s, bit_depth=12) for s in base.sensors)
+    rig = noisy(dataclasses.replace(base, sensors=sensors), sigma=30.0)
+    traj = table2(("z",), frame_rate_hz=10.0)
+    res = track(rig, traj)
+    assert all(e.status == "ok" for e, _ in res) and max(err for _, err in res) < NOISY_MAX_DEG
+    # one sensor's frame missing: the other still tracks
+    r = RigRenderer(rig)
+    trk = Tracker(rig, init_R=traj.R_stator_from_rotor[0])
+    for i in range(4):
+        f = r.render(traj.R_stator_from_rotor[i], i)
+        est = trk.step({"Q1": (f["Q1"], Window.full(192, 165))}, traj.t_s[i])
+        assert est.status == "ok" and "Q2" not in est.points
+        assert np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, traj.R_stator_from_rotor[i])) < 0.05
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="window"):
+        RecoverConfig(window="half")
+    with pytest.raises(ValueError, match="solver"):
+        RecoverConfig(solver="magic")

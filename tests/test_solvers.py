@@ -1,0 +1,112 @@
+"""Solvers against forward models: Wahba, the line-point fit, the patent's closed forms."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from gridvision import conventions as cv
+from gridvision import solvers
+from gridvision.rig import GridSpec
+from gridvision.trajectory import random_cone
+
+
+def test_wahba_recovers_rotation():
+    rng = np.random.default_rng(0)
+    R = Rotation.random(random_state=1).as_matrix()
+    pr = rng.normal(size=(20, 3))
+    ps = pr @ R.T + rng.normal(scale=1e-6, size=(20, 3))
+    assert cv.angle_between_rotations(solvers.wahba(ps, pr), R) < 1e-5
+
+
+def synthetic_lines(R, grid, n=200, rng=None):
+    """Directions on grid lines near the equator (no images): the fit's forward model."""
+    rng = rng or np.random.default_rng(2)
+    da, db = np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg)
+    fam = rng.integers(0, 2, n)
+    k = rng.integers(14, 22, n)
+    j = rng.integers(0, 72, n)
+    a = np.where(fam == 0, k * da, rng.uniform(14, 22, n) * da)
+    b = np.where(fam == 1, j * db, rng.uniform(0, 72, n) * db)
+    idx = np.where(fam == 0, k, j)
+    d_rotor = cv.direction_from_rotor_alpha_beta(a, b)
+    return solvers.LineObservations(d_rotor @ R.T, fam, idx, np.full(n, 0.1), np.zeros(n, int))
+
+
+def test_fit_rotation_converges_from_a_perturbed_start():
+    g = GridSpec()
+    for R in random_cone(5, 45, seed=3).R_stator_from_rotor:
+        obs = synthetic_lines(R, g)
+        R0 = cv.matrix_from_rotvec(np.deg2rad([0.8, -0.5, 0.6])) @ R
+        fit = solvers.fit_rotation(R0, obs, g, 50.0)
+        assert fit.converged and cv.angle_between_rotations(fit.R_stator_from_rotor, R) < 1e-8
+        assert fit.residual_px < 1e-5
+
+
+def test_fit_rotation_rejects_outliers_and_reports_covariance():
+    g = GridSpec()
+    R = random_cone(1, 30, seed=4).R_stator_from_rotor[0]
+    rng = np.random.default_rng(5)
+    obs = synthetic_lines(R, g, 300, rng)
+    # noise of 0.05 px (0.005 mm at 0.1 mm/px) on the directions, and 10 gross outliers
+    d = obs.d_stator + rng.normal(scale=0.005 / 50 / np.sqrt(2), size=obs.d_stator.shape)
+    d[:10] = cv.direction_from_rotor_alpha_beta(np.full(10, 1.6), np.full(10, 0.01)) @ R.T
+    obs = solvers.LineObservations(d / np.linalg.norm(d, axis=1, keepdims=True), obs.family,
+                                   obs.index, obs.mm_per_px, obs.sensor)
+    fit = solvers.fit_rotation(R, obs, g, 50.0)
+    assert fit.inlier[:10].sum() <= 2 and fit.inlier[10:].mean() > 0.98
+    err = cv.angle_between_rotations(fit.R_stator_from_rotor, R)
+    std = np.sqrt(np.trace(fit.cov_stator_rad2))
+    assert err < 5 * std and std < np.deg2rad(0.01)
+
+
+@pytest.mark.parametrize("A_Q_deg", [(90.0, 90.0), (70.0, 70.0), (80.0, 100.0)])
+def test_patent_shaft_dual_forward_inverse(A_Q_deg):
+    A1, A2 = np.deg2rad(A_Q_deg)
+    q1 = np.array([np.cos(A1), np.sin(A1), 0.0])
+    q2 = np.array([np.cos(A2), 0.0, np.sin(A2)])
+    for R in random_cone(50, 40, seed=6).R_stator_from_rotor:
+        u = R[:, 0]
+        a1, a2 = np.arccos(q1 @ u), np.arccos(q2 @ u)      # eq. 20-21 forward
+        got, n_feas = solvers.patent_shaft_dual(a1, a2, A1, A2, np.deg2rad(45))
+        assert n_feas >= 1 and np.allclose(got, u, atol=1e-9)
+
+
+def test_patent_eq24_as_printed_for_equal_angles():
+    # eq. 24 with A_Q1 = A_Q2 (erratum: eq. 24c's "cos^2 Q1" is cos^2 A_Q1) equals our root
+    A = np.deg2rad(70.0)
+    for R in random_cone(20, 40, seed=7).R_stator_from_rotor:
+        u = R[:, 0]
+        ca1 = np.array([np.cos(A), np.sin(A), 0]) @ u
+        ca2 = np.array([np.cos(A), 0, np.sin(A)]) @ u
+        M = np.cos(A) * (ca1 + ca2)
+        N = (1 + np.cos(A) ** 2) * (ca1**2 + ca2**2 - np.sin(A) ** 2)
+        roots = (M + np.array([1, -1]) * np.sqrt(M * M - N)) / (1 + np.cos(A) ** 2)
+        assert np.min(np.abs(roots - u[0])) < 1e-9
+
+
+def test_patent_centre_angles_and_spin_forward_inverse():
+    g = GridSpec()
+    da, db = np.deg2rad(5.0), np.deg2rad(5.0)
+    q = np.array([0.0, 1.0, 0.0])
+    for R in random_cone(40, 40, seed=8).R_stator_from_rotor:
+        aQ, bQ = cv.rotor_alpha_beta_from_direction(q @ R)
+        k, j = int(aQ // da), int(bQ // db)
+        b1 = cv.direction_from_rotor_alpha_beta(k * da, j * db) @ R.T
+        b3 = cv.direction_from_rotor_alpha_beta((k + 1) * da, j * db) @ R.T
+        xi1, xi3 = np.arccos(b1 @ q), np.arccos(b3 @ q)
+        a_got, b_got = solvers.patent_alpha_beta_of_centre(k * da, (k + 1) * da, xi1, xi3, j * db, side=-1.0)
+        assert np.isclose(a_got, aQ, atol=1e-7) and np.isclose(np.angle(np.exp(1j * (b_got - bQ))), 0, atol=1e-6)
+        spin = solvers.patent_spin(R[:, 0], q, bQ)
+        assert np.isclose(np.angle(np.exp(1j * (spin - cv.patent_angles_from_matrix(R)[3]))), 0, atol=1e-9)
+        assert cv.angle_between_rotations(solvers.patent_rotation(R[:, 0], spin), R) < 1e-8
+    assert g.n_beta_lines == 72
+
+
+def test_patent_shaft_single_forward_inverse():
+    for R in random_cone(30, 40, seed=9).R_stator_from_rotor:
+        u = R[:, 0]
+        A_e = np.deg2rad([80.0, 97.0])                      # two points on the XY-plane
+        e = np.stack([np.cos(A_e), np.sin(A_e), np.zeros(2)], 1)
+        alpha_e = np.arccos(e @ u)                          # eq. 3a forward
+        got = solvers.patent_shaft_single(A_e[0], A_e[1], alpha_e[0], alpha_e[1], np.sign(u[2]) or 1.0)
+        assert np.allclose(got, u, atol=1e-9)

@@ -72,8 +72,11 @@ def scan_folder(root: str | Path, rig: Rig, frame_rate_hz: float | None = None) 
                 if m:
                     found[int(m.group(1))] = p
         paths[cam.name] = found
-    all_frames = sorted(set().union(*[set(v) for v in paths.values()]))
-    if not all_frames:
+    found = set().union(*[set(v) for v in paths.values()])
+    # frames the dataset says it has count even when every sensor's file is gone
+    expected = set(range(int(meta["frames"]))) if "frames" in meta else set()
+    all_frames = sorted(found | expected)
+    if not found:
         raise FileNotFoundError(f"{root}: no frames found (expected {root}/<sensor>/<frame>.png "
                                 f"for sensors {', '.join(paths)})")
     frames = np.array(all_frames)
@@ -141,8 +144,9 @@ def _track_chunk(args):
             bar.update(1)
         frames, problems = _load_frames(rig, fs, i)
         if not frames:
+            # no usable frame: report it; tracking coasts (the next frame's search radius grows
+            # with the time since the last estimate)
             est = PoseEstimate("bad-image", "; ".join(problems), solver=config.solver)
-            tracker._prev.clear()
         else:
             est = tracker.step(frames, float(fs.t_s[i]))
             if problems:

@@ -99,4 +99,6 @@ def test_cli_pattern_export_and_demo(tmp_path, capsys):
     assert (tmp_path / "p" / "texture.png").exists() and (tmp_path / "p" / "grid.toml").exists()
     assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
     out = capsys.readouterr().out
-    assert "rendered 14 frames x 2 sensors" in out
+    assert "rendered 151 frames x 2 sensors" in out
+    # the report: tracked frames all ok, acquired frames honestly ambiguous (plain grid)
+    assert "151 ok, 0 ambiguous, 0 lost" in out and "0 ok, 151 ambiguous" in out

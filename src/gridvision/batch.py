@@ -30,7 +30,7 @@ from . import conventions as cv
 from . import io as gio
 from .identify import spin_symmetry_deg
 from .readout import frame_rate_hz
-from .recover import PoseEstimate, RecoverConfig, Tracker
+from .tracking import PoseEstimate, RecoverConfig, Tracker
 from .rig import Rig, Window
 
 __all__ = ["FrameSet", "scan_folder", "recover_folder", "RecoverSummary", "pose_columns",

@@ -56,7 +56,7 @@ def _cmd_pattern_export(args) -> int:
 
 def _cmd_recover(args) -> int:
     from .batch import recover_folder
-    from .recover import RecoverConfig
+    from .tracking import RecoverConfig
     from .rig import load_rig
 
     rig = load_rig(args.rig)

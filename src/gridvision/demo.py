@@ -1,29 +1,91 @@
-"""The built-in end-to-end demo (``gridvision demo``): render a short dataset on the default
-rig and report what the sensors saw.  Later stages (recovery, accuracy report) plug in here."""
+"""The built-in end-to-end demo (``gridvision demo``): render, recover, report.
+
+Renders the paper's Table 2 motion ``XYz`` as the default ``patent-dual`` rig sees it (with
+realistic sensor noise, 2 DN at 8 bit, and 0.7 px defocus), recovers the orientation of every
+frame from the images alone twice -- tracked from the known start (``--init truth``), and
+acquired from nothing (``--init absolute``, a plain grid: the spin is then known only modulo
+d_beta) -- and prints the accuracy against the truth it rendered.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 
 
-def run(out_dir: Path, force: bool = True) -> int:
-    from . import io as gio
-    from .dataset import render_dataset
-    from .rig import preset
-    from .trajectory import load_trajectory
+def error_table(poses_csv: Path, truth_csv: Path, modulo_spin_deg: float = 0.0) -> dict:
+    """Per-frame errors of a poses CSV against a truth CSV (deg): total angle and the
+    rotation-vector components of R_est R_true^T about stator X, Y, Z; with
+    ``modulo_spin_deg`` the error is taken to the nearest pose the grid symmetry allows."""
+    import csv
 
-    rig = preset("patent-dual")
-    traj = load_trajectory("demo")
-    s = render_dataset(rig, traj, out_dir, force=force, progress=True,
+    from . import conventions as cv
+    from . import io as gio
+
+    rows = list(csv.DictReader(Path(poses_csv).open()))
+    _, _, R_true = gio.read_truth(truth_csv)
+    status = np.array([r["status"] for r in rows])
+    err = np.full((len(rows), 4), np.nan)
+    for i, r in enumerate(rows):
+        if not r["qw"]:
+            continue
+        R = cv.matrix_from_quat_wxyz([float(r[k]) for k in ("qw", "qx", "qy", "qz")])
+        if modulo_spin_deg > 0:
+            n = int(round(360.0 / modulo_spin_deg))
+            cands = R @ cv.matrix_from_rotvec(np.stack([np.deg2rad(modulo_spin_deg) * np.arange(n),
+                                                        np.zeros(n), np.zeros(n)], 1))
+            R = cands[np.argmin(cv.angle_between_rotations(cands, R_true[i]))]
+        rv = np.rad2deg(cv.rotvec_from_matrix(R @ R_true[i].T))
+        err[i] = [np.linalg.norm(rv), *np.abs(rv)]
+    return {"status": status, "err_deg": err}
+
+
+def _print_table(title: str, t: dict) -> None:
+    st, e = t["status"], t["err_deg"]
+    counts = {s: int((st == s).sum()) for s in ("ok", "ambiguous", "lost", "bad-image")}
+    print(f"\n{title}")
+    print("  frames: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    have = np.isfinite(e[:, 0])
+    if not have.any():
+        print("  no orientation reported")
+        return
+    print(f"  {'error (deg)':<14}{'total':>10}{'about X':>10}{'about Y':>10}{'about Z':>10}")
+    for name, f in (("max", np.nanmax), ("RMS", lambda a, axis: np.sqrt(np.nanmean(a**2, axis=axis)))):
+        v = f(e[have], axis=0)
+        print(f"  {name:<14}" + "".join(f"{x:10.4f}" for x in v))
+
+
+def run(out_dir: Path, force: bool = True) -> int:
+    from .batch import recover_folder
+    from .dataset import render_dataset
+    from .identify import spin_symmetry_deg
+    from .rig import NoiseSpec, preset
+    from .trajectory import table2
+
+    base = preset("patent-dual")
+    rig = dataclasses.replace(base, noise=NoiseSpec(read_noise_dn=2.0, seed=1),
+                              blur=dataclasses.replace(base.blur, defocus_sigma_px=0.7))
+    traj = table2(("XYz",), frame_rate_hz=30.0)
+    out_dir = Path(out_dir)
+    s = render_dataset(rig, traj, out_dir / "frames", force=force, progress=True,
                        command=f"gridvision demo --out {out_dir}")
-    print(f"rendered {s.frames} frames x {len(s.sensors)} sensors of rig {rig.name!r} "
-          f"(Table 2 motion 'XY') into {out_dir} in {s.seconds:.2f} s")
-    print(f"{'sensor':>6} {'frames':>6} {'mean DN':>8} {'min':>4} {'max':>4}")
-    for name in s.sensors:
-        imgs = [gio.read_frame(gio.frame_path(out_dir, name, i)) for i in range(s.frames)]
-        stack = np.stack(imgs)
-        print(f"{name:>6} {len(imgs):>6} {stack.mean():8.1f} {stack.min():4d} {stack.max():4d}")
-    print(f"truth: {out_dir / 'truth.csv'}; schema: {out_dir / 'schema.md'}")
+    print(f"1. rendered {s.frames} frames x {len(s.sensors)} sensors of rig {rig.name!r} "
+          f"(paper Table 2 motion 'XYz', noise 2 DN, blur 0.7 px) into {out_dir / 'frames'} "
+          f"in {s.seconds:.1f} s")
+    tracked, _ = recover_folder(out_dir / "frames", rig, out_dir / "poses_tracked.csv", init="truth")
+    acquired, _ = recover_folder(out_dir / "frames", rig, out_dir / "poses_absolute.csv", init="absolute",
+                                 workers=1)
+    print(f"2. recovered every frame from the images and the rig file: tracked in "
+          f"{tracked.seconds:.1f} s, acquired absolutely in {acquired.seconds:.1f} s")
+    truth = out_dir / "frames" / "truth.csv"
+    print("3. report (errors against the rendered truth)")
+    _print_table("tracked from the known start (--init truth):",
+                 error_table(out_dir / "poses_tracked.csv", truth))
+    _print_table(f"acquired without a start (--init absolute); plain grid, error modulo "
+                 f"{spin_symmetry_deg(rig.grid):g} deg of spin:",
+                 error_table(out_dir / "poses_absolute.csv", truth, spin_symmetry_deg(rig.grid)))
+    print(f"\nfiles: {out_dir / 'poses_tracked.csv'}, {out_dir / 'poses_absolute.csv'}; "
+          f"columns in docs/schema.md")
     return 0

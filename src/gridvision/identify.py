@@ -69,7 +69,7 @@ def _node_distance_mm(R, d_stator, grid, radius_mm):
 
 def acquire(rig, cameras: dict, frames: dict, config) -> Acquisition:
     """Absolute pose from one frame set (see module docstring)."""
-    from .recover import cell_px, line_width_px
+    from .tracking import cell_px, line_width_px
 
     g = rig.grid
     R1 = rig.radius_mm
@@ -175,7 +175,7 @@ def _same_up_to_spin(Ra, Rb, sym_deg) -> bool:
 def code_shift(rig, cameras, frames, R) -> tuple[int | None, float]:
     """Read beta-line codes at pose R: the shift m (R @ Rot_u(m d_beta)) whose predicted codes
     best match the measured ink areas, and its correlation margin over the next best."""
-    from .recover import line_width_px
+    from .tracking import line_width_px
 
     g = rig.grid
     table = pattern.line_table(g)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gridvision import conventions as cv
-from gridvision.recover import RecoverConfig, Tracker, search_radius_px
+from gridvision.tracking import RecoverConfig, Tracker, search_radius_px
 from gridvision.render import RigRenderer
 from gridvision.rig import CodingSpec, IlluminationSpec, NoiseSpec, Window, preset
 from gridvision.trajectory import random_cone, table2

@@ -2,11 +2,12 @@
 
 import numpy as np
 
-from _geometry import project, visible_nodes
 from gridvision import extract
 from gridvision.render import RigRenderer
 from gridvision.rig import Window, preset
 from gridvision.trajectory import random_cone
+
+from _geometry import project, visible_nodes
 from tolerances import EXTRACT_PX
 
 

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 from gridvision import conventions as cv
-from gridvision.tracking import RecoverConfig, Tracker, search_radius_px
 from gridvision.render import RigRenderer
 from gridvision.rig import CodingSpec, IlluminationSpec, NoiseSpec, Window, preset
+from gridvision.tracking import RecoverConfig, Tracker, search_radius_px
 from gridvision.trajectory import random_cone, table2
-from tolerances import (NOISE_FREE_MAX_DEG, NOISY_MAX_DEG, NOISY_RMS_DEG, PATENT_VS_LSQ_DEG,
-                        WRONG_OK_DEG)
+
+from tolerances import NOISE_FREE_MAX_DEG, NOISY_MAX_DEG, NOISY_RMS_DEG, PATENT_VS_LSQ_DEG, WRONG_OK_DEG
 
 
 def noisy(rig, sigma=2.0, blur=0.7, seed=1):

@@ -30,8 +30,8 @@ from . import conventions as cv
 from . import io as gio
 from .identify import spin_symmetry_deg
 from .readout import frame_rate_hz
-from .tracking import PoseEstimate, RecoverConfig, Tracker
 from .rig import Rig, Window
+from .tracking import PoseEstimate, RecoverConfig, Tracker
 
 __all__ = ["FrameSet", "scan_folder", "recover_folder", "RecoverSummary", "pose_columns",
            "parse_init"]

@@ -56,8 +56,8 @@ def _cmd_pattern_export(args) -> int:
 
 def _cmd_recover(args) -> int:
     from .batch import recover_folder
-    from .tracking import RecoverConfig
     from .rig import load_rig
+    from .tracking import RecoverConfig
 
     rig = load_rig(args.rig)
     cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)

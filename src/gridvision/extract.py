@@ -61,7 +61,7 @@ class LinePoints:
     def __len__(self) -> int:
         return len(self.family)
 
-    def subset(self, keep: np.ndarray) -> "LinePoints":
+    def subset(self, keep: np.ndarray) -> LinePoints:
         return LinePoints(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
 
 

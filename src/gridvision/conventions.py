@@ -98,7 +98,7 @@ def quat_wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
 
 def matrix_from_rotvec(rotvec_rad: np.ndarray) -> np.ndarray:
     """``(..., 3)`` rotation vectors (axis * angle, radians) -> ``(..., 3, 3)`` matrices."""
-    v = np.asarray(rotvec_rad, dtype=float)
+    v = np.ascontiguousarray(rotvec_rad, dtype=float)
     return Rotation.from_rotvec(v.reshape(-1, 3)).as_matrix().reshape(v.shape[:-1] + (3, 3))
 
 

@@ -15,33 +15,6 @@ from pathlib import Path
 import numpy as np
 
 
-def error_table(poses_csv: Path, truth_csv: Path, modulo_spin_deg: float = 0.0) -> dict:
-    """Per-frame errors of a poses CSV against a truth CSV (deg): total angle and the
-    rotation-vector components of R_est R_true^T about stator X, Y, Z; with
-    ``modulo_spin_deg`` the error is taken to the nearest pose the grid symmetry allows."""
-    import csv
-
-    from . import conventions as cv
-    from . import io as gio
-
-    rows = list(csv.DictReader(Path(poses_csv).open()))
-    _, _, R_true = gio.read_truth(truth_csv)
-    status = np.array([r["status"] for r in rows])
-    err = np.full((len(rows), 4), np.nan)
-    for i, r in enumerate(rows):
-        if not r["qw"]:
-            continue
-        R = cv.matrix_from_quat_wxyz([float(r[k]) for k in ("qw", "qx", "qy", "qz")])
-        if modulo_spin_deg > 0:
-            n = int(round(360.0 / modulo_spin_deg))
-            cands = R @ cv.matrix_from_rotvec(np.stack([np.deg2rad(modulo_spin_deg) * np.arange(n),
-                                                        np.zeros(n), np.zeros(n)], 1))
-            R = cands[np.argmin(cv.angle_between_rotations(cands, R_true[i]))]
-        rv = np.rad2deg(cv.rotvec_from_matrix(R @ R_true[i].T))
-        err[i] = [np.linalg.norm(rv), *np.abs(rv)]
-    return {"status": status, "err_deg": err}
-
-
 def _print_table(title: str, t: dict) -> None:
     st, e = t["status"], t["err_deg"]
     counts = {s: int((st == s).sum()) for s in ("ok", "ambiguous", "lost", "bad-image")}
@@ -60,6 +33,7 @@ def _print_table(title: str, t: dict) -> None:
 def run(out_dir: Path, force: bool = True) -> int:
     from .batch import recover_folder
     from .dataset import render_dataset
+    from .evaluate import error_table
     from .identify import spin_symmetry_deg
     from .rig import NoiseSpec, preset
     from .trajectory import table2

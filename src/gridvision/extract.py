@@ -130,18 +130,17 @@ def _index_ranges(camera: Camera, R: np.ndarray, grid: GridSpec, window: Window)
     return k, j
 
 
-def predict_sites(camera: Camera, R_stator_from_rotor: np.ndarray, grid: GridSpec,
-                  radius_mm: float, window: Window, margin_px: float):
-    """Sites to sample: every visible grid edge at :data:`SITE_FRACTIONS`.
+_SITE_CACHE: dict = {}
 
-    Returns (uv_px (n, 2), normal_px (n, 2), family (n,), index (n,), edge (n,), frac (n,)),
-    keeping sites whose whole profile (``margin_px`` either side) lies inside the window.
-    """
-    R = np.asarray(R_stator_from_rotor, float)
-    ks, js = _index_ranges(camera, R, grid, window)
-    if len(ks) == 0 or len(js) == 0:
-        e = np.zeros((0, 2))
-        return e, e, np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+
+def _site_geometry(grid: GridSpec, ks: np.ndarray, js: np.ndarray):
+    """Rotor-frame sites of the edges of alpha-lines ks and beta-lines js (pose-independent,
+    cached): family, index, edge, frac and unit directions of each site and of a point 1e-4 rad
+    further along its line."""
+    key = (grid.d_alpha_deg, grid.d_beta_deg, grid.n_alpha_lines, ks.tobytes(), js.tobytes())
+    hit = _SITE_CACHE.get(key)
+    if hit is not None:
+        return hit
     da, db = np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg)
     f = SITE_FRACTIONS
     # alpha-line k sampled between beta j and j + 1
@@ -157,10 +156,32 @@ def predict_sites(camera: Camera, R_stator_from_rotor: np.ndarray, grid: GridSpe
     edge = np.concatenate([J.ravel(), K2.ravel()])
     frac = np.concatenate([F.ravel(), F2.ravel()])
     step = 1e-4
-    a2 = alpha + np.where(family == BETA, step, 0.0)
-    b2 = beta + np.where(family == ALPHA, step, 0.0)
-    p = direction_from_rotor_alpha_beta(alpha, beta) @ R.T * radius_mm
-    p2 = direction_from_rotor_alpha_beta(a2, b2) @ R.T * radius_mm
+    d1 = direction_from_rotor_alpha_beta(alpha, beta)
+    d2 = direction_from_rotor_alpha_beta(alpha + np.where(family == BETA, step, 0.0),
+                                         beta + np.where(family == ALPHA, step, 0.0))
+    if len(_SITE_CACHE) > 512:
+        _SITE_CACHE.clear()
+    out = (family, index, edge, frac, d1, d2)
+    _SITE_CACHE[key] = out
+    return out
+
+
+def predict_sites(camera: Camera, R_stator_from_rotor: np.ndarray, grid: GridSpec,
+                  radius_mm: float, window: Window, margin_px: float):
+    """Sites to sample: every visible grid edge at :data:`SITE_FRACTIONS`.
+
+    Returns (uv_px (n, 2), normal_px (n, 2), family (n,), index (n,), edge (n,), frac (n,)),
+    keeping sites whose whole profile (``margin_px`` either side) lies inside the window.
+    """
+    R = np.asarray(R_stator_from_rotor, float)
+    ks, js = _index_ranges(camera, R, grid, window)
+    if len(ks) == 0 or len(js) == 0:
+        e = np.zeros((0, 2))
+        return e, e, np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+    family, index, edge, frac, d1, d2 = _site_geometry(grid, ks, js)
+    # rotor -> stator for both the sites and points a step along their lines, in one product
+    p12 = np.concatenate([d1, d2]) @ (R.T * radius_mm)
+    p, p2 = p12[: len(d1)], p12[len(d1):]
     uv, z = camera.project(p)
     uv2, _ = camera.project(p2)
     facing = np.einsum("ij,ij->i", p, camera.center_stator_mm - p) > 0
@@ -199,7 +220,7 @@ def _profile_centroids(img: np.ndarray, origin: tuple[int, int], uv: np.ndarray,
     peak = sm[np.arange(n), peak_i]
     hw = 0.5 * line_px + 2.0
     centre = s[peak_i]
-    for _ in range(3):   # centroid in a window re-centred on the estimate
+    for _ in range(2):   # centroid in a window re-centred on the estimate
         w = np.clip(ink - 0.2 * peak[:, None], 0.0, None)
         w *= np.abs(s[None, :] - centre[:, None]) <= hw
         tot = w.sum(axis=1)

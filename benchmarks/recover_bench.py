@@ -1,0 +1,147 @@
+"""Recovery accuracy and speed against issue 3's targets, on one core.
+
+    python benchmarks/recover_bench.py [--random 1000] [--json out.json]
+
+Frames are rendered in memory by the exact backend from the default ``patent-dual`` rig and
+recovered from the images and the rig alone; errors are against the rendered truth
+(gridvision.evaluate: angle and |rotation| about stator X, Y, Z, in degrees).
+
+Suites:
+  table2-clean   the paper's six Table 2 motions at 30 fps, noise-free, tracked from the start
+  table2-noisy   the same with 2 DN read noise (8 bit) and 0.7 px defocus
+  random-noisy   N random orientations in a 45 deg shaft cone with full spin, each acquired
+                 absolutely (no start): a plain grid gives ``ambiguous`` (spin modulo 5 deg), so
+                 its error is taken modulo that symmetry; and the same with a grey-coded grid,
+                 which is absolute
+  rated-speed    constant-rate rotation at the rig's rated speed about random axes, at the
+                 quarter window's readout frame rate, tracked (lock must never be lost)
+  throughput     tracking frame pairs per second, quarter window vs full frame
+"""
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[var] = "1"
+
+import numpy as np  # noqa: E402
+
+
+def run_sequence(rig, traj, config, init=True, frames=None):
+    from gridvision.tracking import Tracker
+    from gridvision.render import RigRenderer
+    from gridvision.rig import Window
+
+    full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
+    if frames is None:
+        r = RigRenderer(rig)
+        frames = [{k: (v, full[k]) for k, v in r.render(R, i).items()} for i, R in enumerate(traj.R_stator_from_rotor)]
+    trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None)
+    t0 = time.perf_counter()
+    ests = [trk.step(f, traj.t_s[i]) for i, f in enumerate(frames)]
+    dt = time.perf_counter() - t0
+    return ests, dt, frames
+
+
+def summarise(ests, R_true, modulo=0.0):
+    from gridvision.evaluate import error_stats, rotation_errors_deg
+
+    R = np.array([e.R_stator_from_rotor if e.R_stator_from_rotor is not None else np.full((3, 3), np.nan)
+                  for e in ests])
+    err = rotation_errors_deg(R, R_true, modulo)
+    status = np.array([e.status for e in ests])
+    ok_err = err[status == "ok", 0]
+    return {"frames": len(ests), **{s: int((status == s).sum()) for s in ("ok", "ambiguous", "lost")},
+            **error_stats(err), "ok_above_0.5deg": int((ok_err > 0.5).sum())}
+
+
+def acquire_each(rig, traj, modulo):
+    from gridvision.tracking import Tracker
+    from gridvision.render import RigRenderer
+    from gridvision.rig import Window
+
+    r = RigRenderer(rig)
+    full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
+    ests = []
+    for i, R in enumerate(traj.R_stator_from_rotor):
+        ests.append(Tracker(rig).step({k: (v, full[k]) for k, v in r.render(R, i).items()}))
+    return summarise(ests, traj.R_stator_from_rotor, modulo)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--random", type=int, default=1000, help="random orientations (default 1000)")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    try:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    except (AttributeError, OSError):
+        pass
+    from gridvision.readout import frame_rate_hz, quarter_window
+    from gridvision.tracking import RecoverConfig
+    from gridvision.rig import CodingSpec, NoiseSpec, Window, preset
+    from gridvision.trajectory import constant_rate, random_cone, table2
+
+    base = preset("patent-dual")
+    noisy = dataclasses.replace(base, noise=NoiseSpec(read_noise_dn=2.0, seed=1),
+                                blur=dataclasses.replace(base.blur, defocus_sigma_px=0.7))
+    res = {}
+    t2 = table2(frame_rate_hz=30.0)
+    for name, rig in (("table2-clean", base), ("table2-noisy", noisy)):
+        for window in ("quarter", "full"):
+            ests, _, _ = run_sequence(rig, t2, RecoverConfig(window=window))
+            res[f"{name}/{window}"] = summarise(ests, t2.R_stator_from_rotor)
+    for solver in ("patent",):
+        ests, _, _ = run_sequence(base, t2, RecoverConfig(solver=solver, window="full"))
+        res[f"table2-clean/full/{solver}"] = summarise(ests, t2.R_stator_from_rotor)
+    rc = random_cone(args.random, 45.0, seed=7)
+    res["random-noisy/plain (modulo 5 deg spin)"] = acquire_each(noisy, rc, 5.0)
+    grey = dataclasses.replace(noisy, grid=dataclasses.replace(noisy.grid, coding=CodingSpec(kind="grey")))
+    res["random-noisy/grey-coded"] = acquire_each(grey, rc, 0.0)
+    q = quarter_window(base.sensors[0])
+    fps = frame_rate_hz(base.sensors[0], q)
+    rng = np.random.default_rng(3)
+    rated = []
+    for k in range(5):
+        axis = rng.normal(size=3)
+        traj = constant_rate(tuple(axis), base.rated_speed_deg_s, 0.25, fps,
+                             start=random_cone(1, 30.0, seed=k).R_stator_from_rotor[0])
+        ests, _, _ = run_sequence(noisy, traj, RecoverConfig())
+        rated.append(summarise(ests, traj.R_stator_from_rotor))
+    res[f"rated-speed {base.rated_speed_deg_s:g} deg/s at {fps:.0f} fps"] = {
+        "frames": sum(r["frames"] for r in rated), "lost": sum(r["lost"] for r in rated),
+        "max": [max(r["max"][i] for r in rated) for i in range(4)],
+        "ok_above_0.5deg": sum(r["ok_above_0.5deg"] for r in rated)}
+    # throughput: tracking only (frames pre-rendered), best of 3
+    traj = table2(("XYz",), frame_rate_hz=fps)
+    thr = {}
+    for window in ("quarter", "full"):
+        _, _, frames = run_sequence(noisy, traj, RecoverConfig(window=window))
+        best = min(run_sequence(noisy, traj, RecoverConfig(window=window), frames=frames)[1] for _ in range(3))
+        thr[window] = len(frames) / best
+    res["throughput frame pairs/s"] = {**thr, "quarter/full": thr["quarter"] / thr["full"],
+                                       "readout_fps_quarter": fps,
+                                       "readout_fps_full": frame_rate_hz(base.sensors[0], Window.full(192, 165))}
+    print("gridvision recovery benchmark (patent-dual, one core); errors in deg: total / about X, Y, Z")
+    for k, v in res.items():
+        if "max" in v:
+            stat = " ".join(f"{s}={v[s]}" for s in ("frames", "ok", "ambiguous", "lost") if s in v)
+            print(f"{k:<48} {stat}")
+            print(f"{'':<48} max  {' '.join(f'{x:.4f}' for x in v['max'])}")
+            if "rms" in v:
+                print(f"{'':<48} rms  {' '.join(f'{x:.4f}' for x in v['rms'])}")
+            print(f"{'':<48} ok frames with error > 0.5 deg: {v['ok_above_0.5deg']}")
+        else:
+            print(f"{k:<48} " + ", ".join(f"{a}={b:.1f}" for a, b in v.items()))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(res, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

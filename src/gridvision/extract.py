@@ -26,7 +26,7 @@ import numpy as np
 from .conventions import direction_from_rotor_alpha_beta, rotor_alpha_beta_from_direction
 from .rig import Camera, GridSpec, Window
 
-__all__ = ["LinePoints", "Nodes", "predict_sites", "measure_lines", "nodes_from_lines", "count_nodes",
+__all__ = ["LinePoints", "Nodes", "measure_lines", "nodes_from_lines", "count_nodes",
            "detect_nodes", "normalise_image", "SITE_FRACTIONS"]
 
 ALPHA, BETA = 0, 1
@@ -45,7 +45,9 @@ class LinePoints:
     cells; normal_px : (n, 2) unit image normal used; offset_px : (n,) measured minus predicted
     position along the normal; contrast : (n,) ink depth as a fraction of the local background;
     area_px : (n,) ink area across the line (depth fraction x px), which grows with the line's
-    darkness and width and so reads grey and width codes.
+    darkness and width and so reads grey and width codes; d_stator : (n, 3) unit stator
+    direction of the sphere point each measured pixel sees; mm_per_px : (n,) surface distance of
+    one pixel along the normal there.
     """
 
     uv_px: np.ndarray
@@ -57,6 +59,8 @@ class LinePoints:
     offset_px: np.ndarray
     contrast: np.ndarray
     area_px: np.ndarray
+    d_stator: np.ndarray
+    mm_per_px: np.ndarray
 
     def __len__(self) -> int:
         return len(self.family)
@@ -109,25 +113,21 @@ def _window_probe_dirs(camera: Camera, window: Window) -> np.ndarray:
 
 
 def _index_ranges(camera: Camera, R: np.ndarray, grid: GridSpec, window: Window):
-    """Line index ranges (k0..k1, list of j) that can appear in the window at pose R."""
+    """Line index ranges (alpha-lines k, beta-lines j) that can appear in the window at pose R:
+    the grid angles of a lattice of the window's rays, widened by one line each side."""
+    from ._kernels import index_ranges
+
     d = _window_probe_dirs(camera, window)
     if len(d) == 0:
         return np.arange(0), np.arange(0)
-    d_rotor = d @ R  # rows: R^T p
-    alpha, beta = rotor_alpha_beta_from_direction(d_rotor)
-    da, db = np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg)
-    k = np.arange(max(1, int(np.floor(alpha.min() / da)) - 1),
-                  min(grid.n_alpha_lines, int(np.ceil(alpha.max() / da)) + 1) + 1)
+    k_lo, k_hi, j_lo, j_hi, pole = index_ranges(d, np.ascontiguousarray(R, float),
+                                                np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg),
+                                                grid.n_alpha_lines, grid.n_beta_lines)
     n_b = grid.n_beta_lines
-    if alpha.min() < 2 * da or alpha.max() > np.pi - 2 * da:   # a pole is in view
-        j = np.arange(n_b)
-    else:
-        b0 = beta[len(beta) // 2]
-        rel = np.angle(np.exp(1j * (beta - b0)))
-        j = np.arange(int(np.floor((b0 + rel.min()) / db)) - 1,
-                      int(np.ceil((b0 + rel.max()) / db)) + 2) % n_b
-        j = np.unique(j)
-    return k, j
+    k = np.arange(k_lo, k_hi + 1)
+    if pole or j_hi - j_lo + 1 >= n_b:
+        return k, np.arange(n_b)
+    return k, np.arange(j_lo, j_hi + 1) % n_b
 
 
 _SITE_CACHE: dict = {}
@@ -135,8 +135,8 @@ _SITE_CACHE: dict = {}
 
 def _site_geometry(grid: GridSpec, ks: np.ndarray, js: np.ndarray):
     """Rotor-frame sites of the edges of alpha-lines ks and beta-lines js (pose-independent,
-    cached): family, index, edge, frac and unit directions of each site and of a point 1e-4 rad
-    further along its line."""
+    cached): family, index, edge, frac, and the unit directions of every site followed by those
+    of a point 1e-4 rad further along each site's line, (2n, 3)."""
     key = (grid.d_alpha_deg, grid.d_beta_deg, grid.n_alpha_lines, ks.tobytes(), js.tobytes())
     hit = _SITE_CACHE.get(key)
     if hit is not None:
@@ -161,75 +161,15 @@ def _site_geometry(grid: GridSpec, ks: np.ndarray, js: np.ndarray):
                                          beta + np.where(family == ALPHA, step, 0.0))
     if len(_SITE_CACHE) > 512:
         _SITE_CACHE.clear()
-    out = (family, index, edge, frac, d1, d2)
+    out = (family, index, edge, frac, np.concatenate([d1, d2]))
     _SITE_CACHE[key] = out
     return out
 
 
-def predict_sites(camera: Camera, R_stator_from_rotor: np.ndarray, grid: GridSpec,
-                  radius_mm: float, window: Window, margin_px: float):
-    """Sites to sample: every visible grid edge at :data:`SITE_FRACTIONS`.
-
-    Returns (uv_px (n, 2), normal_px (n, 2), family (n,), index (n,), edge (n,), frac (n,)),
-    keeping sites whose whole profile (``margin_px`` either side) lies inside the window.
-    """
-    R = np.asarray(R_stator_from_rotor, float)
-    ks, js = _index_ranges(camera, R, grid, window)
-    if len(ks) == 0 or len(js) == 0:
-        e = np.zeros((0, 2))
-        return e, e, np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), np.zeros(0)
-    family, index, edge, frac, d1, d2 = _site_geometry(grid, ks, js)
-    # rotor -> stator for both the sites and points a step along their lines, in one product
-    p12 = np.concatenate([d1, d2]) @ (R.T * radius_mm)
-    p, p2 = p12[: len(d1)], p12[len(d1):]
-    uv, z = camera.project(p)
-    uv2, _ = camera.project(p2)
-    facing = np.einsum("ij,ij->i", p, camera.center_stator_mm - p) > 0
-    t = uv2 - uv
-    t /= np.linalg.norm(t, axis=1, keepdims=True) + 1e-300
-    normal = np.stack([-t[:, 1], t[:, 0]], axis=1)
-    m = margin_px + 1.0
-    inside = (facing & (z > 0) & (uv[:, 0] - m * np.abs(normal[:, 0]) >= window.col0)
-              & (uv[:, 0] + m * np.abs(normal[:, 0]) <= window.col1)
-              & (uv[:, 1] - m * np.abs(normal[:, 1]) >= window.row0)
-              & (uv[:, 1] + m * np.abs(normal[:, 1]) <= window.row1))
-    return uv[inside], normal[inside], family[inside], index[inside], edge[inside], frac[inside]
-
-
-# --------------------------------------------------------------------------- measurement
-
-
-def _profile_centroids(img: np.ndarray, origin: tuple[int, int], uv: np.ndarray,
-                       normal: np.ndarray, half_len_px: float, line_px: float):
-    """Ink centroid along each site's normal -> (offset_px, contrast, area_px, ok), each (n,)."""
-    import cv2
-
-    step = 0.25
-    s = np.arange(-half_len_px, half_len_px + 1e-9, step, dtype=np.float32)
-    x = (uv[:, 0:1] - origin[1] + s[None, :] * normal[:, 0:1]).astype(np.float32)
-    y = (uv[:, 1:2] - origin[0] + s[None, :] * normal[:, 1:2]).astype(np.float32)
-    prof = cv2.remap(img, x, y, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    n, m = prof.shape
-    q = max(1, m // 5)
-    part = np.partition(prof, m - q, axis=1)
-    bg = part[:, m - q:].mean(axis=1)                     # local background: brightest fifth
-    ink = bg[:, None] - prof
-    sm = ink.copy()
-    sm[:, 1:-1] = 0.25 * ink[:, :-2] + 0.5 * ink[:, 1:-1] + 0.25 * ink[:, 2:]
-    peak_i = np.argmax(sm, axis=1)
-    peak = sm[np.arange(n), peak_i]
-    hw = 0.5 * line_px + 2.0
-    centre = s[peak_i]
-    for _ in range(2):   # centroid in a window re-centred on the estimate
-        w = np.clip(ink - 0.2 * peak[:, None], 0.0, None)
-        w *= np.abs(s[None, :] - centre[:, None]) <= hw
-        tot = w.sum(axis=1)
-        centre = np.where(tot > 0, (w * s[None, :]).sum(axis=1) / np.maximum(tot, 1e-12), centre)
-    contrast = peak / np.maximum(bg, 1e-6)
-    area = (np.clip(ink, 0.0, None) * (np.abs(s[None, :] - centre[:, None]) <= hw)).sum(axis=1) \
-        * step / np.maximum(bg, 1e-6)
-    ok = (tot > 0) & (np.abs(centre) < half_len_px - hw * 0.5) & (bg < 0.985)
-    return centre, contrast, area, ok
+def _empty_lines() -> LinePoints:
+    e2, e3, z = np.zeros((0, 2)), np.zeros((0, 3)), np.zeros(0)
+    zi = z.astype(int)
+    return LinePoints(e2, zi, zi, zi, z, e2, z, z, z, e3, z)
 
 
 def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
@@ -237,31 +177,42 @@ def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
                   search_px: float, line_px: float, min_contrast: float = 0.15) -> LinePoints:
     """Measure centre-line points near their predicted places (tracking mode).
 
-    ``img_window``: the window's pixels as fractions of full scale (``normalise_image``);
-    ``search_px``: how far a line may be from its prediction (the patent's r_m);
-    ``line_px``: the line's width in pixels.  Sites whose profile is flat, saturated (a
-    specular highlight) or whose centroid runs to the end of the profile are dropped.
+    Sites: every grid edge expected in the window at :data:`SITE_FRACTIONS`, predicted at
+    ``R_stator_from_rotor``; each is sampled across its line along the image normal (0.25 px
+    steps, bilinear) within ``search_px`` (the patent's r_m) plus the line's half width and a
+    margin, and the ink centroid (ink = local background, the profile's brightest fifth, minus
+    the profile; weights above 20 % of the peak, in a window of the line's width re-centred
+    twice) gives the centre-line point.  Sites whose profile leaves the window, is saturated
+    (a specular highlight, background >= 98.5 % of full scale), flat, or whose centroid runs to
+    the end of the profile are dropped, and so are sites far fainter than the median (dust,
+    shadow).  ``img_window``: the window's pixels as fractions of full scale.
     """
+    from ._kernels import measure_sites
+
+    R = np.asarray(R_stator_from_rotor, float)
+    ks, js = _index_ranges(camera, R, grid, window)
+    if len(ks) == 0 or len(js) == 0:
+        return _empty_lines()
+    family, index, edge, frac, d12 = _site_geometry(grid, ks, js)
+    p12 = d12 @ (R.T * radius_mm)
+    n = len(family)
     half = search_px + 0.5 * line_px + 2.5
-    uv, nrm, fam, idx, edge, frac = predict_sites(camera, R_stator_from_rotor, grid, radius_mm,
-                                                  window, half)
-    if len(uv) == 0:
-        e = np.zeros((0, 2))
-        z = np.zeros(0)
-        return LinePoints(e, z.astype(int), z.astype(int), z.astype(int), z, e, z, z, z)
-    off, con, area, ok = _profile_centroids(img_window, (window.row0, window.col0), uv, nrm, half,
-                                      line_px)
+    img = np.ascontiguousarray(img_window, dtype=np.float32)
+    uv, nrm, off, con, area, d_st, mmpp, ok = measure_sites(
+        img, float(window.row0), float(window.col0), float(window.row1), float(window.col1),
+        p12[:n], p12[n:], camera.center_stator_mm, camera.R_stator_from_cam,
+        camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, float(radius_mm), float(half),
+        float(line_px), float(min_contrast))
     if ok.any():
-        ok &= con > max(min_contrast, 0.35 * np.median(con[ok]))
-    keep = ok
-    meas = uv + off[:, None] * nrm
-    return LinePoints(meas[keep], fam[keep], idx[keep], edge[keep], frac[keep], nrm[keep],
-                      off[keep], con[keep], area[keep])
+        ok &= con > 0.35 * np.median(con[ok])
+    return LinePoints(uv[ok], family[ok], index[ok], edge[ok], frac[ok], nrm[ok], off[ok], con[ok],
+                      area[ok], d_st[ok], mmpp[ok])
 
 
 def _node_groups(lp: LinePoints, n_beta_lines: int):
     """Each site lies on an edge between two nodes: its (node, family) keys, along-line
-    parameter t (node at 0, t in (-1, 1)) and offsets, for both end nodes."""
+    parameter t (node at 0, t in (-1, 1)) and offsets, for both end nodes; ``both_sides`` per
+    unique key says whether sites lie on both sides of the node."""
     is_a = lp.family == ALPHA
     k = np.concatenate([np.where(is_a, lp.index, lp.edge), np.where(is_a, lp.index, lp.edge + 1)])
     j = np.concatenate([np.where(is_a, lp.edge, lp.index), np.where(is_a, lp.edge + 1, lp.index)]) % n_beta_lines
@@ -277,12 +228,23 @@ def _node_groups(lp: LinePoints, n_beta_lines: int):
 
 def count_nodes(lp: LinePoints, n_beta_lines: int, min_sites: int = 3) -> int:
     """Nodes whose alpha- and beta-line were both measured on both sides of them (at least
-    ``min_sites`` sites each): the nodes :func:`nodes_from_lines` locates, without locating."""
+    ``min_sites`` sites each): the nodes :func:`nodes_from_lines` locates, without locating
+    them (dense bincounts over the node keys)."""
     if len(lp) == 0:
         return 0
-    uniq, inv, _, _, both = _node_groups(lp, n_beta_lines)
-    good = uniq[both & (np.bincount(inv, minlength=len(uniq)) >= min_sites)]
-    return len(np.intersect1d(good[good % 2 == ALPHA] // 2, good[good % 2 == BETA] // 2))
+    is_a = lp.family == ALPHA
+    k = np.concatenate([np.where(is_a, lp.index, lp.edge), np.where(is_a, lp.index, lp.edge + 1)])
+    j = np.concatenate([np.where(is_a, lp.edge, lp.index), np.where(is_a, lp.edge + 1, lp.index)]) % n_beta_lines
+    t = np.concatenate([lp.frac, lp.frac - 1.0])
+    fam = np.concatenate([lp.family, lp.family])
+    key = (k * n_beta_lines + j) * 2 + fam
+    size = int(key.max()) + 2
+    n = np.bincount(key, minlength=size)
+    pos = np.bincount(key, t > 0, size) > 0
+    neg = np.bincount(key, t < 0, size) > 0
+    good = (n >= min_sites) & pos & neg
+    good = good[: size // 2 * 2].reshape(-1, 2)
+    return int((good[:, ALPHA] & good[:, BETA]).sum())
 
 
 def nodes_from_lines(lp: LinePoints, camera: Camera, R_stator_from_rotor: np.ndarray,

@@ -24,7 +24,7 @@ import numpy as np
 
 from .conventions import matrix_from_patent_angles, matrix_from_rotvec
 
-__all__ = ["wahba", "LineObservations", "FitResult", "fit_rotation", "patent_alpha_beta_of_centre",
+__all__ = ["wahba", "LineObservations", "FitResult", "fit_rotation", "residuals_px", "patent_alpha_beta_of_centre",
            "patent_shaft_dual", "patent_shaft_single", "patent_spin", "patent_rotation"]
 
 
@@ -68,25 +68,39 @@ class FitResult:
     cov_stator_rad2: np.ndarray        # (3, 3) covariance of a small stator-frame rotation
     iterations: int
     converged: bool
+    initial_residuals_px: np.ndarray | None = None   # (n,) at the starting pose
 
 
-def _residuals_and_jacobian(R, obs: LineObservations, grid, radius_mm: float):
-    da, db = np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg)
-    p = obs.d_stator @ R            # rotor-frame unit vectors (rows: R^T d)
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    rho = np.sqrt(y * y + z * z)
-    alpha = np.arctan2(rho, x)
-    beta = np.arctan2(z, y)
-    is_a = obs.family == 0
-    r_a = alpha - obs.index * da
-    r_b = np.angle(np.exp(1j * (beta - obs.index * db))) * rho
-    r_mm = radius_mm * np.where(is_a, r_a, r_b)
-    # d/d(omega) of a rotor-frame right perturbation R <- R exp([omega]): dp = p x omega
-    rho_s = np.maximum(rho, 1e-9)
-    J_a = np.stack([np.zeros_like(x), z / rho_s, -y / rho_s], axis=1)
-    J_b = np.stack([-rho, x * y / rho_s, x * z / rho_s], axis=1)
-    J = radius_mm * np.where(is_a[:, None], J_a, J_b)
-    return r_mm / obs.mm_per_px, J / obs.mm_per_px[:, None]
+def _normal_equations(R, obs: LineObservations, grid, radius_mm: float, huber_px: float, inlier):
+    """Residuals (px) and the weighted normal equations (compiled, :mod:`gridvision._kernels`).
+
+    alpha-line point: r = R1 (alpha(R^T d) - k d_alpha); beta-line point:
+    r = R1 sin(alpha) wrap(beta(R^T d) - j d_beta); both divided by mm_per_px.  With a
+    rotor-frame right perturbation R <- R exp([omega]), dp = p x omega, so
+    d alpha / d omega = (0, z, -y) / rho and d beta / d omega = (-1, x y / rho^2, x z / rho^2).
+    """
+    from ._kernels import normal_equations
+
+    return normal_equations(np.ascontiguousarray(R, float), np.ascontiguousarray(obs.d_stator, float),
+                            obs.family.astype(np.int64), obs.index.astype(np.int64),
+                            obs.mm_per_px.astype(float), float(np.deg2rad(grid.d_alpha_deg)),
+                            float(np.deg2rad(grid.d_beta_deg)), float(radius_mm), float(huber_px),
+                            np.ascontiguousarray(inlier, dtype=np.bool_))
+
+
+def _rodrigues(omega: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a small rotation vector (Rodrigues' formula; cheaper than scipy for
+    one vector in the inner loop)."""
+    th = float(np.sqrt(omega @ omega))
+    K = np.array([[0.0, -omega[2], omega[1]], [omega[2], 0.0, -omega[0]], [-omega[1], omega[0], 0.0]])
+    if th < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / (th * th)) * (K @ K)
+
+
+def residuals_px(R, obs: LineObservations, grid, radius_mm: float) -> np.ndarray:
+    """Signed residuals (px) of every point under R (see :func:`_normal_equations`)."""
+    return _normal_equations(R, obs, grid, radius_mm, 1.0, np.zeros(len(obs), bool))[0]
 
 
 def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
@@ -103,35 +117,36 @@ def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
     inl = np.ones(len(obs), bool)
     converged = False
     it = 0
+    r0 = None
     for it in range(1, iterations + 1):
-        r, J = _residuals_and_jacobian(R, obs, grid, radius_mm)
-        a = np.abs(r)
-        w = np.where(a <= huber_px, 1.0, huber_px / np.maximum(a, 1e-12)) * inl
-        JW = J * w[:, None]
-        H = JW.T @ J
-        g = JW.T @ r
+        r, H, g = _normal_equations(R, obs, grid, radius_mm, huber_px, inl)
+        if r0 is None:
+            r0 = r
         try:
             omega = -np.linalg.solve(H, g)
         except np.linalg.LinAlgError:
             break
-        R = R @ matrix_from_rotvec(omega)
+        R = R @ _rodrigues(omega)
         if it >= 2:
-            inl = np.abs(r) < max(outlier_px, 4.0 * 1.4826 * np.median(np.abs(r[inl])) if inl.any() else outlier_px)
+            mad = 4.0 * 1.4826 * np.median(np.abs(r[inl])) if inl.any() else outlier_px
+            inl = np.abs(r) < max(outlier_px, mad)
         if np.linalg.norm(omega) < 1e-9:
             converged = True
             break
-    r, J = _residuals_and_jacobian(R, obs, grid, radius_mm)
-    inl = np.abs(r) < outlier_px
+    inl = np.abs(residuals_px(R, obs, grid, radius_mm)) < outlier_px
+    r, H, _ = _normal_equations(R, obs, grid, radius_mm, np.inf, inl)
     n_in = int(inl.sum())
     rms = float(np.sqrt(np.mean(r[inl] ** 2))) if n_in else float("inf")
-    H = J[inl].T @ J[inl]
     dof = max(n_in - 3, 1)
     try:
         cov_rotor = (np.sum(r[inl] ** 2) / dof) * np.linalg.inv(H)
     except np.linalg.LinAlgError:
         cov_rotor = np.full((3, 3), np.inf)
+    if not np.all(np.isfinite(cov_rotor)):
+        cov_rotor = np.full((3, 3), np.inf)
+        return FitResult(R, rms, r, inl, cov_rotor, it, converged, r0)
     cov_stator = R @ cov_rotor @ R.T
-    return FitResult(R, rms, r, inl, cov_stator, it, converged)
+    return FitResult(R, rms, r, inl, cov_stator, it, converged, r0)
 
 
 # --------------------------------------------------------------------------- patent closed forms

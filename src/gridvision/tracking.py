@@ -115,13 +115,12 @@ def choose_window(rig: Rig, camera: Camera, R: np.ndarray | None, policy: str,
     g = rig.grid
     a, b = rotor_alpha_beta_from_direction(camera.q_stator @ R)
     da, db = np.deg2rad(g.d_alpha_deg), np.deg2rad(g.d_beta_deg)
-    k0, j0 = np.floor(a / da), np.floor(b / db)
-    from .conventions import direction_from_rotor_alpha_beta
-
-    kk = np.array([k0, k0, k0 + 1, k0 + 1]) * da
-    jj = np.array([j0, j0 + 1, j0, j0 + 1]) * db
-    uv, _ = camera.project(direction_from_rotor_alpha_beta(kk, jj) @ R.T * rig.radius_mm)
-    cu, cv = np.clip(uv.mean(axis=0), [0, 0], [camera.width_px - 1, camera.height_px - 1])
+    # the element's centre, projected
+    ac, bc = (np.floor(a / da) + 0.5) * da, (np.floor(b / db) + 0.5) * db
+    sa = np.sin(ac)
+    p = R @ np.array([np.cos(ac), sa * np.cos(bc), sa * np.sin(bc)]) * rig.radius_mm
+    uv, _ = camera.project(p)
+    cu, cv = np.clip(uv, [0, 0], [camera.width_px - 1, camera.height_px - 1])
     h, w = camera.height_px // 2, camera.width_px // 2
     r0 = int(np.clip(round(cv - h / 2), available.row0, max(available.row0, available.row1 - h + 1)))
     c0 = int(np.clip(round(cu - w / 2), available.col0, max(available.col0, available.col1 - w + 1)))
@@ -129,24 +128,15 @@ def choose_window(rig: Rig, camera: Camera, R: np.ndarray | None, policy: str,
 
 
 def observations(lines: dict, rig: Rig) -> solvers.LineObservations:
-    """Stack line points of all sensors into sphere directions with their px scales."""
-    d, fam, idx, mmpp, sen = [], [], [], [], []
-    for s, (cam, lp) in enumerate(lines.values()):
-        if len(lp) == 0:
-            continue
-        p, _ = cam.intersect_sphere(lp.uv_px)
-        p2, _ = cam.intersect_sphere(lp.uv_px + lp.normal_px)
-        ok = np.isfinite(p[:, 0]) & np.isfinite(p2[:, 0])
-        d.append(p[ok] / rig.radius_mm)
-        fam.append(lp.family[ok])
-        idx.append(lp.index[ok])
-        mmpp.append(np.linalg.norm(p2[ok] - p[ok], axis=1))
-        sen.append(np.full(int(ok.sum()), s))
-    if not d:
+    """Stack line points of all sensors (sphere directions, px scales) for the fit."""
+    lps = [lp for _, lp in lines.values()]
+    if not lps or sum(len(lp) for lp in lps) == 0:
         z = np.zeros(0)
         return solvers.LineObservations(np.zeros((0, 3)), z.astype(int), z.astype(int), z, z.astype(int))
-    return solvers.LineObservations(np.concatenate(d), np.concatenate(fam), np.concatenate(idx),
-                                    np.concatenate(mmpp), np.concatenate(sen))
+    return solvers.LineObservations(
+        np.concatenate([lp.d_stator for lp in lps]), np.concatenate([lp.family for lp in lps]),
+        np.concatenate([lp.index for lp in lps]), np.concatenate([lp.mm_per_px for lp in lps]),
+        np.concatenate([np.full(len(lp), s) for s, lp in enumerate(lps)]))
 
 
 def element_of_centre(rig: Rig, camera: Camera, R: np.ndarray) -> tuple[int, int]:
@@ -193,10 +183,16 @@ class Tracker:
         if self.config.velocity_prediction and len(self._prev) >= 2:
             t0, R0 = self._prev[-2]
             if t1 > t0:
-                from .conventions import matrix_from_rotvec, rotvec_from_matrix
-
-                w = rotvec_from_matrix(R1 @ R0.T) / (t1 - t0)
-                return matrix_from_rotvec(w * (t_s - t1)) @ R1
+                # constant angular velocity: extrapolate the last step's rotation (log/exp on
+                # SO(3); the step is small, far from the log's singularity at 180 deg)
+                D = R1 @ R0.T
+                ang = float(angle_between_rotations(R0, R1))
+                axis = np.array([D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1]])
+                nrm = np.linalg.norm(axis)
+                if nrm < 1e-15:
+                    return R1
+                w = axis / nrm * ang / (t1 - t0)
+                return solvers._rodrigues(w * (t_s - t1)) @ R1
         return R1
 
     def _dt(self, t_s: float) -> float:
@@ -308,7 +304,7 @@ class Tracker:
         R_meas = prior    # the pose the sites were predicted from (node offsets refer to it)
         # a second, narrow pass centred on the refined pose when the prediction was far off
         # (the centroid window follows the ink, so a close prediction needs no second look)
-        moved_px = float(np.max(np.abs(fit.residuals_px - _prior_residuals(prior, obs, self.rig))))
+        moved_px = float(np.max(np.abs(fit.residuals_px - fit.initial_residuals_px)))
         if moved_px > 1.0 or self._second_pass or cfg.solver == "patent":
             narrow = {n: 1.0 for n in search}
             R_meas = fit.R_stator_from_rotor
@@ -370,8 +366,7 @@ class Tracker:
 
 
 def _prior_residuals(R, obs, rig) -> np.ndarray:
-    r, _ = solvers._residuals_and_jacobian(R, obs, rig.grid, rig.radius_mm)
-    return r
+    return solvers.residuals_px(R, obs, rig.grid, rig.radius_mm)
 
 
 def _replace(est: PoseEstimate, **kw) -> PoseEstimate:

@@ -32,9 +32,9 @@ import numpy as np  # noqa: E402
 
 
 def run_sequence(rig, traj, config, init=True, frames=None):
-    from gridvision.tracking import Tracker
     from gridvision.render import RigRenderer
     from gridvision.rig import Window
+    from gridvision.tracking import Tracker
 
     full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
     if frames is None:
@@ -60,9 +60,9 @@ def summarise(ests, R_true, modulo=0.0):
 
 
 def acquire_each(rig, traj, modulo):
-    from gridvision.tracking import Tracker
     from gridvision.render import RigRenderer
     from gridvision.rig import Window
+    from gridvision.tracking import Tracker
 
     r = RigRenderer(rig)
     full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
@@ -82,8 +82,8 @@ def main(argv=None):
     except (AttributeError, OSError):
         pass
     from gridvision.readout import frame_rate_hz, quarter_window
-    from gridvision.tracking import RecoverConfig
     from gridvision.rig import CodingSpec, NoiseSpec, Window, preset
+    from gridvision.tracking import RecoverConfig
     from gridvision.trajectory import constant_rate, random_cone, table2
 
     base = preset("patent-dual")

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .conventions import direction_from_rotor_alpha_beta, rotor_alpha_beta_from_direction
+from .conventions import direction_from_rotor_alpha_beta
 from .rig import Camera, GridSpec, Window
 
 __all__ = ["LinePoints", "Nodes", "measure_lines", "nodes_from_lines", "count_nodes",

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .conventions import matrix_from_patent_angles, matrix_from_rotvec
+from .conventions import matrix_from_patent_angles
 
 __all__ = ["wahba", "LineObservations", "FitResult", "fit_rotation", "residuals_px", "patent_alpha_beta_of_centre",
            "patent_shaft_dual", "patent_shaft_single", "patent_spin", "patent_rotation"]

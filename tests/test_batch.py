@@ -19,7 +19,7 @@ from gridvision.trajectory import table2
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("ds") / "xy"
     rig = dataclasses.replace(preset("patent-dual"), noise=NoiseSpec(read_noise_dn=2.0, seed=4))
-    render_dataset(rig, table2(("XY",), frame_rate_hz=10.0), root)
+    render_dataset(rig, table2(("XY",), frame_rate_hz=30.0), root)
     return root
 
 

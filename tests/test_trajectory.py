@@ -123,3 +123,12 @@ def test_trajectory_toml(tmp_path):
         T.load_trajectory(tmp_path / "d.toml")
     with pytest.raises(ConfigError, match="built-in name"):
         T.load_trajectory(tmp_path / "x.yaml")
+
+
+def test_constant_rate_ramp():
+    tr = T.constant_rate((0, 0, 1.0), rate_deg_s=100.0, duration_s=1.0, frame_rate_hz=100, ramp_s=0.5)
+    ang = np.rad2deg(cv.angle_between_rotations(tr.R_stator_from_rotor[:-1], tr.R_stator_from_rotor[1:])) * 100
+    assert ang[0] < 1.0 and np.allclose(ang[60:], 100.0, rtol=1e-6)   # starts slow, then steady
+    # the integral of the cosine ramp: 50 deg in the first 0.5 s, then 100 deg/s
+    total = np.rad2deg(cv.angle_between_rotations(tr.R_stator_from_rotor[0], tr.R_stator_from_rotor[-1]))
+    assert np.isclose(total, 25.0 + 50.0)

@@ -68,6 +68,30 @@ def _cmd_recover(args) -> int:
     return 0
 
 
+def _cmd_bench(args) -> int:
+    import time
+
+    from .bench import SUITES, case_table, run_bench, write_report
+    from .io import staged_directory
+    from .rig import load_rig
+
+    rig = load_rig(args.rig)
+    suites = tuple(args.suite) if args.suite else SUITES
+    bad = [s for s in suites if s not in SUITES]
+    if bad:
+        raise ValueError(f"unknown suite {bad[0]!r} (suites: {', '.join(SUITES)})")
+    t0 = time.perf_counter()
+    with staged_directory(args.out, force=True) as tmp:
+        result = run_bench(rig, suites, quick=args.quick,
+                           progress=lambda s: print(f"suite {s} ...", file=sys.stderr, flush=True))
+        command = " ".join(shlex.quote(a) for a in ["gridvision", *args.argv])
+        data = write_report(result, rig, tmp, command, time.perf_counter() - t0)
+    print("\n".join(case_table(result["cases"])))
+    print(f"\nreport: {Path(args.out) / 'report.md'} (peak memory {data['peak_memory_mb']:.0f} MB, "
+          f"{data['seconds']:.1f} s)")
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from . import demo
 
@@ -110,6 +134,14 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--workers", type=int, default=1)
     rc.add_argument("--no-progress", action="store_true")
     rc.set_defaults(func=_cmd_recover)
+
+    b = sub.add_parser("bench", help="accuracy and speed benchmark of a sensor design")
+    b.add_argument("--rig", default="patent-dual", help="rig TOML file or preset (default patent-dual)")
+    b.add_argument("--suite", action="append", metavar="NAME",
+                   help="table2, random, noise, spacing, window, sensors, solver (repeat; default all)")
+    b.add_argument("--quick", action="store_true", help="small cases: under a minute on one core")
+    b.add_argument("--out", required=True, help="report folder (replaced when the run completes)")
+    b.set_defaults(func=_cmd_bench)
 
     pat = sub.add_parser("pattern", help="the grid pattern")
     psub = pat.add_subparsers(dest="pattern_command", required=True)

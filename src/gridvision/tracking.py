@@ -34,6 +34,10 @@ __all__ = ["RecoverConfig", "PoseEstimate", "Tracker", "search_radius_px", "choo
 
 STATUSES = ("ok", "ambiguous", "lost", "bad-image")
 
+#: tracking trusts a line's identity only if it is found within this fraction of a cell of its
+#: predicted place (the search radius is capped a little above, at 0.4 cell)
+IDENTITY_LIMIT_CELLS = 0.33
+
 
 @dataclass(frozen=True)
 class RecoverConfig:
@@ -304,7 +308,19 @@ class Tracker:
         R_meas = prior    # the pose the sites were predicted from (node offsets refer to it)
         # a second, narrow pass centred on the refined pose when the prediction was far off
         # (the centroid window follows the ink, so a close prediction needs no second look)
-        moved_px = float(np.max(np.abs(fit.residuals_px - fit.initial_residuals_px)))
+        # how far the lines moved from their predicted places (robust: 90th percentile over
+        # the inliers, so a stray point does not count)
+        moved = np.abs(fit.residuals_px - fit.initial_residuals_px)[fit.inlier]
+        moved_px = float(np.percentile(moved, 90)) if len(moved) else float("inf")
+        if not self._second_pass:
+            # tracking: a line found far from its predicted place may be its neighbour (the
+            # grid is periodic); beyond a third of a cell the identities are not certain
+            limit = IDENTITY_LIMIT_CELLS * min(cell_px(self.rig, self.cameras[n]) for n in lines)
+            if moved_px > limit:
+                return PoseEstimate("lost", f"lines moved {moved_px:.1f} px from their predicted places, more "
+                                    f"than {IDENTITY_LIMIT_CELLS:g} of a grid cell ({limit:.1f} px): their "
+                                    f"identity is not certain", windows=used, solver=cfg.solver,
+                                    residual_px=fit.residual_px)
         if moved_px > 1.0 or self._second_pass or cfg.solver == "patent":
             narrow = {n: 1.0 for n in search}
             R_meas = fit.R_stator_from_rotor

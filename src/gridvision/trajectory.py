@@ -75,10 +75,18 @@ class Trajectory:
 
 
 def _resample(t_knots: np.ndarray, R_knots: np.ndarray, frame_rate_hz: float,
-              labels_knots: list[str] | None = None) -> Trajectory:
+              labels_knots: list[str] | None = None, ease: bool = False) -> Trajectory:
+    """Slerp the knots at a frame rate.  With ``ease`` each segment is traversed with a cosine
+    velocity profile, f' = (1 - cos(pi f)) / 2, so the rotation starts and stops without a jump
+    in angular velocity (as a stepper-driven wrist does); otherwise at constant rate."""
     n = int(np.floor((t_knots[-1] - t_knots[0]) * frame_rate_hz + 1e-9)) + 1
     t = t_knots[0] + np.arange(n) / frame_rate_hz
-    R = Slerp(t_knots, Rotation.from_matrix(R_knots))(t).as_matrix()
+    t_eval = t
+    if ease and len(t_knots) > 1:
+        i = np.clip(np.searchsorted(t_knots, t, side="right") - 1, 0, len(t_knots) - 2)
+        f = (t - t_knots[i]) / (t_knots[i + 1] - t_knots[i])
+        t_eval = t_knots[i] + 0.5 * (1.0 - np.cos(np.pi * np.clip(f, 0.0, 1.0))) * (t_knots[i + 1] - t_knots[i])
+    R = Slerp(t_knots, Rotation.from_matrix(R_knots))(t_eval).as_matrix()
     labels: tuple[str, ...] = ()
     if labels_knots:
         idx = np.searchsorted(t_knots, t + 1e-12, side="right") - 1
@@ -105,7 +113,8 @@ def table2(groups: tuple[str, ...] = TABLE2_GROUPS, frame_rate_hz: float = 30.0,
     """The paper's six motion types as step sequences (Lee & Zhou 2003, Table 2).
 
     Each group starts at alpha = gamma = 0, moves to each specified (phi_X, phi_Y, phi_z) in
-    ``transition_s`` (slerp) and dwells ``dwell_s`` there; groups follow one another, each
+    ``transition_s`` (slerp with a cosine velocity profile: no jump in angular velocity) and
+    dwells ``dwell_s`` there; groups follow one another, each
     returning to rest first.  Labels are ``"GROUP,STEP"`` during the dwell of that step and
     ``"moving"`` between steps.
     """
@@ -128,21 +137,30 @@ def table2(groups: tuple[str, ...] = TABLE2_GROUPS, frame_rate_hz: float = 30.0,
             t.append(now)
             Rs.append(R)
             labels.append("moving")
-    return _resample(np.array(t), np.array(Rs), frame_rate_hz, labels)
+    return _resample(np.array(t), np.array(Rs), frame_rate_hz, labels, ease=True)
 
 
 def constant_rate(axis_stator: tuple[float, float, float] = (1.0, 0.0, 0.0),
                   rate_deg_s: float = 30.0, duration_s: float = 2.0, frame_rate_hz: float = 30.0,
-                  start: np.ndarray | None = None) -> Trajectory:
-    """Rotation at a constant rate about a fixed stator axis, starting from ``start``."""
+                  start: np.ndarray | None = None, ramp_s: float = 0.0) -> Trajectory:
+    """Rotation at a constant rate about a fixed stator axis, starting from ``start``.
+
+    With ``ramp_s`` > 0 the rate rises from 0 with a cosine profile over the first ``ramp_s``
+    seconds (omega = rate (1 - cos(pi t / ramp)) / 2), as a real rotor spins up.
+    """
     axis = np.asarray(axis_stator, float)
     if np.linalg.norm(axis) < 1e-12:
         raise ValueError("constant_rate: axis must not be zero")
     axis = axis / np.linalg.norm(axis)
     n = int(np.floor(duration_s * frame_rate_hz + 1e-9)) + 1
     t = np.arange(n) / frame_rate_hz
+    if ramp_s > 0:
+        tr = np.minimum(t, ramp_s)
+        ang_t = 0.5 * (tr - ramp_s / np.pi * np.sin(np.pi * tr / ramp_s)) + np.maximum(t - ramp_s, 0.0)
+    else:
+        ang_t = t
     R0 = np.eye(3) if start is None else cv.as_rotation_matrix(start, "start")
-    Rs = cv.matrix_from_rotvec(axis[None] * np.deg2rad(rate_deg_s) * t[:, None]) @ R0
+    Rs = cv.matrix_from_rotvec(axis[None] * np.deg2rad(rate_deg_s) * ang_t[:, None]) @ R0
     return Trajectory(t, Rs)
 
 

@@ -1,0 +1,369 @@
+"""Accuracy and speed benchmark of a sensor design (library API of ``gridvision bench``).
+
+Every case streams frames: render (exact backend) -> recover (:class:`Tracker`) -> compare with
+the truth that rendered them -> fold into running statistics.  No dataset is held in memory:
+errors go into fixed-size accumulators (running max and sum of squares, and a fixed
+logarithmic histogram for percentiles), so memory does not grow with the number of frames; only
+the cases plotted over time keep their (short) series.
+
+Suites:
+
+* ``table2``  the paper's Table 2 motion list, tracked; side by side with the paper's table
+* ``random``  random orientations over the shaft cone with full spin, each acquired with no
+  start (plain grid: error modulo the spin symmetry; and a grey-coded grid)
+* ``noise``   read noise and defocus sweep
+* ``spacing`` grid spacing vs speed at the quarter window's readout rate: where tracking
+  starts to lose lock
+* ``window``  quarter window vs full frame
+* ``sensors`` one sensor vs two
+* ``solver``  the patent's closed forms vs least squares
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import resource
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from . import conventions as cv
+from .evaluate import rotation_errors_deg
+from .identify import spin_symmetry_deg
+from .readout import frame_rate_hz, quarter_window
+from .rig import CodingSpec, NoiseSpec, Rig, Window, preset, rig_to_toml
+from .trajectory import Trajectory, constant_rate, random_cone, table2, table2_rows
+
+__all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_bench", "write_report"]
+
+SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver")
+
+#: percentile histogram: log-spaced bins from 1e-7 to 360 deg (relative resolution ~1 %)
+_EDGES = np.concatenate([[0.0], np.logspace(-7, np.log10(360.0), 1600)])
+
+
+class ErrorAccumulator:
+    """Streaming max, RMS and percentiles of per-frame errors (n, 4) [total, X, Y, Z] deg."""
+
+    def __init__(self):
+        self.n = 0
+        self.max = np.zeros(4)
+        self.sumsq = np.zeros(4)
+        self.hist = np.zeros((4, len(_EDGES) - 1), np.int64)
+
+    def add(self, err: np.ndarray) -> None:
+        e = np.atleast_2d(err)
+        e = e[np.isfinite(e[:, 0])]
+        if len(e) == 0:
+            return
+        self.n += len(e)
+        self.max = np.maximum(self.max, e.max(axis=0))
+        self.sumsq += (e**2).sum(axis=0)
+        for c in range(4):
+            self.hist[c] += np.histogram(np.clip(e[:, c], 0, 359.0), _EDGES)[0]
+
+    def percentile(self, q: float) -> np.ndarray:
+        """Upper bin edge at which the cumulative count reaches q % (conservative)."""
+        out = np.full(4, np.nan)
+        if self.n == 0:
+            return out
+        for c in range(4):
+            cum = np.cumsum(self.hist[c])
+            i = int(np.searchsorted(cum, q / 100.0 * self.n))
+            out[c] = _EDGES[min(i + 1, len(_EDGES) - 1)]
+        return out
+
+    def summary(self) -> dict:
+        if self.n == 0:
+            nan = [float("nan")] * 4
+            return {"n": 0, "max": nan, "rms": nan, "p99": nan}
+        return {"n": self.n, "max": self.max.tolist(), "rms": np.sqrt(self.sumsq / self.n).tolist(),
+                "p99": self.percentile(99.0).tolist()}
+
+
+@dataclass
+class CaseResult:
+    suite: str
+    case: str
+    frames: int = 0
+    counts: dict = field(default_factory=lambda: {"ok": 0, "ambiguous": 0, "lost": 0, "bad-image": 0})
+    errors: ErrorAccumulator = field(default_factory=ErrorAccumulator)
+    ok_above_half_deg: int = 0
+    render_s: float = 0.0
+    recover_s: float = 0.0
+    readout_fps: float = float("nan")
+    series: dict | None = None          # kept only when asked for (plots over time)
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        s = self.errors.summary()
+        return {"suite": self.suite, "case": self.case, "frames": self.frames, **self.counts,
+                "error_frames": s["n"], "max_deg": s["max"], "rms_deg": s["rms"], "p99_deg": s["p99"],
+                "ok_above_0.5deg": self.ok_above_half_deg,
+                "render_fps": self.frames / self.render_s if self.render_s > 0 else float("nan"),
+                "recover_fps": self.frames / self.recover_s if self.recover_s > 0 else float("nan"),
+                "readout_fps": self.readout_fps, **self.extra}
+
+
+def run_case(suite: str, case: str, rig: Rig, traj: Trajectory, *, window: str = "quarter",
+             solver: str = "lsq", init: str = "truth", keep_series: bool = False) -> CaseResult:
+    """Stream one trajectory through render -> recover -> compare.
+
+    ``init``: ``truth`` tracks from the first frame's truth; ``each`` acquires every frame
+    with no start (independent orientations); errors of ``ambiguous`` estimates are taken modulo
+    the grid's spin symmetry.
+    """
+    from .render import RigRenderer
+    from .tracking import RecoverConfig, Tracker
+
+    res = CaseResult(suite, case)
+    renderer = RigRenderer(rig)
+    cfg = RecoverConfig(window=window, solver=solver)
+    full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
+    tracker = Tracker(rig, cfg, init_R=traj.R_stator_from_rotor[0] if init == "truth" else None)
+    sym = spin_symmetry_deg(rig.grid)
+    series = {"t_s": [], "R": [], "status": [], "err": []} if keep_series else None
+    win_used = None
+    for i in range(len(traj)):
+        R_true = traj.R_stator_from_rotor[i]
+        t0 = time.perf_counter()
+        poses = traj.exposure_poses(i, rig.blur.exposure_s, rig.blur.motion_samples)
+        imgs = renderer.render(poses, frame_index=i)
+        t1 = time.perf_counter()
+        if init == "each":
+            tracker = Tracker(rig, cfg)
+        est = tracker.step({k: (v, full[k]) for k, v in imgs.items()}, float(traj.t_s[i]))
+        t2 = time.perf_counter()
+        res.render_s += t1 - t0
+        res.recover_s += t2 - t1
+        res.frames += 1
+        res.counts[est.status] = res.counts.get(est.status, 0) + 1
+        if est.windows and win_used is None:
+            win_used = next(iter(est.windows.values()))
+        R = est.R_stator_from_rotor
+        err = np.full(4, np.nan)
+        # error statistics cover the frames a user may use: ok ones, and ambiguous ones whose
+        # only ambiguity is the grid's spin symmetry (their error taken modulo it)
+        spin_only = est.status == "ambiguous" and est.reason.startswith("plain grid") and sym < 360
+        if R is not None and (est.status == "ok" or spin_only):
+            err = rotation_errors_deg(R[None], R_true[None], sym if spin_only else 0.0)[0]
+            res.errors.add(err)
+            if est.status == "ok" and err[0] > 0.5:
+                res.ok_above_half_deg += 1
+        if series is not None:
+            series["t_s"].append(float(traj.t_s[i]))
+            series["R"].append(R if R is not None else np.full((3, 3), np.nan))
+            series["status"].append(est.status)
+            series["err"].append(err)
+    renderer.close()
+    if win_used is not None:
+        res.readout_fps = frame_rate_hz(rig.sensors[0], win_used)
+    if series is not None:
+        res.series = {k: np.array(v) for k, v in series.items()}
+    return res
+
+
+# --------------------------------------------------------------------------- suites
+
+
+def _noisy(rig: Rig, sigma: float = 2.0, blur: float = 0.7) -> Rig:
+    return dataclasses.replace(rig, noise=NoiseSpec(read_noise_dn=sigma, seed=1),
+                               blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur))
+
+
+def _table2_side_by_side(res: CaseResult, traj: Trajectory) -> list[dict]:
+    """Per Table 2 row: specified, the paper's measured, and gridvision's recovered
+    (phi_X, phi_Y, phi_z), the latter the mean over the frames held at that step."""
+    rows = table2_rows()
+    labels = np.array(traj.label)
+    ang = np.full((len(traj), 3), np.nan)
+    Rs = res.series["R"]
+    have = np.isfinite(Rs).all(axis=(1, 2))
+    if have.any():
+        ang[have] = np.rad2deg(cv.paper_angles_from_matrix(Rs[have])[:, :3])
+    out = []
+    for r in rows:
+        sel = labels == f"{r['group']},{r['step']}"
+        rec = np.nanmean(ang[sel], axis=0) if sel.any() and np.isfinite(ang[sel]).any() else np.full(3, np.nan)
+        spec = np.array([r["spec_phi_x_deg"], r["spec_phi_y_deg"], r["spec_phi_z_deg"]])
+        meas = np.array([r["meas_phi_x_deg"], r["meas_phi_y_deg"], r["meas_phi_z_deg"]])
+        out.append({"group": r["group"], "step": r["step"], "spec": spec.tolist(), "paper": meas.tolist(),
+                    "paper_max_err": float(np.max(np.abs(meas - spec))),
+                    "gridvision": rec.tolist(), "gridvision_max_err": float(np.max(np.abs(rec - spec)))
+                    if np.isfinite(rec).all() else float("nan"), "frames": int(sel.sum())})
+    return out
+
+
+def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> dict:
+    """Run the suites; returns {"cases": [CaseResult...], "table2": rows, "plots_data": ...}."""
+    say = progress or (lambda msg: None)
+    cases: list[CaseResult] = []
+    extra: dict = {}
+    base_noisy = _noisy(rig)
+    cam0 = rig.sensors[0]
+    q_fps = frame_rate_hz(cam0, quarter_window(cam0))
+    if "table2" in suites:
+        say("table2")
+        traj = (table2(("X", "XYz"), frame_rate_hz=30.0, dwell_s=0.2, transition_s=0.6) if quick
+                else table2(frame_rate_hz=30.0))
+        r = run_case("table2", "paper motions, noisy", base_noisy, traj, keep_series=True)
+        extra["table2"] = _table2_side_by_side(r, traj)
+        extra["table2_series"] = {"t_s": r.series["t_s"], "R": r.series["R"], "err": r.series["err"],
+                                  "R_true": traj.R_stator_from_rotor, "label": list(traj.label)}
+        r.series = None
+        cases.append(r)
+    if "random" in suites:
+        say("random")
+        n = 12 if quick else 300
+        traj = random_cone(n, rig.max_inclination_deg, seed=5)
+        cases.append(run_case("random", f"cone {rig.max_inclination_deg:g} deg, plain, acquired", base_noisy, traj,
+                              init="each", window="full"))
+        grey = dataclasses.replace(base_noisy, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind="grey")))
+        cases.append(run_case("random", f"cone {rig.max_inclination_deg:g} deg, grey-coded, acquired", grey, traj,
+                              init="each", window="full"))
+    motion = table2(("XYz",), frame_rate_hz=30.0, dwell_s=0.1 if quick else 0.5,
+                    transition_s=0.6 if quick else 1.0)
+    if "noise" in suites:
+        say("noise")
+        sigmas = (0.0, 2.0, 8.0) if quick else (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
+        blurs = (0.7,) if quick else (0.0, 0.7, 1.5)
+        for b in blurs:
+            for sg in sigmas:
+                r = run_case("noise", f"sigma {sg:g} DN, blur {b:g} px", _noisy(rig, sg, b), motion)
+                r.extra.update(noise_dn=sg, blur_px=b)
+                cases.append(r)
+    if "spacing" in suites:
+        say("spacing")
+        # full frames at the full frame's readout rate, so that coarse grids still show several
+        # cells: speed against the grid spacing, the patent's trade-off
+        f_fps = frame_rate_hz(cam0, Window.full(cam0.width_px, cam0.height_px))
+        spacings = (2.5, 5.0, 10.0)
+        speeds = (360.0, 1440.0, 5760.0) if quick else (180.0, 360.0, 720.0, 1440.0, 2880.0, 5760.0, 11520.0)
+        ramp, dur = (0.05, 0.1) if quick else (0.1, 0.25)
+        from .tracking import search_radius_px
+
+        for d in spacings:
+            g = dataclasses.replace(rig.grid, d_alpha_deg=d, d_beta_deg=d)
+            for v in speeds:
+                rig_v = dataclasses.replace(base_noisy, grid=g, rated_speed_deg_s=v)
+                traj = constant_rate((0.3, 0.5, 0.8), v, dur, f_fps, ramp_s=ramp,
+                                     start=random_cone(1, 20.0, seed=2).R_stator_from_rotor[0])
+                r = run_case("spacing", f"d {d:g} deg, {v:g} deg/s", rig_v, traj, window="full")
+                r_m, within = search_radius_px(rig_v, rig_v.cameras[0], 1.0 / f_fps)
+                r.extra.update(spacing_deg=d, speed_deg_s=v, search_px=r_m, within_limit=within)
+                cases.append(r)
+    if "window" in suites:
+        say("window")
+        for w in ("quarter", "full"):
+            cases.append(run_case("window", w, base_noisy, motion, window=w))
+    if "sensors" in suites:
+        say("sensors")
+        one = dataclasses.replace(base_noisy, sensors=base_noisy.sensors[:1])
+        cases.append(run_case("sensors", "single (first sensor)", one, motion))
+        if len(rig.sensors) > 1:
+            cases.append(run_case("sensors", f"all {len(rig.sensors)}", base_noisy, motion))
+    if "solver" in suites:
+        say("solver")
+        for s in ("lsq", "patent"):
+            cases.append(run_case("solver", s, base_noisy, motion, solver=s, window="full"))
+    return {"cases": cases, **extra}
+
+
+# --------------------------------------------------------------------------- report
+
+
+def _fmt3(v) -> str:
+    return " / ".join(f"{x:.4f}" if np.isfinite(x) else "-" for x in v[1:])
+
+
+def case_table(cases: list[CaseResult]) -> list[str]:
+    head = ("| suite | case | frames | ok % | ambiguous % | lost % | max X / Y / Z (deg) | RMS X / Y / Z (deg) | "
+            "p99 X / Y / Z (deg) | render fps | recover fps | readout fps |")
+    lines = [head, "|" + "---|" * 12]
+    for c in cases:
+        d = c.as_dict()
+        n = max(c.frames, 1)
+        lines.append(
+            f"| {c.suite} | {c.case} | {c.frames} | {100 * d['ok'] / n:.1f} | {100 * d['ambiguous'] / n:.1f} | "
+            f"{100 * d['lost'] / n:.1f} | {_fmt3(d['max_deg'])} | {_fmt3(d['rms_deg'])} | {_fmt3(d['p99_deg'])} | "
+            f"{d['render_fps']:.0f} | {d['recover_fps']:.0f} | {d['readout_fps']:.0f} |")
+    return lines
+
+
+def _versions() -> dict:
+    import cv2
+    import numba
+    import scipy
+
+    return {"gridvision": __version__, "python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "opencv": cv2.__version__, "numba": numba.__version__}
+
+
+def _machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import os
+
+    return {"platform": platform.platform(), "cpu": cpu, "cores": os.cpu_count()}
+
+
+def peak_memory_mb() -> float:
+    """Peak resident memory of this process (MB), from getrusage."""
+    kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return kb / 1024.0 if sys.platform != "darwin" else kb / 1024.0 / 1024.0
+
+
+def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: float) -> dict:
+    """Write report.md, results.json and plots/*.png into ``out_dir``; returns the JSON."""
+    from . import io as gio
+    from . import plots
+
+    out_dir = Path(out_dir)
+    (out_dir / "plots").mkdir(parents=True, exist_ok=True)
+    cases = result["cases"]
+    figures = plots.make_all(result, out_dir / "plots")
+    data = {"command": command, "seconds": seconds, "peak_memory_mb": peak_memory_mb(),
+            "versions": _versions(), "machine": _machine(), "rig": rig.name,
+            "cases": [c.as_dict() for c in cases], "table2": result.get("table2"),
+            "plots": [str(p.relative_to(out_dir)) for p in figures]}
+    md = [f"# gridvision benchmark: rig `{rig.name}`", "",
+          f"Command: `{command}`  ", f"Wall time: {seconds:.1f} s; peak memory {data['peak_memory_mb']:.0f} MB  ",
+          "Versions: " + ", ".join(f"{k} {v}" for k, v in data["versions"].items()) + "  ",
+          f"Machine: {data['machine']['cpu']}, {data['machine']['cores']} cores, {data['machine']['platform']}", "",
+          "Errors are the rotation R_est R_true^T in degrees, about stator X, Y, Z (`gridvision.evaluate`), "
+          "over the frames a user may use: `ok` ones, and `ambiguous` ones whose only ambiguity is the "
+          "grid's spin symmetry (their error taken modulo it). p99 is read from a fixed logarithmic "
+          "histogram (bins of about 1 %, upper edge). Rendering is the exact backend; recovery sees only "
+          "images and the rig. fps are per frame set (all sensors) on one core; readout fps is the CCD "
+          "timing model's rate for the window read.",
+          "", "## Results", "", *case_table(cases), ""]
+    if result.get("table2"):
+        md += ["## The paper's Table 2 beside gridvision", "",
+               "Specified (phi_X, phi_Y, phi_z), the paper's measured values (Lee & Zhou 2003, dual "
+               "optical-mouse encoder), and gridvision's recovered values (mean over the frames held at "
+               "that step) for the same motion; max err is the largest deviation from the specification.", "",
+               "| group | step | specified | paper measured | paper max err | gridvision | gridvision max err |",
+               "|---|---|---|---|---|---|---|"]
+        for r in result["table2"]:
+            f = lambda v: ", ".join(f"{x:.2f}" for x in v)  # noqa: E731
+            g = lambda v: ", ".join(f"{x:.4f}" for x in v)  # noqa: E731
+            md.append(f"| {r['group']} | {r['step']} | {f(r['spec'])} | {f(r['paper'])} | {r['paper_max_err']:.2f} | "
+                      f"{g(r['gridvision'])} | {r['gridvision_max_err']:.4f} |")
+        md.append("")
+    md += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures] + [""]
+    md += ["## Rig", "", "```toml", rig_to_toml(rig), "```", ""]
+    gio.atomic_write_text(out_dir / "report.md", "\n".join(md))
+    gio.atomic_write_text(out_dir / "results.json", json.dumps(data, indent=2, default=float) + "\n")
+    return data

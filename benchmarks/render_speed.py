@@ -44,13 +44,14 @@ def main(argv=None):
         pass
     import dataclasses
 
+    from gridvision.readout import quarter_window
     from gridvision.render import RigRenderer
-    from gridvision.rig import Window, preset
+    from gridvision.rig import preset
     from gridvision.trajectory import random_cone
 
     base = preset("patent-single")
     poses = random_cone(args.frames, 45.0, seed=0).R_stator_from_rotor
-    quarter = Window(41, 123, 48, 143)  # half the rows and half the columns, centred
+    quarter = quarter_window(base.sensors[0])  # half the rows and half the columns, centred
     results = {}
     for spp in (1, 4):
         rig = dataclasses.replace(base, render=dataclasses.replace(base.render, samples_per_pixel=spp))

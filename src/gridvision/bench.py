@@ -36,8 +36,8 @@ from . import __version__
 from . import conventions as cv
 from .evaluate import rotation_errors_deg
 from .identify import spin_symmetry_deg
-from .readout import frame_rate_hz, quarter_window
-from .rig import CodingSpec, NoiseSpec, Rig, Window, preset, rig_to_toml
+from .readout import frame_rate_hz
+from .rig import CodingSpec, NoiseSpec, Rig, Window, rig_to_toml
 from .trajectory import Trajectory, constant_rate, random_cone, table2, table2_rows
 
 __all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_bench", "write_report"]
@@ -207,7 +207,6 @@ def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> di
     extra: dict = {}
     base_noisy = _noisy(rig)
     cam0 = rig.sensors[0]
-    q_fps = frame_rate_hz(cam0, quarter_window(cam0))
     if "table2" in suites:
         say("table2")
         traj = (table2(("X", "XYz"), frame_rate_hz=30.0, dwell_s=0.2, transition_s=0.6) if quick

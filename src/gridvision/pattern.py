@@ -156,11 +156,17 @@ def reflectance(alpha_rad: np.ndarray, beta_rad: np.ndarray, footprint_mm: np.nd
 
 
 def surface_texture(p_rotor_mm: np.ndarray, grid: GridSpec, n_waves: int = 12) -> np.ndarray:
-    """Smooth rotor-fixed random field, zero mean, unit RMS: a sum of random plane waves."""
-    rng = np.random.default_rng([grid.seed, 101])
+    """The grid's background texture (``texture_scale_mm``, ``seed``): :func:`random_field`."""
+    return random_field(p_rotor_mm, grid.texture_scale_mm, grid.seed, n_waves)
+
+
+def random_field(p_rotor_mm: np.ndarray, scale_mm: float, seed: int, n_waves: int = 12) -> np.ndarray:
+    """Smooth rotor-fixed random field, zero mean, unit RMS: a sum of random plane waves of
+    wavelengths 0.5 .. 1.5 ``scale_mm`` in random 3-D directions (a "natural" surface)."""
+    rng = np.random.default_rng([seed, 101])
     k_dir = rng.normal(size=(n_waves, 3))
     k_dir /= np.linalg.norm(k_dir, axis=1, keepdims=True)
-    k = k_dir * (2 * np.pi / grid.texture_scale_mm) * rng.uniform(0.5, 1.5, size=(n_waves, 1))
+    k = k_dir * (2 * np.pi / scale_mm) * rng.uniform(0.5, 1.5, size=(n_waves, 1))
     phase = rng.uniform(0, 2 * np.pi, size=n_waves)
     arg = np.asarray(p_rotor_mm, np.float64) @ k.T + phase
     return (np.cos(arg).sum(axis=-1) * np.sqrt(2.0 / n_waves)).astype(np.float32)

@@ -1,0 +1,200 @@
+"""The paper's dual optical-sensor incremental encoder (Lee & Zhou 2003): kinematics, the
+sensor count model, and recovery by integrating counts.
+
+All in the paper's stator frame (+Z the rest shaft; :mod:`gridvision.conventions` converts to
+the internal patent frame).  Sensor k sits at r_k = R [-sin th_k, 0, cos th_k] (paper eq. 5;
+th_1 = 0, th_2 = theta); its frame is the stator frame turned about Y by th_k, so its x axis
+is [cos th_k, 0, sin th_k] and its y axis is Y.  The rotor's angular velocity is written
+w = w_X X + w_Y Y + w_z z (eq. 4: fixed X and Y, the body's z = shaft).
+
+Forward (eq. 9, re-derived from v_k = w x r_k):
+    v_x1 = R (w_Y + w_z sg sa)
+    v_y1 = R (-w_X - w_z sg ca)
+    v_y2 = R (-ct w_X - (st cg + ct sg ca) w_z)          (v_x2 repeats v_x1)
+Erratum: the paper's general row for v_yk prints "-sin g sin th_k" where the derivation (and
+its own eq. 9, third row) has "-sin th_k cos g".
+
+Inverse (eq. 11, re-derived):
+    d_phi_X = (-(st cg + ct sg ca) dy1 + sg ca dy2) / (R st cg)
+    d_phi_Y = (st cg dx1 - ct sg sa dy1 + sg sa dy2) / (R st cg)
+    d_phi_z = (ct dy1 - dy2) / (R st cg)
+Erratum: eq. 11's first row prints +(st cg + ct sg ca) for the dy1 term; the sign is minus
+(tests pin the inverse against the forward model).  At g = a = 0 this gives d_phi_X = -dy1/R,
+d_phi_Y = dx1/R (as the paper's singular case says) and d_phi_z = (ct dy1 - dy2)/(R st); the
+paper's printed "(dy2 - dy1 cos th)/(R cos th)" for the last is a second erratum.  Singular at
+g = 90 deg and theta = 0.
+
+Shaft update (eq. 10, 13): x_P = z_P tan phi_Y, y_P = -z_P tan phi_X (sign of 10b corrected,
+see conventions), so alpha = atan2(-tan phi_X, tan phi_Y), gamma = acos(1 / sqrt(1 + tan^2
+phi_X + tan^2 phi_Y)); the paper's atan2 in eq. 13a is undefined at phi_X = phi_Y = 0, where
+alpha is set to 0.
+
+Wrist apparatus: its phi_z is driven through a universal joint,
+theta_out = atan(tan(theta_in) / cos(gamma)) + constant (:func:`universal_joint_out`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import conventions as cv
+from ._config import param
+
+__all__ = ["IncrementalSpec", "forward_matrix", "forward", "inverse", "shaft_angles",
+           "universal_joint_out", "angular_rates", "CountModel", "simulate_counts",
+           "integrate_counts", "IncrementalResult"]
+
+
+@dataclass(frozen=True)
+class IncrementalSpec:
+    """The dual optical-sensor prototype (defaults: the paper's Table 1)."""
+
+    radius_mm: float = param(75.0, unit="mm", range=(1.0, 2000.0), doc="rotor radius R (Table 1)")
+    theta_deg: float = param(22.0, unit="deg", range=(1.0, 90.0),
+                             doc="angle between the two sensors' optical axes (Table 1)")
+    counts_per_mm: float = param(19.49, unit="counts/mm", range=(0.1, 1e4),
+                                 doc="measured resolution at 2 mm spacing (Table 1: 495 cpi)")
+    frame_rate_hz: float = param(1500.0, unit="Hz", range=(1.0, 1e6),
+                                 doc="sensor frame rate (HDNS-2000, Table 1)")
+    cycle_s: float = param(4.3538e-3, unit="s", range=(1e-6, 10.0),
+                           doc="computer cycle time: counts are summed and inverted per cycle (Table 1)")
+    missed_count_low: float = param(0.0, unit="counts", range=(-100.0, 100.0),
+                                    doc="white noise added to every readout per cycle, uniform in "
+                                        "[low, high] (the paper's Fig. 8 study uses (-4, 0))")
+    missed_count_high: float = param(0.0, unit="counts", range=(-100.0, 100.0), doc="see missed_count_low")
+    axis_offset_mm: float = param(0.0, unit="mm", range=(-50.0, 50.0),
+                                  doc="sensor 2's optical axis passes this far from the centre "
+                                      "(along Y): the axes do not meet")
+    seed: int = param(0, range=(0, None), doc="seed of the count noise")
+
+
+def forward_matrix(gamma, alpha, theta):
+    """(3, 3) map of (w_X, w_Y, w_z) to (v_x1, v_y1, v_y2) / R (eq. 9)."""
+    sg, cg, sa, ca = np.sin(gamma), np.cos(gamma), np.sin(alpha), np.cos(alpha)
+    st, ct = np.sin(theta), np.cos(theta)
+    return np.array([[0.0, 1.0, sg * sa], [-1.0, 0.0, -sg * ca], [-ct, 0.0, -(st * cg + ct * sg * ca)]])
+
+
+def forward(w, gamma, alpha, theta, radius):
+    """Sensor surface velocities (v_x1, v_y1, v_y2) (mm/s) for rates w = (w_X, w_Y, w_z)."""
+    return radius * forward_matrix(gamma, alpha, theta) @ np.asarray(w, float)
+
+
+def inverse(d, gamma, alpha, theta, radius):
+    """Closed-form eq. 11 (corrected): (dx1, dy1, dy2) in mm -> (d_phi_X, d_phi_Y, d_phi_z) rad."""
+    dx1, dy1, dy2 = d
+    sg, cg, sa, ca = np.sin(gamma), np.cos(gamma), np.sin(alpha), np.cos(alpha)
+    st, ct = np.sin(theta), np.cos(theta)
+    k = 1.0 / (radius * st * cg)
+    return np.array([k * (-(st * cg + ct * sg * ca) * dy1 + sg * ca * dy2),
+                     k * (st * cg * dx1 - ct * sg * sa * dy1 + sg * sa * dy2),
+                     k * (ct * dy1 - dy2)])
+
+
+def shaft_angles(phi_X, phi_Y):
+    """(alpha, gamma) of the shaft from the tilt angles (eq. 10, 13; sign of 10b corrected)."""
+    z = cv.shaft_from_paper_tilt(phi_X, phi_Y)
+    gamma = np.arccos(np.clip(z[..., 2], -1.0, 1.0))
+    alpha = np.where(np.hypot(z[..., 0], z[..., 1]) > 1e-12, np.arctan2(z[..., 1], z[..., 0]), 0.0)
+    return alpha, gamma
+
+
+def universal_joint_out(theta_in, gamma, constant=0.0):
+    """Output angle of the wrist's universal joint: atan(tan(theta_in) / cos(gamma)) + c,
+    continued across quadrants (atan2 of sin and cos cos(gamma))."""
+    return np.arctan2(np.sin(theta_in), np.cos(theta_in) * np.cos(gamma)) + constant
+
+
+def angular_rates(R_stator_from_rotor: np.ndarray, t_s: np.ndarray):
+    """True (w_X, w_Y, w_z) (rad/s) between consecutive poses, in the paper's frame, and the
+    (gamma, alpha) at the interval's midpoint: w (stator) from the relative rotation, split
+    along the non-orthogonal basis X, Y, z_body (eq. 4)."""
+    P = cv.R_PAPER_FROM_PATENT
+    Rp = P @ np.asarray(R_stator_from_rotor) @ P.T
+    dt = np.diff(t_s)
+    rel = Rp[1:] @ np.swapaxes(Rp[:-1], -1, -2)
+    w_st = cv.rotvec_from_matrix(rel) / dt[:, None]
+    mid = cv.matrix_from_rotvec(cv.rotvec_from_matrix(rel) * 0.5) @ Rp[:-1]
+    z = mid[:, :, 2]
+    B = np.stack([np.broadcast_to([1.0, 0, 0], z.shape), np.broadcast_to([0, 1.0, 0], z.shape), z], axis=-1)
+    w = np.linalg.solve(B, w_st[..., None])[..., 0]
+    gamma = np.arccos(np.clip(z[:, 2], -1, 1))
+    alpha = np.arctan2(z[:, 1], z[:, 0])
+    return w, gamma, alpha, mid
+
+
+@dataclass(frozen=True)
+class CountModel:
+    """Integer counts per sensor frame: t_s (n,), counts (n, 4) int = (x1, y1, x2, y2)."""
+
+    t_s: np.ndarray
+    counts: np.ndarray
+
+
+def simulate_counts(spec: IncrementalSpec, R_stator_from_rotor: np.ndarray, t_s: np.ndarray) -> CountModel:
+    """Kinematic count model: surface displacement of each sensor between consecutive sensor
+    frames (v_k = w x r_k, seen in the sensor frame), times counts per mm, output as integers
+    with the fractional remainder carried to the next frame, as a real sensor does.
+
+    ``R_stator_from_rotor``/``t_s`` must be sampled at the sensor frame rate.  The displacement
+    of a frame is computed exactly from the relative rotation (p_next - p_prev of the rotor
+    point under the sensor), not from a linearised velocity.
+    """
+    P = cv.R_PAPER_FROM_PATENT
+    Rp = P @ np.asarray(R_stator_from_rotor) @ P.T
+    R = spec.radius_mm
+    th = np.deg2rad(spec.theta_deg)
+    r1 = np.array([0.0, 0.0, R])
+    r2 = np.array([-R * np.sin(th), spec.axis_offset_mm, R * np.cos(th)])
+    r2 *= R / np.linalg.norm(r2)
+    ex = [np.array([1.0, 0, 0]), np.array([np.cos(th), 0.0, np.sin(th)])]
+    ey = np.array([0.0, 1.0, 0.0])
+    rel = Rp[1:] @ np.swapaxes(Rp[:-1], -1, -2)            # stator-frame motion of one frame
+    out = []
+    for k, r in enumerate((r1, r2)):
+        d = rel @ r - r                                      # (n-1, 3) surface displacement, mm
+        out += [d @ ex[k], d @ ey]
+    disp = np.stack(out, axis=1) * spec.counts_per_mm        # (n-1, 4) counts, real
+    acc = np.cumsum(disp, axis=0)
+    whole = np.floor(acc + 0.5)                               # carry the remainder
+    counts = np.diff(np.vstack([np.zeros((1, 4)), whole]), axis=0).astype(np.int64)
+    return CountModel(np.asarray(t_s)[1:], counts)
+
+
+@dataclass(frozen=True)
+class IncrementalResult:
+    t_s: np.ndarray               # (m,) end of each computer cycle
+    phi: np.ndarray               # (m, 3) integrated (phi_X, phi_Y, phi_z), rad
+    alpha: np.ndarray             # (m,)
+    gamma: np.ndarray             # (m,)
+
+    def R_stator_from_rotor(self) -> np.ndarray:
+        """Patent-frame rotations of the integrated angles (conventions.matrix_from_paper_angles)."""
+        return cv.matrix_from_paper_angles(self.phi[:, 0], self.phi[:, 1], self.phi[:, 2])
+
+
+def integrate_counts(spec: IncrementalSpec, counts: CountModel, phi0=(0.0, 0.0, 0.0),
+                     rng: np.random.Generator | None = None) -> IncrementalResult:
+    """Recover (phi_X, phi_Y, phi_z) by summing counts over each computer cycle, adding the
+    readout noise (missed counts) of the spec, inverting with eq. 11 at the current shaft
+    (alpha, gamma) and updating the shaft with eq. 10 and 13 (paper sec. 3.2)."""
+    rng = np.random.default_rng(spec.seed) if rng is None else rng
+    t = counts.t_s
+    per_cycle = max(1, int(round(spec.cycle_s * spec.frame_rate_hz)))
+    n = len(t) // per_cycle
+    c = counts.counts[: n * per_cycle].reshape(n, per_cycle, 4).sum(axis=1).astype(float)
+    if spec.missed_count_low != 0 or spec.missed_count_high != 0:
+        c += rng.uniform(spec.missed_count_low, spec.missed_count_high, size=c.shape)
+    d = c / spec.counts_per_mm                               # mm: x1, y1, x2, y2
+    th = np.deg2rad(spec.theta_deg)
+    phi = np.array(phi0, float)
+    out = np.empty((n, 3))
+    al, ga = np.empty(n), np.empty(n)
+    a, g = shaft_angles(phi[0], phi[1])
+    for i in range(n):
+        phi = phi + inverse((d[i, 0], d[i, 1], d[i, 3]), g, a, th, spec.radius_mm)
+        a, g = shaft_angles(phi[0], phi[1])
+        out[i], al[i], ga[i] = phi, a, g
+    return IncrementalResult(t[per_cycle - 1::per_cycle][:n], out, al, ga)

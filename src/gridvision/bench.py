@@ -251,8 +251,10 @@ def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> di
             g = dataclasses.replace(rig.grid, d_alpha_deg=d, d_beta_deg=d)
             for v in speeds:
                 rig_v = dataclasses.replace(base_noisy, grid=g, rated_speed_deg_s=v)
-                traj = constant_rate((0.3, 0.5, 0.8), v, dur, f_fps, ramp_s=ramp,
-                                     start=random_cone(1, 20.0, seed=2).R_stator_from_rotor[0])
+                # spin about the (tilted) shaft, so it stays in its feasible cone as a real
+                # joint's does, plus the ramp up from rest
+                R0 = random_cone(1, 20.0, seed=2).R_stator_from_rotor[0]
+                traj = constant_rate(tuple(R0[:, 0]), v, dur, f_fps, ramp_s=ramp, start=R0)
                 r = run_case("spacing", f"d {d:g} deg, {v:g} deg/s", rig_v, traj, window="full")
                 r_m, within = search_radius_px(rig_v, rig_v.cameras[0], 1.0 / f_fps)
                 r.extra.update(spacing_deg=d, speed_deg_s=v, search_px=r_m, within_limit=within)

@@ -17,6 +17,8 @@ Suites:
 * ``window``  quarter window vs full frame
 * ``sensors`` one sensor vs two
 * ``solver``  the patent's closed forms vs least squares
+* ``fusion``  drift over a long wandering motion: the paper's incremental encoder alone (its own
+  integration, and on SO(3)), and fused with the grid encoder by a complementary filter
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from .trajectory import Trajectory, constant_rate, random_cone, table2, table2_r
 
 __all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_bench", "write_report"]
 
-SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver")
+SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion")
 
 #: percentile histogram: log-spaced bins from 1e-7 to 360 deg (relative resolution ~1 %)
 _EDGES = np.concatenate([[0.0], np.logspace(-7, np.log10(360.0), 1600)])
@@ -273,7 +275,73 @@ def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> di
         say("solver")
         for s in ("lsq", "patent"):
             cases.append(run_case("solver", s, base_noisy, motion, solver=s, window="full"))
+    if "fusion" in suites:
+        say("fusion")
+        cases.extend(fusion_cases(rig, 8.0 if quick else 60.0))
     return {"cases": cases, **extra}
+
+
+def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> list[CaseResult]:
+    """Drift study: a wandering wrist motion; the incremental encoder at 1,500 fps with missed
+    counts (uniform in [-1, 0] per readout and cycle); the grid encoder (this rig, noisy, tracked
+    through rendered frames) at ``grid_rate_hz``; fused by :func:`gridvision.fusion.complementary_filter`."""
+    from . import fusion
+    from . import incremental as inc
+    from .render import RigRenderer
+    from .tracking import Tracker
+    from .trajectory import wander
+
+    spec = inc.IncrementalSpec(missed_count_low=-1.0, missed_count_high=0.0)
+    traj = wander(duration_s, spec.frame_rate_hz)
+    counts = inc.simulate_counts(spec, traj.R_stator_from_rotor, traj.t_s)
+    out = []
+    t0 = time.perf_counter()
+    runs = {m: inc.integrate_counts(spec, counts, mode=m) for m in ("paper", "so3")}
+    t_inc = time.perf_counter() - t0
+    idx = np.minimum(np.searchsorted(traj.t_s, runs["so3"].t_s), len(traj) - 1)
+    R_true = traj.R_stator_from_rotor[idx]
+    noisy = _noisy(rig)
+    renderer = RigRenderer(noisy)
+    full = {c.name: Window.full(c.width_px, c.height_px) for c in noisy.cameras}
+    tracker = Tracker(noisy, init_R=traj.R_stator_from_rotor[0])
+    step = max(1, int(round(spec.frame_rate_hz / grid_rate_hz)))
+    ia = np.arange(0, len(traj), step)
+    grid = CaseResult("fusion", f"grid encoder alone, {grid_rate_hz:g} Hz")
+    R_abs = np.full((len(ia), 3, 3), np.nan)
+    for n, i in enumerate(ia):
+        a = time.perf_counter()
+        imgs = renderer.render(traj.R_stator_from_rotor[i], frame_index=int(i))
+        b = time.perf_counter()
+        est = tracker.step({k: (v, full[k]) for k, v in imgs.items()}, float(traj.t_s[i]))
+        grid.render_s += b - a
+        grid.recover_s += time.perf_counter() - b
+        grid.frames += 1
+        grid.counts[est.status] += 1
+        if est.status == "ok":
+            R_abs[n] = est.R_stator_from_rotor
+            grid.errors.add(rotation_errors_deg(R_abs[n][None], traj.R_stator_from_rotor[i][None])[0])
+    renderer.close()
+    for m, res in runs.items():
+        c = CaseResult("fusion", f"incremental alone ({m} integration), {duration_s:g} s")
+        e = rotation_errors_deg(res.R_stator_from_rotor(), R_true)
+        c.frames = len(e)
+        c.counts["ok"] = len(e)
+        c.errors.add(e)
+        c.recover_s = t_inc / 2
+        c.extra["final_drift_deg"] = float(e[-1, 0])
+        out.append(c)
+    out.append(grid)
+    a = time.perf_counter()
+    R_f = fusion.complementary_filter(runs["so3"].t_s, runs["so3"].R_stator_from_rotor(), traj.t_s[ia], R_abs)
+    fused = CaseResult("fusion", f"fused (incremental so3 + grid at {grid_rate_hz:g} Hz)")
+    e = rotation_errors_deg(R_f, R_true)
+    fused.frames = len(e)
+    fused.counts["ok"] = len(e)
+    fused.errors.add(e)
+    fused.recover_s = time.perf_counter() - a + t_inc / 2
+    fused.extra["final_drift_deg"] = float(e[-1, 0])
+    out.append(fused)
+    return out
 
 
 # --------------------------------------------------------------------------- report

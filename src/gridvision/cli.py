@@ -92,6 +92,101 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _load_inc_spec(text):
+    from ._config import from_mapping, load_toml
+    from .incremental import IncrementalSpec
+
+    if text in (None, "paper-prototype"):
+        return IncrementalSpec()
+    data = load_toml(text)
+    extra = sorted(set(data) - {"incremental"})
+    if extra:
+        raise ValueError(f"{text}: unknown table [{extra[0]}] (expected [incremental])")
+    return from_mapping(IncrementalSpec, data.get("incremental", {}), str(text), "incremental")
+
+
+def _cmd_inc_simulate(args) -> int:
+    import dataclasses
+
+    import numpy as np
+
+    from . import incremental as inc
+    from . import io as gio
+    from .rig import _dump_toml
+    from .trajectory import load_trajectory, resample
+
+    spec = _load_inc_spec(args.rig)
+    traj = resample(load_trajectory(args.trajectory), spec.frame_rate_hz)
+    with gio.staged_directory(args.out, force=args.force) as tmp:
+        if args.images:
+            from . import mousesensor as ms
+
+            m = ms.MouseSensorSpec()
+            frames = ms.sensor_frames(spec, m, traj.R_stator_from_rotor)
+            counts = ms.counts_from_images(spec, m, frames, traj.t_s)
+            for k in range(2):
+                (tmp / f"S{k + 1}").mkdir()
+                lo, hi = frames[:, k].min(), frames[:, k].max()
+                for i in range(len(frames)):
+                    gio.write_frame(tmp / f"S{k + 1}" / f"{i:06d}.png",
+                                    np.rint((frames[i, k] - lo) / (hi - lo) * 255).astype(np.uint8))
+        else:
+            counts = inc.simulate_counts(spec, traj.R_stator_from_rotor, traj.t_s)
+        lines = ["t_s,x1,y1,x2,y2"] + [f"{t:.9g},{c[0]},{c[1]},{c[2]},{c[3]}" for t, c in zip(counts.t_s, counts.counts)]
+        gio.atomic_write_text(tmp / "counts.csv", "\n".join(lines) + "\n")
+        gio.write_truth(tmp / "truth.csv", traj.t_s, traj.R_stator_from_rotor, traj.label)
+        gio.atomic_write_text(tmp / "incremental.toml", _dump_toml({"incremental": dataclasses.asdict(spec)}))
+    print(f"wrote {len(counts.t_s)} sensor frames of counts to {Path(args.out) / 'counts.csv'}")
+    return 0
+
+
+def _cmd_inc_recover(args) -> int:
+    import numpy as np
+
+    from . import incremental as inc
+    from . import io as gio
+
+    path = Path(args.counts)
+    spec = _load_inc_spec(args.rig or (path.parent / "incremental.toml" if (path.parent / "incremental.toml").exists()
+                                       else None))
+    try:
+        raw = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a counts CSV (t_s,x1,y1,x2,y2): {exc}") from None
+    if raw.shape[1] != 5:
+        raise ValueError(f"{path}: expected 5 columns t_s,x1,y1,x2,y2, got {raw.shape[1]}")
+    res = inc.integrate_counts(spec, inc.CountModel(raw[:, 0], raw[:, 1:].astype(np.int64)), mode=args.mode)
+    gio.write_truth(args.out, res.t_s, res.R_stator_from_rotor())
+    print(f"wrote {len(res.t_s)} orientations (one per computer cycle, mode {args.mode}) to {args.out}")
+    return 0
+
+
+def _cmd_inc_paper(args) -> int:
+    import dataclasses
+    import json
+
+    from . import io as gio
+    from . import paperstudy
+
+    spec = dataclasses.replace(_load_inc_spec(args.rig), missed_count_low=args.missed_low,
+                               missed_count_high=args.missed_high, axis_offset_mm=args.axis_offset_mm)
+    rows = paperstudy.reproduce_table2(spec)
+    with gio.staged_directory(args.out, force=True) as tmp:
+        fig8 = paperstudy.fig8_study(spec, tmp / "fig8.png")
+        table = paperstudy.table2_markdown(rows)
+        md = ["# The paper's prototype, simulated", "",
+              f"Missed counts per readout and cycle: uniform in [{spec.missed_count_low:g}, {spec.missed_count_high:g}];"
+              f" sensor 2 axis offset {spec.axis_offset_mm:g} mm; count quantisation 1 / {spec.counts_per_mm:g} mm.",
+              "", *table, "", "Fig. 8 study (white noise (-4, 0) counts at 45 deg inclination): final errors "
+              f"(deg) without noise {fig8['final_error_clean_deg']}, with {fig8['final_error_noisy_deg']}.",
+              "", "![fig8](fig8.png)", ""]
+        gio.atomic_write_text(tmp / "report.md", "\n".join(md))
+        gio.atomic_write_text(tmp / "results.json", json.dumps({"table2": rows, "fig8": fig8}, indent=2))
+    print("\n".join(table))
+    print(f"report: {Path(args.out) / 'report.md'}")
+    return 0
+
+
 def _cmd_demo(args) -> int:
     from . import demo
 
@@ -138,10 +233,36 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="accuracy and speed benchmark of a sensor design")
     b.add_argument("--rig", default="patent-dual", help="rig TOML file or preset (default patent-dual)")
     b.add_argument("--suite", action="append", metavar="NAME",
-                   help="table2, random, noise, spacing, window, sensors, solver (repeat; default all)")
+                   help="table2, random, noise, spacing, window, sensors, solver, fusion (repeat; default all)")
     b.add_argument("--quick", action="store_true", help="small cases: under a minute on one core")
     b.add_argument("--out", required=True, help="report folder (replaced when the run completes)")
     b.set_defaults(func=_cmd_bench)
+
+    inc = sub.add_parser("incremental", help="the paper's dual optical-sensor incremental encoder")
+    isub = inc.add_subparsers(dest="inc_command", required=True)
+    si = isub.add_parser("simulate", help="counts (and sensor images) for a trajectory")
+    si.add_argument("--rig", default="paper-prototype",
+                    help="TOML file with an [incremental] table, or paper-prototype (Table 1)")
+    si.add_argument("--trajectory", default="table2")
+    si.add_argument("--out", required=True)
+    si.add_argument("--images", action="store_true", help="render the 16 x 16 sensor images and take "
+                                                          "counts from image correlation (slow)")
+    si.add_argument("--force", action="store_true")
+    si.set_defaults(func=_cmd_inc_simulate)
+    ri = isub.add_parser("recover", help="orientations from a counts CSV")
+    ri.add_argument("counts")
+    ri.add_argument("--out", required=True)
+    ri.add_argument("--rig", default=None, help="default: incremental.toml beside the counts, else Table 1")
+    ri.add_argument("--mode", choices=("paper", "so3"), default="paper",
+                    help="paper: integrate the angles as the paper does; so3: integrate on SO(3)")
+    ri.set_defaults(func=_cmd_inc_recover)
+    pi = isub.add_parser("paper", help="the paper's Table 2 through the simulated prototype, and Fig. 8")
+    pi.add_argument("--rig", default="paper-prototype")
+    pi.add_argument("--missed-low", type=float, default=0.0)
+    pi.add_argument("--missed-high", type=float, default=0.0)
+    pi.add_argument("--axis-offset-mm", type=float, default=0.0)
+    pi.add_argument("--out", required=True)
+    pi.set_defaults(func=_cmd_inc_paper)
 
     pat = sub.add_parser("pattern", help="the grid pattern")
     psub = pat.add_subparsers(dest="pattern_command", required=True)

@@ -166,20 +166,34 @@ def simulate_counts(spec: IncrementalSpec, R_stator_from_rotor: np.ndarray, t_s:
 @dataclass(frozen=True)
 class IncrementalResult:
     t_s: np.ndarray               # (m,) end of each computer cycle
-    phi: np.ndarray               # (m, 3) integrated (phi_X, phi_Y, phi_z), rad
+    phi: np.ndarray               # (m, 3) (phi_X, phi_Y, phi_z), rad
     alpha: np.ndarray             # (m,)
     gamma: np.ndarray             # (m,)
+    R_paper: np.ndarray           # (m, 3, 3) orientation in the paper's frame
 
     def R_stator_from_rotor(self) -> np.ndarray:
-        """Patent-frame rotations of the integrated angles (conventions.matrix_from_paper_angles)."""
-        return cv.matrix_from_paper_angles(self.phi[:, 0], self.phi[:, 1], self.phi[:, 2])
+        """Patent-frame (internal) rotations."""
+        P = cv.R_PAPER_FROM_PATENT
+        return P.T @ self.R_paper @ P
 
 
 def integrate_counts(spec: IncrementalSpec, counts: CountModel, phi0=(0.0, 0.0, 0.0),
-                     rng: np.random.Generator | None = None) -> IncrementalResult:
-    """Recover (phi_X, phi_Y, phi_z) by summing counts over each computer cycle, adding the
-    readout noise (missed counts) of the spec, inverting with eq. 11 at the current shaft
-    (alpha, gamma) and updating the shaft with eq. 10 and 13 (paper sec. 3.2)."""
+                     rng: np.random.Generator | None = None, mode: str = "paper") -> IncrementalResult:
+    """Recover the orientation by summing counts over each computer cycle (adding the spec's
+    readout noise), inverting with eq. 11 at the current shaft (alpha, gamma), and updating.
+
+    mode ``paper``: the paper's integration (sec. 3.2): phi += d_phi, the shaft from eq. 10 and
+    13, the orientation from (phi_X, phi_Y, phi_z) as in :func:`cv.matrix_from_paper_angles`.
+    This treats the integrated angles as coordinates, which holds for the paper's motions (one
+    axis at a time from rest) but not for combined wandering motion, where it drifts even with
+    perfect counts.  mode ``so3``: the rotation is integrated on SO(3),
+    R <- exp(d_phi_X X + d_phi_Y Y + d_phi_z z) R with z the current shaft (eq. 4 exactly);
+    phi is then read from R.
+    """
+    if mode not in ("paper", "so3"):
+        raise ValueError(f"mode must be 'paper' or 'so3', got {mode!r}")
+    from .solvers import _rodrigues
+
     rng = np.random.default_rng(spec.seed) if rng is None else rng
     t = counts.t_s
     per_cycle = max(1, int(round(spec.cycle_s * spec.frame_rate_hz)))
@@ -190,11 +204,28 @@ def integrate_counts(spec: IncrementalSpec, counts: CountModel, phi0=(0.0, 0.0, 
     d = c / spec.counts_per_mm                               # mm: x1, y1, x2, y2
     th = np.deg2rad(spec.theta_deg)
     phi = np.array(phi0, float)
+    Rp = cv.R_PAPER_FROM_PATENT @ cv.matrix_from_paper_angles(*phi) @ cv.R_PAPER_FROM_PATENT.T
     out = np.empty((n, 3))
     al, ga = np.empty(n), np.empty(n)
+    Rs = np.empty((n, 3, 3))
     a, g = shaft_angles(phi[0], phi[1])
+    X, Y = np.array([1.0, 0, 0]), np.array([0, 1.0, 0])
     for i in range(n):
-        phi = phi + inverse((d[i, 0], d[i, 1], d[i, 3]), g, a, th, spec.radius_mm)
-        a, g = shaft_angles(phi[0], phi[1])
+        dphi = inverse((d[i, 0], d[i, 1], d[i, 3]), g, a, th, spec.radius_mm)
+        if mode == "paper":
+            phi = phi + dphi
+            a, g = shaft_angles(phi[0], phi[1])
+        else:
+            z = Rp[:, 2]
+            Rp = _rodrigues(dphi[0] * X + dphi[1] * Y + dphi[2] * z) @ Rp
+            z = Rp[:, 2]
+            g = float(np.arccos(np.clip(z[2], -1, 1)))
+            a = float(np.arctan2(z[1], z[0])) if np.hypot(z[0], z[1]) > 1e-12 else 0.0
         out[i], al[i], ga[i] = phi, a, g
-    return IncrementalResult(t[per_cycle - 1::per_cycle][:n], out, al, ga)
+        Rs[i] = Rp
+    P = cv.R_PAPER_FROM_PATENT
+    if mode == "paper":
+        Rs = P @ cv.matrix_from_paper_angles(out[:, 0], out[:, 1], out[:, 2]) @ P.T
+    else:
+        out = cv.paper_angles_from_matrix(P.T @ Rs @ P)[:, :3]
+    return IncrementalResult(t[per_cycle - 1::per_cycle][:n], out, al, ga, Rs)

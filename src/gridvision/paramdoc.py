@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ._config import describe_fields
+from .incremental import IncrementalSpec
 from .rig import (
     BlurSpec,
     CodingSpec,
@@ -34,6 +35,8 @@ SECTIONS = [
     ("[blur]", BlurSpec, "defocus and motion blur"),
     ("[render]", RenderSpec, "renderer settings"),
     ("[trajectory] (trajectory files)", TrajectorySpec, "motions for `gridvision render`"),
+    ("[incremental] (incremental encoder files)", IncrementalSpec,
+     "the paper's dual optical-sensor prototype for `gridvision incremental`"),
 ]
 
 

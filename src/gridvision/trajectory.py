@@ -314,3 +314,27 @@ def load_trajectory(spec: str | Path) -> Trajectory:
         if isinstance(exc, ConfigError):
             raise
         raise ConfigError(f"{path}: {exc}") from None
+
+
+def resample(traj: Trajectory, frame_rate_hz: float) -> Trajectory:
+    """The same motion at another frame rate (slerp between its samples)."""
+    if len(traj) < 2:
+        return traj
+    return _resample(traj.t_s, traj.R_stator_from_rotor, frame_rate_hz)
+
+
+def wander(duration_s: float = 60.0, frame_rate_hz: float = 1500.0, tilt_deg: float = 20.0,
+           spin_deg: float = 60.0, seed: int = 0) -> Trajectory:
+    """A smooth, long wrist motion for drift studies: phi_X, phi_Y and phi_z (paper angles)
+    each a sum of three sinusoids of random phase at 0.05 .. 0.4 Hz, tilts within
+    +-``tilt_deg`` and spin within +-``spin_deg``."""
+    rng = np.random.default_rng(seed)
+    n = int(np.floor(duration_s * frame_rate_hz + 1e-9)) + 1
+    t = np.arange(n) / frame_rate_hz
+    ang = []
+    for amp in (tilt_deg, tilt_deg, spin_deg):
+        f = rng.uniform(0.05, 0.4, 3)
+        ph = rng.uniform(0, 2 * np.pi, 3)
+        a = np.sum(np.sin(2 * np.pi * f[:, None] * t[None] + ph[:, None]), axis=0) / 3.0
+        ang.append(np.deg2rad(amp) * (a - a[0]))
+    return Trajectory(t, cv.matrix_from_paper_angles(*ang))

@@ -132,7 +132,8 @@ def _cmd_inc_simulate(args) -> int:
                                     np.rint((frames[i, k] - lo) / (hi - lo) * 255).astype(np.uint8))
         else:
             counts = inc.simulate_counts(spec, traj.R_stator_from_rotor, traj.t_s)
-        lines = ["t_s,x1,y1,x2,y2"] + [f"{t:.9g},{c[0]},{c[1]},{c[2]},{c[3]}" for t, c in zip(counts.t_s, counts.counts)]
+        lines = ["t_s,x1,y1,x2,y2"] + [f"{t:.9g},{c[0]},{c[1]},{c[2]},{c[3]}"
+                                       for t, c in zip(counts.t_s, counts.counts)]
         gio.atomic_write_text(tmp / "counts.csv", "\n".join(lines) + "\n")
         gio.write_truth(tmp / "truth.csv", traj.t_s, traj.R_stator_from_rotor, traj.label)
         gio.atomic_write_text(tmp / "incremental.toml", _dump_toml({"incremental": dataclasses.asdict(spec)}))
@@ -175,7 +176,8 @@ def _cmd_inc_paper(args) -> int:
         fig8 = paperstudy.fig8_study(spec, tmp / "fig8.png")
         table = paperstudy.table2_markdown(rows)
         md = ["# The paper's prototype, simulated", "",
-              f"Missed counts per readout and cycle: uniform in [{spec.missed_count_low:g}, {spec.missed_count_high:g}];"
+              "Missed counts per readout and cycle: uniform in "
+              f"[{spec.missed_count_low:g}, {spec.missed_count_high:g}];"
               f" sensor 2 axis offset {spec.axis_offset_mm:g} mm; count quantisation 1 / {spec.counts_per_mm:g} mm.",
               "", *table, "", "Fig. 8 study (white noise (-4, 0) counts at 45 deg inclination): final errors "
               f"(deg) without noise {fig8['final_error_clean_deg']}, with {fig8['final_error_noisy_deg']}.",

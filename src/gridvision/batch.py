@@ -18,7 +18,6 @@ chunk's motion is taken, so a plain grid tracked from a known start stays ``ok``
 
 from __future__ import annotations
 
-import json
 import re
 import sys
 from dataclasses import dataclass
@@ -260,16 +259,3 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
         print(f"recovered {n} frames: " + ", ".join(f"{v} {k}" for k, v in counts.items()),
               file=sys.stderr)
     return RecoverSummary(out_csv, n, counts, time.perf_counter() - t0), results
-
-
-def read_poses(path: str | Path) -> list[dict]:
-    """Read a poses CSV back as dicts (strings)."""
-    import csv
-
-    with Path(path).open(newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
-def summary_json(s: RecoverSummary) -> str:
-    return json.dumps({"out": str(s.out_csv), "frames": s.frames, **s.counts,
-                       "seconds": round(s.seconds, 3)})

@@ -21,14 +21,11 @@ Suites:
 import argparse
 import dataclasses
 import json
-import os
 import sys
 import time
 
-for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[var] = "1"
-
-import numpy as np  # noqa: E402
+import _onecore  # noqa: F401  (one thread, before numpy loads)
+import numpy as np
 
 
 def run_sequence(rig, traj, config, init=True, frames=None):
@@ -77,18 +74,15 @@ def main(argv=None):
     ap.add_argument("--random", type=int, default=1000, help="random orientations (default 1000)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
-    try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    except (AttributeError, OSError):
-        pass
+    _onecore.pin_to_one_core()
+    from gridvision.bench import _noisy
     from gridvision.readout import frame_rate_hz, quarter_window
-    from gridvision.rig import CodingSpec, NoiseSpec, Window, preset
+    from gridvision.rig import CodingSpec, Window, preset
     from gridvision.tracking import RecoverConfig
     from gridvision.trajectory import constant_rate, random_cone, table2
 
     base = preset("patent-dual")
-    noisy = dataclasses.replace(base, noise=NoiseSpec(read_noise_dn=2.0, seed=1),
-                                blur=dataclasses.replace(base.blur, defocus_sigma_px=0.7))
+    noisy = _noisy(base)
     res = {}
     t2 = table2(frame_rate_hz=30.0)
     for name, rig in (("table2-clean", base), ("table2-noisy", noisy)):

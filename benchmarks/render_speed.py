@@ -14,10 +14,8 @@ import os
 import sys
 import time
 
-for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[var] = "1"
-
-import numpy as np  # noqa: E402
+import _onecore  # noqa: F401  (one thread, before numpy loads)
+import numpy as np
 
 
 def fps(renderer, poses, repeats):
@@ -38,10 +36,7 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     ap.add_argument("--pyrender", action="store_true", help="also time the pyrender backend")
     args = ap.parse_args(argv)
-    try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    except (AttributeError, OSError):
-        pass
+    _onecore.pin_to_one_core()
     import dataclasses
 
     from gridvision.readout import quarter_window

@@ -175,6 +175,8 @@ def run_case(suite: str, case: str, rig: Rig, traj: Trajectory, *, window: str =
 
 
 def _noisy(rig: Rig, sigma: float = 2.0, blur: float = 0.7) -> Rig:
+    """The rig with issue 3's "realistic" sensor: read noise ``sigma`` DN (8 bit) and
+    ``blur`` px defocus (used by the demo, the benchmarks and the tests alike)."""
     return dataclasses.replace(rig, noise=NoiseSpec(read_noise_dn=sigma, seed=1),
                                blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur))
 

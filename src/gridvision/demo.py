@@ -9,7 +9,6 @@ d_beta) -- and prints the accuracy against the truth it rendered.
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -32,15 +31,14 @@ def _print_table(title: str, t: dict) -> None:
 
 def run(out_dir: Path, force: bool = True) -> int:
     from .batch import recover_folder
+    from .bench import _noisy
     from .dataset import render_dataset
     from .evaluate import error_table
     from .identify import spin_symmetry_deg
-    from .rig import NoiseSpec, preset
+    from .rig import preset
     from .trajectory import table2
 
-    base = preset("patent-dual")
-    rig = dataclasses.replace(base, noise=NoiseSpec(read_noise_dn=2.0, seed=1),
-                              blur=dataclasses.replace(base.blur, defocus_sigma_px=0.7))
+    rig = _noisy(preset("patent-dual"))
     traj = table2(("XYz",), frame_rate_hz=30.0)
     out_dir = Path(out_dir)
     s = render_dataset(rig, traj, out_dir / "frames", force=force, progress=True,

@@ -68,12 +68,9 @@ def fig8_study(spec: inc.IncrementalSpec, path: Path | None = None, duration_s: 
     e_clean = np.rad2deg(clean.phi - truth)
     e_noisy = np.rad2deg(noisy.phi - truth)
     if path is not None:
-        import matplotlib
+        from .plots import _plt, save
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+        fig, ax = _plt().subplots(3, 1, figsize=(7, 7), sharex=True)
         for k, name in enumerate(("phi_X", "phi_Y", "phi_z")):
             ax[k].plot(clean.t_s, e_clean[:, k], label="counts only (quantisation)")
             ax[k].plot(clean.t_s, e_noisy[:, k], label="with white noise (-4, 0) counts")
@@ -81,8 +78,6 @@ def fig8_study(spec: inc.IncrementalSpec, path: Path | None = None, duration_s: 
         ax[0].legend(fontsize=8)
         ax[0].set_title("Fig. 8 study: missed counts at 45 deg inclination (simulated prototype)")
         ax[-1].set_xlabel("time (s)")
-        fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        save(fig, path)
     return {"final_error_clean_deg": e_clean[-1].tolist(), "final_error_noisy_deg": e_noisy[-1].tolist(),
             "max_error_noisy_deg": np.abs(e_noisy).max(axis=0).tolist()}

@@ -19,6 +19,14 @@ def _plt():
     return plt
 
 
+def save(fig, path: Path) -> Path:
+    """Lay out, write as PNG and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return path
+
+
 def motion_panels(series: dict, path: Path) -> Path:
     """(a) recovered and specified phi_X, phi_Y, phi_z against time; (b) the error."""
     plt = _plt()
@@ -41,10 +49,7 @@ def motion_panels(series: dict, path: Path) -> Path:
     ax[1].set_ylabel("error (deg)")
     ax[1].set_xlabel("time (s)")
     ax[1].set_title("(b) orientation error")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def error_histograms(cases, path: Path) -> Path:
@@ -66,10 +71,7 @@ def error_histograms(cases, path: Path) -> Path:
     ax.set_xlim(1e-5, 1.0)
     ax.legend(fontsize=7)
     ax.set_title("error histograms")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def error_vs_noise(cases, path: Path) -> Path:
@@ -86,10 +88,7 @@ def error_vs_noise(cases, path: Path) -> Path:
     ax.set_yscale("log")
     ax.legend(fontsize=7)
     ax.set_title("error against noise")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def lock_loss_vs_speed(cases, path: Path) -> Path:
@@ -105,10 +104,7 @@ def lock_loss_vs_speed(cases, path: Path) -> Path:
     ax.set_ylim(-0.05, 1.05)
     ax.legend(fontsize=8)
     ax.set_title("lock loss against speed (full frames at their readout rate)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def make_all(result: dict, out_dir: Path) -> list[Path]:

@@ -29,6 +29,7 @@ import numpy as np
 
 
 def run_sequence(rig, traj, config, init=True, frames=None):
+    from gridvision import conventions as cv
     from gridvision.render import RigRenderer
     from gridvision.rig import Window
     from gridvision.tracking import Tracker
@@ -37,7 +38,9 @@ def run_sequence(rig, traj, config, init=True, frames=None):
     if frames is None:
         r = RigRenderer(rig)
         frames = [{k: (v, full[k]) for k, v in r.render(R, i).items()} for i, R in enumerate(traj.R_stator_from_rotor)]
-    trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None)
+    w0 = cv.angular_velocity_rad_s(traj.R_stator_from_rotor[0], traj.R_stator_from_rotor[1], traj.t_s[1] - traj.t_s[0])
+    trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None,
+                  init_w_rad_s=w0 if init else None)
     t0 = time.perf_counter()
     ests = [trk.step(f, traj.t_s[i]) for i, f in enumerate(frames)]
     dt = time.perf_counter() - t0
@@ -51,9 +54,15 @@ def summarise(ests, R_true, modulo=0.0):
                   for e in ests])
     err = rotation_errors_deg(R, R_true, modulo)
     status = np.array([e.status for e in ests])
-    ok_err = err[status == "ok", 0]
+    ok = status == "ok"
+    ok_err = err[ok, 0]
+    prot = np.array([e.protection_deg for e in ests])[ok]
+    ratio = ok_err / prot
     return {"frames": len(ests), **{s: int((status == s).sum()) for s in ("ok", "ambiguous", "lost")},
-            **error_stats(err), "ok_above_0.5deg": int((ok_err > 0.5).sum())}
+            **error_stats(err), "ok_above_0.5deg": int((ok_err > 0.5).sum()),
+            "wrong_ok": int(np.sum(~(ok_err <= prot))),
+            "max_err_over_protection": float(np.max(ratio)) if len(ratio) else float("nan"),
+            "median_protection_deg": float(np.median(prot)) if len(prot) else float("nan")}
 
 
 def acquire_each(rig, traj, modulo):
@@ -98,18 +107,21 @@ def main(argv=None):
     res["random-noisy/grey-coded"] = acquire_each(grey, rc, 0.0)
     q = quarter_window(base.sensors[0])
     fps = frame_rate_hz(base.sensors[0], q)
-    rng = np.random.default_rng(3)
     rated = []
+    # spun up from rest to the rated speed within the rated acceleration (cosine ramp, peak
+    # pi/2 v / ramp), about the shaft of five tilted starts (the joint stays in its cone)
+    ramp = np.pi / 2 * base.rated_speed_deg_s / base.rated_accel_deg_s2
     for k in range(5):
-        axis = rng.normal(size=3)
-        traj = constant_rate(tuple(axis), base.rated_speed_deg_s, 0.25, fps,
-                             start=random_cone(1, 30.0, seed=k).R_stator_from_rotor[0])
+        R0 = random_cone(1, 30.0, seed=k).R_stator_from_rotor[0]
+        traj = constant_rate(tuple(R0[:, 0]), base.rated_speed_deg_s, ramp + 0.25, fps, start=R0, ramp_s=ramp)
         ests, _, _ = run_sequence(noisy, traj, RecoverConfig())
         rated.append(summarise(ests, traj.R_stator_from_rotor))
     res[f"rated-speed {base.rated_speed_deg_s:g} deg/s at {fps:.0f} fps"] = {
-        "frames": sum(r["frames"] for r in rated), "lost": sum(r["lost"] for r in rated),
+        "frames": sum(r["frames"] for r in rated), **{s: sum(r[s] for r in rated) for s in ("ok", "ambiguous", "lost")},
         "max": [max(r["max"][i] for r in rated) for i in range(4)],
-        "ok_above_0.5deg": sum(r["ok_above_0.5deg"] for r in rated)}
+        "ok_above_0.5deg": sum(r["ok_above_0.5deg"] for r in rated),
+        "wrong_ok": sum(r["wrong_ok"] for r in rated),
+        "max_err_over_protection": max(r["max_err_over_protection"] for r in rated)}
     # throughput: tracking only (frames pre-rendered), best of 3
     traj = table2(("XYz",), frame_rate_hz=fps)
     thr = {}
@@ -128,7 +140,10 @@ def main(argv=None):
             print(f"{'':<48} max  {' '.join(f'{x:.4f}' for x in v['max'])}")
             if "rms" in v:
                 print(f"{'':<48} rms  {' '.join(f'{x:.4f}' for x in v['rms'])}")
-            print(f"{'':<48} ok frames with error > 0.5 deg: {v['ok_above_0.5deg']}")
+            print(f"{'':<48} ok frames with error > 0.5 deg: {v['ok_above_0.5deg']}; wrong-ok (error > "
+                  f"protection_deg): {v['wrong_ok']}; max error / protection {v['max_err_over_protection']:.3f}"
+                  + (f"; median protection {v['median_protection_deg']:.4f} deg" if "median_protection_deg" in v
+                     else ""))
         else:
             print(f"{k:<48} " + ", ".join(f"{a}={b:.1f}" for a, b in v.items()))
     if args.json:

@@ -50,14 +50,25 @@ def test_cli_recover_with_truth_init(dataset, tmp_path, capsys):
 
 def test_cli_recover_absolute_and_quaternion_init(dataset, tmp_path):
     out = tmp_path / "abs.csv"
-    assert main(["recover", str(dataset), "--rig", "patent-dual", "--out", str(out), "--no-progress"]) == 0
+    # every frame ambiguous, none ok: the CSV is written and the exit status says so (3)
+    assert main(["recover", str(dataset), "--rig", "patent-dual", "--out", str(out), "--no-progress"]) == 3
     rows, _ = errors(out, dataset / "truth.csv")
     assert all(r["status"] == "ambiguous" and float(r["spin_ambiguity_deg"]) == 5 for r in rows)
+    # a quaternion start says nothing of the velocity: at 30 fps a rig rated 360 deg/s could
+    # have turned a whole cell by frame 1, so the identity is not settled ...
     out2 = tmp_path / "q.csv"
     assert main(["recover", str(dataset), "--rig", "patent-dual", "--out", str(out2), "--no-progress",
                  "--init", "1,0,0,0", "--full-frame", "--solver", "patent"]) == 0
     rows, err = errors(out2, dataset / "truth.csv")
+    assert rows[0]["status"] == "ok" and all(r["status"] == "ambiguous" for r in rows[1:])
+    assert "one-cell jump" in rows[1]["reason"]
+    # ... unless the user says the joint starts at rest (it does: Table 2 starts with a dwell)
+    out2 = tmp_path / "q2.csv"
+    assert main(["recover", str(dataset), "--rig", "patent-dual", "--out", str(out2), "--no-progress",
+                 "--init", "1,0,0,0", "--start-at-rest", "--full-frame", "--solver", "patent"]) == 0
+    rows, err = errors(out2, dataset / "truth.csv")
     assert all(r["status"] == "ok" and r["solver"] == "patent" for r in rows) and np.nanmax(err) < 0.1
+    assert all(float(r["protection_deg"]) >= e for r, e in zip(rows, err))
     assert rows[0]["window_Q1"] == "0-164:0-191"
 
 
@@ -106,13 +117,14 @@ def test_frames_not_rendered_by_gridvision(tmp_path):
     # only images and a rig: no dataset.json, no truth.csv; frame rate from --fps
     from gridvision.render import RigRenderer
 
-    rig = preset("patent-single")
+    # rated for Table 2's motion (the judge bounds each frame's motion by the rig's ratings)
+    rig = dataclasses.replace(preset("patent-single"), rated_speed_deg_s=100.0, rated_accel_deg_s2=400.0)
     r = RigRenderer(rig)
-    traj = table2(("X",), frame_rate_hz=10.0)
+    traj = table2(("X",), frame_rate_hz=30.0)
     (tmp_path / "Q1").mkdir()
     for i in range(6):
         gio.write_frame(tmp_path / "Q1" / f"{i:06d}.tif", r.render(traj.R_stator_from_rotor[i], i)["Q1"])
-    s, res = recover_folder(tmp_path, rig, tmp_path / "p.csv", init="1,0,0,0", frame_rate_hz=10.0)
+    s, res = recover_folder(tmp_path, rig, tmp_path / "p.csv", init="1,0,0,0", frame_rate_hz=30.0)
     assert s.counts["ok"] == 6
     assert all(cv.angle_between_rotations(e.R_stator_from_rotor, R) < np.deg2rad(0.05)
                for e, R in zip(res, traj.R_stator_from_rotor[:6]))

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from gridvision import io as gio
 from gridvision.batch import recover_folder
-from gridvision.bench import ErrorAccumulator, run_case
+from gridvision.bench import CaseResult, ErrorAccumulator, case_table, run_bench, run_case, write_report
 from gridvision.cli import main
 from gridvision.dataset import render_dataset
 from gridvision.rig import NoiseSpec, preset
@@ -73,8 +73,95 @@ def test_bench_cli_writes_report(tmp_path, capsys):
                                               if r["group"] in ("X", "XYz"))
     md = (out / "report.md").read_text()
     assert "## The paper's Table 2 beside gridvision" in md and "[[sensor]]" in md
+    # the wrong-ok count and ok_above_0.5deg of every case: in results.json, the table, report.md
+    assert "| wrong-ok | max err / prot | ok > 0.5 deg |" in text and "| wrong-ok |" in md
+    assert all(isinstance(c["wrong_ok"], int) for c in data["cases"])
     assert (out / "plots" / "motion_fig7.png").stat().st_size > 10_000
     for c in data["cases"]:
         assert c["ok_above_0.5deg"] == 0
         assert f"| {c['suite']} | {c['case']} | {c['frames']} |" in text
     assert main(["bench", "--suite", "nope", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_wrong_ok_frames_are_counted():
+    c = CaseResult("t", "deliberately wrong")
+    # an ok frame 10 deg off that promised 0.01 deg: wrong-ok, and above 0.5 deg
+    c.record("ok", [10.0, 6.0, 8.0, 0.0], protection_deg=0.01)
+    assert (c.wrong_ok, c.ok_above_half_deg) == (1, 1)
+    assert np.isclose(c.max_error_over_protection, 1000.0)
+    # within its promise: not counted
+    c.record("ok", [0.004, 0.002, 0.002, 0.002], protection_deg=0.01)
+    # an ok frame without a protection level promises nothing: counted
+    c.record("ok", [0.001, 0.001, 0.0, 0.0])
+    # not ok: a big error is no broken promise
+    c.record("ambiguous", [40.0, 40.0, 0.0, 0.0])
+    c.record("lost")
+    d = c.as_dict()
+    assert (d["frames"], d["ok"], d["ambiguous"], d["lost"]) == (5, 3, 1, 1)
+    assert (d["wrong_ok"], d["ok_above_0.5deg"], d["ok_without_protection"]) == (2, 1, 1)
+    assert np.isinf(d["max_error_over_protection"]) and d["error_frames"] == 4
+    row = case_table([c])[2]
+    assert row.startswith("| t | deliberately wrong | 5 | 60.0 | 20.0 | 20.0 | 2 | inf | 1 |")
+
+
+def test_run_case_judges_ok_frames_against_their_protection(monkeypatch):
+    # a tracker that says ok, 3 deg off, promising 0.01 deg: every frame is wrong-ok
+    import dataclasses
+
+    from gridvision import conventions as cv
+    from gridvision.tracking import PoseEstimate, Tracker
+
+    traj = random_cone(3, 30.0, seed=4)
+    off = cv.matrix_from_rotvec(np.deg2rad([0.0, 3.0, 0.0]))
+    calls = iter(range(3))
+
+    def lying_step(self, frames, t_s=0.0):
+        return PoseEstimate("ok", R_stator_from_rotor=off @ traj.R_stator_from_rotor[next(calls)],
+                            protection_deg=0.01)
+
+    monkeypatch.setattr(Tracker, "step", lying_step)
+    res = run_case("t", "liar", preset("patent-single"), traj, init="each", window="full")
+    assert (res.counts["ok"], res.wrong_ok, res.ok_above_half_deg) == (3, 3, 3)
+    assert np.isclose(res.max_error_over_protection, 300.0, rtol=1e-6)
+    honest = dataclasses.replace(res, wrong_ok=0)
+    assert "| 3 | 300.00 | 3 |" in case_table([res])[2] and "| 0 | 300.00 |" in case_table([honest])[2]
+
+
+def test_histogram_axis_reaches_gross_errors(tmp_path):
+    from gridvision import plots
+
+    c = CaseResult("t", "gross")
+    c.record("ok", [60.0, 60.0, 0.0, 0.0], protection_deg=0.1)
+    c.record("ok", [0.001, 0.001, 0.0, 0.0], protection_deg=0.1)
+    lo, hi = plots.histogram_range([c])
+    assert lo <= 0.001 and hi >= 60.0
+    c.record("ok", [179.0, 179.0, 0.0, 0.0], protection_deg=0.1)
+    assert plots.histogram_range([c])[1] >= 179.0
+    assert plots.error_histograms([c], tmp_path / "h.png").stat().st_size > 5_000
+
+
+def test_integrity_suite_reports_availability_and_wrong_ok_per_class(tmp_path):
+    from gridvision import hostile
+
+    rig = preset("patent-dual")
+    result = run_bench(rig, ("integrity",), quick=True)
+    cases = result["cases"]
+    assert {c.case for c in cases} == set(hostile.CLASSES) - set(hostile.FILE_CLASSES)
+    n_cases = len(hostile.corpus(quick=True, include_files=False))
+    assert sum(c.extra["cases"] for c in cases) == n_cases
+    for c in cases:
+        assert c.suite == "integrity" and c.frames == sum(p["frames"] for p in c.extra["per_case"])
+        assert np.isclose(c.extra["availability"], c.counts["ok"] / c.frames)
+        assert isinstance(c.wrong_ok, int) and c.wrong_ok == sum(p["wrong_ok"] for p in c.extra["per_case"])
+        assert c.ok_above_half_deg <= c.counts["ok"]
+        for p in c.extra["per_case"]:
+            assert len(p["statuses"]) == p["frames"] and p["expect"]
+    table = "\n".join(case_table(cases))
+    for c in cases:
+        assert f"| integrity | {c.case} | {c.frames} | {100 * c.counts['ok'] / c.frames:.1f} |" in table
+    data = write_report(result, rig, tmp_path, "test", 1.0)
+    md = (tmp_path / "report.md").read_text()
+    assert "## Integrity: the hostile-input corpus" in md and "| control | control-tracked |" in md
+    assert {c["case"] for c in data["cases"]} == {c.case for c in cases}
+    assert all("wrong_ok" in c and "availability" in c and "per_case" in c for c in data["cases"])
+    assert (tmp_path / "plots" / "integrity.png").exists()

@@ -9,7 +9,7 @@ import pytest
 
 from gridvision import io as gio
 from gridvision.cli import main
-from gridvision.dataset import render_dataset
+from gridvision.dataset import render_dataset, render_workers
 from gridvision.rig import Window, preset
 from gridvision.trajectory import random_cone
 
@@ -102,3 +102,47 @@ def test_cli_pattern_export_and_demo(tmp_path, capsys):
     assert "rendered 151 frames x 2 sensors" in out
     # the report: tracked frames all ok, acquired frames honestly ambiguous (plain grid)
     assert "151 ok, 0 ambiguous, 0 lost" in out and "0 ok, 151 ambiguous" in out
+
+
+def test_renderer_refuses_a_sensor_too_big_for_memory(monkeypatch):
+    import dataclasses
+    import tracemalloc
+
+    from gridvision import _resources
+    from gridvision.render import RigRenderer
+
+    base = preset("patent-single")
+    rig = dataclasses.replace(base, sensors=(dataclasses.replace(base.sensors[0], width_px=4096, height_px=4096),))
+    need = _resources.render_bytes(rig)
+    assert need > 4096 * 4096 * 4 * 300                 # several GiB: hundreds of bytes per sample
+    monkeypatch.setattr(_resources, "available_memory_bytes", lambda: 2 << 30)
+    tracemalloc.start()
+    try:
+        with pytest.raises(_resources.ResourceError) as exc:
+            RigRenderer(rig)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 16 << 20                              # refused before allocating
+    assert f"about {_resources.format_bytes(need)} of memory; 2.0 GiB is available" in str(exc.value)
+    assert "Q1 4096 x 4096 px, 4 samples per pixel" in str(exc.value)
+    # a window is what gets rendered: a small one fits
+    RigRenderer(rig, windows={"Q1": Window(0, 99, 0, 99)}).close()
+
+
+def test_render_workers_are_clamped_to_cpus_chunks_and_memory(tmp_path, monkeypatch):
+    from gridvision import _resources
+
+    rig = preset("patent-single")
+    monkeypatch.setattr(_resources, "usable_cpus", lambda: 2)
+    s = render_dataset(rig, random_cone(5, 45, seed=1), tmp_path / "a", workers=1000)
+    assert s.workers == 1                               # 5 frames are one chunk of 16
+    monkeypatch.setattr(_resources, "usable_cpus", lambda: 64)
+    one = _resources.render_bytes(rig, {"Q1": Window.full(192, 165)})
+    monkeypatch.setattr(_resources, "available_memory_bytes", lambda: int(2.5 * one))
+    assert render_workers(rig, {}, 1000, 3) == 2        # 3 chunks, but memory for 2 renderers
+    assert render_workers(rig, {}, 1000, 1) == 1
+    monkeypatch.setattr(_resources, "available_memory_bytes", lambda: int(10.5 * one))
+    assert render_workers(rig, {}, 1000, 40) == 10
+    monkeypatch.setattr(_resources, "usable_cpus", lambda: 4)
+    assert render_workers(rig, {}, 1000, 40) == 4

@@ -1,8 +1,12 @@
 """Files: truth round trip, frames, atomic staging."""
 
+import json
+import os
+
 import numpy as np
 import pytest
 
+from gridvision import _resources
 from gridvision import conventions as cv
 from gridvision import io as gio
 from gridvision.trajectory import random_cone
@@ -65,3 +69,173 @@ def test_staged_directory_keeps_old_until_done(tmp_path):
     with gio.staged_directory(out, force=True) as tmp:
         (tmp / "new.txt").write_text("new")
     assert sorted(p.name for p in out.iterdir()) == ["new.txt"]
+
+
+# --------------------------------------------------------------------------- file modes (the user's umask)
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o002, 0o077])
+def test_outputs_follow_the_umask(tmp_path, mask):
+    old = os.umask(mask)
+    try:
+        assert _resources.umask() == mask and os.umask(mask) == mask     # read without changing it
+        gio.atomic_write_text(tmp_path / "a.txt", "x")
+        with gio.staged_directory(tmp_path / "ds") as tmp:
+            (tmp / "Q1").mkdir()
+            gio.write_frame(tmp / "Q1" / "000000.png", np.zeros((4, 4), np.uint8))
+            gio.atomic_write_text(tmp / "truth.csv", "frame\n")
+    finally:
+        os.umask(old)
+    mode = lambda p: p.stat().st_mode & 0o777  # noqa: E731
+    assert mode(tmp_path / "a.txt") == 0o666 & ~mask
+    assert mode(tmp_path / "ds") == 0o777 & ~mask and mode(tmp_path / "ds" / "Q1") == 0o777 & ~mask
+    assert mode(tmp_path / "ds" / "truth.csv") == 0o666 & ~mask
+    assert mode(tmp_path / "ds" / "Q1" / "000000.png") == 0o666 & ~mask
+
+
+def test_staged_directory_replaces_a_file_only_with_force(tmp_path):
+    out = tmp_path / "out"
+    out.write_text("a file")
+    with pytest.raises(FileExistsError, match="is a file"):
+        gio.check_output_dir(out)
+    with gio.staged_directory(out, force=True) as tmp:
+        (tmp / "x").write_text("new")
+    assert (out / "x").read_text() == "new" and sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_check_output_file(tmp_path):
+    (tmp_path / "d").mkdir()
+    with pytest.raises(IsADirectoryError, match="is a folder"):
+        gio.check_output_file(tmp_path / "d", force=True)
+    (tmp_path / "p.csv").write_text("x")
+    with pytest.raises(FileExistsError, match="--force"):
+        gio.check_output_file(tmp_path / "p.csv")
+    gio.check_output_file(tmp_path / "p.csv", force=True)
+    gio.check_output_file(tmp_path / "new" / "p.csv")
+    with pytest.raises(NotADirectoryError, match="is a file, not a folder"):
+        gio.check_output_file(tmp_path / "p.csv" / "q.csv", force=True)
+
+
+# --------------------------------------------------------------------------- frames of other depths and colour
+
+
+def test_frames_are_brought_to_the_rigs_bit_depth(tmp_path):
+    import cv2
+
+    a = np.random.default_rng(1).integers(0, 256, (20, 30), dtype=np.uint8)
+    raw12 = np.random.default_rng(2).integers(0, 4096, (20, 30), dtype=np.uint16)
+    cases = {
+        "full16.png": (a.astype(np.uint16) * 257, 8, a),              # full-range 16-bit: >> 8
+        "msb16.png": (a.astype(np.uint16) << 8, 8, a),                # MSB-aligned: >> 8
+        "raw8in16.png": (a.astype(np.uint16), 8, a),                  # raw DN that fit: as they are
+        "raw12.png": (raw12, 12, raw12),                              # gridvision's own 12-bit frames
+        "msb12.png": (raw12 << 4, 12, raw12),                         # 12-bit data MSB-aligned in 16
+        "eight_for_12.png": (a, 12, a.astype(np.uint16) << 4),        # 8-bit frame, 12-bit rig
+        "eight.png": (a, 8, a),
+    }
+    for name, (img, depth, want) in cases.items():
+        gio.write_frame(tmp_path / name, img)
+        got = gio.read_frame(tmp_path / name, (20, 30), bit_depth=depth)
+        assert got.dtype == want.dtype and np.array_equal(got, want), name
+    notes = []
+    gio.read_frame(tmp_path / "full16.png", bit_depth=8, notes=notes)
+    gio.read_frame(tmp_path / "eight.png", bit_depth=8, notes=notes)
+    assert notes == [f"{tmp_path / 'full16.png'}: 16-bit frame brought to the sensor's 8 bits as value >> 8 "
+                     f"(MSB-aligned 16-bit data)"]
+    # colour frames are converted to grey (BT.601), 3 or 4 channels
+    cv2.imwrite(str(tmp_path / "rgb.png"), np.dstack([a] * 3))
+    cv2.imwrite(str(tmp_path / "rgba.png"), np.dstack([a, a, a, np.full_like(a, 255)]))
+    notes = []
+    assert np.array_equal(gio.read_frame(tmp_path / "rgb.png", (20, 30), bit_depth=8, notes=notes), a)
+    assert np.array_equal(gio.read_frame(tmp_path / "rgba.png", (20, 30), notes=notes), a)
+    assert [n.split(": ", 1)[1] for n in notes] == ["colour frame (3 channels) converted to grey",
+                                                   "colour frame (4 channels) converted to grey"]
+    # channels that show different images (one shifted by a pixel) cannot be made grey
+    from gridvision.render import RigRenderer
+    from gridvision.rig import preset
+
+    g = RigRenderer(preset("patent-dual")).render(np.eye(3))["Q1"]
+    cv2.imwrite(str(tmp_path / "misregistered.png"), np.dstack([g, g, np.roll(g, 1, axis=1)]))
+    with pytest.raises(gio.FrameError, match="misregistered.png: colour channels disagree"):
+        gio.read_frame(tmp_path / "misregistered.png")
+    cv2.imwrite(str(tmp_path / "balanced.png"), np.dstack([g, (g * 0.8).astype(np.uint8), g // 2 + 20]))
+    assert gio.read_frame(tmp_path / "balanced.png").shape == g.shape      # white balance is fine
+    (tmp_path / "sub.png").mkdir()
+    with pytest.raises(gio.FrameError, match="sub.png: not a file"):
+        gio.read_frame(tmp_path / "sub.png")
+
+
+# --------------------------------------------------------------------------- truth.csv and dataset.json
+
+
+def _truth_text(n=4):
+    tr = random_cone(n, 45, seed=2)
+    return gio._csv_text(gio.truth_rows(tr.t_s, tr.R_stator_from_rotor), gio.TRUTH_COLUMNS).splitlines()
+
+
+def _set(lines, row, col, value):
+    cells = lines[row - 1].split(",")
+    cells[gio.TRUTH_COLUMNS.index(col)] = value
+    lines[row - 1] = ",".join(cells)
+    return lines
+
+
+@pytest.mark.parametrize("edit, msg", [
+    (lambda L: _set(L, 3, "qw", "nan"), "row 3: quaternion (nan,"),
+    (lambda L: _set(L, 4, "qx", "inf"), "row 4: quaternion"),
+    (lambda L: _set(_set(_set(_set(L, 2, "qw", "0"), 2, "qx", "0"), 2, "qy", "0"), 2, "qz", "0"),
+     "row 2: quaternion (0, 0, 0, 0) is zero"),
+    (lambda L: _set(_set(_set(_set(L, 5, "qw", "2"), 5, "qx", "0"), 5, "qy", "0"), 5, "qz", "0"),
+     "row 5: quaternion (2, 0, 0, 0) has norm 2"),
+    (lambda L: _set(L, 3, "t_s", "nan"), "row 3: t_s = 'nan' is not finite"),
+    (lambda L: _set(L, 4, "t_s", "0"), "row 4: t_s = 0 after"),
+    (lambda L: L[:3] + [L[3] + ",extra"] + L[4:], "row 4: 17 fields, the header has 16"),
+    (lambda L: L[:2] + [L[2].rsplit(",", 3)[0]] + L[3:], "row 3: 13 fields, the header has 16"),
+    (lambda L: _set(L, 2, "frame", "one"), "row 2: invalid literal"),
+])
+def test_truth_errors_name_the_row(tmp_path, edit, msg):
+    p = tmp_path / "truth.csv"
+    p.write_text("\n".join(edit(_truth_text())) + "\n")
+    with pytest.raises(ValueError) as exc:
+        gio.read_truth(p)
+    assert str(exc.value).startswith(f"{p}: ") and msg in str(exc.value), str(exc.value)
+
+
+def test_truth_quaternions_near_unit_are_normalised(tmp_path):
+    lines = _set(_set(_set(_set(_truth_text(), 2, "qw", "1.02"), 2, "qx", "0"), 2, "qy", "0"), 2, "qz", "0")
+    (tmp_path / "truth.csv").write_text("\n".join(lines) + "\n")
+    _, _, R = gio.read_truth(tmp_path / "truth.csv")
+    assert np.allclose(R[0], np.eye(3))
+    (tmp_path / "bin.csv").write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ValueError, match="bin.csv: not a text truth file"):
+        gio.read_truth(tmp_path / "bin.csv")
+
+
+def test_dataset_json_errors_name_the_file_and_key(tmp_path):
+    good = {"format": gio.DATASET_FORMAT, "frames": 3, "frame_rate_hz": 30.0,
+            "sensors": [{"name": "Q1", "width_px": 192, "height_px": 165, "window": "0-164:0-191"}]}
+    for meta, msg in [
+        ("{", "not valid JSON"),
+        ("[]", "expected a JSON object, got list"),
+        ({**good, "format": "other/1"}, "unknown format 'other/1'"),
+        ({**good, "frames": -1}, "frames: expected a whole number >= 0, got -1"),
+        ({**good, "frames": True}, "frames: expected a whole number"),
+        ({**good, "frame_rate_hz": 0}, "frame_rate_hz: expected a number > 0 or null"),
+        ({**good, "frame_rate_hz": "30"}, "frame_rate_hz: expected a number > 0 or null"),
+        ('{"format": "gridvision-dataset/1", "frame_rate_hz": Infinity}', "Infinity is not a valid JSON value"),
+        ({**good, "sensors": {"Q1": {}}}, "sensors: expected a list"),
+        ({**good, "sensors": ["Q1"]}, "sensors[0]: expected an object"),
+        ({**good, "sensors": [{"window": "0-1:0-1"}]}, "sensors[0].name: expected a string"),
+        ({**good, "sensors": [{"name": "Q1", "width_px": 0}]}, "sensors[0].width_px: expected a whole number > 0"),
+        ({**good, "sensors": [{"name": "Q1", "window": "1-2"}]}, "sensors[0].window: window '1-2'"),
+    ]:
+        (tmp_path / "dataset.json").write_text(meta if isinstance(meta, str) else json.dumps(meta))
+        with pytest.raises(ValueError) as exc:
+            gio.read_dataset_meta(tmp_path)
+        assert str(exc.value).startswith(f"{tmp_path / 'dataset.json'}: ") and msg in str(exc.value), str(exc.value)
+    (tmp_path / "dataset.json").write_bytes(b"\x00\xff")
+    with pytest.raises(ValueError, match="not a text dataset.json"):
+        gio.read_dataset_meta(tmp_path)
+    # a sensor without a window is accepted (it stands for the full frame)
+    (tmp_path / "dataset.json").write_text(json.dumps({**good, "sensors": [{"name": "Q1"}]}))
+    assert gio.read_dataset_meta(tmp_path)["sensors"] == [{"name": "Q1"}]

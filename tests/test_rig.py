@@ -131,3 +131,36 @@ def test_window_parse_and_errors():
         Window.parse("50-40:0-10")
     with pytest.raises(ValueError, match="exceeds"):
         Window.parse("0-165:0-10").check_fits(192, 165)
+
+
+@pytest.mark.parametrize("sensor, must_contain", [
+    ("principal_point_px = [3000.0, 80.0]", ["its image holds no part of the sphere", "principal_point_px"]),
+    ("working_distance_mm = 3000.0", ["px across at 3000 mm", "cannot be told apart", "every frame would give 0"]),
+    ("working_distance_mm = 1.0", ["field of view (0.33 mm across) is under half a grid cell (4.36 mm)"]),
+])
+def test_a_sensor_that_cannot_see_the_grid_is_refused_at_load(tmp_path, sensor, must_contain):
+    p = write(tmp_path, f"[[sensor]]\nname = 'Q1'\n[[sensor]]\nname = 'side'\nplane = 'XZ'\n{sensor}\n")
+    with pytest.raises(ConfigError) as exc:
+        load_rig(p)
+    msg = str(exc.value)
+    assert msg.startswith(f"{p}: ") and "sensor side:" in msg, msg
+    for s in must_contain:
+        assert s in msg, msg
+
+
+def test_sensible_placements_still_load(tmp_path):
+    # a long working distance with a long lens, a short one with a short lens, an offset axis
+    for sensor in ("working_distance_mm = 400.0\nfocal_length_mm = 30.0",
+                   "working_distance_mm = 10.0\nfocal_length_mm = 2.0",
+                   "principal_point_px = [150.0, 20.0]",
+                   "width_px = 4096\nheight_px = 4096"):
+        load_rig(write(tmp_path, f"[[sensor]]\nname = 'Q1'\n{sensor}\n"))
+
+
+def test_rig_files_that_are_folders_or_binary_are_named(tmp_path):
+    (tmp_path / "d.toml").mkdir()
+    with pytest.raises(ConfigError, match="d.toml: is a folder, not a TOML file"):
+        load_rig(tmp_path / "d.toml")
+    (tmp_path / "b.toml").write_bytes(b"\x89PNG\r\n\x1a\n\xff")
+    with pytest.raises(ConfigError, match=r"b.toml: not a text TOML file \(byte 0 is not UTF-8\)"):
+        load_rig(tmp_path / "b.toml")

@@ -20,10 +20,20 @@ def noisy(rig, sigma=2.0, blur=0.7, seed=1):
                                blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur))
 
 
+def rated(rig, speed_deg_s=100.0, accel_deg_s2=400.0):
+    """The rig rated for the test's motion (Table 2: 78 deg/s, 400 deg/s^2 at most): the judge
+    bounds each frame's motion by the rig's ratings, and a rig rated far beyond its motion at a
+    low frame rate cannot settle the grid's identity by continuity."""
+    return dataclasses.replace(rig, rated_speed_deg_s=speed_deg_s, rated_accel_deg_s2=accel_deg_s2)
+
+
 def track(rig, traj, config=None, init=True, every=1):
     r = RigRenderer(rig)
     full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
-    trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None)
+    # a start from the truth knows its state: pose and angular velocity
+    w0 = cv.angular_velocity_rad_s(traj.R_stator_from_rotor[0], traj.R_stator_from_rotor[1], traj.t_s[1] - traj.t_s[0])
+    trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None,
+                  init_w_rad_s=w0 if init else None)
     out = []
     for i in range(0, len(traj), every):
         frames = {k: (v, full[k]) for k, v in r.render(traj.R_stator_from_rotor[i], i).items()}
@@ -53,9 +63,9 @@ def test_noisy_tracking_meets_target_both_window_modes():
 
 
 def test_patent_closed_forms_agree_with_least_squares():
-    traj = table2(("XY",), frame_rate_hz=10.0)
-    lsq = track(preset("patent-dual"), traj, RecoverConfig(solver="lsq"))
-    pat = track(preset("patent-dual"), traj, RecoverConfig(solver="patent"))
+    traj = table2(("XY",), frame_rate_hz=30.0)
+    lsq = track(rated(preset("patent-dual")), traj, RecoverConfig(solver="lsq"))
+    pat = track(rated(preset("patent-dual")), traj, RecoverConfig(solver="patent"))
     for (a, _), (b, _) in zip(lsq, pat):
         assert a.status == b.status == "ok" and b.solver == "patent"
         ang = np.rad2deg(cv.angle_between_rotations(a.R_stator_from_rotor, b.R_stator_from_rotor))
@@ -66,8 +76,8 @@ def test_patent_single_sensor_closed_form_is_judged_by_the_image():
     # one sensor on the XY-plane gets cos Theta from the unit norm (eq. 1): ill-conditioned
     # when the shaft is near the XY-plane (Theta ~ 90 deg), as at rest.  Such frames must come
     # out lost, not ok with a wrong answer; frames with the shaft tilted towards Z are fine.
-    traj = table2(("XYz",), frame_rate_hz=10.0)
-    res = track(preset("patent-single"), traj, RecoverConfig(solver="patent"), init=True)
+    traj = table2(("XYz",), frame_rate_hz=30.0)
+    res = track(rated(preset("patent-single")), traj, RecoverConfig(solver="patent"), init=True)
     oks = [err for e, err in res if e.status == "ok"]
     assert all(err < WRONG_OK_DEG for err in oks)
     assert any(e.status == "lost" and "closed form disagrees" in e.reason for e, _ in res)
@@ -132,7 +142,11 @@ def test_rated_speed_tracking_never_loses_lock():
     fps = 480.0
     r_m, within = search_radius_px(rig, cam, 1 / fps)
     assert within
-    traj = constant_rate((0.3, 0.5, 0.8), rig.rated_speed_deg_s, 0.2, fps)
+    # spun up within the rated acceleration (cosine ramp: peak pi/2 v / ramp), from rest
+    ramp_s = np.pi / 2 * rig.rated_speed_deg_s / rig.rated_accel_deg_s2
+    # a spin about the (tilted) shaft keeps the joint in its feasible cone, as a real joint's does
+    R0 = random_cone(1, 20.0, seed=2).R_stator_from_rotor[0]
+    traj = constant_rate(tuple(R0[:, 0]), rig.rated_speed_deg_s, ramp_s + 0.05, fps, ramp_s=ramp_s, start=R0)
     res = track(rig, traj)
     assert all(e.status == "ok" for e, _ in res)
     assert max(err for _, err in res) < NOISY_MAX_DEG
@@ -144,7 +158,7 @@ def test_occlusion_highlight_and_print_defects():
         base, illumination=IlluminationSpec(spot_amplitude=0.8, spot_center_px=(110.0, 70.0), spot_sigma_px=6.0,
                                             vignetting=0.3),
         grid=dataclasses.replace(base.grid, defect_count=3000, defect_radius_mm=0.4)))
-    res = track(rig, table2(("XY",), frame_rate_hz=10.0))
+    res = track(rated(rig), table2(("XY",), frame_rate_hz=30.0))
     errs = np.array([err for e, err in res if e.status == "ok"])
     assert len(errs) == len(res) and errs.max() < NOISY_MAX_DEG
 
@@ -152,8 +166,8 @@ def test_occlusion_highlight_and_print_defects():
 def test_sixteen_bit_input_and_a_missing_sensor():
     base = preset("patent-dual")
     sensors = tuple(dataclasses.replace(s, bit_depth=12) for s in base.sensors)
-    rig = noisy(dataclasses.replace(base, sensors=sensors), sigma=30.0)
-    traj = table2(("z",), frame_rate_hz=10.0)
+    rig = rated(noisy(dataclasses.replace(base, sensors=sensors), sigma=30.0))
+    traj = table2(("z",), frame_rate_hz=30.0)
     res = track(rig, traj)
     assert all(e.status == "ok" for e, _ in res) and max(err for _, err in res) < NOISY_MAX_DEG
     # one sensor's frame missing: the other still tracks

@@ -132,3 +132,80 @@ def test_constant_rate_ramp():
     # the integral of the cosine ramp: 50 deg in the first 0.5 s, then 100 deg/s
     total = np.rad2deg(cv.angle_between_rotations(tr.R_stator_from_rotor[0], tr.R_stator_from_rotor[-1]))
     assert np.isclose(total, 25.0 + 50.0)
+
+
+@pytest.mark.parametrize("text, msg", [
+    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\nnan,1,0,0,0\n", "row 3, column 't_s': 'nan' is not a finite number"),
+    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\ninf,1,0,0,0\n", "row 3, column 't_s': 'inf' is not a finite number"),
+    ("t_s,rx_deg,ry_deg,rz_deg\n0,0,0,0\n1,0,nan,0\n", "row 3, column 'ry_deg': 'nan' is not a finite"),
+    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,1,0,0,0,7\n", "row 3: 6 fields, the header has 5"),
+    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,1,0,0\n", "row 3: 4 fields, the header has 5"),
+    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,0,0,0,0\n", "row 3: quaternion (0, 0, 0, 0) is zero"),
+    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,0.5,0,0,0\n", "row 3: quaternion (0.5, 0, 0, 0) has norm 0.5"),
+    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n2,1,0,0,0\n1,1,0,0,0\n", "row 4: t_s = 1 after 2"),
+    ("# comment\n\nt_s,qw,qx,qy,qz\n0,1,0,0,0\n# another\n0,1,0,0,0\n", "row 6: t_s = 0 after 0"),
+    ("t_s,qw,qx,qy,qz,qw\n0,1,0,0,0,1\n", "column 'qw' appears twice"),
+    ("", "empty"),
+    ("t_s,qw,qx,qy,qz\n", "no data rows"),
+])
+def test_csv_refuses_non_finite_odd_rows_and_bad_quaternions(tmp_path, text, msg):
+    p = tmp_path / "bad.csv"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        T.from_csv(p)
+    assert str(exc.value).startswith(f"{p}: ") and msg in str(exc.value), str(exc.value)
+
+
+def test_csv_quaternions_near_unit_are_normalised_and_files_are_named(tmp_path):
+    p = tmp_path / "t.csv"
+    p.write_text("t_s,qw,qx,qy,qz\n0,1.03,0,0,0\n1,0.7,0.7,0,0\n")
+    tr = T.from_csv(p)
+    assert np.allclose(tr.R_stator_from_rotor[0], np.eye(3))
+    assert np.isclose(np.rad2deg(cv.angle_between_rotations(tr.R_stator_from_rotor[1], np.eye(3))), 90.0)
+    (tmp_path / "bin.csv").write_bytes(b"\x89PNG\x00\xff")
+    with pytest.raises(ConfigError, match="bin.csv: not a text trajectory CSV"):
+        T.load_trajectory(tmp_path / "bin.csv")
+    (tmp_path / "dir.csv").mkdir()
+    with pytest.raises(ConfigError, match="dir.csv: is a folder"):
+        T.load_trajectory(tmp_path / "dir.csv")
+    (tmp_path / "bin.toml").write_bytes(b"\xff\xfe")
+    with pytest.raises(ConfigError, match="bin.toml: not a text TOML file"):
+        T.load_trajectory(tmp_path / "bin.toml")
+
+
+def test_trajectory_times_and_orientations_must_be_finite():
+    R = np.repeat(np.eye(3)[None], 3, axis=0)
+    with pytest.raises(ValueError, match="frame 1: time nan is not finite"):
+        T.Trajectory(np.array([0.0, np.nan, 2.0]), R)
+    with pytest.raises(ValueError, match=r"frame 2: time 1 s after 1 s; times must increase strictly"):
+        T.Trajectory(np.array([0.0, 1.0, 1.0]), R)
+    R[2, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="frame 2: orientation is not finite"):
+        T.Trajectory(np.array([0.0, 1.0, 2.0]), R)
+
+
+def test_trajectories_too_big_for_memory_are_refused_before_allocating(tmp_path, monkeypatch):
+    import tracemalloc
+
+    from gridvision import _resources
+
+    tracemalloc.start()
+    try:
+        with pytest.raises(_resources.ResourceError) as exc:
+            T.constant_rate(duration_s=100000.0, frame_rate_hz=1e6)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 16 << 20
+    assert "100000 s at 1e+06 Hz (100000000001 frames) would need about 29.1 TiB of memory" in str(exc.value)
+    monkeypatch.setattr(_resources, "available_memory_bytes", lambda: 1 << 20)    # a 1 MiB machine
+    for make in (lambda: T.constant_rate(duration_s=100.0, frame_rate_hz=100.0),
+                 lambda: T.random_cone(10000),
+                 lambda: T.table2(("X",), frame_rate_hz=1000.0),
+                 lambda: T.wander(10.0, 1000.0)):
+        with pytest.raises(_resources.ResourceError, match="1.0 MiB is available"):
+            make()
+    (tmp_path / "long.toml").write_text('[trajectory]\nkind = "constant_rate"\nduration_s = 1000.0\n')
+    with pytest.raises(ConfigError, match=r"long.toml: constant_rate trajectory: 1000 s at 30 Hz \(30001 frames\)"):
+        T.load_trajectory(tmp_path / "long.toml")
+    assert len(T.constant_rate(duration_s=1.0, frame_rate_hz=10.0)) == 11     # small ones still fit

@@ -15,7 +15,8 @@ import typing
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "param", "from_mapping", "to_mapping", "describe_fields"]
+__all__ = ["ConfigError", "param", "from_mapping", "to_mapping", "describe_fields", "load_toml",
+           "check_quaternions", "read_text_file", "QUAT_NORM_TOLERANCE"]
 
 
 class ConfigError(ValueError):
@@ -171,5 +172,55 @@ def load_toml(path: str | Path) -> dict:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a TOML file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a text TOML file (byte {exc.start} is not UTF-8)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from None
+
+
+# quaternions typed or printed by hand are rarely exactly unit length: within this relative
+# distance of 1 they are normalised, beyond it refused (a sign of the wrong columns or units)
+QUAT_NORM_TOLERANCE = 0.05
+
+
+def check_quaternions(q, where) -> None:
+    """Refuse quaternions ``(n, 4)`` that are non-finite, zero or whose norm is more than
+    :data:`QUAT_NORM_TOLERANCE` from 1; ``where(i)`` names row ``i`` (file and line)."""
+    import numpy as np
+
+    q = np.asarray(q, float).reshape(-1, 4)
+    finite = np.isfinite(q).all(axis=1)
+    if not finite.all():
+        i = int(np.argmin(finite))
+        raise ConfigError(f"{where(i)}: quaternion {_fmt_q(q[i])} is not finite")
+    n = np.linalg.norm(q, axis=1)
+    bad = np.abs(n - 1.0) > QUAT_NORM_TOLERANCE
+    if bad.any():
+        i = int(np.argmax(bad))
+        what = "is zero" if n[i] < 1e-12 else f"has norm {n[i]:.6g}"
+        raise ConfigError(f"{where(i)}: quaternion {_fmt_q(q[i])} {what}; a rotation needs a unit "
+                          f"quaternion (norms within {QUAT_NORM_TOLERANCE:g} of 1 are normalised)")
+
+
+def _fmt_q(q) -> str:
+    return "(" + ", ".join(f"{x:g}" for x in q) + ")"
+
+
+def read_text_file(path, what: str = "file") -> str:
+    """A text file's contents; a missing file, a folder, an unreadable or a binary file becomes
+    a :class:`ConfigError` naming the path."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: {what} not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a {what}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a text {what} (byte {exc.start} is not UTF-8)") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None

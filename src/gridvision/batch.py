@@ -35,6 +35,8 @@ from .tracking import PoseEstimate, RecoverConfig, Tracker
 __all__ = ["FrameSet", "scan_folder", "recover_folder", "RecoverSummary", "pose_columns",
            "parse_init"]
 
+_OVERLAP = 3   # frames a chunk after the first tracks before its own first frame
+
 _FRAME_RE = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
 
 
@@ -51,16 +53,25 @@ class FrameSet:
 
 
 def scan_folder(root: str | Path, rig: Rig, frame_rate_hz: float | None = None) -> FrameSet:
+    import math
+
+    from ._resources import check_memory
+
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: not a folder")
+    if frame_rate_hz is not None and (not math.isfinite(frame_rate_hz) or frame_rate_hz <= 0):
+        raise ValueError(f"frame rate {float(frame_rate_hz):g}: expected a finite number of frames per second > 0")
     meta = {}
     if (root / "dataset.json").exists():
         meta = gio.read_dataset_meta(root)
     windows = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
-    for s in meta.get("sensors", []):
-        if s["name"] in windows:
-            windows[s["name"]] = Window.parse(s["window"])
+    for i, s in enumerate(meta.get("sensors", [])):
+        # a sensor entry without a window stands for the full frame
+        if s["name"] in windows and "window" in s:
+            cam = rig.camera(s["name"])
+            windows[s["name"]] = Window.parse(s["window"]).check_fits(
+                cam.width_px, cam.height_px, f"{root / 'dataset.json'}: sensors[{i}].window")
     paths = {}
     for cam in rig.cameras:
         d = root / cam.name
@@ -69,16 +80,22 @@ def scan_folder(root: str | Path, rig: Rig, frame_rate_hz: float | None = None) 
             for p in d.iterdir():
                 m = _FRAME_RE.match(p.name)
                 if m:
-                    found[int(m.group(1))] = p
+                    k = int(m.group(1))
+                    if k >= 2**31:
+                        raise ValueError(f"{p}: frame number {k} is too large (frames are numbered "
+                                         f"0 .. {2**31 - 1})")
+                    found[k] = p
         paths[cam.name] = found
     found = set().union(*[set(v) for v in paths.values()])
-    # frames the dataset says it has count even when every sensor's file is gone
-    expected = set(range(int(meta["frames"]))) if "frames" in meta else set()
-    all_frames = sorted(found | expected)
     if not found:
         raise FileNotFoundError(f"{root}: no frames found (expected {root}/<sensor>/<frame>.png "
                                 f"for sensors {', '.join(paths)})")
-    frames = np.array(all_frames)
+    # frames the dataset says it has count even when every sensor's file is gone
+    n_meta = int(meta.get("frames", 0))
+    check_memory(n_meta * 512, f"{root / 'dataset.json'}: frames = {n_meta}")
+    expected = set(range(n_meta))
+    all_frames = sorted(found | expected)
+    frames = np.array(all_frames, dtype=np.int64)
     truth_R = None
     t = None
     if (root / "truth.csv").exists():
@@ -94,8 +111,8 @@ def scan_folder(root: str | Path, rig: Rig, frame_rate_hz: float | None = None) 
 
 
 def parse_init(text: str, fs: FrameSet) -> np.ndarray | None:
-    """``truth`` (frame 0 of truth.csv), ``absolute`` (None: acquire), or ``w,x,y,z``."""
-    if text == "absolute":
+    """``truth`` (frame 0 of truth.csv), ``absolute`` or ``each`` (None: acquire), or ``w,x,y,z``."""
+    if text in ("absolute", "each"):
         return None
     if text == "truth":
         if fs.truth_R is None:
@@ -121,7 +138,9 @@ def _load_frames(rig: Rig, fs: FrameSet, i: int):
             problems.append(f"{fs.root / cam.name / f'{f:06d}.png'}: frame file missing")
             continue
         try:
-            img = gio.read_frame(p, w.shape)
+            # a 16-bit frame of an 8-bit rig (or 8-bit of a 10/12-bit one) is brought to the rig's
+            # bit depth, a colour frame to grey; either is noted, with the path, in the reason
+            img = gio.read_frame(p, w.shape, bit_depth=cam.spec.bit_depth, notes=problems)
         except gio.FrameError as exc:
             problems.append(str(exc))
             continue
@@ -130,9 +149,15 @@ def _load_frames(rig: Rig, fs: FrameSet, i: int):
 
 
 def _track_chunk(args):
-    rig, config, fs, lo, hi, init_R, progress = args
-    tracker = Tracker(rig, config, init_R=init_R)
+    rig, config, fs, lo, hi, init_R, progress, each, init_w = args
+    tracker = Tracker(rig, config, init_R=init_R, init_w_rad_s=init_w)
     out = []
+    skip = 0
+    if lo > 0 and not each:
+        # start a few frames early, so that the chunk's first frames are tracked with a velocity
+        # history (the stitch then judges continuity as one tracker would); those are dropped
+        skip = min(_OVERLAP, lo)
+        lo -= skip
     bar = None
     if progress:
         from tqdm import tqdm
@@ -147,6 +172,8 @@ def _track_chunk(args):
             # with the time since the last estimate)
             est = PoseEstimate("bad-image", "; ".join(problems), solver=config.solver)
         else:
+            if each:
+                tracker = Tracker(rig, config)    # every frame acquired on its own
             est = tracker.step(frames, float(fs.t_s[i]))
             if problems:
                 import dataclasses
@@ -155,35 +182,55 @@ def _track_chunk(args):
         out.append(est)
     if bar is not None:
         bar.close()
-    return out
+    return out[skip:]
 
 
-def _stitch(prev: list, chunk: list, rig: Rig) -> list:
-    """Carry the previous chunk's identity across a chunk boundary (see module docstring)."""
+def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float, t_prev2: float) -> list:
+    """Carry the previous chunk's identity across a chunk boundary (see module docstring).
+
+    Only when continuity settles it as the tracker would: the first frame of ``chunk`` was
+    acquired with its spin known modulo the grid's symmetry, the previous chunk ended ``ok``,
+    and the rated speed over the gap cannot reach another symmetric copy.  Then the copy
+    nearest the last ok pose is taken, and the chunk's frames are ``ok`` up to the first frame
+    whose step did not itself keep the identity.
+    """
     import dataclasses
 
-    if not prev or not chunk or prev[-1].R_stator_from_rotor is None or chunk[0].R_stator_from_rotor is None:
+    if not prev or not chunk or prev[-1].status != "ok" or chunk[0].R_stator_from_rotor is None:
         return chunk
-    if chunk[0].status != "ambiguous" or not chunk[0].reason.startswith("plain grid"):
+    if chunk[0].status != "ambiguous" or not chunk[0].reason.startswith(("plain grid", "line codes read")):
         return chunk
-    sym = np.deg2rad(spin_symmetry_deg(rig.grid))
+    from .judge import motion_allowance_rad
+
+    sym_deg = min(spin_symmetry_deg(rig.grid), chunk[0].spin_ambiguity_deg or 360.0)
+    sym = np.deg2rad(sym_deg)
     n = int(round(2 * np.pi / sym))
     R_prev = prev[-1].R_stator_from_rotor
+    dt = max(float(times[0]) - t_prev, 0.0)
+    have_v = len(prev) >= 2 and prev[-2].status == "ok"
+    dt12 = t_prev - t_prev2 if have_v else 0.0
+    if have_v and dt12 > 0:
+        w = cv.rotvec_from_matrix(R_prev @ prev[-2].R_stator_from_rotor.T) / dt12
+        R_pred = cv.matrix_from_rotvec(w * dt) @ R_prev
+    else:
+        R_pred, have_v = R_prev, False
     R0 = chunk[0].R_stator_from_rotor
     cands = [R0 @ cv.matrix_from_rotvec([m * sym, 0.0, 0.0]) for m in range(n)]
-    ang = [float(cv.angle_between_rotations(R, R_prev)) for R in cands]
+    ang = [float(cv.angle_between_rotations(R, R_pred)) for R in cands]
     m = int(np.argmin(ang))
-    if ang[m] > 0.45 * sym:
+    reach = motion_allowance_rad(dt, np.deg2rad(rig.rated_speed_deg_s), np.deg2rad(rig.rated_accel_deg_s2),
+                                 have_v, RecoverConfig().thresholds, dt12)
+    if not reach + ang[m] < sym:
         return chunk
     S = cv.matrix_from_rotvec([m * sym, 0.0, 0.0])
     out = list(chunk)
     for i, est in enumerate(out):
-        if est.R_stator_from_rotor is None:
+        if est.status != "ambiguous" or est.R_stator_from_rotor is None:
             break
-        status = prev[-1].status
-        out[i] = dataclasses.replace(est, R_stator_from_rotor=est.R_stator_from_rotor @ S, status=status,
-                                     reason=prev[-1].reason if status == "ambiguous" else "",
-                                     spin_ambiguity_deg=prev[-1].spin_ambiguity_deg)
+        if i > 0 and not (est.evidence is not None and est.evidence.continuous):
+            break
+        out[i] = dataclasses.replace(est, R_stator_from_rotor=est.R_stator_from_rotor @ S, status="ok",
+                                     reason="", spin_ambiguity_deg=0.0, identity="continuity")
     return out
 
 
@@ -196,8 +243,8 @@ class RecoverSummary:
 
 
 def pose_columns(rig: Rig) -> list[str]:
-    cols = ["frame", "t_s", "status", "reason", *gio.TRUTH_COLUMNS[2:15], "residual_px",
-            "std_x_deg", "std_y_deg", "std_z_deg", "spin_ambiguity_deg", "solver"]
+    cols = ["frame", "t_s", "status", "reason", *gio.TRUTH_COLUMNS[2:15], "protection_deg", "residual_px",
+            "std_x_deg", "std_y_deg", "std_z_deg", "spin_ambiguity_deg", "solver", "identity"]
     for c in rig.cameras:
         cols += [f"points_{c.name}", f"nodes_{c.name}", f"window_{c.name}", f"element_{c.name}",
                  f"readout_fps_{c.name}"]
@@ -207,7 +254,8 @@ def pose_columns(rig: Rig) -> list[str]:
 def _row(rig: Rig, frame: int, t: float, est: PoseEstimate) -> dict:
     row = {"frame": frame, "t_s": f"{t:.9g}", "status": est.status, "reason": est.reason,
            "residual_px": "" if not np.isfinite(est.residual_px) else f"{est.residual_px:.4f}",
-           "spin_ambiguity_deg": f"{est.spin_ambiguity_deg:g}", "solver": est.solver}
+           "spin_ambiguity_deg": f"{est.spin_ambiguity_deg:g}", "solver": est.solver, "identity": est.identity,
+           "protection_deg": f"{est.protection_deg:.6f}" if np.isfinite(est.protection_deg) else ""}
     if est.R_stator_from_rotor is not None:
         r = gio.truth_rows(np.array([t]), est.R_stator_from_rotor[None])[0]
         for k in gio.TRUTH_COLUMNS[2:15]:
@@ -226,20 +274,32 @@ def _row(rig: Rig, frame: int, t: float, est: PoseEstimate) -> dict:
 
 
 def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str = "absolute",
+                   start_at_rest: bool = False,
                    config: RecoverConfig | None = None, workers: int = 1, progress: bool = False,
                    frame_rate_hz: float | None = None) -> tuple[RecoverSummary, list[PoseEstimate]]:
-    """Recover every frame under ``root``; write ``out_csv`` atomically; return the estimates."""
+    """Recover every frame under ``root``; write ``out_csv`` atomically; return the estimates.
+
+    ``init``: see :func:`parse_init`; with ``truth`` the tracker also starts from the truth's
+    angular velocity at the first frame.  ``start_at_rest``: a given start is a joint at rest
+    (zero velocity; see :class:`gridvision.tracking.Tracker`).
+    """
     import time
 
     t0 = time.perf_counter()
     config = config or RecoverConfig()
     fs = scan_folder(root, rig, frame_rate_hz)
     init_R = parse_init(init, fs)
+    init_w = None
+    if init_R is not None and start_at_rest:
+        init_w = np.zeros(3)
+    elif init == "truth" and len(fs.frames) > 1 and fs.t_s[1] > fs.t_s[0]:
+        # the truth's state at the first frame: its pose and its angular velocity
+        init_w = cv.angular_velocity_rad_s(fs.truth_R[0], fs.truth_R[1], fs.t_s[1] - fs.t_s[0])
     n = len(fs.frames)
     workers = max(1, min(workers, n // 8 or 1))
     bounds = np.linspace(0, n, workers + 1).astype(int)
     jobs = [(rig, config, fs, int(bounds[c]), int(bounds[c + 1]), init_R if c == 0 else None,
-             progress and workers == 1) for c in range(workers)]
+             progress and workers == 1, init == "each", init_w if c == 0 else None) for c in range(workers)]
     if workers == 1:
         chunks = [_track_chunk(jobs[0])]
     else:
@@ -248,8 +308,11 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
         with mp.get_context("spawn").Pool(workers) as pool:
             chunks = pool.map(_track_chunk, jobs)
     results: list[PoseEstimate] = []
-    for ch in chunks:
-        results.extend(_stitch(results, ch, rig))
+    for c, ch in enumerate(chunks):
+        lo = int(bounds[c])
+        results.extend(ch if init == "each" else
+                       _stitch(results, ch, rig, fs.t_s[lo:], float(fs.t_s[lo - 1]) if lo else 0.0,
+                               float(fs.t_s[lo - 2]) if lo > 1 else 0.0))
     rows = [_row(rig, int(f), float(t), e) for f, t, e in zip(fs.frames, fs.t_s, results)]
     out_csv = Path(out_csv)
     out_csv.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,13 @@ Suites:
 * ``solver``  the patent's closed forms vs least squares
 * ``fusion``  drift over a long wandering motion: the paper's incremental encoder alone (its own
   integration, and on SO(3)), and fused with the grid encoder by a complementary filter
+* ``integrity`` the hostile-input corpus (:mod:`gridvision.hostile`, all but its file classes)
+  run in memory: per class, availability (share of frames ``ok``) and integrity (wrong-ok
+  count, the largest error / protection level ratio, ``ok`` frames above 0.5 deg)
+
+Every suite counts **wrong-ok** frames: ``ok`` frames whose error exceeds their own
+``protection_deg`` (an ``ok`` frame without a finite protection level makes no promise and
+counts too), and the largest error / protection ratio.
 """
 
 from __future__ import annotations
@@ -42,9 +49,14 @@ from .readout import frame_rate_hz
 from .rig import CodingSpec, NoiseSpec, Rig, Window, rig_to_toml
 from .trajectory import Trajectory, constant_rate, random_cone, table2, table2_rows
 
-__all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_bench", "write_report"]
+__all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_bench", "write_report",
+           "integrity_cases", "WRONG_OK_DEG"]
 
-SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion")
+SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion", "integrity")
+
+#: an ok frame farther than this from the truth is "a wrong answer that looks right" whatever
+#: its protection level says (the ok_above_0.5deg count)
+WRONG_OK_DEG = 0.5
 
 #: percentile histogram: log-spaced bins from 1e-7 to 360 deg (relative resolution ~1 %)
 _EDGES = np.concatenate([[0.0], np.logspace(-7, np.log10(360.0), 1600)])
@@ -97,6 +109,9 @@ class CaseResult:
     counts: dict = field(default_factory=lambda: {"ok": 0, "ambiguous": 0, "lost": 0, "bad-image": 0})
     errors: ErrorAccumulator = field(default_factory=ErrorAccumulator)
     ok_above_half_deg: int = 0
+    wrong_ok: int | None = 0            # ok frames with error > protection_deg (None: no protection concept)
+    max_error_over_protection: float = 0.0
+    ok_without_protection: int = 0
     render_s: float = 0.0
     recover_s: float = 0.0
     readout_fps: float = float("nan")
@@ -107,10 +122,46 @@ class CaseResult:
         s = self.errors.summary()
         return {"suite": self.suite, "case": self.case, "frames": self.frames, **self.counts,
                 "error_frames": s["n"], "max_deg": s["max"], "rms_deg": s["rms"], "p99_deg": s["p99"],
-                "ok_above_0.5deg": self.ok_above_half_deg,
+                "ok_above_0.5deg": self.ok_above_half_deg, "wrong_ok": self.wrong_ok,
+                "max_error_over_protection": self.max_error_over_protection if self.wrong_ok is not None
+                else float("nan"), "ok_without_protection": self.ok_without_protection,
                 "render_fps": self.frames / self.render_s if self.render_s > 0 else float("nan"),
                 "recover_fps": self.frames / self.recover_s if self.recover_s > 0 else float("nan"),
                 "readout_fps": self.readout_fps, **self.extra}
+
+    def record(self, status: str, err=None, protection_deg: float = float("nan"), add_error: bool = True) -> None:
+        """Count one frame: its status; its errors ``[total, X, Y, Z]`` deg (None or NaN: no
+        pose) into the accumulator; and, for an ``ok`` frame, whether it keeps its promise:
+        wrong-ok when ``err[0]`` is not within ``protection_deg`` (a NaN protection level is no
+        promise and counts), the error / protection ratio, and ``ok_above_0.5deg``."""
+        self.frames += 1
+        self.counts[status] = self.counts.get(status, 0) + 1
+        e = np.full(4, np.nan) if err is None else np.asarray(err, float).reshape(4)
+        if add_error and np.isfinite(e[0]):
+            self.errors.add(e)
+        if status != "ok":
+            return
+        p = float(protection_deg)
+        if not np.isfinite(p):
+            self.ok_without_protection += 1
+        if self.wrong_ok is not None and not (e[0] <= p):
+            self.wrong_ok += 1
+        if np.isfinite(p) and p > 0 and np.isfinite(e[0]):
+            ratio = e[0] / p
+        else:
+            ratio = 0.0 if e[0] == 0 and p == 0 else float("inf")
+        self.max_error_over_protection = max(self.max_error_over_protection, ratio)
+        if not (e[0] <= WRONG_OK_DEG):
+            self.ok_above_half_deg += 1
+
+
+def _truth_velocity(traj: Trajectory) -> np.ndarray | None:
+    """The trajectory's angular velocity (rad/s) at its first frame: a start from the truth
+    knows the state, not only the pose."""
+    if len(traj) < 2 or not traj.t_s[1] > traj.t_s[0]:
+        return None
+    return cv.angular_velocity_rad_s(traj.R_stator_from_rotor[0], traj.R_stator_from_rotor[1],
+                                     traj.t_s[1] - traj.t_s[0])
 
 
 def run_case(suite: str, case: str, rig: Rig, traj: Trajectory, *, window: str = "quarter",
@@ -128,7 +179,8 @@ def run_case(suite: str, case: str, rig: Rig, traj: Trajectory, *, window: str =
     renderer = RigRenderer(rig)
     cfg = RecoverConfig(window=window, solver=solver)
     full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
-    tracker = Tracker(rig, cfg, init_R=traj.R_stator_from_rotor[0] if init == "truth" else None)
+    tracker = Tracker(rig, cfg, init_R=traj.R_stator_from_rotor[0] if init == "truth" else None,
+                      init_w_rad_s=_truth_velocity(traj) if init == "truth" else None)
     sym = spin_symmetry_deg(rig.grid)
     series = {"t_s": [], "R": [], "status": [], "err": []} if keep_series else None
     win_used = None
@@ -144,20 +196,17 @@ def run_case(suite: str, case: str, rig: Rig, traj: Trajectory, *, window: str =
         t2 = time.perf_counter()
         res.render_s += t1 - t0
         res.recover_s += t2 - t1
-        res.frames += 1
-        res.counts[est.status] = res.counts.get(est.status, 0) + 1
         if est.windows and win_used is None:
             win_used = next(iter(est.windows.values()))
         R = est.R_stator_from_rotor
         err = np.full(4, np.nan)
         # error statistics cover the frames a user may use: ok ones, and ambiguous ones whose
-        # only ambiguity is the grid's spin symmetry (their error taken modulo it)
+        # only ambiguity is the grid's spin symmetry (their error taken modulo it); ok frames
+        # are judged against their own protection level (wrong-ok)
         spin_only = est.status == "ambiguous" and est.reason.startswith("plain grid") and sym < 360
         if R is not None and (est.status == "ok" or spin_only):
             err = rotation_errors_deg(R[None], R_true[None], sym if spin_only else 0.0)[0]
-            res.errors.add(err)
-            if est.status == "ok" and err[0] > 0.5:
-                res.ok_above_half_deg += 1
+        res.record(est.status, err, est.protection_deg)
         if series is not None:
             series["t_s"].append(float(traj.t_s[i]))
             series["R"].append(R if R is not None else np.full((3, 3), np.nan))
@@ -254,7 +303,10 @@ def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> di
         for d in spacings:
             g = dataclasses.replace(rig.grid, d_alpha_deg=d, d_beta_deg=d)
             for v in speeds:
-                rig_v = dataclasses.replace(base_noisy, grid=g, rated_speed_deg_s=v)
+                # rated for the case's speed and for its ramp's peak acceleration (cosine ramp:
+                # pi/2 v / ramp), so that the suite measures lock against speed within the ratings
+                rig_v = dataclasses.replace(base_noisy, grid=g, rated_speed_deg_s=v,
+                                            rated_accel_deg_s2=np.pi / 2 * v / ramp)
                 # spin about the (tilted) shaft, so it stays in its feasible cone as a real
                 # joint's does, plus the ramp up from rest
                 R0 = random_cone(1, 20.0, seed=2).R_stator_from_rotor[0]
@@ -280,7 +332,51 @@ def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> di
     if "fusion" in suites:
         say("fusion")
         cases.extend(fusion_cases(rig, 8.0 if quick else 60.0))
+    if "integrity" in suites:
+        say("integrity")
+        cases.extend(integrity_cases(quick))
     return {"cases": cases, **extra}
+
+
+def integrity_cases(quick: bool = True, classes=None) -> list[CaseResult]:
+    """The hostile-input corpus (:func:`gridvision.hostile.corpus`, without its file classes:
+    those need files and run through the CLI in ``tests/test_hostile.py``), each case recovered
+    in memory (:func:`gridvision.hostile.run_in_memory`); one :class:`CaseResult` per class.
+
+    The corpus brings its own rigs (the README's grey-coded rig, patent-dual variants); ``extra``
+    holds the class's availability (share of frames ok), how many of its cases break their own
+    expectations (frames that must not be ok, re-acquisition ...) and, under ``per_case``, each
+    case's counts, wrong-ok and violations.
+    """
+    from . import hostile
+
+    out: dict[str, CaseResult] = {}
+    for case in hostile.corpus(quick=quick, classes=classes, include_files=False):
+        _ = case.frames      # rendered (and cached across cases) before the timed recovery
+        run = hostile.run_in_memory(case)
+        res = out.setdefault(case.cls, CaseResult("integrity", case.cls,
+                                                  extra={"cases": 0, "cases_failing_expectations": 0,
+                                                         "per_case": []}))
+        res.recover_s += run.seconds
+        one = CaseResult("integrity", case.name)
+        for o in run.outcomes:
+            e = o.err4 if np.isfinite(o.err4[0]) else None
+            res.record(o.status, e, o.protection_deg)
+            one.record(o.status, e, o.protection_deg)
+        viol = run.violations
+        res.extra["cases"] += 1
+        res.extra["cases_failing_expectations"] += bool(viol)
+        res.extra["per_case"].append({
+            "case": case.name, "frames": one.frames, **one.counts, "wrong_ok": one.wrong_ok,
+            "max_error_over_protection": one.max_error_over_protection, "ok_above_0.5deg": one.ok_above_half_deg,
+            "max_ok_error_deg": max([o.error_deg for o in run.outcomes if o.status == "ok"], default=float("nan")),
+            "expect": case.expect.describe(), "violations": viol, "note": case.note,
+            "statuses": "".join({"ok": "o", "ambiguous": "a", "lost": "L", "bad-image": "B"}.get(o.status, "?")
+                                for o in run.outcomes)})
+    for res in out.values():
+        res.extra["availability"] = res.counts["ok"] / max(res.frames, 1)
+    hostile.clear_caches()
+    return list(out.values())
 
 
 def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> list[CaseResult]:
@@ -305,7 +401,7 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
     noisy = _noisy(rig)
     renderer = RigRenderer(noisy)
     full = {c.name: Window.full(c.width_px, c.height_px) for c in noisy.cameras}
-    tracker = Tracker(noisy, init_R=traj.R_stator_from_rotor[0])
+    tracker = Tracker(noisy, init_R=traj.R_stator_from_rotor[0], init_w_rad_s=_truth_velocity(traj))
     step = max(1, int(round(spec.frame_rate_hz / grid_rate_hz)))
     ia = np.arange(0, len(traj), step)
     grid = CaseResult("fusion", f"grid encoder alone, {grid_rate_hz:g} Hz")
@@ -317,14 +413,14 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
         est = tracker.step({k: (v, full[k]) for k, v in imgs.items()}, float(traj.t_s[i]))
         grid.render_s += b - a
         grid.recover_s += time.perf_counter() - b
-        grid.frames += 1
-        grid.counts[est.status] += 1
+        err = None
         if est.status == "ok":
             R_abs[n] = est.R_stator_from_rotor
-            grid.errors.add(rotation_errors_deg(R_abs[n][None], traj.R_stator_from_rotor[i][None])[0])
+            err = rotation_errors_deg(R_abs[n][None], traj.R_stator_from_rotor[i][None])[0]
+        grid.record(est.status, err, est.protection_deg)
     renderer.close()
     for m, res in runs.items():
-        c = CaseResult("fusion", f"incremental alone ({m} integration), {duration_s:g} s")
+        c = CaseResult("fusion", f"incremental alone ({m} integration), {duration_s:g} s", wrong_ok=None)
         e = rotation_errors_deg(res.R_stator_from_rotor(), R_true)
         c.frames = len(e)
         c.counts["ok"] = len(e)
@@ -335,7 +431,7 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
     out.append(grid)
     a = time.perf_counter()
     R_f = fusion.complementary_filter(runs["so3"].t_s, runs["so3"].R_stator_from_rotor(), traj.t_s[ia], R_abs)
-    fused = CaseResult("fusion", f"fused (incremental so3 + grid at {grid_rate_hz:g} Hz)")
+    fused = CaseResult("fusion", f"fused (incremental so3 + grid at {grid_rate_hz:g} Hz)", wrong_ok=None)
     e = rotation_errors_deg(R_f, R_true)
     fused.frames = len(e)
     fused.counts["ok"] = len(e)
@@ -353,17 +449,44 @@ def _fmt3(v) -> str:
     return " / ".join(f"{x:.4f}" if np.isfinite(x) else "-" for x in v[1:])
 
 
+def _ratio(x: float) -> str:
+    if np.isnan(x):
+        return "-"
+    return "inf" if np.isinf(x) else f"{x:.2f}"
+
+
 def case_table(cases: list[CaseResult]) -> list[str]:
-    head = ("| suite | case | frames | ok % | ambiguous % | lost % | max X / Y / Z (deg) | RMS X / Y / Z (deg) | "
-            "p99 X / Y / Z (deg) | render fps | recover fps | readout fps |")
-    lines = [head, "|" + "---|" * 12]
+    """Per case: statuses, errors, integrity (wrong-ok: ok frames farther from the truth than
+    their protection level, or without one; the largest error / protection ratio; ok frames
+    above 0.5 deg) and speed."""
+    head = ("| suite | case | frames | ok % | ambiguous % | lost % | wrong-ok | max err / prot | ok > 0.5 deg | "
+            "max X / Y / Z (deg) | RMS X / Y / Z (deg) | p99 X / Y / Z (deg) | render fps | recover fps | "
+            "readout fps |")
+    lines = [head, "|" + "---|" * 15]
     for c in cases:
         d = c.as_dict()
         n = max(c.frames, 1)
+        wrong = "-" if c.wrong_ok is None else str(c.wrong_ok)
+        ratio = "-" if c.wrong_ok is None or d["ok"] == 0 else _ratio(c.max_error_over_protection)
         lines.append(
             f"| {c.suite} | {c.case} | {c.frames} | {100 * d['ok'] / n:.1f} | {100 * d['ambiguous'] / n:.1f} | "
-            f"{100 * d['lost'] / n:.1f} | {_fmt3(d['max_deg'])} | {_fmt3(d['rms_deg'])} | {_fmt3(d['p99_deg'])} | "
+            f"{100 * d['lost'] / n:.1f} | {wrong} | {ratio} | {c.ok_above_half_deg} | {_fmt3(d['max_deg'])} | "
+            f"{_fmt3(d['rms_deg'])} | {_fmt3(d['p99_deg'])} | "
             f"{d['render_fps']:.0f} | {d['recover_fps']:.0f} | {d['readout_fps']:.0f} |")
+    return lines
+
+
+def integrity_table(cases: list[CaseResult]) -> list[str]:
+    """Per hostile case of the integrity suite: statuses frame by frame (o ok, a ambiguous,
+    L lost, B bad-image), wrong-ok, the largest error / protection ratio and what it broke."""
+    lines = ["| class | case | frames | statuses | ok | wrong-ok | max err / prot | max ok error (deg) | "
+             "expectations broken |", "|" + "---|" * 9]
+    for c in cases:
+        for p in c.extra.get("per_case", []):
+            viol = "; ".join(p["violations"]).replace("|", "/") or "none"
+            lines.append(f"| {c.case} | {p['case']} | {p['frames']} | `{p['statuses']}` | {p['ok']} | "
+                         f"{p['wrong_ok']} | {_ratio(p['max_error_over_protection']) if p['ok'] else '-'} | "
+                         f"{p['max_ok_error_deg']:.4g} | {viol} |")
     return lines
 
 
@@ -418,8 +541,20 @@ def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: f
           "grid's spin symmetry (their error taken modulo it). p99 is read from a fixed logarithmic "
           "histogram (bins of about 1 %, upper edge). Rendering is the exact backend; recovery sees only "
           "images and the rig. fps are per frame set (all sensors) on one core; readout fps is the CCD "
-          "timing model's rate for the window read.",
+          "timing model's rate for the window read. Integrity: **wrong-ok** counts `ok` frames whose "
+          "error exceeds their own `protection_deg` (an `ok` frame without a finite one counts too: it "
+          "makes no promise); max err / prot is the largest error / protection ratio over `ok` frames "
+          "(above 1 is a broken promise); ok > 0.5 deg counts `ok` frames above 0.5 deg whatever their "
+          "protection level.",
           "", "## Results", "", *case_table(cases), ""]
+    integrity = [c for c in cases if c.suite == "integrity"]
+    if integrity:
+        md += ["## Integrity: the hostile-input corpus", "",
+               "Each class of `gridvision.hostile` (file classes excepted: `tests/test_hostile.py` runs "
+               "those through the CLI) recovered in memory; availability is the class's ok %. Per case, "
+               "the statuses frame by frame and the expectations it broke (every case expects no "
+               "wrong-ok; some expect more: frames that must not be ok, re-acquisition).", "",
+               *integrity_table(integrity), ""]
     if result.get("table2"):
         md += ["## The paper's Table 2 beside gridvision", "",
                "Specified (phi_X, phi_Y, phi_z), the paper's measured values (Lee & Zhou 2003, dual "

@@ -10,6 +10,50 @@ from pathlib import Path
 __all__ = ["main"]
 
 
+# exit statuses (README, ``--help``): 0 done; 2 bad input or a refused request (nothing was
+# written); 3 recover ran but too few frames came back ok (the poses CSV is written);
+# 130 interrupted
+EXIT_OK, EXIT_ERROR, EXIT_TOO_FEW_OK, EXIT_INTERRUPTED = 0, 2, 3, 130
+
+EPILOG = ("exit status: 0 done; 2 bad input or a refused request (one line on stderr names the file, "
+          "row or key; nothing is replaced); 3 (recover) ran but fewer frames were ok than --min-ok "
+          "asks (default: none was ok); 130 interrupted")
+
+
+def _finite_positive(text: str) -> float:
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return v
+
+
+def _fraction(text: str) -> float:
+    import math
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a fraction 0..1, got {text!r}") from None
+    if not math.isfinite(v) or not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a fraction 0..1, got {text!r}")
+    return v
+
+
+def _workers(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return v
+
+
 def _parse_windows(items: list[str], sensor_names: list[str]) -> dict:
     from .rig import Window
 
@@ -37,35 +81,82 @@ def _cmd_render(args) -> int:
     s = render_dataset(rig, traj, args.out, backend=args.backend, windows=windows,
                        workers=args.workers, force=args.force, progress=not args.no_progress,
                        command=" ".join(shlex.quote(a) for a in ["gridvision", *args.argv]))
+    if s.workers < args.workers:
+        print(f"gridvision: --workers {args.workers} clamped to {s.workers} (usable CPUs, chunks of 16 frames, memory)",
+              file=sys.stderr)
     print(f"wrote {s.frames} frames x {len(s.sensors)} sensors ({', '.join(s.sensors)}) to "
           f"{s.out_dir} in {s.seconds:.2f} s")
     return 0
 
 
 def _cmd_pattern_export(args) -> int:
+    from ._resources import check_memory
     from .pattern import export_pattern
     from .rig import load_rig
 
     rig = load_rig(args.rig)
     out = Path(args.out) if args.out else Path("patterns") / rig.name
+    texels = (360.0 / args.deg_per_px) * (180.0 / args.deg_per_px)
+    check_memory(texels * 260, f"a texture at --deg-per-px {args.deg_per_px:g} ({texels:.3g} texels)")
     paths = export_pattern(rig, out, deg_per_px=args.deg_per_px, force=args.force)
     for p in paths:
         print(f"wrote {p}")
     return 0
 
 
+def _check_init(text: str) -> None:
+    """Refuse a malformed --init before any work (a quaternion: four finite numbers of norm
+    near 1)."""
+    if text in ("truth", "absolute", "each"):
+        return
+    from ._config import check_quaternions
+
+    try:
+        q = [float(x) for x in text.split(",")]
+    except ValueError:
+        q = []
+    if len(q) != 4:
+        raise ValueError(f"--init {text!r}: expected truth, absolute, each or a quaternion w,x,y,z")
+    check_quaternions([q], lambda i: f"--init {text!r}")
+
+
 def _cmd_recover(args) -> int:
-    from .batch import recover_folder
+    from . import io as gio
+    from ._resources import clamp_workers
+    from .batch import recover_folder, scan_folder
     from .rig import load_rig
     from .tracking import RecoverConfig
 
+    # everything that can be refused is refused before the run: nothing is replaced without --force
+    root = Path(args.dir)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: not a folder")
+    _check_init(args.init)
     rig = load_rig(args.rig)
+    gio.check_output_file(args.out, force=args.force)
+    n = len(scan_folder(root, rig, args.fps).frames)
+    workers = clamp_workers(args.workers, n)
+    if workers < args.workers:
+        print(f"gridvision: --workers {args.workers} clamped to {workers} (usable CPUs, {n} frames)",
+              file=sys.stderr)
     cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)
-    s, _ = recover_folder(args.dir, rig, args.out, init=args.init, config=cfg, workers=args.workers,
+    s, _ = recover_folder(root, rig, args.out, init=args.init, start_at_rest=args.start_at_rest,
+                          config=cfg, workers=workers,
                           progress=not args.no_progress, frame_rate_hz=args.fps)
     print(f"wrote {s.out_csv}: {s.frames} frames, " + ", ".join(f"{v} {k}" for k, v in s.counts.items())
           + f" in {s.seconds:.2f} s")
-    return 0
+    ok = s.counts.get("ok", 0)
+    if args.min_ok is None:
+        if ok == 0:
+            print(f"gridvision: no frame of {s.frames} was ok (" + ", ".join(
+                f"{v} {k}" for k, v in s.counts.items() if v) + f"); see the reason column of {s.out_csv}",
+                file=sys.stderr)
+            return EXIT_TOO_FEW_OK
+    elif ok < args.min_ok * s.frames:
+        print(f"gridvision: {ok} of {s.frames} frames ok ({ok / s.frames:.1%}), fewer than --min-ok "
+              f"{args.min_ok:g} asks; see the reason column of {s.out_csv}", file=sys.stderr)
+        return EXIT_TOO_FEW_OK
+    return EXIT_OK
 
 
 def _cmd_bench(args) -> int:
@@ -81,7 +172,7 @@ def _cmd_bench(args) -> int:
     if bad:
         raise ValueError(f"unknown suite {bad[0]!r} (suites: {', '.join(SUITES)})")
     t0 = time.perf_counter()
-    with staged_directory(args.out, force=True) as tmp:
+    with staged_directory(args.out, force=args.force) as tmp:
         result = run_bench(rig, suites, quick=args.quick,
                            progress=lambda s: print(f"suite {s} ...", file=sys.stderr, flush=True))
         command = " ".join(shlex.quote(a) for a in ["gridvision", *args.argv])
@@ -115,6 +206,7 @@ def _cmd_inc_simulate(args) -> int:
     from .rig import _dump_toml
     from .trajectory import load_trajectory, resample
 
+    gio.check_output_dir(args.out, force=args.force)
     spec = _load_inc_spec(args.rig)
     traj = resample(load_trajectory(args.trajectory), spec.frame_rate_hz)
     with gio.staged_directory(args.out, force=args.force) as tmp:
@@ -132,9 +224,10 @@ def _cmd_inc_simulate(args) -> int:
                                     np.rint((frames[i, k] - lo) / (hi - lo) * 255).astype(np.uint8))
         else:
             counts = inc.simulate_counts(spec, traj.R_stator_from_rotor, traj.t_s)
-        lines = ["t_s,x1,y1,x2,y2"] + [f"{t:.9g},{c[0]},{c[1]},{c[2]},{c[3]}"
-                                       for t, c in zip(counts.t_s, counts.counts)]
-        gio.atomic_write_text(tmp / "counts.csv", "\n".join(lines) + "\n")
+        if len(counts.t_s) == 0:
+            raise ValueError(f"--trajectory {args.trajectory}: one orientation gives no motion to count "
+                             f"(counts are per sensor frame, between two orientations)")
+        inc.write_counts(tmp / "counts.csv", counts)
         gio.write_truth(tmp / "truth.csv", traj.t_s, traj.R_stator_from_rotor, traj.label)
         gio.atomic_write_text(tmp / "incremental.toml", _dump_toml({"incremental": dataclasses.asdict(spec)}))
     print(f"wrote {len(counts.t_s)} sensor frames of counts to {Path(args.out) / 'counts.csv'}")
@@ -142,21 +235,20 @@ def _cmd_inc_simulate(args) -> int:
 
 
 def _cmd_inc_recover(args) -> int:
-    import numpy as np
-
     from . import incremental as inc
     from . import io as gio
 
     path = Path(args.counts)
+    gio.check_output_file(args.out, force=args.force)
     spec = _load_inc_spec(args.rig or (path.parent / "incremental.toml" if (path.parent / "incremental.toml").exists()
                                        else None))
-    try:
-        raw = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: not a counts CSV (t_s,x1,y1,x2,y2): {exc}") from None
-    if raw.shape[1] != 5:
-        raise ValueError(f"{path}: expected 5 columns t_s,x1,y1,x2,y2, got {raw.shape[1]}")
-    res = inc.integrate_counts(spec, inc.CountModel(raw[:, 0], raw[:, 1:].astype(np.int64)), mode=args.mode)
+    counts = inc.read_counts(path)
+    res = inc.integrate_counts(spec, counts, mode=args.mode)
+    if len(res.t_s) == 0:
+        per = max(1, int(round(spec.cycle_s * spec.frame_rate_hz)))
+        raise ValueError(f"{path}: {len(counts.t_s)} sensor frames, fewer than one computer cycle ({per} frames "
+                         f"at {spec.frame_rate_hz:g} Hz, cycle_s = {spec.cycle_s:g}): no orientation to recover")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     gio.write_truth(args.out, res.t_s, res.R_stator_from_rotor())
     print(f"wrote {len(res.t_s)} orientations (one per computer cycle, mode {args.mode}) to {args.out}")
     return 0
@@ -169,10 +261,16 @@ def _cmd_inc_paper(args) -> int:
     from . import io as gio
     from . import paperstudy
 
+    gio.check_output_dir(args.out, force=args.force)
+    from ._config import from_mapping, to_mapping
+    from .incremental import IncrementalSpec
+
     spec = dataclasses.replace(_load_inc_spec(args.rig), missed_count_low=args.missed_low,
                                missed_count_high=args.missed_high, axis_offset_mm=args.axis_offset_mm)
+    # the options go through the same range checks as the file's keys
+    spec = from_mapping(IncrementalSpec, to_mapping(spec), "command line", "incremental")
     rows = paperstudy.reproduce_table2(spec)
-    with gio.staged_directory(args.out, force=True) as tmp:
+    with gio.staged_directory(args.out, force=args.force) as tmp:
         fig8 = paperstudy.fig8_study(spec, tmp / "fig8.png")
         table = paperstudy.table2_markdown(rows)
         md = ["# The paper's prototype, simulated", "",
@@ -192,11 +290,11 @@ def _cmd_inc_paper(args) -> int:
 def _cmd_demo(args) -> int:
     from . import demo
 
-    return demo.run(Path(args.out), force=True)
+    return demo.run(Path(args.out), force=args.force)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gridvision", description=__doc__.split(":")[0])
+    p = argparse.ArgumentParser(prog="gridvision", description=__doc__.split(":")[0], epilog=EPILOG)
     from . import __version__
 
     p.add_argument("--version", action="version", version=f"gridvision {__version__}")
@@ -211,33 +309,49 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--backend", choices=("exact", "pyrender"), default="exact")
     r.add_argument("--window", action="append", metavar="[SENSOR=]n-m:j-k",
                    help="readout window rows n..m, columns j..k (inclusive); repeat per sensor")
-    r.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    r.add_argument("--workers", type=_workers, default=1,
+                   help="processes (default 1; at most the usable CPUs and one per 16 frames)")
     r.add_argument("--force", action="store_true", help="replace an existing output folder")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_render)
 
-    rc = sub.add_parser("recover", help="recover orientations from a folder of frames")
+    rc = sub.add_parser("recover", help="recover orientations from a folder of frames", epilog=EPILOG)
     rc.add_argument("dir", help="folder with <sensor>/<frame>.png|tif (the render layout)")
     rc.add_argument("--rig", required=True, help="rig TOML file or preset describing the sensors")
-    rc.add_argument("--out", required=True, help="poses CSV to write")
+    rc.add_argument("--out", required=True, help="poses CSV to write (an existing file only with --force)")
+    rc.add_argument("--force", action="store_true", help="replace an existing poses CSV")
+    rc.add_argument("--min-ok", type=_fraction, default=None, metavar="FRACTION",
+                    help="exit 3 unless at least this share (0..1) of the frames is ok; default: exit 3 "
+                         "only when no frame is ok")
     rc.add_argument("--init", default="absolute",
-                    help="start: truth (truth.csv's first frame), absolute (acquire from the "
-                         "image; default), or a quaternion w,x,y,z of R_stator_from_rotor")
+                    help="start: truth (truth.csv's first frame, with its angular velocity), absolute "
+                         "(acquire from the image, then track; default), each (acquire every frame on "
+                         "its own: a folder of unrelated orientations), or a quaternion w,x,y,z of "
+                         "R_stator_from_rotor. A start the image contradicts is dropped and the frame "
+                         "acquired")
+    rc.add_argument("--start-at-rest", action="store_true",
+                    help="the joint is at rest at the start: the first frames' motion is bounded by the "
+                         "rated acceleration, not the rated speed (on a plain grid at a low frame rate this "
+                         "lets continuity keep the start's identity; a moving start then risks a one-cell "
+                         "error)")
     rc.add_argument("--solver", choices=("lsq", "patent"), default="lsq")
     rc.add_argument("--full-frame", action="store_true",
                     help="read whole frames instead of the quarter window around the prediction")
-    rc.add_argument("--fps", type=float, default=None,
-                    help="frame rate when the folder has no truth.csv or dataset.json")
-    rc.add_argument("--workers", type=int, default=1)
+    rc.add_argument("--fps", type=_finite_positive, default=None,
+                    help="frame rate (Hz, > 0) when the folder has no truth.csv or dataset.json")
+    rc.add_argument("--workers", type=_workers, default=1,
+                    help="processes (default 1; at most the usable CPUs and the frames)")
     rc.add_argument("--no-progress", action="store_true")
     rc.set_defaults(func=_cmd_recover)
 
     b = sub.add_parser("bench", help="accuracy and speed benchmark of a sensor design")
     b.add_argument("--rig", default="patent-dual", help="rig TOML file or preset (default patent-dual)")
     b.add_argument("--suite", action="append", metavar="NAME",
-                   help="table2, random, noise, spacing, window, sensors, solver, fusion (repeat; default all)")
+                   help="table2, random, noise, spacing, window, sensors, solver, fusion, integrity "
+                        "(repeat; default all)")
     b.add_argument("--quick", action="store_true", help="small cases: under a minute on one core")
-    b.add_argument("--out", required=True, help="report folder (replaced when the run completes)")
+    b.add_argument("--out", required=True, help="report folder (an existing non-empty one only with --force)")
+    b.add_argument("--force", action="store_true", help="replace an existing report folder when the run completes")
     b.set_defaults(func=_cmd_bench)
 
     inc = sub.add_parser("incremental", help="the paper's dual optical-sensor incremental encoder")
@@ -253,7 +367,8 @@ def build_parser() -> argparse.ArgumentParser:
     si.set_defaults(func=_cmd_inc_simulate)
     ri = isub.add_parser("recover", help="orientations from a counts CSV")
     ri.add_argument("counts")
-    ri.add_argument("--out", required=True)
+    ri.add_argument("--out", required=True, help="poses CSV to write (an existing file only with --force)")
+    ri.add_argument("--force", action="store_true", help="replace an existing poses CSV")
     ri.add_argument("--rig", default=None, help="default: incremental.toml beside the counts, else Table 1")
     ri.add_argument("--mode", choices=("paper", "so3"), default="paper",
                     help="paper: integrate the angles as the paper does; so3: integrate on SO(3)")
@@ -263,7 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
     pi.add_argument("--missed-low", type=float, default=0.0)
     pi.add_argument("--missed-high", type=float, default=0.0)
     pi.add_argument("--axis-offset-mm", type=float, default=0.0)
-    pi.add_argument("--out", required=True)
+    pi.add_argument("--out", required=True, help="report folder (an existing non-empty one only with --force)")
+    pi.add_argument("--force", action="store_true", help="replace an existing report folder")
     pi.set_defaults(func=_cmd_inc_paper)
 
     pat = sub.add_parser("pattern", help="the grid pattern")
@@ -272,15 +388,31 @@ def build_parser() -> argparse.ArgumentParser:
                                        "definition")
     e.add_argument("--rig", default="patent-dual")
     e.add_argument("--out", default=None, help="folder (default patterns/<rig name>)")
-    e.add_argument("--deg-per-px", type=float, default=0.05,
+    e.add_argument("--deg-per-px", type=_finite_positive, default=0.05,
                    help="texture resolution in degrees per pixel (default 0.05)")
     e.add_argument("--force", action="store_true")
     e.set_defaults(func=_cmd_pattern_export)
 
     d = sub.add_parser("demo", help="small end-to-end demo on built-in defaults")
-    d.add_argument("--out", default="renders/demo")
+    d.add_argument("--out", default="renders/demo",
+                   help="folder (default renders/demo); one that holds anything but a previous demo "
+                        "only with --force")
+    d.add_argument("--force", action="store_true", help="write into a folder that is not a previous demo's")
     d.set_defaults(func=_cmd_demo)
     return p
+
+
+def _message(exc: BaseException) -> str:
+    """One line for an error: an OS error as ``PATH: reason``, anything else as its text."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        where = f"{exc.filename}" + (f" -> {exc.filename2}" if exc.filename2 is not None else "")
+        return f"{where}: {exc.strerror}"
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not a text file (byte {exc.start} is not UTF-8)"
+    if isinstance(exc, MemoryError):
+        return "out of memory (make the run smaller)"
+    text = str(exc) or type(exc).__name__
+    return " ".join(text.split("\n"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -292,12 +424,14 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return args.func(args)
-    except (ConfigError, ValueError, FileExistsError, FileNotFoundError) as exc:
-        print(f"gridvision: error: {exc}", file=sys.stderr)
-        return 2
+    except (ConfigError, ValueError, OSError, MemoryError) as exc:
+        # OSError: FileExistsError, FileNotFoundError, IsADirectoryError, PermissionError, ...;
+        # ValueError: UnicodeDecodeError, ResourceError (too big for this machine), FrameError
+        print(f"gridvision: error: {_message(exc)}", file=sys.stderr)
+        return EXIT_ERROR
     except KeyboardInterrupt:
         print("gridvision: interrupted; nothing partial was left in place", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ __all__ = [
     "quat_wxyz_from_matrix",
     "matrix_from_rotvec",
     "rotvec_from_matrix",
+    "angular_velocity_rad_s",
     "patent_angles_from_matrix",
     "matrix_from_patent_angles",
     "paper_angles_from_matrix",
@@ -106,6 +107,12 @@ def rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
     """``(..., 3, 3)`` matrices -> ``(..., 3)`` rotation vectors (radians, angle in [0, pi])."""
     R = as_rotation_matrix(R)
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(R.shape[:-2] + (3,))
+
+
+def angular_velocity_rad_s(R_a: np.ndarray, R_b: np.ndarray, dt_s: float) -> np.ndarray:
+    """Constant angular velocity ``(3,)`` (rad/s, stator frame) taking ``R_a`` to ``R_b`` in
+    ``dt_s``: ``R_b = exp([w] dt) R_a``."""
+    return rotvec_from_matrix(np.asarray(R_b, float) @ np.asarray(R_a, float).T) / float(dt_s)
 
 
 def angle_between_rotations(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:

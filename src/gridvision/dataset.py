@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, _resources
 from . import io as gio
+from ._resources import TRUTH_BYTES_PER_FRAME, check_memory, check_render_memory, clamp_workers, render_bytes
 from .rig import Rig, Window, rig_to_toml
 from .trajectory import Trajectory
 
@@ -27,6 +28,7 @@ class RenderSummary:
     frames: int
     sensors: tuple[str, ...]
     seconds: float
+    workers: int = 1          # processes used (after clamping to CPUs and chunks)
 
 
 _WORKER: dict = {}
@@ -48,6 +50,19 @@ def _render_chunk(indices: list[int]) -> int:
     return len(indices)
 
 
+def render_workers(rig: Rig, windows: Mapping[str, Window], workers: int, chunks: int) -> int:
+    """Processes for a render: no more than the usable CPUs, the chunks of frames, or the
+    renderers that fit in memory; a renderer that does not fit even once is refused
+    (:class:`gridvision._resources.ResourceError`, with the figures)."""
+    workers = clamp_workers(workers, chunks)
+    all_windows = {**{c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}, **dict(windows)}
+    avail = _resources.available_memory_bytes()
+    if avail is not None and workers > 1:
+        workers = max(1, min(workers, int(avail // max(1, render_bytes(rig, all_windows)))))
+    check_render_memory(rig, all_windows, copies=workers)
+    return workers
+
+
 def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
                    backend: str = "exact", windows: Mapping[str, Window] | None = None,
                    workers: int = 1, force: bool = False, progress: bool = False,
@@ -57,10 +72,12 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
     The folder is built under a temporary name and renamed into place when complete
     (:func:`gridvision.io.staged_directory`); frames are rendered in parallel over ``workers``
     processes, each with its own renderer; noise is seeded per (frame, sensor), so the result
-    does not depend on ``workers``.
+    does not depend on ``workers``.  ``workers`` is clamped to the usable CPUs, to the
+    number of 16-frame chunks and to the renderers that fit in memory; a size that would not
+    fit in memory even once is refused up front
+    (:class:`gridvision._resources.ResourceError`, with the figures).
     """
     import time
-
 
     t0 = time.perf_counter()
     windows = dict(windows or {})
@@ -71,10 +88,12 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
         cam = rig.camera(name)
         w.check_fits(cam.width_px, cam.height_px, f"window for {name}")
     n = len(trajectory)
+    chunks = [list(range(i, min(n, i + 16))) for i in range(0, n, 16)]
+    check_memory(n * TRUTH_BYTES_PER_FRAME, f"writing the truth table of {n} frames")
+    workers = render_workers(rig, windows, workers, len(chunks))
     with gio.staged_directory(out_dir, force=force) as tmp:
         for name in names:
             (tmp / name).mkdir()
-        chunks = [list(range(i, min(n, i + 16))) for i in range(0, n, 16)]
         bar = _progress(n, progress)
         if workers <= 1:
             _init_worker(rig, backend, windows, trajectory, str(tmp))
@@ -112,8 +131,9 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
                 for c in rig.cameras
             ],
         }
-        gio.atomic_write_text(tmp / "dataset.json", json.dumps(meta, indent=2) + "\n")
-    return RenderSummary(Path(out_dir), n, names, time.perf_counter() - t0)
+        # allow_nan=False: dataset.json is strict JSON (the trajectory's times are finite)
+        gio.atomic_write_text(tmp / "dataset.json", json.dumps(meta, indent=2, allow_nan=False) + "\n")
+    return RenderSummary(Path(out_dir), n, names, time.perf_counter() - t0, workers)
 
 
 class _NoBar:

@@ -29,7 +29,39 @@ def _print_table(title: str, t: dict) -> None:
         print(f"  {name:<14}" + "".join(f"{x:10.4f}" for x in v))
 
 
-def run(out_dir: Path, force: bool = True) -> int:
+MARKER = ".gridvision-demo"
+_DEMO_NAMES = {"frames", "poses_tracked.csv", "poses_absolute.csv", MARKER}
+
+
+def _is_previous_demo(out_dir: Path) -> bool:
+    """A folder the demo wrote: it holds the demo's marker, or (a demo from before the marker)
+    only the demo's files, with frames that ``gridvision demo`` rendered."""
+    if (out_dir / MARKER).is_file():
+        return True
+    if not {p.name for p in out_dir.iterdir()} <= _DEMO_NAMES:
+        return False
+    try:
+        import json
+
+        meta = json.loads((out_dir / "frames" / "dataset.json").read_text())
+        return isinstance(meta, dict) and str(meta.get("command", "")).startswith("gridvision demo")
+    except (OSError, ValueError):
+        return False
+
+
+def check_out_dir(out_dir: Path, force: bool = False) -> None:
+    """The demo writes ``frames/``, ``poses_tracked.csv`` and ``poses_absolute.csv`` into
+    ``out_dir``, replacing those of a previous demo; a folder that holds anything else is refused
+    unless ``force`` (then only those three names are replaced; nothing else is touched)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise FileExistsError(f"{out_dir}: exists and is a file, not a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not force and not _is_previous_demo(out_dir):
+        raise FileExistsError(f"{out_dir}: exists and is not a previous demo's folder (use --force to write "
+                              f"the demo into it: it replaces frames/, poses_tracked.csv and poses_absolute.csv)")
+
+
+def run(out_dir: Path, force: bool = False) -> int:
+    """Render, recover and report into ``out_dir``; 0 when the tracked run has ok frames, else 3."""
     from .batch import recover_folder
     from .bench import _noisy
     from .dataset import render_dataset
@@ -38,10 +70,15 @@ def run(out_dir: Path, force: bool = True) -> int:
     from .rig import preset
     from .trajectory import table2
 
+    out_dir = Path(out_dir)
+    check_out_dir(out_dir, force)
     rig = _noisy(preset("patent-dual"))
     traj = table2(("XYz",), frame_rate_hz=30.0)
-    out_dir = Path(out_dir)
-    s = render_dataset(rig, traj, out_dir / "frames", force=force, progress=True,
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / MARKER).write_text("written by `gridvision demo`: the next demo may replace frames/, "
+                                  "poses_tracked.csv and poses_absolute.csv here\n")
+    # the folder is the demo's (or --force): its own frames/ and poses files are replaced
+    s = render_dataset(rig, traj, out_dir / "frames", force=True, progress=True,
                        command=f"gridvision demo --out {out_dir}")
     print(f"1. rendered {s.frames} frames x {len(s.sensors)} sensors of rig {rig.name!r} "
           f"(paper Table 2 motion 'XYz', noise 2 DN, blur 0.7 px) into {out_dir / 'frames'} "
@@ -60,4 +97,4 @@ def run(out_dir: Path, force: bool = True) -> int:
                  error_table(out_dir / "poses_absolute.csv", truth, spin_symmetry_deg(rig.grid)))
     print(f"\nfiles: {out_dir / 'poses_tracked.csv'}, {out_dir / 'poses_absolute.csv'}; "
           f"columns in docs/schema.md")
-    return 0
+    return 0 if tracked.counts.get("ok", 0) else 3

@@ -20,8 +20,11 @@ import numpy as np
 
 from . import extract, pattern, solvers
 from .conventions import direction_from_rotor_alpha_beta, matrix_from_rotvec, rotor_alpha_beta_from_direction
+from .judge import Thresholds, code_verdict
+from .optics import cell_px, line_width_px
 
-__all__ = ["Acquisition", "acquire", "code_shift", "patent_solve", "spin_symmetry_deg"]
+__all__ = ["Acquisition", "acquire", "CodeEvidence", "code_evidence", "read_codes", "patent_solve",
+           "spin_symmetry_deg"]
 
 
 @dataclass(frozen=True)
@@ -32,6 +35,7 @@ class Acquisition:
     score_mm: float = float("nan")
     runner_up_mm: float = float("nan")
     alternatives: tuple = ()      # rival poses (other alpha indices) worth refining
+    codes: CodeEvidence | None = None   # line codes read at the pose (coded grids)
 
 
 def spin_symmetry_deg(grid) -> float:
@@ -67,10 +71,9 @@ def _node_distance_mm(R, d_stator, grid, radius_mm):
     return dist, k.astype(int), (j.astype(int) % grid.n_beta_lines)
 
 
-def acquire(rig, cameras: dict, frames: dict, config) -> Acquisition:
+def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = None) -> Acquisition:
     """Absolute pose from one frame set (see module docstring)."""
-    from .tracking import cell_px, line_width_px
-
+    thresholds = thresholds or Thresholds()
     g = rig.grid
     R1 = rig.radius_mm
     dirs, per_sensor = [], {}
@@ -144,22 +147,28 @@ def acquire(rig, cameras: dict, frames: dict, config) -> Acquisition:
     close = tuple(R for s, R in rivals[:2] if s < 2.0 * best_s + 0.05 * tau)
     reason = ""
     ambiguity = sym if sym < 360.0 else 0.0
-    if g.coding.kind in ("grey", "width", "coarse_fine"):
-        shift, margin = code_shift(rig, cameras, frames, best_R)
-        if shift is not None:
+    codes = None
+    if g.coding.kind != "none":
+        # read the codes at the best pose; move to the identity they read best, then judge
+        # whether they tell it apart from every other one (judge.code_verdict)
+        codes = read_codes(rig, cameras, frames, best_R)
+        shift = codes.best_beta_shift()
+        if shift:
             best_R = best_R @ matrix_from_rotvec([shift * db, 0.0, 0.0])
-        if g.coding.kind != "coarse_fine" and shift is not None and margin > 0.1:
-            ambiguity = 0.0
-        elif g.coding.kind != "coarse_fine":
-            ambiguity = g.d_beta_deg
-            reason = "line codes could not be read reliably"
+            codes = read_codes(rig, cameras, frames, best_R)
+        verdict = code_verdict(float(codes.chi2_beta[0]), codes.best_other(), codes.n_lines, thresholds)
+        if verdict == "confirm":
+            ambiguity = sym if sym < 360.0 else 0.0
+        else:
+            ambiguity = max(g.d_beta_deg, sym if sym < 360.0 else 0.0)
+            reason = f"line codes read but not conclusive ({codes.n_lines} lines)"
     if runner < 1.5 * best_s + 0.02 * tau:
         ambiguity = max(ambiguity, g.d_beta_deg)
         reason = (f"another alpha index explains the junctions nearly as well "
                   f"({runner:.3f} vs {best_s:.3f} mm)")
     if ambiguity > 0 and not reason:
         reason = f"plain grid acquired without a start: spin known modulo {ambiguity:g} deg"
-    return Acquisition(best_R, ambiguity, reason, best_s, runner, close)
+    return Acquisition(best_R, ambiguity, reason, best_s, runner, close, codes)
 
 
 def _same_up_to_spin(Ra, Rb, sym_deg) -> bool:
@@ -172,43 +181,127 @@ def _same_up_to_spin(Ra, Rb, sym_deg) -> bool:
     return bool(abs((ang + sym_deg / 2) % sym_deg - sym_deg / 2) < 0.5)
 
 
-def code_shift(rig, cameras, frames, R) -> tuple[int | None, float]:
-    """Read beta-line codes at pose R: the shift m (R @ Rot_u(m d_beta)) whose predicted codes
-    best match the measured ink areas, and its correlation margin over the next best."""
-    from .tracking import line_width_px
+@dataclass(frozen=True)
+class CodeEvidence:
+    """How well each identity of the lines in view explains their measured ink (line codes).
 
-    g = rig.grid
-    table = pattern.line_table(g)
-    n_b = g.n_beta_lines
-    meas_j, meas_v = [], []
+    chi2_beta : (n_beta,) float
+        Chi-square of the identity shifted by m beta-lines (line j read as j - m, i.e. the pose
+        ``R @ Rot_u(m d_beta)``), m = 0 the current identity.
+    chi2_alpha : dict int -> float
+        Chi-square of the alpha identity shifted by dk lines (k read as k + dk).
+    n_lines : int
+        Lines measured (both families).
+    symmetric : (n_beta,) bool
+        Shifts that map the print onto itself (never distinguishable by codes).
+    """
+
+    chi2_beta: np.ndarray
+    chi2_alpha: dict
+    n_lines: int
+    symmetric: np.ndarray
+
+    def __add__(self, other: CodeEvidence) -> CodeEvidence:
+        """Evidence of two frames of one tracked run (same identity): chi-squares add."""
+        keys = set(self.chi2_alpha) & set(other.chi2_alpha)
+        return CodeEvidence(self.chi2_beta + other.chi2_beta,
+                            {k: self.chi2_alpha[k] + other.chi2_alpha[k] for k in keys},
+                            self.n_lines + other.n_lines, self.symmetric)
+
+    def best_other(self) -> float:
+        """Smallest chi-square of an identity other than the current one that codes can tell
+        apart from it."""
+        b = self.chi2_beta[1:][~self.symmetric[1:]]
+        a = [v for k, v in self.chi2_alpha.items() if k != 0]
+        return float(min(np.min(b) if len(b) else np.inf, min(a) if a else np.inf))
+
+    def best_beta_shift(self) -> int:
+        return int(np.argmin(self.chi2_beta))
+
+
+#: relative model error of a line's measured ink area (print and illumination), so that a
+#: perfectly measured line does not weigh infinitely
+_CODE_REL_ERROR = 0.02
+
+
+def code_evidence(line_points, grid, max_alpha_shift: int = 3) -> CodeEvidence | None:
+    """Chi-square of line identities from the measured ink area of each line (patent claims
+    2-4: lines told apart by grey shade or width).
+
+    The ink area across a line, ``area_px * mm_per_px``, is ``(bg - refl) / bg * width_mm``
+    whatever the blur (blur spreads ink, it does not remove it); per line the median over its
+    sites is compared with the printed value of each candidate identity, with one gain (0.6 to
+    1.4, for print and illumination) fitted per candidate.  ``line_points``: LinePoints of any
+    sensors, identified at the current pose.  None for a plain grid.
+    """
+    if grid.coding.kind == "none":
+        return None
+    table = pattern.line_table(grid)
+    bg = grid.background_reflectance
+    exp_a = (bg - table.alpha_reflectance) / bg * 2.0 * table.alpha_half_width_mm
+    exp_b = (bg - table.beta_reflectance) / bg * 2.0 * table.beta_half_width_mm
+    vals, sig, fam, idx = [], [], [], []
+    for lp in line_points:
+        if len(lp) == 0:
+            continue
+        ink = lp.area_px * lp.mm_per_px
+        key = lp.family * 100000 + lp.index
+        for kk in np.unique(key):
+            sel = key == kk
+            x = ink[sel]
+            if len(x) < 3:
+                continue
+            med = float(np.median(x))
+            mad = 1.4826 * float(np.median(np.abs(x - med)))
+            vals.append(med)
+            sig.append(np.hypot(mad / np.sqrt(len(x)), _CODE_REL_ERROR * med))
+            fam.append(int(kk // 100000))
+            idx.append(int(kk % 100000))
+    n = len(vals)
+    n_b = grid.n_beta_lines
+    sym_m = int(round(_spin_symmetry_lines(grid)))
+    symmetric = (np.arange(n_b) % sym_m) == 0 if sym_m < n_b else np.arange(n_b) == 0
+    if n == 0:
+        return CodeEvidence(np.zeros(n_b), {0: 0.0}, 0, symmetric)
+    v, s = np.array(vals), np.maximum(np.array(sig), 1e-9)
+    fam, idx = np.array(fam), np.array(idx)
+    is_b = fam == extract.BETA
+
+    def chi2(E):                      # E: (h, n) expected per hypothesis
+        w = 1.0 / s**2
+        gain = np.clip((E * v * w).sum(1) / np.maximum((E * E * w).sum(1), 1e-12), 0.6, 1.4)
+        return (((v - gain[:, None] * E) / s) ** 2).sum(1)
+
+    base_a = np.where(is_b, 0.0, exp_a[np.clip(idx, 0, len(exp_a) - 1)])
+    m = np.arange(n_b)
+    E_beta = np.where(is_b[None, :], exp_b[(idx[None, :] - m[:, None]) % n_b], base_a[None, :])
+    chi_b = chi2(E_beta)
+    base_b = np.where(is_b, exp_b[idx % n_b], 0.0)
+    chi_a = {}
+    for dk in range(-max_alpha_shift, max_alpha_shift + 1):
+        ka = idx + dk
+        if np.any(~is_b & ((ka < 1) | (ka > grid.n_alpha_lines))):
+            continue
+        E = np.where(is_b, base_b, exp_a[np.clip(ka, 0, len(exp_a) - 1)])
+        chi_a[dk] = float(chi2(E[None, :])[0])
+    return CodeEvidence(chi_b, chi_a, n, symmetric)
+
+
+def _spin_symmetry_lines(grid) -> float:
+    return spin_symmetry_deg(grid) / grid.d_beta_deg
+
+
+def read_codes(rig, cameras, frames, R) -> CodeEvidence | None:
+    """Measure every line in the full frames at pose R (search radius 2 px) and read their
+    codes (:func:`code_evidence`)."""
+    lps = []
     for name, cam in cameras.items():
         if name not in frames:
             continue
         img, avail = frames[name]
         f = extract.normalise_image(img, cam.spec.bit_depth)
-        lp = extract.measure_lines(f, avail, cam, R, g, rig.radius_mm, 2.0, line_width_px(rig, cam))
-        b = lp.family == extract.BETA
-        if b.sum() == 0:
-            continue
-        js = np.unique(lp.index[b])
-        for j in js:
-            sel = b & (lp.index == j)
-            meas_j.append(j)
-            meas_v.append(np.median(lp.area_px[sel]))
-    if len(meas_j) < 3:
-        return None, 0.0
-    mj = np.array(meas_j)
-    mv = np.array(meas_v)
-    mv = (mv - mv.mean()) / (mv.std() + 1e-9)
-    expected = (g.background_reflectance - table.beta_reflectance) * table.beta_half_width_mm
-    scores = []
-    for m in range(n_b):
-        e = expected[(mj - m) % n_b]
-        e = (e - e.mean()) / (e.std() + 1e-9)
-        scores.append(float(np.mean(mv * e)))
-    scores = np.array(scores)
-    order = np.argsort(scores)[::-1]
-    return int(order[0]), float(scores[order[0]] - scores[order[1]])
+        lps.append(extract.measure_lines(f, avail, cam, R, rig.grid, rig.radius_mm, 2.0, line_width_px(rig, cam)))
+    return code_evidence(lps, rig.grid)
 
 
 def patent_solve(rig, cameras: dict, nodes: dict, R_track: np.ndarray, lines: dict | None = None):

@@ -44,7 +44,7 @@ from ._config import param
 
 __all__ = ["IncrementalSpec", "forward_matrix", "forward", "inverse", "shaft_angles",
            "universal_joint_out", "angular_rates", "CountModel", "simulate_counts",
-           "integrate_counts", "IncrementalResult"]
+           "integrate_counts", "IncrementalResult", "COUNTS_COLUMNS", "read_counts", "write_counts"]
 
 
 @dataclass(frozen=True)
@@ -131,6 +131,86 @@ class CountModel:
 
     t_s: np.ndarray
     counts: np.ndarray
+
+
+COUNTS_COLUMNS = ("t_s", "x1", "y1", "x2", "y2")
+
+
+def write_counts(path, counts: CountModel) -> None:
+    """``counts.csv``: header ``t_s,x1,y1,x2,y2``, one row per sensor frame (written atomically)."""
+    from . import io as gio
+
+    lines = [",".join(COUNTS_COLUMNS)] + [f"{t:.9g},{c[0]},{c[1]},{c[2]},{c[3]}"
+                                          for t, c in zip(counts.t_s, counts.counts)]
+    gio.atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def read_counts(path) -> CountModel:
+    """Read a counts CSV by its header names (``t_s, x1, y1, x2, y2`` in any column order).
+
+    Refused, with the file and the row named (row 1 is the header): an empty file, a missing,
+    repeated or unknown column, a row with more or fewer fields than the header, a time that is
+    not a finite number or does not increase strictly, a count that is not a whole number
+    (fractional, NaN, inf, text).  Blank lines and lines starting with ``#`` are skipped.
+    """
+    import csv
+    import math
+    from pathlib import Path
+
+    from ._config import ConfigError, read_text_file
+
+    path = Path(path)
+    text = read_text_file(path, "counts CSV")
+    numbered = [(k + 1, line) for k, line in enumerate(text.splitlines())
+                if line.strip() and not line.lstrip().startswith("#")]
+    want = ",".join(COUNTS_COLUMNS)
+    if not numbered:
+        raise ConfigError(f"{path}: empty (expected a header {want} and one row per sensor frame)")
+    records = list(csv.reader(line for _, line in numbered))
+    header = [h.strip() for h in records[0]]
+    hline = numbered[0][0]
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise ConfigError(f"{path}: row {hline}: column {dup[0]!r} appears twice")
+    missing = [c for c in COUNTS_COLUMNS if c not in header]
+    extra = [c for c in header if c not in COUNTS_COLUMNS]
+    if missing or extra:
+        parts = ([f"missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}"] if missing else []) + \
+                ([f"unknown column{'s' if len(extra) > 1 else ''} {', '.join(map(repr, extra))}"] if extra else [])
+        raise ConfigError(f"{path}: row {hline}: expected 5 columns {want} (in any order); {'; '.join(parts)}")
+    body = records[1:]
+    if not body:
+        raise ConfigError(f"{path}: no data rows after the header")
+    idx = [header.index(c) for c in COUNTS_COLUMNS]
+    t = np.empty(len(body))
+    c = np.empty((len(body), 4), np.int64)
+    for i, ((line, _), rec) in enumerate(zip(numbered[1:], body)):
+        if len(rec) != len(header):
+            raise ConfigError(f"{path}: row {line}: {len(rec)} fields, the header has {len(header)} ({want})")
+        raw = [rec[k].strip() for k in idx]
+        try:
+            t[i] = float(raw[0])
+        except ValueError:
+            raise ConfigError(f"{path}: row {line}, column 't_s': not a number: {raw[0]!r}") from None
+        if not math.isfinite(t[i]):
+            raise ConfigError(f"{path}: row {line}, column 't_s': {raw[0]!r} is not a finite time")
+        if i and t[i] <= t[i - 1]:
+            raise ConfigError(f"{path}: row {line}, column 't_s': {t[i]:.9g} after {t[i - 1]:.9g}; times must "
+                              f"increase strictly")
+        for j, (name, v) in enumerate(zip(COUNTS_COLUMNS[1:], raw[1:])):
+            try:
+                c[i, j] = int(v)
+                continue
+            except ValueError:
+                pass
+            try:
+                f = float(v)
+            except ValueError:
+                raise ConfigError(f"{path}: row {line}, column {name!r}: not a number: {v!r}") from None
+            if not math.isfinite(f) or f != math.floor(f) or abs(f) >= 2**62:
+                raise ConfigError(f"{path}: row {line}, column {name!r}: {v!r} is not a whole number of counts")
+            c[i, j] = int(f)
+    return CountModel(t, c)
 
 
 def simulate_counts(spec: IncrementalSpec, R_stator_from_rotor: np.ndarray, t_s: np.ndarray) -> CountModel:

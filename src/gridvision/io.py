@@ -17,15 +17,17 @@ import os
 import shutil
 import tempfile
 from contextlib import contextmanager
+from io import StringIO as io_StringIO
 from pathlib import Path
 
 import numpy as np
 
 from . import conventions as cv
+from ._resources import dir_mode, file_mode
 
 __all__ = ["TRUTH_COLUMNS", "DATASET_FORMAT", "atomic_write_text", "truth_rows", "write_truth",
-           "read_truth", "write_frame", "read_frame", "FrameError", "staged_directory",
-           "read_dataset_meta"]
+           "read_truth", "write_frame", "read_frame", "to_bit_depth", "FrameError", "staged_directory",
+           "read_dataset_meta", "check_output_file", "check_output_dir"]
 
 DATASET_FORMAT = "gridvision-dataset/1"
 
@@ -40,10 +42,12 @@ class FrameError(ValueError):
 
 def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` via a temporary file in the same folder and ``os.replace``:
-    readers see the old file or the whole new one, never a part."""
+    readers see the old file or the whole new one, never a part.  The file gets the mode a
+    plain ``open`` would give it (0o666 minus the user's umask), not ``mkstemp``'s 0o600."""
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, file_mode())
         with os.fdopen(fd, "w", newline="") as fh:
             fh.write(text)
             fh.flush()
@@ -91,24 +95,48 @@ def write_truth(path: str | Path, t_s, R_stator_from_rotor, labels=()) -> None:
 
 
 def read_truth(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Read a truth CSV -> (frame ``(n,)`` int, t_s ``(n,)``, R_stator_from_rotor ``(n, 3, 3)``)."""
+    """Read a truth CSV -> (frame ``(n,)`` int, t_s ``(n,)``, R_stator_from_rotor ``(n, 3, 3)``).
+
+    Errors name the file and the line: a missing column, a row with more or fewer fields than
+    the header, a value that is not a number, a non-finite time or quaternion, times that do not
+    increase strictly, a zero quaternion or one whose norm is more than
+    ``QUAT_NORM_TOLERANCE`` (5 %) from 1 (nearer ones are normalised).
+    """
+    from ._config import check_quaternions, read_text_file
+
     path = Path(path)
-    try:
-        with path.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: truth file not found") from None
+    text = read_text_file(path, "truth file")
+    rows = list(csv.DictReader(io_StringIO(text)))
     if not rows:
         raise ValueError(f"{path}: no rows")
     missing = [c for c in ("frame", "t_s", "qw", "qx", "qy", "qz") if c not in rows[0]]
     if missing:
         raise ValueError(f"{path}: missing column {missing[0]!r}")
-    try:
-        frame = np.array([int(r["frame"]) for r in rows])
-        t = np.array([float(r["t_s"]) for r in rows])
-        q = np.array([[float(r[k]) for k in ("qw", "qx", "qy", "qz")] for r in rows])
-    except ValueError as exc:
-        raise ValueError(f"{path}: {exc}") from None
+    frame = np.empty(len(rows), np.int64)
+    t = np.empty(len(rows))
+    q = np.empty((len(rows), 4))
+    for i, r in enumerate(rows):
+        line = i + 2
+        if None in r:
+            raise ValueError(f"{path}: row {line}: {len(r) - 1 + len(r[None])} fields, the header has "
+                             f"{len(r) - 1}")
+        if any(v is None for v in r.values()):
+            raise ValueError(f"{path}: row {line}: {sum(v is not None for v in r.values())} fields, the "
+                             f"header has {len(r)}")
+        try:
+            frame[i] = int(r["frame"])
+            t[i] = float(r["t_s"])
+            q[i] = [float(r[k]) for k in ("qw", "qx", "qy", "qz")]
+        except ValueError as exc:
+            raise ValueError(f"{path}: row {line}: {exc}") from None
+        if not np.isfinite(t[i]):
+            raise ValueError(f"{path}: row {line}: t_s = {r['t_s']!r} is not finite")
+    check_quaternions(q, lambda i: f"{path}: row {i + 2}")
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if len(bad):
+        i = int(bad[0]) + 1
+        raise ValueError(f"{path}: row {i + 2}: t_s = {t[i]:.9g} after {t[i - 1]:.9g}; times must increase "
+                         f"strictly")
     return frame, t, cv.matrix_from_quat_wxyz(q)
 
 
@@ -126,36 +154,173 @@ def write_frame(path: str | Path, image: np.ndarray) -> None:
         raise OSError(f"{path}: could not write image")
 
 
-def read_frame(path: str | Path, shape: tuple[int, int] | None = None) -> np.ndarray:
-    """Read a single-channel 8/16-bit frame; :class:`FrameError` names the path and the fault."""
+#: the grid is printed in grey: a colour frame's channels differ by gain and offset only (white
+#: balance); below this correlation between two channels they show different images
+#: (misregistered channels, chromatic aberration), which no grey conversion can undo -- a 1 px
+#: shift of one channel of the default grid gives about 0.75, sensor noise keeps it above 0.99
+CHANNEL_MIN_CORRELATION = 0.95
+
+
+def _check_channels_agree(bgr: np.ndarray, path: Path) -> None:
+    """Refuse a colour frame whose channels do not show the same image (see
+    :data:`CHANNEL_MIN_CORRELATION`)."""
+    x = bgr.reshape(-1, 3).astype(np.float64)
+    sd = x.std(axis=0)
+    if np.any(sd < 1e-9 * max(1.0, float(x.max()))):
+        return   # a flat channel: nothing to compare (the judge sees a frame with no lines)
+    c = np.corrcoef(x.T)
+    worst = float(min(c[0, 1], c[0, 2], c[1, 2]))
+    if worst < CHANNEL_MIN_CORRELATION:
+        raise FrameError(f"{path}: colour channels disagree (correlation {worst:.3f} < "
+                         f"{CHANNEL_MIN_CORRELATION:g}: misregistered channels or chromatic aberration); "
+                         f"a grey grid needs a grey image -- convert it yourself if this is intended")
+
+
+def read_frame(path: str | Path, shape: tuple[int, int] | None = None,
+               bit_depth: int | None = None, notes: list | None = None) -> np.ndarray:
+    """Read a single-channel 8/16-bit frame; :class:`FrameError` names the path and the fault.
+
+    A colour frame (3 or 4 channels) is converted to grey (``cv2.cvtColor``, ITU-R BT.601
+    weights).  With ``bit_depth`` (the rig's ADC resolution) the frame is brought to that depth
+    (uint8 for 8 bit, else uint16 holding the raw DN), so the pixel values mean what the rig's
+    sensor would output:
+
+    * a 16-bit frame whose values all fit the bit depth holds raw DN (how gridvision writes
+      10- and 12-bit frames) and is kept as it is;
+    * a 16-bit frame with larger values is taken as MSB-aligned 16-bit data: shifted right by
+      ``16 - bit_depth`` bits (so a 16-bit PNG of an 8-bit sensor reads as ``value >> 8``);
+    * an 8-bit frame given to a 10- or 12-bit rig is shifted left by ``bit_depth - 8`` bits.
+
+    Each such conversion is described (naming the path) in ``notes`` when a list is given.
+    """
     import cv2
 
     path = Path(path)
     if not path.is_file():
-        raise FrameError(f"{path}: frame file missing")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        raise FrameError(f"{path}: frame file missing" if not path.exists() else f"{path}: not a file")
+    try:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:    # pragma: no cover - OpenCV reports most faults by returning None
+        raise FrameError(f"{path}: not a readable image ({exc})") from None
     if img is None:
         raise FrameError(f"{path}: not a readable image")
     if img.ndim == 3:
-        raise FrameError(f"{path}: expected a single-channel image, got {img.shape[2]} channels")
+        conv = {3: cv2.COLOR_BGR2GRAY, 4: cv2.COLOR_BGRA2GRAY}.get(img.shape[2])
+        if conv is None:
+            raise FrameError(f"{path}: expected a grey or colour image, got {img.shape[2]} channels")
+        channels = img.shape[2]
+        _check_channels_agree(img[..., :3], path)
+        img = cv2.cvtColor(img, conv)
+        if notes is not None:
+            notes.append(f"{path}: colour frame ({channels} channels) converted to grey")
     if img.dtype not in (np.uint8, np.uint16):
         raise FrameError(f"{path}: expected 8- or 16-bit pixels, got {img.dtype}")
     if shape is not None and img.shape != tuple(shape):
         raise FrameError(f"{path}: expected {shape[1]} x {shape[0]} pixels (w x h), got "
                          f"{img.shape[1]} x {img.shape[0]}")
+    if bit_depth is not None:
+        before = img.dtype
+        img, how = _to_bit_depth(img, bit_depth)
+        if how and notes is not None:
+            notes.append(f"{path}: {np.dtype(before).itemsize * 8}-bit frame brought to the sensor's {bit_depth} "
+                         f"bits as {how}")
     return img
 
 
+def to_bit_depth(img: np.ndarray, bit_depth: int) -> np.ndarray:
+    """A uint8/uint16 frame at ``bit_depth`` bits (rules in :func:`read_frame`)."""
+    return _to_bit_depth(img, bit_depth)[0]
+
+
+def _to_bit_depth(img: np.ndarray, bit_depth: int) -> tuple[np.ndarray, str]:
+    if bit_depth not in (8, 10, 12, 16):
+        raise ValueError(f"bit depth {bit_depth}: expected 8, 10, 12 or 16")
+    out_dtype = np.uint8 if bit_depth == 8 else np.uint16
+    how = ""
+    if img.dtype == np.uint16:
+        if bit_depth < 16 and int(img.max(initial=0)) >= (1 << bit_depth):
+            img = img >> np.uint16(16 - bit_depth)
+            how = f"value >> {16 - bit_depth} (MSB-aligned 16-bit data)"
+    elif bit_depth > 8:
+        img = img.astype(np.uint16) << np.uint16(bit_depth - 8)
+        how = f"value << {bit_depth - 8}"
+    return img.astype(out_dtype, copy=False), how
+
+
 def read_dataset_meta(root: str | Path) -> dict:
+    """``DIR/dataset.json``, checked: every error names the file and the key.
+
+    A sensor entry without ``window`` stands for the sensor's full frame.
+    """
+    import math
+
+    from ._config import read_text_file
+
     path = Path(root) / "dataset.json"
-    try:
-        meta = json.loads(path.read_text())
-    except FileNotFoundError:
+    if not path.exists():
         raise FileNotFoundError(f"{path}: not a gridvision dataset (no dataset.json); an "
-                                f"interrupted render leaves no dataset.json") from None
+                                f"interrupted render leaves no dataset.json")
+    text = read_text_file(path, "dataset.json")
+    try:
+        meta = json.loads(text, parse_constant=_reject_json_constant)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})") from None
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(meta).__name__}")
     if meta.get("format") != DATASET_FORMAT:
-        raise ValueError(f"{path}: unknown format {meta.get('format')!r}")
+        raise ValueError(f"{path}: unknown format {meta.get('format')!r} (expected {DATASET_FORMAT!r})")
+
+    def bad(key, want, got):
+        return ValueError(f"{path}: {key}: expected {want}, got {got!r}")
+
+    if "frames" in meta:
+        f = meta["frames"]
+        if isinstance(f, bool) or not isinstance(f, int) or f < 0:
+            raise bad("frames", "a whole number >= 0", f)
+    if meta.get("frame_rate_hz") is not None:
+        r = meta["frame_rate_hz"]
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
+            raise bad("frame_rate_hz", "a number > 0 or null", r)
+    sensors = meta.get("sensors", [])
+    if not isinstance(sensors, list):
+        raise bad("sensors", "a list of sensor objects", sensors)
+    for i, sen in enumerate(sensors):
+        key = f"sensors[{i}]"
+        if not isinstance(sen, dict):
+            raise bad(key, "an object", sen)
+        if not isinstance(sen.get("name"), str):
+            raise bad(f"{key}.name", "a string", sen.get("name"))
+        for k in ("width_px", "height_px", "bit_depth"):
+            v = sen.get(k)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v <= 0):
+                raise bad(f"{key}.{k}", "a whole number > 0", v)
+        if "window" in sen:
+            from .rig import Window
+
+            if not isinstance(sen["window"], str):
+                raise bad(f"{key}.window", "a string n-m:j-k", sen["window"])
+            try:
+                Window.parse(sen["window"])
+            except ValueError as exc:
+                raise ValueError(f"{path}: {key}.window: {exc}") from None
     return meta
+
+
+def _reject_json_constant(name):
+    raise ValueError(f"{name} is not a valid JSON value")
+
+
+def check_output_dir(out_dir: str | Path, force: bool = False) -> Path:
+    """Refuse, before any work, an output folder that would replace something: an existing
+    file or non-empty folder of that name, unless ``force``."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir() and not force:
+        raise FileExistsError(f"{out}: exists and is a file, not a folder (use --force to replace it)")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise FileExistsError(f"{out}: exists and is not empty (use --force to replace it)")
+    return out
 
 
 @contextmanager
@@ -163,16 +328,16 @@ def staged_directory(out_dir: str | Path, force: bool = False):
     """Build a folder under a hidden temporary name beside ``out_dir``; rename it into place
     only when the block finishes.
 
-    An existing non-empty ``out_dir`` is an error unless ``force``; then it is replaced only
-    after the new one is complete.  An interrupted run leaves ``.NAME.partial-*`` and no
+    An existing non-empty ``out_dir`` (or a file of that name) is an error unless ``force``;
+    then it is replaced only after the new one is complete.  The folder gets the mode ``mkdir``
+    would give it (0o777 minus the user's umask).  An interrupted run leaves ``.NAME.partial-*`` and no
     ``out_dir``, so a half-written dataset never looks complete.
     """
-    out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not force:
-        raise FileExistsError(f"{out}: exists and is not empty (use --force to replace it)")
+    out = check_output_dir(out_dir, force)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
+        os.chmod(tmp, dir_mode())        # mkdtemp makes it 0o700; a folder gets the umask's mode
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -181,6 +346,25 @@ def staged_directory(out_dir: str | Path, force: bool = False):
         old = out.parent / f".{out.name}.old-{os.getpid()}"
         os.replace(out, old)
         os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
+        if old.is_dir() and not old.is_symlink():
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            old.unlink(missing_ok=True)
     else:
         os.replace(tmp, out)
+
+
+def check_output_file(path: str | Path, force: bool = False, flag: str = "--out") -> Path:
+    """Refuse, before any work, an output file that would replace something: an existing
+    folder (always) or an existing file (unless ``force``)."""
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: is a folder; {flag} names the file to write")
+    if path.exists() and not force:
+        raise FileExistsError(f"{path}: exists (use --force to replace it)")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise NotADirectoryError(f"{path}: {parent} is a file, not a folder")
+            break
+    return path

@@ -1,5 +1,6 @@
 """Report figures (matplotlib, Agg backend, PNG): a motion over time in the style of the
-paper's Fig. 7 panels, error histograms, error against noise, lock loss against speed."""
+paper's Fig. 7 panels, error histograms (gross errors included), error against noise, lock loss
+against speed, availability and wrong-ok of the integrity suite."""
 
 from __future__ import annotations
 
@@ -52,25 +53,73 @@ def motion_panels(series: dict, path: Path) -> Path:
     return save(fig, path)
 
 
-def error_histograms(cases, path: Path) -> Path:
+def histogram_range(cases) -> tuple[float, float]:
+    """x-axis range (deg) of the error histograms: from below the smallest error to above the
+    largest (up to 360 deg), and at least 1e-5 .. 1 deg, so that gross errors are drawn."""
+    from .bench import _EDGES
+
+    lo, hi = 1e-5, 1.0
+    for c in cases:
+        nz = np.flatnonzero(c.errors.hist[0])
+        if len(nz) == 0:
+            continue
+        lo = min(lo, max(_EDGES[nz[0]], 1e-7))
+        hi = max(hi, min(360.0, float(c.errors.max[0]) * 1.5))
+    return lo, hi
+
+
+def error_histograms(cases, path: Path, title: str = "error histograms") -> Path:
+    """Counts of frames per (log) error bin, total rotation error of the frames a user may use;
+    the axis reaches the largest error (up to 180 deg and beyond), counts are on a log scale so
+    that a single gross error shows, and each legend entry gives its number of frames N."""
     from .bench import _EDGES
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4.5))
     centres = np.sqrt(_EDGES[1:] * np.maximum(_EDGES[:-1], 1e-8))
+    drawn = 0
     for c in cases:
         h = c.errors.hist[0]
         if h.sum() == 0:
             continue
         # merge bins by 8 for a readable curve
-        hm = h[: len(h) // 8 * 8].reshape(-1, 8).sum(axis=1)
+        hm = h[: len(h) // 8 * 8].reshape(-1, 8).sum(axis=1).astype(float)
         cm = centres[: len(h) // 8 * 8].reshape(-1, 8).mean(axis=1)
-        ax.semilogx(cm, hm / h.sum(), drawstyle="steps-mid", label=f"{c.suite}: {c.case}")
+        hm[hm == 0] = np.nan
+        ax.plot(cm, hm, drawstyle="steps-mid", marker=".", ms=4,
+                label=f"{c.suite}: {c.case} (N = {int(h.sum())}, max {c.errors.max[0]:.3g} deg)")
+        drawn += 1
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    from matplotlib.ticker import ScalarFormatter
+
+    ax.yaxis.set_major_formatter(ScalarFormatter())
+    lo, hi = histogram_range(cases)
+    ax.set_xlim(lo, hi)
+    ax.axvline(0.5, color="grey", lw=0.8, ls=":")
     ax.set_xlabel("orientation error (deg)")
-    ax.set_ylabel("fraction of frames")
-    ax.set_xlim(1e-5, 1.0)
-    ax.legend(fontsize=7)
-    ax.set_title("error histograms")
+    ax.set_ylabel("frames per bin")
+    if drawn:
+        ax.legend(fontsize=6)
+    ax.set_title(title)
+    return save(fig, path)
+
+
+def integrity_bars(cases, path: Path) -> Path:
+    """Per hostile class: availability (share of frames ok) and wrong-ok count."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    names = [c.case for c in cases]
+    x = np.arange(len(cases))
+    avail = [c.counts["ok"] / max(c.frames, 1) for c in cases]
+    ax.bar(x, avail, color="C0", label="availability (share ok)")
+    for i, c in enumerate(cases):
+        w = c.wrong_ok or 0
+        ax.text(i, avail[i] + 0.02, f"{w} wrong-ok", ha="center", fontsize=7, color="C3" if w else "k")
+    ax.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
+    ax.set_ylim(0, 1.12)
+    ax.set_ylabel("share of frames ok")
+    ax.set_title("integrity suite: availability and wrong-ok per class")
     return save(fig, path)
 
 
@@ -113,9 +162,16 @@ def make_all(result: dict, out_dir: Path) -> list[Path]:
     paths = []
     if result.get("table2_series") is not None:
         paths.append(motion_panels(result["table2_series"], out_dir / "motion_fig7.png"))
-    if cases:
-        paths.append(error_histograms([c for c in cases if c.suite in ("table2", "random", "window")] or cases,
-                                      out_dir / "error_histograms.png"))
+    others = [c for c in cases if c.suite != "integrity"]
+    if others:
+        # the accuracy suites, and every case with a gross error (an ok frame above 0.5 deg)
+        main = [c for c in others if c.suite in ("table2", "random", "window") or c.ok_above_half_deg]
+        paths.append(error_histograms(main or others, out_dir / "error_histograms.png"))
+    integrity = [c for c in cases if c.suite == "integrity"]
+    if integrity:
+        paths.append(error_histograms(integrity, out_dir / "error_histograms_integrity.png",
+                                      "error histograms, hostile-input corpus (per class)"))
+        paths.append(integrity_bars(integrity, out_dir / "integrity.png"))
     noise = [c for c in cases if c.suite == "noise"]
     if noise:
         paths.append(error_vs_noise(noise, out_dir / "error_vs_noise.png"))

@@ -242,6 +242,10 @@ class Rig:
     rated_speed_deg_s: float = param(360.0, unit="deg/s", range=(0.0, 1e6),
                                      doc="fastest rotation the rig is rated for (bounds the "
                                          "tracking search radius r_m)")
+    rated_accel_deg_s2: float = param(1000.0, unit="deg/s^2", range=(0.0, 1e9),
+                                      doc="largest angular acceleration the rig is rated for "
+                                          "(bounds how far a frame may stray from the motion "
+                                          "predicted by the last ones: the judge's motion check)")
     grid: GridSpec = dataclasses.field(default_factory=GridSpec)
     sensors: tuple[SensorSpec, ...] = dataclasses.field(default_factory=lambda: (SensorSpec(),))
     illumination: IlluminationSpec = dataclasses.field(default_factory=IlluminationSpec)
@@ -258,6 +262,8 @@ class Rig:
         for s in self.sensors:
             if s.working_distance_mm <= 0:
                 raise ValueError(f"sensor {s.name}: working_distance_mm must be > 0")
+        for cam in self.cameras:
+            _check_view(cam, self.grid)
 
     @cached_property
     def cameras(self) -> tuple[Camera, ...]:
@@ -363,6 +369,41 @@ class Camera:
         return facing & inside
 
 
+def _check_view(cam: Camera, grid: GridSpec) -> None:
+    """Refuse a sensor that could never measure the grid: its image holds no part of the sphere,
+    the grid's lines are closer than 2 px (unresolvable), or its field is under half a grid cell
+    across (most frames would hold no node).  The message names the sensor and the figures."""
+    s = cam.spec
+    name = f"sensor {s.name}"
+    u = np.linspace(-0.5, cam.width_px - 0.5, 17)
+    v = np.linspace(-0.5, cam.height_px - 0.5, 17)
+    uv = np.stack(np.meshgrid(u, v), -1)
+    _, rng = cam.intersect_sphere(uv)
+    hit = np.isfinite(rng)
+    if not hit.any():
+        raise ValueError(f"{name}: its image holds no part of the sphere (principal point "
+                         f"({cam.cx_px:g}, {cam.cy_px:g}) px on a {cam.width_px} x {cam.height_px} px image, "
+                         f"pinhole {s.working_distance_mm:g} mm from the surface): every frame would give "
+                         f"0 line points; check principal_point_px")
+    # scale where the view meets the sphere nearest the image centre, pixels per mm of surface
+    d2 = (uv[..., 0] - (cam.width_px - 1) / 2) ** 2 + (uv[..., 1] - (cam.height_px - 1) / 2) ** 2
+    k = np.unravel_index(np.argmin(np.where(hit, d2, np.inf)), d2.shape)
+    range_mm = float(rng[k])
+    px_per_mm = min(cam.fx_px, cam.fy_px) / range_mm
+    cell_mm = cam.radius_mm * np.deg2rad(min(grid.d_alpha_deg, grid.d_beta_deg))
+    cell_px = cell_mm * px_per_mm
+    if cell_px < 2.0:
+        raise ValueError(f"{name}: a grid cell ({cell_mm:.3g} mm) is {cell_px:.2g} px across at "
+                         f"{range_mm:.4g} mm from the pinhole: lines closer than 2 px cannot be told apart, "
+                         f"so every frame would give 0 line points; move the sensor closer "
+                         f"(working_distance_mm = {s.working_distance_mm:g}) or use a longer lens")
+    field_mm = max(cam.width_px / cam.fx_px, cam.height_px / cam.fy_px) * range_mm
+    if field_mm < 0.5 * cell_mm:
+        raise ValueError(f"{name}: its field of view ({field_mm:.3g} mm across) is under half a grid "
+                         f"cell ({cell_mm:.3g} mm): most frames would hold no grid node; move the sensor "
+                         f"back (working_distance_mm = {s.working_distance_mm:g}) or use a shorter lens")
+
+
 def _placement_direction(spec: SensorSpec) -> np.ndarray:
     a = np.deg2rad(spec.angle_deg)
     if spec.plane == "XY":
@@ -436,7 +477,7 @@ def rig_to_toml(rig: Rig) -> str:
     """Serialise a rig to TOML that :func:`load_rig` reads back to an equal rig."""
     m = to_mapping(rig)
     doc = {"rig": {k: m[k] for k in ("name", "radius_mm", "max_inclination_deg",
-                                      "rated_speed_deg_s")}}
+                                      "rated_speed_deg_s", "rated_accel_deg_s2")}}
     for key in ("grid", "illumination", "noise", "blur", "render"):
         doc[key] = m[key]
     doc["sensor"] = m["sensors"]

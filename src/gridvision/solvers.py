@@ -54,6 +54,8 @@ class LineObservations:
     index: np.ndarray
     mm_per_px: np.ndarray
     sensor: np.ndarray
+    edge: np.ndarray | None = None      # (n,) the other index of the edge each point lies on
+    frac: np.ndarray | None = None      # (n,) site position along that edge (cells)
 
     def __len__(self) -> int:
         return len(self.family)
@@ -69,6 +71,7 @@ class FitResult:
     iterations: int
     converged: bool
     initial_residuals_px: np.ndarray | None = None   # (n,) at the starting pose
+    H_rotor: np.ndarray | None = None  # (3, 3) unweighted J^T J over the inliers (px^2/rad^2), rotor frame
 
 
 def _normal_equations(R, obs: LineObservations, grid, radius_mm: float, huber_px: float, inlier):
@@ -144,9 +147,9 @@ def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
         cov_rotor = np.full((3, 3), np.inf)
     if not np.all(np.isfinite(cov_rotor)):
         cov_rotor = np.full((3, 3), np.inf)
-        return FitResult(R, rms, r, inl, cov_rotor, it, converged, r0)
+        return FitResult(R, rms, r, inl, cov_rotor, it, converged, r0, H)
     cov_stator = R @ cov_rotor @ R.T
-    return FitResult(R, rms, r, inl, cov_stator, it, converged, r0)
+    return FitResult(R, rms, r, inl, cov_stator, it, converged, r0, H)
 
 
 # --------------------------------------------------------------------------- patent closed forms

@@ -1,36 +1,53 @@
-"""Orientation recovery from frames: windowed extraction, identification, solvers, tracking.
+"""Orientation recovery from frames, as named stages: predict -> choose window -> measure ->
+identify -> solve -> judge.
 
 The library API under ``gridvision recover``.  A :class:`Tracker` holds the state of one image
-sequence (the last estimates) and turns each frame set into a :class:`PoseEstimate`:
+sequence and turns each frame set into a :class:`PoseEstimate`:
 
-1. per sensor, a readout window around the nodes predicted near the optical centre from the
-   last estimate (the full frame when there is none), :func:`choose_window`;
-2. centre-line points measured near their predicted places within the search radius r_m
-   derived from the rig's rated speed (:func:`search_radius_px`), identified by the prediction
-   (the patent's grid-element tracking, generalised to every edge in view);
-3. the least-squares rotation over all points of all sensors (or the patent's closed forms);
-4. a second, narrow measurement pass around the refined pose, and the final fit;
-5. a status: ``ok``, ``ambiguous`` (a plain grid seen without a start: the spin is known only
-   up to a multiple of d_beta), ``lost`` (too few points, residual too large, or the optical
-   centre jumped further than into one of the eight neighbouring grid elements) or
-   ``bad-image``.
+1. **predict**: the pose expected now, from the last two followed estimates (constant angular
+   velocity on SO(3)), or the given start; none at the first frame of an absolute run;
+2. **choose window**: per sensor, a quarter-frame readout window around the grid element that
+   should hold the optical centre (:func:`choose_window`; the full frame without a prediction);
+3. **measure**: centre-line points of every grid edge in view, found within the search radius
+   r_m of their predicted places (:func:`gridvision.optics.search_radius_px`);
+4. **identify**: each point keeps the identity (family, line index) of its prediction -- the
+   patent's grid-element tracking generalised to every edge; without a prediction (first frame,
+   after a loss, or a start the image contradicts) the pose is *acquired* from junctions
+   (:func:`gridvision.identify.acquire`);
+5. **solve**: the least-squares rotation over all points of all sensors (``solver="lsq"``), or
+   the patent's closed forms (``solver="patent"``), with a second, narrow measurement pass;
+6. **judge** (:mod:`gridvision.judge`): residuals against the noise the image shows, each
+   sensor's own fit against the joint one, the line codes (coded grids, every frame), the
+   motion since the last ``ok`` against the rated speed and acceleration, and whether the grid's
+   identity is settled (by the start, by codes, or by continuity).  ``ok`` only when all agree,
+   with a protection level (a bound on the error); otherwise ``ambiguous`` (the pose fits but
+   its identity is not certain: spin modulo d_beta, another alpha index) or ``lost``, with the
+   reason.  ``bad-image`` is for frames that could not be read.
 
-Without a prior (the first frame with ``init="absolute"``, or after a loss) the pose is
-acquired from detected junctions by :mod:`gridvision.identify`.
+A tracked frame that the judge rejects is re-acquired in the same frame (``reacquire``), so a
+wrong start, a loss or a teleport does not end the run.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import extract, identify, solvers
-from .conventions import angle_between_rotations, rotor_alpha_beta_from_direction
+from . import extract, identify, judge, solvers
+from .conventions import (
+    angle_between_rotations,
+    matrix_from_rotvec,
+    rotor_alpha_beta_from_direction,
+    rotvec_from_matrix,
+)
+from .judge import Evidence, Thresholds
+from .optics import cell_px, line_width_px, search_radius_px
 from .rig import Camera, Rig, Window
 
 __all__ = ["RecoverConfig", "PoseEstimate", "Tracker", "search_radius_px", "choose_window",
-           "observations", "STATUSES"]
+           "observations", "STATUSES", "cell_px", "line_width_px", "element_of_centre"]
 
 STATUSES = ("ok", "ambiguous", "lost", "bad-image")
 
@@ -45,15 +62,20 @@ class RecoverConfig:
 
     window: "quarter" reads half the rows and half the columns around the predicted element
     (the patent's partial readout), "full" the whole frame.  solver: "lsq" or "patent".
+    reacquire: acquire again, in the same frame, when a tracked frame is rejected.
+
+    thresholds: the judge's constants (:class:`gridvision.judge.Thresholds`).
     """
 
     window: str = "quarter"
     solver: str = "lsq"
     frame_dt_s: float | None = None     # frame interval for r_m; None: from the timestamps
     min_points: int = 12
-    max_residual_px: float = 0.6
+    max_residual_px: float = 0.6        # largest residual of a fit that tracking may follow
     patent_tolerance_deg: float = 0.05
     velocity_prediction: bool = True
+    reacquire: bool = True
+    thresholds: Thresholds = field(default_factory=Thresholds)
 
     def __post_init__(self):
         if self.window not in ("quarter", "full"):
@@ -64,7 +86,14 @@ class RecoverConfig:
 
 @dataclass(frozen=True)
 class PoseEstimate:
-    """One frame's result.  ``R_stator_from_rotor`` is None unless status is ok or ambiguous."""
+    """One frame's result.
+
+    ``R_stator_from_rotor`` (3, 3) is None unless status is ok or ambiguous.  ``protection_deg``
+    bounds the total rotation error of an ok frame; of an ambiguous one, the error modulo its
+    ambiguity (NaN otherwise).  ``identity`` says what
+    settled the grid's identity: ``init`` (the given start), ``codes``, ``continuity`` (tracked
+    from an ok frame within the rated motion), or ``""`` (not settled).
+    """
 
     status: str
     reason: str = ""
@@ -78,36 +107,12 @@ class PoseEstimate:
     spin_ambiguity_deg: float = 0.0                 # > 0: spin known modulo this
     solver: str = "lsq"
     R_track: np.ndarray | None = None               # the least-squares fit that tracking follows
+    protection_deg: float = float("nan")            # ok frames: bound on the total rotation error (deg)
+    identity: str = ""
+    evidence: Evidence | None = None
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def line_width_px(rig: Rig, camera: Camera) -> float:
-    """The grid line's width in pixels at the optical centre (H direction, the finer pitch)."""
-    mm_per_px = (camera.spec.working_distance_mm / camera.fx_px)
-    return rig.grid.line_width_mm / mm_per_px
-
-
-def cell_px(rig: Rig, camera: Camera) -> float:
-    """Smallest grid cell side in pixels near the optical centre (beta cells shrink as sin a)."""
-    mm_per_px = camera.spec.working_distance_mm / min(camera.fx_px, camera.fy_px)
-    cell_mm = rig.radius_mm * np.deg2rad(min(rig.grid.d_alpha_deg, rig.grid.d_beta_deg))
-    return cell_mm / mm_per_px
-
-
-def search_radius_px(rig: Rig, camera: Camera, frame_dt_s: float) -> tuple[float, bool]:
-    """The patent's r_m: how far a line can move in one frame at the rated speed, plus a
-    1.5 px margin, capped at 0.4 cell (beyond that neighbouring lines are confused).
-
-    Returns (r_m, within_limit); within_limit is False when the rated speed needs more than the
-    cap at this frame interval, i.e. tracking can lose lock.
-    """
-    px_per_mm = max(camera.fx_px, camera.fy_px) / camera.spec.working_distance_mm
-    move = np.deg2rad(rig.rated_speed_deg_s) * frame_dt_s * rig.radius_mm * px_per_mm
-    cap = 0.4 * cell_px(rig, camera)
-    r = move + 1.5
-    return float(min(r, cap)), bool(r <= cap)
 
 
 def choose_window(rig: Rig, camera: Camera, R: np.ndarray | None, policy: str,
@@ -132,15 +137,17 @@ def choose_window(rig: Rig, camera: Camera, R: np.ndarray | None, policy: str,
 
 
 def observations(lines: dict, rig: Rig) -> solvers.LineObservations:
-    """Stack line points of all sensors (sphere directions, px scales) for the fit."""
+    """Stack line points of all sensors (sphere directions, px scales, edges) for the fit."""
     lps = [lp for _, lp in lines.values()]
     if not lps or sum(len(lp) for lp in lps) == 0:
         z = np.zeros(0)
-        return solvers.LineObservations(np.zeros((0, 3)), z.astype(int), z.astype(int), z, z.astype(int))
+        zi = z.astype(int)
+        return solvers.LineObservations(np.zeros((0, 3)), zi, zi, z, zi, zi, z)
     return solvers.LineObservations(
         np.concatenate([lp.d_stator for lp in lps]), np.concatenate([lp.family for lp in lps]),
         np.concatenate([lp.index for lp in lps]), np.concatenate([lp.mm_per_px for lp in lps]),
-        np.concatenate([np.full(len(lp), s) for s, lp in enumerate(lps)]))
+        np.concatenate([np.full(len(lp), s) for s, lp in enumerate(lps)]),
+        np.concatenate([lp.edge for lp in lps]), np.concatenate([lp.frac for lp in lps]))
 
 
 def element_of_centre(rig: Rig, camera: Camera, R: np.ndarray) -> tuple[int, int]:
@@ -149,6 +156,37 @@ def element_of_centre(rig: Rig, camera: Camera, R: np.ndarray) -> tuple[int, int
     a, b = rotor_alpha_beta_from_direction(camera.q_stator @ R)
     return (int(np.floor(a / np.deg2rad(rig.grid.d_alpha_deg))),
             int(np.floor(b / np.deg2rad(rig.grid.d_beta_deg))))
+
+
+def _extrapolate(hist: list, t_s: float) -> np.ndarray:
+    """Constant angular velocity from the last two (t, R, ...) entries (or the last pose)."""
+    t1, R1 = hist[-1][0], hist[-1][1]
+    if len(hist) < 2:
+        return R1
+    t0, R0 = hist[-2][0], hist[-2][1]
+    if not t1 > t0:
+        return R1
+    w = rotvec_from_matrix(R1 @ R0.T) / (t1 - t0)
+    return matrix_from_rotvec(w * (t_s - t1)) @ R1
+
+
+@dataclass
+class _Candidate:
+    """A solved frame before the judge: the estimate fields plus the fit's evidence."""
+
+    est: PoseEstimate
+    fit: solvers.FitResult | None = None
+    obs: solvers.LineObservations | None = None
+    lines: dict | None = None
+    extra_rad: float = 0.0          # patent solver: its disagreement with the fit (added to PL)
+    source: str = "track"           # track | init | acquired
+    ambiguity_deg: float = 0.0
+    ambiguity_why: str = ""
+    codes_acc: object = None        # CodeEvidence accumulated including this frame
+    snapped: bool = False           # an acquisition settled by continuity
+
+
+_RANK = {"ok": 0, "ambiguous": 1, "lost": 2, "bad-image": 3}
 
 
 # --------------------------------------------------------------------------- the tracker
@@ -164,124 +202,80 @@ class Tracker:
     config : RecoverConfig
     init_R : (3, 3) array, optional
         Known starting orientation (``--init truth`` or a quaternion); None acquires the first
-        frame absolutely.
+        frame absolutely.  A start that the first frame contradicts is dropped and the frame is
+        acquired instead.
+    init_w_rad_s : (3,) array, optional
+        The start's angular velocity (stator frame, rad/s) when known: zero for a joint at rest
+        (``--start-at-rest``), the truth's for ``--init truth``.  Then the first steps' motion is
+        bounded by the rated acceleration from it; without it, by the rated speed, which at a
+        low frame rate leaves a plain grid's identity unsettled (a one-cell jump is possible).
     """
 
-    def __init__(self, rig: Rig, config: RecoverConfig | None = None, init_R: np.ndarray | None = None):
+    def __init__(self, rig: Rig, config: RecoverConfig | None = None, init_R: np.ndarray | None = None,
+                 init_w_rad_s: np.ndarray | None = None):
         self.rig = rig
         self.config = config or RecoverConfig()
+        self.th = self.config.thresholds
         self.cameras = {c.name: c for c in rig.cameras}
-        self._prev: list[tuple[float, np.ndarray]] = []   # (t, R) of recent ok frames
         self._init = None if init_R is None else np.asarray(init_R, float)
-        self._ambiguous = False
+        self._follow: list = []      # (t, R) of the last estimates tracking follows
+        self._ok: list = []          # (t, R, protection rad) of the last ok frames
+        self._identity = ""          # what settled the identity of the followed poses
+        self._ambiguity = 0.0        # deg, while the identity is not settled
+        self._why = ""
+        self._codes = None           # accumulated CodeEvidence of the followed identity
         self._elements: dict = {}
-        self._second_pass = False
+        self._init_w = None if init_w_rad_s is None or init_R is None else np.asarray(init_w_rad_s, float)
+        self._start_w = None         # velocity of the single followed pose when it is the start
+        self._motion_faults = 0      # frames running rejected for a motion beyond the ratings
 
-    # -- prediction
+    # ------------------------------------------------------------------ predict
     def _predict(self, t_s: float) -> np.ndarray | None:
         if self._init is not None:
             return self._init
-        if not self._prev:
+        if len(self._follow) == 1 and self._start_w is not None:
+            return self._reference(self._follow, t_s)[0]
+        if not self._follow:
             return None
-        t1, R1 = self._prev[-1]
-        if self.config.velocity_prediction and len(self._prev) >= 2:
-            t0, R0 = self._prev[-2]
-            if t1 > t0:
-                # constant angular velocity: extrapolate the last step's rotation (log/exp on
-                # SO(3); the step is small, far from the log's singularity at 180 deg)
-                D = R1 @ R0.T
-                ang = float(angle_between_rotations(R0, R1))
-                axis = np.array([D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1]])
-                nrm = np.linalg.norm(axis)
-                if nrm < 1e-15:
-                    return R1
-                w = axis / nrm * ang / (t1 - t0)
-                return solvers._rodrigues(w * (t_s - t1)) @ R1
-        return R1
+        hist = self._follow if self.config.velocity_prediction else self._follow[-1:]
+        return _extrapolate(hist, t_s)
 
     def _dt(self, t_s: float) -> float:
         if self.config.frame_dt_s is not None:
             return self.config.frame_dt_s
-        if self._prev:
-            return max(t_s - self._prev[-1][0], 1e-6)
+        if self._follow:
+            return max(t_s - self._follow[-1][0], 1e-6)
         return 1.0 / 30.0
 
+    # ------------------------------------------------------------------ the step
     def step(self, frames: dict, t_s: float = 0.0) -> PoseEstimate:
         """Recover one frame set.
 
         ``frames``: sensor name -> (image array as read, Window that the image covers).  A
         sensor may be missing (its frame was bad); recovery then uses the others.
         """
+        unknown = [n for n in frames if n not in self.cameras]
+        if unknown:
+            raise ValueError(f"frames for sensor {unknown[0]!r}, which rig {self.rig.name!r} does not have "
+                             f"(sensors: {', '.join(self.cameras)})")
         prior = self._predict(t_s)
-        ambiguity = 0.0
-        reason = ""
-        if prior is None:
-            acq = identify.acquire(self.rig, self.cameras, frames, self.config)
-            if acq.R_stator_from_rotor is None:
-                return PoseEstimate("lost", acq.reason, solver=self.config.solver)
-            ambiguity = acq.spin_ambiguity_deg
-            reason = acq.reason
-            search = {n: 0.4 * cell_px(self.rig, c) for n, c in self.cameras.items()}
-            self._second_pass = True
-            # refine the best hypothesis and its close rivals (other alpha indices); the fit
-            # residual decides, and a near tie stays ambiguous
-            tries = [self._refine(frames, R, search) for R in (acq.R_stator_from_rotor, *acq.alternatives)]
-            tries.sort(key=lambda e: (e.status != "ok", e.residual_px))
-            est = tries[0]
-            if len(tries) > 1 and est.status == "ok":
-                others = [e for e in tries[1:] if e.status == "ok"]
-                if others and others[0].residual_px < 1.2 * est.residual_px + 0.02:
-                    ambiguity = max(ambiguity, self.rig.grid.d_beta_deg)
-                    reason = (f"another alpha index fits nearly as well (residual "
-                              f"{others[0].residual_px:.3f} vs {est.residual_px:.3f} px)")
-                elif others and reason.startswith("another alpha index"):
-                    reason = ""
-                    if ambiguity > 0:
-                        reason = f"plain grid acquired without a start: spin known modulo {ambiguity:g} deg"
-        else:
-            self._second_pass = False
+        cand = None
+        if prior is not None:
             search = {n: search_radius_px(self.rig, c, self._dt(t_s))[0] for n, c in self.cameras.items()}
-            est = self._refine(frames, prior, search)
-        if est.status == "ok":
-            self._init = None
-            jump = self._element_jump(est)
-            if jump:
-                est = PoseEstimate("lost", jump, solver=est.solver, windows=est.windows,
-                                   residual_px=est.residual_px, points=est.points, nodes=est.nodes)
-                self._prev.clear()
-                self._elements.clear()
-                return est
-            if ambiguity > 0 or self._ambiguous:
-                self._ambiguous = True
-                est = _replace(est, status="ambiguous", spin_ambiguity_deg=ambiguity or est.spin_ambiguity_deg
-                               or self.rig.grid.d_beta_deg,
-                               reason=reason or "plain grid acquired without a start: spin known "
-                                                 f"modulo {self.rig.grid.d_beta_deg:g} deg")
-            self._prev = (self._prev + [(t_s, est.R_stator_from_rotor)])[-2:]
-            self._elements = dict(est.elements)
-        elif est.R_track is not None:
-            # the reported solver failed but the image fit holds: keep tracking on it
-            self._init = None
-            self._prev = (self._prev + [(t_s, est.R_track)])[-2:]
-            self._elements = dict(est.elements)
-        else:
-            self._prev.clear()
-            self._elements.clear()
-        return est
+            cand = self._solve(frames, prior, search, tracking=True)
+            cand.source = "init" if self._init is not None else "track"
+            est = self._judge(cand, t_s)
+            patent_only = est.status == "lost" and est.R_track is not None and est.evidence is None
+            if est.status != "lost" or not self.config.reacquire or patent_only:
+                return self._commit(cand, est, t_s)
+        acq = self._acquire(frames, t_s)
+        est_acq = self._judge(acq, t_s) if acq.fit is not None else acq.est
+        if cand is None or _RANK[est_acq.status] < _RANK[est.status] or (
+                _RANK[est_acq.status] == _RANK[est.status] and cand.fit is None):
+            return self._commit(acq, est_acq, t_s)
+        return self._commit(cand, est, t_s)
 
-    def _element_jump(self, est: PoseEstimate) -> str:
-        """Patent FIG. 2F: between frames the centre stays in its element or enters one of the
-        eight neighbours; anything else means lock was lost."""
-        n_b = self.rig.grid.n_beta_lines
-        for name, (k, j) in est.elements.items():
-            if name in self._elements:
-                k0, j0 = self._elements[name]
-                dj = min((j - j0) % n_b, (j0 - j) % n_b)
-                if abs(k - k0) > 1 or dj > 1:
-                    return (f"{name}: optical centre jumped from element ({k0},{j0}) to ({k},{j}), "
-                            f"beyond the eight neighbours")
-        return ""
-
+    # ------------------------------------------------------------------ measure
     def _measure(self, frames, R, search, windows=None):
         lines = {}
         used = {}
@@ -297,95 +291,333 @@ class Tracker:
             used[name] = w
         return lines, used
 
-    def _refine(self, frames, prior, search) -> PoseEstimate:
+    # ------------------------------------------------------------------ identify (acquisition)
+    def _acquire(self, frames, t_s) -> _Candidate:
+        acq = identify.acquire(self.rig, self.cameras, frames, self.th)
+        if acq.R_stator_from_rotor is None:
+            return _Candidate(PoseEstimate("lost", acq.reason, solver=self.config.solver), source="acquired")
+        search = {n: 0.4 * cell_px(self.rig, c) for n, c in self.cameras.items()}
+        # refine the best hypothesis and its close rivals (other alpha indices); the fit
+        # residual decides, and a near tie stays ambiguous
+        tries = [self._solve(frames, R, search, tracking=False)
+                 for R in (acq.R_stator_from_rotor, *acq.alternatives)]
+        tries.sort(key=lambda c: (c.est.status != "ok", c.est.residual_px))
+        best = tries[0]
+        best.source = "acquired"
+        best.ambiguity_deg, best.ambiguity_why = acq.spin_ambiguity_deg, acq.reason
+        others = [c for c in tries[1:] if c.est.status == "ok"]
+        if best.est.status == "ok" and others and others[0].est.residual_px < 1.2 * best.est.residual_px + 0.02:
+            best.ambiguity_deg = max(best.ambiguity_deg, self.rig.grid.d_beta_deg)
+            best.ambiguity_why = (f"another alpha index fits nearly as well (residual "
+                                  f"{others[0].est.residual_px:.3f} vs {best.est.residual_px:.3f} px)")
+        elif best.ambiguity_why.startswith("another alpha index"):
+            # the refined fits told the alpha indices apart: the spin is as the codes left it
+            sym = identify.spin_symmetry_deg(self.rig.grid)
+            settled = acq.codes is not None and judge.code_verdict(
+                float(acq.codes.chi2_beta[0]), acq.codes.best_other(), acq.codes.n_lines, self.th) == "confirm"
+            best.ambiguity_deg = (sym if sym < 360.0 else 0.0) if settled else max(sym if sym < 360 else 0.0,
+                                                                                     self.rig.grid.d_beta_deg)
+            best.ambiguity_why = ("" if best.ambiguity_deg == 0 else
+                                  f"plain grid acquired without a start: spin known modulo {sym:g} deg"
+                                  if acq.codes is None else "line codes read but not conclusive")
+        return best
+
+    # ------------------------------------------------------------------ solve
+    def _solve(self, frames, prior, search, tracking: bool) -> _Candidate:
         cfg = self.config
         lines, used = self._measure(frames, prior, search)
         obs = observations(lines, self.rig)
         if len(obs) < cfg.min_points:
-            return PoseEstimate("lost", f"only {len(obs)} line points found near their predicted "
-                                f"places", windows=used, solver=cfg.solver)
+            return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points found near their predicted "
+                                           f"places", windows=used, solver=cfg.solver))
         fit = solvers.fit_rotation(prior, obs, self.rig.grid, self.rig.radius_mm)
         R_meas = prior    # the pose the sites were predicted from (node offsets refer to it)
-        # a second, narrow pass centred on the refined pose when the prediction was far off
-        # (the centroid window follows the ink, so a close prediction needs no second look)
         # how far the lines moved from their predicted places (robust: 90th percentile over
         # the inliers, so a stray point does not count)
         moved = np.abs(fit.residuals_px - fit.initial_residuals_px)[fit.inlier]
         moved_px = float(np.percentile(moved, 90)) if len(moved) else float("inf")
-        if not self._second_pass:
-            # tracking: a line found far from its predicted place may be its neighbour (the
-            # grid is periodic); beyond a third of a cell the identities are not certain
+        if tracking:
+            # a line found far from its predicted place may be its neighbour (the grid is
+            # periodic); beyond a third of a cell the identities are not certain
             limit = IDENTITY_LIMIT_CELLS * min(cell_px(self.rig, self.cameras[n]) for n in lines)
             if moved_px > limit:
-                return PoseEstimate("lost", f"lines moved {moved_px:.1f} px from their predicted places, more "
-                                    f"than {IDENTITY_LIMIT_CELLS:g} of a grid cell ({limit:.1f} px): their "
-                                    f"identity is not certain", windows=used, solver=cfg.solver,
-                                    residual_px=fit.residual_px)
-        if moved_px > 1.0 or self._second_pass or cfg.solver == "patent":
+                return _Candidate(PoseEstimate(
+                    "lost", f"lines moved {moved_px:.1f} px from their predicted places, more than "
+                    f"{IDENTITY_LIMIT_CELLS:g} of a grid cell ({limit:.1f} px): their identity is not certain",
+                    windows=used, solver=cfg.solver, residual_px=fit.residual_px))
+        if moved_px > 1.0 or not tracking or cfg.solver == "patent":
+            # a second, narrow pass centred on the refined pose when the prediction was far off
             narrow = {n: 1.0 for n in search}
             R_meas = fit.R_stator_from_rotor
             lines, used = self._measure(frames, R_meas, narrow, used)
             obs = observations(lines, self.rig)
             if len(obs) < cfg.min_points:
-                return PoseEstimate("lost", f"only {len(obs)} line points on the second pass",
-                                    windows=used, solver=cfg.solver)
+                return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points on the second pass",
+                                               windows=used, solver=cfg.solver))
             fit = solvers.fit_rotation(fit.R_stator_from_rotor, obs, self.rig.grid, self.rig.radius_mm)
-        if cfg.solver == "patent":
-            nodes = {n: extract.nodes_from_lines(lp, cam, R_meas, self.rig.grid,
-                                                 self.rig.radius_mm) for n, (cam, lp) in lines.items()}
-            node_counts = {n: len(v) for n, v in nodes.items()}
-        else:
-            node_counts = {n: extract.count_nodes(lp, self.rig.grid.n_beta_lines)
-                           for n, (cam, lp) in lines.items()}
         R = fit.R_stator_from_rotor
-        solver = cfg.solver
+        elements = {n: element_of_centre(self.rig, self.cameras[n], R) for n in lines}
+        n_in = int(fit.inlier.sum())
+        track_ok = fit.residual_px <= cfg.max_residual_px and n_in >= cfg.min_points
+        std = tuple(float(np.rad2deg(np.sqrt(max(v, 0.0)))) for v in np.diag(fit.cov_stator_rad2))
+        points = {n: int((fit.inlier & (obs.sensor == s)).sum()) for s, n in enumerate(lines)}
+        base = dict(windows=used, elements=elements, solver=cfg.solver, points=points, std_deg=std,
+                    R_track=R if track_ok else None)
+        extra = 0.0
         if cfg.solver == "patent":
+            nodes = {n: extract.nodes_from_lines(lp, cam, R_meas, self.rig.grid, self.rig.radius_mm)
+                     for n, (cam, lp) in lines.items()}
+            base["nodes"] = {n: len(v) for n, v in nodes.items()}
             Rp, why = identify.patent_solve(self.rig, self.cameras, nodes, R, lines)
             if Rp is None:
-                good_fit = fit.residual_px <= cfg.max_residual_px
-                return PoseEstimate("lost", f"patent solver: {why}", windows=used, solver=solver,
-                                    nodes=node_counts, R_track=R if good_fit else None,
-                                    elements={n: element_of_centre(self.rig, self.cameras[n], R)
-                                              for n in lines})
-            R = Rp
-        std = tuple(float(np.rad2deg(np.sqrt(max(v, 0.0)))) for v in np.diag(fit.cov_stator_rad2))
-        status, reason = "ok", ""
-        n_in = int(fit.inlier.sum())
-        residual = fit.residual_px
-        disagree = 0.0
-        if solver == "patent":
+                return _Candidate(PoseEstimate("lost", f"patent solver: {why}", residual_px=fit.residual_px,
+                                               **base), fit, obs, lines)
             # the closed forms use a few nodes; judge them by all the line points they must
-            # explain, and by the least-squares fit of those points (a rotation about an
-            # optical axis moves a small window's points little but is an error all the same)
-            r = _prior_residuals(R, obs, self.rig)[fit.inlier]
+            # explain, and by the least-squares fit of those points
+            r = solvers.residuals_px(Rp, obs, self.rig.grid, self.rig.radius_mm)[fit.inlier]
             residual = float(np.sqrt(np.mean(r**2))) if len(r) else float("inf")
-            disagree = float(np.rad2deg(angle_between_rotations(R, fit.R_stator_from_rotor)))
+            extra = float(angle_between_rotations(Rp, R))
             sigma = float(np.rad2deg(np.sqrt(max(np.trace(fit.cov_stator_rad2), 0.0))))
             limit = max(cfg.patent_tolerance_deg, 6.0 * sigma)
-        if residual > cfg.max_residual_px:
-            status, reason = "lost", (f"residual {residual:.2f} px exceeds {cfg.max_residual_px:g} px"
-                                      + (" (the closed form disagrees with the image)"
-                                         if solver == "patent" else ""))
-        elif solver == "patent" and disagree > limit:
-            status, reason = "lost", (f"the closed form disagrees with the least-squares fit by "
-                                      f"{disagree:.3f} deg (limit {limit:.3f})")
-        elif n_in < cfg.min_points:
-            status, reason = "lost", f"only {n_in} inlier line points"
-        elements = {n: element_of_centre(self.rig, self.cameras[n], fit.R_stator_from_rotor) for n in lines}
-        track_ok = fit.residual_px <= cfg.max_residual_px and n_in >= cfg.min_points
-        return PoseEstimate(status, reason, R if status == "ok" else None, residual, std,
-                            points={n: int((fit.inlier & (obs.sensor == s)).sum())
-                                    for s, n in enumerate(lines)},
-                            nodes=node_counts, windows=used,
-                            elements=elements, solver=solver,
-                            R_track=fit.R_stator_from_rotor if track_ok else None)
+            if np.rad2deg(extra) > limit:
+                return _Candidate(PoseEstimate(
+                    "lost", f"the closed form disagrees with the least-squares fit by {np.rad2deg(extra):.3f} "
+                    f"deg (limit {limit:.3f})", residual_px=residual, **base), fit, obs, lines)
+            return _Candidate(PoseEstimate("ok", "", Rp, residual, **base), fit, obs, lines, extra)
+        base["nodes"] = {n: extract.count_nodes(lp, self.rig.grid.n_beta_lines) for n, (cam, lp) in lines.items()}
+        if n_in < cfg.min_points:
+            return _Candidate(PoseEstimate("lost", f"only {n_in} inlier line points", residual_px=fit.residual_px,
+                                           **base), fit, obs, lines)
+        return _Candidate(PoseEstimate("ok", "", R, fit.residual_px, **base), fit, obs, lines)
 
+    # ------------------------------------------------------------------ judge
+    def _judge(self, cand: _Candidate, t_s: float) -> PoseEstimate:
+        """Gather the evidence of a solved candidate and give its status (module docstring)."""
+        if cand.est.status != "ok" or cand.fit is None:
+            return cand.est
+        if cand.source == "acquired" and cand.ambiguity_deg > 0 and self._ok:
+            self._snap_to_continuity(cand, t_s)
+        est, fit, obs = cand.est, cand.fit, cand.obs
+        th, rig = self.th, self.rig
+        grid = rig.grid
+        # residuals against the scatter along each edge
+        group = ((obs.sensor * 2 + obs.family) * 1000 + obs.index) * 1000 + obs.edge
+        scatter, residual, _ = judge.local_scatter_px(fit.residuals_px, group, obs.frac, fit.inlier)
+        if not np.isfinite(residual):
+            residual = fit.residual_px     # no edge with enough sites: judged by the floor alone
+        r_in = fit.residuals_px[fit.inlier]
+        pl = judge.protection_rad(fit.H_rotor, r_in, th) if fit.H_rotor is not None else float("inf")
+        pl += cand.extra_rad
+        # each sensor's own fit against the joint one
+        sensors = []
+        names = list(cand.lines)
+        if len(names) > 1:
+            for s, name in enumerate(names):
+                m = fit.inlier & (obs.sensor == s)
+                if m.sum() < th.min_sensor_points:
+                    continue
+                r_s, H_s, g_s = solvers._normal_equations(fit.R_stator_from_rotor, obs, grid, rig.radius_mm,
+                                                          np.inf, m)
+                d = judge.sensor_disagreement_rad(H_s, g_s)
+                sensors.append((name, d, judge.protection_rad(H_s, r_s[m], th) + pl))
+        # the line codes, this frame's and accumulated over the tracked run
+        codes = "n/a"
+        ev = identify.code_evidence([lp for _, lp in cand.lines.values()], grid)
+        if ev is not None:
+            codes = judge.code_verdict(float(ev.chi2_beta[0]), ev.best_other(), ev.n_lines, th)
+            if cand.source == "track" and self._codes is not None:
+                ev = self._codes + ev
+                if codes != "contradict":
+                    acc = judge.code_verdict(float(ev.chi2_beta[0]), ev.best_other(), ev.n_lines, th)
+                    if acc == "contradict" or (codes == "inconclusive" and acc == "confirm"):
+                        codes = acc
+        cand.codes_acc = ev
+        # motion since the last ok frame
+        R = est.R_stator_from_rotor
+        motion, allowed = float("nan"), float("nan")
+        if self._ok and cand.source != "init":
+            motion, allowed = self._motion(R, t_s, pl)
+        known, why, ident = self._identity_of(cand, codes, t_s)
+        continuous = bool(cand.source in ("track", "init") and self._follow and self._continuity_settles(
+            self._follow, R, t_s, self._cell_deg()))
+        status, reason = judge.verdict(residual_px=residual, scatter_px=scatter, sensors=sensors,
+                                       codes=codes, motion_rad=motion, motion_allowed_rad=allowed,
+                                       identity_known=known, identity_why=why, th=th, protection_rad_=pl)
+        evidence = Evidence(residual, scatter,
+                            tuple((n, float(np.rad2deg(d)), float(np.rad2deg(a))) for n, d, a in sensors),
+                            codes, float(np.rad2deg(motion)), float(np.rad2deg(allowed)), ident if known else "",
+                            continuous)
+        amb = 0.0
+        if status == "ambiguous":
+            amb = cand.ambiguity_deg or self._ambiguity or grid.d_beta_deg
+        return dataclasses.replace(
+            est, status=status, reason=reason,
+            R_stator_from_rotor=R if status in ("ok", "ambiguous") else None,
+            protection_deg=float(np.rad2deg(pl)) if status in ("ok", "ambiguous") else float("nan"),
+            identity=ident if known else "", evidence=evidence, spin_ambiguity_deg=amb)
 
-def _prior_residuals(R, obs, rig) -> np.ndarray:
-    return solvers.residuals_px(R, obs, rig.grid, rig.radius_mm)
+    def _reference(self, hist: list, t_s: float):
+        """The pose ``hist`` predicts at t_s, with what the motion bound needs: (R_pred, dt,
+        dt_velocity, have_velocity).  A single entry from a start with a known velocity
+        (``init_w_rad_s``) extrapolates that velocity, known exactly (dt_velocity 0)."""
+        have_v = len(hist) >= 2 and self.config.velocity_prediction
+        R_pred = _extrapolate(hist if have_v else hist[-1:], t_s)
+        dt = max(t_s - hist[-1][0], 0.0)
+        dt12 = hist[-1][0] - hist[-2][0] if have_v else 0.0
+        if not have_v and len(hist) == 1 and self._start_w is not None:
+            R_pred = matrix_from_rotvec(self._start_w * dt) @ hist[-1][1]
+            have_v = True
+        return R_pred, dt, dt12, have_v
 
+    def _bound(self, dt, dt12, have_v) -> float:
+        rig = self.rig
+        return judge.motion_allowance_rad(dt, np.deg2rad(rig.rated_speed_deg_s), np.deg2rad(rig.rated_accel_deg_s2),
+                                          have_v, self.th, dt12)
 
-def _replace(est: PoseEstimate, **kw) -> PoseEstimate:
-    import dataclasses
+    def _motion(self, R, t_s, pl) -> tuple[float, float]:
+        """Angle of R from the pose the last ok frames predict, and what the rated motion allows
+        (plus the protection levels of both ends and of the velocity estimate)."""
+        R_pred, dt, dt12, have_v = self._reference(self._ok, t_s)
+        pl1 = self._ok[-1][2]
+        margin = pl + pl1
+        if have_v and dt12 > 0:
+            margin += (pl1 + self._ok[-2][2]) * dt / dt12     # the velocity estimate's own error
+        return float(angle_between_rotations(R, R_pred)), self._bound(dt, dt12, have_v) + margin
 
-    return dataclasses.replace(est, **kw)
+    def _continuity_settles(self, hist: list, R, t_s, period_deg: float) -> bool:
+        """Whether continuity from ``hist`` settles the identity of R: every copy of R under the
+        grid's symmetry (``period_deg`` apart) other than R itself is beyond what the rated
+        motion allows from the prediction -- the grid's own aliasing (the wagon-wheel effect)
+        is excluded."""
+        R_pred, dt, dt12, have_v = self._reference(hist, t_s)
+        d0 = float(angle_between_rotations(R, R_pred))
+        return self._bound(dt, dt12, have_v) + d0 < np.deg2rad(period_deg)
+
+    def _cell_deg(self) -> float:
+        g = self.rig.grid
+        return min(g.d_alpha_deg, g.d_beta_deg)
+
+    def _identity_of(self, cand: _Candidate, codes: str, t_s) -> tuple[bool, str, str]:
+        """(identity known, why not, what settled it)."""
+        sym = identify.spin_symmetry_deg(self.rig.grid)
+        if cand.source == "init":
+            return True, "", "init"
+        if codes == "confirm" and sym >= 360.0:
+            return True, "", "codes"
+        if cand.source == "track":
+            if not self._identity:
+                return False, self._why or "identity not settled", ""
+            if self._continuity_settles(self._follow, cand.est.R_stator_from_rotor, t_s, self._cell_deg()):
+                return True, "", self._identity
+            dt = max(t_s - self._follow[-1][0], 0.0)
+            return False, (f"the rated speed and acceleration allow a one-cell jump in {dt * 1e3:.1f} ms: "
+                           f"continuity cannot settle the grid's identity"
+                           + ("" if self.rig.grid.coding.kind != "none" else " (a plain grid has no codes)")), ""
+        # acquired
+        if cand.ambiguity_deg == 0.0:
+            return True, "", "codes"
+        if cand.snapped:
+            return True, "", "continuity"
+        return False, cand.ambiguity_why or "identity not settled", ""
+
+    # ------------------------------------------------------------------ state
+    def _commit(self, cand: _Candidate, est: PoseEstimate, t_s: float) -> PoseEstimate:
+        """Update the tracker's state from the judged estimate and return it."""
+        if cand.fit is not None:
+            self._init = None          # a start is used for the first frame that could be fitted
+        if est.status == "ok":
+            jump = self._element_jump(est) if cand.source == "track" else ""
+            if jump:
+                self._reset()
+                return dataclasses.replace(est, status="lost", reason=jump, R_stator_from_rotor=None,
+                                           protection_deg=float("nan"), identity="")
+            # an ok acquisition passed the motion check against the history, so it continues it
+            self._start_w = self._init_w if cand.source == "init" else None
+            self._ok = (self._ok + [(t_s, est.R_stator_from_rotor, np.deg2rad(est.protection_deg))])[-2:]
+            self._follow = (self._follow + [(t_s, est.R_stator_from_rotor)])[-2:]
+            self._identity = est.identity
+            self._codes = cand.codes_acc
+            self._ambiguity, self._why = 0.0, ""
+            self._elements = dict(est.elements)
+        elif est.status == "ambiguous":
+            if cand.source != "track":
+                self._follow = []
+            self._follow = (self._follow + [(t_s, est.R_stator_from_rotor)])[-2:]
+            self._identity = ""
+            self._codes = cand.codes_acc
+            self._ambiguity = est.spin_ambiguity_deg
+            self._why = est.reason
+            self._elements = dict(est.elements)
+        elif est.R_track is not None and cand.source in ("track", "init") and est.evidence is None:
+            # the reported solver failed but the image fit holds: keep tracking on it (its
+            # identity is the one tracking had)
+            if cand.source == "init":
+                self._identity, self._start_w, self._follow = "init", self._init_w, []
+            self._follow = (self._follow + [(t_s, est.R_track)])[-2:]
+            self._elements = dict(est.elements)
+        # otherwise rejected: keep predicting from the last followed poses (the search radius
+        # grows with the time since)
+        ev = est.evidence
+        if est.status == "ok":
+            self._motion_faults = 0
+        elif ev is not None and ev.motion_deg > ev.motion_allowed_deg:
+            self._motion_faults += 1
+            if self._motion_faults >= 2:
+                # one such frame may be a corrupted image; two running mean the rotor really moves
+                # beyond the ratings, on which continuity rests: the identity is no longer settled
+                self._ok, self._identity = [], ""
+                self._ambiguity = self._cell_deg()
+                self._why = ("the motion exceeded the rig's rated speed and acceleration in two frames running: "
+                             "continuity no longer settles the grid's identity")
+        return est
+
+    def _snap_to_continuity(self, cand: _Candidate, t_s: float) -> None:
+        """An acquisition known only up to the grid's spin symmetry (or d_beta, codes unread):
+        if the rated motion since the last ok frame cannot reach a symmetric copy, take the copy
+        nearest the pose that frame predicts, relabel the lines, and mark it settled."""
+        rig = self.rig
+        if cand.ambiguity_why.startswith("another alpha"):
+            return
+        n_b = rig.grid.n_beta_lines
+        step_lines = max(1, int(round(cand.ambiguity_deg / rig.grid.d_beta_deg)))
+        R_pred = self._reference(self._ok, t_s)[0]
+        R0 = cand.est.R_stator_from_rotor
+        db = np.deg2rad(rig.grid.d_beta_deg)
+        shifts = range(0, n_b, step_lines)
+        m = min(shifts, key=lambda m: float(angle_between_rotations(
+            R0 @ matrix_from_rotvec([m * db, 0.0, 0.0]), R_pred)))
+        if m:
+            S = matrix_from_rotvec([m * db, 0.0, 0.0])
+            R = R0 @ S
+            # line j under R0 is line j - m under R
+            lines = {}
+            for name, (cam, lp) in cand.lines.items():
+                idx = np.where(lp.family == extract.BETA, (lp.index - m) % n_b, lp.index)
+                edge = np.where(lp.family == extract.ALPHA, (lp.edge - m) % n_b, lp.edge)
+                lines[name] = (cam, dataclasses.replace(lp, index=idx, edge=edge))
+            cand.lines = lines
+            cand.obs = observations(lines, rig)
+            cand.fit = dataclasses.replace(cand.fit, R_stator_from_rotor=cand.fit.R_stator_from_rotor @ S)
+            cand.est = dataclasses.replace(
+                cand.est, R_stator_from_rotor=R,
+                R_track=None if cand.est.R_track is None else cand.est.R_track @ S,
+                elements={k: element_of_centre(rig, self.cameras[k], R) for k in cand.est.elements})
+        cand.snapped = self._continuity_settles(self._ok, cand.est.R_stator_from_rotor, t_s,
+                                                min(cand.ambiguity_deg, self._cell_deg()))
+
+    def _reset(self):
+        self._follow, self._ok, self._elements = [], [], {}
+        self._identity, self._codes = "", None
+
+    def _element_jump(self, est: PoseEstimate) -> str:
+        """Patent FIG. 2F: between frames the centre stays in its element or enters one of the
+        eight neighbours; anything else means lock was lost."""
+        n_b = self.rig.grid.n_beta_lines
+        for name, (k, j) in est.elements.items():
+            if name in self._elements:
+                k0, j0 = self._elements[name]
+                dj = min((j - j0) % n_b, (j0 - j) % n_b)
+                if abs(k - k0) > 1 or dj > 1:
+                    return (f"{name}: optical centre jumped from element ({k0},{j0}) to ({k},{j}), "
+                            f"beyond the eight neighbours")
+        return ""

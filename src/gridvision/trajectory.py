@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from . import conventions as cv
-from ._config import ConfigError, from_mapping, load_toml, param
+from ._config import ConfigError, check_quaternions, from_mapping, load_toml, param, read_text_file
 
 __all__ = ["Trajectory", "TrajectorySpec", "table2_rows", "table2", "constant_rate",
            "random_cone", "from_csv", "load_trajectory", "TABLE2_GROUPS"]
@@ -43,13 +43,22 @@ class Trajectory:
 
     def __post_init__(self):
         t = np.asarray(self.t_s, float)
-        R = cv.as_rotation_matrix(self.R_stator_from_rotor, "trajectory orientations")
+        R = np.asarray(self.R_stator_from_rotor, float)
+        if R.ndim == 3 and R.shape[1:] == (3, 3) and not np.all(np.isfinite(R)):
+            i = int(np.argmin(np.isfinite(R).reshape(len(R), -1).all(axis=1)))
+            raise ValueError(f"trajectory: frame {i}: orientation is not finite")
+        R = cv.as_rotation_matrix(R, "trajectory orientations")
         if t.ndim != 1 or R.shape != (len(t), 3, 3):
             raise ValueError(f"trajectory: {len(t)} times but orientations of shape {R.shape}")
         if len(t) == 0:
             raise ValueError("trajectory: no frames")
+        if not np.all(np.isfinite(t)):
+            i = int(np.argmin(np.isfinite(t)))
+            raise ValueError(f"trajectory: frame {i}: time {t[i]:g} is not finite")
         if np.any(np.diff(t) <= 0):
-            raise ValueError("trajectory: times must increase strictly")
+            i = int(np.argmax(np.diff(t) <= 0)) + 1
+            raise ValueError(f"trajectory: frame {i}: time {t[i]:.9g} s after {t[i - 1]:.9g} s; times must "
+                             f"increase strictly")
         object.__setattr__(self, "t_s", t)
         object.__setattr__(self, "R_stator_from_rotor", R)
 
@@ -74,12 +83,29 @@ class Trajectory:
         return float(np.rad2deg(np.max(ang / np.diff(self.t_s))))
 
 
+def _frame_count(duration_s: float, frame_rate_hz: float, what: str) -> int:
+    """Frames of ``duration_s`` at ``frame_rate_hz`` (both ends included), refused before any
+    allocation when they would not fit in memory."""
+    if not (np.isfinite(duration_s) and np.isfinite(frame_rate_hz)) or frame_rate_hz <= 0 or duration_s < 0:
+        raise ValueError(f"{what}: duration {float(duration_s):g} s at {float(frame_rate_hz):g} Hz: need a finite "
+                         f"duration >= 0 and a frame rate > 0")
+    n = int(np.floor(duration_s * frame_rate_hz + 1e-9)) + 1
+    _check_frames(n, f"{what}: {duration_s:g} s at {frame_rate_hz:g} Hz ({n} frames)")
+    return n
+
+
+def _check_frames(n: int, what: str) -> None:
+    from ._resources import TRAJECTORY_BYTES_PER_FRAME, check_memory
+
+    check_memory(float(n) * TRAJECTORY_BYTES_PER_FRAME, what)
+
+
 def _resample(t_knots: np.ndarray, R_knots: np.ndarray, frame_rate_hz: float,
               labels_knots: list[str] | None = None, ease: bool = False) -> Trajectory:
     """Slerp the knots at a frame rate.  With ``ease`` each segment is traversed with a cosine
     velocity profile, f' = (1 - cos(pi f)) / 2, so the rotation starts and stops without a jump
     in angular velocity (as a stepper-driven wrist does); otherwise at constant rate."""
-    n = int(np.floor((t_knots[-1] - t_knots[0]) * frame_rate_hz + 1e-9)) + 1
+    n = _frame_count((t_knots[-1] - t_knots[0]), frame_rate_hz, "resampled trajectory")
     t = t_knots[0] + np.arange(n) / frame_rate_hz
     t_eval = t
     if ease and len(t_knots) > 1:
@@ -152,7 +178,7 @@ def constant_rate(axis_stator: tuple[float, float, float] = (1.0, 0.0, 0.0),
     if np.linalg.norm(axis) < 1e-12:
         raise ValueError("constant_rate: axis must not be zero")
     axis = axis / np.linalg.norm(axis)
-    n = int(np.floor(duration_s * frame_rate_hz + 1e-9)) + 1
+    n = _frame_count(duration_s, frame_rate_hz, "constant_rate trajectory")
     t = np.arange(n) / frame_rate_hz
     if ramp_s > 0:
         tr = np.minimum(t, ramp_s)
@@ -168,6 +194,9 @@ def random_cone(count: int, max_inclination_deg: float = 45.0, frame_rate_hz: fl
                 rng: np.random.Generator | None = None, seed: int = 0) -> Trajectory:
     """Independent random orientations: shaft uniform over the cap within the cone about +X,
     spin uniform in [0, 360) deg."""
+    if count < 1:
+        raise ValueError(f"random_cone: count must be >= 1, got {count}")
+    _check_frames(int(count), f"random_cone trajectory of {count} orientations")
     rng = np.random.default_rng(seed) if rng is None else rng
     c = rng.uniform(np.cos(np.deg2rad(max_inclination_deg)), 1.0, count)
     az = rng.uniform(0, 2 * np.pi, count)
@@ -192,39 +221,58 @@ CSV_CONVENTIONS = {
 def from_csv(path: str | Path, frame_rate_hz: float | None = None) -> Trajectory:
     """Read ``t_s`` plus one convention's columns (see ``CSV_CONVENTIONS``), resample by slerp.
 
-    With ``frame_rate_hz`` None the rows are used as they are.  Errors name the file, the row
-    and the column.
+    With ``frame_rate_hz`` None the rows are used as they are.  Lines starting with ``#`` and
+    blank lines are skipped.  Errors name the file, the line and the column: a row with more or
+    fewer fields than the header, a value that is not a finite number, times that do not
+    increase strictly, a zero quaternion or one whose norm is more than 5 % from 1
+    (``QUAT_NORM_TOLERANCE``; nearer ones are normalised).
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    rows = list(csv.DictReader(line for line in text.splitlines() if not line.startswith("#")))
-    if not rows:
+    text = read_text_file(path, "trajectory CSV")
+    numbered = [(k + 1, line) for k, line in enumerate(text.splitlines())
+                if line.strip() and not line.lstrip().startswith("#")]
+    if not numbered:
+        raise ConfigError(f"{path}: empty (expected a header line, then one row per orientation)")
+    records = list(csv.reader(line for _, line in numbered))
+    header, body = [h.strip() for h in records[0]], records[1:]
+    linenos = [k for k, _ in numbered][1:]
+    if not body:
         raise ConfigError(f"{path}: no data rows")
-    cols = set(rows[0])
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise ConfigError(f"{path}: row {numbered[0][0]}: column {dup[0]!r} appears twice")
+    cols = set(header)
     if "t_s" not in cols:
-        raise ConfigError(f"{path}: missing column 't_s' (columns: {', '.join(rows[0])})")
+        raise ConfigError(f"{path}: missing column 't_s' (columns: {', '.join(header)})")
     found = [name for name, c in CSV_CONVENTIONS.items() if set(c) <= cols]
     if len(found) != 1:
         want = "; ".join(f"{k}: {', '.join(v)}" for k, v in CSV_CONVENTIONS.items())
         raise ConfigError(f"{path}: need exactly one set of orientation columns ({want}); "
                           f"found {found or 'none'}")
     names = ("t_s",) + CSV_CONVENTIONS[found[0]]
-    vals = np.empty((len(rows), len(names)))
-    for i, r in enumerate(rows):
-        for j, c in enumerate(names):
+    idx = [header.index(c) for c in names]
+    _check_frames(len(body), f"{path}: {len(body)} rows")
+    vals = np.empty((len(body), len(names)))
+    for i, (line, rec) in enumerate(zip(linenos, body)):
+        if len(rec) != len(header):
+            raise ConfigError(f"{path}: row {line}: {len(rec)} fields, the header has {len(header)} "
+                              f"({', '.join(header)})")
+        for j, (c, k) in enumerate(zip(names, idx)):
             try:
-                vals[i, j] = float(r[c])
-            except (TypeError, ValueError):
-                raise ConfigError(f"{path}: row {i + 2}, column {c!r}: not a number: {r[c]!r}") from None
+                vals[i, j] = float(rec[k])
+            except ValueError:
+                raise ConfigError(f"{path}: row {line}, column {c!r}: not a number: {rec[k]!r}") from None
+            if not np.isfinite(vals[i, j]):
+                raise ConfigError(f"{path}: row {line}, column {c!r}: {rec[k].strip()!r} is not a finite "
+                                  f"number")
     t, a = vals[:, 0], vals[:, 1:]
     if np.any(np.diff(t) <= 0):
-        i = int(np.argmax(np.diff(t) <= 0))
-        raise ConfigError(f"{path}: row {i + 3}: t_s must increase strictly")
+        i = int(np.argmax(np.diff(t) <= 0)) + 1
+        raise ConfigError(f"{path}: row {linenos[i]}: t_s = {t[i]:.9g} after {t[i - 1]:.9g}; t_s must "
+                          f"increase strictly")
     try:
         if found[0] == "quaternion":
+            check_quaternions(a, lambda i: f"{path}: row {linenos[i]}")
             R = cv.matrix_from_quat_wxyz(a)
         elif found[0] == "rotvec":
             R = cv.matrix_from_rotvec(np.deg2rad(a))
@@ -234,6 +282,8 @@ def from_csv(path: str | Path, frame_rate_hz: float | None = None) -> Trajectory
         else:
             r = np.deg2rad(a)
             R = cv.matrix_from_paper_angles(r[:, 0], r[:, 1], r[:, 2])
+    except ConfigError:
+        raise
     except ValueError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     if frame_rate_hz is None or len(t) == 1:
@@ -329,7 +379,7 @@ def wander(duration_s: float = 60.0, frame_rate_hz: float = 1500.0, tilt_deg: fl
     each a sum of three sinusoids of random phase at 0.05 .. 0.4 Hz, tilts within
     +-``tilt_deg`` and spin within +-``spin_deg``."""
     rng = np.random.default_rng(seed)
-    n = int(np.floor(duration_s * frame_rate_hz + 1e-9)) + 1
+    n = _frame_count(duration_s, frame_rate_hz, "wander trajectory")
     t = np.arange(n) / frame_rate_hz
     ang = []
     for amp in (tilt_deg, tilt_deg, spin_deg):

@@ -17,6 +17,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from .._resources import check_render_memory
 from ..rig import Rig, Window
 from .exact import ExactRenderer
 from .imaging import ImageFormation, frame_rng
@@ -49,6 +50,8 @@ class RigRenderer:
         self.backend = backend
         self.windows = {c.name: windows.get(c.name, Window.full(c.width_px, c.height_px))
                         for c in rig.cameras}
+        # refuse up front (with the figure) a size that would not fit in memory
+        check_render_memory(rig, self.windows)
         if backend == "exact":
             self._geom = [ExactRenderer(rig, c, self.windows[c.name]) for c in rig.cameras]
         else:

@@ -1,0 +1,262 @@
+"""The judge stage of recovery: is an estimate ``ok``, and how wrong can it be?
+
+An absolute encoder that says ``ok`` while it is wrong is worse than none.  Following the
+integrity concept of trusted positioning systems (GNSS RAIM: design notes sec. 7), each
+estimate is tested against evidence that does not come from the fit alone, and each ``ok``
+carries a *protection level*: a bound on its total rotation error.
+
+Evidence (each a pure function here; :class:`gridvision.tracking.Tracker` gathers it):
+
+* **residuals against the noise the image shows** (:func:`local_scatter_px`): the scatter of
+  the centre-line points about a straight line fitted along each grid edge (5 sites per edge)
+  is measurement noise whatever the pose; the global fit's RMS residual must not exceed it by
+  more than :attr:`Thresholds.residual_ratio` (a shifted, rotated or mirrored image, a wrong
+  rig or an occluder shows up as residuals that are smooth along each edge but do not fit the
+  grid's geometry);
+* **each sensor's own fit agrees with the joint fit** (:func:`sensor_disagreement_rad`): one
+  Gauss-Newton step from the joint pose over that sensor's points alone; the step must stay
+  within the two fits' protection levels (two sensors are two independent paths, as in a
+  functional-safety encoder; swapped sensors or one corrupted frame fail it);
+* **line codes** on coded grids, read on every frame and accumulated over a tracked run
+  (:func:`gridvision.identify.code_evidence`, judged by :func:`code_verdict`);
+* **motion** since the last ``ok`` within the rig's rated speed and acceleration
+  (:func:`motion_allowance_rad`); the same allowance decides whether continuity can settle the
+  grid's identity: when the grid can move half a cell in one frame, a jump of one cell (the
+  grid's own aliasing) looks smooth, and only codes can tell.
+
+The protection level (:func:`protection_rad`) is ``k sigma_max + b sqrt(n lambda_max)``: the
+covariance of the fit (``sigma_max`` its largest 1-sigma axis) plus the largest pose error a
+systematic bias of ``b`` px in every point could cause (for least squares with Jacobian J the
+error from a bias vector of norm ``b sqrt(n)`` is at most ``b sqrt(n) / sigma_min(J)``).
+``gridvision bench --suite integrity`` measures that it holds.
+
+All angles here are radians; :class:`Thresholds` documents every constant with its reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Thresholds", "Evidence", "local_scatter_px", "protection_rad", "sensor_disagreement_rad",
+           "code_verdict", "motion_allowance_rad", "verdict"]
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """Every constant of the judge, with its reason (angles in deg, lengths in px)."""
+
+    #: the fit's RMS residual may exceed the local scatter by this factor: the local line fit
+    #: absorbs the lines' own curvature over one edge (2 of 5 sites' degrees of freedom), and the
+    #: centroid's pose-dependent bias near crossings adds a little; measured ratios on clean and
+    #: noisy renders stay below 2
+    residual_ratio: float = 3.0
+    #: residuals below this are never judged too large (renderer and centroid bias: ~0.03 px)
+    residual_floor_px: float = 0.06
+    #: k of the protection level: multiples of the fit's largest 1-sigma axis
+    protection_k: float = 5.0
+    #: b of the protection level: systematic error of a centre-line point that the residuals
+    #: cannot show (anti-aliasing, blur asymmetry, node accuracy 0.03 px measured; 2x margin)
+    bias_px: float = 0.06
+    #: line-code evidence: an alternative identity must be this much worse (chi-square units,
+    #: about 5 sigma) for the codes to confirm, this much better for them to contradict
+    code_margin_chi2: float = 25.0
+    #: code chi-square per line above which the codes do not match the print at all (wrong rig,
+    #: occluded lines): then they neither confirm nor contradict
+    code_fit_per_line: float = 9.0
+    #: the motion since the last ok frame may exceed the rated speed by this factor (timestamp
+    #: jitter, the rated figure being nominal)
+    speed_margin: float = 1.25
+    #: continuity settles the identity only while the largest motion the rig allows in one
+    #: frame stays below this fraction of a grid cell
+    continuity_cells: float = 0.5
+    #: a sensor needs this many inlier points for its own fit to count as evidence
+    min_sensor_points: int = 12
+    #: residuals above this are never ok, whatever the scatter (a frame of noise shows a large
+    #: scatter too): centre-line points of a fitting grid are a fraction of a pixel off
+    max_residual_px: float = 0.6
+    #: alert limit (deg): an estimate whose protection level exceeds it is not usable (RAIM: a fix
+    #: is usable only while its protection level is below the alert limit).  Clean frames of
+    #: the presets give 0.02 deg (two sensors) to 0.25 deg (one sensor, whose roll about its
+    #: optical axis rests on a small window); swapped sensors or a wrong rig give 0.8-1.7 deg
+    alert_limit_deg: float = 0.5
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """What the judge saw of one estimate (for the reason text and the output columns)."""
+
+    residual_px: float = float("nan")
+    scatter_px: float = float("nan")
+    sensor_deg: tuple = ()                 # ((name, disagreement deg, allowed deg), ...)
+    codes: str = "n/a"                     # confirm | contradict | inconclusive | n/a
+    motion_deg: float = float("nan")       # angle since the last ok frame
+    motion_allowed_deg: float = float("nan")
+    identity: str = ""                     # init | codes | continuity | acquired | ""
+    continuous: bool = False               # this step alone would keep a settled identity
+
+
+# --------------------------------------------------------------------------- evidence
+
+
+def local_scatter_px(residuals_px: np.ndarray, group: np.ndarray, frac: np.ndarray,
+                     inlier: np.ndarray, min_sites: int = 4) -> tuple[float, float, int]:
+    """Noise the image shows, and the fit's residual over the same points.
+
+    Per grid edge with at least ``min_sites`` inlier sites a straight line is fitted to the
+    residuals along the edge; what is left is measurement noise whatever the pose.  Sites whose
+    leftover is far beyond the others (4 robust sigma: dust, a highlight) are set aside, and
+    both figures are taken over the rest.
+
+    Parameters
+    ----------
+    residuals_px : (n,) float
+        Signed residuals of the points under the fitted pose.
+    group : (n,) int
+        Edge key of each point (sensor, family, line index, edge index).
+    frac : (n,) float
+        Site position along the edge (cells).
+    inlier : (n,) bool
+    min_sites : int
+        Edges with fewer inlier sites are skipped (a line through 3 points leaves 1 dof).
+
+    Returns
+    -------
+    (scatter_px, residual_px, dof) : float, float, int
+        ``scatter = sqrt(sum leftover^2 / dof)``, dof = sum over edges of (sites - 2), and the
+        RMS of the fit's residuals over the same sites; NaN, NaN, 0 when no edge qualifies.
+    """
+    nan = (float("nan"), float("nan"), 0)
+    keep = np.asarray(inlier, bool).copy()
+    for _ in range(2):
+        r, g, f = residuals_px[keep], group[keep], frac[keep]
+        if len(r) == 0:
+            return nan
+        uniq, inv = np.unique(g, return_inverse=True)
+        m = len(uniq)
+        S1 = np.bincount(inv, minlength=m).astype(float)
+        St, Stt = np.bincount(inv, f, m), np.bincount(inv, f * f, m)
+        Sr, Str = np.bincount(inv, r, m), np.bincount(inv, f * r, m)
+        det = S1 * Stt - St**2
+        ok = (S1 >= min_sites) & (det > 1e-12)
+        a = np.where(ok, (Stt * Sr - St * Str) / np.where(ok, det, 1.0), 0.0)
+        b = np.where(ok, (S1 * Str - St * Sr) / np.where(ok, det, 1.0), 0.0)
+        left = r - a[inv] - b[inv] * f
+        use = ok[inv]
+        if not use.any():
+            return nan
+        sigma = 1.4826 * float(np.median(np.abs(left[use]))) * np.sqrt(5.0 / 3.0) + 1e-3
+        bad = use & (np.abs(left) > 4.0 * sigma)
+        if not bad.any():
+            break
+        idx = np.flatnonzero(keep)
+        keep[idx[bad]] = False
+    dof = int(np.sum(S1[ok] - 2))
+    if dof <= 0:
+        return nan
+    return (float(np.sqrt(np.sum(left[use] ** 2) / dof)), float(np.sqrt(np.mean(r[use] ** 2))), dof)
+
+
+def protection_rad(H: np.ndarray, residuals_px: np.ndarray, th: Thresholds) -> float:
+    """Bound (rad) on the total rotation error of a least-squares fit.
+
+    Parameters
+    ----------
+    H : (3, 3) float
+        Unweighted normal matrix J^T J (px^2 / rad^2) over the n inlier points.
+    residuals_px : (n,) float
+        Inlier residuals at the solution.
+
+    Returns ``k s sqrt(lambda_max(H^-1)) + b sqrt(n lambda_max(H^-1))`` with s the residual
+    standard deviation (n - 3 dof); inf when H is singular.
+    """
+    n = len(residuals_px)
+    if n < 4:
+        return float("inf")
+    ev = np.linalg.eigvalsh(H)
+    if not np.all(np.isfinite(ev)) or ev[0] <= 0:
+        return float("inf")
+    lam = 1.0 / ev[0]
+    s = float(np.sqrt(np.sum(residuals_px**2) / (n - 3)))
+    return float(th.protection_k * s * np.sqrt(lam) + th.bias_px * np.sqrt(n * lam))
+
+
+def sensor_disagreement_rad(H_s: np.ndarray, g_s: np.ndarray) -> float:
+    """Angle (rad) of one Gauss-Newton step ``-H_s^-1 g_s`` over one sensor's points from the
+    joint solution: how far that sensor alone would move the pose.  inf if H_s is singular."""
+    try:
+        step = np.linalg.solve(H_s, g_s)
+    except np.linalg.LinAlgError:
+        return float("inf")
+    v = float(np.linalg.norm(step))
+    return v if np.isfinite(v) else float("inf")
+
+
+def code_verdict(chi2_current: float, chi2_best_other: float, n_lines: int, th: Thresholds) -> str:
+    """``confirm``, ``contradict`` or ``inconclusive`` from the code chi-square of the current
+    identity and of the best other one (see :func:`gridvision.identify.code_evidence`)."""
+    if n_lines < 3 or not np.isfinite(chi2_current):
+        return "inconclusive"
+    if chi2_best_other + th.code_margin_chi2 < chi2_current:
+        return "contradict"
+    if chi2_current > th.code_fit_per_line * n_lines:
+        return "inconclusive"
+    if chi2_best_other > chi2_current + th.code_margin_chi2:
+        return "confirm"
+    return "inconclusive"
+
+
+def motion_allowance_rad(dt_s: float, rated_speed_rad_s: float, rated_accel_rad_s2: float,
+                         have_velocity: bool, th: Thresholds, dt_velocity_s: float = 0.0) -> float:
+    """Largest deviation (rad) from the prediction that the rated motion allows after dt_s.
+
+    With a velocity estimate (the finite difference of two earlier frames dt_velocity_s apart)
+    the prediction extrapolates it, and only a change of velocity moves the pose off it: the
+    acceleration's own term 0.5 a dt^2 plus the finite difference's lag 0.5 a dt_velocity dt,
+    at most ``2 v dt`` (from full speed one way to full speed the other).  Without one the
+    prediction is the last pose and ``v dt`` bounds the motion.  Scaled by
+    :attr:`Thresholds.speed_margin`.
+    """
+    dt = max(float(dt_s), 0.0)
+    if have_velocity:
+        bound = min(0.5 * rated_accel_rad_s2 * dt * (dt + max(dt_velocity_s, 0.0)),
+                    2.0 * rated_speed_rad_s * dt)
+    else:
+        bound = rated_speed_rad_s * dt
+    return th.speed_margin * bound
+
+
+def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str, motion_rad: float,
+            motion_allowed_rad: float, identity_known: bool, identity_why: str,
+            th: Thresholds, protection_rad_: float = 0.0) -> tuple[str, str]:
+    """Combine the evidence into (status, reason).
+
+    ``sensors``: (name, disagreement rad, allowed rad) per sensor with its own fit.  Order of
+    the tests: the image (residuals, sensors), the codes, the motion, then the identity; the
+    first that fails names the status.
+    """
+    limit = max(th.residual_floor_px, th.residual_ratio * scatter_px) if np.isfinite(scatter_px) \
+        else th.residual_floor_px
+    limit = min(limit, th.max_residual_px)
+    if not np.isfinite(residual_px) or residual_px > limit:
+        basis = (f"{th.residual_ratio:g} x the {scatter_px:.3f} px scatter the image shows along each line"
+                 if np.isfinite(scatter_px) else "no grid edge had enough points to show the image's scatter")
+        return "lost", (f"residual {residual_px:.3f} px exceeds {limit:.3f} px ({basis}): the grid model "
+                        f"does not explain the image")
+    for name, d, allowed in sensors:
+        if not d <= allowed:
+            return "lost", (f"{name}'s own fit is {np.rad2deg(d):.3f} deg from the joint fit (allowed "
+                            f"{np.rad2deg(allowed):.3f} deg): the sensors disagree")
+    if codes == "contradict":
+        return "lost", "the line codes contradict the grid identity (another identity reads better)"
+    if np.isfinite(motion_allowed_rad) and not motion_rad <= motion_allowed_rad:
+        return "lost", (f"moved {np.rad2deg(motion_rad):.3f} deg from the motion expected since the "
+                        f"last ok frame, more than the rated speed and acceleration allow "
+                        f"({np.rad2deg(motion_allowed_rad):.3f} deg)")
+    if not protection_rad_ <= np.deg2rad(th.alert_limit_deg):
+        return "lost", (f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
+                        f"{th.alert_limit_deg:g} deg: the geometry or the noise leaves the pose too uncertain")
+    if not identity_known:
+        return "ambiguous", identity_why
+    return "ok", ""

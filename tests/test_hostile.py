@@ -1,0 +1,168 @@
+"""The hostile-input corpus through the command line (issue 8: "`ok` must be a promise").
+
+Every case of :func:`gridvision.hostile.corpus` is written to disk and recovered by
+``gridvision recover`` in a subprocess with a timeout, so that tracebacks and hangs are caught.
+The poses CSV is compared with the truth that rendered the frames, independently of
+gridvision's own helpers (scipy's ``Rotation``): no ``ok`` frame may lie farther from the truth
+than its own ``protection_deg``, which must be finite on every ``ok`` frame; some cases expect
+more (frames that must not be ``ok``, re-acquisition, a bad file named in the reason).
+"""
+
+import csv
+import os
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from gridvision import hostile
+from gridvision import io as gio
+from gridvision.batch import scan_folder
+from gridvision.rig import load_rig
+
+#: a run longer than this is a hang (the slowest case takes a few seconds)
+TIMEOUT_S = 120
+
+CASES = {c.name: c for c in hostile.corpus(quick=True)}
+
+
+def truth_errors_deg(rows: list[dict], truth_R: np.ndarray, modulo_spin_deg: float = 0.0) -> np.ndarray:
+    """Angle (deg) between each row's reported rotation (qw, qx, qy, qz of R_stator_from_rotor)
+    and the truth; NaN where the row has none.  With ``modulo_spin_deg`` the nearest of the
+    truth spun by multiples of it about the rotor shaft (rotor x) counts."""
+    out = np.full(len(rows), np.nan)
+    spins = [Rotation.identity()]
+    if modulo_spin_deg:
+        n = int(round(360.0 / modulo_spin_deg))
+        spins = [Rotation.from_euler("x", k * modulo_spin_deg, degrees=True) for k in range(n)]
+    for i, r in enumerate(rows):
+        if not r.get("qw"):
+            continue
+        est = Rotation.from_quat([float(r["qx"]), float(r["qy"]), float(r["qz"]), float(r["qw"])])
+        true = Rotation.from_matrix(truth_R[i])
+        out[i] = min(np.rad2deg((est * (true * s).inv()).magnitude()) for s in spins)
+    return out
+
+
+def test_truth_errors_against_hand_computation():
+    # a quaternion (cos 5, sin 5, 0, 0) is a 10 deg rotation about x; against the identity: 10 deg
+    row = {"qw": str(np.cos(np.deg2rad(5))), "qx": str(np.sin(np.deg2rad(5))), "qy": "0", "qz": "0"}
+    assert truth_errors_deg([row], np.eye(3)[None])[0] == pytest.approx(10.0, abs=1e-9)
+    # truth: 90 deg about z, written out by hand; estimate: 90 deg about z then 3 deg about the
+    # estimate's own x.  R_est R_true^T = Rz(90) Rx(3) Rz(-90) = 3 deg about stator y: 3 deg
+    Rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    h, a = np.deg2rad(45), np.deg2rad(1.5)
+    # q = qz(90) * qx(3) = (cos45 cos1.5, cos45 sin1.5, sin45 sin1.5, sin45 cos1.5), w first
+    q = (np.cos(h) * np.cos(a), np.cos(h) * np.sin(a), np.sin(h) * np.sin(a), np.sin(h) * np.cos(a))
+    row = dict(zip(("qw", "qx", "qy", "qz"), map(str, q)))
+    assert truth_errors_deg([row], Rz[None])[0] == pytest.approx(3.0, abs=1e-9)
+    # modulo a 5 deg spin: an estimate 7 deg about the shaft from the truth is 2 deg off; and
+    # a 180 deg error (w = 0) is 180 deg
+    row7 = {"qw": str(np.cos(np.deg2rad(3.5))), "qx": str(np.sin(np.deg2rad(3.5))), "qy": "0", "qz": "0"}
+    assert truth_errors_deg([row7], np.eye(3)[None], 5.0)[0] == pytest.approx(2.0, abs=1e-9)
+    assert truth_errors_deg([{"qw": "0", "qx": "0", "qy": "1", "qz": "0"}], np.eye(3)[None])[0] == \
+        pytest.approx(180.0, abs=1e-9)
+    assert np.isnan(truth_errors_deg([{"qw": ""}], np.eye(3)[None])[0])
+
+
+def test_corpus_covers_the_classes_and_is_laid_out_for_recover(tmp_path):
+    assert {c.cls for c in CASES.values()} == set(hostile.CLASSES)
+    case = CASES["teleport-spin-3.5deg"]
+    # the teleported frame's truth is the pose its image shows: 3.5 deg about the shaft
+    d = Rotation.from_matrix(case.truth_R[4]) * Rotation.from_matrix(case.truth_R[3]).inv()
+    assert 3.0 < np.rad2deg(d.magnitude()) < 4.5
+    root = hostile.write_case(case, tmp_path / "c")
+    fs = scan_folder(root, load_rig(root / "rig.toml"))
+    assert len(fs.frames) == len(case) and np.allclose(fs.truth_R, case.truth_R, atol=1e-9)
+    assert np.allclose(fs.t_s, case.t_s)
+    assert np.array_equal(gio.read_frame(root / "Q1" / "000004.png"), case.frames[4]["Q1"])
+    bad = hostile.write_case(CASES["bad-file-zero-byte"], tmp_path / "z")
+    assert (bad / "Q1" / "000002.png").stat().st_size == 0
+
+
+def _run_cli(case, root):
+    d = hostile.write_case(case, root / case.name)
+    out = root / f"{case.name}.poses.csv"
+    cmd = [sys.executable, "-m", "gridvision.cli", *hostile.recover_args(case, d, out)]
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        return {"cmd": cmd, "rc": None, "stdout": "", "stderr": "", "rows": None, "timed_out": True}
+    rows = None
+    if out.exists():
+        with out.open(newline="") as fh:
+            rows = sorted(csv.DictReader(fh), key=lambda r: int(r["frame"]))
+    return {"cmd": cmd, "rc": p.returncode, "stdout": p.stdout, "stderr": p.stderr, "rows": rows,
+            "timed_out": False}
+
+
+@pytest.fixture(scope="module")
+def cli_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("hostile")
+    for c in CASES.values():        # render in this process (cached renderers), run in parallel
+        _ = c.frames
+    with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as ex:
+        futures = {name: ex.submit(_run_cli, c, root) for name, c in CASES.items()}
+        return {name: f.result() for name, f in futures.items()}
+
+
+def _f(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_hostile_case_through_the_cli(cli_runs, name):
+    case, run = CASES[name], cli_runs[name]
+    exp = case.expect
+    where = f"case {name} ({case.cls}): {case.note}\n  command: {' '.join(run['cmd'])}"
+    assert not run["timed_out"], f"{where}\n  hung: no result within {TIMEOUT_S} s"
+    assert "Traceback" not in run["stderr"], f"{where}\n  crashed:\n{run['stderr'][-3000:]}"
+    assert run["rc"] in (0, 2, 3), f"{where}\n  exit code {run['rc']}\n{run['stderr'][-2000:]}"
+    rows = run["rows"]
+    if rows is None:
+        assert not exp.csv_required, f"{where}\n  no poses CSV (exit {run['rc']}): {run['stderr'].strip()[-1500:]}"
+        assert run["rc"] == 2 and run["stderr"].startswith("gridvision: error:"), run["stderr"]
+        return
+    assert run["rc"] in (0, 3), f"{where}\n  a poses CSV but exit code {run['rc']}"
+    problems = []
+    n = len(case)
+    if [int(r["frame"]) for r in rows] != list(range(n)):
+        problems.append(f"expected one row per frame 0..{n - 1}, got frames {[r['frame'] for r in rows]}")
+        rows = rows[:n]
+    status = [r["status"] for r in rows]
+    n_ok = status.count("ok")
+    err = truth_errors_deg(rows, case.truth_R, exp.modulo_spin_deg)
+
+    def show(i):
+        r = rows[i]
+        return (f"frame {i}: {r['status']}, error {err[i]:.4g} deg, protection_deg {r.get('protection_deg')!r}, "
+                f"residual {r.get('residual_px')!r} px, reason {r['reason']!r}")
+
+    for i, r in enumerate(rows):
+        if r["status"] != "ok":
+            continue
+        prot = _f(r.get("protection_deg"))
+        if not (np.isfinite(prot) and prot > 0):
+            problems.append(f"ok without a finite protection level: {show(i)}")
+        elif not err[i] <= prot:
+            problems.append(f"wrong ok (error > protection): {show(i)}")
+    for i in (range(n) if exp.not_ok_all else exp.not_ok):
+        if i < len(rows) and status[i] == "ok":
+            problems.append(f"must not be ok: {show(i)}")
+    if exp.ok_after is not None and "ok" not in status[exp.ok_after:]:
+        tail = [f"{i}:{status[i]}" for i in range(exp.ok_after, len(rows))]
+        problems.append(f"never re-acquired: no frame >= {exp.ok_after} is ok ({', '.join(tail)}); "
+                        f"last: {show(len(rows) - 1)}")
+    if exp.min_ok_fraction and n_ok < exp.min_ok_fraction * n:
+        problems.append(f"{n_ok} of {n} frames ok, expected at least {100 * exp.min_ok_fraction:g} %: "
+                        + "; ".join(show(i) for i in range(len(rows)) if status[i] != "ok")[:1500])
+    for i, text in exp.reason_names:
+        if text not in rows[i]["reason"]:
+            problems.append(f"frame {i}'s reason does not name {text!r}: {show(i)}")
+    assert not problems, where + "\n  " + "\n  ".join(problems)

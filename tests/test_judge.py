@@ -1,0 +1,185 @@
+"""The judge stage: its evidence functions against independent computations, and the tracker's
+statuses on the issue's reproductions (a wrong ok must come out ambiguous or lost)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from gridvision import judge
+from gridvision.render import RigRenderer
+from gridvision.rig import CodingSpec, Window, preset
+from gridvision.tracking import RecoverConfig, Tracker
+from gridvision.trajectory import random_cone, table2
+
+TH = judge.Thresholds()
+
+
+def err_deg(R, R_true):
+    return float(np.rad2deg((Rotation.from_matrix(R) * Rotation.from_matrix(R_true).inv()).magnitude()))
+
+
+# --------------------------------------------------------------------------- evidence functions
+
+
+def test_local_scatter_recovers_the_noise_beside_smooth_model_errors():
+    rng = np.random.default_rng(3)
+    n_edges, sites = 60, 5
+    frac = np.tile(np.array([0.22, 0.36, 0.5, 0.64, 0.78]), n_edges)
+    group = np.repeat(np.arange(n_edges), sites)
+    sigma = 0.05
+    # a model error that is smooth along each edge (offset + slope) but large: the scatter must
+    # not see it, the residual must
+    trend = rng.normal(0, 0.4, n_edges)[group] + rng.normal(0, 0.3, n_edges)[group] * frac
+    r = trend + rng.normal(0, sigma, len(frac))
+    scatter, rms, dof = judge.local_scatter_px(r, group, frac, np.ones(len(r), bool))
+    assert dof == n_edges * (sites - 2)
+    assert abs(scatter - sigma) < 0.2 * sigma
+    assert abs(rms - np.sqrt(np.mean(r**2))) < 1e-12
+    # one gross outlier (dust) is set aside and does not move the scatter much
+    r2 = r.copy()
+    r2[7] += 3.0
+    s2, _, _ = judge.local_scatter_px(r2, group, frac, np.ones(len(r), bool))
+    assert abs(s2 - sigma) < 0.3 * sigma
+    # edges with fewer than 4 sites do not count
+    keep = np.ones(len(r), bool)
+    keep[group == 0] = False
+    keep[np.flatnonzero(group == 1)[:2]] = False
+    _, _, dof3 = judge.local_scatter_px(r, group, frac, keep)
+    assert dof3 == (n_edges - 2) * (sites - 2)
+
+
+def test_protection_level_bounds_the_error_of_a_biased_noisy_fit():
+    # linear least squares x = (J^T J)^-1 J^T y with noise and a bias of at most b per point:
+    # over many trials the error never exceeds the protection level
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for trial in range(300):
+        n = int(rng.integers(20, 400))
+        J = rng.normal(0, 1, (n, 3)) * rng.uniform(0.1, 3.0, 3)
+        sigma = rng.uniform(0.005, 0.3)
+        bias = rng.uniform(-1, 1, n) * TH.bias_px * (1.0 if trial % 2 else np.sign(J[:, 0]))
+        y = rng.normal(0, sigma, n) + bias
+        H = J.T @ J
+        x = np.linalg.solve(H, J.T @ y)
+        r = y - J @ x
+        pl = judge.protection_rad(H, r, TH)
+        worst = max(worst, np.linalg.norm(x) / pl)
+    assert worst < 1.0
+    assert judge.protection_rad(np.zeros((3, 3)), np.zeros(10), TH) == np.inf
+
+
+def test_code_verdicts():
+    assert judge.code_verdict(5.0, 80.0, 6, TH) == "confirm"
+    assert judge.code_verdict(80.0, 5.0, 6, TH) == "contradict"
+    assert judge.code_verdict(5.0, 20.0, 6, TH) == "inconclusive"
+    assert judge.code_verdict(5.0, 80.0, 2, TH) == "inconclusive"      # too few lines
+    assert judge.code_verdict(200.0, 400.0, 6, TH) == "inconclusive"   # codes do not match the print
+
+
+def test_motion_allowance_bounds_a_constant_acceleration_departure():
+    # a rotor at rest, then accelerating at the rated rate about a random axis: the pose
+    # predicted by constant velocity from two frames departs from the truth by no more than
+    # the allowance (speed margin removed)
+    rng = np.random.default_rng(5)
+    a = np.deg2rad(1000.0)
+    for _ in range(50):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        w0 = rng.uniform(0, np.deg2rad(100.0))
+        dt = rng.uniform(1 / 500, 1 / 20)
+
+        R0, R1, R2 = (Rotation.from_rotvec(axis * (w0 * t + 0.5 * a * t * t)) for t in (0.0, dt, 2 * dt))
+        w = (R1 * R0.inv()).as_rotvec() / dt
+        pred = Rotation.from_rotvec(w * dt) * R1
+        dev = (R2 * pred.inv()).magnitude()
+        bound = judge.motion_allowance_rad(dt, np.deg2rad(1e4), a, True, TH, dt) / TH.speed_margin
+        assert dev <= bound * (1 + 1e-6)
+
+
+# --------------------------------------------------------------------------- the tracker's statuses
+
+
+def _frames(rig, r, R, i=0):
+    return {k: (v, Window.full(192, 165)) for k, v in r.render(R, i).items()}
+
+
+@pytest.fixture(scope="module")
+def grey_single():
+    base = preset("patent-single")
+    rig = dataclasses.replace(base, grid=dataclasses.replace(base.grid, coding=CodingSpec(kind="grey")),
+                              blur=dataclasses.replace(base.blur, defocus_sigma_px=0.7))
+    return rig, RigRenderer(rig)
+
+
+def test_coded_acquisition_reads_the_codes_of_the_issue_pose(grey_single):
+    # issue 8: this pose came back ok 60 deg wrong; codes now read by their ink area
+    rig, r = grey_single
+    for R in random_cone(300, 45, seed=5).R_stator_from_rotor[[65, 90, 129, 274]]:
+        est = Tracker(rig, RecoverConfig(window="full")).step(_frames(rig, r, R), 0.0)
+        if est.status == "ok":
+            assert err_deg(est.R_stator_from_rotor, R) <= est.protection_deg
+        assert est.status == "ok" or est.reason
+
+
+def test_a_wrong_start_is_contradicted_and_reacquired():
+    base = dataclasses.replace(preset("patent-dual"), rated_speed_deg_s=100.0, rated_accel_deg_s2=400.0)
+    grey = dataclasses.replace(base, grid=dataclasses.replace(base.grid, coding=CodingSpec(kind="grey")))
+    traj = table2(("XY",), frame_rate_hz=30.0)
+    wrong = Rotation.from_quat([0.7, 0, 0, 0.7]).as_matrix()      # 90 deg about X: a spin at rest
+    for rig, expect in ((grey, "ok"), (base, "ambiguous")):
+        r = RigRenderer(rig)
+        start = wrong if rig is grey else traj.R_stator_from_rotor[0] @ Rotation.from_rotvec(
+            [0, np.deg2rad(25), 0]).as_matrix()
+        trk = Tracker(rig, init_R=start)
+        for i in range(4):
+            est = trk.step(_frames(rig, r, traj.R_stator_from_rotor[i], i), traj.t_s[i])
+            assert est.status == expect, est.reason
+            e = err_deg(est.R_stator_from_rotor, traj.R_stator_from_rotor[i])
+            if expect == "ok":
+                assert e <= est.protection_deg
+            else:   # the plain grid's spin is known modulo 5 deg: right up to that symmetry
+                assert min(abs(e - k * 5.0) for k in range(73)) < 0.05
+
+
+@pytest.mark.parametrize("fault", ["shift", "rotate", "swap", "teleport"])
+def test_a_corrupted_frame_is_never_ok_and_tracking_resumes(fault):
+    # the frame is corrupted while the joint moves (at rest the two views can be mirror images
+    # of each other, and a swap or a half turn changes nothing)
+    rig = dataclasses.replace(preset("patent-dual"), rated_speed_deg_s=100.0, rated_accel_deg_s2=400.0)
+    r = RigRenderer(rig)
+    traj = table2(("XY",), frame_rate_hz=30.0)
+    trk = Tracker(rig, init_R=traj.R_stator_from_rotor[14])
+    for i in range(14, 25):
+        R = traj.R_stator_from_rotor[i]
+        f = _frames(rig, r, R, i)
+        if i == 20:
+            if fault == "shift":
+                f["Q1"] = (np.roll(f["Q1"][0], 10, axis=1), f["Q1"][1])
+            elif fault == "rotate":
+                f["Q1"] = (f["Q1"][0][::-1, ::-1].copy(), f["Q1"][1])
+            elif fault == "swap":
+                f = {"Q1": f["Q2"], "Q2": f["Q1"]}
+            else:   # the same pose spun 3.5 deg about the shaft: 105 deg/s more at a rig rated 100
+                f = _frames(rig, r, R @ Rotation.from_rotvec([np.deg2rad(3.5), 0, 0]).as_matrix(), i)
+        est = trk.step(f, traj.t_s[i])
+        if i == 20:
+            assert est.status == "lost" and est.reason
+        elif i > 20:
+            assert est.status == "ok", est.reason
+        if est.status == "ok":
+            assert err_deg(est.R_stator_from_rotor, R) <= est.protection_deg
+
+
+def test_a_useless_frame_does_not_leave_a_plain_grid_ambiguous():
+    rig = dataclasses.replace(preset("patent-dual"), rated_speed_deg_s=100.0, rated_accel_deg_s2=400.0)
+    r = RigRenderer(rig)
+    traj = table2(("XY",), frame_rate_hz=30.0)
+    trk = Tracker(rig, init_R=traj.R_stator_from_rotor[0])
+    for i in range(16):
+        f = _frames(rig, r, traj.R_stator_from_rotor[i], i)
+        if i == 10:
+            f = {k: (np.zeros_like(v), w) for k, (v, w) in f.items()}
+        est = trk.step(f, traj.t_s[i])
+        assert est.status == ("lost" if i == 10 else "ok"), (i, est.reason)

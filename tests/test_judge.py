@@ -143,14 +143,20 @@ def test_a_wrong_start_is_contradicted_and_reacquired():
                 assert min(abs(e - k * 5.0) for k in range(73)) < 0.05
 
 
+ONLY_SENSORS = judge.Thresholds(residual_floor_px=1e9, max_residual_px=1e9)     # residual test off
+ONLY_RESIDUALS = judge.Thresholds(min_sensor_points=10**9)                       # sensor test off
+
+
 @pytest.mark.parametrize("fault", ["shift", "rotate", "swap", "teleport"])
-def test_a_corrupted_frame_is_never_ok_and_tracking_resumes(fault):
+@pytest.mark.parametrize("th", [TH, ONLY_SENSORS, ONLY_RESIDUALS], ids=["all", "only-sensors", "only-residuals"])
+def test_a_corrupted_frame_is_never_ok_and_tracking_resumes(fault, th):
+    """Each image test catches the corrupted frames on its own (two independent paths)."""
     # the frame is corrupted while the joint moves (at rest the two views can be mirror images
     # of each other, and a swap or a half turn changes nothing)
     rig = dataclasses.replace(preset("patent-dual"), rated_speed_deg_s=100.0, rated_accel_deg_s2=400.0)
     r = RigRenderer(rig)
     traj = table2(("XY",), frame_rate_hz=30.0)
-    trk = Tracker(rig, init_R=traj.R_stator_from_rotor[14])
+    trk = Tracker(rig, RecoverConfig(thresholds=th), init_R=traj.R_stator_from_rotor[14])
     for i in range(14, 25):
         R = traj.R_stator_from_rotor[i]
         f = _frames(rig, r, R, i)
@@ -166,6 +172,12 @@ def test_a_corrupted_frame_is_never_ok_and_tracking_resumes(fault):
         est = trk.step(f, traj.t_s[i])
         if i == 20:
             assert est.status == "lost" and est.reason
+            if fault == "teleport":
+                assert "rated speed and acceleration" in est.reason
+            elif th is ONLY_SENSORS:
+                assert "sensors disagree" in est.reason
+            elif th is ONLY_RESIDUALS:
+                assert "does not explain the image" in est.reason
         elif i > 20:
             assert est.status == "ok", est.reason
         if est.status == "ok":

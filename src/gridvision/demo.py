@@ -27,6 +27,14 @@ def _print_table(title: str, t: dict) -> None:
     for name, f in (("max", np.nanmax), ("RMS", lambda a, axis: np.sqrt(np.nanmean(a**2, axis=axis)))):
         v = f(e[have], axis=0)
         print(f"  {name:<14}" + "".join(f"{x:10.4f}" for x in v))
+    ok = st == "ok"
+    if ok.any():
+        from .evaluate import wrong_ok
+
+        p = t["protection_deg"][ok]
+        print(f"  integrity: {wrong_ok(st, e, t['protection_deg'])} of {int(ok.sum())} ok frames beyond their "
+              f"protection level (median {np.median(p):.4f} deg; largest error / protection "
+              f"{np.max(e[ok, 0] / p):.2f})")
 
 
 MARKER = ".gridvision-demo"

@@ -60,9 +60,20 @@ def poses_from_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def error_table(poses_csv: str | Path, truth_csv: str | Path, modulo_spin_deg: float = 0.0) -> dict:
-    """Statuses and per-frame errors of a poses CSV against a truth CSV."""
+    """Statuses, per-frame errors ``(n, 4)`` deg and protection levels ``(n,)`` deg (NaN where
+    none) of a poses CSV against a truth CSV."""
     from . import io as gio
 
     status, R = poses_from_csv(poses_csv)
     _, _, R_true = gio.read_truth(truth_csv)
-    return {"status": status, "err_deg": rotation_errors_deg(R, R_true, modulo_spin_deg)}
+    with Path(poses_csv).open() as fh:
+        prot = np.array([float(r["protection_deg"]) if r.get("protection_deg") else np.nan
+                         for r in csv.DictReader(fh)])
+    return {"status": status, "err_deg": rotation_errors_deg(R, R_true, modulo_spin_deg), "protection_deg": prot}
+
+
+def wrong_ok(status: np.ndarray, err_deg: np.ndarray, protection_deg: np.ndarray) -> int:
+    """ok frames whose total error exceeds their protection level (or that have none): broken
+    promises."""
+    ok = np.asarray(status) == "ok"
+    return int(np.sum(ok & ~(err_deg[:, 0] <= protection_deg)))

@@ -183,6 +183,7 @@ class _Candidate:
     ambiguity_deg: float = 0.0
     ambiguity_why: str = ""
     codes_acc: object = None        # CodeEvidence accumulated including this frame
+    frames: dict | None = None      # the frame set it was solved from
     snapped: bool = False           # an acquisition settled by continuity
 
 
@@ -264,6 +265,7 @@ class Tracker:
             search = {n: search_radius_px(self.rig, c, self._dt(t_s))[0] for n, c in self.cameras.items()}
             cand = self._solve(frames, prior, search, tracking=True)
             cand.source = "init" if self._init is not None else "track"
+            cand.frames = frames
             est = self._judge(cand, t_s)
             patent_only = est.status == "lost" and est.R_track is not None and est.evidence is None
             if est.status != "lost" or not self.config.reacquire or patent_only:
@@ -303,7 +305,7 @@ class Tracker:
                  for R in (acq.R_stator_from_rotor, *acq.alternatives)]
         tries.sort(key=lambda c: (c.est.status != "ok", c.est.residual_px))
         best = tries[0]
-        best.source = "acquired"
+        best.source, best.frames = "acquired", frames
         best.ambiguity_deg, best.ambiguity_why = acq.spin_ambiguity_deg, acq.reason
         others = [c for c in tries[1:] if c.est.status == "ok"]
         if best.est.status == "ok" and others and others[0].est.residual_px < 1.2 * best.est.residual_px + 0.02:
@@ -422,24 +424,31 @@ class Tracker:
                 sensors.append((name, d, judge.protection_rad(H_s, r_s[m], th) + pl))
         # the line codes, this frame's and accumulated over the tracked run
         codes = "n/a"
+        R = est.R_stator_from_rotor
+        # does this step alone keep a settled identity (continuity from the followed poses)?
+        continuous = bool(cand.source in ("track", "init") and self._follow and self._continuity_settles(
+            self._follow, R, t_s, self._cell_deg()))
+        # the line codes: this frame's, accumulated over a continuous tracked run, and -- when
+        # neither settles an identity that continuity does not -- read over the whole frames
         ev = identify.code_evidence([lp for _, lp in cand.lines.values()], grid)
         if ev is not None:
             codes = judge.code_verdict(float(ev.chi2_beta[0]), ev.best_other(), ev.n_lines, th)
-            if cand.source == "track" and self._codes is not None:
+            if cand.source == "track" and self._codes is not None and continuous:
                 ev = self._codes + ev
                 if codes != "contradict":
                     acc = judge.code_verdict(float(ev.chi2_beta[0]), ev.best_other(), ev.n_lines, th)
                     if acc == "contradict" or (codes == "inconclusive" and acc == "confirm"):
                         codes = acc
+            if codes == "inconclusive" and cand.source == "track" and not (self._identity and continuous) \
+                    and cand.frames is not None:
+                full = identify.read_codes(rig, self.cameras, cand.frames, R)
+                codes = judge.code_verdict(float(full.chi2_beta[0]), full.best_other(), full.n_lines, th)
         cand.codes_acc = ev
         # motion since the last ok frame
-        R = est.R_stator_from_rotor
         motion, allowed = float("nan"), float("nan")
         if self._ok and cand.source != "init":
             motion, allowed = self._motion(R, t_s, pl)
         known, why, ident = self._identity_of(cand, codes, t_s)
-        continuous = bool(cand.source in ("track", "init") and self._follow and self._continuity_settles(
-            self._follow, R, t_s, self._cell_deg()))
         status, reason = judge.verdict(residual_px=residual, scatter_px=scatter, sensors=sensors,
                                        codes=codes, motion_rad=motion, motion_allowed_rad=allowed,
                                        identity_known=known, identity_why=why, th=th, protection_rad_=pl)

@@ -84,14 +84,13 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     _onecore.pin_to_one_core()
-    from gridvision.bench import _noisy
     from gridvision.readout import frame_rate_hz, quarter_window
-    from gridvision.rig import CodingSpec, Window, preset
+    from gridvision.rig import CodingSpec, Window, preset, with_sensor_noise
     from gridvision.tracking import RecoverConfig
     from gridvision.trajectory import constant_rate, random_cone, table2
 
     base = preset("patent-dual")
-    noisy = _noisy(base)
+    noisy = with_sensor_noise(base)
     res = {}
     t2 = table2(frame_rate_hz=30.0)
     for name, rig in (("table2-clean", base), ("table2-noisy", noisy)):

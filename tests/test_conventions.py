@@ -53,6 +53,26 @@ def test_rotvec_roundtrip():
     assert_same_rotation(cv.matrix_from_rotvec(cv.rotvec_from_matrix(R)), R)
 
 
+def test_fast_exp_and_log_match_scipy_both_ways():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(9)
+    rv = rng.normal(size=(300, 3))
+    # angles over (0, pi), plus tiny ones and ones next to pi
+    ang = np.concatenate([rng.uniform(0, np.pi, 294), [1e-14, 1e-9, 1e-6, np.pi - 1e-9, np.pi - 1e-7, 3.0]])
+    rv *= (ang / np.linalg.norm(rv, axis=1))[:, None]
+    for v in rv:
+        R = cv.exp_so3(v)
+        assert np.allclose(R, Rotation.from_rotvec(v).as_matrix(), atol=1e-12)
+        back = cv.log_so3(R)
+        assert_same_rotation(cv.exp_so3(back), R)
+        if np.linalg.norm(v) < np.pi - 1e-5:       # away from pi the vector itself comes back
+            assert np.allclose(back, v, atol=1e-9)
+    R = rand_R(100, 4)
+    for Ri in R:
+        assert np.allclose(cv.log_so3(Ri), Rotation.from_matrix(Ri).as_rotvec(), atol=1e-8)
+
+
 def test_angle_between_rotations_matches_rotvec_norm():
     rv = np.random.default_rng(2).normal(size=(200, 3))
     rv *= (np.random.default_rng(3).uniform(0, np.pi, 200) / np.linalg.norm(rv, axis=1))[:, None]

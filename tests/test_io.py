@@ -170,7 +170,7 @@ def test_frames_are_brought_to_the_rigs_bit_depth(tmp_path):
 
 def _truth_text(n=4):
     tr = random_cone(n, 45, seed=2)
-    return gio._csv_text(gio.truth_rows(tr.t_s, tr.R_stator_from_rotor), gio.TRUTH_COLUMNS).splitlines()
+    return gio.csv_text(gio.truth_rows(tr.t_s, tr.R_stator_from_rotor), gio.TRUTH_COLUMNS).splitlines()
 
 
 def _set(lines, row, col, value):

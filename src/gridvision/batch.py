@@ -316,7 +316,7 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
     rows = [_row(rig, int(f), float(t), e) for f, t, e in zip(fs.frames, fs.t_s, results)]
     out_csv = Path(out_csv)
     out_csv.parent.mkdir(parents=True, exist_ok=True)
-    gio.atomic_write_text(out_csv, gio._csv_text(rows, pose_columns(rig)))
+    gio.atomic_write_text(out_csv, gio.csv_text(rows, pose_columns(rig)))
     counts = {s: sum(e.status == s for e in results) for s in ("ok", "ambiguous", "lost", "bad-image")}
     if progress:
         print(f"recovered {n} frames: " + ", ".join(f"{v} {k}" for k, v in counts.items()),

@@ -43,10 +43,10 @@ import numpy as np
 
 from . import __version__
 from . import conventions as cv
-from .evaluate import rotation_errors_deg
+from .evaluate import ERROR_BIN_EDGES_DEG, rotation_errors_deg
 from .identify import spin_symmetry_deg
 from .readout import frame_rate_hz
-from .rig import CodingSpec, NoiseSpec, Rig, Window, rig_to_toml
+from .rig import CodingSpec, Rig, Window, rig_to_toml, with_sensor_noise
 from .trajectory import Trajectory, constant_rate, random_cone, table2, table2_rows
 
 __all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_bench", "write_report",
@@ -58,8 +58,6 @@ SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver",
 #: its protection level says (the ok_above_0.5deg count)
 WRONG_OK_DEG = 0.5
 
-#: percentile histogram: log-spaced bins from 1e-7 to 360 deg (relative resolution ~1 %)
-_EDGES = np.concatenate([[0.0], np.logspace(-7, np.log10(360.0), 1600)])
 
 
 class ErrorAccumulator:
@@ -69,7 +67,7 @@ class ErrorAccumulator:
         self.n = 0
         self.max = np.zeros(4)
         self.sumsq = np.zeros(4)
-        self.hist = np.zeros((4, len(_EDGES) - 1), np.int64)
+        self.hist = np.zeros((4, len(ERROR_BIN_EDGES_DEG) - 1), np.int64)
 
     def add(self, err: np.ndarray) -> None:
         e = np.atleast_2d(err)
@@ -80,7 +78,7 @@ class ErrorAccumulator:
         self.max = np.maximum(self.max, e.max(axis=0))
         self.sumsq += (e**2).sum(axis=0)
         for c in range(4):
-            self.hist[c] += np.histogram(np.clip(e[:, c], 0, 359.0), _EDGES)[0]
+            self.hist[c] += np.histogram(np.clip(e[:, c], 0, 359.0), ERROR_BIN_EDGES_DEG)[0]
 
     def percentile(self, q: float) -> np.ndarray:
         """Upper bin edge at which the cumulative count reaches q % (conservative)."""
@@ -90,7 +88,7 @@ class ErrorAccumulator:
         for c in range(4):
             cum = np.cumsum(self.hist[c])
             i = int(np.searchsorted(cum, q / 100.0 * self.n))
-            out[c] = _EDGES[min(i + 1, len(_EDGES) - 1)]
+            out[c] = ERROR_BIN_EDGES_DEG[min(i + 1, len(ERROR_BIN_EDGES_DEG) - 1)]
         return out
 
     def summary(self) -> dict:
@@ -223,13 +221,6 @@ def run_case(suite: str, case: str, rig: Rig, traj: Trajectory, *, window: str =
 # --------------------------------------------------------------------------- suites
 
 
-def _noisy(rig: Rig, sigma: float = 2.0, blur: float = 0.7) -> Rig:
-    """The rig with issue 3's "realistic" sensor: read noise ``sigma`` DN (8 bit) and
-    ``blur`` px defocus (used by the demo, the benchmarks and the tests alike)."""
-    return dataclasses.replace(rig, noise=NoiseSpec(read_noise_dn=sigma, seed=1),
-                               blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur))
-
-
 def _table2_side_by_side(res: CaseResult, traj: Trajectory) -> list[dict]:
     """Per Table 2 row: specified, the paper's measured, and gridvision's recovered
     (phi_X, phi_Y, phi_z), the latter the mean over the frames held at that step."""
@@ -258,7 +249,7 @@ def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> di
     say = progress or (lambda msg: None)
     cases: list[CaseResult] = []
     extra: dict = {}
-    base_noisy = _noisy(rig)
+    base_noisy = with_sensor_noise(rig)
     cam0 = rig.sensors[0]
     if "table2" in suites:
         say("table2")
@@ -287,7 +278,7 @@ def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> di
         blurs = (0.7,) if quick else (0.0, 0.7, 1.5)
         for b in blurs:
             for sg in sigmas:
-                r = run_case("noise", f"sigma {sg:g} DN, blur {b:g} px", _noisy(rig, sg, b), motion)
+                r = run_case("noise", f"sigma {sg:g} DN, blur {b:g} px", with_sensor_noise(rig, sg, b), motion)
                 r.extra.update(noise_dn=sg, blur_px=b)
                 cases.append(r)
     if "spacing" in suites:
@@ -398,7 +389,7 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
     t_inc = time.perf_counter() - t0
     idx = np.minimum(np.searchsorted(traj.t_s, runs["so3"].t_s), len(traj) - 1)
     R_true = traj.R_stator_from_rotor[idx]
-    noisy = _noisy(rig)
+    noisy = with_sensor_noise(rig)
     renderer = RigRenderer(noisy)
     full = {c.name: Window.full(c.width_px, c.height_px) for c in noisy.cameras}
     tracker = Tracker(noisy, init_R=traj.R_stator_from_rotor[0], init_w_rad_s=_truth_velocity(traj))

@@ -203,7 +203,7 @@ def _cmd_inc_simulate(args) -> int:
 
     from . import incremental as inc
     from . import io as gio
-    from .rig import _dump_toml
+    from .rig import dump_toml
     from .trajectory import load_trajectory, resample
 
     gio.check_output_dir(args.out, force=args.force)
@@ -229,7 +229,7 @@ def _cmd_inc_simulate(args) -> int:
                              f"(counts are per sensor frame, between two orientations)")
         inc.write_counts(tmp / "counts.csv", counts)
         gio.write_truth(tmp / "truth.csv", traj.t_s, traj.R_stator_from_rotor, traj.label)
-        gio.atomic_write_text(tmp / "incremental.toml", _dump_toml({"incremental": dataclasses.asdict(spec)}))
+        gio.atomic_write_text(tmp / "incremental.toml", dump_toml({"incremental": dataclasses.asdict(spec)}))
     print(f"wrote {len(counts.t_s)} sensor frames of counts to {Path(args.out) / 'counts.csv'}")
     return 0
 

@@ -32,6 +32,8 @@ __all__ = [
     "matrix_from_rotvec",
     "rotvec_from_matrix",
     "angular_velocity_rad_s",
+    "exp_so3",
+    "log_so3",
     "patent_angles_from_matrix",
     "matrix_from_patent_angles",
     "paper_angles_from_matrix",
@@ -109,10 +111,42 @@ def rotvec_from_matrix(R: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(R.shape[:-2] + (3,))
 
 
+def exp_so3(omega_rad: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``(3, 3)`` of one rotation vector ``(3,)`` (rad): Rodrigues' formula.
+
+    The fast path for one rotation in the per-frame loop (scipy's ``Rotation`` costs tens of
+    microseconds per call there); :func:`matrix_from_rotvec` is the batched, general one, and
+    a test pins the two together.
+    """
+    w = np.asarray(omega_rad, float)
+    th2 = float(w @ w)
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th2 < 1e-24:
+        return np.eye(3) + K
+    th = np.sqrt(th2)
+    return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / th2) * (K @ K)
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector ``(3,)`` (rad, angle in [0, pi]) of one rotation matrix: the inverse of
+    :func:`exp_so3` (the fast path of :func:`rotvec_from_matrix`).  Near pi it falls back to
+    scipy, where the skew part vanishes."""
+    R = np.asarray(R, float)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = 0.5 * float(np.sqrt(v @ v))
+    c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    th = float(np.arctan2(s, c))
+    if th < 1e-12:
+        return 0.5 * v
+    if th > np.pi - 1e-6:
+        return rotvec_from_matrix(R)
+    return v * (th / (2.0 * s))
+
+
 def angular_velocity_rad_s(R_a: np.ndarray, R_b: np.ndarray, dt_s: float) -> np.ndarray:
     """Constant angular velocity ``(3,)`` (rad/s, stator frame) taking ``R_a`` to ``R_b`` in
     ``dt_s``: ``R_b = exp([w] dt) R_a``."""
-    return rotvec_from_matrix(np.asarray(R_b, float) @ np.asarray(R_a, float).T) / float(dt_s)
+    return log_so3(np.asarray(R_b, float) @ np.asarray(R_a, float).T) / float(dt_s)
 
 
 def angle_between_rotations(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
@@ -156,7 +190,7 @@ def direction_from_rotor_alpha_beta(alpha_rad: np.ndarray, beta_rad: np.ndarray)
 # --------------------------------------------------------------------------- patent angles
 
 
-def _patent_spin_reference(u_stator: np.ndarray) -> np.ndarray:
+def patent_spin_reference(u_stator: np.ndarray) -> np.ndarray:
     """Unit vector f2 along the cut of the vw-plane with the XY-plane, ``(..., 3)``.
 
     Patent sec. 2.2: the spin is measured "from the right-half of the XY-plane" to +v.  We take
@@ -177,12 +211,12 @@ def patent_angles_from_matrix(R_stator_from_rotor: np.ndarray) -> np.ndarray:
 
     u = [cos A, cos Phi, cos Theta] in XYZ (patent eq. 2, with eq. 1 the unit norm), each of
     A, Phi, Theta in [0, pi]; spin phi in (-pi, pi] is the right-handed angle about u from the
-    reference line f2 (see ``_patent_spin_reference``) to +v.
+    reference line f2 (see ``patent_spin_reference``) to +v.
     """
     R = as_rotation_matrix(R_stator_from_rotor, "R_stator_from_rotor")
     u, v = R[..., :, 0], R[..., :, 1]
     A, Phi, Theta = (np.arccos(np.clip(u[..., k], -1.0, 1.0)) for k in range(3))
-    f2 = _patent_spin_reference(u)
+    f2 = patent_spin_reference(u)
     spin = np.arctan2(np.einsum("...i,...i", np.cross(f2, v), u), np.einsum("...i,...i", f2, v))
     return np.stack([A, Phi, Theta, spin], axis=-1)
 
@@ -200,7 +234,7 @@ def matrix_from_patent_angles(A_rad, Phi_rad, Theta_rad, spin_rad) -> np.ndarray
             f"patent angles: cos^2 A + cos^2 Phi + cos^2 Theta must be 1 (eq. 1); "
             f"off by up to {norm_err.max():.3g}")
     u = c / np.linalg.norm(c, axis=-1, keepdims=True)
-    f2 = _patent_spin_reference(u)
+    f2 = patent_spin_reference(u)
     g = np.cross(u, f2)
     s = np.asarray(spin_rad, dtype=float)[..., None]
     v = np.cos(s) * f2 + np.sin(s) * g

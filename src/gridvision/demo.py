@@ -71,16 +71,15 @@ def check_out_dir(out_dir: Path, force: bool = False) -> None:
 def run(out_dir: Path, force: bool = False) -> int:
     """Render, recover and report into ``out_dir``; 0 when the tracked run has ok frames, else 3."""
     from .batch import recover_folder
-    from .bench import _noisy
     from .dataset import render_dataset
     from .evaluate import error_table
     from .identify import spin_symmetry_deg
-    from .rig import preset
+    from .rig import preset, with_sensor_noise
     from .trajectory import table2
 
     out_dir = Path(out_dir)
     check_out_dir(out_dir, force)
-    rig = _noisy(preset("patent-dual"))
+    rig = with_sensor_noise(preset("patent-dual"))
     traj = table2(("XYz",), frame_rate_hz=30.0)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / MARKER).write_text("written by `gridvision demo`: the next demo may replace frames/, "

@@ -40,6 +40,11 @@ def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, modulo_spin_deg: 
     return out
 
 
+#: error histograms (streaming percentiles, plots): log-spaced bins from 1e-7 to 360 deg
+#: (relative resolution ~1 %), deg
+ERROR_BIN_EDGES_DEG = np.concatenate([[0.0], np.logspace(-7, np.log10(360.0), 1600)])
+
+
 def error_stats(err_deg: np.ndarray) -> dict:
     """max, RMS and p99 of each error column over the finite rows."""
     e = err_deg[np.isfinite(err_deg[:, 0])]

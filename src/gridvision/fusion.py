@@ -33,7 +33,7 @@ def complementary_filter(t_inc: np.ndarray, R_inc: np.ndarray, t_abs: np.ndarray
     incremental encoder (missed counts bias it one way) from the corrections, as a
     Mahony-type filter learns a gyro's bias; 0 disables it.
     """
-    from .solvers import _rodrigues
+    from .conventions import exp_so3
 
     n = len(t_inc)
     out = np.empty((n, 3, 3))
@@ -46,12 +46,12 @@ def complementary_filter(t_inc: np.ndarray, R_inc: np.ndarray, t_abs: np.ndarray
     for i in range(n):
         if i > 0:
             dt_i = t_inc[i] - t_inc[i - 1]
-            R = _rodrigues(-bias * dt_i) @ (R_inc[i] @ R_inc[i - 1].T) @ R
+            R = exp_so3(-bias * dt_i) @ (R_inc[i] @ R_inc[i - 1].T) @ R
         while j < len(t_a) and t_a[j] <= t_inc[i]:
             dt = t_a[j] - last_abs_t if last_abs_t is not None else tau_s
             k = 1.0 - np.exp(-max(dt, 0.0) / tau_s)
             e = _log(R_a[j] @ R.T)
-            R = _rodrigues(k * e) @ R
+            R = exp_so3(k * e) @ R
             if last_abs_t is not None and dt > 0:
                 bias -= bias_gain * e / dt
             last_abs_t = t_a[j]

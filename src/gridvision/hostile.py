@@ -48,7 +48,7 @@ import numpy as np
 from . import __version__
 from . import conventions as cv
 from . import io as gio
-from .rig import CodingSpec, NoiseSpec, Rig, Window, preset, rig_from_mapping, rig_to_toml
+from .rig import CodingSpec, Rig, Window, preset, rig_from_mapping, rig_to_toml, with_sensor_noise
 from .trajectory import constant_rate, random_cone
 
 __all__ = ["CLASSES", "FILE_CLASSES", "Expect", "Case", "FrameOutcome", "CaseRun", "corpus", "write_case",
@@ -236,11 +236,6 @@ def clear_caches() -> None:
     _FRAMES.clear()
 
 
-def _noisy(rig: Rig, sigma: float = 2.0, blur: float = 0.7, seed: int = 1) -> Rig:
-    return dataclasses.replace(rig, noise=NoiseSpec(read_noise_dn=sigma, seed=seed),
-                               blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur))
-
-
 def readme_rig(defocus_sigma_px: float = 0.7) -> Rig:
     """The README's minimal rig (grey-coded, one sensor, 6 deg cells) with ``[blur]
     defocus_sigma_px`` (issue 8's first reproduction)."""
@@ -257,7 +252,7 @@ def _base() -> Rig:
 
 
 def _dual(rated: float | None = None, coding: str = "none") -> Rig:
-    rig = _noisy(preset("patent-dual"))
+    rig = with_sensor_noise(preset("patent-dual"))
     if coding != "none":
         rig = dataclasses.replace(rig, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind=coding)))
     if rated is not None:
@@ -440,7 +435,7 @@ def _bad_files(quick: bool) -> list[Case]:
                     lambda fr: _with(fr, "all", ["Q2"], lambda img: None),
                     expect=Expect(ok_after=1, reason_names=tuple((k, "Q2") for k in range(len(traj)))),
                     note="the whole Q2 folder is missing: every frame says so; Q1 alone tracks"))
-    single = dataclasses.replace(_noisy(preset("patent-single")), rated_speed_deg_s=30.0)
+    single = dataclasses.replace(with_sensor_noise(preset("patent-single")), rated_speed_deg_s=30.0)
     out.append(_seq("bad-file-single-sensor-zero-byte", "bad-file", single, traj,
                     lambda fr: _with(fr, [i], ["Q1"], lambda img: b""),
                     expect=Expect(not_ok=(i,), ok_after=i + 1, reason_names=((i, name),)),

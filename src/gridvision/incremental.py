@@ -272,7 +272,7 @@ def integrate_counts(spec: IncrementalSpec, counts: CountModel, phi0=(0.0, 0.0, 
     """
     if mode not in ("paper", "so3"):
         raise ValueError(f"mode must be 'paper' or 'so3', got {mode!r}")
-    from .solvers import _rodrigues
+    from .conventions import exp_so3
 
     rng = np.random.default_rng(spec.seed) if rng is None else rng
     t = counts.t_s
@@ -297,7 +297,7 @@ def integrate_counts(spec: IncrementalSpec, counts: CountModel, phi0=(0.0, 0.0, 
             a, g = shaft_angles(phi[0], phi[1])
         else:
             z = Rp[:, 2]
-            Rp = _rodrigues(dphi[0] * X + dphi[1] * Y + dphi[2] * z) @ Rp
+            Rp = exp_so3(dphi[0] * X + dphi[1] * Y + dphi[2] * z) @ Rp
             z = Rp[:, 2]
             g = float(np.arccos(np.clip(z[2], -1, 1)))
             a = float(np.arctan2(z[1], z[0])) if np.hypot(z[0], z[1]) > 1e-12 else 0.0

@@ -80,7 +80,7 @@ def truth_rows(t_s: np.ndarray, R_stator_from_rotor: np.ndarray, labels=()) -> l
     return rows
 
 
-def _csv_text(rows: list[dict], columns) -> str:
+def csv_text(rows: list[dict], columns) -> str:
     import io
 
     buf = io.StringIO()
@@ -91,7 +91,7 @@ def _csv_text(rows: list[dict], columns) -> str:
 
 
 def write_truth(path: str | Path, t_s, R_stator_from_rotor, labels=()) -> None:
-    atomic_write_text(path, _csv_text(truth_rows(t_s, R_stator_from_rotor, labels), TRUTH_COLUMNS))
+    atomic_write_text(path, csv_text(truth_rows(t_s, R_stator_from_rotor, labels), TRUTH_COLUMNS))
 
 
 def read_truth(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -68,9 +68,9 @@ def fig8_study(spec: inc.IncrementalSpec, path: Path | None = None, duration_s: 
     e_clean = np.rad2deg(clean.phi - truth)
     e_noisy = np.rad2deg(noisy.phi - truth)
     if path is not None:
-        from .plots import _plt, save
+        from .plots import pyplot, save
 
-        fig, ax = _plt().subplots(3, 1, figsize=(7, 7), sharex=True)
+        fig, ax = pyplot().subplots(3, 1, figsize=(7, 7), sharex=True)
         for k, name in enumerate(("phi_X", "phi_Y", "phi_z")):
             ax[k].plot(clean.t_s, e_clean[:, k], label="counts only (quantisation)")
             ax[k].plot(clean.t_s, e_noisy[:, k], label="with white noise (-4, 0) counts")

@@ -233,7 +233,7 @@ def export_pattern(rig, out_dir, deg_per_px: float = 0.05, force: bool = False) 
 
     from . import io as gio
     from ._config import to_mapping
-    from .rig import _dump_toml
+    from .rig import dump_toml
 
     if not (0.001 <= deg_per_px <= 5.0):
         raise ValueError(f"deg_per_px = {deg_per_px:g}: expected 0.001 .. 5")
@@ -256,6 +256,6 @@ def export_pattern(rig, out_dir, deg_per_px: float = 0.05, force: bool = False) 
     with gio.staged_directory(out, force=force) as tmp:
         if not cv2.imwrite(str(tmp / "texture.png"), np.clip(np.rint(img * 255), 0, 255).astype(np.uint8)):
             raise OSError(f"{out / 'texture.png'}: could not write")
-        gio.atomic_write_text(tmp / "grid.toml", _dump_toml(doc))
+        gio.atomic_write_text(tmp / "grid.toml", dump_toml(doc))
         gio.atomic_write_text(tmp / "lines.csv", "\n".join(lines) + "\n")
     return [out / "texture.png", out / "grid.toml", out / "lines.csv"]

@@ -11,7 +11,7 @@ import numpy as np
 from . import conventions as cv
 
 
-def _plt():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
@@ -24,13 +24,13 @@ def save(fig, path: Path) -> Path:
     """Lay out, write as PNG and close a figure."""
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    _plt().close(fig)
+    pyplot().close(fig)
     return path
 
 
 def motion_panels(series: dict, path: Path) -> Path:
     """(a) recovered and specified phi_X, phi_Y, phi_z against time; (b) the error."""
-    plt = _plt()
+    plt = pyplot()
     t = np.asarray(series["t_s"])
     R = np.asarray(series["R"])
     have = np.isfinite(R).all(axis=(1, 2))
@@ -56,14 +56,14 @@ def motion_panels(series: dict, path: Path) -> Path:
 def histogram_range(cases) -> tuple[float, float]:
     """x-axis range (deg) of the error histograms: from below the smallest error to above the
     largest (up to 360 deg), and at least 1e-5 .. 1 deg, so that gross errors are drawn."""
-    from .bench import _EDGES
+    from .evaluate import ERROR_BIN_EDGES_DEG
 
     lo, hi = 1e-5, 1.0
     for c in cases:
         nz = np.flatnonzero(c.errors.hist[0])
         if len(nz) == 0:
             continue
-        lo = min(lo, max(_EDGES[nz[0]], 1e-7))
+        lo = min(lo, max(ERROR_BIN_EDGES_DEG[nz[0]], 1e-7))
         hi = max(hi, min(360.0, float(c.errors.max[0]) * 1.5))
     return lo, hi
 
@@ -72,11 +72,11 @@ def error_histograms(cases, path: Path, title: str = "error histograms") -> Path
     """Counts of frames per (log) error bin, total rotation error of the frames a user may use;
     the axis reaches the largest error (up to 180 deg and beyond), counts are on a log scale so
     that a single gross error shows, and each legend entry gives its number of frames N."""
-    from .bench import _EDGES
+    from .evaluate import ERROR_BIN_EDGES_DEG
 
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    centres = np.sqrt(_EDGES[1:] * np.maximum(_EDGES[:-1], 1e-8))
+    centres = np.sqrt(ERROR_BIN_EDGES_DEG[1:] * np.maximum(ERROR_BIN_EDGES_DEG[:-1], 1e-8))
     drawn = 0
     for c in cases:
         h = c.errors.hist[0]
@@ -107,7 +107,7 @@ def error_histograms(cases, path: Path, title: str = "error histograms") -> Path
 
 def integrity_bars(cases, path: Path) -> Path:
     """Per hostile class: availability (share of frames ok) and wrong-ok count."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     names = [c.case for c in cases]
     x = np.arange(len(cases))
@@ -124,7 +124,7 @@ def integrity_bars(cases, path: Path) -> Path:
 
 
 def error_vs_noise(cases, path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     blurs = sorted({c.extra["blur_px"] for c in cases})
     for b in blurs:
@@ -141,7 +141,7 @@ def error_vs_noise(cases, path: Path) -> Path:
 
 
 def lock_loss_vs_speed(cases, path: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     for d in sorted({c.extra["spacing_deg"] for c in cases}):
         sel = sorted((c for c in cases if c.extra["spacing_deg"] == d), key=lambda c: c.extra["speed_deg_s"])

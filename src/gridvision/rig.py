@@ -473,6 +473,13 @@ def preset(name: str) -> Rig:
     return rig_from_mapping(tomllib.loads(text), f"preset {name}")
 
 
+def with_sensor_noise(rig: Rig, read_noise_dn: float = 2.0, defocus_px: float = 0.7, seed: int = 1) -> Rig:
+    """The rig with a realistic sensor: read noise ``read_noise_dn`` (DN at 8 bit) and
+    ``defocus_px`` px defocus blur (issue 3's "noisy": the demo, the benchmarks and the tests)."""
+    return dataclasses.replace(rig, noise=NoiseSpec(read_noise_dn=read_noise_dn, seed=seed),
+                               blur=dataclasses.replace(rig.blur, defocus_sigma_px=defocus_px))
+
+
 def rig_to_toml(rig: Rig) -> str:
     """Serialise a rig to TOML that :func:`load_rig` reads back to an equal rig."""
     m = to_mapping(rig)
@@ -481,7 +488,7 @@ def rig_to_toml(rig: Rig) -> str:
     for key in ("grid", "illumination", "noise", "blur", "render"):
         doc[key] = m[key]
     doc["sensor"] = m["sensors"]
-    return _dump_toml(doc)
+    return dump_toml(doc)
 
 
 def _toml_value(v) -> str:
@@ -498,7 +505,7 @@ def _toml_value(v) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
-def _dump_toml(doc: dict) -> str:
+def dump_toml(doc: dict) -> str:
     lines: list[str] = []
 
     def table(prefix: str, t: dict, array: bool = False):

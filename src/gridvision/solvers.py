@@ -22,10 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .conventions import matrix_from_patent_angles
+from .conventions import exp_so3, matrix_from_patent_angles
 
-__all__ = ["wahba", "LineObservations", "FitResult", "fit_rotation", "residuals_px", "patent_alpha_beta_of_centre",
-           "patent_shaft_dual", "patent_shaft_single", "patent_spin", "patent_rotation"]
+__all__ = ["wahba", "LineObservations", "FitResult", "fit_rotation", "residuals_px", "normal_equations",
+           "patent_alpha_beta_of_centre", "patent_shaft_dual", "patent_shaft_single", "patent_spin", "patent_rotation"]
 
 
 def wahba(p_stator: np.ndarray, p_rotor: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -74,7 +74,7 @@ class FitResult:
     H_rotor: np.ndarray | None = None  # (3, 3) unweighted J^T J over the inliers (px^2/rad^2), rotor frame
 
 
-def _normal_equations(R, obs: LineObservations, grid, radius_mm: float, huber_px: float, inlier):
+def normal_equations(R, obs: LineObservations, grid, radius_mm: float, huber_px: float, inlier):
     """Residuals (px) and the weighted normal equations (compiled, :mod:`gridvision._kernels`).
 
     alpha-line point: r = R1 (alpha(R^T d) - k d_alpha); beta-line point:
@@ -82,28 +82,18 @@ def _normal_equations(R, obs: LineObservations, grid, radius_mm: float, huber_px
     rotor-frame right perturbation R <- R exp([omega]), dp = p x omega, so
     d alpha / d omega = (0, z, -y) / rho and d beta / d omega = (-1, x y / rho^2, x z / rho^2).
     """
-    from ._kernels import normal_equations
+    from ._kernels import normal_equations as kernel
 
-    return normal_equations(np.ascontiguousarray(R, float), np.ascontiguousarray(obs.d_stator, float),
+    return kernel(np.ascontiguousarray(R, float), np.ascontiguousarray(obs.d_stator, float),
                             obs.family.astype(np.int64), obs.index.astype(np.int64),
                             obs.mm_per_px.astype(float), float(np.deg2rad(grid.d_alpha_deg)),
                             float(np.deg2rad(grid.d_beta_deg)), float(radius_mm), float(huber_px),
                             np.ascontiguousarray(inlier, dtype=np.bool_))
 
 
-def _rodrigues(omega: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a small rotation vector (Rodrigues' formula; cheaper than scipy for
-    one vector in the inner loop)."""
-    th = float(np.sqrt(omega @ omega))
-    K = np.array([[0.0, -omega[2], omega[1]], [omega[2], 0.0, -omega[0]], [-omega[1], omega[0], 0.0]])
-    if th < 1e-12:
-        return np.eye(3) + K
-    return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / (th * th)) * (K @ K)
-
-
 def residuals_px(R, obs: LineObservations, grid, radius_mm: float) -> np.ndarray:
-    """Signed residuals (px) of every point under R (see :func:`_normal_equations`)."""
-    return _normal_equations(R, obs, grid, radius_mm, 1.0, np.zeros(len(obs), bool))[0]
+    """Signed residuals (px) of every point under R (see :func:`normal_equations`)."""
+    return normal_equations(R, obs, grid, radius_mm, 1.0, np.zeros(len(obs), bool))[0]
 
 
 def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
@@ -122,14 +112,14 @@ def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
     it = 0
     r0 = None
     for it in range(1, iterations + 1):
-        r, H, g = _normal_equations(R, obs, grid, radius_mm, huber_px, inl)
+        r, H, g = normal_equations(R, obs, grid, radius_mm, huber_px, inl)
         if r0 is None:
             r0 = r
         try:
             omega = -np.linalg.solve(H, g)
         except np.linalg.LinAlgError:
             break
-        R = R @ _rodrigues(omega)
+        R = R @ exp_so3(omega)
         if it >= 2:
             mad = 4.0 * 1.4826 * np.median(np.abs(r[inl])) if inl.any() else outlier_px
             inl = np.abs(r) < max(outlier_px, mad)
@@ -137,7 +127,7 @@ def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
             converged = True
             break
     inl = np.abs(residuals_px(R, obs, grid, radius_mm)) < outlier_px
-    r, H, _ = _normal_equations(R, obs, grid, radius_mm, np.inf, inl)
+    r, H, _ = normal_equations(R, obs, grid, radius_mm, np.inf, inl)
     n_in = int(inl.sum())
     rms = float(np.sqrt(np.mean(r[inl] ** 2))) if n_in else float("inf")
     dof = max(n_in - 3, 1)
@@ -230,10 +220,10 @@ def patent_spin(u_stator: np.ndarray, q_stator: np.ndarray, beta_Q: float) -> fl
     (f2 x q) . u.  In gridvision's convention spin is the angle from f2 to v, so
     spin = angle(f2 -> f3) - beta_Q.
     """
-    from .conventions import _patent_spin_reference
+    from .conventions import patent_spin_reference
 
     u = u_stator / np.linalg.norm(u_stator)
-    f2 = _patent_spin_reference(u)
+    f2 = patent_spin_reference(u)
     q_perp = q_stator - (q_stator @ u) * u
     sin_aQ = np.linalg.norm(q_perp)
     cos_dphi = np.clip((q_stator @ f2) / max(sin_aQ, 1e-12), -1.0, 1.0)

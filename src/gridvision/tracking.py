@@ -38,9 +38,10 @@ import numpy as np
 from . import extract, identify, judge, solvers
 from .conventions import (
     angle_between_rotations,
+    exp_so3,
+    log_so3,
     matrix_from_rotvec,
     rotor_alpha_beta_from_direction,
-    rotvec_from_matrix,
 )
 from .judge import Evidence, Thresholds
 from .optics import cell_px, line_width_px, search_radius_px
@@ -166,8 +167,8 @@ def _extrapolate(hist: list, t_s: float) -> np.ndarray:
     t0, R0 = hist[-2][0], hist[-2][1]
     if not t1 > t0:
         return R1
-    w = rotvec_from_matrix(R1 @ R0.T) / (t1 - t0)
-    return matrix_from_rotvec(w * (t_s - t1)) @ R1
+    w = log_so3(R1 @ R0.T) / (t1 - t0)
+    return exp_so3(w * (t_s - t1)) @ R1
 
 
 @dataclass
@@ -418,7 +419,7 @@ class Tracker:
                 m = fit.inlier & (obs.sensor == s)
                 if m.sum() < th.min_sensor_points:
                     continue
-                r_s, H_s, g_s = solvers._normal_equations(fit.R_stator_from_rotor, obs, grid, rig.radius_mm,
+                r_s, H_s, g_s = solvers.normal_equations(fit.R_stator_from_rotor, obs, grid, rig.radius_mm,
                                                           np.inf, m)
                 d = judge.sensor_disagreement_rad(H_s, g_s)
                 sensors.append((name, d, judge.protection_rad(H_s, r_s[m], th) + pl))
@@ -448,7 +449,7 @@ class Tracker:
         motion, allowed = float("nan"), float("nan")
         if self._ok and cand.source != "init":
             motion, allowed = self._motion(R, t_s, pl)
-        known, why, ident = self._identity_of(cand, codes, t_s)
+        known, why, ident = self._identity_of(cand, codes, t_s, continuous)
         status, reason = judge.verdict(residual_px=residual, scatter_px=scatter, sensors=sensors,
                                        codes=codes, motion_rad=motion, motion_allowed_rad=allowed,
                                        identity_known=known, identity_why=why, th=th, protection_rad_=pl)
@@ -474,7 +475,7 @@ class Tracker:
         dt = max(t_s - hist[-1][0], 0.0)
         dt12 = hist[-1][0] - hist[-2][0] if have_v else 0.0
         if not have_v and len(hist) == 1 and self._start_w is not None:
-            R_pred = matrix_from_rotvec(self._start_w * dt) @ hist[-1][1]
+            R_pred = exp_so3(self._start_w * dt) @ hist[-1][1]
             have_v = True
         return R_pred, dt, dt12, have_v
 
@@ -506,8 +507,9 @@ class Tracker:
         g = self.rig.grid
         return min(g.d_alpha_deg, g.d_beta_deg)
 
-    def _identity_of(self, cand: _Candidate, codes: str, t_s) -> tuple[bool, str, str]:
-        """(identity known, why not, what settled it)."""
+    def _identity_of(self, cand: _Candidate, codes: str, t_s, continuous: bool) -> tuple[bool, str, str]:
+        """(identity known, why not, what settled it); ``continuous``: this step keeps a settled
+        identity (:meth:`_continuity_settles` from the followed poses)."""
         sym = identify.spin_symmetry_deg(self.rig.grid)
         if cand.source == "init":
             return True, "", "init"
@@ -516,7 +518,7 @@ class Tracker:
         if cand.source == "track":
             if not self._identity:
                 return False, self._why or "identity not settled", ""
-            if self._continuity_settles(self._follow, cand.est.R_stator_from_rotor, t_s, self._cell_deg()):
+            if continuous:
                 return True, "", self._identity
             dt = max(t_s - self._follow[-1][0], 0.0)
             return False, (f"the rated speed and acceleration allow a one-cell jump in {dt * 1e3:.1f} ms: "

@@ -82,28 +82,55 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--random", type=int, default=1000, help="random orientations (default 1000)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--patent-only", action="store_true", help="only the patent-vs-lsq rows")
     args = ap.parse_args(argv)
     _onecore.pin_to_one_core()
-    from gridvision.readout import frame_rate_hz, quarter_window
-    from gridvision.rig import CodingSpec, Window, preset, with_sensor_noise
+    from gridvision.rig import CodingSpec, preset, with_sensor_noise
     from gridvision.tracking import RecoverConfig
-    from gridvision.trajectory import constant_rate, random_cone, table2
+    from gridvision.trajectory import random_cone, table2
 
     base = preset("patent-dual")
     noisy = with_sensor_noise(base)
-    res = {}
     t2 = table2(frame_rate_hz=30.0)
+    res = patent_rows(base, noisy, t2)
+    if not args.patent_only:
+        for name, rig in (("table2-clean", base), ("table2-noisy", noisy)):
+            for window in ("quarter", "full"):
+                ests, _, _ = run_sequence(rig, t2, RecoverConfig(window=window))
+                res[f"{name}/{window}"] = summarise(ests, t2.R_stator_from_rotor)
+        rc = random_cone(args.random, 45.0, seed=7)
+        res["random-noisy/plain (modulo 5 deg spin)"] = acquire_each(noisy, rc, 5.0)
+        grey = dataclasses.replace(noisy, grid=dataclasses.replace(noisy.grid, coding=CodingSpec(kind="grey")))
+        res["random-noisy/grey-coded"] = acquire_each(grey, rc, 0.0)
+        res.update(rated_and_throughput(base, noisy))
+    report(res, args.json)
+    return 0
+
+
+def patent_rows(base, noisy, t2) -> dict:
+    """The patent's closed forms (no least-squares step) and least squares on the same frames."""
+    from gridvision.conventions import angle_between_rotations
+    from gridvision.tracking import RecoverConfig
+
+    res = {}
     for name, rig in (("table2-clean", base), ("table2-noisy", noisy)):
-        for window in ("quarter", "full"):
-            ests, _, _ = run_sequence(rig, t2, RecoverConfig(window=window))
-            res[f"{name}/{window}"] = summarise(ests, t2.R_stator_from_rotor)
-    for solver in ("patent",):
-        ests, _, _ = run_sequence(base, t2, RecoverConfig(solver=solver, window="full"))
-        res[f"table2-clean/full/{solver}"] = summarise(ests, t2.R_stator_from_rotor)
-    rc = random_cone(args.random, 45.0, seed=7)
-    res["random-noisy/plain (modulo 5 deg spin)"] = acquire_each(noisy, rc, 5.0)
-    grey = dataclasses.replace(noisy, grid=dataclasses.replace(noisy.grid, coding=CodingSpec(kind="grey")))
-    res["random-noisy/grey-coded"] = acquire_each(grey, rc, 0.0)
+        lsq, _, frames = run_sequence(rig, t2, RecoverConfig(window="full"))
+        pat, _, _ = run_sequence(rig, t2, RecoverConfig(solver="patent", window="full"), frames=frames)
+        row = summarise(pat, t2.R_stator_from_rotor)
+        both = [(a, b) for a, b in zip(lsq, pat) if a.status == b.status == "ok"]
+        row["max_deg_from_lsq_same_frames"] = float(np.rad2deg(max(
+            (angle_between_rotations(a.R_stator_from_rotor, b.R_stator_from_rotor) for a, b in both), default=np.nan)))
+        res[f"{name}/full/patent"] = row
+    return res
+
+
+def rated_and_throughput(base, noisy) -> dict:
+    from gridvision.readout import frame_rate_hz, quarter_window
+    from gridvision.rig import Window
+    from gridvision.tracking import RecoverConfig
+    from gridvision.trajectory import constant_rate, random_cone, table2
+
+    res = {}
     q = quarter_window(base.sensors[0])
     fps = frame_rate_hz(base.sensors[0], q)
     rated = []
@@ -131,6 +158,10 @@ def main(argv=None):
     res["throughput frame pairs/s"] = {**thr, "quarter/full": thr["quarter"] / thr["full"],
                                        "readout_fps_quarter": fps,
                                        "readout_fps_full": frame_rate_hz(base.sensors[0], Window.full(192, 165))}
+    return res
+
+
+def report(res: dict, json_path) -> None:
     print("gridvision recovery benchmark (patent-dual, one core); errors in deg: total / about X, Y, Z")
     for k, v in res.items():
         if "max" in v:
@@ -142,13 +173,14 @@ def main(argv=None):
             print(f"{'':<48} ok frames with error > 0.5 deg: {v['ok_above_0.5deg']}; wrong-ok (error > "
                   f"protection_deg): {v['wrong_ok']}; max error / protection {v['max_err_over_protection']:.3f}"
                   + (f"; median protection {v['median_protection_deg']:.4f} deg" if "median_protection_deg" in v
-                     else ""))
+                     else "")
+                  + (f"; max angle from lsq on the same frames {v['max_deg_from_lsq_same_frames']:.4f} deg"
+                     if "max_deg_from_lsq_same_frames" in v else ""))
         else:
             print(f"{k:<48} " + ", ".join(f"{a}={b:.1f}" for a, b in v.items()))
-    if args.json:
-        with open(args.json, "w") as fh:
+    if json_path:
+        with open(json_path, "w") as fh:
             json.dump(res, fh, indent=2)
-    return 0
 
 
 if __name__ == "__main__":

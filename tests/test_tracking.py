@@ -74,15 +74,22 @@ def test_patent_closed_forms_agree_with_least_squares():
 
 def test_patent_single_sensor_closed_form_is_judged_by_the_image():
     # one sensor on the XY-plane gets cos Theta from the unit norm (eq. 1): ill-conditioned
-    # when the shaft is near the XY-plane (Theta ~ 90 deg), as at rest.  Such frames must come
-    # out lost, not ok with a wrong answer; frames with the shaft tilted towards Z are fine.
+    # when the shaft is near the XY-plane (Theta ~ 90 deg).  On XYz the closed form alone is
+    # tenths of a degree off; the image shows it (residuals) and so does its own protection
+    # level: no frame may come out ok with a wrong answer
+    from gridvision.judge import Thresholds
+
     traj = table2(("XYz",), frame_rate_hz=30.0)
-    res = track(rated(preset("patent-single")), traj, RecoverConfig(solver="patent"), init=True)
-    oks = [err for e, err in res if e.status == "ok"]
-    assert all(err < WRONG_OK_DEG for err in oks)
-    assert any(e.status == "lost" and "closed form disagrees" in e.reason for e, _ in res)
-    assert all(err < NOISY_MAX_DEG for err in oks)  # judged against the fit of all line points
-    assert len(oks) > 0
+    rig = rated(preset("patent-single"))
+    res = track(rig, traj, RecoverConfig(solver="patent"), init=True)
+    assert all(e.status != "ok" or err <= e.protection_deg for e, err in res)
+    assert any(e.status == "lost" and ("residual" in e.reason or "protection level" in e.reason) for e, _ in res)
+    # with the judge's image and alert tests off every frame is "ok": the protection level
+    # from the closed forms' own sensitivity still bounds every error, and the errors are real
+    off = Thresholds(residual_floor_px=1e9, max_residual_px=1e9, alert_limit_deg=1e9)
+    res = track(rig, traj, RecoverConfig(solver="patent", thresholds=off), init=True)
+    assert all(e.status == "ok" and err <= e.protection_deg for e, err in res)
+    assert max(err for _, err in res) > NOISY_MAX_DEG
 
 
 def test_plain_grid_acquisition_is_ambiguous_in_spin_only():

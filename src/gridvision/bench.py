@@ -16,7 +16,7 @@ Suites:
   starts to lose lock
 * ``window``  quarter window vs full frame
 * ``sensors`` one sensor vs two
-* ``solver``  the patent's closed forms vs least squares
+* ``solver``  the patent's closed forms (no least-squares step) vs least squares, on the same frames
 * ``fusion``  drift over a long wandering motion: the paper's incremental encoder alone (its own
   integration, and on SO(3)), and fused with the grid encoder by a complementary filter
 * ``integrity`` the hostile-input corpus (:mod:`gridvision.hostile`, all but its file classes)
@@ -49,7 +49,7 @@ from .readout import frame_rate_hz
 from .rig import CodingSpec, Rig, Window, rig_to_toml, with_sensor_noise
 from .trajectory import Trajectory, constant_rate, random_cone, table2, table2_rows
 
-__all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_bench", "write_report",
+__all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_cases", "run_bench", "write_report",
            "integrity_cases", "WRONG_OK_DEG"]
 
 SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion", "integrity")
@@ -164,58 +164,91 @@ def _truth_velocity(traj: Trajectory) -> np.ndarray | None:
 
 def run_case(suite: str, case: str, rig: Rig, traj: Trajectory, *, window: str = "quarter",
              solver: str = "lsq", init: str = "truth", keep_series: bool = False) -> CaseResult:
-    """Stream one trajectory through render -> recover -> compare.
+    """Stream one trajectory through render -> recover -> compare (:func:`run_cases` with one
+    recovery configuration)."""
+    from .tracking import RecoverConfig
 
-    ``init``: ``truth`` tracks from the first frame's truth; ``each`` acquires every frame
-    with no start (independent orientations); errors of ``ambiguous`` estimates are taken modulo
-    the grid's spin symmetry.
+    return run_cases(suite, {case: RecoverConfig(window=window, solver=solver)}, rig, traj, init=init,
+                     keep_series=keep_series)[0]
+
+
+def run_cases(suite: str, configs: dict, rig: Rig, traj: Trajectory, *, init: str = "truth",
+              keep_series: bool = False) -> list[CaseResult]:
+    """Stream one trajectory through render -> recover -> compare, with one tracker per
+    recovery configuration (``configs``: case name -> RecoverConfig) on the same frames.
+
+    ``init``: ``truth`` tracks from the first frame's truth (pose and angular velocity);
+    ``each`` acquires every frame with no start (independent orientations); errors of
+    ``ambiguous`` estimates are taken modulo the grid's spin symmetry.  With two or more
+    configurations each case's ``extra["max_deg_from_first"]`` is the largest angle between its
+    estimate and the first configuration's where both are ``ok``.
     """
     from .render import RigRenderer
-    from .tracking import RecoverConfig, Tracker
+    from .tracking import Tracker
 
-    res = CaseResult(suite, case)
+    names = list(configs)
+    results = {n: CaseResult(suite, n) for n in names}
     renderer = RigRenderer(rig)
-    cfg = RecoverConfig(window=window, solver=solver)
     full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
-    tracker = Tracker(rig, cfg, init_R=traj.R_stator_from_rotor[0] if init == "truth" else None,
-                      init_w_rad_s=_truth_velocity(traj) if init == "truth" else None)
+
+    def new_tracker(cfg, start: bool):
+        return Tracker(rig, cfg, init_R=traj.R_stator_from_rotor[0] if start else None,
+                       init_w_rad_s=_truth_velocity(traj) if start else None)
+
+    trackers = {n: new_tracker(configs[n], init == "truth") for n in names}
     sym = spin_symmetry_deg(rig.grid)
-    series = {"t_s": [], "R": [], "status": [], "err": []} if keep_series else None
-    win_used = None
+    series = {n: {"t_s": [], "R": [], "status": [], "err": []} for n in names} if keep_series else None
+    win_used = {n: None for n in names}
+    apart = {n: 0.0 for n in names}
     for i in range(len(traj)):
         R_true = traj.R_stator_from_rotor[i]
         t0 = time.perf_counter()
         poses = traj.exposure_poses(i, rig.blur.exposure_s, rig.blur.motion_samples)
         imgs = renderer.render(poses, frame_index=i)
-        t1 = time.perf_counter()
-        if init == "each":
-            tracker = Tracker(rig, cfg)
-        est = tracker.step({k: (v, full[k]) for k, v in imgs.items()}, float(traj.t_s[i]))
-        t2 = time.perf_counter()
-        res.render_s += t1 - t0
-        res.recover_s += t2 - t1
-        if est.windows and win_used is None:
-            win_used = next(iter(est.windows.values()))
-        R = est.R_stator_from_rotor
-        err = np.full(4, np.nan)
-        # error statistics cover the frames a user may use: ok ones, and ambiguous ones whose
-        # only ambiguity is the grid's spin symmetry (their error taken modulo it); ok frames
-        # are judged against their own protection level (wrong-ok)
-        spin_only = est.status == "ambiguous" and est.reason.startswith("plain grid") and sym < 360
-        if R is not None and (est.status == "ok" or spin_only):
-            err = rotation_errors_deg(R[None], R_true[None], sym if spin_only else 0.0)[0]
-        res.record(est.status, err, est.protection_deg)
-        if series is not None:
-            series["t_s"].append(float(traj.t_s[i]))
-            series["R"].append(R if R is not None else np.full((3, 3), np.nan))
-            series["status"].append(est.status)
-            series["err"].append(err)
+        render_s = time.perf_counter() - t0
+        frames = {k: (v, full[k]) for k, v in imgs.items()}
+        first = None
+        for n in names:
+            res = results[n]
+            t1 = time.perf_counter()
+            if init == "each":
+                trackers[n] = new_tracker(configs[n], False)
+            est = trackers[n].step(frames, float(traj.t_s[i]))
+            res.recover_s += time.perf_counter() - t1
+            res.render_s += render_s
+            if est.windows and win_used[n] is None:
+                win_used[n] = next(iter(est.windows.values()))
+            R = est.R_stator_from_rotor
+            if first is None:
+                first = est
+            elif est.status == "ok" and first.status == "ok":
+                apart[n] = max(apart[n], float(np.rad2deg(cv.angle_between_rotations(R, first.R_stator_from_rotor))))
+            err = np.full(4, np.nan)
+            # error statistics cover the frames a user may use: ok ones, and ambiguous ones whose
+            # only ambiguity is the grid's spin symmetry (their error taken modulo it); ok frames
+            # are judged against their own protection level (wrong-ok)
+            spin_only = est.status == "ambiguous" and est.reason.startswith("plain grid") and sym < 360
+            if R is not None and (est.status == "ok" or spin_only):
+                err = rotation_errors_deg(R[None], R_true[None], sym if spin_only else 0.0)[0]
+            res.record(est.status, err, est.protection_deg)
+            if series is not None:
+                sr = series[n]
+                sr["t_s"].append(float(traj.t_s[i]))
+                sr["R"].append(R if R is not None else np.full((3, 3), np.nan))
+                sr["status"].append(est.status)
+                sr["err"].append(err)
     renderer.close()
-    if win_used is not None:
-        res.readout_fps = frame_rate_hz(rig.sensors[0], win_used)
-    if series is not None:
-        res.series = {k: np.array(v) for k, v in series.items()}
-    return res
+    out = []
+    for n in names:
+        res = results[n]
+        if win_used[n] is not None:
+            res.readout_fps = frame_rate_hz(rig.sensors[0], win_used[n])
+        if series is not None:
+            res.series = {k: np.array(v) for k, v in series[n].items()}
+        if len(names) > 1 and n != names[0]:
+            res.extra["max_deg_from_first"] = apart[n]
+        out.append(res)
+    return out
 
 
 # --------------------------------------------------------------------------- suites
@@ -318,8 +351,13 @@ def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> di
             cases.append(run_case("sensors", f"all {len(rig.sensors)}", base_noisy, motion))
     if "solver" in suites:
         say("solver")
-        for s in ("lsq", "patent"):
-            cases.append(run_case("solver", s, base_noisy, motion, solver=s, window="full"))
+        # the two solvers on the same frames (one render, two trackers)
+        from .tracking import RecoverConfig
+
+        cases.extend(run_cases("solver", {"lsq (full frame)": RecoverConfig(window="full"),
+                                          "patent closed forms (full frame)": RecoverConfig(window="full",
+                                                                                            solver="patent")},
+                               base_noisy, motion))
     if "fusion" in suites:
         say("fusion")
         cases.extend(fusion_cases(rig, 8.0 if quick else 60.0))

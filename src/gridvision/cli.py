@@ -245,7 +245,7 @@ def _cmd_inc_recover(args) -> int:
     counts = inc.read_counts(path)
     res = inc.integrate_counts(spec, counts, mode=args.mode)
     if len(res.t_s) == 0:
-        per = max(1, int(round(spec.cycle_s * spec.frame_rate_hz)))
+        per = inc.cycle_frames(spec)
         raise ValueError(f"{path}: {len(counts.t_s)} sensor frames, fewer than one computer cycle ({per} frames "
                          f"at {spec.frame_rate_hz:g} Hz, cycle_s = {spec.cycle_s:g}): no orientation to recover")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -259,30 +259,70 @@ def _cmd_inc_paper(args) -> int:
     import json
 
     from . import io as gio
-    from . import paperstudy
+    from . import paperstudy as ps
 
     gio.check_output_dir(args.out, force=args.force)
     from ._config import from_mapping, to_mapping
-    from .incremental import IncrementalSpec
+    from .incremental import IncrementalSpec, cycle_frames
 
     spec = dataclasses.replace(_load_inc_spec(args.rig), missed_count_low=args.missed_low,
                                missed_count_high=args.missed_high, axis_offset_mm=args.axis_offset_mm)
     # the options go through the same range checks as the file's keys
     spec = from_mapping(IncrementalSpec, to_mapping(spec), "command line", "incremental")
-    rows = paperstudy.reproduce_table2(spec)
+    by_path = {p: ps.reproduce_table2(spec, path=p) for p in ps.PATHS}
+    rows = by_path["slerp"]
+    summary = ps.path_summary(by_path)
+    combined = ps.combined_motion_study(spec)
     with gio.staged_directory(args.out, force=args.force) as tmp:
-        fig8 = paperstudy.fig8_study(spec, tmp / "fig8.png")
-        table = paperstudy.table2_markdown(rows)
+        fig8 = ps.fig8_paper(spec, path=tmp / "fig8.png")
+        drift = ps.missed_count_drift_study(spec, tmp / "drift.png")
+        table = ps.table2_markdown(rows)
+        cyc = cycle_frames(spec)
         md = ["# The paper's prototype, simulated", "",
-              "Missed counts per readout and cycle: uniform in "
-              f"[{spec.missed_count_low:g}, {spec.missed_count_high:g}];"
-              f" sensor 2 axis offset {spec.axis_offset_mm:g} mm; count quantisation 1 / {spec.counts_per_mm:g} mm.",
-              "", *table, "", "Fig. 8 study (white noise (-4, 0) counts at 45 deg inclination): final errors "
-              f"(deg) without noise {fig8['final_error_clean_deg']}, with {fig8['final_error_noisy_deg']}.",
-              "", "![fig8](fig8.png)", ""]
+              f"Prototype: R = {spec.radius_mm:g} mm, theta = {spec.theta_deg:g} deg, {spec.counts_per_mm:g} "
+              f"counts/mm, {spec.frame_rate_hz:g} fps, {cyc} sensor frames per computer cycle "
+              f"({1000 * cyc / spec.frame_rate_hz:.3f} ms); sensor 2 axis offset {spec.axis_offset_mm:g} mm; "
+              f"missed counts on every readout of every cycle uniform in [{spec.missed_count_low:g}, "
+              f"{spec.missed_count_high:g}] (0, 0: quantisation only).", "",
+              "## Table 2", "",
+              "Each group from rest along the slerp path (`gridvision.trajectory.table2`: the shortest rotation "
+              "between the specified orientations, cosine-eased, 1 s per move, 0.5 s dwell); the value at the end "
+              "of each dwell. Paper mode adds the angle increments (eq. 10, 13), so3 mode integrates the rotation; "
+              "both on the same counts. Errors in deg, largest |value - specified| of the row. \"paper max err, "
+              "printed\" is Table 2's own column; \"recomputed\" is the largest deviation of the paper's measured "
+              "values (row Y,2 prints 0.10 where its values deviate by 0.17).", "",
+              *table, "",
+              "## Path and mode", "",
+              "Largest row error per group (deg): along the slerp path and along the angles path (phi_X, phi_Y, "
+              "phi_z each cosine-eased from step to step), in each mode.", "",
+              *ps.path_summary_markdown(summary), "",
+              "## Combined motion", "",
+              f"Perfect counts (quantisation only) on {combined['trajectory']}: largest rotation error "
+              f"{combined['max_error_deg']['paper']:.2f} deg in paper mode, {combined['max_error_deg']['so3']:.3f} "
+              f"deg in so3 mode (RMS {combined['rms_error_deg']['paper']:.2f} and "
+              f"{combined['rms_error_deg']['so3']:.3f}).", "",
+              "## Fig. 8, as the paper describes it", "",
+              *ps.fig8_markdown(fig8), "", "![fig8](fig8.png)", "",
+              "## Missed-count drift (not the paper's Fig. 8)", "",
+              f"Noise U({ps.FIG8_NOISE[0]:g}, {ps.FIG8_NOISE[1]:g}) counts on every readout of every cycle, "
+              "integrated in paper mode over 4 s (tilt to 45 deg about X in 1 s, then spin at -20 deg/s). Its mean "
+              f"is a bias of {drift['bias_rate_deg_s']:.1f} deg/s at rest; errors at 1 s (deg): "
+              f"{', '.join(f'{v:.1f}' for v in drift['error_noisy_at_1s_deg'])}; at the end: "
+              f"{', '.join(f'{v:.0f}' for v in drift['final_error_noisy_deg'])} (without the noise: "
+              f"{', '.join(f'{v:.3f}' for v in drift['final_error_clean_deg'])}).", "",
+              "![drift](drift.png)", ""]
         gio.atomic_write_text(tmp / "report.md", "\n".join(md))
-        gio.atomic_write_text(tmp / "results.json", json.dumps({"table2": rows, "fig8": fig8}, indent=2))
+        gio.atomic_write_text(tmp / "results.json", json.dumps(
+            {"table2": rows, "table2_angles_path": by_path["angles"], "path_summary": summary,
+             "combined_motion": combined, "fig8": fig8, "drift": drift}, indent=2))
     print("\n".join(table))
+    print()
+    print("\n".join(ps.path_summary_markdown(summary)))
+    print(f"\ncombined motion, perfect counts: paper mode {combined['max_error_deg']['paper']:.2f} deg, "
+          f"so3 mode {combined['max_error_deg']['so3']:.3f} deg")
+    print("Fig. 8 (one calculation from rest): largest difference of phi "
+          f"{', '.join(f'{v:.3f}' for v in fig8['at_rest']['overall_max_abs_d_phi_deg'])} deg, of r_P "
+          f"{', '.join(f'{v:.0f}' for v in fig8['at_rest']['overall_max_abs_d_rP_um'])} um")
     print(f"report: {Path(args.out) / 'report.md'}")
     return 0
 
@@ -359,25 +399,38 @@ def build_parser() -> argparse.ArgumentParser:
     si = isub.add_parser("simulate", help="counts (and sensor images) for a trajectory")
     si.add_argument("--rig", default="paper-prototype",
                     help="TOML file with an [incremental] table, or paper-prototype (Table 1)")
-    si.add_argument("--trajectory", default="table2")
-    si.add_argument("--out", required=True)
+    si.add_argument("--trajectory", default="table2",
+                    help="a built-in (demo, table2, random-cone, spin), a TOML file or a CSV, as for "
+                         "gridvision render (default table2); resampled at the sensor frame rate")
+    si.add_argument("--out", required=True, help="folder for counts.csv, truth.csv, incremental.toml "
+                                                 "(an existing non-empty one only with --force)")
     si.add_argument("--images", action="store_true", help="render the 16 x 16 sensor images and take "
                                                           "counts from image correlation (slow)")
-    si.add_argument("--force", action="store_true")
+    si.add_argument("--force", action="store_true", help="replace an existing folder")
     si.set_defaults(func=_cmd_inc_simulate)
-    ri = isub.add_parser("recover", help="orientations from a counts CSV")
-    ri.add_argument("counts")
+    ri = isub.add_parser("recover", help="orientations from a counts CSV, one per computer cycle")
+    ri.add_argument("counts", help="counts CSV: t_s (s) and x1, y1, x2, y2 (whole counts per sensor frame), "
+                                   "columns by header name")
     ri.add_argument("--out", required=True, help="poses CSV to write (an existing file only with --force)")
     ri.add_argument("--force", action="store_true", help="replace an existing poses CSV")
     ri.add_argument("--rig", default=None, help="default: incremental.toml beside the counts, else Table 1")
-    ri.add_argument("--mode", choices=("paper", "so3"), default="paper",
-                    help="paper: integrate the angles as the paper does; so3: integrate on SO(3)")
+    ri.add_argument("--mode", choices=("so3", "paper"), default="so3",
+                    help="so3 (default): compose each cycle's rotation on SO(3), so the error is the counts' "
+                         "quantisation and noise whatever the path; paper: add the angle increments as the "
+                         "paper does (eq. 10, 13), right only for one axis at a time from rest: on combined "
+                         "motion it drifts even with perfect counts")
     ri.set_defaults(func=_cmd_inc_recover)
-    pi = isub.add_parser("paper", help="the paper's Table 2 through the simulated prototype, and Fig. 8")
-    pi.add_argument("--rig", default="paper-prototype")
-    pi.add_argument("--missed-low", type=float, default=0.0)
-    pi.add_argument("--missed-high", type=float, default=0.0)
-    pi.add_argument("--axis-offset-mm", type=float, default=0.0)
+    pi = isub.add_parser("paper", help="the paper's Table 2 through the simulated prototype in both modes "
+                                       "and paths, its Fig. 8 experiment, a drift study")
+    pi.add_argument("--rig", default="paper-prototype",
+                    help="TOML file with an [incremental] table, or paper-prototype (Table 1, the default)")
+    pi.add_argument("--missed-low", type=float, default=0.0,
+                    help="missed counts added to every readout of every computer cycle in the Table 2 runs: "
+                         "uniform in [LOW, HIGH] counts (default 0, 0: quantisation only); the Fig. 8 "
+                         "experiment always uses the paper's (-4, 0) on one calculation")
+    pi.add_argument("--missed-high", type=float, default=0.0, help="see --missed-low (counts, default 0)")
+    pi.add_argument("--axis-offset-mm", type=float, default=0.0,
+                    help="sensor 2's optical axis passes this far from the centre, along Y (mm, default 0)")
     pi.add_argument("--out", required=True, help="report folder (an existing non-empty one only with --force)")
     pi.add_argument("--force", action="store_true", help="replace an existing report folder")
     pi.set_defaults(func=_cmd_inc_paper)

@@ -8,8 +8,9 @@
   d_beta about the shaft, so its spin is reported modulo d_beta (status ``ambiguous``); coded
   lines (grey or width de Bruijn codes) are read and resolve it; alternative alpha indices that
   explain the junctions nearly as well are reported as ambiguous too.
-* :func:`patent_solve` -- the patent's closed forms (:mod:`gridvision.solvers`) on the nodes
-  around each optical centre.
+* :func:`code_evidence` -- line identities from the ink of each line (grey and width codes).
+
+The patent's own method (element tracking and closed forms) is :mod:`gridvision.patent`.
 """
 
 from __future__ import annotations
@@ -23,8 +24,7 @@ from .conventions import direction_from_rotor_alpha_beta, matrix_from_rotvec, ro
 from .judge import Thresholds, code_verdict
 from .optics import cell_px, line_width_px
 
-__all__ = ["Acquisition", "acquire", "CodeEvidence", "code_evidence", "read_codes", "patent_solve",
-           "spin_symmetry_deg"]
+__all__ = ["Acquisition", "acquire", "CodeEvidence", "code_evidence", "read_codes", "spin_symmetry_deg"]
 
 
 @dataclass(frozen=True)
@@ -302,99 +302,3 @@ def read_codes(rig, cameras, frames, R) -> CodeEvidence | None:
         f = extract.normalise_image(img, cam.spec.bit_depth)
         lps.append(extract.measure_lines(f, avail, cam, R, rig.grid, rig.radius_mm, 2.0, line_width_px(rig, cam)))
     return code_evidence(lps, rig.grid)
-
-
-def patent_solve(rig, cameras: dict, nodes: dict, R_track: np.ndarray, lines: dict | None = None):
-    """The patent's closed forms on the identified nodes around each optical centre.
-
-    Needs Q1 on the XY-plane and (for two sensors) Q2 on the XZ-plane, unrolled.  The element
-    around each centre comes from tracking (``R_track``), as in the patent (FIG. 2F).  Returns
-    (R_stator_from_rotor or None, reason).
-    """
-    g = rig.grid
-    da, db = np.deg2rad(g.d_alpha_deg), np.deg2rad(g.d_beta_deg)
-    q_by_plane = {}
-    for name, cam in cameras.items():
-        s = cam.spec
-        if s.plane in ("XY", "XZ") and s.roll_deg == 0 and name in nodes and s.plane not in q_by_plane:
-            q_by_plane[s.plane] = name
-    if "XY" not in q_by_plane:
-        return None, "needs a sensor on the XY-plane (Q1) with roll 0"
-    centre = {}
-    for plane, name in q_by_plane.items():
-        cam = cameras[name]
-        nd = nodes[name]
-        a, b = rotor_alpha_beta_from_direction(cam.q_stator @ R_track)
-        k, j = int(np.floor(a / da)), int(np.floor(b / db))
-        # b1, b3: adjacent nodes of one beta-line next to Q.  The element comes from tracking;
-        # of the lines beside Q prefer the one farther from Q (dbeta comes from an arccos,
-        # ill-conditioned when Q is close to the line), and alpha pairs bracketing Q.
-        got = None
-        best = -np.inf
-        for jj in (j, j + 1):
-            for k1 in (k, k - 1, k + 1):
-                i1 = np.flatnonzero((nd.k == k1) & (nd.j == jj % g.n_beta_lines))
-                i3 = np.flatnonzero((nd.k == k1 + 1) & (nd.j == jj % g.n_beta_lines))
-                if len(i1) and len(i3):
-                    rel = float(np.angle(np.exp(1j * (b - jj * db))))
-                    quality = abs(rel) - (0.0 if k1 == k else 10.0)
-                    if quality > best:
-                        best = quality
-                        got = (i1[0], i3[0], jj % g.n_beta_lines, -np.sign(rel) or 1.0, k1)
-                    break
-        if got is None:
-            return None, f"{name}: no two adjacent nodes of a beta-line found beside the optical centre"
-        i1, i3, jj, side, k1 = got
-        p, _ = cam.intersect_sphere(nd.uv_px[[i1, i3]])
-        d = p / rig.radius_mm
-        xi = np.arccos(np.clip(d @ cam.q_stator, -1, 1))
-        aQ, bQ = solvers.patent_alpha_beta_of_centre(k1 * da, (k1 + 1) * da, xi[0], xi[1], jj * db, side)
-        centre[plane] = (name, aQ, bQ)
-    A_Q1 = np.deg2rad(cameras[centre["XY"][0]].spec.angle_deg)
-    if "XZ" in centre:
-        A_Q2 = np.deg2rad(cameras[centre["XZ"][0]].spec.angle_deg)
-        u, _ = solvers.patent_shaft_dual(centre["XY"][1], centre["XZ"][1], A_Q1, A_Q2,
-                                         np.deg2rad(rig.max_inclination_deg))
-    else:
-        name = centre["XY"][0]
-        lp = lines[name][1] if lines and name in lines else None
-        u = _single_sensor_shaft(rig, cameras[name], lp, R_track) if lp is not None else None
-        if u is None:
-            return None, "single sensor: two alpha-lines do not both cross the H axis"
-    spins = [solvers.patent_spin(u, cameras[name].q_stator, bQ) for name, _, bQ in centre.values()]
-    spin = float(np.angle(np.mean(np.exp(1j * np.array(spins)))))
-    return solvers.patent_rotation(u, spin), ""
-
-
-def _single_sensor_shaft(rig, cam, lp, R_track):
-    """Shaft from the H-axis crossings of the two alpha-lines around Q1 (eq. 13-14).
-
-    Row cy images the XY-plane; each alpha-line's crossing with it comes from a quadratic
-    fit u(v) of that line's measured centre-line points near the row."""
-    g = rig.grid
-    da = np.deg2rad(g.d_alpha_deg)
-    a, _ = rotor_alpha_beta_from_direction(cam.q_stator @ R_track)
-    k = int(np.floor(a / da))
-
-    def usable(kk):
-        sel = (lp.family == extract.ALPHA) & (lp.index == kk)
-        return sel.sum() >= 4 and np.ptp(lp.uv_px[sel, 1]) >= 3.0
-
-    # the two adjacent alpha-lines around Q (tracking gives the element); when Q sits on a
-    # line either neighbouring pair will do
-    pair = next(((k0, k0 + 1) for k0 in (k, k - 1, k + 1) if usable(k0) and usable(k0 + 1)), None)
-    if pair is None:
-        return None
-    cross = []
-    for kk in pair:
-        sel = (lp.family == extract.ALPHA) & (lp.index == kk)
-        uv = lp.uv_px[sel]
-        dv = uv[:, 1] - cam.cy_px
-        coef = np.polyfit(dv, uv[:, 0], 2 if len(uv) >= 6 else 1)
-        u = np.polyval(coef, 0.0)
-        p, _ = cam.intersect_sphere(np.array([u, cam.cy_px]))
-        if not np.all(np.isfinite(p)):
-            return None
-        cross.append((np.arctan2(p[1], p[0]), kk * da))
-    theta_sign = 1.0 if R_track[2, 0] >= 0 else -1.0
-    return solvers.patent_shaft_single(cross[0][0], cross[1][0], cross[0][1], cross[1][1], theta_sign)

@@ -31,6 +31,16 @@ alpha is set to 0.
 
 Wrist apparatus: its phi_z is driven through a universal joint,
 theta_out = atan(tan(theta_in) / cos(gamma)) + constant (:func:`universal_joint_out`).
+
+Integration (:func:`integrate_counts`), two modes on the same counts:
+
+- ``so3`` (the default): R <- exp(d_phi_X X + d_phi_Y Y + d_phi_z z) R per cycle, z the current
+  shaft: eq. 4 integrated on SO(3), first order within a cycle, so what is left is the counts'
+  quantisation and noise, and a small step error of the first-order update.
+- ``paper``: phi <- phi + d_phi (the paper's sec. 3.2) and the shaft from eq. 10, 13.  Adding
+  the increments treats (phi_X, phi_Y, phi_z) as coordinates whose rates are (w_X, w_Y, w_z);
+  they are not (the rotations do not commute), so on combined motion the sum depends on the
+  path and drifts even with perfect counts.  It is exact for one axis at a time from rest.
 """
 
 from __future__ import annotations
@@ -42,9 +52,12 @@ import numpy as np
 from . import conventions as cv
 from ._config import param
 
-__all__ = ["IncrementalSpec", "forward_matrix", "forward", "inverse", "shaft_angles",
-           "universal_joint_out", "angular_rates", "CountModel", "simulate_counts",
-           "integrate_counts", "IncrementalResult", "COUNTS_COLUMNS", "read_counts", "write_counts"]
+__all__ = ["IncrementalSpec", "forward_matrix", "forward", "inverse", "shaft_angles", "paper_step",
+           "universal_joint_out", "angular_rates", "CountModel", "simulate_counts", "cycle_frames",
+           "integrate_counts", "IncrementalResult", "MODES", "COUNTS_COLUMNS", "read_counts", "write_counts"]
+
+#: integration modes of :func:`integrate_counts`, the default first
+MODES = ("so3", "paper")
 
 
 @dataclass(frozen=True)
@@ -61,8 +74,10 @@ class IncrementalSpec:
     cycle_s: float = param(4.3538e-3, unit="s", range=(1e-6, 10.0),
                            doc="computer cycle time: counts are summed and inverted per cycle (Table 1)")
     missed_count_low: float = param(0.0, unit="counts", range=(-100.0, 100.0),
-                                    doc="white noise added to every readout per cycle, uniform in "
-                                        "[low, high] (the paper's Fig. 8 study uses (-4, 0))")
+                                    doc="white noise added to every readout of every computer cycle, "
+                                        "uniform in [low, high]; its mean is a bias that the "
+                                        "integration sums (the paper's Fig. 8 adds (-4, 0) to one "
+                                        "calculation only: `gridvision.paperstudy.fig8_paper`)")
     missed_count_high: float = param(0.0, unit="counts", range=(-100.0, 100.0), doc="see missed_count_low")
     axis_offset_mm: float = param(0.0, unit="mm", range=(-50.0, 50.0),
                                   doc="sensor 2's optical axis passes this far from the centre "
@@ -99,6 +114,36 @@ def shaft_angles(phi_X, phi_Y):
     gamma = np.arccos(np.clip(z[..., 2], -1.0, 1.0))
     alpha = np.where(np.hypot(z[..., 0], z[..., 1]) > 1e-12, np.arctan2(z[..., 1], z[..., 0]), 0.0)
     return alpha, gamma
+
+
+def paper_step(phi, d_mm, theta, radius):
+    """One calculation of the paper's inverse kinematics from the state ``phi``.
+
+    Eq. 11 at the shaft that ``phi`` gives (eq. 10, 13), the increments added (eq. 10), and
+    the new shaft: inclination (eq. 13) and position r_P = R z (eq. 12).
+
+    Parameters
+    ----------
+    phi : (3, ...) float, rad
+        (phi_X, phi_Y, phi_z) before the calculation.
+    d_mm : (3, ...) float, mm
+        Readouts (dx1, dy1, dy2) of the cycle (counts / counts_per_mm).
+    theta, radius : float
+        Sensor spacing (rad) and rotor radius (mm).
+
+    Returns
+    -------
+    phi_new : (3, ...) float, rad
+    alpha, gamma : (...) float, rad
+        Azimuth and inclination of the new shaft (alpha = 0 where gamma = 0).
+    r_P : (..., 3) float, mm
+        The new shaft's point P on the rotor surface, paper stator frame.
+    """
+    phi = np.asarray(phi, float)
+    a, g = shaft_angles(phi[0], phi[1])
+    new = phi + inverse(d_mm, g, a, theta, radius)
+    a_new, g_new = shaft_angles(new[0], new[1])
+    return new, a_new, g_new, radius * cv.shaft_from_paper_tilt(new[0], new[1])
 
 
 def universal_joint_out(theta_in, gamma, constant=0.0):
@@ -245,6 +290,8 @@ def simulate_counts(spec: IncrementalSpec, R_stator_from_rotor: np.ndarray, t_s:
 
 @dataclass(frozen=True)
 class IncrementalResult:
+    """Orientations recovered from counts, one per computer cycle (angles in rad)."""
+
     t_s: np.ndarray               # (m,) end of each computer cycle
     phi: np.ndarray               # (m, 3) (phi_X, phi_Y, phi_z), rad
     alpha: np.ndarray             # (m,)
@@ -257,26 +304,53 @@ class IncrementalResult:
         return P.T @ self.R_paper @ P
 
 
+def cycle_frames(spec: IncrementalSpec) -> int:
+    """Sensor frames summed per computer cycle: round(cycle_s * frame_rate_hz), at least 1.
+
+    With Table 1 (4.3538 ms at 1,500 fps) that is 7 frames, so a simulated cycle lasts
+    4.667 ms (214 cycles per second), not 4.3538 ms: the counts of a cycle are whole frames.
+    """
+    return max(1, int(round(spec.cycle_s * spec.frame_rate_hz)))
+
+
 def integrate_counts(spec: IncrementalSpec, counts: CountModel, phi0=(0.0, 0.0, 0.0),
-                     rng: np.random.Generator | None = None, mode: str = "paper") -> IncrementalResult:
+                     rng: np.random.Generator | None = None, mode: str = "so3") -> IncrementalResult:
     """Recover the orientation by summing counts over each computer cycle (adding the spec's
     readout noise), inverting with eq. 11 at the current shaft (alpha, gamma), and updating.
 
-    mode ``paper``: the paper's integration (sec. 3.2): phi += d_phi, the shaft from eq. 10 and
-    13, the orientation from (phi_X, phi_Y, phi_z) as in :func:`cv.matrix_from_paper_angles`.
-    This treats the integrated angles as coordinates, which holds for the paper's motions (one
-    axis at a time from rest) but not for combined wandering motion, where it drifts even with
-    perfect counts.  mode ``so3``: the rotation is integrated on SO(3),
-    R <- exp(d_phi_X X + d_phi_Y Y + d_phi_z z) R with z the current shaft (eq. 4 exactly);
-    phi is then read from R.
+    Parameters
+    ----------
+    spec : IncrementalSpec
+        The prototype; ``missed_count_low/high`` add uniform noise (counts) to every readout
+        of every cycle.
+    counts : CountModel
+        Counts per sensor frame; :func:`cycle_frames` frames make one cycle.
+    phi0 : (3,) float, rad
+        Start (phi_X, phi_Y, phi_z).
+    rng : numpy Generator, optional
+        Source of the readout noise (default: seeded from ``spec.seed``).
+    mode : {"so3", "paper"}
+        ``so3`` (default): the rotation is integrated on SO(3),
+        R <- exp(d_phi_X X + d_phi_Y Y + d_phi_z z) R with z the current shaft (eq. 4, first
+        order within a cycle); phi is then read from R.  ``paper``: the paper's integration (sec. 3.2):
+        phi += d_phi, the shaft from eq. 10 and 13, the orientation from (phi_X, phi_Y, phi_z)
+        as in :func:`cv.matrix_from_paper_angles`.  This treats the integrated angles as
+        coordinates, which holds for one axis at a time from rest but not for combined motion,
+        where the sum depends on the path and drifts even with perfect counts (measured:
+        ``gridvision incremental paper``, report section "combined motion").
+
+    Returns
+    -------
+    IncrementalResult
+        One orientation per complete cycle (m = frames // cycle_frames).
     """
-    if mode not in ("paper", "so3"):
-        raise ValueError(f"mode must be 'paper' or 'so3', got {mode!r}")
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {', '.join(map(repr, MODES))}, got {mode!r}")
     from .conventions import exp_so3
 
     rng = np.random.default_rng(spec.seed) if rng is None else rng
     t = counts.t_s
-    per_cycle = max(1, int(round(spec.cycle_s * spec.frame_rate_hz)))
+    per_cycle = cycle_frames(spec)
     n = len(t) // per_cycle
     c = counts.counts[: n * per_cycle].reshape(n, per_cycle, 4).sum(axis=1).astype(float)
     if spec.missed_count_low != 0 or spec.missed_count_high != 0:

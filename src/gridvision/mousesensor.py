@@ -1,12 +1,15 @@
 """Optical-mouse sensor emulation (HDNS-2000 style): a small pixel array watching a randomly
-textured sphere, displacement between frames by image correlation, integer counts out.
+textured sphere, displacement between frames by image registration, integer counts out.
 
 Each sensor images the tangent patch of the sphere at its position r_k (paper eq. 5, in the
 paper's stator frame) with ``pixels`` x ``pixels`` pixels of ``pixel_mm`` on the surface, its x
 axis along the sensor frame's x ([cos th_k, 0, sin th_k]) and y along Y.  The texture is a
-rotor-fixed random field (:func:`gridvision.pattern.random_field`).  Between consecutive frames
-the shift is measured by phase correlation (``cv2.phaseCorrelate``, subpixel), converted to
-counts (the sensor's counts per mm) and output as integers with the remainder carried.
+rotor-fixed random field (:func:`gridvision.pattern.random_field`).  The shift of each frame
+against a reference frame is measured by :func:`image_shift`, a hand-written iterative
+Lucas-Kanade registration (translation only: least squares on the reference's gradients over
+the interior pixels, ``cv2.remap`` bilinear resampling of the current frame at each step; not
+phase correlation), converted to counts (the sensor's counts per mm) and output as integers
+with the remainder carried (:func:`counts_from_images`).
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ __all__ = ["MouseSensorSpec", "sensor_frames", "counts_from_images"]
 
 @dataclass(frozen=True)
 class MouseSensorSpec:
+    """The emulated sensor's array and the rotor's random texture (lengths in mm on the surface)."""
+
     pixels: int = 16            # 16 x 16 array (HDNS-2000)
     pixel_mm: float = 0.06      # surface size of one pixel (60 um at 1:1 optics)
     texture_scale_mm: float = 0.6

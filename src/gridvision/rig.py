@@ -139,15 +139,20 @@ class SensorSpec:
         None, unit="px", doc="(u, v) of the optical axis; default the image centre "
                              "((W-1)/2, (H-1)/2) in the pixel-centre convention")
     readout_pixel_rate_hz: float = param(6.2e6, unit="Hz", range=(1e3, 1e9),
-                                         doc="rate of read pixels through the ADC; with the "
-                                             "three timings below it is chosen so a quarter "
-                                             "window reads at the patent's 480 fps")
+                                         doc="rate of read pixels through the ADC. Calibrated, not "
+                                             "derived: with the three assumed timings below it is "
+                                             "the rate that makes the quarter window (82 x 96) read "
+                                             "at the patent's 480 fps (482; full frame 173). The "
+                                             "patent's flash ADC allows up to 25 MHz: 893 fps "
+                                             "quarter, 519 full with these timings (gridvision.readout)")
     readout_row_overhead_s: float = param(4e-6, unit="s", range=(0.0, 1.0),
-                                          doc="transfer and settling time of each read row")
+                                          doc="transfer and settling time of each read row "
+                                              "(assumed: the sources give no figure)")
     readout_skip_row_s: float = param(1e-6, unit="s", range=(0.0, 1.0),
-                                      doc="fast shift of a row outside the window")
+                                      doc="fast shift of a row outside the window (assumed)")
     readout_skip_col_s: float = param(5e-8, unit="s", range=(0.0, 1.0),
-                                      doc="fast shift of a column outside the window, per read row")
+                                      doc="fast shift of a column outside the window, per read row "
+                                          "(assumed)")
     integration_s: float = param(1e-3, unit="s", range=(0.0, 10.0),
                                  doc="light integration per frame; overlaps the readout and the "
                                      "computation of the previous frame (patent FIG. 8)")

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import extract, identify, judge, solvers
+from . import extract, identify, judge, patent, solvers
 from .conventions import (
     angle_between_rotations,
     exp_so3,
@@ -72,8 +72,6 @@ class RecoverConfig:
     solver: str = "lsq"
     frame_dt_s: float | None = None     # frame interval for r_m; None: from the timestamps
     min_points: int = 12
-    max_residual_px: float = 0.6        # largest residual of a fit that tracking may follow
-    patent_tolerance_deg: float = 0.05
     velocity_prediction: bool = True
     reacquire: bool = True
     thresholds: Thresholds = field(default_factory=Thresholds)
@@ -107,7 +105,6 @@ class PoseEstimate:
     elements: dict = field(default_factory=dict)    # sensor -> (k, j) element of the optical centre
     spin_ambiguity_deg: float = 0.0                 # > 0: spin known modulo this
     solver: str = "lsq"
-    R_track: np.ndarray | None = None               # the least-squares fit that tracking follows
     protection_deg: float = float("nan")            # ok frames: bound on the total rotation error (deg)
     identity: str = ""
     evidence: Evidence | None = None
@@ -179,7 +176,15 @@ class _Candidate:
     fit: solvers.FitResult | None = None
     obs: solvers.LineObservations | None = None
     lines: dict | None = None
-    extra_rad: float = 0.0          # patent solver: its disagreement with the fit (added to PL)
+    residuals: np.ndarray | None = None   # (n,) px of every point under the estimate
+    inlier: np.ndarray | None = None      # (n,) bool
+    pl_rad: float = float("inf")          # the solver's protection level
+    spin_check: float = float("nan")      # patent, two sensors: |spin from Q1 - spin from Q2| (rad)
+
+    @property
+    def solved(self) -> bool:
+        """Whether a solver produced an estimate to judge."""
+        return self.residuals is not None
     source: str = "track"           # track | init | acquired
     ambiguity_deg: float = 0.0
     ambiguity_why: str = ""
@@ -268,13 +273,12 @@ class Tracker:
             cand.source = "init" if self._init is not None else "track"
             cand.frames = frames
             est = self._judge(cand, t_s)
-            patent_only = est.status == "lost" and est.R_track is not None and est.evidence is None
-            if est.status != "lost" or not self.config.reacquire or patent_only:
+            if est.status != "lost" or not self.config.reacquire:
                 return self._commit(cand, est, t_s)
         acq = self._acquire(frames, t_s)
-        est_acq = self._judge(acq, t_s) if acq.fit is not None else acq.est
+        est_acq = self._judge(acq, t_s) if acq.solved else acq.est
         if cand is None or _RANK[est_acq.status] < _RANK[est.status] or (
-                _RANK[est_acq.status] == _RANK[est.status] and cand.fit is None):
+                _RANK[est_acq.status] == _RANK[est.status] and not cand.solved):
             return self._commit(acq, est_acq, t_s)
         return self._commit(cand, est, t_s)
 
@@ -327,6 +331,27 @@ class Tracker:
 
     # ------------------------------------------------------------------ solve
     def _solve(self, frames, prior, search, tracking: bool) -> _Candidate:
+        """Measure around ``prior``, identify by it, and solve with the configured solver."""
+        if self.config.solver == "patent":
+            return self._solve_patent(frames, prior, search, tracking)
+        return self._solve_lsq(frames, prior, search, tracking)
+
+    def _identity_limit(self, lines) -> float:
+        """A line found farther than this (px) from its predicted place may be its neighbour
+        (the grid is periodic): beyond a third of a cell the identities are not certain."""
+        return IDENTITY_LIMIT_CELLS * min(cell_px(self.rig, self.cameras[n]) for n in lines)
+
+    def _moved_too_far(self, moved_px: float, lines, used, residual=float("nan")) -> _Candidate | None:
+        limit = self._identity_limit(lines)
+        if moved_px <= limit:
+            return None
+        return _Candidate(PoseEstimate(
+            "lost", f"lines moved {moved_px:.1f} px from their predicted places, more than "
+            f"{IDENTITY_LIMIT_CELLS:g} of a grid cell ({limit:.1f} px): their identity is not certain",
+            windows=used, solver=self.config.solver, residual_px=residual))
+
+    def _solve_lsq(self, frames, prior, search, tracking: bool) -> _Candidate:
+        """Least squares over all line points of all sensors (:func:`gridvision.solvers.fit_rotation`)."""
         cfg = self.config
         lines, used = self._measure(frames, prior, search)
         obs = observations(lines, self.rig)
@@ -334,69 +359,86 @@ class Tracker:
             return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points found near their predicted "
                                            f"places", windows=used, solver=cfg.solver))
         fit = solvers.fit_rotation(prior, obs, self.rig.grid, self.rig.radius_mm)
-        R_meas = prior    # the pose the sites were predicted from (node offsets refer to it)
         # how far the lines moved from their predicted places (robust: 90th percentile over
         # the inliers, so a stray point does not count)
         moved = np.abs(fit.residuals_px - fit.initial_residuals_px)[fit.inlier]
         moved_px = float(np.percentile(moved, 90)) if len(moved) else float("inf")
         if tracking:
-            # a line found far from its predicted place may be its neighbour (the grid is
-            # periodic); beyond a third of a cell the identities are not certain
-            limit = IDENTITY_LIMIT_CELLS * min(cell_px(self.rig, self.cameras[n]) for n in lines)
-            if moved_px > limit:
-                return _Candidate(PoseEstimate(
-                    "lost", f"lines moved {moved_px:.1f} px from their predicted places, more than "
-                    f"{IDENTITY_LIMIT_CELLS:g} of a grid cell ({limit:.1f} px): their identity is not certain",
-                    windows=used, solver=cfg.solver, residual_px=fit.residual_px))
-        if moved_px > 1.0 or not tracking or cfg.solver == "patent":
+            far = self._moved_too_far(moved_px, lines, used, fit.residual_px)
+            if far is not None:
+                return far
+        if moved_px > 1.0 or not tracking:
             # a second, narrow pass centred on the refined pose when the prediction was far off
-            narrow = {n: 1.0 for n in search}
-            R_meas = fit.R_stator_from_rotor
-            lines, used = self._measure(frames, R_meas, narrow, used)
+            lines, used = self._measure(frames, fit.R_stator_from_rotor, {n: 1.0 for n in search}, used)
             obs = observations(lines, self.rig)
             if len(obs) < cfg.min_points:
                 return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points on the second pass",
                                                windows=used, solver=cfg.solver))
             fit = solvers.fit_rotation(fit.R_stator_from_rotor, obs, self.rig.grid, self.rig.radius_mm)
         R = fit.R_stator_from_rotor
-        elements = {n: element_of_centre(self.rig, self.cameras[n], R) for n in lines}
         n_in = int(fit.inlier.sum())
-        track_ok = fit.residual_px <= cfg.max_residual_px and n_in >= cfg.min_points
         std = tuple(float(np.rad2deg(np.sqrt(max(v, 0.0)))) for v in np.diag(fit.cov_stator_rad2))
-        points = {n: int((fit.inlier & (obs.sensor == s)).sum()) for s, n in enumerate(lines)}
-        base = dict(windows=used, elements=elements, solver=cfg.solver, points=points, std_deg=std,
-                    R_track=R if track_ok else None)
-        extra = 0.0
-        if cfg.solver == "patent":
-            nodes = {n: extract.nodes_from_lines(lp, cam, R_meas, self.rig.grid, self.rig.radius_mm)
-                     for n, (cam, lp) in lines.items()}
-            base["nodes"] = {n: len(v) for n, v in nodes.items()}
-            Rp, why = identify.patent_solve(self.rig, self.cameras, nodes, R, lines)
-            if Rp is None:
-                return _Candidate(PoseEstimate("lost", f"patent solver: {why}", residual_px=fit.residual_px,
-                                               **base), fit, obs, lines)
-            # the closed forms use a few nodes; judge them by all the line points they must
-            # explain, and by the least-squares fit of those points
-            r = solvers.residuals_px(Rp, obs, self.rig.grid, self.rig.radius_mm)[fit.inlier]
-            residual = float(np.sqrt(np.mean(r**2))) if len(r) else float("inf")
-            extra = float(angle_between_rotations(Rp, R))
-            sigma = float(np.rad2deg(np.sqrt(max(np.trace(fit.cov_stator_rad2), 0.0))))
-            limit = max(cfg.patent_tolerance_deg, 6.0 * sigma)
-            if np.rad2deg(extra) > limit:
-                return _Candidate(PoseEstimate(
-                    "lost", f"the closed form disagrees with the least-squares fit by {np.rad2deg(extra):.3f} "
-                    f"deg (limit {limit:.3f})", residual_px=residual, **base), fit, obs, lines)
-            return _Candidate(PoseEstimate("ok", "", Rp, residual, **base), fit, obs, lines, extra)
-        base["nodes"] = {n: extract.count_nodes(lp, self.rig.grid.n_beta_lines) for n, (cam, lp) in lines.items()}
+        base = dict(windows=used, elements={n: element_of_centre(self.rig, self.cameras[n], R) for n in lines},
+                    solver=cfg.solver, std_deg=std,
+                    points={n: int((fit.inlier & (obs.sensor == s)).sum()) for s, n in enumerate(lines)},
+                    nodes={n: extract.count_nodes(lp, self.rig.grid.n_beta_lines) for n, (cam, lp) in lines.items()})
+        pl = judge.protection_rad(fit.H_rotor, fit.residuals_px[fit.inlier], self.th) \
+            if fit.H_rotor is not None else float("inf")
         if n_in < cfg.min_points:
             return _Candidate(PoseEstimate("lost", f"only {n_in} inlier line points", residual_px=fit.residual_px,
                                            **base), fit, obs, lines)
-        return _Candidate(PoseEstimate("ok", "", R, fit.residual_px, **base), fit, obs, lines)
+        return _Candidate(PoseEstimate("ok", "", R, fit.residual_px, **base), fit, obs, lines,
+                          residuals=fit.residuals_px, inlier=fit.inlier, pl_rad=pl)
+
+    def _solve_patent(self, frames, prior, search, tracking: bool) -> _Candidate:
+        """The patent's method (:mod:`gridvision.patent`): nodes searched within r_m of their
+        predicted places, the element tracked, the closed forms for shaft and spin, a second
+        narrow pass around the closed forms' own estimate -- no least-squares step."""
+        cfg, rig = self.config, self.rig
+
+        def measure(R, srch, windows=None):
+            lines, used = self._measure(frames, R, srch, windows)
+            nodes = {n: extract.nodes_from_lines(lp, cam, R, rig.grid, rig.radius_mm) for n, (cam, lp) in lines.items()}
+            sol = patent.solve(rig, self.cameras, nodes, lines, R, self.th.bias_px, self.th.protection_k)
+            return lines, used, nodes, sol
+
+        lines, used, nodes, sol = measure(prior, search)
+        if sol.R_stator_from_rotor is None and "nodes" in sol.reason and cfg.window != "full":
+            # the quarter window may cut the element's nodes off (they need sites on both sides):
+            # read the whole available frame instead (its readout rate is reported as such)
+            lines, used, nodes, sol = measure(prior, search, {n: a for n, (_, a) in frames.items()})
+        obs = observations(lines, rig)
+        if len(obs) < cfg.min_points:
+            return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points found near their predicted "
+                                           f"places", windows=used, solver=cfg.solver))
+        off = np.abs(np.concatenate([lp.offset_px for _, lp in lines.values()]))
+        moved_px = float(np.percentile(off, 90)) if len(off) else float("inf")
+        if tracking:
+            far = self._moved_too_far(moved_px, lines, used)
+            if far is not None:
+                return far
+        if sol.R_stator_from_rotor is not None and (moved_px > 1.0 or not tracking):
+            # the second, narrow pass around the closed forms' own estimate
+            lines, used, nodes, sol = measure(sol.R_stator_from_rotor, {n: 1.0 for n in search}, used)
+            obs = observations(lines, rig)
+        base = dict(windows=used, solver=cfg.solver, nodes={n: len(v) for n, v in nodes.items()})
+        if sol.R_stator_from_rotor is None or len(obs) < cfg.min_points:
+            return _Candidate(PoseEstimate("lost", f"patent solver: {sol.reason or 'too few line points'}",
+                                           **base), obs=obs, lines=lines)
+        R = sol.R_stator_from_rotor
+        # judged by every line point it must explain (evaluated, not fitted)
+        r = solvers.residuals_px(R, obs, rig.grid, rig.radius_mm)
+        inl = np.abs(r) < 2.5
+        rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
+        base.update(elements={n: element_of_centre(rig, self.cameras[n], R) for n in lines},
+                    points={n: int((inl & (obs.sensor == s)).sum()) for s, n in enumerate(lines)})
+        return _Candidate(PoseEstimate("ok", "", R, rms, **base), None, obs, lines, residuals=r, inlier=inl,
+                          pl_rad=sol.protection_rad, spin_check=sol.spin_disagreement_rad)
 
     # ------------------------------------------------------------------ judge
     def _judge(self, cand: _Candidate, t_s: float) -> PoseEstimate:
         """Gather the evidence of a solved candidate and give its status (module docstring)."""
-        if cand.est.status != "ok" or cand.fit is None:
+        if cand.est.status != "ok" or not cand.solved:
             return cand.est
         if cand.source == "acquired" and cand.ambiguity_deg > 0 and self._ok:
             self._snap_to_continuity(cand, t_s)
@@ -405,16 +447,17 @@ class Tracker:
         grid = rig.grid
         # residuals against the scatter along each edge
         group = ((obs.sensor * 2 + obs.family) * 1000 + obs.index) * 1000 + obs.edge
-        scatter, residual, _ = judge.local_scatter_px(fit.residuals_px, group, obs.frac, fit.inlier)
+        scatter, residual, _ = judge.local_scatter_px(cand.residuals, group, obs.frac, cand.inlier)
         if not np.isfinite(residual):
-            residual = fit.residual_px     # no edge with enough sites: judged by the floor alone
-        r_in = fit.residuals_px[fit.inlier]
-        pl = judge.protection_rad(fit.H_rotor, r_in, th) if fit.H_rotor is not None else float("inf")
-        pl += cand.extra_rad
-        # each sensor's own fit against the joint one
+            residual = est.residual_px     # no edge with enough sites: judged by the floor alone
+        pl = cand.pl_rad
+        # two independent paths: each sensor's own fit against the joint one (least squares),
+        # the spin from Q1 against the spin from Q2 (the patent's closed forms)
         sensors = []
         names = list(cand.lines)
-        if len(names) > 1:
+        if np.isfinite(cand.spin_check):
+            sensors.append(("Q2's spin (patent eq. 8 on Q2)", cand.spin_check, 2.0 * pl))
+        if fit is not None and len(names) > 1:
             for s, name in enumerate(names):
                 m = fit.inlier & (obs.sensor == s)
                 if m.sum() < th.min_sensor_points:
@@ -534,8 +577,8 @@ class Tracker:
     # ------------------------------------------------------------------ state
     def _commit(self, cand: _Candidate, est: PoseEstimate, t_s: float) -> PoseEstimate:
         """Update the tracker's state from the judged estimate and return it."""
-        if cand.fit is not None:
-            self._init = None          # a start is used for the first frame that could be fitted
+        if cand.solved:
+            self._init = None          # a start is used for the first frame that could be solved
         if est.status == "ok":
             jump = self._element_jump(est) if cand.source == "track" else ""
             if jump:
@@ -558,13 +601,6 @@ class Tracker:
             self._codes = cand.codes_acc
             self._ambiguity = est.spin_ambiguity_deg
             self._why = est.reason
-            self._elements = dict(est.elements)
-        elif est.R_track is not None and cand.source in ("track", "init") and est.evidence is None:
-            # the reported solver failed but the image fit holds: keep tracking on it (its
-            # identity is the one tracking had)
-            if cand.source == "init":
-                self._identity, self._start_w, self._follow = "init", self._init_w, []
-            self._follow = (self._follow + [(t_s, est.R_track)])[-2:]
             self._elements = dict(est.elements)
         # otherwise rejected: keep predicting from the last followed poses (the search radius
         # grows with the time since)
@@ -608,10 +644,10 @@ class Tracker:
                 lines[name] = (cam, dataclasses.replace(lp, index=idx, edge=edge))
             cand.lines = lines
             cand.obs = observations(lines, rig)
-            cand.fit = dataclasses.replace(cand.fit, R_stator_from_rotor=cand.fit.R_stator_from_rotor @ S)
+            if cand.fit is not None:
+                cand.fit = dataclasses.replace(cand.fit, R_stator_from_rotor=cand.fit.R_stator_from_rotor @ S)
             cand.est = dataclasses.replace(
                 cand.est, R_stator_from_rotor=R,
-                R_track=None if cand.est.R_track is None else cand.est.R_track @ S,
                 elements={k: element_of_centre(rig, self.cameras[k], R) for k in cand.est.elements})
         cand.snapped = self._continuity_settles(self._ok, cand.est.R_stator_from_rotor, t_s,
                                                 min(cand.ambiguity_deg, self._cell_deg()))

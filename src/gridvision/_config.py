@@ -163,23 +163,16 @@ def describe_fields(cls) -> list[dict]:
 
 
 def load_toml(path: str | Path) -> dict:
-    """Read a TOML file; a syntax error becomes a :class:`ConfigError` naming the file."""
+    """Read a TOML file; a missing, unreadable or binary file or a syntax error becomes a
+    :class:`ConfigError` naming the file."""
     import tomllib
 
     path = Path(path)
+    text = read_text_file(path, "TOML file")
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, not a TOML file") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not a text TOML file (byte {exc.start} is not UTF-8)") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc})") from None
 
 
 # quaternions typed or printed by hand are rarely exactly unit length: within this relative

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
 from pathlib import Path
@@ -20,38 +21,23 @@ EPILOG = ("exit status: 0 done; 2 bad input or a refused request (one line on st
           "asks (default: none was ok); 130 interrupted")
 
 
-def _finite_positive(text: str) -> float:
-    import math
+def _argument(convert, accept, expected: str):
+    """An argparse type: ``convert`` the text, refuse it unless ``accept(value)``."""
+    def parse(text: str):
+        try:
+            v = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}") from None
+        if not accept(v):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return v
 
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
-    return v
-
-
-def _fraction(text: str) -> float:
-    import math
-
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a fraction 0..1, got {text!r}") from None
-    if not math.isfinite(v) or not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a fraction 0..1, got {text!r}")
-    return v
+    return parse
 
 
-def _workers(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return v
+_finite_positive = _argument(float, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+_fraction = _argument(float, lambda v: math.isfinite(v) and 0.0 <= v <= 1.0, "a fraction 0..1")
+_workers = _argument(int, lambda v: v >= 1, "a whole number >= 1")
 
 
 def _parse_windows(items: list[str], sensor_names: list[str]) -> dict:

@@ -14,6 +14,8 @@ from gridvision.dataset import render_dataset
 from gridvision.rig import NoiseSpec, preset
 from gridvision.trajectory import table2
 
+from tolerances import CHUNK_VS_ONE_WORKER_DEG, NOISY_MAX_DEG
+
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
@@ -104,13 +106,42 @@ def test_output_is_atomic_and_errors_are_clear(dataset, tmp_path, capsys):
     assert not list(tmp_path.glob(".p.csv.*"))
 
 
-def test_parallel_chunks_are_stitched(dataset, tmp_path):
-    a, _ = recover_folder(dataset, preset("patent-dual"), tmp_path / "a.csv", init="truth", workers=1)
-    b, _ = recover_folder(dataset, preset("patent-dual"), tmp_path / "b.csv", init="truth", workers=2)
-    ra, ea = errors(tmp_path / "a.csv", dataset / "truth.csv")
-    rb, eb = errors(tmp_path / "b.csv", dataset / "truth.csv")
-    assert [r["status"] for r in rb] == ["ok"] * len(rb)
-    assert np.nanmax(eb) < 0.1 and b.counts == a.counts
+@pytest.fixture(scope="module")
+def one_and_two_workers(dataset, tmp_path_factory):
+    """The dataset recovered from the truth's start by one worker and by two (two chunks)."""
+    out = tmp_path_factory.mktemp("chunks")
+    a, _ = recover_folder(dataset, preset("patent-dual"), out / "a.csv", init="truth", workers=1)
+    b, _ = recover_folder(dataset, preset("patent-dual"), out / "b.csv", init="truth", workers=2)
+    return (a, *errors(out / "a.csv", dataset / "truth.csv")), (b, *errors(out / "b.csv", dataset / "truth.csv"))
+
+
+#: columns of a stitched chunk that may differ from one worker's: how the identity was settled
+#: (from the start vs by continuity across the chunk boundary) and the grid elements (below)
+_STITCH_MAY_DIFFER = ("identity", "element_Q1", "element_Q2")
+
+
+def test_parallel_chunks_are_stitched(one_and_two_workers):
+    (a, ra, ea), (b, rb, eb) = one_and_two_workers
+    assert b.frames == a.frames == len(rb) == len(ra) and b.counts == a.counts
+    assert [r["status"] for r in rb] == ["ok"] * len(rb) and np.nanmax(eb) < NOISY_MAX_DEG
+    pose = gio.TRUTH_COLUMNS[2:15]
+    for x, y in zip(ra, rb):
+        # row by row what one worker wrote: frame, time, status, reason, points, nodes,
+        # windows, residuals, standard deviations, protection level, readout rate ...
+        assert {k: v for k, v in x.items() if k not in pose + _STITCH_MAY_DIFFER} == \
+            {k: v for k, v in y.items() if k not in pose + _STITCH_MAY_DIFFER}
+        # ... and the same pose
+        qa, qb = (cv.matrix_from_quat_wxyz(np.array([float(r[k]) for k in ("qw", "qx", "qy", "qz")])) for r in (x, y))
+        assert np.rad2deg(cv.angle_between_rotations(qa, qb)) < CHUNK_VS_ONE_WORKER_DEG
+    # the second chunk's identity came across the boundary by continuity
+    assert any(r["identity"] == "continuity" for r in rb) and not any(r["identity"] == "continuity" for r in ra)
+
+
+@pytest.mark.xfail(strict=True, reason="batch._stitch turns a chunk's poses by the grid's spin symmetry but not "
+                                       "its elements: j stays in the acquisition's labelling (e.g. 19:54 for 19:0)")
+def test_parallel_chunks_report_the_grid_elements_of_one_worker(one_and_two_workers):
+    (_, ra, _), (_, rb, _) = one_and_two_workers
+    assert [(r["element_Q1"], r["element_Q2"]) for r in rb] == [(r["element_Q1"], r["element_Q2"]) for r in ra]
 
 
 def test_frames_not_rendered_by_gridvision(tmp_path):

@@ -27,19 +27,50 @@ def test_lines_measured_where_predicted_at_the_true_pose():
         assert np.abs(lp.offset_px).max() < EXTRACT_PX
 
 
+def crossing_offsets(rig, spec, lp, R_pred, R_true):
+    """For each measured site: where the true line (``R_true``, independent pinhole) crosses the
+    image normal at the site predicted by ``R_pred``, as a signed distance along that normal
+    (px), and the normal itself (from the site's tangent, +90 deg)."""
+    g = rig.grid
+    da, db = np.deg2rad(g.d_alpha_deg), np.deg2rad(g.d_beta_deg)
+    s = np.linspace(-1.0, 1.0, 2001)                    # along the line, a cell either side
+    out, normals = [], []
+    for fam, idx, edge, frac in zip(lp.family, lp.index, lp.edge, lp.frac):
+        if fam == 0:                                    # alpha-line k: beta varies along it
+            a0, b0 = idx * da, (edge + frac) * db
+            a, b, step = np.full_like(s, a0), b0 + s * db, (0.0, 1e-4)
+        else:                                           # beta-line j: alpha varies along it
+            a0, b0 = (edge + frac) * da, idx * db
+            a, b, step = a0 + s * da, np.full_like(s, b0), (1e-4, 0.0)
+        site, _ = project(rig, spec, R_pred, np.array([a0, a0 + step[0]]), np.array([b0, b0 + step[1]]))
+        t = (site[1] - site[0]) / np.linalg.norm(site[1] - site[0])
+        n = np.array([-t[1], t[0]])
+        line, _ = project(rig, spec, R_true, a, b)
+        along = (line - site[0]) @ t
+        i = np.flatnonzero(np.diff(np.sign(along)))[0]
+        cross = line[i] + along[i] / (along[i] - along[i + 1]) * (line[i + 1] - line[i])
+        out.append((cross - site[0]) @ n)
+        normals.append(n)
+    return np.array(out), np.array(normals)
+
+
 def test_offsets_measure_a_pose_error():
     rig, R, frames = setup(2)
     from gridvision.conventions import matrix_from_rotvec
 
-    cam = rig.cameras[0]
+    cam, spec = rig.cameras[0], rig.sensors[0]
     img = extract.normalise_image(frames[cam.name], 8)
     R_off = matrix_from_rotvec([0.0, 0.0, np.deg2rad(0.2)]) @ R     # about Z: Q1's view shifts along X
     lp = extract.measure_lines(img, Window.full(192, 165), cam, R_off, rig.grid, 50.0, 5.0, 3.4)
-    # the true lines sit where R predicts: measured points match R's prediction, not R_off's
+    assert len(lp) > 50 and np.abs(lp.offset_px).max() > 0.5
+    # each offset is the distance, along the site's normal, from R_off's prediction to the
+    # true line: the pose error seen through an independent projection
+    want, normals = crossing_offsets(rig, spec, lp, R_off, R)
+    assert np.einsum("ij,ij->i", normals, lp.normal_px).min() > 0.999
+    assert np.abs(lp.offset_px - want).max() < EXTRACT_PX
+    # predicted from the truth, the same sites are found where predicted
     truth = extract.measure_lines(img, Window.full(192, 165), cam, R, rig.grid, 50.0, 5.0, 3.4)
-    assert np.abs(lp.offset_px).max() > 0.5
-    common = min(len(lp), len(truth))
-    assert common > 50
+    assert len(truth) > 50 and np.abs(truth.offset_px).max() < EXTRACT_PX
 
 
 def test_nodes_match_independent_projection():

@@ -72,8 +72,10 @@ def test_patent_shaft_dual_forward_inverse(A_Q_deg):
 
 
 def test_patent_eq24_as_printed_for_equal_angles():
-    # eq. 24 with A_Q1 = A_Q2 (erratum: eq. 24c's "cos^2 Q1" is cos^2 A_Q1) equals our root
-    A = np.deg2rad(70.0)
+    # eq. 24 with A_Q1 = A_Q2 (erratum: eq. 24c's "cos^2 Q1" is cos^2 A_Q1), written here as
+    # printed, gives the roots of the solver's quadratic: the solver's cos A is the feasible
+    # printed root, and it counts the feasible printed roots
+    A, max_incl = np.deg2rad(70.0), np.deg2rad(45.0)
     for R in random_cone(20, 40, seed=7).R_stator_from_rotor:
         u = R[:, 0]
         ca1 = np.array([np.cos(A), np.sin(A), 0]) @ u
@@ -82,11 +84,17 @@ def test_patent_eq24_as_printed_for_equal_angles():
         N = (1 + np.cos(A) ** 2) * (ca1**2 + ca2**2 - np.sin(A) ** 2)
         roots = (M + np.array([1, -1]) * np.sqrt(M * M - N)) / (1 + np.cos(A) ** 2)
         assert np.min(np.abs(roots - u[0])) < 1e-9
+        got, n_feas = solvers.patent_shaft_dual(np.arccos(ca1), np.arccos(ca2), A, A, max_incl)
+        feasible = roots[roots >= np.cos(max_incl) - 1e-9]
+        assert n_feas == len(feasible) >= 1
+        assert np.isclose(got[0], feasible.max(), atol=1e-9)
+        # cos Phi, cos Theta from eq. 22-23 with that root
+        assert np.allclose(got[1:], (np.array([ca1, ca2]) - np.cos(A) * got[0]) / np.sin(A), atol=1e-9)
 
 
 def test_patent_centre_angles_and_spin_forward_inverse():
     g = GridSpec()
-    da, db = np.deg2rad(5.0), np.deg2rad(5.0)
+    da, db = np.deg2rad(g.d_alpha_deg), np.deg2rad(g.d_beta_deg)
     q = np.array([0.0, 1.0, 0.0])
     for R in random_cone(40, 40, seed=8).R_stator_from_rotor:
         aQ, bQ = cv.rotor_alpha_beta_from_direction(q @ R)
@@ -99,6 +107,14 @@ def test_patent_centre_angles_and_spin_forward_inverse():
         spin = solvers.patent_spin(R[:, 0], q, bQ)
         assert np.isclose(np.angle(np.exp(1j * (spin - cv.patent_angles_from_matrix(R)[3]))), 0, atol=1e-9)
         assert cv.angle_between_rotations(solvers.patent_rotation(R[:, 0], spin), R) < 1e-8
+        # the chain as the patent runs it: the shaft from the two centres' alphas (eq. 20-24),
+        # beta_Q from the node angles (eq. 14-19), the spin from that beta_Q (eq. 8): no truth
+        # but the measured angles goes in
+        q2 = np.array([0.0, 0.0, 1.0])
+        u_got, _ = solvers.patent_shaft_dual(np.arccos(q @ R[:, 0]), np.arccos(q2 @ R[:, 0]), np.pi / 2, np.pi / 2,
+                                             np.deg2rad(45))
+        spin_got = solvers.patent_spin(u_got, q, b_got)
+        assert cv.angle_between_rotations(solvers.patent_rotation(u_got, spin_got), R) < 1e-9
     assert g.n_beta_lines == 72
 
 

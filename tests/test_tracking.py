@@ -12,6 +12,7 @@ from gridvision.rig import CodingSpec, IlluminationSpec, NoiseSpec, Window, pres
 from gridvision.tracking import RecoverConfig, Tracker, search_radius_px
 from gridvision.trajectory import random_cone, table2
 
+from _geometry import pinhole
 from tolerances import NOISE_FREE_MAX_DEG, NOISY_MAX_DEG, NOISY_RMS_DEG, PATENT_VS_LSQ_DEG, WRONG_OK_DEG
 
 
@@ -129,16 +130,37 @@ def test_a_jump_beyond_the_search_radius_never_reports_a_wrong_ok():
     rig = preset("patent-dual")
     r = RigRenderer(rig)
     full = {c.name: Window.full(192, 165) for c in rig.cameras}
+    dt = 1 / 480
+    # r_m in degrees of a turn about Z, which moves Q1's view along its rows: px over the
+    # independent pinhole's px per mm of surface, over the radius
+    r_m, _ = search_radius_px(rig, rig.cameras[0], dt)
+    fx = pinhole(rig, rig.sensors[0])[2]
+    r_m_deg = np.rad2deg(r_m / (fx / rig.sensors[0].working_distance_mm) / rig.radius_mm)
     R0 = np.eye(3)
-    for deg in (3.0, 7.0, 20.0):
+
+    def jump(deg):
         R1 = cv.matrix_from_rotvec(np.deg2rad([0.0, 0.0, deg]))
         trk = Tracker(rig, init_R=R0)
         trk.step({k: (v, full[k]) for k, v in r.render(R0).items()}, 0.0)
-        est = trk.step({k: (v, full[k]) for k, v in r.render(R1).items()}, 1 / 480)
+        est = trk.step({k: (v, full[k]) for k, v in r.render(R1).items()}, dt)
+        err = (np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, R1))
+               if est.R_stator_from_rotor is not None else np.inf)
+        return est, err
+
+    # the control: 0.5 deg in 1/480 s (240 deg/s, under the rated 360) is within r_m and is
+    # tracked, so what follows is not passed by losing every frame
+    est, err = jump(0.5)
+    assert est.status == "ok" and err < NOISE_FREE_MAX_DEG, est.reason
+    assert 0.5 < rig.rated_speed_deg_s * dt < r_m_deg
+    for deg in (3.0, 7.0, 20.0):
+        assert deg > r_m_deg
+        est, err = jump(deg)
         if est.status == "ok":
-            assert np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, R1)) < WRONG_OK_DEG
+            assert err < WRONG_OK_DEG
         else:
             assert est.status == "lost" and est.reason
+    # four cells in one frame: the tracker must see that it has lost the grid
+    assert est.status == "lost"
 
 
 def test_rated_speed_tracking_never_loses_lock():

@@ -29,3 +29,14 @@ WRONG_OK_DEG = 0.5
 #: patent closed forms vs least squares on noise-free frames: the closed forms use two nodes
 #: per sensor (measured to ~0.03 px), the fit hundreds of points
 PATENT_VS_LSQ_DEG = 0.02
+#: the readout model's closed form vs the same frame clocked out row by row and pixel by pixel
+#: in the test: up to 31,680 float64 additions, rounding ~ n eps ~ 1e-11 relative
+CLOCK_SUM_REL = 1e-9
+#: the default readout constants are calibrated (not derived) so that the quarter window reads
+#: at the patent's 480 fps; the rounded 6.2 MHz pixel rate gives 482 fps, 0.4 % off
+PATENT_QUARTER_FPS_REL = 0.02
+#: one worker vs chunks recovered in parallel (tests/test_batch.py): a chunk starts from an
+#: absolute acquisition instead of the previous frame's prediction, so its first frames sample
+#: the same image from slightly different predicted sites; measured 2.4e-7 deg at most, 1e-13
+#: a few frames on
+CHUNK_VS_ONE_WORKER_DEG = 1e-5

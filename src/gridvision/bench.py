@@ -265,6 +265,9 @@ def _table2_side_by_side(res: CaseResult, traj: Trajectory) -> list[dict]:
     if have.any():
         ang[have] = np.rad2deg(cv.paper_angles_from_matrix(Rs[have])[:, :3])
     out = []
+    from .paperstudy import printed_max_errors
+
+    printed = printed_max_errors()
     for r in rows:
         sel = labels == f"{r['group']},{r['step']}"
         rec = np.nanmean(ang[sel], axis=0) if sel.any() and np.isfinite(ang[sel]).any() else np.full(3, np.nan)
@@ -272,6 +275,7 @@ def _table2_side_by_side(res: CaseResult, traj: Trajectory) -> list[dict]:
         meas = np.array([r["meas_phi_x_deg"], r["meas_phi_y_deg"], r["meas_phi_z_deg"]])
         out.append({"group": r["group"], "step": r["step"], "spec": spec.tolist(), "paper": meas.tolist(),
                     "paper_max_err": float(np.max(np.abs(meas - spec))),
+                    "paper_printed_max_err": printed.get((r["group"], r["step"])),
                     "gridvision": rec.tolist(), "gridvision_max_err": float(np.max(np.abs(rec - spec)))
                     if np.isfinite(rec).all() else float("nan"), "frames": int(sel.sum())})
     return out
@@ -588,14 +592,19 @@ def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: f
         md += ["## The paper's Table 2 beside gridvision", "",
                "Specified (phi_X, phi_Y, phi_z), the paper's measured values (Lee & Zhou 2003, dual "
                "optical-mouse encoder), and gridvision's recovered values (mean over the frames held at "
-               "that step) for the same motion; max err is the largest deviation from the specification.", "",
-               "| group | step | specified | paper measured | paper max err | gridvision | gridvision max err |",
+               "that step) for the same motion; max err is the largest deviation from the specification, "
+               "recomputed from the values (the paper's own printed max error beside it; they differ where "
+               "the paper's column does, e.g. row Y,2).", "",
+               "| group | step | specified | paper measured | paper max err (recomputed / printed) | gridvision | "
+               "gridvision max err |",
                "|---|---|---|---|---|---|---|"]
         for r in result["table2"]:
             f = lambda v: ", ".join(f"{x:.2f}" for x in v)  # noqa: E731
             g = lambda v: ", ".join(f"{x:.4f}" for x in v)  # noqa: E731
-            md.append(f"| {r['group']} | {r['step']} | {f(r['spec'])} | {f(r['paper'])} | {r['paper_max_err']:.2f} | "
-                      f"{g(r['gridvision'])} | {r['gridvision_max_err']:.4f} |")
+            pr = r.get("paper_printed_max_err")
+            printed = "n/a" if pr is None else f"{pr:.2f}"
+            md.append(f"| {r['group']} | {r['step']} | {f(r['spec'])} | {f(r['paper'])} | {r['paper_max_err']:.2f} / "
+                      f"{printed} | {g(r['gridvision'])} | {r['gridvision_max_err']:.4f} |")
         md.append("")
     md += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures] + [""]
     md += ["## Rig", "", "```toml", rig_to_toml(rig), "```", ""]

@@ -100,7 +100,7 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
     dist_px = np.linalg.norm(uv - uv[i0], axis=1)
     dist_px[i0] = np.inf
     near = np.argsort(dist_px)[:2]
-    near = [i for i in near if dist_px[i] < 2.0 * cell_px(rig, cam)]
+    near = [i for i in near if dist_px[i] < thresholds.acquire_neighbour_cells * cell_px(rig, cam)]
     if not near:
         return Acquisition(None, 0.0, "acquisition: no neighbouring junction near the centre")
     da, db = np.deg2rad(g.d_alpha_deg), np.deg2rad(g.d_beta_deg)
@@ -116,10 +116,11 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
     r1 = direction_from_rotor_alpha_beta(kb * da, jb * db)
     Rs = np.concatenate([_triad(np.broadcast_to(d[i0], r0.shape), np.broadcast_to(d[i], r0.shape), r0, r1)
                          for i in near])
-    tau = 0.3 * min(da, db) * R1
+    tau = thresholds.acquire_node_cells * min(da, db) * R1
     dist, _, _ = _node_distance_mm(Rs, D, g, R1)
     score = np.mean(np.minimum(dist, tau) ** 2, axis=1)
-    feasible = Rs[:, 0, 0] >= np.cos(np.deg2rad(rig.max_inclination_deg + 10.0))
+    cone = np.cos(np.deg2rad(rig.max_inclination_deg + thresholds.acquire_cone_margin_deg))
+    feasible = Rs[:, 0, 0] >= cone
     order = [i for i in np.argsort(score) if feasible[i]][:8]
     if not order:
         return Acquisition(None, 0.0, "acquisition: no hypothesis puts the shaft in its feasible range")
@@ -134,7 +135,7 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
             R = solvers.wahba(D[m], direction_from_rotor_alpha_beta(k[0][m] * da, j[0][m] * db))
         dist, _, _ = _node_distance_mm(R[None], D, g, R1)
         s = float(np.sqrt(np.mean(np.minimum(dist[0], tau) ** 2)))
-        if R[0, 0] >= np.cos(np.deg2rad(rig.max_inclination_deg + 10.0)):
+        if R[0, 0] >= cone:
             refined.append((s, R))
     if not refined:
         return Acquisition(None, 0.0, "acquisition: refined hypotheses left the feasible range")
@@ -144,7 +145,8 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
     # hypotheses that are the same pose up to the grid's spin symmetry do not compete
     rivals = [(s, R) for s, R in refined[1:] if not _same_up_to_spin(R, best_R, sym)]
     runner = rivals[0][0] if rivals else float("inf")
-    close = tuple(R for s, R in rivals[:2] if s < 2.0 * best_s + 0.05 * tau)
+    close = tuple(R for s, R in rivals[:2]
+                  if s < thresholds.acquire_refine_factor * best_s + thresholds.acquire_refine_slack * tau)
     reason = ""
     ambiguity = sym if sym < 360.0 else 0.0
     codes = None
@@ -162,7 +164,7 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
         else:
             ambiguity = max(g.d_beta_deg, sym if sym < 360.0 else 0.0)
             reason = f"line codes read but not conclusive ({codes.n_lines} lines)"
-    if runner < 1.5 * best_s + 0.02 * tau:
+    if runner < thresholds.acquire_score_factor * best_s + thresholds.acquire_score_slack * tau:
         ambiguity = max(ambiguity, g.d_beta_deg)
         reason = (f"another alpha index explains the junctions nearly as well "
                   f"({runner:.3f} vs {best_s:.3f} mm)")

@@ -45,14 +45,17 @@ __all__ = ["Thresholds", "Evidence", "local_scatter_px", "protection_rad", "sens
 
 @dataclass(frozen=True)
 class Thresholds:
-    """Every constant of the judge, with its reason (angles in deg, lengths in px)."""
+    """Every threshold of recovery -- the judge, and the identification and tracking stages before
+    it -- with its reason (angles in deg, lengths in px; ``RecoverConfig.thresholds``)."""
 
     #: the fit's RMS residual may exceed the local scatter by this factor: the local line fit
     #: absorbs the lines' own curvature over one edge (2 of 5 sites' degrees of freedom), and the
-    #: centroid's pose-dependent bias near crossings adds a little; measured ratios on clean and
-    #: noisy renders stay below 2
+    #: centroid's pose-dependent bias near crossings adds a little.  Measured on Table 2 XYz
+    #: (patent-dual, 2 DN, 0.7 px blur): median 1.1, largest 2.1
     residual_ratio: float = 3.0
-    #: residuals below this are never judged too large (renderer and centroid bias: ~0.03 px)
+    #: residuals below this are never judged too large: on noise-free renders the scatter is
+    #: tiny and the renderer's and centroid's own bias (~0.03 px) dominates (measured residuals
+    #: up to 0.036 px, 7 x the scatter)
     residual_floor_px: float = 0.06
     #: k of the protection level: multiples of the fit's largest 1-sigma axis
     protection_k: float = 5.0
@@ -81,6 +84,41 @@ class Thresholds:
     #: the presets give 0.02 deg (two sensors) to 0.25 deg (one sensor, whose roll about its
     #: optical axis rests on a small window); swapped sensors or a wrong rig give 0.8-1.7 deg
     alert_limit_deg: float = 0.5
+
+    # -- identification and tracking (the stages before the judge)
+    #: tracking trusts a line's identity only if it is found within this fraction of a cell of
+    #: its predicted place (the search radius r_m is capped a little above, at 0.4 cell)
+    identity_limit_cells: float = 0.33
+    #: lines that moved more than this (px, 90th percentile) from their prediction are measured
+    #: again in a narrow pass around the first estimate
+    second_pass_px: float = 1.0
+    #: the narrow pass's search half-length (px): the first estimate is within a pixel
+    narrow_search_px: float = 1.0
+    #: a line point farther than this (px) from the estimate's line is an outlier (dust,
+    #: highlights); the least-squares fit uses the same figure
+    outlier_px: float = 2.5
+    #: acquisition: a rival alpha index whose refined fit's residual is within this factor
+    #: (plus ``acquire_rival_px``) of the best one is not excluded, and the frame is ambiguous
+    acquire_rival_factor: float = 1.2
+    acquire_rival_px: float = 0.02
+    #: acquisition's search half-length, as a fraction of a cell (the prediction is a junction
+    #: fit, a fraction of a cell off)
+    acquire_search_cells: float = 0.4
+    #: acquisition: a junction counts as on a grid node within this fraction of a cell (the
+    #: skeleton's junctions are about a pixel off, a cell is tens of pixels)
+    acquire_node_cells: float = 0.3
+    #: acquisition: the junction next to the centre's must lie within this many cells of it
+    acquire_neighbour_cells: float = 2.0
+    #: acquisition: hypotheses are kept while their shaft lies within the rig's feasible cone
+    #: plus this margin (deg), so that a pose at the cone's edge is not lost to noise
+    acquire_cone_margin_deg: float = 10.0
+    #: acquisition: another alpha index whose junction score (RMS surface distance) is within
+    #: this factor (plus this fraction of the node tolerance) of the best makes the frame
+    #: ambiguous; rivals within the looser pair are refined on the line points to decide
+    acquire_score_factor: float = 1.5
+    acquire_score_slack: float = 0.02
+    acquire_refine_factor: float = 2.0
+    acquire_refine_slack: float = 0.05
 
 
 @dataclass(frozen=True)

@@ -52,10 +52,6 @@ __all__ = ["RecoverConfig", "PoseEstimate", "Tracker", "search_radius_px", "choo
 
 STATUSES = ("ok", "ambiguous", "lost", "bad-image")
 
-#: tracking trusts a line's identity only if it is found within this fraction of a cell of its
-#: predicted place (the search radius is capped a little above, at 0.4 cell)
-IDENTITY_LIMIT_CELLS = 0.33
-
 
 @dataclass(frozen=True)
 class RecoverConfig:
@@ -65,7 +61,7 @@ class RecoverConfig:
     (the patent's partial readout), "full" the whole frame.  solver: "lsq" or "patent".
     reacquire: acquire again, in the same frame, when a tracked frame is rejected.
 
-    thresholds: the judge's constants (:class:`gridvision.judge.Thresholds`).
+    thresholds: every threshold of the stages, with its reason (:class:`gridvision.judge.Thresholds`).
     """
 
     window: str = "quarter"
@@ -303,7 +299,7 @@ class Tracker:
         acq = identify.acquire(self.rig, self.cameras, frames, self.th)
         if acq.R_stator_from_rotor is None:
             return _Candidate(PoseEstimate("lost", acq.reason, solver=self.config.solver), source="acquired")
-        search = {n: 0.4 * cell_px(self.rig, c) for n, c in self.cameras.items()}
+        search = {n: self.th.acquire_search_cells * cell_px(self.rig, c) for n, c in self.cameras.items()}
         # refine the best hypothesis and its close rivals (other alpha indices); the fit
         # residual decides, and a near tie stays ambiguous
         tries = [self._solve(frames, R, search, tracking=False)
@@ -313,7 +309,8 @@ class Tracker:
         best.source, best.frames = "acquired", frames
         best.ambiguity_deg, best.ambiguity_why = acq.spin_ambiguity_deg, acq.reason
         others = [c for c in tries[1:] if c.est.status == "ok"]
-        if best.est.status == "ok" and others and others[0].est.residual_px < 1.2 * best.est.residual_px + 0.02:
+        if best.est.status == "ok" and others and others[0].est.residual_px < (
+                self.th.acquire_rival_factor * best.est.residual_px + self.th.acquire_rival_px):
             best.ambiguity_deg = max(best.ambiguity_deg, self.rig.grid.d_beta_deg)
             best.ambiguity_why = (f"another alpha index fits nearly as well (residual "
                                   f"{others[0].est.residual_px:.3f} vs {best.est.residual_px:.3f} px)")
@@ -339,7 +336,7 @@ class Tracker:
     def _identity_limit(self, lines) -> float:
         """A line found farther than this (px) from its predicted place may be its neighbour
         (the grid is periodic): beyond a third of a cell the identities are not certain."""
-        return IDENTITY_LIMIT_CELLS * min(cell_px(self.rig, self.cameras[n]) for n in lines)
+        return self.th.identity_limit_cells * min(cell_px(self.rig, self.cameras[n]) for n in lines)
 
     def _moved_too_far(self, moved_px: float, lines, used, residual=float("nan")) -> _Candidate | None:
         limit = self._identity_limit(lines)
@@ -347,7 +344,7 @@ class Tracker:
             return None
         return _Candidate(PoseEstimate(
             "lost", f"lines moved {moved_px:.1f} px from their predicted places, more than "
-            f"{IDENTITY_LIMIT_CELLS:g} of a grid cell ({limit:.1f} px): their identity is not certain",
+            f"{self.th.identity_limit_cells:g} of a grid cell ({limit:.1f} px): their identity is not certain",
             windows=used, solver=self.config.solver, residual_px=residual))
 
     def _solve_lsq(self, frames, prior, search, tracking: bool) -> _Candidate:
@@ -358,7 +355,7 @@ class Tracker:
         if len(obs) < cfg.min_points:
             return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points found near their predicted "
                                            f"places", windows=used, solver=cfg.solver))
-        fit = solvers.fit_rotation(prior, obs, self.rig.grid, self.rig.radius_mm)
+        fit = solvers.fit_rotation(prior, obs, self.rig.grid, self.rig.radius_mm, outlier_px=self.th.outlier_px)
         # how far the lines moved from their predicted places (robust: 90th percentile over
         # the inliers, so a stray point does not count)
         moved = np.abs(fit.residuals_px - fit.initial_residuals_px)[fit.inlier]
@@ -367,14 +364,16 @@ class Tracker:
             far = self._moved_too_far(moved_px, lines, used, fit.residual_px)
             if far is not None:
                 return far
-        if moved_px > 1.0 or not tracking:
+        if moved_px > self.th.second_pass_px or not tracking:
             # a second, narrow pass centred on the refined pose when the prediction was far off
-            lines, used = self._measure(frames, fit.R_stator_from_rotor, {n: 1.0 for n in search}, used)
+            lines, used = self._measure(frames, fit.R_stator_from_rotor,
+                                        {n: self.th.narrow_search_px for n in search}, used)
             obs = observations(lines, self.rig)
             if len(obs) < cfg.min_points:
                 return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points on the second pass",
                                                windows=used, solver=cfg.solver))
-            fit = solvers.fit_rotation(fit.R_stator_from_rotor, obs, self.rig.grid, self.rig.radius_mm)
+            fit = solvers.fit_rotation(fit.R_stator_from_rotor, obs, self.rig.grid, self.rig.radius_mm,
+                                       outlier_px=self.th.outlier_px)
         R = fit.R_stator_from_rotor
         n_in = int(fit.inlier.sum())
         std = tuple(float(np.rad2deg(np.sqrt(max(v, 0.0)))) for v in np.diag(fit.cov_stator_rad2))
@@ -417,9 +416,10 @@ class Tracker:
             far = self._moved_too_far(moved_px, lines, used)
             if far is not None:
                 return far
-        if sol.R_stator_from_rotor is not None and (moved_px > 1.0 or not tracking):
+        if sol.R_stator_from_rotor is not None and (moved_px > self.th.second_pass_px or not tracking):
             # the second, narrow pass around the closed forms' own estimate
-            lines, used, nodes, sol = measure(sol.R_stator_from_rotor, {n: 1.0 for n in search}, used)
+            lines, used, nodes, sol = measure(sol.R_stator_from_rotor, {n: self.th.narrow_search_px for n in search},
+                                              used)
             obs = observations(lines, rig)
         base = dict(windows=used, solver=cfg.solver, nodes={n: len(v) for n, v in nodes.items()})
         if sol.R_stator_from_rotor is None or len(obs) < cfg.min_points:
@@ -428,7 +428,7 @@ class Tracker:
         R = sol.R_stator_from_rotor
         # judged by every line point it must explain (evaluated, not fitted)
         r = solvers.residuals_px(R, obs, rig.grid, rig.radius_mm)
-        inl = np.abs(r) < 2.5
+        inl = np.abs(r) < self.th.outlier_px
         rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
         base.update(elements={n: element_of_centre(rig, self.cameras[n], R) for n in lines},
                     points={n: int((inl & (obs.sensor == s)).sum()) for s, n in enumerate(lines)})

@@ -22,29 +22,23 @@ import argparse
 import dataclasses
 import json
 import sys
-import time
 
 import _onecore  # noqa: F401  (one thread, before numpy loads)
 import numpy as np
 
 
 def run_sequence(rig, traj, config, init=True, frames=None):
-    from gridvision import conventions as cv
-    from gridvision.render import RigRenderer
-    from gridvision.rig import Window
+    """Render (once; pass ``frames`` back to reuse them) and track a trajectory; returns the
+    estimates, the tracking seconds (rendering excluded) and the frames."""
+    from gridvision.sequence import drive, rendered, truth_velocity
     from gridvision.tracking import Tracker
 
-    full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
     if frames is None:
-        r = RigRenderer(rig)
-        frames = [{k: (v, full[k]) for k, v in r.render(R, i).items()} for i, R in enumerate(traj.R_stator_from_rotor)]
-    w0 = cv.angular_velocity_rad_s(traj.R_stator_from_rotor[0], traj.R_stator_from_rotor[1], traj.t_s[1] - traj.t_s[0])
+        frames = list(rendered(rig, traj))
     trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None,
-                  init_w_rad_s=w0 if init else None)
-    t0 = time.perf_counter()
-    ests = [trk.step(f, traj.t_s[i]) for i, f in enumerate(frames)]
-    dt = time.perf_counter() - t0
-    return ests, dt, frames
+                  init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s) if init else None)
+    steps = list(drive(frames, {"run": trk}))
+    return [s.estimates["run"] for s in steps], sum(s.seconds["run"] for s in steps), frames
 
 
 def summarise(ests, R_true, modulo=0.0):
@@ -66,15 +60,12 @@ def summarise(ests, R_true, modulo=0.0):
 
 
 def acquire_each(rig, traj, modulo):
-    from gridvision.render import RigRenderer
-    from gridvision.rig import Window
+    """Every frame acquired on its own (no start, no tracking)."""
+    from gridvision.sequence import drive, rendered
     from gridvision.tracking import Tracker
 
-    r = RigRenderer(rig)
-    full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
-    ests = []
-    for i, R in enumerate(traj.R_stator_from_rotor):
-        ests.append(Tracker(rig).step({k: (v, full[k]) for k, v in r.render(R, i).items()}))
+    ests = [s.estimates["each"] for s in drive(rendered(rig, traj), {"each": Tracker(rig)},
+                                                fresh=lambda _: Tracker(rig))]
     return summarise(ests, traj.R_stator_from_rotor, modulo)
 
 

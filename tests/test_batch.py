@@ -14,7 +14,7 @@ from gridvision.dataset import render_dataset
 from gridvision.rig import NoiseSpec, preset
 from gridvision.trajectory import table2
 
-from tolerances import CHUNK_VS_ONE_WORKER_DEG, NOISY_MAX_DEG
+from tolerances import CHUNK_VS_ONE_WORKER_DEG, NOISY_MAX_DEG, SINGLE_SENSOR_MAX_DEG
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +44,7 @@ def test_cli_recover_with_truth_init(dataset, tmp_path, capsys):
                  "--init", "truth", "--no-progress"]) == 0
     rows, err = errors(out, dataset / "truth.csv")
     assert list(rows[0]) == pose_columns(preset("patent-dual"))
-    assert all(r["status"] == "ok" for r in rows) and np.nanmax(err) < 0.1
+    assert all(r["status"] == "ok" for r in rows) and np.nanmax(err) < NOISY_MAX_DEG
     assert all(int(r["nodes_Q1"]) >= 1 and r["window_Q1"] for r in rows)
     assert float(rows[0]["readout_fps_Q1"]) > 400  # quarter window
     assert f"{len(rows)} ok" in capsys.readouterr().out
@@ -69,7 +69,7 @@ def test_cli_recover_absolute_and_quaternion_init(dataset, tmp_path):
     assert main(["recover", str(dataset), "--rig", "patent-dual", "--out", str(out2), "--no-progress",
                  "--init", "1,0,0,0", "--start-at-rest", "--full-frame", "--solver", "patent"]) == 0
     rows, err = errors(out2, dataset / "truth.csv")
-    assert all(r["status"] == "ok" and r["solver"] == "patent" for r in rows) and np.nanmax(err) < 0.1
+    assert all(r["status"] == "ok" and r["solver"] == "patent" for r in rows) and np.nanmax(err) < NOISY_MAX_DEG
     assert all(float(r["protection_deg"]) >= e for r, e in zip(rows, err))
     assert rows[0]["window_Q1"] == "0-164:0-191"
 
@@ -92,7 +92,7 @@ def test_bad_frames_are_reported_and_the_run_goes_on(dataset, tmp_path):
     assert rows[5]["status"] == "ok" and "expected 192 x 165" in rows[5]["reason"]   # Q2 carried it
     assert rows[7]["status"] == "bad-image"
     good = [i for i, r in enumerate(rows) if r["status"] == "ok"]
-    assert len(good) >= len(rows) - 3 and np.nanmax(err[good]) < 0.1
+    assert len(good) >= len(rows) - 3 and np.nanmax(err[good]) < NOISY_MAX_DEG
     assert s.counts["bad-image"] == 2
 
 
@@ -137,8 +137,6 @@ def test_parallel_chunks_are_stitched(one_and_two_workers):
     assert any(r["identity"] == "continuity" for r in rb) and not any(r["identity"] == "continuity" for r in ra)
 
 
-@pytest.mark.xfail(strict=True, reason="batch._stitch turns a chunk's poses by the grid's spin symmetry but not "
-                                       "its elements: j stays in the acquisition's labelling (e.g. 19:54 for 19:0)")
 def test_parallel_chunks_report_the_grid_elements_of_one_worker(one_and_two_workers):
     (_, ra, _), (_, rb, _) = one_and_two_workers
     assert [(r["element_Q1"], r["element_Q2"]) for r in rb] == [(r["element_Q1"], r["element_Q2"]) for r in ra]
@@ -157,6 +155,6 @@ def test_frames_not_rendered_by_gridvision(tmp_path):
         gio.write_frame(tmp_path / "Q1" / f"{i:06d}.tif", r.render(traj.R_stator_from_rotor[i], i)["Q1"])
     s, res = recover_folder(tmp_path, rig, tmp_path / "p.csv", init="1,0,0,0", frame_rate_hz=30.0)
     assert s.counts["ok"] == 6
-    assert all(cv.angle_between_rotations(e.R_stator_from_rotor, R) < np.deg2rad(0.05)
+    assert all(cv.angle_between_rotations(e.R_stator_from_rotor, R) < np.deg2rad(SINGLE_SENSOR_MAX_DEG)
                for e, R in zip(res, traj.R_stator_from_rotor[:6]))
     assert res[0].windows["Q1"].shape == (82, 96)   # the quarter window inside the full frame

@@ -11,6 +11,8 @@ from gridvision.conventions import matrix_from_rotvec
 from gridvision.evaluate import rotation_errors_deg
 from gridvision.trajectory import wander
 
+from tolerances import DRIFT_RATE_REL, FUSED_MAX_DEG, FUSED_RMS_DEG, QUANTISATION_MAX_DEG
+
 
 def test_filter_removes_drift_with_perfect_absolute_updates():
     spec = inc.IncrementalSpec(missed_count_low=-1.0, missed_count_high=0.0)
@@ -27,7 +29,7 @@ def test_filter_removes_drift_with_perfect_absolute_updates():
     assert alone[-1] > 5.0                                 # missed counts drift
     # bounded: what the spin channel drifts between two absolute updates (missed counts of
     # 0.5 count a cycle are ~12 deg/s there: d_phi_z divides by R sin(theta) cos(gamma))
-    assert fused[len(fused) // 2:].max() < 0.6 and np.sqrt(np.mean(fused**2)) < 0.2
+    assert fused[len(fused) // 2:].max() < FUSED_MAX_DEG and np.sqrt(np.mean(fused**2)) < FUSED_RMS_DEG
 
 
 def test_filter_propagates_incremental_motion_between_updates():
@@ -46,18 +48,30 @@ def test_so3_integration_beats_the_papers_on_wandering_motion():
         res = inc.integrate_counts(spec, counts, mode=mode)
         idx = np.minimum(np.searchsorted(tr.t_s, res.t_s), len(tr) - 1)
         errs[mode] = rotation_errors_deg(res.R_stator_from_rotor(), tr.R_stator_from_rotor[idx])[:, 0].max()
-    assert errs["so3"] < 0.2 < errs["paper"]
+    assert errs["so3"] < QUANTISATION_MAX_DEG < errs["paper"]
 
 
-def test_paper_reproduction_and_fig8(tmp_path):
+def test_paper_reproduction_and_missed_count_drift(tmp_path):
     rows = paperstudy.reproduce_table2(inc.IncrementalSpec(), dwell_s=0.2, transition_s=0.5)
     assert len(rows) == 32
     # with quantisation alone the simulated prototype is far better than the real one on
     # single-axis motions (the paper blames missed counts and alignment)
-    assert max(r["simulated_max_err"] for r in rows if r["group"] in ("X", "Y", "XY")) < 0.2
-    f8 = paperstudy.fig8_study(inc.IncrementalSpec(), tmp_path / "f8.png", duration_s=2.0)
+    assert max(r["simulated_max_err"] for r in rows if r["group"] in ("X", "Y", "XY")) < QUANTISATION_MAX_DEG
+    spec = inc.IncrementalSpec()
+    f8 = paperstudy.missed_count_drift_study(spec, tmp_path / "f8.png", duration_s=2.0)
     assert (tmp_path / "f8.png").exists()
     assert max(map(abs, f8["final_error_noisy_deg"])) > max(map(abs, f8["final_error_clean_deg"]))
+    # what the drift is, derived by hand: the noise's mean, -2 counts on every readout of every
+    # 7-frame cycle, read at rest through eq. 9 (v_x1 = R w_Y, v_y1 = -R w_X) turns phi_X by
+    # +2 / counts_per_mm / R and phi_Y by -2 / counts_per_mm / R a cycle; near rest (the first
+    # 0.3 s: the shaft has tilted 9 deg) the noise drifts the tilt at that rate, and the clean
+    # counts stay within quantisation
+    rate = np.rad2deg(2.0 / spec.counts_per_mm / spec.radius_mm / (7 / spec.frame_rate_hz))
+    early = paperstudy.missed_count_drift_study(spec, duration_s=0.3)
+    clean, noisy = np.array(early["final_error_clean_deg"]), np.array(early["final_error_noisy_deg"])
+    assert np.abs(clean).max() < QUANTISATION_MAX_DEG
+    drift = (noisy - clean)[:2] / (rate * 0.3)
+    assert np.abs(drift - [1.0, -1.0]).max() < DRIFT_RATE_REL
 
 
 def test_incremental_cli(tmp_path, capsys):

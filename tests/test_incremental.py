@@ -8,6 +8,8 @@ from gridvision import incremental as inc
 from gridvision import mousesensor as ms
 from gridvision.trajectory import table2
 
+from tolerances import QUANTISATION_MAX_DEG
+
 
 def _readouts_by_cross_product(w, z, th, R):
     """(v_x1, v_y1, v_y2) of w = w_X X + w_Y Y + w_z z from v_k = w x r_k seen in the sensor
@@ -88,7 +90,7 @@ def test_integrated_counts_follow_table2_within_quantisation():
         err = np.rad2deg(np.abs(res.phi - truth)).max(axis=0)
         # one count is 1 / 19.49 mm = 0.039 deg at R = 75 mm; d_phi_z differences two readouts
         # over sin(theta) = 0.37: a few counts' worth at most
-        assert err.max() < 0.2
+        assert err.max() < QUANTISATION_MAX_DEG
 
 
 def test_missed_counts_make_it_drift():

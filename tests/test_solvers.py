@@ -9,6 +9,8 @@ from gridvision import solvers
 from gridvision.rig import GridSpec
 from gridvision.trajectory import random_cone
 
+from tolerances import FIT_STD_DEG
+
 
 def test_wahba_recovers_rotation():
     rng = np.random.default_rng(0)
@@ -56,7 +58,7 @@ def test_fit_rotation_rejects_outliers_and_reports_covariance():
     assert fit.inlier[:10].sum() <= 2 and fit.inlier[10:].mean() > 0.98
     err = cv.angle_between_rotations(fit.R_stator_from_rotor, R)
     std = np.sqrt(np.trace(fit.cov_stator_rad2))
-    assert err < 5 * std and std < np.deg2rad(0.01)
+    assert err < 5 * std and std < np.deg2rad(FIT_STD_DEG)
 
 
 @pytest.mark.parametrize("A_Q_deg", [(90.0, 90.0), (70.0, 70.0), (80.0, 100.0)])

@@ -13,7 +13,17 @@ from gridvision.tracking import RecoverConfig, Tracker, search_radius_px
 from gridvision.trajectory import random_cone, table2
 
 from _geometry import pinhole
-from tolerances import NOISE_FREE_MAX_DEG, NOISY_MAX_DEG, NOISY_RMS_DEG, PATENT_VS_LSQ_DEG, WRONG_OK_DEG
+from tolerances import (
+    FIT_STD_DEG,
+    FULL_FRAME_ACQUISITION_DEG,
+    NOISE_FREE_MAX_DEG,
+    NOISY_MAX_DEG,
+    NOISY_RESIDUAL_PX,
+    NOISY_RMS_DEG,
+    PATENT_VS_LSQ_DEG,
+    SINGLE_SENSOR_MAX_DEG,
+    WRONG_OK_DEG,
+)
 
 
 def noisy(rig, sigma=2.0, blur=0.7, seed=1):
@@ -59,8 +69,8 @@ def test_noisy_tracking_meets_target_both_window_modes():
         assert all(e.status == "ok" for e, _ in res)
         assert np.sqrt(np.mean(errs**2)) < NOISY_RMS_DEG and errs.max() < NOISY_MAX_DEG
         est = res[10][0]
-        assert est.residual_px < 0.3 and all(v > 0 for v in est.nodes.values())
-        assert all(np.isfinite(est.std_deg)) and max(est.std_deg) < 0.01
+        assert est.residual_px < NOISY_RESIDUAL_PX and all(v > 0 for v in est.nodes.values())
+        assert all(np.isfinite(est.std_deg)) and max(est.std_deg) < FIT_STD_DEG
 
 
 def test_patent_closed_forms_agree_with_least_squares():
@@ -104,10 +114,11 @@ def test_plain_grid_acquisition_is_ambiguous_in_spin_only():
         assert est.status == "ambiguous" and est.spin_ambiguity_deg == 5.0
         assert "modulo 5 deg" in est.reason
         # the shaft is absolute; the spin is right modulo d_beta
-        assert np.rad2deg(np.arccos(np.clip(est.R_stator_from_rotor[:, 0] @ R[:, 0], -1, 1))) < 0.01
+        shaft = np.arccos(np.clip(est.R_stator_from_rotor[:, 0] @ R[:, 0], -1, 1))
+        assert np.rad2deg(shaft) < FULL_FRAME_ACQUISITION_DEG
         best = min(cv.angle_between_rotations(est.R_stator_from_rotor @ cv.matrix_from_rotvec([m * sym, 0, 0]), R)
                    for m in range(72))
-        assert np.rad2deg(best) < 0.01
+        assert np.rad2deg(best) < FULL_FRAME_ACQUISITION_DEG
 
 
 def test_coded_grid_acquisition_is_absolute():
@@ -122,7 +133,7 @@ def test_coded_grid_acquisition_is_absolute():
         assert est.status in ("ok", "ambiguous")
         if est.status == "ok":
             n_ok += 1
-            assert np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, R)) < NOISE_FREE_MAX_DEG
+            assert np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, R)) < FULL_FRAME_ACQUISITION_DEG
     assert n_ok >= 6
 
 
@@ -206,7 +217,8 @@ def test_sixteen_bit_input_and_a_missing_sensor():
         f = r.render(traj.R_stator_from_rotor[i], i)
         est = trk.step({"Q1": (f["Q1"], Window.full(192, 165))}, traj.t_s[i])
         assert est.status == "ok" and "Q2" not in est.points
-        assert np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, traj.R_stator_from_rotor[i])) < 0.05
+        err = np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, traj.R_stator_from_rotor[i]))
+        assert err < SINGLE_SENSOR_MAX_DEG
 
 
 def test_config_validation():

@@ -40,3 +40,40 @@ PATENT_QUARTER_FPS_REL = 0.02
 #: the same image from slightly different predicted sites; measured 2.4e-7 deg at most, 1e-13
 #: a few frames on
 CHUNK_VS_ONE_WORKER_DEG = 1e-5
+#: ink across a rendered coded line (reflectance deficit x mm, tests/render/test_exact.py) vs the
+#: line table's (background - shade) x width: bilinear samples of an anti-aliased 3.4 px box
+#: line and the pinhole's first-order local scale, measured within 1.1 %; neighbouring code
+#: levels differ by 16 % or more
+CODE_INK_REL = 0.03
+#: the incremental encoder on perfect counts (quantisation only): one count is 1 / 19.49 mm =
+#: 0.039 deg at R = 75 mm, and d_phi_z divides the difference of two readouts by sin(theta) =
+#: 0.37, so a few counts' worth (measured 0.096 deg on Table 2's single-axis groups, 0.107 deg
+#: in so3 mode on the 10 s wander)
+QUANTISATION_MAX_DEG = 0.2
+#: fusion with exact absolute updates at 50 Hz (one in seven missing) against missed counts of
+#: 0.5 count a cycle: the spin channel drifts ~12 deg/s between updates (d_phi_z divides by
+#: R sin(theta) cos(gamma)), 0.24 deg in 20 ms, twice that over a missing update (measured
+#: 0.37 deg max over the second half, 0.11 deg RMS)
+FUSED_MAX_DEG = 0.6
+FUSED_RMS_DEG = 0.2
+#: the missed-count drift study's first 0.3 s against the hand-derived bias rate: the uniform
+#: noise's spread (sigma 1.15 counts a readout) over 64 cycles is 7 % of the bias's sum, and the
+#: shaft's 9 deg tilt changes eq. 11 by ~1 % (measured -8 % and -3 % for phi_X, phi_Y)
+DRIFT_RATE_REL = 0.25
+#: one sensor alone (the other's frame missing, or the patent-single rig): a turn about its own
+#: optical axis is seen only through the field's perspective, 1-sigma ~0.0045 deg about it
+#: (measured 0.007 deg at most with 30 DN noise on 12 bits)
+SINGLE_SENSOR_MAX_DEG = 0.05
+#: acquisition with no start on full frames of both sensors (2 DN noise, 0.7 px blur): every
+#: visible line of both sensors goes into the fit (measured 0.001 deg at most for the shaft, the
+#: spin modulo the grid's symmetry and coded grids); held to the noise-free target
+FULL_FRAME_ACQUISITION_DEG = 0.01
+#: RMS line-point residual of the fit on realistic frames (2 DN, 0.7 px blur), measured ~0.02
+#: px; the bound is under a tenth of the 3.4 px line width
+NOISY_RESIDUAL_PX = 0.3
+#: reported 1-sigma per axis of a fit over hundreds of line points (0.05 px synthetic noise, or
+#: 2 DN rendered noise): measured 0.0007 and 0.0005 deg; a tenth of the realistic max error
+FIT_STD_DEG = 0.01
+#: a frame shifted by 0.3 px (cubic spline) measured by the independent node finder of
+#: tests/_geometry.py: the renderer's node accuracy (~0.03 px) plus the spline's smoothing
+NODE_SHIFT_PX = 0.05

@@ -30,9 +30,9 @@ from . import io as gio
 from .identify import spin_symmetry_deg
 from .readout import frame_rate_hz
 from .rig import Rig, Window
-from .tracking import PoseEstimate, RecoverConfig, Tracker
+from .tracking import PoseEstimate, RecoverConfig, Tracker, element_of_centre
 
-__all__ = ["FrameSet", "scan_folder", "recover_folder", "RecoverSummary", "pose_columns",
+__all__ = ["FrameSet", "scan_folder", "folder_frames", "recover_folder", "RecoverSummary", "pose_columns",
            "parse_init"]
 
 _OVERLAP = 3   # frames a chunk after the first tracks before its own first frame
@@ -128,30 +128,36 @@ def parse_init(text: str, fs: FrameSet) -> np.ndarray | None:
         raise ValueError(f"--init {text!r}: expected truth, absolute or a quaternion w,x,y,z") from None
 
 
-def _load_frames(rig: Rig, fs: FrameSet, i: int):
-    frames, problems = {}, []
-    f = int(fs.frames[i])
-    for cam in rig.cameras:
-        w = fs.windows[cam.name]
-        p = fs.paths[cam.name].get(f)
-        if p is None:
-            problems.append(f"{fs.root / cam.name / f'{f:06d}.png'}: frame file missing")
-            continue
-        try:
-            # a 16-bit frame of an 8-bit rig (or 8-bit of a 10/12-bit one) is brought to the rig's
-            # bit depth, a colour frame to grey; either is noted, with the path, in the reason
-            img = gio.read_frame(p, w.shape, bit_depth=cam.spec.bit_depth, notes=problems)
-        except gio.FrameError as exc:
-            problems.append(str(exc))
-            continue
-        frames[cam.name] = (img, w)
-    return frames, problems
+def folder_frames(rig: Rig, fs: FrameSet, lo: int = 0, hi: int | None = None):
+    """The frames ``lo..hi`` of a folder as :class:`gridvision.sequence.Frame` (a missing or
+    unreadable file is a problem naming its path; the frame keeps the other sensors)."""
+    from .sequence import Frame
+
+    for i in range(lo, len(fs.frames) if hi is None else hi):
+        images, problems = {}, []
+        f = int(fs.frames[i])
+        for cam in rig.cameras:
+            w = fs.windows[cam.name]
+            p = fs.paths[cam.name].get(f)
+            if p is None:
+                problems.append(f"{fs.root / cam.name / f'{f:06d}.png'}: frame file missing")
+                continue
+            try:
+                # a 16-bit frame of an 8-bit rig (or 8-bit of a 10/12-bit one) is brought to the
+                # rig's bit depth, a colour frame to grey; either is noted, with the path
+                img = gio.read_frame(p, w.shape, bit_depth=cam.spec.bit_depth, notes=problems)
+            except gio.FrameError as exc:
+                problems.append(str(exc))
+                continue
+            images[cam.name] = (img, w)
+        yield Frame(f, float(fs.t_s[i]), images, tuple(problems))
 
 
 def _track_chunk(args):
+    from .sequence import drive
+
     rig, config, fs, lo, hi, init_R, progress, each, init_w = args
     tracker = Tracker(rig, config, init_R=init_R, init_w_rad_s=init_w)
-    out = []
     skip = 0
     if lo > 0 and not each:
         # start a few frames early, so that the chunk's first frames are tracked with a velocity
@@ -163,23 +169,14 @@ def _track_chunk(args):
         from tqdm import tqdm
 
         bar = tqdm(total=hi - lo, unit="frame", file=sys.stderr, disable=None)
-    for i in range(lo, hi):
+    out = []
+    # a frame with no usable image is bad-image and tracking coasts (the next frame's search
+    # radius grows with the time since the last estimate); --init each acquires every frame
+    for step in drive(folder_frames(rig, fs, lo, hi), {"recover": tracker},
+                      fresh=(lambda _: Tracker(rig, config)) if each else None):
         if bar is not None:
             bar.update(1)
-        frames, problems = _load_frames(rig, fs, i)
-        if not frames:
-            # no usable frame: report it; tracking coasts (the next frame's search radius grows
-            # with the time since the last estimate)
-            est = PoseEstimate("bad-image", "; ".join(problems), solver=config.solver)
-        else:
-            if each:
-                tracker = Tracker(rig, config)    # every frame acquired on its own
-            est = tracker.step(frames, float(fs.t_s[i]))
-            if problems:
-                import dataclasses
-
-                est = dataclasses.replace(est, reason="; ".join([*problems, est.reason]).strip("; "))
-        out.append(est)
+        out.append(step.estimates["recover"])
     if bar is not None:
         bar.close()
     return out[skip:]
@@ -198,7 +195,8 @@ def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float,
 
     if not prev or not chunk or prev[-1].status != "ok" or chunk[0].R_stator_from_rotor is None:
         return chunk
-    if chunk[0].status != "ambiguous" or not chunk[0].reason.startswith(("plain grid", "line codes read")):
+    if chunk[0].status != "ambiguous" or not any(k in chunk[0].reason
+                                                 for k in ("plain grid acquired", "line codes read")):
         return chunk
     from .judge import motion_allowance_rad
 
@@ -229,8 +227,11 @@ def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float,
             break
         if i > 0 and not (est.evidence is not None and est.evidence.continuous):
             break
-        out[i] = dataclasses.replace(est, R_stator_from_rotor=est.R_stator_from_rotor @ S, status="ok",
-                                     reason="", spin_ambiguity_deg=0.0, identity="continuity")
+        R = est.R_stator_from_rotor @ S
+        out[i] = dataclasses.replace(est, R_stator_from_rotor=R, status="ok", reason="", spin_ambiguity_deg=0.0,
+                                     identity="continuity",
+                                     elements={c.name: element_of_centre(rig, c, R) for c in rig.cameras
+                                               if c.name in est.elements})
     return out
 
 
@@ -292,9 +293,11 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
     init_w = None
     if init_R is not None and start_at_rest:
         init_w = np.zeros(3)
-    elif init == "truth" and len(fs.frames) > 1 and fs.t_s[1] > fs.t_s[0]:
+    elif init == "truth":
         # the truth's state at the first frame: its pose and its angular velocity
-        init_w = cv.angular_velocity_rad_s(fs.truth_R[0], fs.truth_R[1], fs.t_s[1] - fs.t_s[0])
+        from .sequence import truth_velocity
+
+        init_w = truth_velocity(fs.truth_R, fs.t_s)
     n = len(fs.frames)
     workers = max(1, min(workers, n // 8 or 1))
     bounds = np.linspace(0, n, workers + 1).astype(int)

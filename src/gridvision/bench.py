@@ -153,15 +153,6 @@ class CaseResult:
             self.ok_above_half_deg += 1
 
 
-def _truth_velocity(traj: Trajectory) -> np.ndarray | None:
-    """The trajectory's angular velocity (rad/s) at its first frame: a start from the truth
-    knows the state, not only the pose."""
-    if len(traj) < 2 or not traj.t_s[1] > traj.t_s[0]:
-        return None
-    return cv.angular_velocity_rad_s(traj.R_stator_from_rotor[0], traj.R_stator_from_rotor[1],
-                                     traj.t_s[1] - traj.t_s[0])
-
-
 def run_case(suite: str, case: str, rig: Rig, traj: Trajectory, *, window: str = "quarter",
              solver: str = "lsq", init: str = "truth", keep_series: bool = False) -> CaseResult:
     """Stream one trajectory through render -> recover -> compare (:func:`run_cases` with one
@@ -183,61 +174,50 @@ def run_cases(suite: str, configs: dict, rig: Rig, traj: Trajectory, *, init: st
     configurations each case's ``extra["max_deg_from_first"]`` is the largest angle between its
     estimate and the first configuration's where both are ``ok``.
     """
-    from .render import RigRenderer
+    from .sequence import drive, rendered, truth_velocity
     from .tracking import Tracker
 
     names = list(configs)
     results = {n: CaseResult(suite, n) for n in names}
-    renderer = RigRenderer(rig)
-    full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
+    w0 = truth_velocity(traj.R_stator_from_rotor, traj.t_s)
 
-    def new_tracker(cfg, start: bool):
-        return Tracker(rig, cfg, init_R=traj.R_stator_from_rotor[0] if start else None,
-                       init_w_rad_s=_truth_velocity(traj) if start else None)
+    def new_tracker(name, start: bool = False):
+        return Tracker(rig, configs[name], init_R=traj.R_stator_from_rotor[0] if start else None,
+                       init_w_rad_s=w0 if start else None)
 
-    trackers = {n: new_tracker(configs[n], init == "truth") for n in names}
+    trackers = {n: new_tracker(n, init == "truth") for n in names}
     sym = spin_symmetry_deg(rig.grid)
     series = {n: {"t_s": [], "R": [], "status": [], "err": []} for n in names} if keep_series else None
     win_used = {n: None for n in names}
     apart = {n: 0.0 for n in names}
-    for i in range(len(traj)):
+    for step in drive(rendered(rig, traj), trackers, fresh=new_tracker if init == "each" else None):
+        i = step.frame.index
         R_true = traj.R_stator_from_rotor[i]
-        t0 = time.perf_counter()
-        poses = traj.exposure_poses(i, rig.blur.exposure_s, rig.blur.motion_samples)
-        imgs = renderer.render(poses, frame_index=i)
-        render_s = time.perf_counter() - t0
-        frames = {k: (v, full[k]) for k, v in imgs.items()}
-        first = None
+        first = step.estimates[names[0]]
         for n in names:
-            res = results[n]
-            t1 = time.perf_counter()
-            if init == "each":
-                trackers[n] = new_tracker(configs[n], False)
-            est = trackers[n].step(frames, float(traj.t_s[i]))
-            res.recover_s += time.perf_counter() - t1
-            res.render_s += render_s
+            res, est = results[n], step.estimates[n]
+            res.recover_s += step.seconds[n]
+            res.render_s += step.frame.render_s
             if est.windows and win_used[n] is None:
                 win_used[n] = next(iter(est.windows.values()))
             R = est.R_stator_from_rotor
-            if first is None:
-                first = est
-            elif est.status == "ok" and first.status == "ok":
+            if n != names[0] and est.status == "ok" and first.status == "ok":
                 apart[n] = max(apart[n], float(np.rad2deg(cv.angle_between_rotations(R, first.R_stator_from_rotor))))
             err = np.full(4, np.nan)
             # error statistics cover the frames a user may use: ok ones, and ambiguous ones whose
             # only ambiguity is the grid's spin symmetry (their error taken modulo it); ok frames
             # are judged against their own protection level (wrong-ok)
-            spin_only = est.status == "ambiguous" and est.reason.startswith("plain grid") and sym < 360
+            spin_only = (est.status == "ambiguous" and sym < 360
+                         and "plain grid acquired without a start" in est.reason)
             if R is not None and (est.status == "ok" or spin_only):
                 err = rotation_errors_deg(R[None], R_true[None], sym if spin_only else 0.0)[0]
             res.record(est.status, err, est.protection_deg)
             if series is not None:
                 sr = series[n]
-                sr["t_s"].append(float(traj.t_s[i]))
+                sr["t_s"].append(step.frame.t_s)
                 sr["R"].append(R if R is not None else np.full((3, 3), np.nan))
                 sr["status"].append(est.status)
                 sr["err"].append(err)
-    renderer.close()
     out = []
     for n in names:
         res = results[n]
@@ -418,7 +398,7 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
     through rendered frames) at ``grid_rate_hz``; fused by :func:`gridvision.fusion.complementary_filter`."""
     from . import fusion
     from . import incremental as inc
-    from .render import RigRenderer
+    from .sequence import drive, rendered, truth_velocity
     from .tracking import Tracker
     from .trajectory import wander
 
@@ -432,26 +412,21 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
     idx = np.minimum(np.searchsorted(traj.t_s, runs["so3"].t_s), len(traj) - 1)
     R_true = traj.R_stator_from_rotor[idx]
     noisy = with_sensor_noise(rig)
-    renderer = RigRenderer(noisy)
-    full = {c.name: Window.full(c.width_px, c.height_px) for c in noisy.cameras}
-    tracker = Tracker(noisy, init_R=traj.R_stator_from_rotor[0], init_w_rad_s=_truth_velocity(traj))
+    tracker = Tracker(noisy, init_R=traj.R_stator_from_rotor[0],
+                      init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s))
     step = max(1, int(round(spec.frame_rate_hz / grid_rate_hz)))
     ia = np.arange(0, len(traj), step)
     grid = CaseResult("fusion", f"grid encoder alone, {grid_rate_hz:g} Hz")
     R_abs = np.full((len(ia), 3, 3), np.nan)
-    for n, i in enumerate(ia):
-        a = time.perf_counter()
-        imgs = renderer.render(traj.R_stator_from_rotor[i], frame_index=int(i))
-        b = time.perf_counter()
-        est = tracker.step({k: (v, full[k]) for k, v in imgs.items()}, float(traj.t_s[i]))
-        grid.render_s += b - a
-        grid.recover_s += time.perf_counter() - b
+    for n, st in enumerate(drive(rendered(noisy, traj, frames=ia), {"grid": tracker})):
+        i, est = st.frame.index, st.estimates["grid"]
+        grid.render_s += st.frame.render_s
+        grid.recover_s += st.seconds["grid"]
         err = None
         if est.status == "ok":
             R_abs[n] = est.R_stator_from_rotor
             err = rotation_errors_deg(R_abs[n][None], traj.R_stator_from_rotor[i][None])[0]
         grid.record(est.status, err, est.protection_deg)
-    renderer.close()
     for m, res in runs.items():
         c = CaseResult("fusion", f"incremental alone ({m} integration), {duration_s:g} s", wrong_ok=None)
         e = rotation_errors_deg(res.R_stator_from_rotor(), R_true)

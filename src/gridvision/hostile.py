@@ -838,7 +838,8 @@ def run_in_memory(case: Case) -> CaseRun:
     given to the tracker; ``init="each"`` starts a new tracker on every frame)."""
     from .evaluate import rotation_errors_deg
     from .identify import spin_symmetry_deg
-    from .tracking import PoseEstimate, RecoverConfig, Tracker
+    from .sequence import Frame, drive, truth_velocity
+    from .tracking import RecoverConfig, Tracker
 
     rig = case.rig_for_recovery
     cfg = RecoverConfig(window=case.window, solver=case.solver)
@@ -846,38 +847,38 @@ def run_in_memory(case: Case) -> CaseRun:
     init_w = None
     if case.init == "truth":
         init_R = case.truth_R[0]
-        if len(case.truth_R) > 1 and case.t_s[1] > case.t_s[0]:
-            init_w = cv.angular_velocity_rad_s(case.truth_R[0], case.truth_R[1], case.t_s[1] - case.t_s[0])
+        init_w = truth_velocity(case.truth_R, case.t_s)
     elif case.init in ("absolute", "each"):
         init_R = None
     else:
         init_R = cv.matrix_from_quat_wxyz(np.array([float(x) for x in case.init.split(",")]))
     sym = spin_symmetry_deg(rig.grid)
-    frames_all = case.frames
     t0 = time.perf_counter()
+
+    def frames():
+        for i, fr in enumerate(case.frames):
+            images, problems = {}, []
+            for cam in rig.cameras:
+                img, why = _decode(fr.get(cam.name), full[cam.name].shape)
+                if img is None:
+                    problems.append(f"{cam.name}/{i:06d}.png: {why}")
+                else:
+                    images[cam.name] = (img, full[cam.name])
+            yield Frame(i, float(case.t_s[i]), images, tuple(problems))
+
     tracker = Tracker(rig, cfg, init_R=init_R, init_w_rad_s=init_w)
     out = []
-    for i, fr in enumerate(frames_all):
-        if case.init == "each":
-            tracker = Tracker(rig, cfg)
-        frames, problems = {}, []
-        for cam in rig.cameras:
-            img, why = _decode(fr.get(cam.name), full[cam.name].shape)
-            if img is None:
-                problems.append(f"{cam.name}/{i:06d}.png: {why}")
-            else:
-                frames[cam.name] = (img, full[cam.name])
-        if frames:
-            est = tracker.step(frames, float(case.t_s[i]))
-        else:
-            est = PoseEstimate("bad-image", "; ".join(problems), solver=cfg.solver)
-        reason = "; ".join([*problems, est.reason]).strip("; ")
+    for step in drive(frames(), {"case": tracker},
+                      fresh=(lambda _: Tracker(rig, cfg)) if case.init == "each" else None):
+        i, est = step.frame.index, step.estimates["case"]
+        reason = est.reason
         R = est.R_stator_from_rotor
         err, err4 = float("nan"), (float("nan"),) * 4
         if R is not None:
             e = rotation_errors_deg(R[None], case.truth_R[i][None], case.expect.modulo_spin_deg)[0]
             err = float(e[0])
-            spin_only = est.status == "ambiguous" and est.reason.startswith("plain grid") and sym < 360
+            spin_only = (est.status == "ambiguous" and sym < 360
+                         and "plain grid acquired without a start" in est.reason)
             if est.status == "ok":
                 err4 = tuple(float(x) for x in e)
             elif spin_only:

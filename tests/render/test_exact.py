@@ -4,14 +4,15 @@ import dataclasses
 
 import numpy as np
 import pytest
+from scipy.ndimage import map_coordinates
 
 from gridvision.render import RigRenderer
 from gridvision.render.exact import ExactRenderer, sample_offsets
 from gridvision.rig import CodingSpec, Window, preset
 from gridvision.trajectory import random_cone
 
-from _geometry import measure_node, node_errors, visible_nodes
-from tolerances import FAST_VS_GENERAL, NODE_PX
+from _geometry import measure_node, node_errors, project, visible_nodes
+from tolerances import CODE_INK_REL, FAST_VS_GENERAL, NODE_PX, NODE_SHIFT_PX
 
 
 def test_nodes_on_line_intersections_random_poses_both_sensors():
@@ -33,7 +34,7 @@ def test_node_finder_detects_a_shift():
     s = rig.sensors[0]
     errs = np.array([e for a, b in zip(*visible_nodes(rig, s, R))
                      if (e := measure_node(moved, rig, s, R, a, b)) is not None])
-    assert np.allclose(errs[:, 0], 0.3, atol=0.05) and np.abs(errs[:, 1]).max() < 0.05
+    assert np.allclose(errs[:, 0], 0.3, atol=NODE_SHIFT_PX) and np.abs(errs[:, 1]).max() < NODE_SHIFT_PX
 
 
 def test_fast_path_equals_general_path():
@@ -72,13 +73,60 @@ def test_rest_pose_symmetry():
     assert np.abs(refl - refl[::-1, :]).max() < FAST_VS_GENERAL
 
 
+def line_ink_mm(refl, rig, sensor, R, family, index, at_rad):
+    """Ink of one line across its width (reflectance deficit below the background x mm of
+    surface) measured on a reflectance image where the independent pinhole puts the line:
+    the profile is sampled along the image of the surface direction across the line and
+    integrated, and px become mm with the pinhole's local scale along that direction."""
+    g = rig.grid
+    if family == "alpha":                    # across an alpha-line: alpha varies, R mm per rad
+        a, b = index * np.deg2rad(g.d_alpha_deg), at_rad
+        step, mm_per_rad = (1e-4, 0.0), rig.radius_mm
+    else:                                    # across a beta-line: beta varies, R sin(alpha)
+        a, b = at_rad, index * np.deg2rad(g.d_beta_deg)
+        step, mm_per_rad = (0.0, 1e-4), rig.radius_mm * np.sin(at_rad)
+    uv, _ = project(rig, sensor, R, np.array([a, a + step[0]]), np.array([b, b + step[1]]))
+    n = uv[1] - uv[0]
+    px_per_mm = np.linalg.norm(n) / 1e-4 / mm_per_rad
+    n /= np.linalg.norm(n)
+    t = np.linspace(-8.0, 8.0, 321)
+    pts = uv[0] + t[:, None] * n
+    if pts.min() < 0 or pts[:, 0].max() > sensor.width_px - 1 or pts[:, 1].max() > sensor.height_px - 1:
+        return None
+    prof = map_coordinates(refl.astype(float), [pts[:, 1], pts[:, 0]], order=1)
+    return float(np.sum(g.background_reflectance - prof) * (t[1] - t[0]) / px_per_mm)
+
+
 def test_coded_and_textured_grids_render():
+    # each line in view carries its code: the ink measured across it where the independent
+    # pinhole puts it is (background - the table's shade) x the table's width, and the lines
+    # in view carry at least two different codes (so a plain rendering fails)
+    from gridvision import pattern
+
     base = preset("patent-single")
+    s = base.sensors[0]
+    da, db = np.deg2rad(base.grid.d_alpha_deg), np.deg2rad(base.grid.d_beta_deg)
     for coding in ("grey", "width", "coarse_fine"):
         g = dataclasses.replace(base.grid, coding=CodingSpec(kind=coding))
         rig = dataclasses.replace(base, grid=g)
         refl = RigRenderer(rig).reflectance(np.eye(3))["Q1"]
-        assert refl.min() < 0.5 < refl.max()
+        tab = pattern.line_table(g)
+        got, want = [], []
+        # at rest Q1 looks at alpha = 90 deg, beta = 0: alpha-lines 16-20, beta-lines 70-2
+        for fam, lines, mids in (("alpha", range(15, 23), (-0.5 * db, 0.5 * db)),
+                                 ("beta", range(-3, 4), (17.5 * da, 18.5 * da))):
+            for i in lines:
+                shade = tab.alpha_reflectance[i] if fam == "alpha" else tab.beta_reflectance[i % 72]
+                half = tab.alpha_half_width_mm[i] if fam == "alpha" else tab.beta_half_width_mm[i % 72]
+                for at in mids:
+                    ink = line_ink_mm(refl, rig, s, np.eye(3), fam, i % 72 if fam == "beta" else i, at)
+                    if ink is not None:
+                        got.append(ink)
+                        want.append((g.background_reflectance - shade) * 2 * half)
+        got, want = np.array(got), np.array(want)
+        assert len(got) >= 16
+        assert np.abs(got / want - 1).max() < CODE_INK_REL, coding
+        assert np.ptp(want) > 4 * CODE_INK_REL * want.max(), coding
     g = dataclasses.replace(base.grid, texture_amplitude=0.1, defect_count=2000,
                             defect_radius_mm=0.5)
     rig = dataclasses.replace(base, grid=g)

@@ -115,9 +115,9 @@ def one_and_two_workers(dataset, tmp_path_factory):
     return (a, *errors(out / "a.csv", dataset / "truth.csv")), (b, *errors(out / "b.csv", dataset / "truth.csv"))
 
 
-#: columns of a stitched chunk that may differ from one worker's: how the identity was settled
-#: (from the start vs by continuity across the chunk boundary) and the grid elements (below)
-_STITCH_MAY_DIFFER = ("identity", "element_Q1", "element_Q2")
+#: the column of a stitched chunk that may differ from one worker's: how the identity was
+#: settled (from the start vs by continuity across the chunk boundary)
+_STITCH_MAY_DIFFER = ("identity",)
 
 
 def test_parallel_chunks_are_stitched(one_and_two_workers):
@@ -127,7 +127,7 @@ def test_parallel_chunks_are_stitched(one_and_two_workers):
     pose = gio.TRUTH_COLUMNS[2:15]
     for x, y in zip(ra, rb):
         # row by row what one worker wrote: frame, time, status, reason, points, nodes,
-        # windows, residuals, standard deviations, protection level, readout rate ...
+        # windows, grid elements, residuals, standard deviations, protection level, readout rate ...
         assert {k: v for k, v in x.items() if k not in pose + _STITCH_MAY_DIFFER} == \
             {k: v for k, v in y.items() if k not in pose + _STITCH_MAY_DIFFER}
         # ... and the same pose

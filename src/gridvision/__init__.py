@@ -10,7 +10,8 @@ Data flows one way: rig + pose -> images -> features -> pose -> report.
 * :mod:`gridvision.dataset` writing and reading datasets
 """
 
-from .rig import ConfigError, Rig, Window, load_rig, preset
+from .rig import ConfigError, Rig, load_rig, preset
+from .window import Window
 
 __version__ = "0.1.0"
 __all__ = ["ConfigError", "Rig", "Window", "load_rig", "preset", "recover", "Tracker",

@@ -29,8 +29,9 @@ from . import conventions as cv
 from . import io as gio
 from .identify import spin_symmetry_deg
 from .readout import frame_rate_hz
-from .rig import Rig, Window
+from .rig import Rig
 from .tracking import PoseEstimate, RecoverConfig, Tracker, element_of_centre
+from .window import Window
 
 __all__ = ["FrameSet", "scan_folder", "folder_frames", "recover_folder", "RecoverSummary", "pose_columns",
            "parse_init"]

@@ -41,7 +41,7 @@ _workers = _argument(int, lambda v: v >= 1, "a whole number >= 1")
 
 
 def _parse_windows(items: list[str], sensor_names: list[str]) -> dict:
-    from .rig import Window
+    from .window import Window
 
     windows = {}
     for item in items or []:
@@ -148,8 +148,9 @@ def _cmd_recover(args) -> int:
 def _cmd_bench(args) -> int:
     import time
 
-    from .bench import SUITES, case_table, run_bench, write_report
+    from .bench import SUITES, run_bench
     from .io import staged_directory
+    from .report import case_table, write_report
     from .rig import load_rig
 
     rig = load_rig(args.rig)

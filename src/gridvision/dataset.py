@@ -16,8 +16,9 @@ import numpy as np
 from . import __version__, _resources
 from . import io as gio
 from ._resources import TRUTH_BYTES_PER_FRAME, check_memory, check_render_memory, clamp_workers, render_bytes
-from .rig import Rig, Window, rig_to_toml
+from .rig import Rig, rig_to_toml
 from .trajectory import Trajectory
+from .window import Window
 
 __all__ = ["render_dataset", "RenderSummary"]
 

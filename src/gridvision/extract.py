@@ -23,8 +23,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .camera import Camera
 from .conventions import direction_from_rotor_alpha_beta
-from .rig import Camera, GridSpec, Window
+from .rig import GridSpec
+from .window import Window
 
 __all__ = ["LinePoints", "Nodes", "measure_lines", "nodes_from_lines", "count_nodes",
            "detect_nodes", "normalise_image", "SITE_FRACTIONS"]

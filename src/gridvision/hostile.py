@@ -48,8 +48,9 @@ import numpy as np
 from . import __version__
 from . import conventions as cv
 from . import io as gio
-from .rig import CodingSpec, Rig, Window, preset, rig_from_mapping, rig_to_toml, with_sensor_noise
+from .rig import CodingSpec, Rig, preset, rig_from_mapping, rig_to_toml, with_sensor_noise
 from .trajectory import constant_rate, random_cone
+from .window import Window
 
 __all__ = ["CLASSES", "FILE_CLASSES", "Expect", "Case", "FrameOutcome", "CaseRun", "corpus", "write_case",
            "recover_args", "run_in_memory", "readme_rig", "clear_caches", "WRONG_OK_DEG"]

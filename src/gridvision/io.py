@@ -297,7 +297,7 @@ def read_dataset_meta(root: str | Path) -> dict:
             if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v <= 0):
                 raise bad(f"{key}.{k}", "a whole number > 0", v)
         if "window" in sen:
-            from .rig import Window
+            from .window import Window
 
             if not isinstance(sen["window"], str):
                 raise bad(f"{key}.window", "a string n-m:j-k", sen["window"])

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .rig import Camera, Rig
+from .camera import Camera
+from .rig import Rig
 
 __all__ = ["line_width_px", "cell_px", "search_radius_px", "px_per_mm"]
 

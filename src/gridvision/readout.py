@@ -34,7 +34,8 @@ Measured with ``frame_rate_hz(dataclasses.replace(spec, readout_pixel_rate_hz=25
 
 from __future__ import annotations
 
-from .rig import SensorSpec, Window
+from .rig import SensorSpec
+from .window import Window
 
 __all__ = ["frame_time_s", "frame_rate_hz", "PATENT_QUARTER_FPS", "quarter_window"]
 

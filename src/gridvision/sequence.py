@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .rig import Rig, Window
+from .rig import Rig
+from .window import Window
 
 __all__ = ["Frame", "Step", "rendered", "drive"]
 

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import extract, identify, judge, patent, solvers
+from .camera import Camera
 from .conventions import (
     angle_between_rotations,
     exp_so3,
@@ -45,7 +46,8 @@ from .conventions import (
 )
 from .judge import Evidence, Thresholds
 from .optics import cell_px, line_width_px, search_radius_px
-from .rig import Camera, Rig, Window
+from .rig import Rig
+from .window import Window
 
 __all__ = ["RecoverConfig", "PoseEstimate", "Tracker", "search_radius_px", "choose_window",
            "observations", "STATUSES", "cell_px", "line_width_px", "element_of_centre"]

@@ -18,7 +18,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from .._resources import check_render_memory
-from ..rig import Rig, Window
+from ..rig import Rig
+from ..window import Window
 from .exact import ExactRenderer
 from .imaging import ImageFormation, frame_rng
 

@@ -12,7 +12,9 @@ from __future__ import annotations
 import numpy as np
 
 from .. import pattern
-from ..rig import Camera, Rig, Window
+from ..camera import Camera
+from ..rig import Rig
+from ..window import Window
 
 __all__ = ["ExactRenderer", "sample_offsets"]
 

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..rig import Camera, Rig, Window
+from ..camera import Camera
+from ..rig import Rig
+from ..window import Window
 
 __all__ = ["ImageFormation", "frame_rng"]
 

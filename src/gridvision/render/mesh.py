@@ -24,8 +24,10 @@ import os
 import numpy as np
 
 from .. import pattern
+from ..camera import Camera
 from ..conventions import R_GL_FROM_CV
-from ..rig import Camera, Rig, Window
+from ..rig import Rig
+from ..window import Window
 from .exact import sample_offsets
 
 __all__ = ["MeshRenderer", "grid_sphere_mesh", "grid_texture"]

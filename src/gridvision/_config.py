@@ -76,9 +76,9 @@ def _coerce(value: Any, tp, where: str, meta: dict) -> Any:
     choices = meta.get("choices")
     if choices is not None and value not in choices:
         raise ConfigError(f"{where}: {value!r} is not one of {', '.join(map(repr, choices))}")
-    rng = meta.get("range")
-    if rng is not None and isinstance(value, (int, float)):
-        lo, hi = rng
+    valid = meta.get("range")
+    if valid is not None and isinstance(value, (int, float)):
+        lo, hi = valid
         if (lo is not None and value < lo) or (hi is not None and value > hi):
             raise ConfigError(f"{where}: {value!r} is out of range [{_fmt(lo, '-inf')}, {_fmt(hi)}]"
                               f"{(' ' + meta['unit']) if meta.get('unit') else ''}")
@@ -151,13 +151,13 @@ def describe_fields(cls) -> list[dict]:
             continue
         m = f.metadata
         if m.get("choices") is not None:
-            rng = " / ".join(map(str, m["choices"]))
+            valid = " / ".join(map(str, m["choices"]))
         elif m.get("range") is not None:
-            rng = f"[{_fmt(m['range'][0], '-inf')}, {_fmt(m['range'][1])}]"
+            valid = f"[{_fmt(m['range'][0], '-inf')}, {_fmt(m['range'][1])}]"
         else:
-            rng = "any"
+            valid = "any"
         rows.append({"name": f.name, "type": _type_name(hints[f.name]).replace("typing.", ""),
-                     "default": f.default, "range": rng, "unit": m.get("unit", ""),
+                     "default": f.default, "range": valid, "unit": m.get("unit", ""),
                      "doc": m["doc"]})
     return rows
 

@@ -113,8 +113,8 @@ def check_view(cam: Camera, grid) -> None:
     u = np.linspace(-0.5, cam.width_px - 0.5, 17)
     v = np.linspace(-0.5, cam.height_px - 0.5, 17)
     uv = np.stack(np.meshgrid(u, v), -1)
-    _, rng = cam.intersect_sphere(uv)
-    hit = np.isfinite(rng)
+    _, range_to_hit_mm = cam.intersect_sphere(uv)
+    hit = np.isfinite(range_to_hit_mm)
     if not hit.any():
         raise ValueError(f"{name}: its image holds no part of the sphere (principal point "
                          f"({cam.cx_px:g}, {cam.cy_px:g}) px on a {cam.width_px} x {cam.height_px} px image, "
@@ -123,7 +123,7 @@ def check_view(cam: Camera, grid) -> None:
     # scale where the view meets the sphere nearest the image centre, pixels per mm of surface
     d2 = (uv[..., 0] - (cam.width_px - 1) / 2) ** 2 + (uv[..., 1] - (cam.height_px - 1) / 2) ** 2
     k = np.unravel_index(np.argmin(np.where(hit, d2, np.inf)), d2.shape)
-    range_mm = float(rng[k])
+    range_mm = float(range_to_hit_mm[k])
     px_per_mm = min(cam.fx_px, cam.fy_px) / range_mm
     cell_mm = cam.radius_mm * np.deg2rad(min(grid.d_alpha_deg, grid.d_beta_deg))
     cell_px = cell_mm * px_per_mm

@@ -75,7 +75,7 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
     """Absolute pose from one frame set (see module docstring)."""
     thresholds = thresholds or Thresholds()
     g = rig.grid
-    R1 = rig.radius_mm
+    radius_mm = rig.radius_mm
     dirs, per_sensor = [], {}
     for name, cam in cameras.items():
         if name not in frames:
@@ -87,8 +87,8 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
             continue
         p, rng = cam.intersect_sphere(uv)
         ok = np.isfinite(rng)
-        per_sensor[name] = (uv[ok], p[ok] / R1)
-        dirs.append(p[ok] / R1)
+        per_sensor[name] = (uv[ok], p[ok] / radius_mm)
+        dirs.append(p[ok] / radius_mm)
     if not dirs or max(len(v[0]) for v in per_sensor.values()) < 3:
         return Acquisition(None, 0.0, "acquisition: fewer than 3 grid junctions found")
     D = np.concatenate(dirs)
@@ -116,8 +116,8 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
     r1 = direction_from_rotor_alpha_beta(kb * da, jb * db)
     Rs = np.concatenate([_triad(np.broadcast_to(d[i0], r0.shape), np.broadcast_to(d[i], r0.shape), r0, r1)
                          for i in near])
-    tau = thresholds.acquire_node_cells * min(da, db) * R1
-    dist, _, _ = _node_distance_mm(Rs, D, g, R1)
+    tau = thresholds.acquire_node_cells * min(da, db) * radius_mm
+    dist, _, _ = _node_distance_mm(Rs, D, g, radius_mm)
     score = np.mean(np.minimum(dist, tau) ** 2, axis=1)
     cone = np.cos(np.deg2rad(rig.max_inclination_deg + thresholds.acquire_cone_margin_deg))
     feasible = Rs[:, 0, 0] >= cone
@@ -128,12 +128,12 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
     for i in order:
         R = Rs[i]
         for _ in range(3):
-            dist, k, j = _node_distance_mm(R[None], D, g, R1)
+            dist, k, j = _node_distance_mm(R[None], D, g, radius_mm)
             m = dist[0] < tau
             if m.sum() < 3:
                 break
             R = solvers.wahba(D[m], direction_from_rotor_alpha_beta(k[0][m] * da, j[0][m] * db))
-        dist, _, _ = _node_distance_mm(R[None], D, g, R1)
+        dist, _, _ = _node_distance_mm(R[None], D, g, radius_mm)
         s = float(np.sqrt(np.mean(np.minimum(dist[0], tau) ** 2)))
         if R[0, 0] >= cone:
             refined.append((s, R))

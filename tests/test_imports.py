@@ -93,3 +93,27 @@ def test_no_private_names_across_modules():
     # private modules (_config, _kernels, _resources) are the package's shared helpers; their
     # public names may be imported, names with a leading underscore may not
     assert private == []
+
+
+def test_every_public_name_has_a_docstring():
+    """What a user imports says what it is: every name in a module's ``__all__`` (or, without
+    one, every public top-level name) and the public methods of its public classes."""
+    missing = []
+    for m, p in _modules().items():
+        tree = ast.parse(p.read_text())
+        names = None
+        for n in tree.body:
+            if isinstance(n, ast.Assign) and any(getattr(t, "id", None) == "__all__" for t in n.targets):
+                names = set(ast.literal_eval(n.value))
+        for n in tree.body:
+            if not isinstance(n, (ast.FunctionDef, ast.ClassDef)):
+                continue
+            public = n.name in names if names is not None else not n.name.startswith("_")
+            if not public:
+                continue
+            if not ast.get_docstring(n):
+                missing.append(f"{m}.{n.name}")
+            if isinstance(n, ast.ClassDef):
+                missing += [f"{m}.{n.name}.{f.name}" for f in n.body if isinstance(f, ast.FunctionDef)
+                            and not f.name.startswith("_") and not ast.get_docstring(f)]
+    assert missing == []

@@ -39,18 +39,20 @@ def rated(rig, speed_deg_s=100.0, accel_deg_s2=400.0):
 
 
 def track(rig, traj, config=None, init=True, every=1):
-    r = RigRenderer(rig)
-    full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
+    """Render and recover ``traj`` through the one sequence driver; (estimate, error deg) per
+    frame, the error computed with scipy (independent of gridvision's rotation helpers)."""
+    from scipy.spatial.transform import Rotation
+
+    from gridvision.sequence import drive, rendered, truth_velocity
+
     # a start from the truth knows its state: pose and angular velocity
-    w0 = cv.angular_velocity_rad_s(traj.R_stator_from_rotor[0], traj.R_stator_from_rotor[1], traj.t_s[1] - traj.t_s[0])
     trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None,
-                  init_w_rad_s=w0 if init else None)
+                  init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s) if init else None)
     out = []
-    for i in range(0, len(traj), every):
-        frames = {k: (v, full[k]) for k, v in r.render(traj.R_stator_from_rotor[i], i).items()}
-        est = trk.step(frames, traj.t_s[i])
-        err = (np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, traj.R_stator_from_rotor[i]))
-               if est.R_stator_from_rotor is not None else np.nan)
+    for step in drive(rendered(rig, traj, frames=range(0, len(traj), every)), {"t": trk}):
+        est, R_true = step.estimates["t"], traj.R_stator_from_rotor[step.frame.index]
+        err = (np.rad2deg((Rotation.from_matrix(est.R_stator_from_rotor) * Rotation.from_matrix(R_true).inv())
+                          .magnitude()) if est.R_stator_from_rotor is not None else np.nan)
         out.append((est, err))
     return out
 

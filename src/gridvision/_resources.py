@@ -34,6 +34,7 @@ class ResourceError(ValueError):
 
 
 def format_bytes(n: float) -> str:
+    """A byte count for a person: ``1536 -> '1.5 KiB'`` (binary units)."""
     n = float(n)
     for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
         if abs(n) < 1024 or unit == "PiB":

@@ -54,6 +54,20 @@ class FrameSet:
 
 
 def scan_folder(root: str | Path, rig: Rig, frame_rate_hz: float | None = None) -> FrameSet:
+    """What a folder of frames holds (:class:`FrameSet`).
+
+    Parameters
+    ----------
+    root : str or Path
+        ``DIR/<sensor>/<frame>.png|tif`` per sensor of ``rig``; ``dataset.json`` (windows, frame
+        rate) and ``truth.csv`` (timestamps, truth) are used when present.
+    rig : Rig
+    frame_rate_hz : float, optional
+        Frame rate (Hz) for timestamps when the folder has neither file.
+
+    Raises FileNotFoundError (no folder, no frames) or ValueError (a bad dataset.json or
+    truth.csv, naming the file and the key or row).
+    """
     import math
 
     from ._resources import check_memory
@@ -238,6 +252,7 @@ def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float,
 
 @dataclass(frozen=True)
 class RecoverSummary:
+    """What a :func:`recover_folder` run did: the CSV written, frames, counts per status, seconds."""
     out_csv: Path
     frames: int
     counts: dict
@@ -245,6 +260,7 @@ class RecoverSummary:
 
 
 def pose_columns(rig: Rig) -> list[str]:
+    """The poses CSV's columns for ``rig`` (every column and unit in ``docs/schema.md``)."""
     cols = ["frame", "t_s", "status", "reason", *gio.TRUTH_COLUMNS[2:15], "protection_deg", "residual_px",
             "std_x_deg", "std_y_deg", "std_z_deg", "spin_ambiguity_deg", "solver", "identity"]
     for c in rig.cameras:

@@ -66,6 +66,7 @@ class ErrorAccumulator:
         self.hist = np.zeros((4, len(ERROR_BIN_EDGES_DEG) - 1), np.int64)
 
     def add(self, err: np.ndarray) -> None:
+        """Fold in errors ``(n, 4)`` or ``(4,)`` deg [total, X, Y, Z]; rows with a NaN total are skipped."""
         e = np.atleast_2d(err)
         e = e[np.isfinite(e[:, 0])]
         if len(e) == 0:
@@ -88,6 +89,7 @@ class ErrorAccumulator:
         return out
 
     def summary(self) -> dict:
+        """``{n, max, rms, p99}``, each a list [total, X, Y, Z] in deg (NaN when empty)."""
         if self.n == 0:
             nan = [float("nan")] * 4
             return {"n": 0, "max": nan, "rms": nan, "p99": nan}
@@ -97,6 +99,11 @@ class ErrorAccumulator:
 
 @dataclass
 class CaseResult:
+    """One bench case: frames and counts per status, streaming error statistics (deg), the
+    integrity figures (``wrong_ok``: ok frames farther from the truth than their protection
+    level; ``max_error_over_protection``; ``ok_above_half_deg``), seconds spent rendering and
+    recovering, the readout model's frame rate (Hz) and optional per-frame series.
+    """
     suite: str
     case: str
     frames: int = 0
@@ -113,6 +120,7 @@ class CaseResult:
     extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict:
+        """The case as a JSON-ready dict (``results.json``; NaN where a figure does not apply)."""
         s = self.errors.summary()
         return {"suite": self.suite, "case": self.case, "frames": self.frames, **self.counts,
                 "error_frames": s["n"], "max_deg": s["max"], "rms_deg": s["rms"], "p99_deg": s["p99"],

@@ -58,6 +58,7 @@ class Camera:
 
     @property
     def name(self) -> str:
+        """The sensor's name (from its spec)."""
         return self.spec.name
 
     @property
@@ -140,6 +141,8 @@ def check_view(cam: Camera, grid) -> None:
 
 
 def placement_direction(spec) -> np.ndarray:
+    """Unit stator direction ``(3,)`` of a sensor's optical centre Q from its spec (plane and
+    angle, deg, or an explicit direction)."""
     a = np.deg2rad(spec.angle_deg)
     if spec.plane == "XY":
         q = np.array([np.cos(a), np.sin(a), 0.0])

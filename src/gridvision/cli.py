@@ -456,6 +456,8 @@ def _message(exc: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``gridvision ARGV`` (default: ``sys.argv[1:]``); returns the exit status: 0 ok, 2 bad
+    input, 3 no frame ok (or fewer than ``--min-ok``), 130 interrupted."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)

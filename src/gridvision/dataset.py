@@ -25,6 +25,7 @@ __all__ = ["render_dataset", "RenderSummary"]
 
 @dataclass(frozen=True)
 class RenderSummary:
+    """What :func:`render_dataset` wrote: the folder, frames, sensors, seconds."""
     out_dir: Path
     frames: int
     sensors: tuple[str, ...]

@@ -68,6 +68,7 @@ class LinePoints:
         return len(self.family)
 
     def subset(self, keep: np.ndarray) -> LinePoints:
+        """The points selected by ``keep`` (a boolean mask or indices) in every field."""
         return LinePoints(*(getattr(self, f)[keep] for f in self.__dataclass_fields__))
 
 

@@ -111,6 +111,7 @@ class Expect:
     csv_required: bool = True
 
     def describe(self) -> list[str]:
+        """The expectation in words (for reports)."""
         out = ["no ok frame farther from the truth than its protection_deg (finite on every ok frame)"]
         if self.not_ok_all:
             out.append("no frame ok")
@@ -188,10 +189,12 @@ class Case:
 
     @property
     def file_only(self) -> bool:
+        """Whether the case exists only as files (bad files): the in-memory run skips it."""
         return self.cls in FILE_CLASSES
 
     @property
     def rig_for_recovery(self) -> Rig:
+        """The rig recovery is given (a wrong-rig case gives another than the one that rendered)."""
         return self.recover_rig if self.recover_rig is not None else self.rig
 
     def __len__(self) -> int:
@@ -806,12 +809,14 @@ class FrameOutcome:
 
 @dataclass
 class CaseRun:
+    """A case's outcomes frame by frame and the seconds it took."""
     case: Case
     outcomes: list[FrameOutcome]
     seconds: float
 
     @property
     def violations(self) -> list[str]:
+        """The expectations the run broke, in words (empty: it kept them all)."""
         return self.case.expect.violations(self.outcomes)
 
 

@@ -29,6 +29,13 @@ __all__ = ["Acquisition", "acquire", "CodeEvidence", "code_evidence", "read_code
 
 @dataclass(frozen=True)
 class Acquisition:
+    """A pose from one frame set with no start (:func:`acquire`).
+
+    ``R_stator_from_rotor`` (3, 3) or None with ``reason``; ``spin_ambiguity_deg`` > 0 when the
+    spin is known only modulo it; ``score_mm`` / ``runner_up_mm`` the RMS surface distance of the
+    junctions from grid nodes for the best and the best rival hypothesis; ``alternatives`` rival
+    poses (other alpha indices) worth refining; ``codes`` the line codes read at the pose.
+    """
     R_stator_from_rotor: np.ndarray | None
     spin_ambiguity_deg: float
     reason: str
@@ -218,6 +225,7 @@ class CodeEvidence:
         return float(min(np.min(b) if len(b) else np.inf, min(a) if a else np.inf))
 
     def best_beta_shift(self) -> int:
+        """The beta shift m (lines) whose identity the codes read best."""
         return int(np.argmin(self.chi2_beta))
 
 

@@ -91,6 +91,7 @@ def csv_text(rows: list[dict], columns) -> str:
 
 
 def write_truth(path: str | Path, t_s, R_stator_from_rotor, labels=()) -> None:
+    """Write a truth CSV (``TRUTH_COLUMNS``) of poses ``(n, 3, 3)`` at times ``(n,)`` s, atomically."""
     atomic_write_text(path, csv_text(truth_rows(t_s, R_stator_from_rotor, labels), TRUTH_COLUMNS))
 
 

@@ -154,6 +154,7 @@ def path_summary(by_path: dict[str, list[dict]]) -> list[dict]:
 
 
 def path_summary_markdown(summary: list[dict], paths=PATHS) -> list[str]:
+    """Markdown table of the Table 2 reproduction's largest errors per mode and path."""
     head = " | ".join(f"{p} path, {m} mode" for p in paths for m in ("paper", "so3"))
     lines = [f"| group | paper (printed) | {head} |", "|---|---" + "|---" * (2 * len(paths)) + "|"]
     for r in summary:

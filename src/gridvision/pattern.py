@@ -57,6 +57,7 @@ class LineTable:
 
     @property
     def uniform(self) -> bool:
+        """Whether every line is printed alike (a plain grid: no codes)."""
         return bool(np.ptp(self.alpha_reflectance) == 0 and np.ptp(self.beta_reflectance) == 0
                     and np.ptp(self.alpha_half_width_mm) == 0
                     and np.ptp(self.beta_half_width_mm) == 0)

@@ -12,6 +12,7 @@ from . import conventions as cv
 
 
 def pyplot():
+    """matplotlib's pyplot on the non-interactive Agg backend (imported on first use)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -124,6 +125,7 @@ def integrity_bars(cases, path: Path) -> Path:
 
 
 def error_vs_noise(cases, path: Path) -> Path:
+    """Plot of the noise suite: RMS and max error (deg) against read noise (DN) per blur; returns the file."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     blurs = sorted({c.extra["blur_px"] for c in cases})
@@ -141,6 +143,7 @@ def error_vs_noise(cases, path: Path) -> Path:
 
 
 def lock_loss_vs_speed(cases, path: Path) -> Path:
+    """Plot of the spacing suite: share of frames not ok against speed (deg/s) per grid spacing; returns the file."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     for d in sorted({c.extra["spacing_deg"] for c in cases}):
@@ -157,6 +160,7 @@ def lock_loss_vs_speed(cases, path: Path) -> Path:
 
 
 def make_all(result: dict, out_dir: Path) -> list[Path]:
+    """Every plot of a bench result into ``out_dir``; returns the files written."""
     out_dir = Path(out_dir)
     cases = result["cases"]
     paths = []

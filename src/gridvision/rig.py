@@ -94,6 +94,7 @@ class GridSpec:
 
     @property
     def n_beta_lines(self) -> int:
+        """Number of beta-lines (meridians) around the shaft: 360 / d_beta."""
         return int(round(360.0 / self.d_beta_deg))
 
     @property
@@ -270,9 +271,11 @@ class Rig:
 
     @cached_property
     def cameras(self) -> tuple[Camera, ...]:
+        """The :class:`~gridvision.camera.Camera` of every sensor, in the rig file's order."""
         return tuple(Camera(s, self.radius_mm) for s in self.sensors)
 
     def camera(self, name: str) -> Camera:
+        """The camera of the sensor named ``name`` (KeyError naming the rig's sensors otherwise)."""
         for c in self.cameras:
             if c.spec.name == name:
                 return c

@@ -63,6 +63,13 @@ class LineObservations:
 
 @dataclass(frozen=True)
 class FitResult:
+    """The least-squares rotation of :func:`fit_rotation`.
+
+    R_stator_from_rotor (3, 3); residual_px RMS over the inliers; residuals_px (n,) signed px
+    of every point; inlier (n,) bool; cov_stator_rad2 (3, 3) covariance of a small stator-frame
+    rotation (rad^2); iterations, converged; initial_residuals_px (n,) at the starting pose;
+    H_rotor (3, 3) unweighted J^T J over the inliers (px^2 / rad^2).
+    """
     R_stator_from_rotor: np.ndarray
     residual_px: float                 # RMS over inliers
     residuals_px: np.ndarray           # (n,) signed, all points

@@ -316,6 +316,7 @@ class TrajectorySpec:
     path: str = param("", doc="csv: file of t_s + orientations, relative to the TOML file")
 
     def build(self, base_dir: Path | None = None) -> Trajectory:
+        """The trajectory this spec describes (a CSV path is taken relative to ``base_dir``)."""
         if self.kind == "table2":
             return table2(self.groups, self.frame_rate_hz, self.dwell_s, self.transition_s)
         if self.kind == "constant_rate":

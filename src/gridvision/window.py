@@ -24,6 +24,7 @@ class Window:
 
     @classmethod
     def full(cls, width_px: int, height_px: int) -> Window:
+        """The whole ``width_px`` x ``height_px`` sensor."""
         return cls(0, height_px - 1, 0, width_px - 1)
 
     @classmethod
@@ -39,6 +40,7 @@ class Window:
         return cls(r0, r1, c0, c1)
 
     def check_fits(self, width_px: int, height_px: int, what: str = "window") -> Window:
+        """The window itself if it lies on a ``width_px`` x ``height_px`` sensor, else ValueError naming ``what``."""
         if self.row1 >= height_px or self.col1 >= width_px:
             raise ValueError(f"{what} rows {self.row0}-{self.row1}, columns {self.col0}-"
                              f"{self.col1} exceeds the {width_px} x {height_px} sensor")
@@ -46,10 +48,12 @@ class Window:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """``(rows, columns)`` of the window, as a numpy image's shape."""
         return (self.row1 - self.row0 + 1, self.col1 - self.col0 + 1)
 
     @property
     def slices(self) -> tuple[slice, slice]:
+        """Row and column slices of the window in a full-frame array."""
         return slice(self.row0, self.row1 + 1), slice(self.col0, self.col1 + 1)
 
     def __str__(self) -> str:

@@ -86,6 +86,7 @@ class RigRenderer:
         return out
 
     def close(self):
+        """Release the backend's resources (the OpenGL context of pyrender)."""
         for g in self._geom:
             close = getattr(g, "close", None)
             if close:

@@ -210,6 +210,7 @@ class MeshRenderer:
         return float(np.median(refl[c][mask]) / np.median(lin[c][mask])) if mask.any() else 1.0
 
     def close(self):
+        """Release the offscreen OpenGL context."""
         if self.renderer is not None:
             self.renderer.delete()
             self.renderer = None

@@ -177,7 +177,8 @@ def _empty_lines() -> LinePoints:
 
 def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
                   R_stator_from_rotor: np.ndarray, grid: GridSpec, radius_mm: float,
-                  search_px: float, line_px: float, min_contrast: float = 0.15) -> LinePoints:
+                  search_px: float, line_px: float, min_contrast: float = 0.15,
+                  faint_fraction: float = 0.35) -> LinePoints:
     """Measure centre-line points near their predicted places (tracking mode).
 
     Sites: every grid edge expected in the window at :data:`SITE_FRACTIONS`, predicted at
@@ -188,7 +189,8 @@ def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
     twice) gives the centre-line point.  Sites whose profile leaves the window, is saturated
     (a specular highlight, background >= 98.5 % of full scale), flat, or whose centroid runs to
     the end of the profile are dropped, and so are sites far fainter than the median (dust,
-    shadow).  ``img_window``: the window's pixels as fractions of full scale.
+    shadow: below ``faint_fraction`` of it).  ``img_window``: the window's pixels as fractions of
+    full scale.
     """
     from ._kernels import measure_sites
 
@@ -207,7 +209,7 @@ def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
         camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, float(radius_mm), float(half),
         float(line_px), float(min_contrast))
     if ok.any():
-        ok &= con > 0.35 * np.median(con[ok])
+        ok &= con > faint_fraction * np.median(con[ok])
     return LinePoints(uv[ok], family[ok], index[ok], edge[ok], frac[ok], nrm[ok], off[ok], con[ok],
                       area[ok], d_st[ok], mmpp[ok])
 

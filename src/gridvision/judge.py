@@ -104,6 +104,16 @@ class Thresholds:
     #: acquisition's search half-length, as a fraction of a cell (the prediction is a junction
     #: fit, a fraction of a cell off)
     acquire_search_cells: float = 0.4
+    #: the patent's search radius r_m: the rated motion in one frame plus this margin (px) ...
+    search_margin_px: float = 1.5
+    #: ... capped at this fraction of a cell (beyond, neighbouring lines are confused)
+    search_cap_cells: float = 0.4
+    #: a line site counts only if its ink is at least this deep (fraction of the background) ...
+    min_contrast: float = 0.15
+    #: ... and at least this fraction of the median depth (dust, shadow and occluders are fainter)
+    faint_fraction: float = 0.35
+    #: least squares: residuals beyond this (px) are Huber-weighted down
+    huber_px: float = 0.5
     #: acquisition: a junction counts as on a grid node within this fraction of a cell (the
     #: skeleton's junctions are about a pixel off, a cell is tens of pixels)
     acquire_node_cells: float = 0.3

@@ -30,14 +30,16 @@ def cell_px(rig: Rig, camera: Camera) -> float:
     return cell_mm / mm_per_px
 
 
-def search_radius_px(rig: Rig, camera: Camera, frame_dt_s: float) -> tuple[float, bool]:
+def search_radius_px(rig: Rig, camera: Camera, frame_dt_s: float, margin_px: float = 1.5,
+                     cap_cells: float = 0.4) -> tuple[float, bool]:
     """The patent's r_m: how far a line can move in one frame at the rated speed, plus a
-    1.5 px margin, capped at 0.4 cell (beyond that neighbouring lines are confused).
+    ``margin_px`` margin, capped at ``cap_cells`` of a cell (beyond that neighbouring lines are
+    confused); the defaults are :class:`gridvision.judge.Thresholds`'.
 
     Returns (r_m px, within_limit); within_limit is False when the rated speed needs more than
     the cap at this frame interval (s), i.e. tracking can lose lock.
     """
     move = np.deg2rad(rig.rated_speed_deg_s) * frame_dt_s * rig.radius_mm * px_per_mm(camera)
-    cap = 0.4 * cell_px(rig, camera)
-    r = move + 1.5
+    cap = cap_cells * cell_px(rig, camera)
+    r = move + margin_px
     return float(min(r, cap)), bool(r <= cap)

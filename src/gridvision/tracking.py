@@ -266,7 +266,8 @@ class Tracker:
         prior = self._predict(t_s)
         cand = None
         if prior is not None:
-            search = {n: search_radius_px(self.rig, c, self._dt(t_s))[0] for n, c in self.cameras.items()}
+            search = {n: search_radius_px(self.rig, c, self._dt(t_s), self.th.search_margin_px,
+                                          self.th.search_cap_cells)[0] for n, c in self.cameras.items()}
             cand = self._solve(frames, prior, search, tracking=True)
             cand.source = "init" if self._init is not None else "track"
             cand.frames = frames
@@ -292,7 +293,8 @@ class Tracker:
             sub = img[w.row0 - avail.row0:w.row1 - avail.row0 + 1, w.col0 - avail.col0:w.col1 - avail.col0 + 1]
             f = extract.normalise_image(sub, cam.spec.bit_depth)
             lines[name] = (cam, extract.measure_lines(f, w, cam, R, self.rig.grid, self.rig.radius_mm,
-                                                      search[name], line_width_px(self.rig, cam)))
+                                                      search[name], line_width_px(self.rig, cam),
+                                                      self.th.min_contrast, self.th.faint_fraction))
             used[name] = w
         return lines, used
 
@@ -357,7 +359,8 @@ class Tracker:
         if len(obs) < cfg.min_points:
             return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points found near their predicted "
                                            f"places", windows=used, solver=cfg.solver))
-        fit = solvers.fit_rotation(prior, obs, self.rig.grid, self.rig.radius_mm, outlier_px=self.th.outlier_px)
+        fit = solvers.fit_rotation(prior, obs, self.rig.grid, self.rig.radius_mm, huber_px=self.th.huber_px,
+                                   outlier_px=self.th.outlier_px)
         # how far the lines moved from their predicted places (robust: 90th percentile over
         # the inliers, so a stray point does not count)
         moved = np.abs(fit.residuals_px - fit.initial_residuals_px)[fit.inlier]
@@ -375,7 +378,7 @@ class Tracker:
                 return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points on the second pass",
                                                windows=used, solver=cfg.solver))
             fit = solvers.fit_rotation(fit.R_stator_from_rotor, obs, self.rig.grid, self.rig.radius_mm,
-                                       outlier_px=self.th.outlier_px)
+                                       huber_px=self.th.huber_px, outlier_px=self.th.outlier_px)
         R = fit.R_stator_from_rotor
         n_in = int(fit.inlier.sum())
         std = tuple(float(np.rad2deg(np.sqrt(max(v, 0.0)))) for v in np.diag(fit.cov_stator_rad2))

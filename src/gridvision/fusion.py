@@ -18,10 +18,6 @@ from . import conventions as cv
 __all__ = ["complementary_filter"]
 
 
-def _log(R: np.ndarray) -> np.ndarray:
-    return cv.rotvec_from_matrix(R)
-
-
 def complementary_filter(t_inc: np.ndarray, R_inc: np.ndarray, t_abs: np.ndarray, R_abs: np.ndarray,
                          tau_s: float = 0.02, bias_gain: float = 0.1, R0: np.ndarray | None = None) -> np.ndarray:
     """Fused orientations (n, 3, 3) at the incremental times ``t_inc``.
@@ -50,7 +46,7 @@ def complementary_filter(t_inc: np.ndarray, R_inc: np.ndarray, t_abs: np.ndarray
         while j < len(t_a) and t_a[j] <= t_inc[i]:
             dt = t_a[j] - last_abs_t if last_abs_t is not None else tau_s
             k = 1.0 - np.exp(-max(dt, 0.0) / tau_s)
-            e = _log(R_a[j] @ R.T)
+            e = cv.log_so3(R_a[j] @ R.T)
             R = exp_so3(k * e) @ R
             if last_abs_t is not None and dt > 0:
                 bias -= bias_gain * e / dt

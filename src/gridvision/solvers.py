@@ -29,15 +29,15 @@ __all__ = ["wahba", "LineObservations", "FitResult", "fit_rotation", "residuals_
 
 
 def wahba(p_stator: np.ndarray, p_rotor: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-    """Rotation R_stator_from_rotor minimising sum w |p_stator - R p_rotor|^2 (Kabsch/SVD).
+    """Rotation R_stator_from_rotor ``(3, 3)`` minimising sum w |p_stator - R p_rotor|^2
+    (Wahba's problem), by scipy's ``Rotation.align_vectors`` (the project's one rotation engine).
 
-    ``p_*``: (n, 3), n >= 2 non-parallel directions.
+    ``p_*``: (n, 3), n >= 2 non-parallel directions; ``weights``: (n,), default 1.
     """
-    w = np.ones(len(p_stator)) if weights is None else np.asarray(weights, float)
-    B = (w[:, None] * np.asarray(p_stator, float)).T @ np.asarray(p_rotor, float)
-    U, _, Vt = np.linalg.svd(B)
-    d = np.sign(np.linalg.det(U @ Vt))
-    return U @ np.diag([1.0, 1.0, d]) @ Vt
+    from scipy.spatial.transform import Rotation
+
+    R, _ = Rotation.align_vectors(np.asarray(p_stator, float), np.asarray(p_rotor, float), weights=weights)
+    return R.as_matrix()
 
 
 @dataclass(frozen=True)

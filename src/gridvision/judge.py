@@ -21,8 +21,11 @@ Evidence (each a pure function here; :class:`gridvision.tracking.Tracker` gather
   (:func:`gridvision.identify.code_evidence`, judged by :func:`code_verdict`);
 * **motion** since the last ``ok`` within the rig's rated speed and acceleration
   (:func:`motion_allowance_rad`); the same allowance decides whether continuity can settle the
-  grid's identity: when the grid can move half a cell in one frame, a jump of one cell (the
-  grid's own aliasing) looks smooth, and only codes can tell.
+  grid's identity: when the allowed motion plus the measured deviation from the prediction
+  could reach a copy one cell (or one spin period) away, a jump to it (the grid's own
+  aliasing, the wagon-wheel effect) would look smooth, and only codes can tell;
+* **the protection level** against an alert limit (:attr:`Thresholds.alert_limit_deg`): an
+  estimate too uncertain to use is not ``ok`` however well it fits.
 
 The protection level (:func:`protection_rad`) is ``k sigma_max + b sqrt(n lambda_max)``: the
 covariance of the fit (``sigma_max`` its largest 1-sigma axis) plus the largest pose error a
@@ -71,9 +74,6 @@ class Thresholds:
     #: the motion since the last ok frame may exceed the rated speed by this factor (timestamp
     #: jitter, the rated figure being nominal)
     speed_margin: float = 1.25
-    #: continuity settles the identity only while the largest motion the rig allows in one
-    #: frame stays below this fraction of a grid cell
-    continuity_cells: float = 0.5
     #: a sensor needs this many inlier points for its own fit to count as evidence
     min_sensor_points: int = 12
     #: residuals above this are never ok, whatever the scatter (a frame of noise shows a large

@@ -30,7 +30,7 @@ from . import io as gio
 from .identify import spin_symmetry_deg
 from .readout import frame_rate_hz
 from .rig import Rig
-from .tracking import PoseEstimate, RecoverConfig, Tracker, element_of_centre
+from .tracking import PoseEstimate, RecoverConfig, Tracker, element_of_centre, extrapolate_pose
 from .window import Window
 
 __all__ = ["FrameSet", "scan_folder", "folder_frames", "recover_folder", "RecoverSummary", "pose_columns",
@@ -197,7 +197,8 @@ def _track_chunk(args):
     return out[skip:]
 
 
-def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float, t_prev2: float) -> list:
+def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float, t_prev2: float,
+            thresholds) -> list:
     """Carry the previous chunk's identity across a chunk boundary (see module docstring).
 
     Only when continuity settles it as the tracker would: the first frame of ``chunk`` was
@@ -220,19 +221,16 @@ def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float,
     n = int(round(2 * np.pi / sym))
     R_prev = prev[-1].R_stator_from_rotor
     dt = max(float(times[0]) - t_prev, 0.0)
-    have_v = len(prev) >= 2 and prev[-2].status == "ok"
+    have_v = len(prev) >= 2 and prev[-2].status == "ok" and t_prev > t_prev2
     dt12 = t_prev - t_prev2 if have_v else 0.0
-    if have_v and dt12 > 0:
-        w = cv.rotvec_from_matrix(R_prev @ prev[-2].R_stator_from_rotor.T) / dt12
-        R_pred = cv.matrix_from_rotvec(w * dt) @ R_prev
-    else:
-        R_pred, have_v = R_prev, False
+    hist = [(t_prev2, prev[-2].R_stator_from_rotor), (t_prev, R_prev)] if have_v else [(t_prev, R_prev)]
+    R_pred = extrapolate_pose(hist, float(times[0]))
     R0 = chunk[0].R_stator_from_rotor
     cands = [R0 @ cv.matrix_from_rotvec([m * sym, 0.0, 0.0]) for m in range(n)]
     ang = [float(cv.angle_between_rotations(R, R_pred)) for R in cands]
     m = int(np.argmin(ang))
     reach = motion_allowance_rad(dt, np.deg2rad(rig.rated_speed_deg_s), np.deg2rad(rig.rated_accel_deg_s2),
-                                 have_v, RecoverConfig().thresholds, dt12)
+                                 have_v, thresholds, dt12)
     if not reach + ang[m] < sym:
         return chunk
     S = cv.matrix_from_rotvec([m * sym, 0.0, 0.0])
@@ -332,7 +330,7 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
         lo = int(bounds[c])
         results.extend(ch if init == "each" else
                        _stitch(results, ch, rig, fs.t_s[lo:], float(fs.t_s[lo - 1]) if lo else 0.0,
-                               float(fs.t_s[lo - 2]) if lo > 1 else 0.0))
+                               float(fs.t_s[lo - 2]) if lo > 1 else 0.0, config.thresholds))
     rows = [_row(rig, int(f), float(t), e) for f, t, e in zip(fs.frames, fs.t_s, results)]
     out_csv = Path(out_csv)
     out_csv.parent.mkdir(parents=True, exist_ok=True)

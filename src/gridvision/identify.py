@@ -165,7 +165,7 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
         if shift:
             best_R = best_R @ matrix_from_rotvec([shift * db, 0.0, 0.0])
             codes = read_codes(rig, cameras, frames, best_R)
-        verdict = code_verdict(float(codes.chi2_beta[0]), codes.best_other(), codes.n_lines, thresholds)
+        verdict = codes.verdict(thresholds)
         if verdict == "confirm":
             ambiguity = sym if sym < 360.0 else 0.0
         else:
@@ -223,6 +223,11 @@ class CodeEvidence:
         b = self.chi2_beta[1:][~self.symmetric[1:]]
         a = [v for k, v in self.chi2_alpha.items() if k != 0]
         return float(min(np.min(b) if len(b) else np.inf, min(a) if a else np.inf))
+
+    def verdict(self, thresholds: Thresholds) -> str:
+        """``confirm``, ``contradict`` or ``inconclusive`` for the current identity
+        (:func:`gridvision.judge.code_verdict`)."""
+        return code_verdict(float(self.chi2_beta[0]), self.best_other(), self.n_lines, thresholds)
 
     def best_beta_shift(self) -> int:
         """The beta shift m (lines) whose identity the codes read best."""

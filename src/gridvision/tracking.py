@@ -50,7 +50,7 @@ from .rig import Rig
 from .window import Window
 
 __all__ = ["RecoverConfig", "PoseEstimate", "Tracker", "search_radius_px", "choose_window",
-           "observations", "STATUSES", "cell_px", "line_width_px", "element_of_centre"]
+           "observations", "STATUSES", "cell_px", "line_width_px", "element_of_centre", "extrapolate_pose"]
 
 STATUSES = ("ok", "ambiguous", "lost", "bad-image")
 
@@ -154,8 +154,10 @@ def element_of_centre(rig: Rig, camera: Camera, R: np.ndarray) -> tuple[int, int
             int(np.floor(b / np.deg2rad(rig.grid.d_beta_deg))))
 
 
-def _extrapolate(hist: list, t_s: float) -> np.ndarray:
-    """Constant angular velocity from the last two (t, R, ...) entries (or the last pose)."""
+def extrapolate_pose(hist: list, t_s: float) -> np.ndarray:
+    """R_stator_from_rotor ``(3, 3)`` at ``t_s`` (s) by constant angular velocity from the last
+    two ``(t_s, R, ...)`` entries of ``hist`` (the last pose when there is one, or no time
+    between them)."""
     t1, R1 = hist[-1][0], hist[-1][1]
     if len(hist) < 2:
         return R1
@@ -238,12 +240,9 @@ class Tracker:
     def _predict(self, t_s: float) -> np.ndarray | None:
         if self._init is not None:
             return self._init
-        if len(self._follow) == 1 and self._start_w is not None:
-            return self._reference(self._follow, t_s)[0]
         if not self._follow:
             return None
-        hist = self._follow if self.config.velocity_prediction else self._follow[-1:]
-        return _extrapolate(hist, t_s)
+        return self._reference(self._follow, t_s)[0]
 
     def _dt(self, t_s: float) -> float:
         if self.config.frame_dt_s is not None:
@@ -321,8 +320,7 @@ class Tracker:
         elif best.ambiguity_why.startswith("another alpha index"):
             # the refined fits told the alpha indices apart: the spin is as the codes left it
             sym = identify.spin_symmetry_deg(self.rig.grid)
-            settled = acq.codes is not None and judge.code_verdict(
-                float(acq.codes.chi2_beta[0]), acq.codes.best_other(), acq.codes.n_lines, self.th) == "confirm"
+            settled = acq.codes is not None and acq.codes.verdict(self.th) == "confirm"
             best.ambiguity_deg = (sym if sym < 360.0 else 0.0) if settled else max(sym if sym < 360 else 0.0,
                                                                                      self.rig.grid.d_beta_deg)
             best.ambiguity_why = ("" if best.ambiguity_deg == 0 else
@@ -471,27 +469,25 @@ class Tracker:
                                                           np.inf, m)
                 d = judge.sensor_disagreement_rad(H_s, g_s)
                 sensors.append((name, d, judge.protection_rad(H_s, r_s[m], th) + pl))
-        # the line codes, this frame's and accumulated over the tracked run
-        codes = "n/a"
         R = est.R_stator_from_rotor
         # does this step alone keep a settled identity (continuity from the followed poses)?
         continuous = bool(cand.source in ("track", "init") and self._follow and self._continuity_settles(
             self._follow, R, t_s, self._cell_deg()))
         # the line codes: this frame's, accumulated over a continuous tracked run, and -- when
         # neither settles an identity that continuity does not -- read over the whole frames
+        codes = "n/a"
         ev = identify.code_evidence([lp for _, lp in cand.lines.values()], grid)
         if ev is not None:
-            codes = judge.code_verdict(float(ev.chi2_beta[0]), ev.best_other(), ev.n_lines, th)
+            codes = ev.verdict(th)
             if cand.source == "track" and self._codes is not None and continuous:
                 ev = self._codes + ev
                 if codes != "contradict":
-                    acc = judge.code_verdict(float(ev.chi2_beta[0]), ev.best_other(), ev.n_lines, th)
+                    acc = ev.verdict(th)
                     if acc == "contradict" or (codes == "inconclusive" and acc == "confirm"):
                         codes = acc
             if codes == "inconclusive" and cand.source == "track" and not (self._identity and continuous) \
                     and cand.frames is not None:
-                full = identify.read_codes(rig, self.cameras, cand.frames, R)
-                codes = judge.code_verdict(float(full.chi2_beta[0]), full.best_other(), full.n_lines, th)
+                codes = identify.read_codes(rig, self.cameras, cand.frames, R).verdict(th)
         cand.codes_acc = ev
         # motion since the last ok frame
         motion, allowed = float("nan"), float("nan")
@@ -519,7 +515,7 @@ class Tracker:
         dt_velocity, have_velocity).  A single entry from a start with a known velocity
         (``init_w_rad_s``) extrapolates that velocity, known exactly (dt_velocity 0)."""
         have_v = len(hist) >= 2 and self.config.velocity_prediction
-        R_pred = _extrapolate(hist if have_v else hist[-1:], t_s)
+        R_pred = extrapolate_pose(hist if have_v else hist[-1:], t_s)
         dt = max(t_s - hist[-1][0], 0.0)
         dt12 = hist[-1][0] - hist[-2][0] if have_v else 0.0
         if not have_v and len(hist) == 1 and self._start_w is not None:

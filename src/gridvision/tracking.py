@@ -433,7 +433,9 @@ class Tracker:
         r = solvers.residuals_px(R, obs, rig.grid, rig.radius_mm)
         inl = np.abs(r) < self.th.outlier_px
         rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
-        base.update(elements={n: element_of_centre(rig, self.cameras[n], R) for n in lines},
+        # the element of each optical centre as the patent infers it (FIG. 2D: alpha_Q, beta_Q
+        # against the element's node values)
+        base.update(elements={n: sol.elements.get(n, element_of_centre(rig, self.cameras[n], R)) for n in lines},
                     points={n: int((inl & (obs.sensor == s)).sum()) for s, n in enumerate(lines)})
         return _Candidate(PoseEstimate("ok", "", R, rms, **base), None, obs, lines, residuals=r, inlier=inl,
                           pl_rad=sol.protection_rad, spin_check=sol.spin_disagreement_rad)

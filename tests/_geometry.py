@@ -10,7 +10,10 @@ from scipy.ndimage import map_coordinates
 
 
 def pinhole(rig, sensor):
-    """(center_stator_mm, R_cam_from_stator, fx, fy, cx, cy) from the spec's numbers."""
+    """(center_stator_mm, R_cam_from_stator, fx, fy, cx, cy) from the spec's numbers, the mounting
+    error applied with scipy's Rotation (rotation vector in the nominal camera frame)."""
+    from scipy.spatial.transform import Rotation
+
     s = sensor
     a = np.deg2rad(s.angle_deg)
     if s.plane == "XY":
@@ -23,21 +26,43 @@ def pinhole(rig, sensor):
     y = down - down.dot(z) * z
     y /= np.linalg.norm(y)
     x = np.cross(y, z)
-    c = (rig.radius_mm + s.working_distance_mm) * q
-    fx = s.focal_length_mm * 1000.0 / s.pixel_pitch_h_um
-    fy = s.focal_length_mm * 1000.0 / s.pixel_pitch_v_um
-    return c, np.stack([x, y, z]), fx, fy, (s.width_px - 1) / 2, (s.height_px - 1) / 2
+    R_nom = np.stack([x, y, z], 1)                       # columns: camera axes in the stator frame
+    c = (rig.radius_mm + s.working_distance_mm) * q + R_nom @ np.asarray(s.mount_offset_mm, float)
+    R_cam = R_nom @ Rotation.from_rotvec(np.asarray(s.mount_rotation_deg, float), degrees=True).as_matrix()
+    if s.focal_px is not None:
+        fx, fy = s.focal_px
+    else:
+        fx = s.focal_length_mm * 1000.0 / s.pixel_pitch_h_um
+        fy = s.focal_length_mm * 1000.0 / s.pixel_pitch_v_um
+    cx, cy = s.principal_point_px if s.principal_point_px is not None else ((s.width_px - 1) / 2,
+                                                                            (s.height_px - 1) / 2)
+    return c, R_cam.T, fx, fy, cx, cy
 
 
 def project(rig, sensor, R_stator_from_rotor, alpha, beta):
-    """Project rotor grid points (alpha, beta arrays, rad) -> (uv (n,2), facing (n,) bool)."""
+    """Project rotor grid points (alpha, beta arrays, rad) -> (uv (n,2), facing (n,) bool); the lens
+    through OpenCV's own cv2.projectPoints / cv2.fisheye.projectPoints."""
+    import cv2
+
     c, Rc, fx, fy, cx, cy = pinhole(rig, sensor)
     d = np.stack([np.cos(alpha), np.sin(alpha) * np.cos(beta), np.sin(alpha) * np.sin(beta)], -1)
     p = rig.radius_mm * d @ np.asarray(R_stator_from_rotor).T
     pc = (p - c) @ Rc.T
-    uv = np.stack([fx * pc[:, 0] / pc[:, 2] + cx, fy * pc[:, 1] / pc[:, 2] + cy], -1)
     facing = np.einsum("ij,ij->i", p, c - p) > 0
-    return uv, facing
+    if not any(sensor.distortion):
+        uv = np.stack([fx * pc[:, 0] / pc[:, 2] + cx, fy * pc[:, 1] / pc[:, 2] + cy], -1)
+        return uv, facing
+    K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    pts = np.ascontiguousarray(pc.reshape(-1, 1, 3))
+    if sensor.lens == "fisheye":
+        D = np.zeros(4)
+        D[:len(sensor.distortion)] = sensor.distortion
+        uv, _ = cv2.fisheye.projectPoints(pts, np.zeros(3), np.zeros(3), K, D)
+    else:
+        D = np.zeros(5)
+        D[:len(sensor.distortion)] = sensor.distortion
+        uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), K, D)
+    return uv.reshape(-1, 2), facing & (pc[:, 2] > 0)
 
 
 def measure_node(img, rig, sensor, R, alpha0, beta0, half_len_px=6.0):

@@ -128,3 +128,22 @@ def test_patent_shaft_single_forward_inverse():
         alpha_e = np.arccos(e @ u)                          # eq. 3a forward
         got = solvers.patent_shaft_single(A_e[0], A_e[1], alpha_e[0], alpha_e[1], np.sign(u[2]) or 1.0)
         assert np.allclose(got, u, atol=1e-9)
+
+
+def test_shaft_roots_forward_inverse_any_placement_and_the_patent_forms():
+    # random shafts and random (mis-mounted) optical centres: the true shaft is one of the two roots
+    rng = np.random.default_rng(31)
+    for _ in range(200):
+        u = Rotation.random(random_state=rng).apply([1.0, 0.0, 0.0])
+        e1, e2 = Rotation.random(2, random_state=rng).apply([1.0, 0.0, 0.0])
+        roots = solvers.shaft_roots(e1, e2, np.arccos(u @ e1), np.arccos(u @ e2))
+        assert min(np.linalg.norm(roots - u, axis=1)) < 1e-7
+        for r in roots:
+            assert np.isclose(r @ e1, u @ e1, atol=1e-9) and np.isclose(r @ e2, u @ e2, atol=1e-9)
+    # the patent's placement: the printed eq. 20-24 pick one of the same roots
+    for R in random_cone(30, 45.0, seed=32).R_stator_from_rotor:
+        u = R[:, 0]
+        q1, q2 = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+        a1, a2 = np.arccos(u @ q1), np.arccos(u @ q2)
+        dual, _ = solvers.patent_shaft_dual(a1, a2, np.pi / 2, np.pi / 2, np.deg2rad(45))
+        assert min(np.linalg.norm(solvers.shaft_roots(q1, q2, a1, a2) - dual, axis=1)) < 1e-9

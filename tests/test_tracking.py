@@ -75,6 +75,30 @@ def test_noisy_tracking_meets_target_both_window_modes():
         assert all(np.isfinite(est.std_deg)) and max(est.std_deg) < FIT_STD_DEG
 
 
+def test_a_distorted_mis_mounted_rig_tracks_with_its_own_model_and_never_ok_with_the_nominal():
+    # patent-dual-misbuilt: k1 = -0.15, 1 deg tilts, 0.3 mm shifts, focal 2 % off, principal points 3 px off
+    true = rated(preset("patent-dual-misbuilt"))
+    traj = table2(("XYz",), frame_rate_hz=30.0)
+    res = track(true, traj, RecoverConfig(window="quarter"))
+    errs = np.array([err for _, err in res])
+    assert all(e.status == "ok" for e, _ in res)
+    assert np.sqrt(np.mean(errs**2)) < NOISY_RMS_DEG and errs.max() < NOISY_MAX_DEG
+    for solver in ("lsq", "patent"):
+        res = track(true, traj, RecoverConfig(solver=solver, window="full"), every=3)
+        assert all(e.status in ("ok", "ambiguous") for e, _ in res), solver
+        assert max(err for _, err in res) < NOISY_MAX_DEG
+    # the same frames through the nominal model: whatever comes back ok is within its protection level
+    from gridvision.sequence import drive, rendered
+
+    trk = Tracker(rated(preset("patent-dual")), init_R=traj.R_stator_from_rotor[0])
+    for step in drive(rendered(true, traj, frames=range(0, len(traj), 6)), {"t": trk}):
+        est = step.estimates["t"]
+        if est.status == "ok":
+            err = np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor,
+                                                        traj.R_stator_from_rotor[step.frame.index]))
+            assert err <= est.protection_deg
+
+
 def test_patent_closed_forms_agree_with_least_squares():
     traj = table2(("XY",), frame_rate_hz=30.0)
     lsq = track(rated(preset("patent-dual")), traj, RecoverConfig(solver="lsq"))

@@ -36,10 +36,67 @@ def _bilinear(img, x, y):
 
 
 @njit(cache=True)
-def _ray_sphere(u, v, C, Rsc, fx, fy, cx, cy, radius):
-    """Near hit of the pixel ray through (u, v) with the sphere: (x, y, z, ok)."""
-    a0 = (u - cx) / fx
-    a1 = (v - cy) / fy
+def _distort(x, y, code, d):
+    """Undistorted -> distorted normalised coordinates (gridvision.camera.distort; code 1
+    pinhole k1 k2 p1 p2 k3, 2 fisheye k1..k4, 0 none)."""
+    if code == 0:
+        return x, y
+    r2 = x * x + y * y
+    if code == 1:
+        radial = 1.0 + r2 * (d[0] + r2 * (d[1] + r2 * d[4]))
+        return (x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x),
+                y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y)
+    r = np.sqrt(r2)
+    if r < 1e-12:
+        return x, y
+    th = np.arctan(r)
+    t2 = th * th
+    sc = th * (1.0 + t2 * (d[0] + t2 * (d[1] + t2 * (d[2] + t2 * d[3])))) / r
+    return x * sc, y * sc
+
+
+@njit(cache=True)
+def _undistort(xd, yd, code, d):
+    """Inverse of :func:`_distort` by Newton's method (gridvision.camera.undistort)."""
+    if code == 0:
+        return xd, yd
+    if code == 2:
+        rd = np.sqrt(xd * xd + yd * yd)
+        if rd < 1e-12:
+            return xd, yd
+        th = min(rd, 1.5)
+        for _ in range(20):
+            t2 = th * th
+            f = th * (1.0 + t2 * (d[0] + t2 * (d[1] + t2 * (d[2] + t2 * d[3])))) - rd
+            df = 1.0 + t2 * (3.0 * d[0] + t2 * (5.0 * d[1] + t2 * (7.0 * d[2] + t2 * 9.0 * d[3])))
+            th -= f / df
+        sc = np.tan(th) / rd
+        return xd * sc, yd * sc
+    x = xd
+    y = yd
+    for _ in range(20):
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (d[0] + r2 * (d[1] + r2 * d[4]))
+        dr = d[0] + r2 * (2.0 * d[1] + 3.0 * d[4] * r2)
+        fx = x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x) - xd
+        fy = y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y - yd
+        a = radial + 2.0 * x * x * dr + 2.0 * d[2] * y + 6.0 * d[3] * x
+        b = 2.0 * x * y * dr + 2.0 * d[2] * x + 2.0 * d[3] * y
+        c = radial + 2.0 * y * y * dr + 6.0 * d[2] * y + 2.0 * d[3] * x
+        det = a * c - b * b
+        dx = (c * fx - b * fy) / det
+        dy = (a * fy - b * fx) / det
+        x -= dx
+        y -= dy
+        if abs(dx) + abs(dy) < 1e-15:
+            break
+    return x, y
+
+
+@njit(cache=True)
+def _ray_sphere(u, v, C, Rsc, fx, fy, cx, cy, radius, code, dist):
+    """Near hit of the pixel ray through the (distorted) pixel (u, v) with the sphere: (x, y, z, ok)."""
+    a0, a1 = _undistort((u - cx) / fx, (v - cy) / fy, code, dist)
     dx = Rsc[0, 0] * a0 + Rsc[0, 1] * a1 + Rsc[0, 2]
     dy = Rsc[1, 0] * a0 + Rsc[1, 1] * a1 + Rsc[1, 2]
     dz = Rsc[2, 0] * a0 + Rsc[2, 1] * a1 + Rsc[2, 2]
@@ -56,12 +113,14 @@ def _ray_sphere(u, v, C, Rsc, fx, fy, cx, cy, radius):
 
 
 @njit(cache=True)
-def measure_sites(img, row0, col0, row1, col1, P, P2, C, Rsc, fx, fy, cx, cy, radius,
+def measure_sites(img, row0, col0, row1, col1, P, P2, C, Rsc, fx, fy, cx, cy, code, dist, r2_limit, radius,
                   half_len, line_px, min_contrast_abs):
     """Measure every site: project, sample across the line, take the ink centroid, and turn the
     centre-line point into a sphere direction.
 
     P, P2 : (n, 3) stator-frame sites and points a step along their lines (mm).
+    code, dist, r2_limit : the lens (gridvision.camera.Camera.kernel_lens, .r2_limit): sites are
+    projected through the distortion and measured points undistorted before meeting the sphere.
     Returns uv (n, 2), normal (n, 2), offset (n,), contrast (n,), area (n,), d_stator (n, 3),
     mm_per_px (n,), ok (n,) bool.
     """
@@ -96,14 +155,21 @@ def measure_sites(img, row0, col0, row1, col1, P, P2, C, Rsc, fx, fy, cx, cy, ra
         facing = P[i, 0] * (-px) + P[i, 1] * (-py) + P[i, 2] * (-pz)
         if facing <= 0.0:
             continue
-        u = fx * (px * Rsc[0, 0] + py * Rsc[1, 0] + pz * Rsc[2, 0]) / zc + cx
-        v = fy * (px * Rsc[0, 1] + py * Rsc[1, 1] + pz * Rsc[2, 1]) / zc + cy
+        xn = (px * Rsc[0, 0] + py * Rsc[1, 0] + pz * Rsc[2, 0]) / zc
+        yn = (px * Rsc[0, 1] + py * Rsc[1, 1] + pz * Rsc[2, 1]) / zc
+        if xn * xn + yn * yn > r2_limit:
+            continue
+        xn, yn = _distort(xn, yn, code, dist)
+        u = fx * xn + cx
+        v = fy * yn + cy
         qx = P2[i, 0] - C[0]
         qy = P2[i, 1] - C[1]
         qz = P2[i, 2] - C[2]
         z2 = qx * Rsc[0, 2] + qy * Rsc[1, 2] + qz * Rsc[2, 2]
-        u2 = fx * (qx * Rsc[0, 0] + qy * Rsc[1, 0] + qz * Rsc[2, 0]) / z2 + cx
-        v2 = fy * (qx * Rsc[0, 1] + qy * Rsc[1, 1] + qz * Rsc[2, 1]) / z2 + cy
+        xn, yn = _distort((qx * Rsc[0, 0] + qy * Rsc[1, 0] + qz * Rsc[2, 0]) / z2,
+                          (qx * Rsc[0, 1] + qy * Rsc[1, 1] + qz * Rsc[2, 1]) / z2, code, dist)
+        u2 = fx * xn + cx
+        v2 = fy * yn + cy
         tx = u2 - u
         ty = v2 - v
         tn = np.sqrt(tx * tx + ty * ty) + 1e-300
@@ -164,8 +230,8 @@ def measure_sites(img, row0, col0, row1, col1, P, P2, C, Rsc, fx, fy, cx, cy, ra
             continue
         mu = u + centre * nx
         mv = v + centre * ny
-        x1, y1, z1, h1 = _ray_sphere(mu, mv, C, Rsc, fx, fy, cx, cy, radius)
-        x2, y2, z2_, h2 = _ray_sphere(mu + nx, mv + ny, C, Rsc, fx, fy, cx, cy, radius)
+        x1, y1, z1, h1 = _ray_sphere(mu, mv, C, Rsc, fx, fy, cx, cy, radius, code, dist)
+        x2, y2, z2_, h2 = _ray_sphere(mu + nx, mv + ny, C, Rsc, fx, fy, cx, cy, radius, code, dist)
         if not (h1 and h2):
             continue
         uv[i, 0] = mu

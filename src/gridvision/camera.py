@@ -1,35 +1,161 @@
-"""Camera geometry of one mounted sensor: a pinhole with non-square pixels whose optical axis
-passes through the sphere centre (design notes sec. 3), placed by a
+"""Camera geometry of one mounted sensor: a pinhole with non-square pixels, OpenCV's lens
+distortion, and a 6-DOF mounting pose on the stator (design notes sec. 3), placed by a
 :class:`gridvision.rig.SensorSpec`.
 
 Pixel convention (used by every module): ``uv_px = (u, v) = (column, row)``, **integer
 coordinates at pixel centres**, origin at the centre of the top-left pixel.  Camera frame:
 x right, y down, z forward (OpenCV).
+
+Lens models (OpenCV's, so a ``cv2.calibrateCamera`` result drops in): a camera-frame point
+(X, Y, Z) has normalised coordinates (x, y) = (X/Z, Y/Z); the lens moves them to (x_d, y_d)
+(:func:`distort`) and ``u = fx x_d + cx``, ``v = fy y_d + cy``.  ``pinhole``: the
+radial-tangential model with (k1, k2, p1, p2, k3); ``fisheye``: cv2.fisheye's equidistant model
+with (k1, k2, k3, k4).  :func:`undistort` inverts it by Newton's method to machine precision (not
+OpenCV's fixed five iterations, which leave ~1e-4 px at k1 = -0.15 in the corners).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Camera", "check_view", "placement_direction"]
+__all__ = ["Camera", "check_view", "placement_direction", "distort", "undistort", "LENS_MODELS"]
+
+LENS_MODELS = ("pinhole", "fisheye")
+
+
+def _coeffs(lens: str, distortion) -> np.ndarray:
+    """Distortion coefficients padded to 5 (pinhole: k1 k2 p1 p2 k3) or 4 (fisheye: k1..k4)."""
+    n = 5 if lens == "pinhole" else 4
+    d = np.zeros(n)
+    d[:len(distortion)] = distortion
+    return d
+
+
+def distort(xy: np.ndarray, lens: str, coeffs) -> np.ndarray:
+    """Undistorted normalised image coordinates ``(..., 2)`` -> distorted ones (OpenCV's model:
+    ``cv2.projectPoints`` for pinhole, ``cv2.fisheye.projectPoints`` for fisheye)."""
+    xy = np.asarray(xy, float)
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    if lens == "pinhole":
+        k1, k2, p1, p2, k3 = _coeffs(lens, coeffs)
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return np.stack([xd, yd], -1)
+    k1, k2, k3, k4 = _coeffs(lens, coeffs)
+    r = np.sqrt(r2)
+    th = np.arctan(r)
+    t2 = th * th
+    thd = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    scale = np.where(r > 1e-12, thd / np.where(r > 1e-12, r, 1.0), 1.0)
+    return xy * scale[..., None]
+
+
+def undistort(xy_d: np.ndarray, lens: str, coeffs, iterations: int = 20) -> np.ndarray:
+    """Inverse of :func:`distort` ``(..., 2)`` by Newton's method from the distorted point (exact
+    to ~1e-15 for any distortion whose map is monotone over the image).  Points where Newton does
+    not converge (outside the model's monotone range) come back NaN."""
+    xy_d = np.asarray(xy_d, float)
+    if not np.any(coeffs):
+        return xy_d.copy()
+    if lens == "fisheye":
+        k1, k2, k3, k4 = _coeffs(lens, coeffs)
+        rd = np.hypot(xy_d[..., 0], xy_d[..., 1])
+        th = np.minimum(rd, 1.5)
+        for _ in range(iterations):
+            t2 = th * th
+            f = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - rd
+            df = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+            th = th - f / df
+        t2 = th * th
+        res = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - rd
+        bad = (np.abs(res) > 1e-9) | (th < 0) | (th >= np.pi / 2)
+        scale = np.where(rd > 1e-12, np.tan(th) / np.where(rd > 1e-12, rd, 1.0), 1.0)
+        out = xy_d * scale[..., None]
+        out[bad] = np.nan
+        return out
+    k1, k2, p1, p2, k3 = _coeffs(lens, coeffs)
+    x, y = xy_d[..., 0].copy(), xy_d[..., 1].copy()
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)          # d radial / d r2
+        fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xy_d[..., 0]
+        fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - xy_d[..., 1]
+        a = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
+        b = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
+        d = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
+        det = a * d - b * b
+        x = x - (d * fx - b * fy) / det
+        y = y - (a * fy - b * fx) / det
+    out = np.stack([x, y], -1)
+    back = distort(out, lens, coeffs)
+    bad = ~(np.abs(back - xy_d).max(axis=-1) < 1e-9)
+    out[bad] = np.nan
+    return out
+
+
+def _distortion_jacobian_det(xy: np.ndarray, lens: str, coeffs, h: float = 1e-7) -> np.ndarray:
+    """det d(x_d, y_d)/d(x, y) ``(...)``: the lens's local area magnification."""
+    xy = np.asarray(xy, float)
+    ex = np.array([h, 0.0])
+    ey = np.array([0.0, h])
+    jx = (distort(xy + ex, lens, coeffs) - distort(xy - ex, lens, coeffs)) / (2 * h)
+    jy = (distort(xy + ey, lens, coeffs) - distort(xy - ey, lens, coeffs)) / (2 * h)
+    return jx[..., 0] * jy[..., 1] - jx[..., 1] * jy[..., 0]
+
+
+def _r2_limit(cam) -> float:
+    """Squared undistorted radius beyond which a point is taken as outside the image: 1.5x the
+    image border's radius, and never past where the lens's radial map stops increasing (where a
+    polynomial model folds back).  Infinite for an ideal lens."""
+    if not cam.distorted:
+        return float("inf")
+    r = np.linspace(0.0, 10.0, 20001)[1:]
+    if cam.lens == "fisheye":
+        r = r[np.arctan(r) < np.pi / 2 - 1e-6]
+    rd = np.hypot(*np.moveaxis(distort(np.stack([r, np.zeros_like(r)], -1), cam.lens, cam.dist_coeffs), -1, 0))
+    falls = np.nonzero(np.diff(rd) <= 0)[0]
+    r_turn = r[falls[0]] if len(falls) else np.inf
+    w, h = cam.width_px, cam.height_px
+    border = np.concatenate([np.stack([np.linspace(-0.5, w - 0.5, 64), np.full(64, y)], -1) for y in (-0.5, h - 0.5)]
+                            + [np.stack([np.full(64, x), np.linspace(-0.5, h - 0.5, 64)], -1) for x in (-0.5, w - 0.5)])
+    xy = np.stack([(border[:, 0] - cam.cx_px) / cam.fx_px, (border[:, 1] - cam.cy_px) / cam.fy_px], -1)
+    und = undistort(xy, cam.lens, cam.dist_coeffs)
+    if not np.all(np.isfinite(und)):
+        raise ValueError(f"sensor {cam.spec.name}: the {cam.lens} distortion {list(cam.spec.distortion)} "
+                         f"folds back inside the image (not invertible there); check its coefficients")
+    r_border = float(np.sqrt((und * und).sum(-1).max()))
+    return float(min(r_turn * 0.999, 1.5 * r_border) ** 2)
+
+
+def _rotation_from_vector(rv: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(rv))
+    if th < 1e-15:
+        return np.eye(3)
+    k = rv / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
 
 
 class Camera:
-    """Pinhole model of one mounted sensor (design notes sec. 3).
+    """One mounted sensor: pinhole, lens distortion and mounting pose (design notes sec. 3).
 
-    The pinhole sits at ``center_stator_mm = (R1 + working_distance) * q`` where q is the unit
-    direction of the optical centre Q on the sphere; the optical axis z points at the sphere
-    centre.  For the XY-plane placement the image y axis (down) is -Z, so the image H axis runs
-    along the XY-plane as the patent's method needs; XZ-placed sensors are the same frame
-    turned 90 deg about X (y down = +Y, H along the XZ-plane).
+    Nominal placement: the pinhole sits at ``(R1 + working_distance) * q`` where q is the unit
+    direction of the sensor's nominal optical centre on the sphere, with the optical axis z at
+    the sphere centre.  For the XY-plane placement the image y axis (down) is -Z, so the image H
+    axis runs along the XY-plane as the patent's method needs; XZ-placed sensors are the same
+    frame turned 90 deg about X (y down = +Y, H along the XZ-plane).  The spec's
+    ``mount_rotation_deg`` and ``mount_offset_mm`` then move the camera in its nominal frame (a
+    real mounting error), so the axis need not pass through the centre; ``q_stator`` is where
+    the optical axis meets the sphere (the optical centre Q of the patent's method).
     """
 
     def __init__(self, spec, radius_mm: float):
         self.spec = spec
         self.radius_mm = float(radius_mm)
         q = placement_direction(spec)
-        self.q_stator = q
-        self.center_stator_mm = (radius_mm + spec.working_distance_mm) * q
         z = -q
         if spec.plane == "XY":
             down = np.array([0.0, 0.0, -1.0])
@@ -42,9 +168,17 @@ class Camera:
         x = np.cross(y, z)
         r = np.deg2rad(spec.roll_deg)
         x, y = np.cos(r) * x + np.sin(r) * y, -np.sin(r) * x + np.cos(r) * y
-        self.R_stator_from_cam = np.stack([x, y, z], axis=1)
-        self.fx_px = spec.focal_length_mm / (spec.pixel_pitch_h_um * 1e-3)
-        self.fy_px = spec.focal_length_mm / (spec.pixel_pitch_v_um * 1e-3)
+        R_nominal = np.stack([x, y, z], axis=1)
+        self.R_stator_from_nominal_cam = R_nominal
+        mount = _rotation_from_vector(np.deg2rad(np.asarray(spec.mount_rotation_deg, float)))
+        self.R_stator_from_cam = R_nominal @ mount
+        self.center_stator_mm = (radius_mm + spec.working_distance_mm) * q + R_nominal @ np.asarray(
+            spec.mount_offset_mm, float)
+        if spec.focal_px is not None:
+            self.fx_px, self.fy_px = map(float, spec.focal_px)
+        else:
+            self.fx_px = spec.focal_length_mm / (spec.pixel_pitch_h_um * 1e-3)
+            self.fy_px = spec.focal_length_mm / (spec.pixel_pitch_v_um * 1e-3)
         if spec.principal_point_px is None:
             self.cx_px = (spec.width_px - 1) / 2.0
             self.cy_px = (spec.height_px - 1) / 2.0
@@ -52,9 +186,21 @@ class Camera:
             self.cx_px, self.cy_px = map(float, spec.principal_point_px)
         self.width_px = spec.width_px
         self.height_px = spec.height_px
+        self.lens = spec.lens
+        self.dist_coeffs = _coeffs(spec.lens, spec.distortion)
+        self.distorted = bool(np.any(self.dist_coeffs))
         d = np.linalg.norm(self.center_stator_mm)
         if d <= radius_mm:
             raise ValueError(f"sensor {spec.name}: pinhole inside the sphere")
+        axis = self.R_stator_from_cam[:, 2]
+        b = axis @ self.center_stator_mm
+        disc = b * b - (d * d - radius_mm**2)
+        if disc < 0 or b > 0:
+            raise ValueError(f"sensor {spec.name}: the optical axis misses the sphere (mount_rotation_deg "
+                             f"{list(spec.mount_rotation_deg)}, mount_offset_mm {list(spec.mount_offset_mm)})")
+        hit = self.center_stator_mm + (-b - np.sqrt(disc)) * axis
+        self.q_stator = hit / np.linalg.norm(hit)
+        self.r2_limit = _r2_limit(self)
 
     @property
     def name(self) -> str:
@@ -67,21 +213,58 @@ class Camera:
         return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px],
                          [0.0, 0.0, 1.0]])
 
+    @property
+    def opencv_distortion(self) -> np.ndarray:
+        """Distortion coefficients as OpenCV takes them (``distCoeffs`` of cv2.projectPoints for
+        the pinhole lens, ``D`` of cv2.fisheye for the fisheye one)."""
+        return self.dist_coeffs.copy()
+
+    @property
+    def kernel_lens(self) -> tuple[int, np.ndarray]:
+        """(model code 0 none / 1 pinhole / 2 fisheye, coefficients (5,)) for compiled kernels."""
+        code = 0 if not self.distorted else (1 if self.lens == "pinhole" else 2)
+        d = np.zeros(5)
+        d[:len(self.dist_coeffs)] = self.dist_coeffs
+        return code, d
+
     def project(self, p_stator_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Stator-frame points ``(..., 3)`` -> (``uv_px (..., 2)``, depth_mm ``(...)``)."""
+        """Stator-frame points ``(..., 3)`` -> (distorted ``uv_px (..., 2)``, depth_mm ``(...)``)."""
         p_cam = (np.asarray(p_stator_mm, float) - self.center_stator_mm) @ self.R_stator_from_cam
         z = p_cam[..., 2]
-        uv = np.stack([self.fx_px * p_cam[..., 0] / z + self.cx_px,
-                       self.fy_px * p_cam[..., 1] / z + self.cy_px], axis=-1)
+        xy = p_cam[..., :2] / z[..., None]
+        if self.distorted:
+            # beyond the lens's monotone range the polynomial folds back into the image: no image
+            far = (xy * xy).sum(-1) > self.r2_limit
+            xy = distort(xy, self.lens, self.dist_coeffs)
+            xy[far] = np.nan
+        uv = np.stack([self.fx_px * xy[..., 0] + self.cx_px, self.fy_px * xy[..., 1] + self.cy_px], axis=-1)
         return uv, z
 
-    def rays(self, uv_px: np.ndarray) -> np.ndarray:
-        """Unit stator-frame ray directions ``(..., 3)`` through pixel positions ``(..., 2)``."""
+    def normalised(self, uv_px: np.ndarray) -> np.ndarray:
+        """Undistorted normalised coordinates ``(..., 2)`` (x, y = X/Z, Y/Z) of pixel positions."""
         uv = np.asarray(uv_px, float)
-        d_cam = np.stack([(uv[..., 0] - self.cx_px) / self.fx_px,
-                          (uv[..., 1] - self.cy_px) / self.fy_px, np.ones(uv.shape[:-1])], -1)
+        xy = np.stack([(uv[..., 0] - self.cx_px) / self.fx_px, (uv[..., 1] - self.cy_px) / self.fy_px], -1)
+        if self.distorted:
+            xy = undistort(xy, self.lens, self.dist_coeffs)
+        return xy
+
+    def rays(self, uv_px: np.ndarray) -> np.ndarray:
+        """Unit stator-frame ray directions ``(..., 3)`` through (distorted) pixel positions
+        ``(..., 2)``: the lens is undone exactly (:func:`undistort`)."""
+        xy = self.normalised(uv_px)
+        d_cam = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], -1)
         d = d_cam @ self.R_stator_from_cam.T
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    def pixel_solid_angle(self, uv_px: np.ndarray) -> np.ndarray:
+        """Solid angle (sr) of one pixel at pixel positions ``(..., 2)``: cos^3 of the ray's angle
+        to the axis over fx fy, divided by the lens's local area magnification."""
+        xy = self.normalised(uv_px)
+        cos_axis = 1.0 / np.sqrt(1.0 + (xy * xy).sum(-1))
+        omega = cos_axis**3 / (self.fx_px * self.fy_px)
+        if self.distorted:
+            omega = omega / np.abs(_distortion_jacobian_det(xy, self.lens, self.dist_coeffs))
+        return omega
 
     def intersect_sphere(self, uv_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Near hit of pixel rays with the sphere -> (``p_stator_mm (..., 3)``, range_mm).
@@ -100,7 +283,7 @@ class Camera:
         p = np.asarray(p_stator_mm, float)
         facing = np.einsum("...i,...i", p, self.center_stator_mm - p) > 0
         uv, z = self.project(p)
-        inside = ((uv[..., 0] >= -0.5) & (uv[..., 0] <= self.width_px - 0.5)
+        inside = np.isfinite(uv).all(-1) & ((uv[..., 0] >= -0.5) & (uv[..., 0] <= self.width_px - 0.5)
                   & (uv[..., 1] >= -0.5) & (uv[..., 1] <= self.height_px - 0.5) & (z > 0))
         return facing & inside
 

@@ -206,7 +206,8 @@ def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
     uv, nrm, off, con, area, d_st, mmpp, ok = measure_sites(
         img, float(window.row0), float(window.col0), float(window.row1), float(window.col1),
         p12[:n], p12[n:], camera.center_stator_mm, camera.R_stator_from_cam,
-        camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, float(radius_mm), float(half),
+        camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, *camera.kernel_lens, camera.r2_limit,
+        float(radius_mm), float(half),
         float(line_px), float(min_contrast))
     if ok.any():
         ok &= con > faint_fraction * np.median(con[ok])

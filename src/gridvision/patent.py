@@ -155,11 +155,14 @@ def _pose(rig, cameras, picks, uv, single, u_cross):
         xi = np.arccos(np.clip(d @ cam.q_stator, -1, 1))
         aQ, bQ = solvers.patent_alpha_beta_of_centre(k1 * da, (k1 + 1) * da, xi[0], xi[1], jj * db, side)
         centre[plane] = (name, aQ, bQ)
-    A_Q1 = np.deg2rad(cameras[centre["XY"][0]].spec.angle_deg)
     if "XZ" in centre:
-        A_Q2 = np.deg2rad(cameras[centre["XZ"][0]].spec.angle_deg)
-        u, _ = solvers.patent_shaft_dual(centre["XY"][1], centre["XZ"][1], A_Q1, A_Q2,
-                                         np.deg2rad(rig.max_inclination_deg))
+        # eq. 20-24 in their general form (solvers.shaft_roots): the optical centres Q1, Q2 are
+        # where each sensor's axis meets the sphere, which a mounting error moves off its plane;
+        # the feasible root (shaft within max inclination of +X), else the one nearer +X
+        roots = solvers.shaft_roots(cameras[centre["XY"][0]].q_stator, cameras[centre["XZ"][0]].q_stator,
+                                    centre["XY"][1], centre["XZ"][1])
+        feas = [r for r in roots if r[0] >= np.cos(np.deg2rad(rig.max_inclination_deg)) - 1e-9]
+        u = max(feas or list(roots), key=lambda r: r[0])
     else:
         name, pair, theta_sign = single
         cam = cameras[name]
@@ -168,8 +171,11 @@ def _pose(rig, cameras, picks, uv, single, u_cross):
             p, _ = cam.intersect_sphere(np.array([uu, cam.cy_px]))
             if not np.all(np.isfinite(p)):
                 return None, "single sensor: an alpha-line's H-axis crossing misses the sphere"
-            cross.append((np.arctan2(p[1], p[0]), kk * da))
-        u = solvers.patent_shaft_single(cross[0][0], cross[1][0], cross[0][1], cross[1][1], theta_sign)
+            cross.append((p / rig.radius_mm, kk * da))
+        # eq. 3, 13, 14 in their general form: the crossings lie on the XY-plane for the patent's
+        # placement, a little off it for a mis-mounted sensor; the root on theta_sign's side of it
+        roots = solvers.shaft_roots(cross[0][0], cross[1][0], cross[0][1], cross[1][1])
+        u = max(roots, key=lambda r: theta_sign * r[2])
     spins = {plane: solvers.patent_spin(u, cameras[name].q_stator, bQ) for plane, (name, _, bQ) in centre.items()}
     return (solvers.patent_rotation(u, spins["XY"]), spins), (centre, u)
 

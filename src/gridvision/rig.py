@@ -26,7 +26,7 @@ __all__ = [
     "RenderSpec", "Rig", "Camera", "Window", "load_rig", "preset", "PRESETS", "rig_to_toml", "ConfigError",
 ]
 
-PRESETS = ("patent-dual", "patent-single")
+PRESETS = ("patent-dual", "patent-single", "patent-dual-misbuilt")
 
 
 @dataclass(frozen=True)
@@ -155,13 +155,36 @@ class SensorSpec:
     integration_s: float = param(1e-3, unit="s", range=(0.0, 10.0),
                                  doc="light integration per frame; overlaps the readout and the "
                                      "computation of the previous frame (patent FIG. 8)")
-    bit_depth: int = param(8, unit="bit", choices=(8, 10, 12),
-                           doc="ADC resolution; 8-bit frames are 8-bit PNG, 10/12-bit are 16-bit "
-                               "PNG holding the raw DN (not rescaled)")
+    bit_depth: int = param(8, unit="bit", range=(8, 16),
+                           doc="ADC resolution, 8 to 16 bits; 8-bit frames are 8-bit PNG, deeper ones "
+                               "16-bit PNG holding the raw DN (not rescaled)")
+    focal_px: tuple[float, float] | None = param(
+        None, unit="px", range=(1.0, 1e6),
+        doc="(fx, fy) focal lengths in pixels, as a calibration gives them; default "
+            "focal_length_mm / pixel pitch")
+    lens: str = param("pinhole", choices=("pinhole", "fisheye"),
+                      doc="distortion model: pinhole = OpenCV's radial-tangential model (k1, k2, p1, "
+                          "p2, k3); fisheye = cv2.fisheye's equidistant model (k1, k2, k3, k4)")
+    distortion: tuple[float, ...] = param(
+        (), range=(-10.0, 10.0),
+        doc="distortion coefficients in OpenCV's order: pinhole (k1, k2, p1, p2, k3) (missing "
+            "trailing ones are 0), fisheye (k1, k2, k3, k4); default none")
+    mount_rotation_deg: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), unit="deg", range=(-30.0, 30.0),
+        doc="mounting error as a rotation vector in the nominal camera frame (x right, y down, "
+            "z forward): R_stator_from_cam = R_nominal @ exp(rotation)")
+    mount_offset_mm: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), unit="mm", range=(-100.0, 100.0),
+        doc="shift of the pinhole from its nominal place, in the nominal camera frame")
 
     def __post_init__(self):
         if self.plane == "direction" and np.linalg.norm(self.direction) < 1e-9:
             raise ValueError("direction must not be the zero vector")
+        n_max = 5 if self.lens == "pinhole" else 4
+        if len(self.distortion) > n_max:
+            raise ValueError(f"sensor {self.name}: distortion has {len(self.distortion)} coefficients; the "
+                             f"{self.lens} model takes at most {n_max} "
+                             f"({'k1, k2, p1, p2, k3' if n_max == 5 else 'k1, k2, k3, k4'})")
 
 
 @dataclass(frozen=True)

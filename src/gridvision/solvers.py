@@ -201,6 +201,28 @@ def patent_shaft_dual(alpha_Q1, alpha_Q2, A_Q1, A_Q2, max_inclination_rad: float
     return pick / np.linalg.norm(pick), len(feas)
 
 
+def shaft_roots(e1_stator: np.ndarray, e2_stator: np.ndarray, alpha_1: float, alpha_2: float) -> np.ndarray:
+    """Both unit shafts u ``(2, 3)`` with u . e1 = cos alpha_1 and u . e2 = cos alpha_2 (rad; e1,
+    e2 unit stator directions), the geometry behind the patent's closed forms for any placement:
+    with e1 = Q1 on the XY-plane and e2 = Q2 on the XZ-plane it is eq. 20-24
+    (:func:`patent_shaft_dual`), with e1, e2 on the XY-plane eq. 3, 13, 14
+    (:func:`patent_shaft_single`).  A mis-mounted sensor's optical centre leaves its plane, and
+    the closed forms then need this general form.  u = a e1 + b e2 + t (e1 x e2); a, b from the
+    two dot products, t = +-sqrt(1 - |a e1 + b e2|^2) / |e1 x e2| from the unit norm (eq. 1); a
+    negative radicand (noise) is clipped to 0."""
+    e1, e2 = np.asarray(e1_stator, float), np.asarray(e2_stator, float)
+    g = float(e1 @ e2)
+    n = np.cross(e1, e2)
+    s2 = float(n @ n)
+    c1, c2 = np.cos(alpha_1), np.cos(alpha_2)
+    a = (c1 - g * c2) / s2
+    b = (c2 - g * c1) / s2
+    base = a * e1 + b * e2
+    t = np.sqrt(max(0.0, 1.0 - float(base @ base)) / s2)
+    roots = np.stack([base + t * n, base - t * n])
+    return roots / np.linalg.norm(roots, axis=1, keepdims=True)
+
+
 def patent_shaft_single(A_e1, A_e2, alpha_e1, alpha_e2, theta_sign: float = 1.0):
     """Shaft from two points e1, e2 on the XY-plane with known alphas (eq. 3, 13, 14).
 

@@ -8,7 +8,7 @@ from scipy.ndimage import map_coordinates
 
 from gridvision.render import RigRenderer
 from gridvision.render.exact import ExactRenderer, sample_offsets
-from gridvision.rig import CodingSpec, Window, preset
+from gridvision.rig import BlurSpec, CodingSpec, NoiseSpec, Window, preset
 from gridvision.trajectory import random_cone
 
 from _geometry import measure_node, node_errors, project, visible_nodes
@@ -140,3 +140,19 @@ def test_sample_offsets():
     assert np.allclose(sorted(o[:, 0]), [-0.25, -0.25, 0.25, 0.25])
     with pytest.raises(ValueError):
         sample_offsets(3)
+
+
+def test_distorted_mis_mounted_rig_nodes_where_opencv_projects_them():
+    # lens distortion (k1 = -0.15), tilted and shifted mounts, focal lengths and principal points off:
+    # nodes land where cv2.projectPoints puts them (the reference pinhole re-derives the mounting)
+    rig = dataclasses.replace(preset("patent-dual-misbuilt"), noise=NoiseSpec(), blur=BlurSpec())
+    errs = node_errors(rig, "exact", random_cone(4, 45.0, seed=21).R_stator_from_rotor)
+    assert len(errs) >= 40
+    assert np.abs(errs).max() < NODE_PX
+    # and they are not where the nominal rig would put them (the test can tell)
+    nominal = preset("patent-dual")
+    R = random_cone(1, 45.0, seed=21).R_stator_from_rotor[0]
+    a, b = visible_nodes(rig, rig.sensors[0], R)
+    moved = np.linalg.norm(project(rig, rig.sensors[0], R, a, b)[0] - project(nominal, nominal.sensors[0], R, a, b)[0],
+                           axis=1)
+    assert moved.min() > 3.0

@@ -2,11 +2,13 @@
 
 Needs an OpenGL context (OSMesa here; CI installs libosmesa6, so these run there)."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from gridvision.render import RigRenderer
-from gridvision.rig import Window, preset
+from gridvision.rig import BlurSpec, NoiseSpec, Window, preset
 from gridvision.trajectory import random_cone
 
 from _geometry import node_errors
@@ -20,6 +22,21 @@ def test_mesh_nodes_on_line_intersections():
     errs = node_errors(rig, "pyrender", random_cone(4, 45.0, seed=12).R_stator_from_rotor)
     assert len(errs) >= 40
     assert np.abs(errs).max() < NODE_PX
+
+
+def test_mesh_renders_lens_distortion_and_mounting():
+    rig = dataclasses.replace(preset("patent-dual-misbuilt"), noise=NoiseSpec(), blur=BlurSpec())
+    errs = node_errors(rig, "pyrender", random_cone(3, 45.0, seed=22).R_stator_from_rotor)
+    assert len(errs) >= 30
+    assert np.abs(errs).max() < NODE_PX
+    ex, me = RigRenderer(rig, "exact"), RigRenderer(rig, "pyrender")
+    try:
+        R = random_cone(1, 45.0, seed=23).R_stator_from_rotor[0]
+        a, b = ex.reflectance(R), me.reflectance(R)
+        for k in a:
+            assert np.abs(a[k] - b[k]).mean() < MESH_VS_EXACT_MEAN
+    finally:
+        me.close()
 
 
 def test_mesh_matches_exact():

@@ -1,6 +1,8 @@
 """Exact ray-traced renderer: analytic sphere, grid evaluated in rotor coordinates.
 
-Every sample ray of a pixel meets the analytic sphere (no tessellation).  Because the sensor is
+Every sample ray of a pixel meets the analytic sphere (no tessellation); with a distorting lens
+each sample's ray is the exact inverse of the lens model at the sample's position
+(:meth:`gridvision.camera.Camera.rays`), so distortion is applied exactly, per sample.  Because the sensor is
 fixed on the stator and the sphere is rotation-invariant, the stator-frame hit points, ranges
 and footprints of all samples are pose-independent and computed once per (camera, window);
 a frame then costs one 3x3 rotation of the hit points into rotor coordinates and the grid
@@ -62,8 +64,7 @@ class ExactRenderer:
         p_unit = np.where(hit[..., None], p / R1, 0.0).reshape(-1, 3)
         # footprint: sample solid angle (pixel / spp) times range^2 over the incidence cosine
         d = camera.rays(uv)
-        cos_axis = d @ (camera.R_stator_from_cam[:, 2])
-        solid = cos_axis**3 / (camera.fx_px * camera.fy_px * spp)
+        solid = camera.pixel_solid_angle(uv) / spp
         normal = np.where(hit[..., None], p / R1, 0.0)
         cos_inc = np.clip(-np.einsum("...i,...i", d, normal), 1e-3, 1.0)
         area = solid * np.where(hit, rng_mm, 0.0) ** 2 / cos_inc

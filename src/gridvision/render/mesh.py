@@ -106,6 +106,29 @@ def grid_sphere_mesh(rig: Rig, segments: int, period: int):
     return pos.astype(np.float32), uv.astype(np.float32), faces[area > 1e-12]
 
 
+def _lens_maps(camera: Camera, window: Window, n: int, m: int):
+    """cv2.remap maps from the window's n x n samples per pixel (distorted image) to a pinhole
+    render at m samples per pixel, and that render's extent (u0, v0, width, height) in pinhole
+    pixels.  Each sample's ray is the lens model's exact inverse (Camera.normalised); what is
+    interpolated is the m-times supersampled pinhole render (bilinear), not a pixel-rate image."""
+    h, w = window.shape
+    o = (np.arange(n) + 0.5) / n - 0.5
+    us = (window.col0 + np.arange(w)[:, None] + o[None, :]).ravel()
+    vs = (window.row0 + np.arange(h)[:, None] + o[None, :]).ravel()
+    uu, vv = np.meshgrid(us, vs)
+    xy = camera.normalised(np.stack([uu, vv], -1))
+    up = camera.fx_px * xy[..., 0] + camera.cx_px
+    vp = camera.fy_px * xy[..., 1] + camera.cy_px
+    u0 = np.floor(np.nanmin(up)) - 2.0
+    v0 = np.floor(np.nanmin(vp)) - 2.0
+    gw = int(np.ceil(np.nanmax(up) - u0)) + 3
+    gh = int(np.ceil(np.nanmax(vp) - v0)) + 3
+    # pinhole pixel u_p sits at render index (u_p - u0 + 0.5) m - 0.5
+    map_x = ((up - u0 + 0.5) * m - 0.5).astype(np.float32)
+    map_y = ((vp - v0 + 0.5) * m - 0.5).astype(np.float32)
+    return (np.nan_to_num(map_x, nan=-10.0), np.nan_to_num(map_y, nan=-10.0)), (u0, v0, gw, gh)
+
+
 class MeshRenderer:
     """Reflectance images of one camera's window through pyrender (same interface as
     :class:`gridvision.render.exact.ExactRenderer`)."""
@@ -155,10 +178,20 @@ class MeshRenderer:
             self.shaft_node = self.scene.add(pyrender.Mesh.from_trimesh(shaft, material=black),
                                              parent_node=self.sphere_node)
         n = self.n
+        # the GL camera is a pinhole: render its image at n x n samples per pixel over the
+        # window (u0, v0: pinhole pixel of the render's first sample row and column); with a
+        # distorting lens, over the undistorted footprint of the window at twice that density,
+        # then resampled at each sample's undistorted place (_lens_maps)
+        self._maps = None
+        m = n
+        u0, v0, gw, gh = float(self.window.col0), float(self.window.row0), w, h
+        if camera.distorted:
+            m = 2 * n
+            self._maps, (u0, v0, gw, gh) = _lens_maps(camera, self.window, n, m)
         cam = pyrender.IntrinsicsCamera(
-            fx=camera.fx_px * n, fy=camera.fy_px * n,
-            cx=(camera.cx_px - self.window.col0 + 0.5) * n,
-            cy=(camera.cy_px - self.window.row0 + 0.5) * n,
+            fx=camera.fx_px * m, fy=camera.fy_px * m,
+            cx=(camera.cx_px - u0 + 0.5) * m,
+            cy=(camera.cy_px - v0 + 0.5) * m,
             znear=max(1e-3, camera.spec.working_distance_mm * 0.5),
             zfar=camera.spec.working_distance_mm + 3.0 * rig.radius_mm)
         T = np.eye(4)
@@ -173,7 +206,7 @@ class MeshRenderer:
             d = camera.spec.working_distance_mm
             self.scene.add(pyrender.PointLight(color=np.ones(3), intensity=np.pi * d * d), pose=T)
             self._flags = pyrender.RenderFlags.NONE
-        self.renderer = pyrender.OffscreenRenderer(w * n, h * n)
+        self.renderer = pyrender.OffscreenRenderer(gw * m, gh * m)
         if lit:
             self._scale = self._calibrate()
         self.shape = (h, w)
@@ -189,6 +222,11 @@ class MeshRenderer:
             # the lit shader writes pow(linear, 1 / 2.2); undo it, then scale so that a surface
             # facing the camera at the optical centre matches its flat reflectance
             g = np.power(g, np.float32(2.2)) * np.float32(self._scale)
+        if self._maps is not None:
+            import cv2
+
+            g = cv2.remap(g, self._maps[0], self._maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                          borderValue=0.0)
         h, w = self.shape
         return g.reshape(h, self.n, w, self.n).mean(axis=(1, 3), dtype=np.float32)
 

@@ -158,3 +158,284 @@ def test_frames_not_rendered_by_gridvision(tmp_path):
     assert all(cv.angle_between_rotations(e.R_stator_from_rotor, R) < np.deg2rad(SINGLE_SENSOR_MAX_DEG)
                for e, R in zip(res, traj.R_stator_from_rotor[:6]))
     assert res[0].windows["Q1"].shape == (82, 96)   # the quarter window inside the full frame
+
+
+# --------------------------------------------------------------------------- frames from any camera
+#
+# One small recording in the render layout, given again as other cameras write it; each must
+# recover to the same rows (poses bit for bit) as the standard layout.  The sensors are 192 x 164:
+# OpenCV's video writer drops the last row of an odd-sized frame, so the patent's 165 rows could
+# not be written to a lossless video here.
+
+_CAM_N = 36     # a dwell at rest, then the start of the XY move
+
+
+def _imread(p):
+    import cv2
+
+    return cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+
+
+def _recover_rows(args, out):
+    assert main(["recover", *args, "--out", str(out), "--no-progress", "--force"]) in (0, 3)
+    return list(csv.DictReader(open(out)))
+
+
+@pytest.fixture(scope="module")
+def cams(tmp_path_factory):
+    """(folder, standard dataset, its rig file, recover options, the standard layout's rows)."""
+    from importlib import resources
+
+    from gridvision.rig import load_rig
+    from gridvision.trajectory import Trajectory
+
+    d = tmp_path_factory.mktemp("cams")
+    toml = resources.files("gridvision").joinpath("presets/patent-dual.toml").read_text()
+    (d / "rig164.toml").write_text(toml.replace('angle_deg = 90.0', 'angle_deg = 90.0\nheight_px = 164'))
+    rig = dataclasses.replace(load_rig(d / "rig164.toml"), noise=NoiseSpec(read_noise_dn=2.0, seed=4))
+    assert [c.height_px for c in rig.cameras] == [164, 164]
+    tr = table2(("XY",), frame_rate_hz=30.0)
+    render_dataset(rig, Trajectory(tr.t_s[:_CAM_N], tr.R_stator_from_rotor[:_CAM_N]), d / "std")
+    opts = ["--rig", str(d / "std" / "rig.toml"), "--init", "1,0,0,0", "--start-at-rest"]
+    rows = _recover_rows([str(d / "std"), *opts], d / "std.csv")
+    assert len(rows) == _CAM_N and all(r["qw"] for r in rows) and sum(r["status"] == "ok" for r in rows) > _CAM_N // 2
+    return d, d / "std", opts, rows
+
+
+def _frames(std, sensor):
+    return [_imread(std / sensor / f"{i:06d}.png") for i in range(_CAM_N)]
+
+
+def _timestamps(path, std, offset):
+    rows = list(csv.DictReader(open(std / "truth.csv")))
+    path.write_text("frame,t_s\n" + "".join(f"{int(r['frame']) + offset},{r['t_s']}\n" for r in rows))
+    return path
+
+
+def _write_video(path, frames, fps=30.0, fourcc="FFV1"):
+    import cv2
+
+    h, w = frames[0].shape
+    vw = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*fourcc), fps, (w, h), isColor=False)
+    assert vw.isOpened()
+    for f in frames:
+        vw.write(f)
+    vw.release()
+
+
+def _same_rows(got, want, offset=0):
+    assert len(got) == len(want)
+    for g, w in zip(got, want):
+        assert int(g["frame"]) == int(w["frame"]) + offset
+        assert {k: v for k, v in g.items() if k != "frame"} == {k: v for k, v in w.items() if k != "frame"}
+
+
+def _layout_named(d, std):
+    """cam0/frame_0001.png, cam1/...: other folder names (--sensor), numbers from 1."""
+    for s, cam in (("Q1", "cam0"), ("Q2", "cam1")):
+        (d / "named" / cam).mkdir(parents=True)
+        for i, f in enumerate(_frames(std, s)):
+            gio.write_frame(d / "named" / cam / f"frame_{i + 1:04d}.png", f)
+    return [str(d / "named"), "--sensor", "Q1=cam0", "--sensor", "Q2=cam1",
+            "--timestamps", str(_timestamps(d / "named.ts.csv", std, 1))], 1
+
+
+def _layout_tif_names(d, std):
+    """DIR/<sensor>/img-12_cam0.tif ...: the changing run of digits is not the last."""
+    for s in ("Q1", "Q2"):
+        (d / "tifn" / s).mkdir(parents=True)
+        for i, f in enumerate(_frames(std, s)):
+            gio.write_frame(d / "tifn" / s / f"img-{i + 12}_cam{s[1]}.tif", f)
+    return [str(d / "tifn"), "--timestamps", str(_timestamps(d / "tifn.ts.csv", std, 12))], 12
+
+
+def _layout_bmp(d, std):
+    """DIR/<sensor>/7.bmp: numbers without padding (numerical, not text, order), BMP."""
+    import cv2
+
+    for s in ("Q1", "Q2"):
+        (d / "bmp" / s).mkdir(parents=True)
+        for i, f in enumerate(_frames(std, s)):
+            assert cv2.imwrite(str(d / "bmp" / s / f"{i}.BMP"), f)
+    return [str(d / "bmp"), "--timestamps", str(std / "truth.csv")], 0
+
+
+def _layout_video(d, std):
+    """DIR/Q1.mkv, DIR/Q2.mkv: one lossless (FFV1) video per sensor, found by sensor name."""
+    (d / "vid").mkdir()
+    for s in ("Q1", "Q2"):
+        _write_video(d / "vid" / f"{s}.mkv", _frames(std, s))
+    return [str(d / "vid"), "--timestamps", str(std / "truth.csv")], 0
+
+
+def _layout_stack(d, std):
+    """One multi-page TIFF per sensor, given by absolute path, no DIR."""
+    import tifffile
+
+    for s in ("Q1", "Q2"):
+        tifffile.imwrite(d / f"{s}_stack.tif", np.stack(_frames(std, s)))
+    return ["--sensor", f"Q1={d / 'Q1_stack.tif'}", "--sensor", f"Q2={d / 'Q2_stack.tif'}",
+            "--timestamps", str(std / "truth.csv")], 0
+
+
+@pytest.mark.parametrize("layout", [_layout_named, _layout_tif_names, _layout_bmp, _layout_video, _layout_stack],
+                         ids=lambda f: f.__name__[len("_layout_"):])
+def test_any_cameras_frames_recover_to_the_same_poses(cams, layout, capsys):
+    d, std, opts, want = cams
+    args, offset = layout(d, std)
+    got = _recover_rows([*args, *opts], d / f"{layout.__name__}.csv")
+    _same_rows(got, want, offset)
+    assert "gridvision: note:" not in capsys.readouterr().err     # nothing lossy, nothing assumed
+
+
+def test_a_lossless_video_holds_the_frames_bit_for_bit_and_gives_the_frame_rate(cams, tmp_path):
+    from gridvision.rig import load_rig
+    from gridvision.sources import FrameReader, open_frames
+
+    d, std, _, _ = cams
+    rig = load_rig(std / "rig.toml")
+    _write_video(tmp_path / "q1.avi", _frames(std, "Q1"), fps=25.0)
+    fs = open_frames(None, rig, sensor_paths={"Q1": tmp_path / "q1.avi"})
+    assert fs.sources["Q1"].kind == "video" and fs.sources["Q1"].count == _CAM_N
+    assert np.array_equal(fs.frames, np.arange(_CAM_N)) and np.allclose(fs.t_s, np.arange(_CAM_N) / 25.0)
+    assert any("Q2: no frames" in n for n in fs.notes)
+    want = _frames(std, "Q1")
+    with FrameReader(fs, rig) as r:
+        # in order, then out of order (a later chunk's reader starts in the middle; going back reopens)
+        assert all(np.array_equal(r.image("Q1", i), want[i]) for i in range(_CAM_N))
+        assert all(np.array_equal(r.image("Q1", i), want[i]) for i in (30, 5, 6, 35, 0))
+        with pytest.raises(gio.FrameError, match=f"no frame {_CAM_N} .the video has {_CAM_N}"):
+            r.image("Q1", _CAM_N)
+        with pytest.raises(gio.FrameError, match="sensor Q2: no frames"):
+            r.image("Q2", 0)
+
+
+def test_a_16_bit_video_is_read_as_16_bit(tmp_path):
+    import cv2
+
+    from gridvision.sources import FrameReader, open_frames
+
+    rig = dataclasses.replace(preset("patent-single"))
+    rig = dataclasses.replace(rig, sensors=tuple(dataclasses.replace(s, bit_depth=12, height_px=164)
+                                                 for s in rig.sensors))
+    rng = np.random.default_rng(7)
+    frames = [rng.integers(0, 4096, (164, 192), dtype=np.uint16) for _ in range(4)]
+    vw = cv2.VideoWriter(str(tmp_path / "Q1.mkv"), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"FFV1"), 30.0,
+                         (192, 164), [cv2.VIDEOWRITER_PROP_DEPTH, cv2.CV_16U, cv2.VIDEOWRITER_PROP_IS_COLOR, 0])
+    for f in frames:
+        vw.write(f)
+    vw.release()
+    fs = open_frames(tmp_path, rig)
+    assert fs.sources["Q1"].raw16
+    with FrameReader(fs, rig) as r:
+        assert all(np.array_equal(r.image("Q1", i), f) for i, f in enumerate(frames))
+
+
+def test_a_video_per_sensor_with_workers(cams, tmp_path):
+    """Two workers over videos (each chunk opens its own capture and decodes its way to its first
+    frame) give what two workers give over the standard layout."""
+    from gridvision.rig import load_rig
+    from gridvision.sources import open_frames
+
+    d, std, _, _ = cams
+    rig = load_rig(std / "rig.toml")
+    for s in ("Q1", "Q2"):
+        _write_video(tmp_path / f"{s.lower()}.avi", _frames(std, s))
+    fs = open_frames(None, rig, sensor_paths={"Q1": tmp_path / "q1.avi", "Q2": tmp_path / "q2.avi"},
+                     timestamps_csv=std / "truth.csv")
+    kw = dict(init="1,0,0,0", start_at_rest=True, workers=2)
+    recover_folder(std, rig, tmp_path / "a.csv", **kw)
+    recover_folder(None, rig, tmp_path / "b.csv", frames=fs, **kw)
+    _same_rows(list(csv.DictReader(open(tmp_path / "b.csv"))), list(csv.DictReader(open(tmp_path / "a.csv"))))
+
+
+def test_jpeg_frames_recover_within_the_noise_and_say_once_that_jpeg_is_lossy(cams, capsys):
+    import cv2
+
+    d, std, opts, want = cams
+    for s in ("Q1", "Q2"):
+        (d / "jpg" / s).mkdir(parents=True)
+        for i, f in enumerate(_frames(std, s)):
+            assert cv2.imwrite(str(d / "jpg" / s / f"{i:06d}.jpg"), f, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    got = _recover_rows([str(d / "jpg"), *opts, "--timestamps", str(std / "truth.csv")], d / "jpg.csv")
+    err = capsys.readouterr().err
+    assert err.count("JPEG is lossy") == 1 and f"{_CAM_N} in {d / 'jpg' / 'Q1'}" in err
+    assert not any("JPEG" in r["reason"] for r in got)
+    _, e = errors(d / "jpg.csv", std / "truth.csv")
+    ok = [r["status"] == "ok" for r in got]
+    assert sum(ok) >= sum(r["status"] == "ok" for r in want) - 2 and np.nanmax(e[ok]) < NOISY_MAX_DEG
+
+
+def test_windowed_frames_with_window(cams, tmp_path, capsys):
+    """Frames that hold only a readout window, from outside a dataset: refused without --window
+    (naming the sizes and the option), the same poses as the windowed dataset with it."""
+    from gridvision.rig import load_rig
+    from gridvision.trajectory import Trajectory
+    from gridvision.window import Window
+
+    d, std, opts, _ = cams
+    rig = load_rig(std / "rig.toml")
+    win = {"Q1": Window(41, 122, 48, 143), "Q2": Window(20, 119, 30, 159)}
+    tr = table2(("XY",), frame_rate_hz=30.0)
+    render_dataset(rig, Trajectory(tr.t_s[:_CAM_N], tr.R_stator_from_rotor[:_CAM_N]), tmp_path / "wstd",
+                   windows=win)
+    want = _recover_rows([str(tmp_path / "wstd"), *opts], tmp_path / "w.csv")
+    for s in ("Q1", "Q2"):
+        (tmp_path / "bare" / s).mkdir(parents=True)
+        for i in range(_CAM_N):
+            gio.write_frame(tmp_path / "bare" / s / f"f{i:03d}.png", _imread(tmp_path / "wstd" / s / f"{i:06d}.png"))
+    base = [str(tmp_path / "bare"), *opts, "--timestamps", str(std / "truth.csv"), "--out", str(tmp_path / "x.csv")]
+    capsys.readouterr()
+    assert main(["recover", *base]) == 2
+    err = capsys.readouterr().err
+    assert f"{tmp_path / 'bare' / 'Q1' / 'f000.png'}: expected 192 x 164 pixels (w x h), got 96 x 82" in err
+    assert "--window Q1=n-m:j-k" in err and not (tmp_path / "x.csv").exists()
+    got = _recover_rows([str(tmp_path / "bare"), *opts, "--timestamps", str(std / "truth.csv"),
+                         "--window", "Q1=41-122:48-143", "--window", "Q2=20-119:30-159"], tmp_path / "y.csv")
+    _same_rows(got, want)
+    assert got[0]["window_Q1"] and got[0]["window_Q1"] == want[0]["window_Q1"]
+
+
+@pytest.mark.parametrize("setup, args, msg", [
+    # two files of one frame number, named both
+    (lambda d: [(d / "Q2").mkdir(), *[gio.write_frame(d / "Q2" / n, np.zeros((165, 192), np.uint8))
+                                      for n in ("a_1.png", "a_2.png", "a_01.png")]],
+     ["{d}"], "{d}/Q2: a_01.png and a_1.png are both frame 1"),
+    # a video that cannot be opened
+    (lambda d: (d / "Q2.avi").write_bytes(b"not a video at all" * 100), ["{d}"],
+     "{d}/Q2.avi: cannot be opened as a video"),
+    # a timestamps file with a bad row, and one that misses a frame
+    (lambda d: (d / "ts.csv").write_text("frame,t_s\n0,0\n1,0.1\n2,0.05\n"), ["{d}", "--timestamps", "{d}/ts.csv"],
+     "{d}/ts.csv: row 4: frame 2 at t_s = 0.05, not after frame 1"),
+    (lambda d: (d / "ts.csv").write_text("frame,t_s\n0,0\n1,0.1\n"), ["{d}", "--timestamps", "{d}/ts.csv"],
+     "{d}/ts.csv: no row for frame 2"),
+    # a sensor the rig does not have, a path that does not exist, a malformed --sensor
+    (None, ["{d}", "--sensor", "Q3=Q1"], "--sensor Q3=...: the rig patent-dual has no sensor 'Q3' (sensors: Q1, Q2)"),
+    (None, ["{d}", "--sensor", "Q1=nope"], "sensor Q1: {d}/nope: no such file or folder (a relative path is taken "
+                                           "from DIR"),
+    (None, ["{d}", "--sensor", "Q1"], "--sensor 'Q1': expected NAME=PATH"),
+    (None, ["{d}", "--sensor", "Q1=Q1", "--sensor", "Q1=Q2"], "--sensor Q1= given twice"),
+    (None, ["{d}", "--window", "Q7=0-9:0-9"], "the rig patent-dual has no sensor 'Q7'"),
+    (None, ["{d}", "--window", "Q1=0-200:0-9"], "--window Q1=0-200:0-9: rows 0-200, columns 0-9 exceeds the 192 x 165"),
+    (None, ["{d}", "--fps", "30", "--timestamps", "{d}/t.csv"], "--fps and --timestamps both"),
+    (None, [], "recover needs a folder DIR or --sensor NAME=PATH"),
+    # a sensor folder and a video of the same sensor; names of two patterns; a single image as a path
+    (lambda d: _write_video(d / "Q1.mkv", [np.zeros((164, 192), np.uint8)]), ["{d}"],
+     "{d}: sensor Q1 has 2 sources (Q1, Q1.mkv); choose one with --sensor Q1=PATH"),
+    (lambda d: gio.write_frame(d / "Q1" / "calib_3.png", np.zeros((165, 192), np.uint8)), ["{d}"],
+     "{d}/Q1: file names of 2 patterns"),
+    (None, ["{d}", "--sensor", "Q1=Q1/000000.png"], "a single image; a sensor's path is a folder"),
+])
+def test_frame_source_errors(tmp_path, capsys, setup, args, msg):
+    d = tmp_path / "rec"
+    (d / "Q1").mkdir(parents=True)
+    for i in range(3):
+        gio.write_frame(d / "Q1" / f"{i:06d}.png", np.zeros((165, 192), np.uint8))
+    if setup is not None:
+        setup(d)
+    out = tmp_path / "p.csv"
+    assert main(["recover", *[a.format(d=d) for a in args], "--rig", "patent-dual", "--out", str(out),
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gridvision: error: ") and msg.format(d=d) in err, err
+    assert not out.exists()

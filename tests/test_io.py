@@ -156,7 +156,7 @@ def test_frames_are_brought_to_the_rigs_bit_depth(tmp_path):
 
     g = RigRenderer(preset("patent-dual")).render(np.eye(3))["Q1"]
     cv2.imwrite(str(tmp_path / "misregistered.png"), np.dstack([g, g, np.roll(g, 1, axis=1)]))
-    with pytest.raises(gio.FrameError, match="misregistered.png: colour channels disagree"):
+    with pytest.raises(gio.FrameError, match="misregistered.png: colour channels misregistered"):
         gio.read_frame(tmp_path / "misregistered.png")
     cv2.imwrite(str(tmp_path / "balanced.png"), np.dstack([g, (g * 0.8).astype(np.uint8), g // 2 + 20]))
     assert gio.read_frame(tmp_path / "balanced.png").shape == g.shape      # white balance is fine
@@ -239,3 +239,131 @@ def test_dataset_json_errors_name_the_file_and_key(tmp_path):
     # a sensor without a window is accepted (it stands for the full frame)
     (tmp_path / "dataset.json").write_text(json.dumps({**good, "sensors": [{"name": "Q1"}]}))
     assert gio.read_dataset_meta(tmp_path)["sensors"] == [{"name": "Q1"}]
+
+
+# --------------------------------------------------------------------------- bit depths up to 16, colour cameras
+
+
+@pytest.mark.parametrize("depth", [9, 10, 12, 14, 16])
+def test_bit_depths_up_to_16(tmp_path, depth):
+    rng = np.random.default_rng(depth)
+    raw = rng.integers(0, 1 << depth, (12, 17), dtype=np.uint16)
+    raw[0, 0] = (1 << depth) - 1                      # full scale present
+    a8 = rng.integers(0, 256, (12, 17), dtype=np.uint8)
+    gio.write_frame(tmp_path / "raw.png", raw)
+    gio.write_frame(tmp_path / "msb.tif", raw << (16 - depth))   # a camera's MSB-aligned 16-bit file
+    gio.write_frame(tmp_path / "eight.png", a8)
+    assert np.array_equal(gio.read_frame(tmp_path / "raw.png", bit_depth=depth), raw)
+    assert np.array_equal(gio.read_frame(tmp_path / "msb.tif", bit_depth=depth), raw)
+    got = gio.read_frame(tmp_path / "eight.png", bit_depth=depth)
+    assert got.dtype == np.uint16 and np.array_equal(got, a8.astype(np.uint16) * (1 << (depth - 8)))
+    with pytest.raises(ValueError, match="from 8 to 16"):
+        gio.to_bit_depth(raw, 17)
+    with pytest.raises(ValueError, match="from 8 to 16"):
+        gio.to_bit_depth(raw, 7)
+
+
+def test_a_16_bit_rig_reads_16_bit_files_as_they_are(tmp_path):
+    full = np.random.default_rng(3).integers(0, 65536, (9, 11), dtype=np.uint16)
+    gio.write_frame(tmp_path / "f.png", full)
+    notes = []
+    assert np.array_equal(gio.read_frame(tmp_path / "f.png", bit_depth=16, notes=notes), full) and notes == []
+
+
+def _bayer_colour(g, rng):
+    """A colour camera's view of a grey grid: an RGGB mosaic of the grey image with per-channel
+    gain (white balance) and independent photosite noise, demosaiced by OpenCV (bilinear)."""
+    import cv2
+
+    gain = {0: 0.55, 1: 1.0, 2: 0.8}                  # R, G, B sensitivities
+    h, w = g.shape
+    mosaic = np.empty((h, w))
+    chan = np.empty((h, w), int)
+    chan[0::2, 0::2], chan[0::2, 1::2], chan[1::2, 0::2], chan[1::2, 1::2] = 0, 1, 1, 2
+    for c, k in gain.items():
+        mosaic[chan == c] = g[chan == c] * k
+    mosaic = np.clip(mosaic + rng.normal(0, 3.0, (h, w)), 0, 255).astype(np.uint8)
+    return cv2.cvtColor(mosaic, cv2.COLOR_BayerRG2BGR)
+
+
+def test_colour_cameras_are_accepted_and_misregistered_channels_refused(tmp_path):
+    """A demosaiced colour camera's channels differ by colour, noise and interpolation: accepted;
+    one channel shifted by a pixel (any direction) is refused, naming the shift."""
+    from gridvision.render import RigRenderer
+    from gridvision.rig import preset
+
+    rng = np.random.default_rng(5)
+    g = RigRenderer(preset("patent-dual")).render(np.eye(3))["Q1"]
+    bgr = _bayer_colour(g.astype(float), rng)
+    out = gio.frame_from_array(bgr, "bayer")
+    assert out.shape == g.shape and np.abs(out.astype(float) - g.astype(float) * 0.8).mean() < 20
+    # a dark, noisy frame (low contrast: every correlation small) is still accepted
+    dark = _bayer_colour(g.astype(float) * 0.1, rng)
+    gio.frame_from_array(dark, "dark")
+    for dy, dx in [(0, 1), (1, 0), (-1, -1), (0, -2)]:
+        shifted = bgr.copy()
+        shifted[..., 2] = np.roll(bgr[..., 2], (dy, dx), axis=(0, 1))
+        with pytest.raises(gio.FrameError, match="shifted: colour channels misregistered"):
+            gio.frame_from_array(shifted, "shifted")
+    # RGB order (tifffile) is converted with the weights in that order: a pure-red frame
+    red = np.zeros((8, 8, 3), np.uint8)
+    red[..., 0] = 200
+    assert int(gio.frame_from_array(red, "r", order="rgb")[0, 0]) == round(0.299 * 200)
+    assert int(gio.frame_from_array(red, "b", order="bgr")[0, 0]) == round(0.114 * 200)
+
+
+# --------------------------------------------------------------------------- timestamps
+
+
+def test_timestamps_csv(tmp_path):
+    p = tmp_path / "ts.csv"
+    p.write_text("t_s,frame,exposure\n0.5,3,x\n0.1,1,y\n0.3,2,z\n")
+    frame, t = gio.read_timestamps(p)        # columns by header, sorted by frame, extra columns ignored
+    assert frame.tolist() == [1, 2, 3] and t.tolist() == [0.1, 0.3, 0.5]
+
+
+@pytest.mark.parametrize("text, msg", [
+    ("frame,time\n0,0\n", "missing column 't_s'"),
+    ("frame,t_s\n", "no rows"),
+    ("frame,t_s\n0,0\n1,nan\n", "row 3: t_s = 'nan' is not finite"),
+    ("frame,t_s\n0,0\n1,inf\n", "row 3: t_s = 'inf' is not finite"),
+    ("frame,t_s\n0,0\n1,abc\n", "row 3: t_s = 'abc' is not a number"),
+    ("frame,t_s\n0,0\nx,1\n", "row 3: frame = 'x' is not a whole number"),
+    ("frame,t_s\n0,0\n-1,1\n", "row 3: frame = -1 is negative"),
+    ("frame,t_s\n0,0\n1,1\n0,2\n", "row 4: frame 0 again (first on row 2)"),
+    ("frame,t_s\n0,0\n1,0.2\n2,0.1\n", "row 4: frame 2 at t_s = 0.1, not after frame 1"),
+    ("frame,t_s\n0,0\n1,1,9\n", "row 3: 3 fields, the header has 2"),
+    ("frame,t_s\n0,0\n1\n", "row 3: 1 fields, the header has 2"),
+])
+def test_timestamps_errors_name_the_file_and_row(tmp_path, text, msg):
+    p = tmp_path / "ts.csv"
+    p.write_text(text)
+    with pytest.raises(ValueError) as exc:
+        gio.read_timestamps(p)
+    assert str(exc.value).startswith(f"{p}: ") and msg in str(exc.value), str(exc.value)
+
+
+# --------------------------------------------------------------------------- frame numbers in file names
+
+
+def test_frame_numbers_from_names():
+    from gridvision.sources import frame_numbers
+
+    # the run that changes, wherever it is; sorted numerically, not by text
+    names = [f"img-{k}_cam0.tif" for k in (9, 10, 11, 100)]
+    nums, pattern, skipped, note = frame_numbers(names, "d")
+    assert nums == {"img-9_cam0.tif": 9, "img-10_cam0.tif": 10, "img-11_cam0.tif": 11, "img-100_cam0.tif": 100}
+    assert pattern.format(12) == "img-12_cam0.tif" and note == "" and skipped == []
+    nums, pattern, _, _ = frame_numbers(["frame_0001.png", "frame_0002.png", "notes.png"], "d")
+    assert nums == {"frame_0001.png": 1, "frame_0002.png": 2} and pattern.format(7) == "frame_0007.png"
+    assert frame_numbers(["frame_0001.png", "notes.png"], "d")[2] == ["notes.png"]
+    # one file: its last run; several changing runs: the last one, noted
+    assert frame_numbers(["cam2_shot7.png"], "d")[0] == {"cam2_shot7.png": 7}
+    nums, _, _, note = frame_numbers(["t100_f1.png", "t133_f2.png", "t167_f3.png"], "d")
+    assert sorted(nums.values()) == [1, 2, 3] and "2 runs of digits change" in note
+    with pytest.raises(ValueError, match=r"d: frame_01.png and frame_1.png are both frame 1"):
+        frame_numbers(["frame_1.png", "frame_2.png", "frame_01.png"], "d")
+    with pytest.raises(ValueError, match="2 patterns: frame_1.png .2 files. and calib_1.png"):
+        frame_numbers(["frame_1.png", "frame_2.png", "calib_1.png"], "d")
+    with pytest.raises(ValueError, match="too large"):
+        frame_numbers(["f_99999999999.png"], "d")

@@ -1,9 +1,12 @@
 """Batch orientation recovery over a folder of frames (library API of ``gridvision recover``).
 
-Input: the render layout, ``DIR/<sensor>/<frame:06d>.png`` (or ``.tif``/``.tiff``; 8 or 16 bit),
-one subfolder per sensor named as in the rig file.  ``DIR/dataset.json`` (windows, frame rate)
-and ``DIR/truth.csv`` (timestamps, ``--init truth``) are used when present; frames that
-gridvision did not render need only the images and the rig file.
+Input: what :func:`gridvision.sources.open_frames` finds -- the render layout
+``DIR/<sensor>/<frame:06d>.png``, or any camera's frames: numbered PNG, TIFF, JPEG or BMP files
+per sensor, a video or a multi-page TIFF per sensor, mapped to the rig's sensors by name or by
+``--sensor NAME=PATH``; ``DIR/dataset.json`` (windows, frame rate) and ``DIR/truth.csv``
+(timestamps, ``--init truth``) are used when present; frames that gridvision did not render need
+only the images and the rig file (``--fps`` or ``--timestamps`` for their times, ``--window``
+for frames of a readout window).
 
 Output: one CSV row per frame, in frame order, written atomically (``docs/schema.md``).  A
 missing, unreadable or wrong-sized frame is reported with its path in the row's ``reason`` and
@@ -18,7 +21,6 @@ chunk's motion is taken, so a plain grid tracked from a known start stays ``ok``
 
 from __future__ import annotations
 
-import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,99 +32,35 @@ from . import io as gio
 from .identify import spin_symmetry_deg
 from .readout import frame_rate_hz
 from .rig import Rig
+from .sources import FrameSet, iter_frames, open_frames
 from .tracking import PoseEstimate, RecoverConfig, Tracker, element_of_centre, extrapolate_pose
-from .window import Window
 
 __all__ = ["FrameSet", "scan_folder", "folder_frames", "recover_folder", "RecoverSummary", "pose_columns",
            "parse_init"]
 
 _OVERLAP = 3   # frames a chunk after the first tracks before its own first frame
 
-_FRAME_RE = re.compile(r"^(\d+)\.(png|tif|tiff)$", re.IGNORECASE)
 
-
-@dataclass(frozen=True)
-class FrameSet:
-    """What a folder holds: frame indices, per-sensor paths, windows, timestamps, truth."""
-
-    root: Path
-    frames: np.ndarray                    # (n,) sorted frame indices
-    paths: dict                           # sensor -> {frame: Path}
-    windows: dict                         # sensor -> Window the stored images cover
-    t_s: np.ndarray                       # (n,)
-    truth_R: np.ndarray | None            # (n, 3, 3) when truth.csv is present
-
-
-def scan_folder(root: str | Path, rig: Rig, frame_rate_hz: float | None = None) -> FrameSet:
-    """What a folder of frames holds (:class:`FrameSet`).
+def scan_folder(root: str | Path | None, rig: Rig, frame_rate_hz: float | None = None, **kw) -> FrameSet:
+    """What a recording holds (:class:`FrameSet`): :func:`gridvision.sources.open_frames` with
+    ``fps=frame_rate_hz``.
 
     Parameters
     ----------
     root : str or Path
-        ``DIR/<sensor>/<frame>.png|tif`` per sensor of ``rig``; ``dataset.json`` (windows, frame
-        rate) and ``truth.csv`` (timestamps, truth) are used when present.
+        ``DIR/<sensor>/`` (numbered frame files) or ``DIR/<sensor>.avi|.tif|...`` per sensor of
+        ``rig``; ``dataset.json`` (windows, frame rate) and ``truth.csv`` (timestamps, truth) are
+        used when present.
     rig : Rig
     frame_rate_hz : float, optional
         Frame rate (Hz) for timestamps when the folder has neither file.
+    **kw
+        ``sensor_paths``, ``timestamps_csv``, ``windows``, ``check`` of :func:`~gridvision.sources.open_frames`.
 
     Raises FileNotFoundError (no folder, no frames) or ValueError (a bad dataset.json or
-    truth.csv, naming the file and the key or row).
+    truth.csv, naming the file and the key or row; a first frame of the wrong size).
     """
-    import math
-
-    from ._resources import check_memory
-
-    root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"{root}: not a folder")
-    if frame_rate_hz is not None and (not math.isfinite(frame_rate_hz) or frame_rate_hz <= 0):
-        raise ValueError(f"frame rate {float(frame_rate_hz):g}: expected a finite number of frames per second > 0")
-    meta = {}
-    if (root / "dataset.json").exists():
-        meta = gio.read_dataset_meta(root)
-    windows = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
-    for i, s in enumerate(meta.get("sensors", [])):
-        # a sensor entry without a window stands for the full frame
-        if s["name"] in windows and "window" in s:
-            cam = rig.camera(s["name"])
-            windows[s["name"]] = Window.parse(s["window"]).check_fits(
-                cam.width_px, cam.height_px, f"{root / 'dataset.json'}: sensors[{i}].window")
-    paths = {}
-    for cam in rig.cameras:
-        d = root / cam.name
-        found = {}
-        if d.is_dir():
-            for p in d.iterdir():
-                m = _FRAME_RE.match(p.name)
-                if m:
-                    k = int(m.group(1))
-                    if k >= 2**31:
-                        raise ValueError(f"{p}: frame number {k} is too large (frames are numbered "
-                                         f"0 .. {2**31 - 1})")
-                    found[k] = p
-        paths[cam.name] = found
-    found = set().union(*[set(v) for v in paths.values()])
-    if not found:
-        raise FileNotFoundError(f"{root}: no frames found (expected {root}/<sensor>/<frame>.png "
-                                f"for sensors {', '.join(paths)})")
-    # frames the dataset says it has count even when every sensor's file is gone
-    n_meta = int(meta.get("frames", 0))
-    check_memory(n_meta * 512, f"{root / 'dataset.json'}: frames = {n_meta}")
-    expected = set(range(n_meta))
-    all_frames = sorted(found | expected)
-    frames = np.array(all_frames, dtype=np.int64)
-    truth_R = None
-    t = None
-    if (root / "truth.csv").exists():
-        f_idx, t_all, R_all = gio.read_truth(root / "truth.csv")
-        lut = {int(f): i for i, f in enumerate(f_idx)}
-        if all(int(f) in lut for f in frames):
-            sel = [lut[int(f)] for f in frames]
-            t, truth_R = t_all[sel], R_all[sel]
-    if t is None:
-        fps = frame_rate_hz or meta.get("frame_rate_hz") or 30.0
-        t = frames / float(fps)
-    return FrameSet(root, frames, paths, windows, t, truth_R)
+    return open_frames(root, rig, fps=frame_rate_hz, **kw)
 
 
 def parse_init(text: str, fs: FrameSet) -> np.ndarray | None:
@@ -131,8 +69,8 @@ def parse_init(text: str, fs: FrameSet) -> np.ndarray | None:
         return None
     if text == "truth":
         if fs.truth_R is None:
-            raise FileNotFoundError(f"{fs.root / 'truth.csv'}: --init truth needs a truth file "
-                                    f"covering every frame")
+            where = fs.root / "truth.csv" if fs.root is not None else "DIR/truth.csv"
+            raise FileNotFoundError(f"{where}: --init truth needs a truth file covering every frame")
         return fs.truth_R[0]
     try:
         q = np.array([float(x) for x in text.split(",")])
@@ -144,28 +82,10 @@ def parse_init(text: str, fs: FrameSet) -> np.ndarray | None:
 
 
 def folder_frames(rig: Rig, fs: FrameSet, lo: int = 0, hi: int | None = None):
-    """The frames ``lo..hi`` of a folder as :class:`gridvision.sequence.Frame` (a missing or
-    unreadable file is a problem naming its path; the frame keeps the other sensors)."""
-    from .sequence import Frame
-
-    for i in range(lo, len(fs.frames) if hi is None else hi):
-        images, problems = {}, []
-        f = int(fs.frames[i])
-        for cam in rig.cameras:
-            w = fs.windows[cam.name]
-            p = fs.paths[cam.name].get(f)
-            if p is None:
-                problems.append(f"{fs.root / cam.name / f'{f:06d}.png'}: frame file missing")
-                continue
-            try:
-                # a 16-bit frame of an 8-bit rig (or 8-bit of a 10/12-bit one) is brought to the
-                # rig's bit depth, a colour frame to grey; either is noted, with the path
-                img = gio.read_frame(p, w.shape, bit_depth=cam.spec.bit_depth, notes=problems)
-            except gio.FrameError as exc:
-                problems.append(str(exc))
-                continue
-            images[cam.name] = (img, w)
-        yield Frame(f, float(fs.t_s[i]), images, tuple(problems))
+    """The frames ``lo..hi`` of a recording as :class:`gridvision.sequence.Frame`
+    (:func:`gridvision.sources.iter_frames`: a missing or unreadable frame is a problem naming its
+    file; the frame keeps the other sensors)."""
+    return iter_frames(rig, fs, lo, hi)
 
 
 def _track_chunk(args):
@@ -292,18 +212,21 @@ def _row(rig: Rig, frame: int, t: float, est: PoseEstimate) -> dict:
 def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str = "absolute",
                    start_at_rest: bool = False,
                    config: RecoverConfig | None = None, workers: int = 1, progress: bool = False,
-                   frame_rate_hz: float | None = None) -> tuple[RecoverSummary, list[PoseEstimate]]:
+                   frame_rate_hz: float | None = None,
+                   frames: FrameSet | None = None) -> tuple[RecoverSummary, list[PoseEstimate]]:
     """Recover every frame under ``root``; write ``out_csv`` atomically; return the estimates.
 
     ``init``: see :func:`parse_init`; with ``truth`` the tracker also starts from the truth's
     angular velocity at the first frame.  ``start_at_rest``: a given start is a joint at rest
-    (zero velocity; see :class:`gridvision.tracking.Tracker`).
+    (zero velocity; see :class:`gridvision.tracking.Tracker`).  ``frames``: the recording as
+    :func:`gridvision.sources.open_frames` found it (videos, other names, ``--window``,
+    ``--timestamps``); without it, :func:`scan_folder` of ``root`` at ``frame_rate_hz``.
     """
     import time
 
     t0 = time.perf_counter()
     config = config or RecoverConfig()
-    fs = scan_folder(root, rig, frame_rate_hz)
+    fs = frames if frames is not None else scan_folder(root, rig, frame_rate_hz)
     init_R = parse_init(init, fs)
     init_w = None
     if init_R is not None and start_at_rest:

@@ -5,8 +5,12 @@ Dataset layout (``docs/schema.md`` documents every column and field)::
     DIR/dataset.json          format version, rig name, backend, sensors, windows, frame count
     DIR/rig.toml              the resolved rig (loads back with ``load_rig``)
     DIR/truth.csv             one row per frame: time and orientation in every convention
-    DIR/<sensor>/<frame:06d>.png   8-bit PNG, or 16-bit PNG of raw DN for 10/12-bit sensors
+    DIR/<sensor>/<frame:06d>.png   8-bit PNG, or 16-bit PNG of raw DN for deeper sensors
     DIR/schema.md             the schema document
+
+Frames from other cameras (other names, formats, videos) are found by :mod:`gridvision.sources`;
+this module reads one image (:func:`read_frame`, :func:`frame_from_array`) and brings it to grey
+at the rig's bit depth.
 """
 
 from __future__ import annotations
@@ -26,8 +30,9 @@ from . import conventions as cv
 from ._resources import dir_mode, file_mode
 
 __all__ = ["TRUTH_COLUMNS", "DATASET_FORMAT", "atomic_write_text", "truth_rows", "write_truth",
-           "read_truth", "write_frame", "read_frame", "to_bit_depth", "FrameError", "staged_directory",
-           "read_dataset_meta", "check_output_file", "check_output_dir"]
+           "read_truth", "write_frame", "read_frame", "frame_from_array", "to_bit_depth", "FrameError",
+           "CHANNEL_SHIFT_MARGIN", "read_timestamps", "staged_directory", "read_dataset_meta",
+           "check_output_file", "check_output_dir"]
 
 DATASET_FORMAT = "gridvision-dataset/1"
 
@@ -155,42 +160,124 @@ def write_frame(path: str | Path, image: np.ndarray) -> None:
         raise OSError(f"{path}: could not write image")
 
 
-#: the grid is printed in grey: a colour frame's channels differ by gain and offset only (white
-#: balance); below this correlation between two channels they show different images
-#: (misregistered channels, chromatic aberration), which no grey conversion can undo -- a 1 px
-#: shift of one channel of the default grid gives about 0.75, sensor noise keeps it above 0.99
-CHANNEL_MIN_CORRELATION = 0.95
+#: a colour frame is refused as misregistered when shifting its red or blue channel by one pixel
+#: (any of the 8 neighbours) against the green one raises their correlation by more than this
+#: above the unshifted correlation: the channels then show the grid displaced by half a pixel or
+#: more, which no grey conversion can undo.  White balance (gain, offset per channel), sensor
+#: noise (uncorrelated between the photosites of a Bayer mosaic, so it lowers every shift's
+#: correlation alike) and demosaicing leave the unshifted correlation the largest; a 1 px shift
+#: of one channel of the default grid raises it by about 0.25, noise moves it by < 0.01
+CHANNEL_SHIFT_MARGIN = 0.01
+
+#: the central part of a colour frame the channel test looks at (rows, columns at most)
+_CHANNEL_TEST_SIZE = 512
 
 
-def _check_channels_agree(bgr: np.ndarray, path: Path) -> None:
-    """Refuse a colour frame whose channels do not show the same image (see
-    :data:`CHANNEL_MIN_CORRELATION`)."""
-    x = bgr.reshape(-1, 3).astype(np.float64)
-    sd = x.std(axis=0)
-    if np.any(sd < 1e-9 * max(1.0, float(x.max()))):
+def _check_channels_agree(img: np.ndarray, where: str) -> None:
+    """Refuse a colour frame whose red or blue channel is displaced against the green one by
+    about a pixel or more (see :data:`CHANNEL_SHIFT_MARGIN`); ``img`` is ``(h, w, 3)`` with green
+    in the middle (BGR or RGB)."""
+    h, w = img.shape[:2]
+    r0, c0 = max(0, (h - _CHANNEL_TEST_SIZE) // 2), max(0, (w - _CHANNEL_TEST_SIZE) // 2)
+    x = img[r0:r0 + _CHANNEL_TEST_SIZE, c0:c0 + _CHANNEL_TEST_SIZE, :3].astype(np.float64)
+    if x.shape[0] < 3 or x.shape[1] < 3:
+        return
+    g = x[1:-1, 1:-1, 1]
+    g = g - g.mean()
+    gn = float(np.sqrt((g * g).sum()))
+    if gn < 1e-9 * max(1.0, float(np.abs(x).max())):
         return   # a flat channel: nothing to compare (the judge sees a frame with no lines)
-    c = np.corrcoef(x.T)
-    worst = float(min(c[0, 1], c[0, 2], c[1, 2]))
-    if worst < CHANNEL_MIN_CORRELATION:
-        raise FrameError(f"{path}: colour channels disagree (correlation {worst:.3f} < "
-                         f"{CHANNEL_MIN_CORRELATION:g}: misregistered channels or chromatic aberration); "
-                         f"a grey grid needs a grey image -- convert it yourself if this is intended")
+    for ch, name in ((0, "first"), (2, "third")):
+        best, best_shift, corr0 = -2.0, (0, 0), None
+        for dy in (-1, 0, 1):
+            for dx in (-1, 0, 1):
+                c = x[1 + dy:x.shape[0] - 1 + dy, 1 + dx:x.shape[1] - 1 + dx, ch]
+                c = c - c.mean()
+                cn = float(np.sqrt((c * c).sum()))
+                r = float((g * c).sum() / (gn * cn)) if cn > 0 else 0.0
+                if (dy, dx) == (0, 0):
+                    corr0 = r
+                if r > best:
+                    best, best_shift = r, (dy, dx)
+        if best_shift != (0, 0) and best > corr0 + CHANNEL_SHIFT_MARGIN:
+            raise FrameError(f"{where}: colour channels misregistered: the {name} channel matches the green one "
+                             f"best shifted by {best_shift[0]:+d} row(s), {best_shift[1]:+d} column(s) "
+                             f"(correlation {best:.3f} against {corr0:.3f} unshifted); a grey grid needs "
+                             f"registered channels -- convert the frame yourself if this is intended")
+
+
+def frame_from_array(img: np.ndarray, where: str, shape: tuple[int, int] | None = None,
+                     bit_depth: int | None = None, notes: list | None = None, *, order: str = "bgr",
+                     hint: str = "") -> np.ndarray:
+    """A decoded image as a grey frame at the rig's bit depth; :class:`FrameError` names ``where``.
+
+    Parameters
+    ----------
+    img : (h, w) or (h, w, 3 | 4) uint8 or uint16 ndarray
+        As a decoder gave it; colour channels in ``order`` (``"bgr"``: OpenCV, ``"rgb"``:
+        tifffile), a fourth channel is alpha and ignored.
+    where : str
+        What the image is (a path, or ``VIDEO: frame K``), for notes and errors.
+    shape : (rows, columns), optional
+        The size the frame must have (the readout window it covers); another size is refused
+        with the size found, the size expected and ``hint`` appended.
+    bit_depth : int, optional
+        The rig's ADC resolution, 8 to 16: the frame is brought to it (rules in :func:`read_frame`).
+    notes : list, optional
+        Each conversion is described here, naming ``where``.
+
+    A colour frame is converted to grey with ITU-R BT.601 weights (``cv2.cvtColor``), unless its
+    channels are misregistered (:data:`CHANNEL_SHIFT_MARGIN`).
+    """
+    import cv2
+
+    if img.ndim == 3:
+        channels = img.shape[2]
+        if channels not in (3, 4):
+            raise FrameError(f"{where}: expected a grey or colour image, got {channels} channels")
+        if img.dtype not in (np.uint8, np.uint16):
+            raise FrameError(f"{where}: expected 8- or 16-bit pixels, got {img.dtype}")
+        _check_channels_agree(img[..., :3], where)
+        rgb = order == "rgb"
+        conv = {3: cv2.COLOR_RGB2GRAY if rgb else cv2.COLOR_BGR2GRAY,
+                4: cv2.COLOR_RGBA2GRAY if rgb else cv2.COLOR_BGRA2GRAY}[channels]
+        img = cv2.cvtColor(np.ascontiguousarray(img), conv)
+        if notes is not None:
+            notes.append(f"{where}: colour frame ({channels} channels) converted to grey")
+    elif img.ndim != 2:
+        raise FrameError(f"{where}: expected a 2-D grey or 3-D colour image, got shape {img.shape}")
+    if img.dtype not in (np.uint8, np.uint16):
+        raise FrameError(f"{where}: expected 8- or 16-bit pixels, got {img.dtype}")
+    if shape is not None and img.shape != tuple(shape):
+        raise FrameError(f"{where}: expected {shape[1]} x {shape[0]} pixels (w x h), got "
+                         f"{img.shape[1]} x {img.shape[0]}{hint}")
+    if bit_depth is not None:
+        before = img.dtype
+        img, how = _to_bit_depth(img, bit_depth)
+        if how and notes is not None:
+            notes.append(f"{where}: {np.dtype(before).itemsize * 8}-bit frame brought to the sensor's {bit_depth} "
+                         f"bits as {how}")
+    return img
 
 
 def read_frame(path: str | Path, shape: tuple[int, int] | None = None,
-               bit_depth: int | None = None, notes: list | None = None) -> np.ndarray:
-    """Read a single-channel 8/16-bit frame; :class:`FrameError` names the path and the fault.
+               bit_depth: int | None = None, notes: list | None = None, *, hint: str = "") -> np.ndarray:
+    """Read a grey 8/16-bit frame file (PNG, TIFF, JPEG, BMP: whatever ``cv2.imread`` reads;
+    of a multi-page TIFF its first page); :class:`FrameError` names the path and the fault.
 
     A colour frame (3 or 4 channels) is converted to grey (``cv2.cvtColor``, ITU-R BT.601
-    weights).  With ``bit_depth`` (the rig's ADC resolution) the frame is brought to that depth
+    weights) unless its channels are misregistered (:data:`CHANNEL_SHIFT_MARGIN`).  A frame
+    whose size is not ``shape`` (rows, columns) is refused, with ``hint`` appended.  With
+    ``bit_depth`` (the rig's ADC resolution, 8 to 16 bits) the frame is brought to that depth
     (uint8 for 8 bit, else uint16 holding the raw DN), so the pixel values mean what the rig's
     sensor would output:
 
     * a 16-bit frame whose values all fit the bit depth holds raw DN (how gridvision writes
-      10- and 12-bit frames) and is kept as it is;
-    * a 16-bit frame with larger values is taken as MSB-aligned 16-bit data: shifted right by
-      ``16 - bit_depth`` bits (so a 16-bit PNG of an 8-bit sensor reads as ``value >> 8``);
-    * an 8-bit frame given to a 10- or 12-bit rig is shifted left by ``bit_depth - 8`` bits.
+      frames deeper than 8 bits) and is kept as it is; so is every 16-bit frame of a 16-bit rig;
+    * a 16-bit frame with larger values is taken as MSB-aligned data: shifted right by
+      ``16 - bit_depth`` bits (a 16-bit PNG of an 8-bit sensor reads as ``value >> 8``, a
+      12-bit camera's MSB-aligned 16-bit TIFF as ``value >> 4``);
+    * an 8-bit frame given to a deeper rig is shifted left by ``bit_depth - 8`` bits.
 
     Each such conversion is described (naming the path) in ``notes`` when a list is given.
     """
@@ -205,37 +292,17 @@ def read_frame(path: str | Path, shape: tuple[int, int] | None = None,
         raise FrameError(f"{path}: not a readable image ({exc})") from None
     if img is None:
         raise FrameError(f"{path}: not a readable image")
-    if img.ndim == 3:
-        conv = {3: cv2.COLOR_BGR2GRAY, 4: cv2.COLOR_BGRA2GRAY}.get(img.shape[2])
-        if conv is None:
-            raise FrameError(f"{path}: expected a grey or colour image, got {img.shape[2]} channels")
-        channels = img.shape[2]
-        _check_channels_agree(img[..., :3], path)
-        img = cv2.cvtColor(img, conv)
-        if notes is not None:
-            notes.append(f"{path}: colour frame ({channels} channels) converted to grey")
-    if img.dtype not in (np.uint8, np.uint16):
-        raise FrameError(f"{path}: expected 8- or 16-bit pixels, got {img.dtype}")
-    if shape is not None and img.shape != tuple(shape):
-        raise FrameError(f"{path}: expected {shape[1]} x {shape[0]} pixels (w x h), got "
-                         f"{img.shape[1]} x {img.shape[0]}")
-    if bit_depth is not None:
-        before = img.dtype
-        img, how = _to_bit_depth(img, bit_depth)
-        if how and notes is not None:
-            notes.append(f"{path}: {np.dtype(before).itemsize * 8}-bit frame brought to the sensor's {bit_depth} "
-                         f"bits as {how}")
-    return img
+    return frame_from_array(img, str(path), shape, bit_depth, notes, hint=hint)
 
 
 def to_bit_depth(img: np.ndarray, bit_depth: int) -> np.ndarray:
-    """A uint8/uint16 frame at ``bit_depth`` bits (rules in :func:`read_frame`)."""
+    """A uint8/uint16 frame at ``bit_depth`` bits (8 to 16; rules in :func:`read_frame`)."""
     return _to_bit_depth(img, bit_depth)[0]
 
 
 def _to_bit_depth(img: np.ndarray, bit_depth: int) -> tuple[np.ndarray, str]:
-    if bit_depth not in (8, 10, 12, 16):
-        raise ValueError(f"bit depth {bit_depth}: expected 8, 10, 12 or 16")
+    if isinstance(bit_depth, bool) or not isinstance(bit_depth, (int, np.integer)) or not 8 <= bit_depth <= 16:
+        raise ValueError(f"bit depth {bit_depth}: expected a whole number of bits from 8 to 16")
     out_dtype = np.uint8 if bit_depth == 8 else np.uint16
     how = ""
     if img.dtype == np.uint16:
@@ -246,6 +313,64 @@ def _to_bit_depth(img: np.ndarray, bit_depth: int) -> tuple[np.ndarray, str]:
         img = img.astype(np.uint16) << np.uint16(bit_depth - 8)
         how = f"value << {bit_depth - 8}"
     return img.astype(out_dtype, copy=False), how
+
+
+def read_timestamps(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a timestamps CSV -> (frame ``(n,)`` int, t_s ``(n,)`` s), sorted by frame.
+
+    Columns by header name: ``frame`` (the frame number, as the file names or the video's
+    position give it) and ``t_s`` (seconds); other columns are ignored, so a ``truth.csv``
+    serves.  Errors name the file and the line: a missing column, a row with more or fewer
+    fields than the header, a value that is not a number, a negative frame, a frame given
+    twice, a non-finite time, times that do not increase strictly with the frame number.
+    """
+    from ._config import read_text_file
+
+    path = Path(path)
+    text = read_text_file(path, "timestamps file")
+    reader = csv.DictReader(io_StringIO(text))
+    rows = list(reader)
+    header = reader.fieldnames or []
+    missing = [c for c in ("frame", "t_s") if c not in header]
+    if missing:
+        raise ValueError(f"{path}: missing column {missing[0]!r} (a timestamps file has a header with "
+                         f"columns frame,t_s)")
+    if not rows:
+        raise ValueError(f"{path}: no rows")
+    frame = np.empty(len(rows), np.int64)
+    t = np.empty(len(rows))
+    line_of = {}
+    for i, r in enumerate(rows):
+        line = i + 2
+        if None in r:
+            raise ValueError(f"{path}: row {line}: {len(r) - 1 + len(r[None])} fields, the header has "
+                             f"{len(r) - 1}")
+        if any(v is None for v in r.values()):
+            raise ValueError(f"{path}: row {line}: {sum(v is not None for v in r.values())} fields, the "
+                             f"header has {len(r)}")
+        try:
+            frame[i] = int(r["frame"])
+        except ValueError:
+            raise ValueError(f"{path}: row {line}: frame = {r['frame']!r} is not a whole number") from None
+        try:
+            t[i] = float(r["t_s"])
+        except ValueError:
+            raise ValueError(f"{path}: row {line}: t_s = {r['t_s']!r} is not a number") from None
+        if frame[i] < 0:
+            raise ValueError(f"{path}: row {line}: frame = {frame[i]} is negative")
+        if not np.isfinite(t[i]):
+            raise ValueError(f"{path}: row {line}: t_s = {r['t_s']!r} is not finite")
+        if int(frame[i]) in line_of:
+            raise ValueError(f"{path}: row {line}: frame {frame[i]} again (first on row {line_of[int(frame[i])]})")
+        line_of[int(frame[i])] = line
+    order = np.argsort(frame, kind="stable")
+    frame, t = frame[order], t[order]
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if len(bad):
+        i = int(bad[0]) + 1
+        raise ValueError(f"{path}: row {line_of[int(frame[i])]}: frame {frame[i]} at t_s = {t[i]:.9g}, not after "
+                         f"frame {frame[i - 1]} at {t[i - 1]:.9g}; times must increase strictly with the frame")
+    return frame, t
 
 
 def read_dataset_meta(root: str | Path) -> dict:

@@ -200,15 +200,19 @@ def node_angles(grid: GridSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
 
 
 def equirectangular(grid: GridSpec, radius_mm: float, deg_per_px: float,
-                    beta_range_deg: tuple[float, float] = (0.0, 360.0)) -> np.ndarray:
+                    beta_range_deg: tuple[float, float] = (0.0, 360.0),
+                    rows: tuple[int, int] | None = None) -> np.ndarray:
     """Reflectance image over (alpha rows 0..180 deg top to bottom, beta columns).
 
     Texel centres sit at (i + 0.5) * deg_per_px; each texel is prefiltered over its own size
-    along the surface (so the image prints and textures without aliasing).  float32 ``(H, W)``.
+    along the surface (so the image prints and textures without aliasing).  float32 ``(H, W)``,
+    linear reflectance; ``rows = (i0, i1)`` computes only rows i0 .. i1 - 1 of the same image
+    (``(i1 - i0, W)``), so a large texture can be built in bands.
     """
     h = int(round(180.0 / deg_per_px))
     w = int(round((beta_range_deg[1] - beta_range_deg[0]) / deg_per_px))
-    a = np.deg2rad((np.arange(h, dtype=np.float64) + 0.5) * 180.0 / h)[:, None]
+    i0, i1 = (0, h) if rows is None else (max(0, int(rows[0])), min(h, int(rows[1])))
+    a = np.deg2rad((np.arange(i0, i1, dtype=np.float64) + 0.5) * 180.0 / h)[:, None]
     b0, b1 = beta_range_deg
     b = np.deg2rad(b0 + (np.arange(w) + 0.5) * (b1 - b0) / w)[None, :]
     foot = 0.5 * np.deg2rad(180.0 / h) * radius_mm
@@ -218,45 +222,3 @@ def equirectangular(grid: GridSpec, radius_mm: float, deg_per_px: float,
         from .conventions import direction_from_rotor_alpha_beta
         p = direction_from_rotor_alpha_beta(A, B) * radius_mm
     return reflectance(A, B, np.float64(foot), grid, radius_mm, p_rotor_mm=p).astype(np.float32)
-
-
-def export_pattern(rig, out_dir, deg_per_px: float = 0.05, force: bool = False) -> list:
-    """Write a printable texture and the grid definition into ``out_dir``.
-
-    Files: ``texture.png`` (8-bit equirectangular reflectance: rows alpha 0..180 deg top to
-    bottom, columns beta 0..360 deg left to right, so the printed width is 2 pi R1 at the
-    equator), ``grid.toml`` (the rig's [grid] table, radius and the mapping) and ``lines.csv``
-    (every line: family, index, angle, code, reflectance, width).
-    """
-    from pathlib import Path
-
-    import cv2
-
-    from . import io as gio
-    from ._config import to_mapping
-    from .rig import dump_toml
-
-    if not (0.001 <= deg_per_px <= 5.0):
-        raise ValueError(f"deg_per_px = {deg_per_px:g}: expected 0.001 .. 5")
-    grid = rig.grid
-    img = equirectangular(grid, rig.radius_mm, deg_per_px)
-    table = line_table(grid)
-    lines = ["family,index,angle_deg,code,reflectance,width_mm"]
-    for k in range(1, grid.n_alpha_lines + 1):
-        lines.append(f"alpha,{k},{k * grid.d_alpha_deg:.6g},{table.alpha_code[k]},"
-                     f"{table.alpha_reflectance[k]:.4f},{2 * table.alpha_half_width_mm[k]:.4f}")
-    for j in range(grid.n_beta_lines):
-        lines.append(f"beta,{j},{j * grid.d_beta_deg:.6g},{table.beta_code[j]},"
-                     f"{table.beta_reflectance[j]:.4f},{2 * table.beta_half_width_mm[j]:.4f}")
-    doc = {"pattern": {"rig": rig.name, "radius_mm": rig.radius_mm, "deg_per_px": deg_per_px,
-                       "width_px": img.shape[1], "height_px": img.shape[0],
-                       "rows": "alpha 0..180 deg, texel centres at (i + 0.5) * deg_per_px",
-                       "columns": "beta 0..360 deg from +v towards +w"},
-           "grid": to_mapping(grid)}
-    out = Path(out_dir)
-    with gio.staged_directory(out, force=force) as tmp:
-        if not cv2.imwrite(str(tmp / "texture.png"), np.clip(np.rint(img * 255), 0, 255).astype(np.uint8)):
-            raise OSError(f"{out / 'texture.png'}: could not write")
-        gio.atomic_write_text(tmp / "grid.toml", dump_toml(doc))
-        gio.atomic_write_text(tmp / "lines.csv", "\n".join(lines) + "\n")
-    return [out / "texture.png", out / "grid.toml", out / "lines.csv"]

@@ -298,8 +298,9 @@ def from_csv(path: str | Path, frame_rate_hz: float | None = None) -> Trajectory
 class TrajectorySpec:
     """A motion described in a TOML file's ``[trajectory]`` table."""
 
-    kind: str = param("table2", choices=("table2", "constant_rate", "random_cone", "csv"),
-                      doc="which motion")
+    kind: str = param("table2", choices=("table2", "constant_rate", "random_cone", "hand", "csv"),
+                      doc="which motion; hand: a ball turned by hand (smooth random tilts and spin, "
+                          "the calibration recording)")
     frame_rate_hz: float = param(30.0, unit="Hz", range=(0.001, 1e6), doc="frame rate")
     groups: tuple[str, ...] = param(TABLE2_GROUPS, doc="table2: groups to run, in order")
     dwell_s: float = param(0.5, unit="s", range=(0.0, 1e4), doc="table2: time held at each step")
@@ -308,11 +309,14 @@ class TrajectorySpec:
     axis: tuple[float, float, float] = param((1.0, 0.0, 0.0),
                                              doc="constant_rate: stator-frame rotation axis")
     rate_deg_s: float = param(30.0, unit="deg/s", range=(-1e6, 1e6), doc="constant_rate: rate")
-    duration_s: float = param(2.0, unit="s", range=(0.0, 1e5), doc="constant_rate: duration")
+    duration_s: float = param(2.0, unit="s", range=(0.0, 1e5), doc="constant_rate, hand: duration")
     count: int = param(100, range=(1, 10_000_000), doc="random_cone: number of orientations")
     max_inclination_deg: float = param(45.0, unit="deg", range=(0.0, 180.0),
                                        doc="random_cone: half-angle of the shaft cone about +X")
-    seed: int = param(0, range=(0, None), doc="random_cone: seed")
+    seed: int = param(0, range=(0, None), doc="random_cone, hand: seed")
+    tilt_deg: float = param(30.0, unit="deg", range=(0.0, 90.0),
+                            doc="hand: the largest tilt of the shaft about Y and about Z (paper angles)")
+    spin_deg: float = param(90.0, unit="deg", range=(0.0, 360.0), doc="hand: the largest spin about the shaft")
     path: str = param("", doc="csv: file of t_s + orientations, relative to the TOML file")
 
     def build(self, base_dir: Path | None = None) -> Trajectory:
@@ -324,6 +328,8 @@ class TrajectorySpec:
         if self.kind == "random_cone":
             return random_cone(self.count, self.max_inclination_deg, self.frame_rate_hz,
                                seed=self.seed)
+        if self.kind == "hand":
+            return wander(self.duration_s, self.frame_rate_hz, self.tilt_deg, self.spin_deg, self.seed)
         if not self.path:
             raise ConfigError("trajectory kind 'csv' needs a path")
         p = Path(self.path)
@@ -338,11 +344,13 @@ BUILTIN = {
     "random-cone": TrajectorySpec(kind="random_cone", count=100),
     "spin": TrajectorySpec(kind="constant_rate", axis=(1.0, 0.0, 0.0), rate_deg_s=90.0,
                            duration_s=4.0),
+    # a calibration recording: the ball turned by hand for 6 s, 300 frames, from the rest pose
+    "hand": TrajectorySpec(kind="hand", frame_rate_hz=50.0, duration_s=6.0, seed=3),
 }
 
 
 def load_trajectory(spec: str | Path) -> Trajectory:
-    """A trajectory from a built-in name (``demo``, ``table2``, ``random-cone``, ``spin``), a
+    """A trajectory from a built-in name (``demo``, ``table2``, ``random-cone``, ``spin``, ``hand``), a
     TOML file with a ``[trajectory]`` table, or a CSV file."""
     s = str(spec)
     if s in BUILTIN:

@@ -43,13 +43,14 @@ from .judge import Thresholds
 from .optics import cell_px, line_width_px
 from .rig import Rig
 
-__all__ = ["PARAMETERS", "PRIOR_SIGMA", "Association", "Calibration", "associate", "adjust", "calibrate",
+__all__ = ["PARAMETERS", "PRIOR_SIGMA", "UNITS", "Association", "Calibration", "associate", "adjust", "calibrate",
            "calibrated_rig", "observability_advice", "observability_warnings", "thin", "subset_frames"]
 
 # per-sensor parameters, in the order of the parameter vector
 PARAMETERS = ("rot_x", "rot_y", "rot_z", "off_x", "off_y", "off_z", "fx", "fy", "cx", "cy",
               "k1", "k2", "p1", "p2", "k3")
-_UNIT = {"rot_x": "deg", "rot_y": "deg", "rot_z": "deg", "off_x": "mm", "off_y": "mm", "off_z": "mm",
+#: the unit of each parameter (rotations deg, offsets mm, focal lengths and principal point px)
+UNITS = {"rot_x": "deg", "rot_y": "deg", "rot_z": "deg", "off_x": "mm", "off_y": "mm", "off_z": "mm",
          "fx": "px", "fy": "px", "cx": "px", "cy": "px", "k1": "", "k2": "", "p1": "", "p2": "", "k3": ""}
 #: 1-sigma of the priors at the nominal rig, in each parameter's unit (fx, fy: relative): what a
 #: workshop's tolerances allow.  Wide enough that a recording that sees a parameter decides it.

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import io as gio
-from .calibrate import _UNIT, PARAMETERS, Calibration
+from .calibrate import PARAMETERS, UNITS, Calibration
 from .conventions import patent_angles_from_matrix
 from .rig import Rig
 
@@ -104,7 +104,7 @@ def write_report(cal: Calibration, nominal: Rig, out_dir: str | Path, force: boo
             "skipped_frames": [list(x) for x in cal.association.skipped],
             "coverage": {k: v for k, v in cov.items() if not isinstance(v, np.ndarray)},
             "sensors": {n: {p: {"nominal": cal.nominal[n][p], "calibrated": cal.params[n][p],
-                                "sigma": cal.sigma[n][p], "prior_share": cal.prior_share[n][p], "unit": _UNIT[p]}
+                                "sigma": cal.sigma[n][p], "prior_share": cal.prior_share[n][p], "unit": UNITS[p]}
                             for p in PARAMETERS} for n in cal.params}}
     lines = ["# Calibration report", ""]
     if command:
@@ -125,9 +125,9 @@ def write_report(cal: Calibration, nominal: Rig, out_dir: str | Path, force: boo
         for p in PARAMETERS:
             share = cal.prior_share[n][p]
             if not np.isfinite(share):
-                lines.append(f"| {n} | {p} | {_UNIT[p]} | {cal.nominal[n][p]:.5g} | fixed | n/a | n/a |")
+                lines.append(f"| {n} | {p} | {UNITS[p]} | {cal.nominal[n][p]:.5g} | fixed | n/a | n/a |")
                 continue
-            lines.append(f"| {n} | {p} | {_UNIT[p]} | {cal.nominal[n][p]:.5g} | {cal.params[n][p]:.5g} | "
+            lines.append(f"| {n} | {p} | {UNITS[p]} | {cal.nominal[n][p]:.5g} | {cal.params[n][p]:.5g} | "
                          f"{cal.sigma[n][p]:.2g} | {share:.2f} |")
     lines += ["", "## Warnings", ""]
     lines += [f"- {w}" for w in cal.warnings] or ["- none"]

@@ -12,6 +12,7 @@ import numpy as np
 
 from ._config import describe_fields
 from .incremental import IncrementalSpec
+from .motor import MotorSpec, PermeanceSpec, RotorPolesSpec, StatorPolesSpec
 from .rig import (
     BlurSpec,
     CodingSpec,
@@ -37,6 +38,11 @@ SECTIONS = [
     ("[trajectory] (trajectory files)", TrajectorySpec, "motions for `gridvision render`"),
     ("[incremental] (incremental encoder files)", IncrementalSpec,
      "the paper's dual optical-sensor prototype for `gridvision incremental`"),
+    ("[motor] (motor files)", MotorSpec,
+     "the patent's VR spherical motor for `gridvision motor` (SI inside; docs/motor.md derives the model)"),
+    ("[motor.stator]", StatorPolesSpec, "stator poles (coils), stator frame; +X is the opening"),
+    ("[motor.rotor]", RotorPolesSpec, "rotor poles (iron, no coils), rotor frame; +u is the shaft"),
+    ("[motor.permeance]", PermeanceSpec, "air-gap permeance P(phi) of one stator-rotor pole pair"),
 ]
 
 

@@ -17,7 +17,7 @@ from gridvision.cli import build_parser, main
 
 @pytest.fixture(scope="module")
 def demo_ds(tmp_path_factory):
-    """14 frames x 2 sensors of the built-in demo motion (about 0.2 s)."""
+    """70 frames x 2 sensors of the built-in demo motion (about 1 s)."""
     root = tmp_path_factory.mktemp("cli") / "ds"
     assert main(["render", "--trajectory", "demo", "--out", str(root), "--no-progress"]) == 0
     return root
@@ -246,7 +246,7 @@ def test_bad_dataset_json_names_the_file(demo_ds, tmp_path, capsys):
                       (json.dumps({**meta, "frames": "14"}), "frames: expected a whole number"),
                       (json.dumps({**meta, "sensors": [{"name": "Q1", "window": 5}]}), "sensors[0].window"),
                       (json.dumps({**meta, "sensors": [{"name": "Q1", "window": "0-500:0-10"}]}), "exceeds"),
-                      (json.dumps(meta).replace('"frame_rate_hz": 4.0', '"frame_rate_hz": NaN'), "NaN")]:
+                      (json.dumps({**meta, "frame_rate_hz": float("nan")}), "NaN")]:   # json.dumps writes NaN
         (root / "dataset.json").write_text(text)
         assert main(base) == 2, text
         err = _err(capsys)
@@ -292,14 +292,14 @@ def test_workers_are_clamped_to_cpus_and_frames(demo_ds, tmp_path, capsys, monke
     assert main(["recover", str(demo_ds), "--rig", "patent-dual", "--out", str(tmp_path / "p.csv"),
                  "--workers", "1000"]) == 0
     assert seen["workers"] == 3 and "--workers 1000 clamped to 3" in _err(capsys)
-    monkeypatch.setattr(_resources, "usable_cpus", lambda: 64)
+    monkeypatch.setattr(_resources, "usable_cpus", lambda: 256)
     assert main(["recover", str(demo_ds), "--rig", "patent-dual", "--out", str(tmp_path / "p.csv"), "--force",
                  "--workers", "1000"]) == 0
-    assert seen["workers"] == 14                      # one frame each at most
-    # render: no more processes than CPUs or 16-frame chunks (14 frames: one chunk, one process)
+    assert seen["workers"] == 70                      # one frame each at most
+    # render: no more processes than CPUs or 16-frame chunks (70 frames: five chunks, five processes)
     assert main(["render", "--trajectory", "demo", "--out", str(tmp_path / "r"), "--no-progress",
                  "--workers", "1000"]) == 0
-    assert "--workers 1000 clamped to 1" in _err(capsys)
+    assert "--workers 1000 clamped to 5" in _err(capsys)
 
 
 def test_sizes_beyond_memory_are_refused_with_the_figure(tmp_path, capsys, monkeypatch):

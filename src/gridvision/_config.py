@@ -3,7 +3,7 @@
 Every configurable field declares its unit, valid range and reason in ``dataclasses.field``
 metadata via :func:`param`; the loader checks unknown keys, types and ranges against it and the
 parameter table in ``docs/params.md`` is generated from the same metadata
-(``python -m gridvision.docs``), so the two cannot drift apart.
+(``python -m gridvision.paramdoc``), so the two cannot drift apart.
 """
 
 from __future__ import annotations

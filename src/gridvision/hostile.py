@@ -759,7 +759,7 @@ def write_case(case: Case, out_dir: str | Path) -> Path:
     n = len(case)
     meta = {
         "format": gio.DATASET_FORMAT, "gridvision_version": __version__, "rig": rig.name, "backend": "exact",
-        "frames": n, "frame_rate_hz": float(1.0 / np.median(np.diff(case.t_s))) if n > 1 else None,
+        "frames": n, "frame_rate_hz": float(f"{1.0 / np.median(np.diff(case.t_s)):.9g}") if n > 1 else None,
         "command": f"gridvision.hostile case {case.name}",
         "sensors": [{"name": c.name, "width_px": c.width_px, "height_px": c.height_px,
                      "bit_depth": c.spec.bit_depth, "window": str(Window.full(c.width_px, c.height_px)),

@@ -93,25 +93,39 @@ def image_shift(ref: np.ndarray, cur: np.ndarray, iterations: int = 6) -> np.nda
 
 
 def counts_from_images(spec: IncrementalSpec, ms: MouseSensorSpec, frames: np.ndarray,
-                       t_s: np.ndarray, rebase_px: float = 1.0) -> CountModel:
-    """Counts per frame from the images by image correlation, as the chip does.
+                       t_s: np.ndarray, rebase_px: float = 1.0, progress: bool = False) -> CountModel:
+    """Counts per frame from the images by image registration (:func:`image_shift`, the
+    hand-written Lucas-Kanade), as the chip does by correlation.
 
     The image content moves with the surface; a surface displacement +d (mm) along the sensor
     x axis shifts the image by +d / pixel_mm columns.  Like a real sensor, each frame is
     compared with a reference frame that is kept until the shift exceeds ``rebase_px``, so the
     subpixel error of one comparison is not summed frame after frame; the displacement is then
-    output as integer counts with the remainder carried.
+    output as integer counts with the remainder carried.  ``progress``: a tqdm bar on stderr
+    (both sensors' frames).
     """
     total = np.zeros((len(frames), 4))          # surface displacement since frame 0, mm
+    bar = None
+    if progress:
+        import sys
+
+        from tqdm import tqdm
+
+        bar = tqdm(total=2 * (len(frames) - 1), desc="registration (S1, S2)", unit="frame", file=sys.stderr,
+                   disable=None)
     for k in range(2):
         ref = frames[0, k]
         base = np.zeros(2)
         for i in range(1, len(frames)):
+            if bar is not None:
+                bar.update(1)
             d = image_shift(ref, frames[i, k])
             pos = base + d
             total[i, 2 * k:2 * k + 2] = pos * ms.pixel_mm
             if np.hypot(*d) > rebase_px:
                 ref, base = frames[i, k], pos
+    if bar is not None:
+        bar.close()
     whole = np.floor(total * spec.counts_per_mm + 0.5)
     counts = np.diff(whole, axis=0).astype(np.int64)
     return CountModel(np.asarray(t_s)[1:], counts)

@@ -335,8 +335,9 @@ def missed_count_drift_study(spec: inc.IncrementalSpec, path: Path | None = None
     the shaft nears 90 deg and eq. 11 blows up.  It says what a constant missed-count bias does,
     not what the prototype's missed-count rate was.
 
-    Returns the errors (deg) at the end, the largest, those at 1 s, and ``bias_rate_deg_s``;
-    writes a plot to ``path``.
+    Returns the errors (deg, wrapped to [-180, 180): an orientation error, not the turns the
+    integrated angles ran away by, which ``final_error_noisy_unwrapped_deg`` keeps) at the end,
+    the largest, those at 1 s, and ``bias_rate_deg_s``; writes a plot to ``path``.
     """
     fps = spec.frame_rate_hz
     t = np.arange(int(duration_s * fps) + 1) / fps
@@ -352,8 +353,11 @@ def missed_count_drift_study(spec: inc.IncrementalSpec, path: Path | None = None
     noisy = inc.integrate_counts(noisy_spec, counts, rng=np.random.default_rng(spec.seed), mode="paper")
     idx = np.minimum(np.searchsorted(t, clean.t_s), len(t) - 1)
     truth = cv.paper_angles_from_matrix(R[idx])[:, :3]
-    e_clean = np.rad2deg(clean.phi - truth)
-    e_noisy = np.rad2deg(noisy.phi - truth)
+    # the integrated angles are not wrapped (phi_z of the noisy run turns several times over once
+    # eq. 11 breaks down): an orientation's angle error is the difference wrapped to [-180, 180)
+    raw_noisy = np.rad2deg(noisy.phi - truth)
+    e_clean = (np.rad2deg(clean.phi - truth) + 180.0) % 360.0 - 180.0
+    e_noisy = (raw_noisy + 180.0) % 360.0 - 180.0
     at1 = int(np.searchsorted(clean.t_s, 1.0))
     cycle_s = inc.cycle_frames(spec) / fps
     bias = -0.5 * (lo + hi) / spec.counts_per_mm / spec.radius_mm / cycle_s
@@ -363,14 +367,20 @@ def missed_count_drift_study(spec: inc.IncrementalSpec, path: Path | None = None
         fig, ax = pyplot().subplots(3, 1, figsize=(7, 7), sharex=True)
         for k, name in enumerate(("phi_X", "phi_Y", "phi_z")):
             ax[k].plot(clean.t_s, e_clean[:, k], label="counts only (quantisation)")
-            ax[k].plot(clean.t_s, e_noisy[:, k],
+            # no line across a wrap from +180 to -180
+            wrapped = np.concatenate([[False], np.abs(np.diff(e_noisy[:, k])) > 180.0])
+            ax[k].plot(clean.t_s, np.where(wrapped, np.nan, e_noisy[:, k]),
                        label=f"noise U({lo:g}, {hi:g}) counts on every readout of every cycle")
             ax[k].set_ylabel(f"{name} error (deg)")
+            ax[k].set_ylim(-190.0, 190.0)
+            ax[k].set_yticks([-180, -90, 0, 90, 180])
         ax[0].legend(fontsize=8)
-        ax[0].set_title("Missed-count drift (not the paper's Fig. 8): noise integrated, paper mode", fontsize=9)
+        ax[0].set_title("Missed-count drift (not the paper's Fig. 8): noise integrated, paper mode; errors wrapped "
+                        "to [-180, 180) deg", fontsize=9)
         ax[-1].set_xlabel("time (s)")
         save(fig, path)
     return {"final_error_clean_deg": e_clean[-1].tolist(), "final_error_noisy_deg": e_noisy[-1].tolist(),
+            "final_error_noisy_unwrapped_deg": raw_noisy[-1].tolist(),
             "max_error_noisy_deg": np.abs(e_noisy).max(axis=0).tolist(),
             "error_noisy_at_1s_deg": e_noisy[min(at1, len(e_noisy) - 1)].tolist(),
             "bias_rate_deg_s": float(np.rad2deg(bias)), "cycle_s": cycle_s}

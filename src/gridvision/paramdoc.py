@@ -5,6 +5,7 @@ A test checks that the committed file equals this output, so the table cannot dr
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -92,6 +93,11 @@ def default_view() -> list[str]:
     ]
 
 
+def _cell(text) -> str:
+    """A Markdown table cell: every ``|`` escaped (``\\|``), so that it cannot end the cell."""
+    return str(text).replace("|", "\\|")
+
+
 def render() -> str:
     """The text of ``docs/params.md``: every rig and trajectory field with type, default, range, unit and reason."""
     out = ["# Parameters", "",
@@ -107,15 +113,24 @@ def render() -> str:
                 "| key | type | default | valid | unit | meaning and why this default |",
                 "|---|---|---|---|---|---|"]
         for r in describe_fields(cls):
-            out.append(f"| `{r['name']}` | {r['type']} | `{_fmt_default(r['default'])}` | "
-                       f"{r['range']} | {r['unit']} | {r['doc']} |")
+            # a union type reads "tuple[float, float] or None", not with the "|" that ends a cell
+            cells = [f"`{r['name']}`", r["type"].replace(" | ", " or "), f"`{_fmt_default(r['default'])}`",
+                     r["range"], r["unit"], r["doc"]]
+            out.append("| " + " | ".join(_cell(c) for c in cells) + " |")
         out.append("")
     return "\n".join(out)
 
 
 def main(argv=None) -> int:
     """``python -m gridvision.paramdoc [OUT]``: write the parameter table (default docs/params.md)."""
-    path = Path(argv[0] if argv else "docs/params.md")
+    ap = argparse.ArgumentParser(prog="python -m gridvision.paramdoc",
+                                 description="Write the parameter tables (every rig, trajectory, incremental and "
+                                             "motor file key with type, default, range, unit and reason) from the "
+                                             "code's own field metadata.")
+    ap.add_argument("out", nargs="?", default="docs/params.md",
+                    help="Markdown file to write (default docs/params.md, relative to the current folder)")
+    args = ap.parse_args(argv)
+    path = Path(args.out)
     path.write_text(render())
     print(f"wrote {path}")
     return 0

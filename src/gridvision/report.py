@@ -15,11 +15,16 @@ import numpy as np
 from . import __version__
 from .rig import Rig, rig_to_toml
 
-__all__ = ["case_table", "integrity_table", "write_report", "peak_memory_mb"]
+__all__ = ["case_table", "integrity_table", "motor_table", "write_report", "peak_memory_mb"]
 
 
 def _fmt3(v) -> str:
     return " / ".join(f"{x:.4f}" if np.isfinite(x) else "-" for x in v[1:])
+
+
+def _na(x, fmt: str = ".0f") -> str:
+    """A figure, or ``n/a`` where it does not apply (NaN, None)."""
+    return "n/a" if x is None or not np.isfinite(x) else format(x, fmt)
 
 
 def _ratio(x: float) -> str:
@@ -45,7 +50,7 @@ def case_table(cases: list) -> list[str]:
             f"| {c.suite} | {c.case} | {c.frames} | {100 * d['ok'] / n:.1f} | {100 * d['ambiguous'] / n:.1f} | "
             f"{100 * d['lost'] / n:.1f} | {wrong} | {ratio} | {c.ok_above_half_deg} | {_fmt3(d['max_deg'])} | "
             f"{_fmt3(d['rms_deg'])} | {_fmt3(d['p99_deg'])} | "
-            f"{d['render_fps']:.0f} | {d['recover_fps']:.0f} | {d['readout_fps']:.0f} |")
+            f"{_na(d['render_fps'])} | {_na(d['recover_fps'])} | {_na(d['readout_fps'])} |")
     return lines
 
 
@@ -60,6 +65,24 @@ def integrity_table(cases: list) -> list[str]:
             lines.append(f"| {c.case} | {p['case']} | {p['frames']} | `{p['statuses']}` | {p['ok']} | "
                          f"{p['wrong_ok']} | {_ratio(p['max_error_over_protection']) if p['ok'] else '-'} | "
                          f"{p['max_ok_error_deg']:.4g} | {viol} |")
+    return lines
+
+
+def motor_table(cases: list) -> list[str]:
+    """Markdown rows per case of the ``motor`` suite: feedback, window, frame rate, latency,
+    tracking error (RMS and max, deg), the encoder's frames ok, allocation energy, how much the
+    currents jump from tick to tick, the clamp, the allocation's fallbacks, coasting ticks."""
+    lines = ["| case | feedback | window | frame rate (fps) | latency (ms) | tracking RMS (deg) | tracking max (deg) | "
+             "frames ok | energy (A-turns^2 s) | current step RMS (A-turns) | clamped % | fallbacks | coast ticks |",
+             "|" + "---|" * 13]
+    for c in cases:
+        e = c.extra
+        fps = "-" if not np.isfinite(e["frame_rate_hz"]) else f"{e['frame_rate_hz']:.0f}"
+        lat = "-" if not np.isfinite(e["latency_ms"]) else f"{e['latency_ms']:.2f}"
+        ok = f"{c.counts['ok']} / {c.frames}" if c.frames else "-"
+        lines.append(f"| {c.case} | {e['feedback']} | {e['window']} | {fps} | {lat} | {e['tracking_rms_deg']:.2g} | "
+                     f"{e['tracking_max_deg']:.2g} | {ok} | {e['energy_A2_s']:.4g} | {e['current_step_rms_A']:.3g} | "
+                     f"{100 * e['clamped_fraction']:.1f} | {e['allocation_fallbacks']} | {e['coast_ticks']} |")
     return lines
 
 
@@ -101,6 +124,9 @@ def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: f
     (out_dir / "plots").mkdir(parents=True, exist_ok=True)
     cases = result["cases"]
     figures = plots.make_all(result, out_dir / "plots")
+    motor = [c for c in cases if c.suite == "motor"]
+    if motor:
+        figures.append(plots.motor_bench(motor, out_dir / "plots" / "motor_tracking.png"))
     data = {"command": command, "seconds": seconds, "peak_memory_mb": peak_memory_mb(),
             "versions": _versions(), "machine": _machine(), "rig": rig.name,
             "cases": [c.as_dict() for c in cases], "table2": result.get("table2"),
@@ -128,6 +154,15 @@ def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: f
                "the statuses frame by frame and the expectations it broke (every case expects no "
                "wrong-ok; some expect more: frames that must not be ok, re-acquisition).", "",
                *integrity_table(integrity), ""]
+    if motor:
+        e0 = motor[0].extra
+        md += ["## The motor's closed loop", "",
+               f"`gridvision.motorsim` on `{e0['motion']}` ({e0['duration_s']:g} s), motor `{e0['motor']}`, the "
+               "patent's allocation, computed torque at wn = 30 rad/s: the rotor against the reference (tracking "
+               "error, the angle of R_true R_des^T) when the controller gets the true state, the encoder's poses "
+               "(frames rendered and tracked in the loop, one frame of latency, the rotor model predicting over it), "
+               "or a perfect sensor with the encoder's timing (`delayed`). The encoder's own frame errors are in the "
+               "Results table above.", "", *motor_table(motor), ""]
     if result.get("table2"):
         md += ["## The paper's Table 2 beside gridvision", "",
                "Specified (phi_X, phi_Y, phi_z), the paper's measured values (Lee & Zhou 2003, dual "
@@ -140,11 +175,12 @@ def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: f
                "|---|---|---|---|---|---|---|"]
         for r in result["table2"]:
             f = lambda v: ", ".join(f"{x:.2f}" for x in v)  # noqa: E731
-            g = lambda v: ", ".join(f"{x:.4f}" for x in v)  # noqa: E731
+            # n/a: a step this run did not hold (a quick run tracks two of the six groups)
+            g = lambda v: "n/a" if not np.all(np.isfinite(v)) else ", ".join(f"{x:.4f}" for x in v)  # noqa: E731
             pr = r.get("paper_printed_max_err")
             printed = "n/a" if pr is None else f"{pr:.2f}"
             md.append(f"| {r['group']} | {r['step']} | {f(r['spec'])} | {f(r['paper'])} | {r['paper_max_err']:.2f} / "
-                      f"{printed} | {g(r['gridvision'])} | {r['gridvision_max_err']:.4f} |")
+                      f"{printed} | {g(r['gridvision'])} | {_na(r['gridvision_max_err'], '.4f')} |")
         md.append("")
     md += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures] + [""]
     md += ["## Rig", "", "```toml", rig_to_toml(rig), "```", ""]

@@ -21,7 +21,8 @@ from . import conventions as cv
 from ._config import ConfigError, check_quaternions, from_mapping, load_toml, param, read_text_file
 
 __all__ = ["Trajectory", "TrajectorySpec", "table2_rows", "table2", "constant_rate",
-           "random_cone", "from_csv", "load_trajectory", "TABLE2_GROUPS"]
+           "random_cone", "from_csv", "load_trajectory", "TABLE2_GROUPS", "CSV_CONVENTIONS", "matrix_from_columns",
+           "BUILTIN", "DEMO_FRAME_RATE_HZ"]
 
 TABLE2_GROUPS = ("X", "Y", "XY", "z", "Yz", "XYz")
 
@@ -218,6 +219,33 @@ CSV_CONVENTIONS = {
 }
 
 
+def matrix_from_columns(convention: str, values: np.ndarray, where_row=lambda i: f"row {i}",
+                        where: str = "orientations") -> np.ndarray:
+    """``(n, 3, 3)`` R_stator_from_rotor from one convention's CSV columns (``values`` ``(n, k)``
+    in the order of ``CSV_CONVENTIONS[convention]``: quaternion w, x, y, z; rotation vector,
+    deg; the patent's A, Phi, Theta, spin, deg (patent eq. 1-2); the paper's phi_X, phi_Y,
+    phi_z, deg (Lee & Zhou eq. 10)).  A zero quaternion or one more than
+    ``QUAT_NORM_TOLERANCE`` from unit norm is a :class:`ConfigError` naming ``where_row(i)``
+    (nearer ones are normalised); any other refusal names ``where``."""
+    a = np.asarray(values, float)
+    try:
+        if convention == "quaternion":
+            check_quaternions(a, where_row)
+            return cv.matrix_from_quat_wxyz(a)
+        if convention == "rotvec":
+            return cv.matrix_from_rotvec(np.deg2rad(a))
+        r = np.deg2rad(a)
+        if convention == "patent":
+            return cv.matrix_from_patent_angles(r[:, 0], r[:, 1], r[:, 2], r[:, 3])
+        if convention == "paper":
+            return cv.matrix_from_paper_angles(r[:, 0], r[:, 1], r[:, 2])
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    raise ValueError(f"unknown orientation convention {convention!r} (conventions: {', '.join(CSV_CONVENTIONS)})")
+
+
 def from_csv(path: str | Path, frame_rate_hz: float | None = None) -> Trajectory:
     """Read ``t_s`` plus one convention's columns (see ``CSV_CONVENTIONS``), resample by slerp.
 
@@ -270,22 +298,7 @@ def from_csv(path: str | Path, frame_rate_hz: float | None = None) -> Trajectory
         i = int(np.argmax(np.diff(t) <= 0)) + 1
         raise ConfigError(f"{path}: row {linenos[i]}: t_s = {t[i]:.9g} after {t[i - 1]:.9g}; t_s must "
                           f"increase strictly")
-    try:
-        if found[0] == "quaternion":
-            check_quaternions(a, lambda i: f"{path}: row {linenos[i]}")
-            R = cv.matrix_from_quat_wxyz(a)
-        elif found[0] == "rotvec":
-            R = cv.matrix_from_rotvec(np.deg2rad(a))
-        elif found[0] == "patent":
-            r = np.deg2rad(a)
-            R = cv.matrix_from_patent_angles(r[:, 0], r[:, 1], r[:, 2], r[:, 3])
-        else:
-            r = np.deg2rad(a)
-            R = cv.matrix_from_paper_angles(r[:, 0], r[:, 1], r[:, 2])
-    except ConfigError:
-        raise
-    except ValueError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+    R = matrix_from_columns(found[0], a, lambda i: f"{path}: row {linenos[i]}", str(path))
     if frame_rate_hz is None or len(t) == 1:
         return Trajectory(t, R)
     return _resample(t, R, frame_rate_hz)
@@ -337,9 +350,18 @@ class TrajectorySpec:
                         self.frame_rate_hz)
 
 
+#: frame rate of the ``demo`` motion (Hz): fast enough that continuity keeps a plain grid's identity
+#: under the default rig's rated motion (360 deg/s, 1000 deg/s^2): with the velocity known, the
+#: rated acceleration moves the pose off its prediction by at most 1.25 x 1000 x (1/30)^2 = 1.4 deg
+#: a frame, well under the 5 deg grid period (at the former 4 fps it was 78 deg: nothing could be
+#: tracked)
+DEMO_FRAME_RATE_HZ = 30.0
+
 BUILTIN = {
-    "demo": TrajectorySpec(kind="table2", groups=("XY",), frame_rate_hz=4.0, dwell_s=0.25,
-                           transition_s=0.5),
+    # the paper's Table 2 motion XY (moves of up to 28 deg, 0.45 s each, cosine-eased: under 100 deg/s
+    # and 700 deg/s^2, within the default rig's ratings; 0.1 s held at each step): 70 frames at 30 fps
+    "demo": TrajectorySpec(kind="table2", groups=("XY",), frame_rate_hz=DEMO_FRAME_RATE_HZ, dwell_s=0.1,
+                           transition_s=0.45),
     "table2": TrajectorySpec(kind="table2"),
     "random-cone": TrajectorySpec(kind="random_cone", count=100),
     "spin": TrajectorySpec(kind="constant_rate", axis=(1.0, 0.0, 0.0), rate_deg_s=90.0,

@@ -92,3 +92,16 @@ def test_config_points_at_the_generator_that_exists():
 
     assert "python -m gridvision.paramdoc" in _config.__doc__ and "gridvision.docs`" not in _config.__doc__
     assert importlib.util.find_spec("gridvision.paramdoc") is not None
+
+
+def test_readme_library_snippets_run(tmp_path, monkeypatch):
+    # every ```python block of the README that needs no user data runs as written
+    import re
+
+    readme = (ROOT / "README.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", readme, flags=re.S)
+    runnable = [b for b in blocks if "Rotation" in b or "RigRenderer(rig)" in b]
+    assert len(runnable) >= 2
+    monkeypatch.chdir(tmp_path)
+    for b in runnable:
+        exec(compile(b, "README.md", "exec"), {})

@@ -18,21 +18,39 @@ __all__ = ["ConfigError", "Rig", "Window", "load_rig", "preset", "recover", "Tra
            "RecoverConfig", "__version__"]
 
 
-def recover(folder, rig, out_csv, *, init: str = "absolute", solver: str = "lsq",
-            window: str = "quarter", workers: int = 1, frame_rate_hz: float | None = None):
-    """Recover orientations for every frame in ``folder`` (the render layout) and write
-    ``out_csv``; returns (summary, list of :class:`gridvision.tracking.PoseEstimate`).
+def recover(folder, rig, out=None, *, init: str = "absolute", solver: str = "lsq",
+            window: str = "quarter", workers: int = 1, frame_rate_hz: float | None = None,
+            force: bool = False):
+    """Recover orientations for every frame in ``folder`` and return them in memory:
+    (summary, list of :class:`gridvision.tracking.PoseEstimate` (``.rotation`` is a scipy
+    Rotation), the poses table: column name -> numpy array, as :func:`gridvision.results.table_from_csv`).
 
-    ``rig`` is a :class:`Rig` or a path/preset name.  For frame-by-frame use in your own loop,
-    see :class:`gridvision.tracking.Tracker`.
+    ``out``: also write the poses there -- ``.csv`` (the recover CSV) or ``.parquet`` (needs
+    pyarrow); None writes nothing.  An existing file is replaced only with ``force``.  ``rig``
+    is a :class:`Rig` or a path/preset name.  For frame-by-frame use in your own loop, see
+    :class:`gridvision.tracking.Tracker`.
     """
+    import tempfile
+    from pathlib import Path
+
+    from . import io as _gio
     from .batch import recover_folder
+    from .results import table_from_csv, write_parquet
     from .tracking import RecoverConfig as _Cfg
 
     if not isinstance(rig, Rig):
         rig = load_rig(rig)
-    return recover_folder(folder, rig, out_csv, init=init, config=_Cfg(window=window, solver=solver),
-                          workers=workers, frame_rate_hz=frame_rate_hz)
+    target = None if out is None else _gio.check_output_file(out, force=force)
+    if target is not None and target.suffix.lower() not in (".csv", ".parquet"):
+        raise ValueError(f"{target}: expected a .csv or .parquet file")
+    with tempfile.TemporaryDirectory(prefix="gridvision-recover-") as tmp:
+        csv_path = target if target is not None and target.suffix.lower() == ".csv" else Path(tmp) / "poses.csv"
+        summary, estimates = recover_folder(folder, rig, csv_path, init=init, config=_Cfg(window=window, solver=solver),
+                                            workers=workers, frame_rate_hz=frame_rate_hz)
+        table = table_from_csv(csv_path)
+    if target is not None and target.suffix.lower() == ".parquet":
+        write_parquet(table, target)
+    return summary, estimates, table
 
 
 def __getattr__(name):

@@ -51,7 +51,7 @@ __all__ = ["PoseTable", "Comparison", "ERROR_COLUMNS", "STATUS_ORDER", "read_pos
            "plot_error_histogram", "wrap_deg"]
 
 #: the orientation conventions in the order they are preferred when a file holds several
-PREFERENCE = ("quaternion", "rotvec", "patent", "paper")
+PREFERENCE = ("quaternion", "rotvec", "patent", "paper", "euler")
 
 #: statuses in the order they are reported; ``unjudged``: a file without a status column
 STATUS_ORDER = ("ok", "ambiguous", "lost", "bad-image", "unjudged")

@@ -58,11 +58,14 @@ R_GL_FROM_CV = np.diag([1.0, -1.0, -1.0])
 SINGULAR_EPS = 1e-9
 
 
-def as_rotation_matrix(R: np.ndarray, name: str = "R") -> np.ndarray:
-    """Validate ``R`` as ``(..., 3, 3)`` proper rotation matrices and return it as float64.
+def as_rotation_matrix(R, name: str = "R") -> np.ndarray:
+    """Validate ``R`` as ``(..., 3, 3)`` proper rotation matrices and return it as float64;
+    a :class:`scipy.spatial.transform.Rotation` (single or stacked) is taken as its matrices.
 
     Raises ``ValueError`` naming ``name`` and what is wrong (shape, orthogonality, det).
     """
+    if hasattr(R, "as_matrix") and callable(R.as_matrix):
+        R = R.as_matrix()
     R = np.asarray(R, dtype=float)
     if R.shape[-2:] != (3, 3):
         raise ValueError(f"{name}: expected shape (..., 3, 3), got {R.shape}")

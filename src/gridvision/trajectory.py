@@ -216,6 +216,7 @@ CSV_CONVENTIONS = {
     "rotvec": ("rx_deg", "ry_deg", "rz_deg"),
     "patent": ("A_deg", "Phi_deg", "Theta_deg", "spin_deg"),
     "paper": ("phi_x_deg", "phi_y_deg", "phi_z_deg"),
+    "euler": ("roll_deg", "pitch_deg", "yaw_deg"),
 }
 
 
@@ -224,7 +225,8 @@ def matrix_from_columns(convention: str, values: np.ndarray, where_row=lambda i:
     """``(n, 3, 3)`` R_stator_from_rotor from one convention's CSV columns (``values`` ``(n, k)``
     in the order of ``CSV_CONVENTIONS[convention]``: quaternion w, x, y, z; rotation vector,
     deg; the patent's A, Phi, Theta, spin, deg (patent eq. 1-2); the paper's phi_X, phi_Y,
-    phi_z, deg (Lee & Zhou eq. 10)).  A zero quaternion or one more than
+    phi_z, deg (Lee & Zhou eq. 10); Euler roll, pitch, yaw, deg, as R = Rz(yaw) Ry(pitch) Rx(roll),
+    the aerospace Z-Y-X sequence).  A zero quaternion or one more than
     ``QUAT_NORM_TOLERANCE`` from unit norm is a :class:`ConfigError` naming ``where_row(i)``
     (nearer ones are normalised); any other refusal names ``where``."""
     a = np.asarray(values, float)
@@ -239,6 +241,12 @@ def matrix_from_columns(convention: str, values: np.ndarray, where_row=lambda i:
             return cv.matrix_from_patent_angles(r[:, 0], r[:, 1], r[:, 2], r[:, 3])
         if convention == "paper":
             return cv.matrix_from_paper_angles(r[:, 0], r[:, 1], r[:, 2])
+        if convention == "euler":
+            from scipy.spatial.transform import Rotation
+
+            # yaw about Z, then pitch about the new Y, then roll about the newest X (aerospace ZYX):
+            # R_stator_from_rotor = Rz(yaw) Ry(pitch) Rx(roll)
+            return Rotation.from_euler("ZYX", r[:, ::-1]).as_matrix()
     except ConfigError:
         raise
     except ValueError as exc:

@@ -24,8 +24,23 @@ class Window:
 
     @classmethod
     def full(cls, width_px: int, height_px: int) -> Window:
-        """The whole ``width_px`` x ``height_px`` sensor."""
-        return cls(0, height_px - 1, 0, width_px - 1)
+        """The whole ``width_px`` x ``height_px`` sensor (width first, as sensors are named:
+        192 x 165; for a numpy shape use :meth:`of_shape`)."""
+        for name, v in (("width_px", width_px), ("height_px", height_px)):
+            if isinstance(v, bool) or int(v) != v or v < 1:
+                raise ValueError(f"Window.full: {name} = {v!r}: expected a whole number of pixels >= 1")
+        return cls(0, int(height_px) - 1, 0, int(width_px) - 1)
+
+    @classmethod
+    def of_shape(cls, shape: tuple[int, int]) -> Window:
+        """The whole frame of an image of numpy ``shape`` ``(rows, columns)``."""
+        rows, cols = shape[:2]
+        return cls.full(cols, rows)
+
+    @classmethod
+    def of_sensor(cls, camera) -> Window:
+        """The whole frame of a :class:`gridvision.camera.Camera` (or a sensor spec)."""
+        return cls.full(camera.width_px, camera.height_px)
 
     @classmethod
     def parse(cls, text: str) -> Window:

@@ -18,6 +18,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from .._resources import check_render_memory
+from ..conventions import as_rotation_matrix
 from ..rig import Rig
 from ..window import Window
 from .exact import ExactRenderer
@@ -64,10 +65,11 @@ class RigRenderer:
     def reflectance(self, R_stator_from_rotor: np.ndarray) -> dict[str, np.ndarray]:
         """Mean reflectance per pixel of each sensor window at one or several poses.
 
-        ``R_stator_from_rotor``: ``(3, 3)`` or ``(n, 3, 3)``; several poses (the exposure of a
-        moving rotor) are averaged, which is motion blur.
+        ``R_stator_from_rotor``: ``(3, 3)`` or ``(n, 3, 3)`` matrices or a scipy ``Rotation``
+        (single or stacked); several poses (the exposure of a moving rotor) are averaged, which
+        is motion blur.
         """
-        Rs = np.asarray(R_stator_from_rotor, float).reshape(-1, 3, 3)
+        Rs = as_rotation_matrix(R_stator_from_rotor, "R_stator_from_rotor").reshape(-1, 3, 3)
         out = {}
         for cam, geom in zip(self.rig.cameras, self._geom):
             acc = geom.reflectance(Rs[0]).copy()
@@ -77,7 +79,8 @@ class RigRenderer:
         return out
 
     def render(self, R_stator_from_rotor: np.ndarray, frame_index: int = 0) -> dict[str, np.ndarray]:
-        """Digital frames ``{sensor: (h, w) uint8|uint16}`` at a pose (or exposure poses)."""
+        """Digital frames ``{sensor: (h, w) uint8|uint16}`` at a pose (or exposure poses; a
+        matrix or a scipy ``Rotation``, see :meth:`reflectance`)."""
         refl = self.reflectance(R_stator_from_rotor)
         out = {}
         for s, (cam, form) in enumerate(zip(self.rig.cameras, self._form)):

@@ -4,7 +4,7 @@ Two modes share the output types:
 
 * **Tracking** (:func:`measure_lines`): with a predicted pose, every grid edge (the piece of a
   line between two nodes) expected inside the readout window is sampled at a few sites; across
-  the line at each site the window is sampled along the image normal (``cv2.remap``, bilinear)
+  the line at each site the window is sampled along the image normal (bilinear, compiled)
   within a search half-length (the patent's bounded search radius r_m plus the line's width),
   and the ink centroid gives the subpixel centre-line point.  Each point keeps its identity
   (family, line index) from the prediction.  Nodes are the intersections of the locally fitted
@@ -19,16 +19,18 @@ image holds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import _kernels as _k
 from .camera import Camera
 from .conventions import direction_from_rotor_alpha_beta
 from .rig import GridSpec
 from .window import Window
 
-__all__ = ["LinePoints", "Nodes", "measure_lines", "nodes_from_lines", "count_nodes",
+__all__ = ["LinePoints", "Nodes", "measure_lines", "nodes_from_lines", "count_nodes", "kernel_camera",
            "detect_nodes", "normalise_image", "SITE_FRACTIONS"]
 
 ALPHA, BETA = 0, 1
@@ -94,56 +96,73 @@ def normalise_image(img: np.ndarray, bit_depth: int) -> np.ndarray:
 # --------------------------------------------------------------------------- prediction
 
 
-_PROBE_CACHE: dict = {}
+_CAMERA_CACHE: dict = {}
 
 
-def _window_probe_dirs(camera: Camera, window: Window) -> np.ndarray:
-    """Unit stator directions of a 5 x 5 lattice of the window's rays (pose-independent, so
-    computed once per camera and window and kept in a small per-process cache)."""
-    key = (id(camera), window)
-    hit = _PROBE_CACHE.get(key)
+def kernel_camera(camera: Camera) -> np.ndarray:
+    """The camera as the compiled kernels take it, ``(23,)`` float64: pinhole C_stator_mm (3),
+    R_stator_from_cam row-major (9), fx, fy, cx, cy (px), lens code (0 none, 1 pinhole, 2
+    fisheye), distortion coefficients (5), r2_limit (:attr:`Camera.r2_limit`).  Computed once per
+    camera (a small per-process cache)."""
+    hit = _CAMERA_CACHE.get(id(camera))
     if hit is not None and hit[0] is camera:
         return hit[1]
-    rows = np.linspace(window.row0, window.row1, 5)
-    cols = np.linspace(window.col0, window.col1, 5)
-    uu, vv = np.meshgrid(cols, rows)
-    p, rng = camera.intersect_sphere(np.stack([uu.ravel(), vv.ravel()], -1))
-    d = p[np.isfinite(rng)] / camera.radius_mm
-    if len(_PROBE_CACHE) > 256:
-        _PROBE_CACHE.clear()
-    _PROBE_CACHE[key] = (camera, d)
-    return d
+    code, dist = camera.kernel_lens
+    v = np.concatenate([camera.center_stator_mm, np.asarray(camera.R_stator_from_cam, float).ravel(),
+                        [camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, float(code)], dist,
+                        [camera.r2_limit]]).astype(float)
+    if len(_CAMERA_CACHE) > 256:
+        _CAMERA_CACHE.clear()
+    _CAMERA_CACHE[id(camera)] = (camera, v)
+    return v
+
+
+_GRID_CACHE: dict = {}
+
+
+def _grid_constants(grid: GridSpec) -> tuple[float, float, int, int]:
+    """(d_alpha rad, d_beta rad, n_alpha_lines, n_beta_lines) of a grid (cached per grid)."""
+    hit = _GRID_CACHE.get(id(grid))
+    if hit is not None and hit[0] is grid:
+        return hit[1]
+    out = (math.radians(grid.d_alpha_deg), math.radians(grid.d_beta_deg), grid.n_alpha_lines, grid.n_beta_lines)
+    if len(_GRID_CACHE) > 256:
+        _GRID_CACHE.clear()
+    _GRID_CACHE[id(grid)] = (grid, out)
+    return out
 
 
 def _index_ranges(camera: Camera, R: np.ndarray, grid: GridSpec, window: Window):
-    """Line index ranges (alpha-lines k, beta-lines j) that can appear in the window at pose R:
-    the grid angles of a lattice of the window's rays, widened by one line each side."""
-    from ._kernels import index_ranges
-
-    d = _window_probe_dirs(camera, window)
-    if len(d) == 0:
-        return np.arange(0), np.arange(0)
-    k_lo, k_hi, j_lo, j_hi, pole = index_ranges(d, np.ascontiguousarray(R, float),
-                                                np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg),
-                                                grid.n_alpha_lines, grid.n_beta_lines)
-    n_b = grid.n_beta_lines
-    k = np.arange(k_lo, k_hi + 1)
+    """Line index ranges that can appear in the window at pose R -- the grid angles of a 5 x 5
+    lattice of the window's rays, widened by one line each side -- as a key ``(k_lo, k_hi,
+    j_lo, n_j)``: alpha-lines k_lo..k_hi, beta-lines j_lo, j_lo + 1, ... (n_j of them, modulo
+    n_beta); None when nothing is in view."""
+    da, db, n_a, n_b = _grid_constants(grid)
+    k_lo, k_hi, j_lo, j_hi, pole = _k.window_index_ranges(window.row0, window.row1, window.col0, window.col1,
+                                                          kernel_camera(camera), camera.radius_mm, R, da, db, n_a,
+                                                          n_b)
+    if k_hi < k_lo:
+        return None
     if pole or j_hi - j_lo + 1 >= n_b:
-        return k, np.arange(n_b)
-    return k, np.arange(j_lo, j_hi + 1) % n_b
+        return k_lo, k_hi, 0, n_b
+    return k_lo, k_hi, j_lo % n_b, j_hi - j_lo + 1
 
 
 _SITE_CACHE: dict = {}
 
 
-def _site_geometry(grid: GridSpec, ks: np.ndarray, js: np.ndarray):
-    """Rotor-frame sites of the edges of alpha-lines ks and beta-lines js (pose-independent,
-    cached): family, index, edge, frac, and the unit directions of every site followed by those
-    of a point 1e-4 rad further along each site's line, (2n, 3)."""
-    key = (grid.d_alpha_deg, grid.d_beta_deg, grid.n_alpha_lines, ks.tobytes(), js.tobytes())
+def _site_geometry(grid: GridSpec, ranges):
+    """Rotor-frame sites of the edges of the alpha- and beta-lines of ``ranges``
+    (:func:`_index_ranges`; pose-independent, cached): family, index, edge, frac, and the unit
+    directions of every site followed by those of a point 1e-4 rad further along each site's
+    line, (2n, 3)."""
+    key = (grid.d_alpha_deg, grid.d_beta_deg, ranges)
     hit = _SITE_CACHE.get(key)
     if hit is not None:
         return hit
+    k_lo, k_hi, j_lo, n_j = ranges
+    ks = np.arange(k_lo, k_hi + 1)
+    js = np.arange(j_lo, j_lo + n_j) % grid.n_beta_lines
     da, db = np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg)
     f = SITE_FRACTIONS
     # alpha-line k sampled between beta j and j + 1
@@ -154,9 +173,9 @@ def _site_geometry(grid: GridSpec, ks: np.ndarray, js: np.ndarray):
     a_be, b_be = (K2 + F2) * da, J2 * db
     alpha = np.concatenate([a_al.ravel(), a_be.ravel()])
     beta = np.concatenate([b_al.ravel(), b_be.ravel()])
-    family = np.concatenate([np.full(a_al.size, ALPHA), np.full(a_be.size, BETA)])
-    index = np.concatenate([K.ravel(), J2.ravel()])
-    edge = np.concatenate([J.ravel(), K2.ravel()])
+    family = np.concatenate([np.full(a_al.size, ALPHA), np.full(a_be.size, BETA)]).astype(np.int64)
+    index = np.concatenate([K.ravel(), J2.ravel()]).astype(np.int64)
+    edge = np.concatenate([J.ravel(), K2.ravel()]).astype(np.int64)
     frac = np.concatenate([F.ravel(), F2.ravel()])
     step = 1e-4
     d1 = direction_from_rotor_alpha_beta(alpha, beta)
@@ -164,7 +183,7 @@ def _site_geometry(grid: GridSpec, ks: np.ndarray, js: np.ndarray):
                                          beta + np.where(family == ALPHA, step, 0.0))
     if len(_SITE_CACHE) > 512:
         _SITE_CACHE.clear()
-    out = (family, index, edge, frac, np.concatenate([d1, d2]))
+    out = (family, index, edge, frac, np.ascontiguousarray(np.concatenate([d1, d2])))
     _SITE_CACHE[key] = out
     return out
 
@@ -178,7 +197,8 @@ def _empty_lines() -> LinePoints:
 def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
                   R_stator_from_rotor: np.ndarray, grid: GridSpec, radius_mm: float,
                   search_px: float, line_px: float, min_contrast: float = 0.15,
-                  faint_fraction: float = 0.35) -> LinePoints:
+                  faint_fraction: float = 0.35, *, image_window: Window | None = None,
+                  bit_depth: int | None = None) -> LinePoints:
     """Measure centre-line points near their predicted places (tracking mode).
 
     Sites: every grid edge expected in the window at :data:`SITE_FRACTIONS`, predicted at
@@ -189,30 +209,35 @@ def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
     twice) gives the centre-line point.  Sites whose profile leaves the window, is saturated
     (a specular highlight, background >= 98.5 % of full scale), flat, or whose centroid runs to
     the end of the profile are dropped, and so are sites far fainter than the median (dust,
-    shadow: below ``faint_fraction`` of it).  ``img_window``: the window's pixels as fractions of
-    full scale.
-    """
-    from ._kernels import measure_sites
+    shadow: below ``faint_fraction`` of it).
 
-    R = np.asarray(R_stator_from_rotor, float)
-    ks, js = _index_ranges(camera, R, grid, window)
-    if len(ks) == 0 or len(js) == 0:
+    ``img_window``: the window's pixels as fractions of full scale (:func:`normalise_image`);
+    or, with ``bit_depth``, as read (raw DN, not copied).  ``image_window``: the part of the
+    sensor that ``img_window`` covers when it is more than ``window`` (a whole frame: the
+    window is read from it in place).
+    """
+    R = _k.as_matrix(R_stator_from_rotor)
+    ranges = _index_ranges(camera, R, grid, window)
+    if ranges is None:
         return _empty_lines()
-    family, index, edge, frac, d12 = _site_geometry(grid, ks, js)
-    p12 = d12 @ (R.T * radius_mm)
-    n = len(family)
+    if image_window is not None and image_window != window:
+        o = image_window
+        img_window = img_window[window.row0 - o.row0:window.row1 - o.row0 + 1,
+                                window.col0 - o.col0:window.col1 - o.col0 + 1]
+    if img_window.size == 0:
+        return _empty_lines()
+    if bit_depth is None:
+        scale = np.float32(1.0)
+        if img_window.dtype != np.float32:
+            img_window = img_window.astype(np.float32)
+    else:
+        scale = np.float32(1.0 / (2**bit_depth - 1))
+    family, index, edge, frac, d12 = _site_geometry(grid, ranges)
     half = search_px + 0.5 * line_px + 2.5
-    img = np.ascontiguousarray(img_window, dtype=np.float32)
-    uv, nrm, off, con, area, d_st, mmpp, ok = measure_sites(
-        img, float(window.row0), float(window.col0), float(window.row1), float(window.col1),
-        p12[:n], p12[n:], camera.center_stator_mm, camera.R_stator_from_cam,
-        camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, *camera.kernel_lens, camera.r2_limit,
-        float(radius_mm), float(half),
-        float(line_px), float(min_contrast))
-    if ok.any():
-        ok &= con > faint_fraction * np.median(con[ok])
-    return LinePoints(uv[ok], family[ok], index[ok], edge[ok], frac[ok], nrm[ok], off[ok], con[ok],
-                      area[ok], d_st[ok], mmpp[ok])
+    geom = np.array([window.row0, window.col0, window.row1, window.col1, radius_mm, half, line_px,
+                     min_contrast, faint_fraction], float)
+    return LinePoints(*_k.measure_sites(_k.fractions(img_window, scale), geom, kernel_camera(camera), d12, R, family,
+                                        index, edge, frac))
 
 
 def _node_groups(lp: LinePoints, n_beta_lines: int):
@@ -235,22 +260,11 @@ def _node_groups(lp: LinePoints, n_beta_lines: int):
 def count_nodes(lp: LinePoints, n_beta_lines: int, min_sites: int = 3) -> int:
     """Nodes whose alpha- and beta-line were both measured on both sides of them (at least
     ``min_sites`` sites each): the nodes :func:`nodes_from_lines` locates, without locating
-    them (dense bincounts over the node keys)."""
+    them (dense counts over the node keys, compiled)."""
     if len(lp) == 0:
         return 0
-    is_a = lp.family == ALPHA
-    k = np.concatenate([np.where(is_a, lp.index, lp.edge), np.where(is_a, lp.index, lp.edge + 1)])
-    j = np.concatenate([np.where(is_a, lp.edge, lp.index), np.where(is_a, lp.edge + 1, lp.index)]) % n_beta_lines
-    t = np.concatenate([lp.frac, lp.frac - 1.0])
-    fam = np.concatenate([lp.family, lp.family])
-    key = (k * n_beta_lines + j) * 2 + fam
-    size = int(key.max()) + 2
-    n = np.bincount(key, minlength=size)
-    pos = np.bincount(key, t > 0, size) > 0
-    neg = np.bincount(key, t < 0, size) > 0
-    good = (n >= min_sites) & pos & neg
-    good = good[: size // 2 * 2].reshape(-1, 2)
-    return int((good[:, ALPHA] & good[:, BETA]).sum())
+    return int(_k.count_nodes(np.asarray(lp.family, np.int64), np.asarray(lp.index, np.int64),
+                      np.asarray(lp.edge, np.int64), np.asarray(lp.frac, float), int(n_beta_lines), int(min_sites)))
 
 
 def nodes_from_lines(lp: LinePoints, camera: Camera, R_stator_from_rotor: np.ndarray,

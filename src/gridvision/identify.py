@@ -314,6 +314,6 @@ def read_codes(rig, cameras, frames, R) -> CodeEvidence | None:
         if name not in frames:
             continue
         img, avail = frames[name]
-        f = extract.normalise_image(img, cam.spec.bit_depth)
-        lps.append(extract.measure_lines(f, avail, cam, R, rig.grid, rig.radius_mm, 2.0, line_width_px(rig, cam)))
+        lps.append(extract.measure_lines(img, avail, cam, R, rig.grid, rig.radius_mm, 2.0, line_width_px(rig, cam),
+                                         bit_depth=cam.spec.bit_depth))
     return code_evidence(lps, rig.grid)

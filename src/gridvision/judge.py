@@ -38,12 +38,15 @@ All angles here are radians; :class:`Thresholds` documents every constant with i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Thresholds", "Evidence", "local_scatter_px", "protection_rad", "sensor_disagreement_rad",
-           "code_verdict", "motion_allowance_rad", "verdict"]
+from . import _kernels as _k
+
+__all__ = ["Thresholds", "Evidence", "local_scatter_px", "edge_scatter_px", "protection_rad", "sensor_disagreement_rad",
+           "sensor_evidence_rad", "code_verdict", "motion_allowance_rad", "verdict"]
 
 
 @dataclass(frozen=True)
@@ -175,38 +178,26 @@ def local_scatter_px(residuals_px: np.ndarray, group: np.ndarray, frac: np.ndarr
         ``scatter = sqrt(sum leftover^2 / dof)``, dof = sum over edges of (sites - 2), and the
         RMS of the fit's residuals over the same sites; NaN, NaN, 0 when no edge qualifies.
     """
-    nan = (float("nan"), float("nan"), 0)
-    keep = np.asarray(inlier, bool).copy()
-    for _ in range(2):
-        r, g, f = residuals_px[keep], group[keep], frac[keep]
-        if len(r) == 0:
-            return nan
-        uniq, inv = np.unique(g, return_inverse=True)
-        m = len(uniq)
-        S1 = np.bincount(inv, minlength=m).astype(float)
-        St, Stt = np.bincount(inv, f, m), np.bincount(inv, f * f, m)
-        Sr, Str = np.bincount(inv, r, m), np.bincount(inv, f * r, m)
-        det = S1 * Stt - St**2
-        ok = (S1 >= min_sites) & (det > 1e-12)
-        a = np.where(ok, (Stt * Sr - St * Str) / np.where(ok, det, 1.0), 0.0)
-        b = np.where(ok, (S1 * Str - St * Sr) / np.where(ok, det, 1.0), 0.0)
-        left = r - a[inv] - b[inv] * f
-        use = ok[inv]
-        if not use.any():
-            return nan
-        sigma = 1.4826 * float(np.median(np.abs(left[use]))) * np.sqrt(5.0 / 3.0) + 1e-3
-        bad = use & (np.abs(left) > 4.0 * sigma)
-        if not bad.any():
-            break
-        idx = np.flatnonzero(keep)
-        keep[idx[bad]] = False
-    dof = int(np.sum(S1[ok] - 2))
-    if dof <= 0:
-        return nan
-    return (float(np.sqrt(np.sum(left[use] ** 2) / dof)), float(np.sqrt(np.mean(r[use] ** 2))), dof)
+    sc, res, dof = _k.local_scatter(np.ascontiguousarray(residuals_px, float), np.ascontiguousarray(group, np.int64),
+                                 np.ascontiguousarray(frac, float), np.ascontiguousarray(inlier, np.bool_),
+                                 int(min_sites))
+    return float(sc), float(res), int(dof)
 
 
-def protection_rad(H: np.ndarray, residuals_px: np.ndarray, th: Thresholds) -> float:
+def edge_scatter_px(residuals_px: np.ndarray, sensor: np.ndarray, family: np.ndarray, index: np.ndarray,
+                    edge: np.ndarray, frac: np.ndarray, inlier: np.ndarray,
+                    min_sites: int = 4) -> tuple[float, float, int]:
+    """:func:`local_scatter_px` of line points grouped by the grid edge they lie on: sensor
+    index, family, line index and edge index (the other line's index) of each point, as
+    :class:`gridvision.solvers.LineObservations` holds them; one compiled call."""
+    sc, res, dof = _k.edge_scatter(np.ascontiguousarray(residuals_px, float), np.ascontiguousarray(sensor, np.int64),
+                                   np.ascontiguousarray(family, np.int64), np.ascontiguousarray(index, np.int64),
+                                   np.ascontiguousarray(edge, np.int64), np.ascontiguousarray(frac, float),
+                                   np.ascontiguousarray(inlier, np.bool_), int(min_sites))
+    return float(sc), float(res), int(dof)
+
+
+def protection_rad(H: np.ndarray, residuals_px: np.ndarray, th: Thresholds, inlier: np.ndarray | None = None) -> float:
     """Bound (rad) on the total rotation error of a least-squares fit.
 
     Parameters
@@ -214,20 +205,36 @@ def protection_rad(H: np.ndarray, residuals_px: np.ndarray, th: Thresholds) -> f
     H : (3, 3) float
         Unweighted normal matrix J^T J (px^2 / rad^2) over the n inlier points.
     residuals_px : (n,) float
-        Inlier residuals at the solution.
+        Inlier residuals at the solution (or, with ``inlier``, all residuals).
+    inlier : (m,) bool, optional
+        Which of ``residuals_px`` are the inliers (default: all).
 
     Returns ``k s sqrt(lambda_max(H^-1)) + b sqrt(n lambda_max(H^-1))`` with s the residual
-    standard deviation (n - 3 dof); inf when H is singular.
+    standard deviation (n - 3 dof); inf when H is singular (compiled,
+    :func:`gridvision._kernels.protection`).
     """
-    n = len(residuals_px)
-    if n < 4:
-        return float("inf")
-    ev = np.linalg.eigvalsh(H)
-    if not np.all(np.isfinite(ev)) or ev[0] <= 0:
-        return float("inf")
-    lam = 1.0 / ev[0]
-    s = float(np.sqrt(np.sum(residuals_px**2) / (n - 3)))
-    return float(th.protection_k * s * np.sqrt(lam) + th.bias_px * np.sqrt(n * lam))
+    r = np.ascontiguousarray(residuals_px, float)
+    inl = np.ones(len(r), np.bool_) if inlier is None else np.ascontiguousarray(inlier, np.bool_)
+    return float(_k.protection(np.ascontiguousarray(H, float), r, inl, th.protection_k, th.bias_px))
+
+
+def sensor_evidence_rad(R: np.ndarray, d_stator: np.ndarray, family: np.ndarray, index: np.ndarray,
+                        mm_per_px: np.ndarray, sensor: np.ndarray, inlier: np.ndarray, n_sensors: int,
+                        d_alpha_rad: float, d_beta_rad: float, radius_mm: float, th: Thresholds):
+    """Each sensor's own fit against the joint one, for all sensors in one pass (compiled).
+
+    Per sensor s, over its inlier points (the line points of :class:`gridvision.solvers.LineObservations`:
+    unit stator directions, family, line index, mm per px, sensor index), the unweighted normal
+    equations H_s, g_s at the joint solution R (R_stator_from_rotor): the disagreement
+    :func:`sensor_disagreement_rad` and the protection level :func:`protection_rad` of its points
+    alone.  Returns ``(points (S,) int, disagreement_rad (S,), protection_rad (S,))``.
+    """
+    f = np.ascontiguousarray
+    n, dis, pl = _k.sensor_checks(_k.as_matrix(R), f(d_stator, float), f(family, np.int64), f(index, np.int64),
+                               f(mm_per_px, float), f(sensor, np.int64), f(inlier, np.bool_),
+                               int(n_sensors), float(d_alpha_rad), float(d_beta_rad), float(radius_mm),
+                               th.protection_k, th.bias_px)
+    return n, dis, pl
 
 
 def sensor_disagreement_rad(H_s: np.ndarray, g_s: np.ndarray) -> float:
@@ -284,12 +291,12 @@ def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str,
     the tests: the image (residuals, sensors), the codes, the motion, then the identity; the
     first that fails names the status.
     """
-    limit = max(th.residual_floor_px, th.residual_ratio * scatter_px) if np.isfinite(scatter_px) \
+    limit = max(th.residual_floor_px, th.residual_ratio * scatter_px) if math.isfinite(scatter_px) \
         else th.residual_floor_px
     limit = min(limit, th.max_residual_px)
-    if not np.isfinite(residual_px) or residual_px > limit:
+    if not math.isfinite(residual_px) or residual_px > limit:
         basis = (f"{th.residual_ratio:g} x the {scatter_px:.3f} px scatter the image shows along each line"
-                 if np.isfinite(scatter_px) else "no grid edge had enough points to show the image's scatter")
+                 if math.isfinite(scatter_px) else "no grid edge had enough points to show the image's scatter")
         return "lost", (f"residual {residual_px:.3f} px exceeds {limit:.3f} px ({basis}): the grid model "
                         f"does not explain the image")
     for name, d, allowed in sensors:
@@ -298,11 +305,11 @@ def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str,
                             f"{np.rad2deg(allowed):.3f} deg): the sensors disagree")
     if codes == "contradict":
         return "lost", "the line codes contradict the grid identity (another identity reads better)"
-    if np.isfinite(motion_allowed_rad) and not motion_rad <= motion_allowed_rad:
+    if math.isfinite(motion_allowed_rad) and not motion_rad <= motion_allowed_rad:
         return "lost", (f"moved {np.rad2deg(motion_rad):.3f} deg from the motion expected since the "
                         f"last ok frame, more than the rated speed and acceleration allow "
                         f"({np.rad2deg(motion_allowed_rad):.3f} deg)")
-    if not protection_rad_ <= np.deg2rad(th.alert_limit_deg):
+    if not protection_rad_ <= math.radians(th.alert_limit_deg):
         return "lost", (f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
                         f"{th.alert_limit_deg:g} deg: the geometry or the noise leaves the pose too uncertain")
     if not identity_known:

@@ -18,11 +18,13 @@ between matched point sets (SVD), used to start it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .conventions import exp_so3, matrix_from_patent_angles
+from . import _kernels as _k
+from .conventions import matrix_from_patent_angles
 
 __all__ = ["wahba", "LineObservations", "FitResult", "fit_rotation", "residuals_px", "normal_equations",
            "patent_alpha_beta_of_centre", "patent_shaft_dual", "patent_shaft_single", "patent_spin", "patent_rotation"]
@@ -81,6 +83,11 @@ class FitResult:
     H_rotor: np.ndarray | None = None  # (3, 3) unweighted J^T J over the inliers (px^2/rad^2), rotor frame
 
 
+def _kernel_args(obs: LineObservations):
+    return (np.ascontiguousarray(obs.d_stator, float), np.ascontiguousarray(obs.family, np.int64),
+            np.ascontiguousarray(obs.index, np.int64), np.ascontiguousarray(obs.mm_per_px, float))
+
+
 def normal_equations(R, obs: LineObservations, grid, radius_mm: float, huber_px: float, inlier):
     """Residuals (px) and the weighted normal equations (compiled, :mod:`gridvision._kernels`).
 
@@ -89,18 +96,15 @@ def normal_equations(R, obs: LineObservations, grid, radius_mm: float, huber_px:
     rotor-frame right perturbation R <- R exp([omega]), dp = p x omega, so
     d alpha / d omega = (0, z, -y) / rho and d beta / d omega = (-1, x y / rho^2, x z / rho^2).
     """
-    from ._kernels import normal_equations as kernel
-
-    return kernel(np.ascontiguousarray(R, float), np.ascontiguousarray(obs.d_stator, float),
-                            obs.family.astype(np.int64), obs.index.astype(np.int64),
-                            obs.mm_per_px.astype(float), float(np.deg2rad(grid.d_alpha_deg)),
-                            float(np.deg2rad(grid.d_beta_deg)), float(radius_mm), float(huber_px),
-                            np.ascontiguousarray(inlier, dtype=np.bool_))
+    return _k.normal_equations(_k.as_matrix(R), *_kernel_args(obs), float(np.deg2rad(grid.d_alpha_deg)),
+                  float(np.deg2rad(grid.d_beta_deg)), float(radius_mm), float(huber_px),
+                  np.ascontiguousarray(inlier, dtype=np.bool_))
 
 
 def residuals_px(R, obs: LineObservations, grid, radius_mm: float) -> np.ndarray:
     """Signed residuals (px) of every point under R (see :func:`normal_equations`)."""
-    return normal_equations(R, obs, grid, radius_mm, 1.0, np.zeros(len(obs), bool))[0]
+    return _k.residuals(_k.as_matrix(R), *_kernel_args(obs), float(np.deg2rad(grid.d_alpha_deg)),
+                  float(np.deg2rad(grid.d_beta_deg)), float(radius_mm))
 
 
 def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
@@ -108,45 +112,19 @@ def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
     """Least-squares rotation over centre-line points (Gauss-Newton, Huber weights).
 
     Each alpha-line point must lie at alpha = k d_alpha, each beta-line point at
-    beta = j d_beta; residuals are surface distances converted to pixels.  Points whose
-    residual exceeds ``outlier_px`` after convergence (dust, highlights) are outliers and are
-    excluded from the final fit.  The covariance is sigma^2 (J^T W J)^-1 with sigma the
-    weighted RMS residual, for a small rotation in the stator frame (rad^2).
+    beta = j d_beta; residuals are surface distances converted to pixels.  Up to
+    ``iterations`` steps R <- R exp(-H^-1 g) from R0 (:func:`normal_equations`); from the
+    second step on, points beyond max(``outlier_px``, 4 robust sigma) of the previous step are
+    set aside; it stops when a step is below 1e-9 rad.  Points whose residual then exceeds
+    ``outlier_px`` (dust, highlights) are outliers and are excluded from the final normal
+    matrix.  The covariance is sigma^2 (J^T J)^-1 with sigma^2 the inliers' residual sum of
+    squares over n - 3, for a small rotation in the stator frame (rad^2).  The loop is one
+    compiled kernel (:func:`gridvision._kernels.fit_rotation`).
     """
-    R = np.asarray(R0, float).copy()
-    inl = np.ones(len(obs), bool)
-    converged = False
-    it = 0
-    r0 = None
-    for it in range(1, iterations + 1):
-        r, H, g = normal_equations(R, obs, grid, radius_mm, huber_px, inl)
-        if r0 is None:
-            r0 = r
-        try:
-            omega = -np.linalg.solve(H, g)
-        except np.linalg.LinAlgError:
-            break
-        R = R @ exp_so3(omega)
-        if it >= 2:
-            mad = 4.0 * 1.4826 * np.median(np.abs(r[inl])) if inl.any() else outlier_px
-            inl = np.abs(r) < max(outlier_px, mad)
-        if np.linalg.norm(omega) < 1e-9:
-            converged = True
-            break
-    inl = np.abs(residuals_px(R, obs, grid, radius_mm)) < outlier_px
-    r, H, _ = normal_equations(R, obs, grid, radius_mm, np.inf, inl)
-    n_in = int(inl.sum())
-    rms = float(np.sqrt(np.mean(r[inl] ** 2))) if n_in else float("inf")
-    dof = max(n_in - 3, 1)
-    try:
-        cov_rotor = (np.sum(r[inl] ** 2) / dof) * np.linalg.inv(H)
-    except np.linalg.LinAlgError:
-        cov_rotor = np.full((3, 3), np.inf)
-    if not np.all(np.isfinite(cov_rotor)):
-        cov_rotor = np.full((3, 3), np.inf)
-        return FitResult(R, rms, r, inl, cov_rotor, it, converged, r0, H)
-    cov_stator = R @ cov_rotor @ R.T
-    return FitResult(R, rms, r, inl, cov_stator, it, converged, r0, H)
+    R, r, inl, H, r0, it, converged, rms, cov = _k.fit_rotation(
+        _k.as_matrix(R0), *_kernel_args(obs), math.radians(grid.d_alpha_deg),
+        math.radians(grid.d_beta_deg), float(radius_mm), float(huber_px), float(outlier_px), int(iterations))
+    return FitResult(R, float(rms), r, inl, cov, int(it), bool(converged), r0, H)
 
 
 # --------------------------------------------------------------------------- patent closed forms

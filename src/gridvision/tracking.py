@@ -31,18 +31,29 @@ wrong start, a loss or a teleport does not end the run.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import extract, identify, judge, patent, solvers
+from ._kernels import (
+    angle_between,
+    as_matrix,
+    element_centre_px,
+    extrapolate,
+    grid_angles,
+    percentile_moved,
+    sensor_counts,
+    stack_lines2,
+)
 from .camera import Camera
 from .conventions import (
     angle_between_rotations,
+    as_rotation_matrix,
     exp_so3,
     log_so3,
     matrix_from_rotvec,
-    rotor_alpha_beta_from_direction,
 )
 from .judge import Evidence, Thresholds
 from .optics import cell_px, line_width_px, search_radius_px
@@ -107,8 +118,48 @@ class PoseEstimate:
     identity: str = ""
     evidence: Evidence | None = None
 
+    @property
+    def rotation(self):
+        """``R_stator_from_rotor`` as a :class:`scipy.spatial.transform.Rotation` (None when the
+        frame has no pose)."""
+        if self.R_stator_from_rotor is None:
+            return None
+        from scipy.spatial.transform import Rotation
+
+        return Rotation.from_matrix(self.R_stator_from_rotor)
+
+    @property
+    def quat_wxyz(self) -> np.ndarray | None:
+        """``R_stator_from_rotor`` as a unit quaternion ``(4,)`` (w, x, y, z), w >= 0; None without a pose."""
+        if self.R_stator_from_rotor is None:
+            return None
+        q = self.rotation.as_quat()                 # scipy: (x, y, z, w)
+        q = np.array([q[3], q[0], q[1], q[2]])
+        return q if q[0] >= 0 else -q
+
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _frame_at_the_door(camera: Camera, value) -> tuple[np.ndarray, Window]:
+    """(image, Window) of one sensor's frame, checked: a bare array is a whole frame."""
+    name = camera.name
+    if isinstance(value, tuple) and len(value) == 2 and isinstance(value[1], Window):
+        img, win = value
+    elif isinstance(value, np.ndarray):
+        img, win = value, Window.full(camera.width_px, camera.height_px)
+    else:
+        raise ValueError(f"sensor {name}: expected an image array or (image, Window), got {type(value).__name__}")
+    img = np.asarray(img)
+    if img.ndim != 2:
+        raise ValueError(f"sensor {name}: expected a 2-D grey image, got shape {img.shape} (convert colour "
+                         f"frames with gridvision.io.read_frame)")
+    win.check_fits(camera.width_px, camera.height_px, f"sensor {name}: window")
+    if img.shape != win.shape:
+        raise ValueError(f"sensor {name}: image of {img.shape[1]} x {img.shape[0]} px (columns x rows) for a "
+                         f"window of {win.shape[1]} x {win.shape[0]} px ({win}); a whole frame of this sensor is "
+                         f"{camera.width_px} x {camera.height_px} px")
+    return img, win
 
 
 def choose_window(rig: Rig, camera: Camera, R: np.ndarray | None, policy: str,
@@ -118,17 +169,14 @@ def choose_window(rig: Rig, camera: Camera, R: np.ndarray | None, policy: str,
     if policy == "full" or R is None:
         return available
     g = rig.grid
-    a, b = rotor_alpha_beta_from_direction(camera.q_stator @ R)
-    da, db = np.deg2rad(g.d_alpha_deg), np.deg2rad(g.d_beta_deg)
-    # the element's centre, projected
-    ac, bc = (np.floor(a / da) + 0.5) * da, (np.floor(b / db) + 0.5) * db
-    sa = np.sin(ac)
-    p = R @ np.array([np.cos(ac), sa * np.cos(bc), sa * np.sin(bc)]) * rig.radius_mm
-    uv, _ = camera.project(p)
-    cu, cv = np.clip(uv, [0, 0], [camera.width_px - 1, camera.height_px - 1])
+    # the element's centre (rotor grid angles of q, floored to the element), projected
+    cu, cv = element_centre_px(camera.q_stator, as_matrix(R), math.radians(g.d_alpha_deg),
+                               math.radians(g.d_beta_deg), float(rig.radius_mm), extract.kernel_camera(camera))
+    cu = min(max(cu, 0.0), camera.width_px - 1.0)
+    cv = min(max(cv, 0.0), camera.height_px - 1.0)
     h, w = camera.height_px // 2, camera.width_px // 2
-    r0 = int(np.clip(round(cv - h / 2), available.row0, max(available.row0, available.row1 - h + 1)))
-    c0 = int(np.clip(round(cu - w / 2), available.col0, max(available.col0, available.col1 - w + 1)))
+    r0 = min(max(round(cv - h / 2), available.row0), max(available.row0, available.row1 - h + 1))
+    c0 = min(max(round(cu - w / 2), available.col0), max(available.col0, available.col1 - w + 1))
     return Window(r0, min(r0 + h - 1, available.row1), c0, min(c0 + w - 1, available.col1))
 
 
@@ -139,6 +187,15 @@ def observations(lines: dict, rig: Rig) -> solvers.LineObservations:
         z = np.zeros(0)
         zi = z.astype(int)
         return solvers.LineObservations(np.zeros((0, 3)), zi, zi, z, zi, zi, z)
+    if len(lps) == 1:
+        lp = lps[0]
+        return solvers.LineObservations(lp.d_stator, lp.family, lp.index, lp.mm_per_px,
+                                        np.zeros(len(lp), np.int64), lp.edge, lp.frac)
+    if len(lps) == 2:           # the patent's two sensors: one compiled copy
+        f, i = np.ascontiguousarray, np.int64
+        return solvers.LineObservations(*stack_lines2(*(
+            a for lp in lps for a in (f(lp.d_stator, float), f(lp.family, i), f(lp.index, i),
+                                      f(lp.mm_per_px, float), f(lp.edge, i), f(lp.frac, float)))))
     return solvers.LineObservations(
         np.concatenate([lp.d_stator for lp in lps]), np.concatenate([lp.family for lp in lps]),
         np.concatenate([lp.index for lp in lps]), np.concatenate([lp.mm_per_px for lp in lps]),
@@ -149,9 +206,9 @@ def observations(lines: dict, rig: Rig) -> solvers.LineObservations:
 def element_of_centre(rig: Rig, camera: Camera, R: np.ndarray) -> tuple[int, int]:
     """Grid element (k, j) holding the optical centre: alpha in [k, k+1) d_alpha, beta in
     [j, j+1) d_beta (patent FIG. 2C-2D)."""
-    a, b = rotor_alpha_beta_from_direction(camera.q_stator @ R)
-    return (int(np.floor(a / np.deg2rad(rig.grid.d_alpha_deg))),
-            int(np.floor(b / np.deg2rad(rig.grid.d_beta_deg))))
+    a, b = grid_angles(camera.q_stator, as_matrix(R))
+    return (int(math.floor(a / math.radians(rig.grid.d_alpha_deg))),
+            int(math.floor(b / math.radians(rig.grid.d_beta_deg))))
 
 
 def extrapolate_pose(hist: list, t_s: float) -> np.ndarray:
@@ -164,7 +221,10 @@ def extrapolate_pose(hist: list, t_s: float) -> np.ndarray:
     t0, R0 = hist[-2][0], hist[-2][1]
     if not t1 > t0:
         return R1
-    w = log_so3(R1 @ R0.T) / (t1 - t0)
+    R, ok = extrapolate(as_matrix(R0), as_matrix(R1), float(t0), float(t1), float(t_s))
+    if ok:
+        return R
+    w = log_so3(R1 @ R0.T) / (t1 - t0)       # a relative rotation near pi: scipy's log
     return exp_so3(w * (t_s - t1)) @ R1
 
 
@@ -224,7 +284,8 @@ class Tracker:
         self.config = config or RecoverConfig()
         self.th = self.config.thresholds
         self.cameras = {c.name: c for c in rig.cameras}
-        self._init = None if init_R is None else np.asarray(init_R, float)
+        # a matrix or a scipy Rotation, validated (shape, orthonormal, det +1)
+        self._init = None if init_R is None else as_matrix(as_rotation_matrix(init_R, "init_R"))
         self._follow: list = []      # (t, R) of the last estimates tracking follows
         self._ok: list = []          # (t, R, protection rad) of the last ok frames
         self._identity = ""          # what settled the identity of the followed poses
@@ -235,14 +296,35 @@ class Tracker:
         self._init_w = None if init_w_rad_s is None or init_R is None else np.asarray(init_w_rad_s, float)
         self._start_w = None         # velocity of the single followed pose when it is the start
         self._motion_faults = 0      # frames running rejected for a motion beyond the ratings
+        # per-rig constants of the stages (computed once: the per-frame loop runs at kHz)
+        self._line_px = {n: line_width_px(rig, c) for n, c in self.cameras.items()}
+        self._cell_px = {n: cell_px(rig, c) for n, c in self.cameras.items()}
+        self._da, self._db = math.radians(rig.grid.d_alpha_deg), math.radians(rig.grid.d_beta_deg)
+        self._n_beta = rig.grid.n_beta_lines
+        self._speed_rad_s = math.radians(rig.rated_speed_deg_s)
+        self._accel_rad_s2 = math.radians(rig.rated_accel_deg_s2)
+        self._search_memo: tuple = (None, None)    # (frame interval, search radius per sensor)
+        self._ref_memo: tuple | None = None        # the last _reference and what it was of
 
     # ------------------------------------------------------------------ predict
+    def predict(self, t_s: float) -> np.ndarray | None:
+        """The predict stage's pose (read-only; call before :meth:`step` of the frame at ``t_s``
+        s): R_stator_from_rotor ``(3, 3)`` -- the start, or the followed poses extrapolated at
+        constant angular velocity -- or None when the frame will be acquired."""
+        R = self._predict(t_s)
+        return None if R is None else np.array(R)
+
     def _predict(self, t_s: float) -> np.ndarray | None:
         if self._init is not None:
             return self._init
         if not self._follow:
             return None
         return self._reference(self._follow, t_s)[0]
+
+    def _element(self, name: str, R: np.ndarray) -> tuple[int, int]:
+        """:func:`element_of_centre` of one sensor (with the tracker's constants)."""
+        a, b = grid_angles(self.cameras[name].q_stator, R)
+        return int(math.floor(a / self._da)), int(math.floor(b / self._db))
 
     def _dt(self, t_s: float) -> float:
         if self.config.frame_dt_s is not None:
@@ -255,18 +337,26 @@ class Tracker:
     def step(self, frames: dict, t_s: float = 0.0) -> PoseEstimate:
         """Recover one frame set.
 
-        ``frames``: sensor name -> (image array as read, Window that the image covers).  A
-        sensor may be missing (its frame was bad); recovery then uses the others.
+        ``frames``: sensor name -> (image array as read, Window that the image covers), or the
+        bare image array of a whole frame.  A sensor may be missing (its frame was bad); recovery
+        then uses the others.  An unknown sensor, an image that is not 2-D, a window that does not
+        lie on the sensor or an image whose shape is not the window's is refused (ValueError
+        naming the sensor and the sizes).
         """
         unknown = [n for n in frames if n not in self.cameras]
         if unknown:
             raise ValueError(f"frames for sensor {unknown[0]!r}, which rig {self.rig.name!r} does not have "
                              f"(sensors: {', '.join(self.cameras)})")
+        frames = {n: _frame_at_the_door(self.cameras[n], v) for n, v in frames.items()}
         prior = self._predict(t_s)
         cand = None
         if prior is not None:
-            search = {n: search_radius_px(self.rig, c, self._dt(t_s), self.th.search_margin_px,
-                                          self.th.search_cap_cells)[0] for n, c in self.cameras.items()}
+            dt = self._dt(t_s)
+            if self._search_memo[0] != dt:
+                self._search_memo = (dt, {n: search_radius_px(self.rig, c, dt, self.th.search_margin_px,
+                                                              self.th.search_cap_cells)[0]
+                                          for n, c in self.cameras.items()})
+            search = self._search_memo[1]
             cand = self._solve(frames, prior, search, tracking=True)
             cand.source = "init" if self._init is not None else "track"
             cand.frames = frames
@@ -289,11 +379,11 @@ class Tracker:
                 continue
             img, avail = frames[name]
             w = windows[name] if windows else choose_window(self.rig, cam, R, self.config.window, avail)
-            sub = img[w.row0 - avail.row0:w.row1 - avail.row0 + 1, w.col0 - avail.col0:w.col1 - avail.col0 + 1]
-            f = extract.normalise_image(sub, cam.spec.bit_depth)
-            lines[name] = (cam, extract.measure_lines(f, w, cam, R, self.rig.grid, self.rig.radius_mm,
-                                                      search[name], line_width_px(self.rig, cam),
-                                                      self.th.min_contrast, self.th.faint_fraction))
+            # the window is read in place from the frame as read (raw DN)
+            lines[name] = (cam, extract.measure_lines(img, w, cam, R, self.rig.grid, self.rig.radius_mm,
+                                                      search[name], self._line_px[name],
+                                                      self.th.min_contrast, self.th.faint_fraction,
+                                                      image_window=avail, bit_depth=cam.spec.bit_depth))
             used[name] = w
         return lines, used
 
@@ -338,7 +428,7 @@ class Tracker:
     def _identity_limit(self, lines) -> float:
         """A line found farther than this (px) from its predicted place may be its neighbour
         (the grid is periodic): beyond a third of a cell the identities are not certain."""
-        return self.th.identity_limit_cells * min(cell_px(self.rig, self.cameras[n]) for n in lines)
+        return self.th.identity_limit_cells * min(self._cell_px[n] for n in lines)
 
     def _moved_too_far(self, moved_px: float, lines, used, residual=float("nan")) -> _Candidate | None:
         limit = self._identity_limit(lines)
@@ -361,8 +451,7 @@ class Tracker:
                                    outlier_px=self.th.outlier_px)
         # how far the lines moved from their predicted places (robust: 90th percentile over
         # the inliers, so a stray point does not count)
-        moved = np.abs(fit.residuals_px - fit.initial_residuals_px)[fit.inlier]
-        moved_px = float(np.percentile(moved, 90)) if len(moved) else float("inf")
+        moved_px = float(percentile_moved(fit.residuals_px, fit.initial_residuals_px, fit.inlier, 90.0))
         if tracking:
             far = self._moved_too_far(moved_px, lines, used, fit.residual_px)
             if far is not None:
@@ -378,13 +467,15 @@ class Tracker:
             fit = solvers.fit_rotation(fit.R_stator_from_rotor, obs, self.rig.grid, self.rig.radius_mm,
                                        huber_px=self.th.huber_px, outlier_px=self.th.outlier_px)
         R = fit.R_stator_from_rotor
-        n_in = int(fit.inlier.sum())
-        std = tuple(float(np.rad2deg(np.sqrt(max(v, 0.0)))) for v in np.diag(fit.cov_stator_rad2))
-        base = dict(windows=used, elements={n: element_of_centre(self.rig, self.cameras[n], R) for n in lines},
-                    solver=cfg.solver, std_deg=std,
-                    points={n: int((fit.inlier & (obs.sensor == s)).sum()) for s, n in enumerate(lines)},
-                    nodes={n: extract.count_nodes(lp, self.rig.grid.n_beta_lines) for n, (cam, lp) in lines.items()})
-        pl = judge.protection_rad(fit.H_rotor, fit.residuals_px[fit.inlier], self.th) \
+        n_in = int(np.count_nonzero(fit.inlier))
+        cov = fit.cov_stator_rad2
+        std = tuple(math.degrees(math.sqrt(max(float(cov[i, i]), 0.0))) for i in range(3))
+        points, nodes = sensor_counts(obs.family, obs.index, obs.edge, obs.frac, obs.sensor, fit.inlier, len(lines),
+                                      self._n_beta, 3)
+        base = dict(windows=used, elements={n: self._element(n, R) for n in lines},
+                    solver=cfg.solver, std_deg=std, points=dict(zip(lines, points.tolist())),
+                    nodes=dict(zip(lines, nodes.tolist())))
+        pl = judge.protection_rad(fit.H_rotor, fit.residuals_px, self.th, fit.inlier) \
             if fit.H_rotor is not None else float("inf")
         if n_in < cfg.min_points:
             return _Candidate(PoseEstimate("lost", f"only {n_in} inlier line points", residual_px=fit.residual_px,
@@ -451,26 +542,25 @@ class Tracker:
         th, rig = self.th, self.rig
         grid = rig.grid
         # residuals against the scatter along each edge
-        group = ((obs.sensor * 2 + obs.family) * 1000 + obs.index) * 1000 + obs.edge
-        scatter, residual, _ = judge.local_scatter_px(cand.residuals, group, obs.frac, cand.inlier)
-        if not np.isfinite(residual):
+        scatter, residual, _ = judge.edge_scatter_px(cand.residuals, obs.sensor, obs.family, obs.index, obs.edge,
+                                                     obs.frac, cand.inlier)
+        if not math.isfinite(residual):
             residual = est.residual_px     # no edge with enough sites: judged by the floor alone
         pl = cand.pl_rad
         # two independent paths: each sensor's own fit against the joint one (least squares),
         # the spin from Q1 against the spin from Q2 (the patent's closed forms)
         sensors = []
         names = list(cand.lines)
-        if np.isfinite(cand.spin_check):
+        if math.isfinite(cand.spin_check):
             sensors.append(("Q2's spin (patent eq. 8 on Q2)", cand.spin_check, 2.0 * pl))
         if fit is not None and len(names) > 1:
+            n_pts, dis, own_pl = judge.sensor_evidence_rad(
+                fit.R_stator_from_rotor, obs.d_stator, obs.family, obs.index, obs.mm_per_px, obs.sensor, fit.inlier,
+                len(names), self._da, self._db, rig.radius_mm, th)
             for s, name in enumerate(names):
-                m = fit.inlier & (obs.sensor == s)
-                if m.sum() < th.min_sensor_points:
+                if n_pts[s] < th.min_sensor_points:
                     continue
-                r_s, H_s, g_s = solvers.normal_equations(fit.R_stator_from_rotor, obs, grid, rig.radius_mm,
-                                                          np.inf, m)
-                d = judge.sensor_disagreement_rad(H_s, g_s)
-                sensors.append((name, d, judge.protection_rad(H_s, r_s[m], th) + pl))
+                sensors.append((name, float(dis[s]), float(own_pl[s]) + pl))
         R = est.R_stator_from_rotor
         # does this step alone keep a settled identity (continuity from the followed poses)?
         continuous = bool(cand.source in ("track", "init") and self._follow and self._continuity_settles(
@@ -478,7 +568,7 @@ class Tracker:
         # the line codes: this frame's, accumulated over a continuous tracked run, and -- when
         # neither settles an identity that continuity does not -- read over the whole frames
         codes = "n/a"
-        ev = identify.code_evidence([lp for _, lp in cand.lines.values()], grid)
+        ev = None if grid.coding.kind == "none" else identify.code_evidence([lp for _, lp in cand.lines.values()], grid)
         if ev is not None:
             codes = ev.verdict(th)
             if cand.source == "track" and self._codes is not None and continuous:
@@ -500,22 +590,37 @@ class Tracker:
                                        codes=codes, motion_rad=motion, motion_allowed_rad=allowed,
                                        identity_known=known, identity_why=why, th=th, protection_rad_=pl)
         evidence = Evidence(residual, scatter,
-                            tuple((n, float(np.rad2deg(d)), float(np.rad2deg(a))) for n, d, a in sensors),
-                            codes, float(np.rad2deg(motion)), float(np.rad2deg(allowed)), ident if known else "",
+                            tuple((n, math.degrees(d), math.degrees(a)) for n, d, a in sensors),
+                            codes, math.degrees(motion), math.degrees(allowed), ident if known else "",
                             continuous)
         amb = 0.0
         if status == "ambiguous":
             amb = cand.ambiguity_deg or self._ambiguity or grid.d_beta_deg
-        return dataclasses.replace(
-            est, status=status, reason=reason,
-            R_stator_from_rotor=R if status in ("ok", "ambiguous") else None,
-            protection_deg=float(np.rad2deg(pl)) if status in ("ok", "ambiguous") else float("nan"),
-            identity=ident if known else "", evidence=evidence, spin_ambiguity_deg=amb)
+        usable = status in ("ok", "ambiguous")
+        return PoseEstimate(status=status, reason=reason, R_stator_from_rotor=R if usable else None,
+                            residual_px=est.residual_px, std_deg=est.std_deg, points=est.points, nodes=est.nodes,
+                            windows=est.windows, elements=est.elements, spin_ambiguity_deg=amb, solver=est.solver,
+                            protection_deg=math.degrees(pl) if usable else float("nan"),
+                            identity=ident if known else "", evidence=evidence)
 
     def _reference(self, hist: list, t_s: float):
         """The pose ``hist`` predicts at t_s, with what the motion bound needs: (R_pred, dt,
         dt_velocity, have_velocity).  A single entry from a start with a known velocity
-        (``init_w_rad_s``) extrapolates that velocity, known exactly (dt_velocity 0)."""
+        (``init_w_rad_s``) extrapolates that velocity, known exactly (dt_velocity 0).  The
+        predict, continuity and motion checks of one frame ask for the same poses: the last
+        answer is kept (its entries are held, so their identities cannot be reused)."""
+        last = hist[-1]
+        prev = hist[-2] if len(hist) >= 2 else None
+        R0, t0 = (None, None) if prev is None else (prev[1], prev[0])
+        m = self._ref_memo
+        if (m is not None and m[0] is last[1] and m[2] is R0 and m[4] is self._start_w and m[1] == last[0]
+                and m[3] == t0 and m[5] == t_s):
+            return m[6]
+        out = self._reference_of(hist, t_s)
+        self._ref_memo = (last[1], last[0], R0, t0, self._start_w, t_s, out)
+        return out
+
+    def _reference_of(self, hist: list, t_s: float):
         have_v = len(hist) >= 2 and self.config.velocity_prediction
         R_pred = extrapolate_pose(hist if have_v else hist[-1:], t_s)
         dt = max(t_s - hist[-1][0], 0.0)
@@ -526,9 +631,7 @@ class Tracker:
         return R_pred, dt, dt12, have_v
 
     def _bound(self, dt, dt12, have_v) -> float:
-        rig = self.rig
-        return judge.motion_allowance_rad(dt, np.deg2rad(rig.rated_speed_deg_s), np.deg2rad(rig.rated_accel_deg_s2),
-                                          have_v, self.th, dt12)
+        return judge.motion_allowance_rad(dt, self._speed_rad_s, self._accel_rad_s2, have_v, self.th, dt12)
 
     def _motion(self, R, t_s, pl) -> tuple[float, float]:
         """Angle of R from the pose the last ok frames predict, and what the rated motion allows
@@ -538,7 +641,7 @@ class Tracker:
         margin = pl + pl1
         if have_v and dt12 > 0:
             margin += (pl1 + self._ok[-2][2]) * dt / dt12     # the velocity estimate's own error
-        return float(angle_between_rotations(R, R_pred)), self._bound(dt, dt12, have_v) + margin
+        return float(angle_between(R, R_pred)), self._bound(dt, dt12, have_v) + margin
 
     def _continuity_settles(self, hist: list, R, t_s, period_deg: float) -> bool:
         """Whether continuity from ``hist`` settles the identity of R: every copy of R under the
@@ -546,8 +649,8 @@ class Tracker:
         motion allows from the prediction -- the grid's own aliasing (the wagon-wheel effect)
         is excluded."""
         R_pred, dt, dt12, have_v = self._reference(hist, t_s)
-        d0 = float(angle_between_rotations(R, R_pred))
-        return self._bound(dt, dt12, have_v) + d0 < np.deg2rad(period_deg)
+        d0 = float(angle_between(R, R_pred))
+        return self._bound(dt, dt12, have_v) + d0 < math.radians(period_deg)
 
     def _cell_deg(self) -> float:
         g = self.rig.grid
@@ -590,7 +693,7 @@ class Tracker:
                                            protection_deg=float("nan"), identity="")
             # an ok acquisition passed the motion check against the history, so it continues it
             self._start_w = self._init_w if cand.source == "init" else None
-            self._ok = (self._ok + [(t_s, est.R_stator_from_rotor, np.deg2rad(est.protection_deg))])[-2:]
+            self._ok = (self._ok + [(t_s, est.R_stator_from_rotor, math.radians(est.protection_deg))])[-2:]
             self._follow = (self._follow + [(t_s, est.R_stator_from_rotor)])[-2:]
             self._identity = est.identity
             self._codes = cand.codes_acc
@@ -662,7 +765,7 @@ class Tracker:
     def _element_jump(self, est: PoseEstimate) -> str:
         """Patent FIG. 2F: between frames the centre stays in its element or enters one of the
         eight neighbours; anything else means lock was lost."""
-        n_b = self.rig.grid.n_beta_lines
+        n_b = self._n_beta
         for name, (k, j) in est.elements.items():
             if name in self._elements:
                 k0, j0 = self._elements[name]

@@ -6,13 +6,17 @@ each sample's ray is the exact inverse of the lens model at the sample's positio
 fixed on the stator and the sphere is rotation-invariant, the stator-frame hit points, ranges
 and footprints of all samples are pose-independent and computed once per (camera, window);
 a frame then costs one 3x3 rotation of the hit points into rotor coordinates and the grid
-evaluation (:func:`gridvision.pattern.reflectance`), done with preallocated float32 buffers.
+evaluation (:func:`gridvision.pattern.reflectance`).  For a plain grid with box lines (the
+presets) that is one compiled, vectorised float32 pass over the samples
+(:func:`gridvision._kernels.grid_box_reflectance`: rotation, grid angles, prefiltered ink and
+the pixel mean, without a temporary array per step); other grids go through numpy.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .. import _kernels as _k
 from .. import pattern
 from ..camera import Camera
 from ..rig import Rig
@@ -70,70 +74,32 @@ class ExactRenderer:
         area = solid * np.where(hit, rng_mm, 0.0) ** 2 / cos_inc
         foot = 0.5 * np.sqrt(area)
         self.p_unit_stator_T = np.ascontiguousarray(p_unit.T, dtype=np.float32)  # (3, N)
-        n = p_unit.shape[0]
         self.footprint_mm = np.where(self.hit, foot.reshape(-1), 1.0).astype(np.float32)
         g = rig.grid
-        self._fast = self.table.uniform and g.texture_amplitude == 0 and g.defect_count == 0
-        if self._fast:
-            hw = float(self.table.alpha_half_width_mm[0])
-            s = self.footprint_mm
-            if g.line_profile == "box":
-                # coverage = min(max(A - B |d|, 0), cap), with d in radians scaled by R1
-                self._B = (R1 / (2.0 * s)).astype(np.float32)
-                self._A = ((hw + s) / (2.0 * s)).astype(np.float32)
-                self._cap = np.minimum(1.0, hw / s).astype(np.float32)
-            else:
-                self._fast = False
-        self._buf = [np.empty(n, np.float32) for _ in range(6)]
-        self._p = np.empty((3, n), np.float32)
+        # plain grid, box lines: one compiled pass per frame (rotation, grid angles, prefiltered
+        # ink, pixel mean; _kernels.grid_box_reflectance); otherwise pattern.reflectance
+        self._fast = (self.table.uniform and g.texture_amplitude == 0 and g.defect_count == 0
+                      and g.line_profile == "box")
+        self._consts = (np.float32(R1), np.float32(self.table.alpha_half_width_mm[0]),
+                        np.float32(np.deg2rad(g.d_alpha_deg)), np.float32(np.deg2rad(g.d_beta_deg)),
+                        np.float32(g.background_reflectance),
+                        np.float32(g.line_reflectance - g.background_reflectance))
+        self._tmp = np.empty(1024 * spp, np.float32)
+        self._hit_f32 = self.hit.astype(np.float32)
 
     def reflectance(self, R_stator_from_rotor: np.ndarray) -> np.ndarray:
         """Mean reflectance per pixel, ``(h, w)`` float32, for one pose."""
-        R = np.asarray(R_stator_from_rotor, np.float32)
-        np.matmul(R.T, self.p_unit_stator_T, out=self._p)
-        u, v, w = self._p
         if self._fast:
-            rho = self._fast_eval(u, v, w)
-        else:
-            rho = self._general_eval(u, v, w)
+            out = np.empty(self.shape[0] * self.shape[1], np.float32)
+            _k.grid_box_reflectance(self.p_unit_stator_T, _k.as_matrix(R_stator_from_rotor),
+                                    self.footprint_mm, self._hit_f32, *self._consts, self.spp, out, self._tmp)
+            return out.reshape(self.shape)
+        R = np.asarray(R_stator_from_rotor, np.float32)
+        u, v, w = R.T @ self.p_unit_stator_T
+        rho = self._general_eval(u, v, w)
         if not self.all_hit:
             rho = np.where(self.hit, rho, 0.0).astype(np.float32)
         return rho.reshape(self.shape + (self.spp,)).mean(axis=-1, dtype=np.float32)
-
-    def _fast_eval(self, u, v, w):
-        g = self.rig.grid
-        b0, b1, b2, b3, b4, b5 = self._buf
-        da = np.float32(np.deg2rad(g.d_alpha_deg))
-        db = np.float32(np.deg2rad(g.d_beta_deg))
-        np.multiply(v, v, out=b0)
-        np.multiply(w, w, out=b1)
-        np.add(b0, b1, out=b0)
-        np.sqrt(b0, out=b0)                      # rho = sin(alpha)
-        np.arctan2(b0, u, out=b1)                # alpha
-        np.arctan2(w, v, out=b2)                 # beta in (-pi, pi]
-        # alpha-line distance (radians along the meridian)
-        np.divide(b1, da, out=b3)
-        np.rint(b3, out=b3)
-        np.multiply(b3, da, out=b3)
-        np.subtract(b1, b3, out=b3)
-        np.abs(b3, out=b3)
-        # beta-line distance (radians along the parallel) = sin(alpha) |beta - beta_j|
-        np.divide(b2, db, out=b4)
-        np.rint(b4, out=b4)
-        np.multiply(b4, db, out=b4)
-        np.subtract(b2, b4, out=b4)
-        np.abs(b4, out=b4)
-        np.multiply(b4, b0, out=b4)
-        # ink is the larger coverage: coverage decreases with distance, so use the nearer line
-        np.minimum(b3, b4, out=b3)
-        np.multiply(b3, self._B, out=b3)
-        np.subtract(self._A, b3, out=b3)
-        np.maximum(b3, 0.0, out=b3)
-        np.minimum(b3, self._cap, out=b3)
-        bg = np.float32(g.background_reflectance)
-        np.multiply(b3, np.float32(g.line_reflectance - g.background_reflectance), out=b3)
-        np.add(b3, bg, out=b5)
-        return b5
 
     def _general_eval(self, u, v, w):
         u64 = u.astype(np.float64)

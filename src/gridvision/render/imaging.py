@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _kernels as _k
 from ..camera import Camera
 from ..rig import Rig
 from ..window import Window
@@ -52,14 +53,19 @@ class ImageFormation:
 
     def __call__(self, reflectance: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
         """Digital frame ``(h, w)`` (uint8 for 8-bit sensors, else uint16 raw DN)."""
-        e = self.irradiance(reflectance)
+        nz = self.rig.noise
         blur = self.rig.blur.defocus_sigma_px
+        if (blur <= 0 and nz.full_well_e <= 0 and nz.read_noise_dn <= 0 and reflectance.dtype == np.float32
+                and reflectance.shape == self.gain_map.shape):
+            # no blur, no noise: the same float32 arithmetic in one compiled pass
+            return _k.expose(np.ascontiguousarray(reflectance), self.gain_map, self.add_map, self.full_scale,
+                             float(nz.dark_dn), np.empty(reflectance.shape, self.dtype))
+        e = self.irradiance(reflectance)
         if blur > 0:
             import cv2
 
             e = cv2.GaussianBlur(e, (0, 0), sigmaX=blur, sigmaY=blur,
                                  borderType=cv2.BORDER_REFLECT)
-        nz = self.rig.noise
         dn = e * self.full_scale + nz.dark_dn
         noisy = nz.full_well_e > 0 or nz.read_noise_dn > 0
         if noisy and rng is None:

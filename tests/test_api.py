@@ -106,3 +106,12 @@ def test_recover_returns_results_in_memory_and_writes_parquet(tmp_path):
     gridvision.recover(sample, sample / "rig.toml", tmp_path / "p.csv", init="truth")
     with open(tmp_path / "p.csv") as fh:
         assert [r["status"] for r in csv.DictReader(fh)] == list(table["status"])
+
+
+def test_a_start_quaternion_far_from_unit_norm_is_refused():
+    from gridvision.batch import parse_init
+    from gridvision.rig import ConfigError
+
+    with pytest.raises(ConfigError, match="norm 2"):
+        parse_init("2,0,0,0", None)
+    assert np.allclose(parse_init("1,0,0,0.001", None), Rotation.from_quat([0, 0, 0.001, 1]).as_matrix())

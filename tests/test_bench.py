@@ -165,3 +165,23 @@ def test_integrity_suite_reports_availability_and_wrong_ok_per_class(tmp_path):
     assert {c["case"] for c in data["cases"]} == {c.case for c in cases}
     assert all("wrong_ok" in c and "availability" in c and "per_case" in c for c in data["cases"])
     assert (tmp_path / "plots" / "integrity.png").exists()
+
+
+def test_bench_runs_the_rig_as_given_unless_a_noise_preset_is_named():
+    import dataclasses
+
+    from gridvision.bench import rig_as_run, run_bench
+    from gridvision.rig import CodingSpec, preset
+
+    rig = preset("patent-dual")
+    assert rig_as_run(rig) is rig
+    noisy = rig_as_run(rig, "realistic")
+    assert noisy.noise.read_noise_dn == 2.0 and noisy.blur.defocus_sigma_px == 0.7
+    # a grey-coded rig: the random suite's "plain" case really is plain (its acquisitions are
+    # ambiguous in spin), the grey-coded one absolute
+    grey = dataclasses.replace(rig, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind="grey")))
+    res = run_bench(grey, ("random",), quick=True)
+    assert res["rig_as_run"] is grey
+    plain, coded = res["cases"]
+    assert "plain" in plain.case and "grey" in coded.case
+    assert plain.counts.get("ambiguous", 0) > coded.counts.get("ambiguous", 0)

@@ -66,7 +66,7 @@ read_noise_dn = 2.0
     ("[grid]\nd_alpha_deg = 'five'\n", ["rig.toml", "grid.d_alpha_deg", "expected a number"]),
     ("[grid]\nd_alpha_deg = 90.0\n", ["rig.toml", "grid.d_alpha_deg", "out of range", "[0.5, 45]"]),
     ("[grid]\nd_beta_deg = 7.0\n", ["rig.toml", "[grid]", "whole number"]),
-    ("[[sensor]]\nname='Q1'\nbit_depth = 9\n", ["sensor[0].bit_depth", "not one of"]),
+    ("[[sensor]]\nname='Q1'\nbit_depth = 17\n", ["sensor[0].bit_depth", "out of range", "[8, 16]"]),
     ("[[sensor]]\nname='Q1'\nplane = 'YZ'\n", ["sensor[0].plane", "'XY'"]),
     ("[camera]\nx = 1\n", ["rig.toml", "unknown table [camera]"]),
     ("[rig]\nradius_mm = -3.0\n", ["rig.radius_mm", "out of range"]),

@@ -36,9 +36,24 @@ from .sources import FrameSet, iter_frames, open_frames
 from .tracking import PoseEstimate, RecoverConfig, Tracker, element_of_centre, extrapolate_pose
 
 __all__ = ["FrameSet", "scan_folder", "folder_frames", "recover_folder", "RecoverSummary", "pose_columns",
-           "parse_init"]
+           "parse_init", "CHUNK_FRAMES"]
 
 _OVERLAP = 3   # frames a chunk after the first tracks before its own first frame
+
+#: frames per chunk of a run on an engine (:mod:`gridvision.cluster`): about 2 s of tracking on
+#: one core, long against the scheduler's few milliseconds per task, short enough that a worker
+#: lost mid-chunk costs little and that the chunks in flight stay small in memory
+CHUNK_FRAMES = 2000
+
+#: in a worker process of a parallel run: the queue its chunk reports each finished frame to
+#: (set by the pool's initializer, :func:`_init_worker`), so the parent draws one progress bar
+_progress_queue = None
+
+
+def _init_worker(queue) -> None:
+    """Pool initializer of a parallel :func:`recover_folder`: keep the parent's progress queue."""
+    global _progress_queue
+    _progress_queue = queue
 
 
 def scan_folder(root: str | Path | None, rig: Rig, frame_rate_hz: float | None = None, **kw) -> FrameSet:
@@ -76,9 +91,13 @@ def parse_init(text: str, fs: FrameSet) -> np.ndarray | None:
         q = np.array([float(x) for x in text.split(",")])
         if q.shape != (4,):
             raise ValueError
-        return cv.matrix_from_quat_wxyz(q)
     except ValueError:
         raise ValueError(f"--init {text!r}: expected truth, absolute or a quaternion w,x,y,z") from None
+    from ._config import check_quaternions
+
+    # a quaternion far from unit norm is a typing error, not a rotation: refused, not normalised
+    check_quaternions(q[None], lambda i: f"--init {text}")
+    return cv.matrix_from_quat_wxyz(q)
 
 
 def folder_frames(rig: Rig, fs: FrameSet, lo: int = 0, hi: int | None = None):
@@ -111,6 +130,8 @@ def _track_chunk(args):
                       fresh=(lambda _: Tracker(rig, config)) if each else None):
         if bar is not None:
             bar.update(1)
+        if _progress_queue is not None and len(out) >= skip:
+            _progress_queue.put(1)
         out.append(step.estimates["recover"])
     if bar is not None:
         bar.close()
@@ -127,45 +148,65 @@ def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float,
     nearest the last ok pose is taken, and the chunk's frames are ``ok`` up to the first frame
     whose step did not itself keep the identity.
     """
-    import dataclasses
+    S = _stitch_rotation(prev, chunk[0] if chunk else None, rig, float(times[0]) if len(times) else 0.0,
+                         t_prev, t_prev2, thresholds)
+    if S is None:
+        return chunk
+    m = _stitch_prefix(chunk)
+    return [_stitched(e, S, rig) for e in chunk[:m]] + list(chunk[m:])
 
-    if not prev or not chunk or prev[-1].status != "ok" or chunk[0].R_stator_from_rotor is None:
-        return chunk
-    if chunk[0].status != "ambiguous" or not any(k in chunk[0].reason
-                                                 for k in ("plain grid acquired", "line codes read")):
-        return chunk
+
+def _stitch_rotation(prev: list, first, rig: Rig, t_first: float, t_prev: float, t_prev2: float,
+                     thresholds) -> np.ndarray | None:
+    """The spin ``S`` (3, 3) that carries the previous chunk's identity onto a chunk whose first
+    estimate is ``first`` (at ``t_first`` s), from the last two estimates ``prev`` (at
+    ``t_prev2``, ``t_prev``); None when continuity does not settle it (:func:`_stitch`)."""
+    if not prev or first is None or prev[-1].status != "ok" or first.R_stator_from_rotor is None:
+        return None
+    if first.status != "ambiguous" or not any(k in first.reason for k in ("plain grid acquired", "line codes read")):
+        return None
     from .judge import motion_allowance_rad
 
-    sym_deg = min(spin_symmetry_deg(rig.grid), chunk[0].spin_ambiguity_deg or 360.0)
+    sym_deg = min(spin_symmetry_deg(rig.grid), first.spin_ambiguity_deg or 360.0)
     sym = np.deg2rad(sym_deg)
     n = int(round(2 * np.pi / sym))
     R_prev = prev[-1].R_stator_from_rotor
-    dt = max(float(times[0]) - t_prev, 0.0)
+    dt = max(t_first - t_prev, 0.0)
     have_v = len(prev) >= 2 and prev[-2].status == "ok" and t_prev > t_prev2
     dt12 = t_prev - t_prev2 if have_v else 0.0
     hist = [(t_prev2, prev[-2].R_stator_from_rotor), (t_prev, R_prev)] if have_v else [(t_prev, R_prev)]
-    R_pred = extrapolate_pose(hist, float(times[0]))
-    R0 = chunk[0].R_stator_from_rotor
+    R_pred = extrapolate_pose(hist, t_first)
+    R0 = first.R_stator_from_rotor
     cands = [R0 @ cv.matrix_from_rotvec([m * sym, 0.0, 0.0]) for m in range(n)]
     ang = [float(cv.angle_between_rotations(R, R_pred)) for R in cands]
     m = int(np.argmin(ang))
     reach = motion_allowance_rad(dt, np.deg2rad(rig.rated_speed_deg_s), np.deg2rad(rig.rated_accel_deg_s2),
                                  have_v, thresholds, dt12)
     if not reach + ang[m] < sym:
-        return chunk
-    S = cv.matrix_from_rotvec([m * sym, 0.0, 0.0])
-    out = list(chunk)
-    for i, est in enumerate(out):
+        return None
+    return cv.matrix_from_rotvec([m * sym, 0.0, 0.0])
+
+
+def _stitch_prefix(chunk: list) -> int:
+    """How many leading estimates of ``chunk`` a stitch turns ``ok``: up to the first that is
+    not ambiguous or whose step did not itself keep the identity."""
+    for i, est in enumerate(chunk):
         if est.status != "ambiguous" or est.R_stator_from_rotor is None:
-            break
+            return i
         if i > 0 and not (est.evidence is not None and est.evidence.continuous):
-            break
-        R = est.R_stator_from_rotor @ S
-        out[i] = dataclasses.replace(est, R_stator_from_rotor=R, status="ok", reason="", spin_ambiguity_deg=0.0,
-                                     identity="continuity",
-                                     elements={c.name: element_of_centre(rig, c, R) for c in rig.cameras
-                                               if c.name in est.elements})
-    return out
+            return i
+    return len(chunk)
+
+
+def _stitched(est: PoseEstimate, S: np.ndarray, rig: Rig) -> PoseEstimate:
+    """``est`` with its spin turned by ``S`` and its identity settled by continuity."""
+    import dataclasses
+
+    R = est.R_stator_from_rotor @ S
+    return dataclasses.replace(est, R_stator_from_rotor=R, status="ok", reason="", spin_ambiguity_deg=0.0,
+                               identity="continuity",
+                               elements={c.name: element_of_centre(rig, c, R) for c in rig.cameras
+                                         if c.name in est.elements})
 
 
 @dataclass(frozen=True)
@@ -187,13 +228,15 @@ def pose_columns(rig: Rig) -> list[str]:
     return cols
 
 
-def _row(rig: Rig, frame: int, t: float, est: PoseEstimate) -> dict:
+def _row(rig: Rig, frame: int, t: float, est: PoseEstimate, pose: dict | None = None) -> dict:
+    """One poses-CSV row; ``pose``: this estimate's :func:`gridvision.io.truth_rows` row when the
+    caller converted a chunk's rotations at once (a rotation at a time costs about 0.6 ms)."""
     row = {"frame": frame, "t_s": f"{t:.9g}", "status": est.status, "reason": est.reason,
            "residual_px": "" if not np.isfinite(est.residual_px) else f"{est.residual_px:.4f}",
            "spin_ambiguity_deg": f"{est.spin_ambiguity_deg:g}", "solver": est.solver, "identity": est.identity,
            "protection_deg": f"{est.protection_deg:.6f}" if np.isfinite(est.protection_deg) else ""}
     if est.R_stator_from_rotor is not None:
-        r = gio.truth_rows(np.array([t]), est.R_stator_from_rotor[None])[0]
+        r = pose if pose is not None else gio.truth_rows(np.array([t]), est.R_stator_from_rotor[None])[0]
         for k in gio.TRUTH_COLUMNS[2:15]:
             row[k] = r[k]
         for k, v in zip(("std_x_deg", "std_y_deg", "std_z_deg"), est.std_deg):
@@ -209,11 +252,140 @@ def _row(rig: Rig, frame: int, t: float, est: PoseEstimate) -> dict:
     return row
 
 
+def _format_lines(rig: Rig, fs: FrameSet, lo: int, ests: list) -> list[str]:
+    """The poses-CSV lines of ``ests`` (frames ``lo``, ``lo + 1``, ...), as the CSV writer writes
+    them; the rotations are converted at once (one at a time costs about 0.6 ms a frame)."""
+    import csv
+    import io
+
+    Rs = [e.R_stator_from_rotor for e in ests if e.R_stator_from_rotor is not None]
+    poses = iter(gio.truth_rows(np.zeros(len(Rs)), np.array(Rs)) if Rs else ())
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=pose_columns(rig), lineterminator="\n")
+    out = []
+    for k, e in enumerate(ests, lo):
+        pose = next(poses) if e.R_stator_from_rotor is not None else None
+        w.writerow(_row(rig, int(fs.frames[k]), float(fs.t_s[k]), e, pose))
+        out.append(buf.getvalue())
+        buf.seek(0)
+        buf.truncate()
+    return out
+
+
+@dataclass(frozen=True)
+class _Finished:
+    """A chunk stitched and formatted on an engine's worker: its CSV lines, its status counts and,
+    when asked for, its estimates."""
+
+    lines: list
+    counts: dict
+    estimates: list | None
+
+
+def _track_on_worker(rig: Rig, config: RecoverConfig, fs: FrameSet, args: tuple) -> list:
+    """:func:`_track_chunk` on an engine's worker (``args``: a job without its rig, settings and
+    recording, which the engine sends once)."""
+    return _track_chunk((rig, config, fs, *args))
+
+
+def _chunk_head(ests: list) -> tuple:
+    """What the stitch of the next boundary needs of a tracked chunk: (first estimate, length of
+    the prefix a stitch would turn ok, last two estimates, length)."""
+    return ests[0] if ests else None, _stitch_prefix(ests), list(ests[-2:]), len(ests)
+
+
+def _finish_chunk(rig: Rig, fs: FrameSet, ests: list, lo: int, S, keep: bool) -> _Finished:
+    """A tracked chunk (frames ``lo``...) with the spin ``S`` applied to its stitchable prefix
+    (None: as tracked), formatted as CSV lines."""
+    if S is not None:
+        m = _stitch_prefix(ests)
+        ests = [_stitched(e, S, rig) for e in ests[:m]] + list(ests[m:])
+    counts: dict = {}
+    for e in ests:
+        counts[e.status] = counts.get(e.status, 0) + 1
+    return _Finished(_format_lines(rig, fs, lo, ests), counts, ests if keep else None)
+
+
+def _engine_chunks(engine, rig: Rig, config: RecoverConfig, fs: FrameSet, jobs: list, bounds: np.ndarray,
+                   each: bool, keep: bool):
+    """The chunks of ``jobs`` tracked, stitched and formatted on ``engine``, as :class:`_Finished`
+    in frame order.
+
+    The recording, rig and settings go to the engine once.  Per chunk this process fetches only
+    a head (:func:`_chunk_head`: three estimates), decides the stitch from the previous chunk's
+    tail (:func:`_stitch_rotation`, microseconds) and has the worker that holds the chunk apply
+    it and format the rows (:func:`_finish_chunk`), so what stays serial here is writing the
+    lines (README "Scaling out").  The next chunk's finishing runs while this one is written.
+    """
+    shared = [engine.share(x, name="recover-shared") for x in (rig, config, fs)]
+    tracked = [engine.submit(_track_on_worker, *shared, j[3:], name="recover-chunk") for j in jobs]
+    heads = [engine.submit(_chunk_head, t, name="recover-head") for t in tracked]
+    bar = engine.progress_bar(tracked, "recover")
+    finished, tail = [], []
+    try:
+        for c in range(len(jobs)):
+            lo = int(bounds[c])
+            first, m, last, length = engine.get(heads[c])
+            S = None
+            if not each:
+                S = _stitch_rotation(tail, first, rig, float(fs.t_s[lo]), float(fs.t_s[lo - 1]) if lo else 0.0,
+                                     float(fs.t_s[lo - 2]) if lo > 1 else 0.0, config.thresholds)
+            finished.append(engine.submit(_finish_chunk, shared[0], shared[2], tracked[c], lo, S, keep,
+                                          name="recover-rows"))
+            if S is not None:
+                last = [_stitched(e, S, rig) if length - len(last) + i < m else e for i, e in enumerate(last)]
+            tail = (tail + last)[-2:]
+            engine.drop(heads[c], tracked[c])
+            heads[c] = tracked[c] = None
+            if c > 0:
+                yield engine.get(finished[c - 1])
+                engine.drop(finished[c - 1])
+                finished[c - 1] = None
+        if finished:
+            yield engine.get(finished[-1])
+    finally:
+        # what is still held was not needed (an error, an interrupt): stop it; the shared
+        # inputs are only let go (cancelling them would reach tasks already let go)
+        engine.drop(*(h for h in (*tracked, *heads, *finished) if h is not None), cancel=True)
+        engine.drop(*shared)
+        if bar is not None:
+            bar.wait()
+
+
+def _track_parallel(jobs: list, workers: int, bar_total: int) -> list:
+    """:func:`_track_chunk` of every job in ``workers`` spawned processes, in job order; with
+    ``bar_total`` > 0 one progress bar (frames, on stderr) fed by the workers' queue."""
+    import multiprocessing as mp
+    import queue as queue_mod
+
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue() if bar_total else None
+    with ctx.Pool(workers, initializer=_init_worker, initargs=(q,)) as pool:
+        pending = pool.map_async(_track_chunk, jobs)
+        if q is not None:
+            from tqdm import tqdm
+
+            with tqdm(total=bar_total, unit="frame", file=sys.stderr, disable=None,
+                      desc=f"recover ({workers} processes)") as bar:
+                while not pending.ready():
+                    try:
+                        bar.update(q.get(timeout=0.2))
+                    except queue_mod.Empty:
+                        pass
+                try:                        # what the workers' queue feeders still carry
+                    while True:
+                        bar.update(q.get(timeout=0.1))
+                except queue_mod.Empty:
+                    pass
+        return pending.get()
+
+
 def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str = "absolute",
                    start_at_rest: bool = False,
                    config: RecoverConfig | None = None, workers: int = 1, progress: bool = False,
                    frame_rate_hz: float | None = None,
-                   frames: FrameSet | None = None) -> tuple[RecoverSummary, list[PoseEstimate]]:
+                   frames: FrameSet | None = None, engine=None, chunk_frames: int | None = None,
+                   keep: bool = True) -> tuple[RecoverSummary, list[PoseEstimate]]:
     """Recover every frame under ``root``; write ``out_csv`` atomically; return the estimates.
 
     ``init``: see :func:`parse_init`; with ``truth`` the tracker also starts from the truth's
@@ -221,6 +393,12 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
     (zero velocity; see :class:`gridvision.tracking.Tracker`).  ``frames``: the recording as
     :func:`gridvision.sources.open_frames` found it (videos, other names, ``--window``,
     ``--timestamps``); without it, :func:`scan_folder` of ``root`` at ``frame_rate_hz``.
+
+    ``engine``: a :class:`gridvision.cluster.Engine` (Dask) or :class:`gridvision.cluster.InProcess`
+    that tracks the chunks (``workers`` is then unused): contiguous chunks of ``chunk_frames``
+    frames (default :data:`CHUNK_FRAMES`, fewer when that leaves a worker idle), stitched in
+    frame order as they come back.  Rows are written as chunks arrive, so memory does not grow
+    with the recording; ``keep=False`` also returns no estimates (an empty list).
     """
     import time
 
@@ -237,29 +415,89 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
 
         init_w = truth_velocity(fs.truth_R, fs.t_s)
     n = len(fs.frames)
-    workers = max(1, min(workers, n // 8 or 1))
-    bounds = np.linspace(0, n, workers + 1).astype(int)
+    if engine is not None:
+        size = chunk_frames or min(CHUNK_FRAMES, -(-n // max(1, engine.workers)))
+        n_chunks = max(1, min(-(-n // max(1, size)), n // 8 or 1))
+    else:
+        n_chunks = max(1, min(workers, n // 8 or 1))
+    bounds = np.linspace(0, n, n_chunks + 1).astype(int)
     jobs = [(rig, config, fs, int(bounds[c]), int(bounds[c + 1]), init_R if c == 0 else None,
-             progress and workers == 1, init == "each", init_w if c == 0 else None) for c in range(workers)]
-    if workers == 1:
+             progress and n_chunks == 1 and engine is None, init == "each", init_w if c == 0 else None)
+            for c in range(n_chunks)]
+    if engine is not None:
+        chunks = _engine_chunks(engine, rig, config, fs, jobs, bounds, init == "each", keep)
+    elif n_chunks == 1:
         chunks = [_track_chunk(jobs[0])]
     else:
-        import multiprocessing as mp
-
-        with mp.get_context("spawn").Pool(workers) as pool:
-            chunks = pool.map(_track_chunk, jobs)
+        chunks = _track_parallel(jobs, n_chunks, n if progress else 0)
     results: list[PoseEstimate] = []
-    for c, ch in enumerate(chunks):
-        lo = int(bounds[c])
-        results.extend(ch if init == "each" else
-                       _stitch(results, ch, rig, fs.t_s[lo:], float(fs.t_s[lo - 1]) if lo else 0.0,
-                               float(fs.t_s[lo - 2]) if lo > 1 else 0.0, config.thresholds))
-    rows = [_row(rig, int(f), float(t), e) for f, t, e in zip(fs.frames, fs.t_s, results)]
+    counts = dict.fromkeys(("ok", "ambiguous", "lost", "bad-image"), 0)
+    tail: list[PoseEstimate] = []         # the last two estimates: all that the stitch looks at
     out_csv = Path(out_csv)
     out_csv.parent.mkdir(parents=True, exist_ok=True)
-    gio.atomic_write_text(out_csv, gio.csv_text(rows, pose_columns(rig)))
-    counts = {s: sum(e.status == s for e in results) for s in ("ok", "ambiguous", "lost", "bad-image")}
-    if progress:
-        print(f"recovered {n} frames: " + ", ".join(f"{v} {k}" for k, v in counts.items()),
-              file=sys.stderr)
+    with _CsvStream(out_csv, pose_columns(rig)) as out:
+        for c, got in enumerate(chunks):
+            lo = int(bounds[c])
+            if isinstance(got, _Finished):       # stitched and formatted on the engine
+                for line in got.lines:
+                    out.write_line(line)
+                for k, v in got.counts.items():
+                    counts[k] = counts.get(k, 0) + v
+                if keep:
+                    results.extend(got.estimates)
+                continue
+            ch = got
+            if init != "each":
+                ch = _stitch(tail, got, rig, fs.t_s[lo:], float(fs.t_s[lo - 1]) if lo else 0.0,
+                             float(fs.t_s[lo - 2]) if lo > 1 else 0.0, config.thresholds)
+            for line, e in zip(_format_lines(rig, fs, lo, ch), ch):
+                out.write_line(line)
+                counts[e.status] = counts.get(e.status, 0) + 1
+            if keep:
+                results.extend(ch)
+            tail = (tail + list(ch[-2:]))[-2:]
     return RecoverSummary(out_csv, n, counts, time.perf_counter() - t0), results
+
+
+class _CsvStream:
+    """A CSV written row by row to a temporary file beside ``path`` and renamed into place on a
+    clean exit (readers see the old file or the whole new one; the file gets the umask's mode)."""
+
+    def __init__(self, path: Path, columns):
+        self.path, self.columns = path, list(columns)
+
+    def __enter__(self):
+        import csv
+        import os
+        import tempfile
+
+        from ._resources import file_mode
+
+        fd, self.tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        os.fchmod(fd, file_mode())
+        self.fh = os.fdopen(fd, "w", newline="")
+        self.writer = csv.DictWriter(self.fh, fieldnames=self.columns, lineterminator="\n")
+        self.writer.writeheader()
+        return self
+
+    def write(self, row: dict) -> None:
+        self.writer.writerow(row)
+
+    def write_line(self, line: str) -> None:
+        """A row already formatted (:func:`_format_lines`)."""
+        self.fh.write(line)
+
+    def __exit__(self, exc_type, exc, tb):
+        import os
+
+        try:
+            if exc_type is None:
+                self.fh.flush()
+                os.fsync(self.fh.fileno())
+            self.fh.close()
+            if exc_type is None:
+                os.replace(self.tmp, self.path)
+        finally:
+            if os.path.exists(self.tmp):
+                os.unlink(self.tmp)
+        return False

@@ -22,6 +22,9 @@ Suites:
 * ``integrity`` the hostile-input corpus (:mod:`gridvision.hostile`, all but its file classes)
   run in memory: per class, availability (share of frames ``ok``) and integrity (wrong-ok
   count, the largest error / protection level ratio, ``ok`` frames above 0.5 deg)
+* ``motor``   the spherical motor's closed loop (:mod:`gridvision.motorsim`) on a Table 2 motion:
+  tracking error with true-state feedback against the encoder in the loop (and a perfect
+  sensor with the encoder's timing), against frame rate and readout window size
 
 Every suite counts **wrong-ok** frames: ``ok`` frames whose error exceeds their own
 ``protection_deg`` (an ``ok`` frame without a finite protection level makes no promise and
@@ -30,7 +33,9 @@ counts too), and the largest error / protection ratio.
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -46,13 +51,28 @@ from .trajectory import Trajectory, constant_rate, random_cone, table2, table2_r
 from .window import Window
 
 __all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_cases", "run_bench", "write_report",
-           "integrity_cases", "WRONG_OK_DEG"]
+           "integrity_cases", "motor_cases", "WRONG_OK_DEG"]
 
-SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion", "integrity")
+SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion", "integrity", "motor")
 
 #: an ok frame farther than this from the truth is "a wrong answer that looks right" whatever
 #: its protection level says (the ok_above_0.5deg count)
 WRONG_OK_DEG = 0.5
+
+#: whether the cases draw transient progress bars (frames, or cases of a suite) on stderr: set
+#: for the duration of :func:`run_bench` by its ``case_progress``
+_CASE_BARS: contextvars.ContextVar[bool] = contextvars.ContextVar("gridvision_bench_case_bars", default=False)
+
+
+def _bar_iter(items, desc: str, total: int | None = None, unit: str = "frame"):
+    """``items`` as they are, or wrapped in a transient tqdm bar when case bars are on (drawn on a
+    terminal only)."""
+    if not _CASE_BARS.get():
+        return items
+    from tqdm import tqdm
+
+    return tqdm(items, desc=desc, total=total, unit=unit, file=sys.stderr, leave=False, dynamic_ncols=True,
+                disable=None)
 
 
 
@@ -194,7 +214,8 @@ def run_cases(suite: str, configs: dict, rig: Rig, traj: Trajectory, *, init: st
     series = {n: {"t_s": [], "R": [], "status": [], "err": []} for n in names} if keep_series else None
     win_used = {n: None for n in names}
     apart = {n: 0.0 for n in names}
-    for step in drive(rendered(rig, traj), trackers, fresh=new_tracker if init == "each" else None):
+    for step in _bar_iter(drive(rendered(rig, traj), trackers, fresh=new_tracker if init == "each" else None),
+                          f"{suite}: {', '.join(names)}", len(traj)):
         i = step.frame.index
         R_true = traj.R_stator_from_rotor[i]
         first = step.estimates[names[0]]
@@ -265,12 +286,40 @@ def _table2_side_by_side(res: CaseResult, traj: Trajectory) -> list[dict]:
     return out
 
 
-def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> dict:
-    """Run the suites; returns {"cases": [CaseResult...], "table2": rows, "plots_data": ...}."""
+NOISE_PRESETS = ("as-given", "realistic")
+
+
+def rig_as_run(rig: Rig, noise_preset: str = "as-given") -> Rig:
+    """The rig the suites run: ``as-given`` (the rig's own [noise] and [blur]), or ``realistic``
+    (:func:`gridvision.rig.with_sensor_noise`: 2 DN read noise, 0.7 px defocus, replacing the
+    rig's)."""
+    if noise_preset not in NOISE_PRESETS:
+        raise ValueError(f"noise preset {noise_preset!r}: choose one of {', '.join(NOISE_PRESETS)}")
+    return with_sensor_noise(rig) if noise_preset == "realistic" else rig
+
+
+def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None, case_progress: bool = False,
+              noise_preset: str = "as-given") -> dict:
+    """Run the suites on ``rig_as_run(rig, noise_preset)``; returns {"cases": [CaseResult...],
+    "table2": rows, "plots_data": ..., "rig_as_run": the rig}.
+
+    ``progress``: called with each suite's name as it starts; ``case_progress``: every case draws
+    a transient progress bar (its frames, or the suite's cases) on stderr.  The noise suite
+    sweeps noise and blur itself, on the rig's other settings."""
+    rig = rig_as_run(rig, noise_preset)
+    token = _CASE_BARS.set(bool(case_progress))
+    try:
+        return _run_suites(rig, suites, quick, progress)
+    finally:
+        _CASE_BARS.reset(token)
+
+
+def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
+    """The body of :func:`run_bench`."""
     say = progress or (lambda msg: None)
     cases: list[CaseResult] = []
     extra: dict = {}
-    base_noisy = with_sensor_noise(rig)
+    base_noisy = rig                 # as run: noise_preset applied by run_bench
     cam0 = rig.sensors[0]
     if "table2" in suites:
         say("table2")
@@ -286,7 +335,8 @@ def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> di
         say("random")
         n = 12 if quick else 300
         traj = random_cone(n, rig.max_inclination_deg, seed=5)
-        cases.append(run_case("random", f"cone {rig.max_inclination_deg:g} deg, plain, acquired", base_noisy, traj,
+        plain = dataclasses.replace(base_noisy, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind="none")))
+        cases.append(run_case("random", f"cone {rig.max_inclination_deg:g} deg, plain, acquired", plain, traj,
                               init="each", window="full"))
         grey = dataclasses.replace(base_noisy, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind="grey")))
         cases.append(run_case("random", f"cone {rig.max_inclination_deg:g} deg, grey-coded, acquired", grey, traj,
@@ -352,7 +402,86 @@ def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None) -> di
     if "integrity" in suites:
         say("integrity")
         cases.extend(integrity_cases(quick))
-    return {"cases": cases, **extra}
+    if "motor" in suites:
+        say("motor")
+        cases.extend(motor_cases(rig, quick))
+    return {"cases": cases, "rig_as_run": rig, **extra}
+
+
+def motor_cases(rig: Rig, quick: bool = True, duration_s: float | None = None,
+                motor: str | None = None) -> list[CaseResult]:
+    """The motor's closed loop (:func:`gridvision.motorsim.simulate`) on the ``table2-short``
+    motion (the paper's XYz group, 0.6 s moves) with the first motor preset and the patent's
+    allocation, the rig noisy (2 DN, 0.7 px): true-state feedback; a perfect sensor with the
+    encoder's timing (``delayed``) and the encoder itself against the frame rate (quarter
+    window; the readout's 482 fps and slower), with the controller's rotor model exact and with
+    its inertia 20 % off (so that predicting over the latency is not exact); the encoder against
+    the window size (each at its readout rate); the encoder without latency compensation
+    (``hold``); truth and encoder with the ``newton`` allocation (smooth currents).  The quick
+    size runs 0.6 s of the motion at two frame rates and two windows, the full size the whole
+    2.6 s at four and four.  Per case ``extra`` holds the tracking
+    error (deg), the frame rate and latency, the allocation energy and the clamp share; the
+    encoder's frames are counted and judged as in the other suites.
+    """
+    from . import motorsim as ms
+    from .motor import MOTOR_PRESETS, load_motor
+    from .readout import quarter_window
+
+    m = load_motor(motor or MOTOR_PRESETS[0])
+    plant = ms.RotorPlant.from_motor(m)
+    ref = ms.load_reference("table2-short")
+    T = duration_s if duration_s is not None else (0.6 if quick else None)
+    noisy = rig
+    s0 = noisy.sensors[0]
+    q = quarter_window(s0)
+    qfps = ms.encoder_frame_rate_hz(noisy, q)
+
+    def centred(frac: float) -> str:
+        h, w = int(s0.height_px * frac), int(s0.width_px * frac)
+        r0, c0 = (s0.height_px - h) // 2, (s0.width_px - w) // 2
+        return f"{r0}-{r0 + h - 1}:{c0}-{c0 + w - 1}"
+
+    rates = (120.0, qfps) if quick else (60.0, 120.0, 240.0, qfps)
+    fracs = (1.0,) if quick else (0.35, 0.75, 1.0)
+    runs = [("truth", "-", dict(feedback="truth")),
+            ("truth, model inertia +20 %", "-", dict(feedback="truth", model_inertia_error=0.2))]
+    for err, tag in ((0.0, ""), (0.2, ", model inertia +20 %")):
+        for f in rates:
+            rate = dict(frame_rate_hz=f) if f != qfps else {}
+            runs += [(f"{fb}, quarter, {f:.0f} fps{tag}", "quarter", dict(feedback=fb, model_inertia_error=err, **rate))
+                     for fb in ("delayed", "encoder")]
+    for fr in fracs:
+        label = "full" if fr == 1.0 else f"{fr:g} x {fr:g}"
+        runs.append((f"encoder, window {label}", label, dict(feedback="encoder", window=centred(fr))))
+    runs.append((f"encoder, quarter, {qfps:.0f} fps, hold (no prediction)", "quarter",
+                 dict(feedback="encoder", prediction="hold")))
+    runs += [("truth, newton allocation", "-", dict(feedback="truth", allocation="newton")),
+             (f"encoder, quarter, {qfps:.0f} fps, newton allocation", "quarter",
+              dict(feedback="encoder", allocation="newton"))]
+    out = []
+    for name, wlabel, kw in _bar_iter(runs, "motor: closed-loop runs", len(runs), unit="run"):
+        cfg = ms.SimConfig(**kw)
+        r = ms.simulate(plant, ms.motor_actuator(m, cfg.allocation), ref, noisy, cfg, duration_s=T)
+        s = r.summary()
+        res = CaseResult("motor", name, wrong_ok=None if cfg.feedback != "encoder" else 0)
+        if cfg.feedback == "encoder":
+            err = rotation_errors_deg(r.frame_R, r.frame_R_true)
+            for k in range(len(r.frame_status)):
+                res.record(str(r.frame_status[k]), err[k] if r.frame_status[k] == "ok" else None,
+                           r.frame_protection_deg[k])
+        res.readout_fps = r.frame_rate_hz
+        res.extra.update({
+            "feedback": cfg.feedback, "prediction": cfg.prediction, "allocation": cfg.allocation,
+            "window": r.window or "-", "window_label": wlabel,
+            "frame_rate_hz": r.frame_rate_hz, "latency_ms": 1e3 * r.latency_s,
+            "model_inertia_error": cfg.model_inertia_error, "motion": ref.name, "duration_s": s["duration_s"],
+            "motor": m.name, "tracking_rms_deg": s["tracking_error_rms_deg"],
+            "tracking_max_deg": s["tracking_error_max_deg"], "energy_A2_s": s["energy_integral_A2_s"],
+            "clamped_fraction": s["clamped_fraction"], "allocation_fallbacks": s["allocation_fallbacks"],
+            "current_step_rms_A": s["current_step_rms_A"], "loop_seconds": r.seconds,
+            "coast_ticks": s["coast_ticks"]})
+        out.append(res)
+    return out
 
 
 def integrity_cases(quick: bool = True, classes=None) -> list[CaseResult]:
@@ -368,7 +497,8 @@ def integrity_cases(quick: bool = True, classes=None) -> list[CaseResult]:
     from . import hostile
 
     out: dict[str, CaseResult] = {}
-    for case in hostile.corpus(quick=quick, classes=classes, include_files=False):
+    for case in _bar_iter(hostile.corpus(quick=quick, classes=classes, include_files=False), "integrity: hostile cases",
+                          unit="case"):
         _ = case.frames      # rendered (and cached across cases) before the timed recovery
         run = hostile.run_in_memory(case)
         res = out.setdefault(case.cls, CaseResult("integrity", case.cls,
@@ -415,14 +545,15 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
     t_inc = time.perf_counter() - t0
     idx = np.minimum(np.searchsorted(traj.t_s, runs["so3"].t_s), len(traj) - 1)
     R_true = traj.R_stator_from_rotor[idx]
-    noisy = with_sensor_noise(rig)
+    noisy = rig
     tracker = Tracker(noisy, init_R=traj.R_stator_from_rotor[0],
                       init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s))
     step = max(1, int(round(spec.frame_rate_hz / grid_rate_hz)))
     ia = np.arange(0, len(traj), step)
     grid = CaseResult("fusion", f"grid encoder alone, {grid_rate_hz:g} Hz")
     R_abs = np.full((len(ia), 3, 3), np.nan)
-    for n, st in enumerate(drive(rendered(noisy, traj, frames=ia), {"grid": tracker})):
+    for n, st in enumerate(_bar_iter(drive(rendered(noisy, traj, frames=ia), {"grid": tracker}),
+                                     "fusion: grid encoder", len(ia))):
         i, est = st.frame.index, st.estimates["grid"]
         grid.render_s += st.frame.render_s
         grid.recover_s += st.seconds["grid"]

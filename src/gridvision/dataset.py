@@ -52,6 +52,36 @@ def _render_chunk(indices: list[int]) -> int:
     return len(indices)
 
 
+#: in a Dask worker (:func:`_render_encoded`): the renderer of the last (rig, backend, windows)
+_ENGINE_RENDERER: dict = {}
+
+
+def _render_encoded(rig: Rig, backend: str, windows: dict, frames: list) -> list:
+    """A chunk of frames on an engine's worker: ``frames`` = [(index, exposure poses)] ->
+    [(index, {sensor: PNG bytes})] (encoded as :func:`gridvision.io.write_frame` writes them)."""
+    import cv2
+
+    key = (rig, backend, tuple(sorted(windows.items())))
+    if key not in _ENGINE_RENDERER:
+        from .render import RigRenderer
+
+        for old in _ENGINE_RENDERER.values():
+            old.close()
+        _ENGINE_RENDERER.clear()
+        _ENGINE_RENDERER[key] = RigRenderer(rig, backend, windows)
+    r = _ENGINE_RENDERER[key]
+    out = []
+    for i, poses in frames:
+        enc = {}
+        for name, img in r.render(poses, frame_index=i).items():
+            ok, buf = cv2.imencode(".png", img)
+            if not ok:
+                raise OSError(f"frame {i} of {name}: could not encode PNG")
+            enc[name] = buf.tobytes()
+        out.append((i, enc))
+    return out
+
+
 def render_workers(rig: Rig, windows: Mapping[str, Window], workers: int, chunks: int) -> int:
     """Processes for a render: no more than the usable CPUs, the chunks of frames, or the
     renderers that fit in memory; a renderer that does not fit even once is refused
@@ -68,7 +98,7 @@ def render_workers(rig: Rig, windows: Mapping[str, Window], workers: int, chunks
 def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
                    backend: str = "exact", windows: Mapping[str, Window] | None = None,
                    workers: int = 1, force: bool = False, progress: bool = False,
-                   command: str = "") -> RenderSummary:
+                   command: str = "", engine=None) -> RenderSummary:
     """Render every frame of ``trajectory`` for every sensor of ``rig`` into ``out_dir``.
 
     The folder is built under a temporary name and renamed into place when complete
@@ -78,6 +108,10 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
     number of 16-frame chunks and to the renderers that fit in memory; a size that would not
     fit in memory even once is refused up front
     (:class:`gridvision._resources.ResourceError`, with the figures).
+
+    ``engine``: a :class:`gridvision.cluster.Engine` (Dask) renders chunks of 64 frames on its
+    workers (``workers`` is then unused); they send back the encoded PNGs, which this process
+    writes, so the workers need not see ``out_dir``.
     """
     import time
 
@@ -92,12 +126,25 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
     n = len(trajectory)
     chunks = [list(range(i, min(n, i + 16))) for i in range(0, n, 16)]
     check_memory(n * TRUTH_BYTES_PER_FRAME, f"writing the truth table of {n} frames")
-    workers = render_workers(rig, windows, workers, len(chunks))
+    if engine is not None:
+        check_render_memory(rig, {**{c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}, **windows})
+        workers = engine.workers
+    else:
+        workers = render_workers(rig, windows, workers, len(chunks))
     with gio.staged_directory(out_dir, force=force) as tmp:
         for name in names:
             (tmp / name).mkdir()
-        bar = _progress(n, progress)
-        if workers <= 1:
+        bar = _progress(n, progress and engine is None)
+        if engine is not None:
+            e, k = rig.blur.exposure_s, rig.blur.motion_samples
+            jobs = ([(i, trajectory.exposure_poses(i, e, k)) for i in range(a, min(n, a + 64))]
+                    for a in range(0, n, 64))
+            for done in engine.map_ordered(_render_encoded, ((j,) for j in jobs), name="render-chunk",
+                                           shared=(rig, backend, windows), ordered=False):
+                for i, enc in done:
+                    for name, data in enc.items():
+                        gio.frame_path(tmp, name, i).write_bytes(data)
+        elif workers <= 1:
             _init_worker(rig, backend, windows, trajectory, str(tmp))
             try:
                 for c in chunks:
@@ -123,7 +170,8 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
             "rig": rig.name,
             "backend": backend,
             "frames": n,
-            "frame_rate_hz": float(1.0 / np.median(np.diff(trajectory.t_s))) if n > 1 else None,
+            # 9 significant digits, as t_s is written: 30.0, not 1 / 0.0333... = 30.000000000000107
+            "frame_rate_hz": float(f"{1.0 / np.median(np.diff(trajectory.t_s)):.9g}") if n > 1 else None,
             "command": command,
             "sensors": [
                 {"name": c.name, "width_px": c.width_px, "height_px": c.height_px,

@@ -43,8 +43,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from . import conventions as cv
-from ._config import ConfigError, read_text_file
-from .trajectory import CSV_CONVENTIONS, matrix_from_columns
+from ._config import ConfigError
+from .trajectory import CSV_CONVENTIONS, matrix_from_columns, read_csv_rows
 
 __all__ = ["PoseTable", "Comparison", "ERROR_COLUMNS", "STATUS_ORDER", "read_pose_table", "compare_poses",
            "compare_files", "summary_lines", "errors_csv_text", "summary_json", "plot_errors_over_time",
@@ -146,19 +146,7 @@ def read_pose_table(path: str | Path, what: str = "pose file", require_pose: boo
     ``require_pose`` (a truth) also a row without an orientation.
     """
     path = Path(path)
-    text = read_text_file(path, what)
-    numbered = [(k + 1, line) for k, line in enumerate(text.splitlines())
-                if line.strip() and not line.lstrip().startswith("#")]
-    if not numbered:
-        raise ConfigError(f"{path}: empty {what} (expected a header line, then one row per orientation)")
-    records = list(csv.reader(line for _, line in numbered))
-    header, body = [h.strip() for h in records[0]], records[1:]
-    linenos = [k for k, _ in numbered][1:]
-    if not body:
-        raise ConfigError(f"{path}: no data rows")
-    dup = sorted({h for h in header if header.count(h) > 1})
-    if dup:
-        raise ConfigError(f"{path}: row {numbered[0][0]}: column {dup[0]!r} appears twice")
+    header, body, linenos = read_csv_rows(path, what)
     if "t_s" not in header:
         raise ConfigError(f"{path}: missing column 't_s' (columns: {', '.join(header)})")
     found = [c for c in PREFERENCE if set(CSV_CONVENTIONS[c]) <= set(header)]

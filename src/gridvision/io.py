@@ -63,6 +63,15 @@ def atomic_write_text(path: str | Path, text: str) -> None:
         raise
 
 
+def _check_field_count(path, line: int, r: dict) -> None:
+    """A csv.DictReader row with more or fewer fields than the header is refused, naming the row."""
+    if None in r:
+        raise ValueError(f"{path}: row {line}: {len(r) - 1 + len(r[None])} fields, the header has {len(r) - 1}")
+    if any(v is None for v in r.values()):
+        raise ValueError(f"{path}: row {line}: {sum(v is not None for v in r.values())} fields, the "
+                         f"header has {len(r)}")
+
+
 def truth_rows(t_s: np.ndarray, R_stator_from_rotor: np.ndarray, labels=()) -> list[dict]:
     """Truth table rows: quaternion (w, x, y, z) of R_stator_from_rotor, patent and paper angles
     in degrees (conventions in ``gridvision.conventions``)."""
@@ -123,12 +132,7 @@ def read_truth(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     q = np.empty((len(rows), 4))
     for i, r in enumerate(rows):
         line = i + 2
-        if None in r:
-            raise ValueError(f"{path}: row {line}: {len(r) - 1 + len(r[None])} fields, the header has "
-                             f"{len(r) - 1}")
-        if any(v is None for v in r.values()):
-            raise ValueError(f"{path}: row {line}: {sum(v is not None for v in r.values())} fields, the "
-                             f"header has {len(r)}")
+        _check_field_count(path, line, r)
         try:
             frame[i] = int(r["frame"])
             t[i] = float(r["t_s"])
@@ -342,12 +346,7 @@ def read_timestamps(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     line_of = {}
     for i, r in enumerate(rows):
         line = i + 2
-        if None in r:
-            raise ValueError(f"{path}: row {line}: {len(r) - 1 + len(r[None])} fields, the header has "
-                             f"{len(r) - 1}")
-        if any(v is None for v in r.values()):
-            raise ValueError(f"{path}: row {line}: {sum(v is not None for v in r.values())} fields, the "
-                             f"header has {len(r)}")
+        _check_field_count(path, line, r)
         try:
             frame[i] = int(r["frame"])
         except ValueError:

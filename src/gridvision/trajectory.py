@@ -22,6 +22,7 @@ from ._config import ConfigError, check_quaternions, from_mapping, load_toml, pa
 
 __all__ = ["Trajectory", "TrajectorySpec", "table2_rows", "table2", "constant_rate",
            "random_cone", "from_csv", "load_trajectory", "TABLE2_GROUPS", "CSV_CONVENTIONS", "matrix_from_columns",
+           "read_csv_rows",
            "BUILTIN", "DEMO_FRAME_RATE_HZ"]
 
 TABLE2_GROUPS = ("X", "Y", "XY", "z", "Yz", "XYz")
@@ -254,6 +255,25 @@ def matrix_from_columns(convention: str, values: np.ndarray, where_row=lambda i:
     raise ValueError(f"unknown orientation convention {convention!r} (conventions: {', '.join(CSV_CONVENTIONS)})")
 
 
+def read_csv_rows(path: Path, what: str) -> tuple[list[str], list[list[str]], list[int]]:
+    """(header, rows, line number of each row) of a CSV of orientations; blank lines and lines
+    starting with ``#`` are skipped.  An empty file, no data rows or a repeated column is a
+    :class:`ConfigError` naming the file (and the header's line)."""
+    text = read_text_file(path, what)
+    numbered = [(k + 1, line) for k, line in enumerate(text.splitlines())
+                if line.strip() and not line.lstrip().startswith("#")]
+    if not numbered:
+        raise ConfigError(f"{path}: empty {what} (expected a header line, then one row per orientation)")
+    records = list(csv.reader(line for _, line in numbered))
+    header, body = [h.strip() for h in records[0]], records[1:]
+    if not body:
+        raise ConfigError(f"{path}: no data rows")
+    dup = sorted({h for h in header if header.count(h) > 1})
+    if dup:
+        raise ConfigError(f"{path}: row {numbered[0][0]}: column {dup[0]!r} appears twice")
+    return header, body, [k for k, _ in numbered][1:]
+
+
 def from_csv(path: str | Path, frame_rate_hz: float | None = None) -> Trajectory:
     """Read ``t_s`` plus one convention's columns (see ``CSV_CONVENTIONS``), resample by slerp.
 
@@ -264,19 +284,7 @@ def from_csv(path: str | Path, frame_rate_hz: float | None = None) -> Trajectory
     (``QUAT_NORM_TOLERANCE``; nearer ones are normalised).
     """
     path = Path(path)
-    text = read_text_file(path, "trajectory CSV")
-    numbered = [(k + 1, line) for k, line in enumerate(text.splitlines())
-                if line.strip() and not line.lstrip().startswith("#")]
-    if not numbered:
-        raise ConfigError(f"{path}: empty (expected a header line, then one row per orientation)")
-    records = list(csv.reader(line for _, line in numbered))
-    header, body = [h.strip() for h in records[0]], records[1:]
-    linenos = [k for k, _ in numbered][1:]
-    if not body:
-        raise ConfigError(f"{path}: no data rows")
-    dup = sorted({h for h in header if header.count(h) > 1})
-    if dup:
-        raise ConfigError(f"{path}: row {numbered[0][0]}: column {dup[0]!r} appears twice")
+    header, body, linenos = read_csv_rows(path, "trajectory CSV")
     cols = set(header)
     if "t_s" not in cols:
         raise ConfigError(f"{path}: missing column 't_s' (columns: {', '.join(header)})")

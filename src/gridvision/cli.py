@@ -777,7 +777,7 @@ def _cmd_demo(args) -> int:
 def _cmd_warmup(args) -> int:
     from .warmup import cache_dir, warm_up
 
-    print(f"gridvision warmup: compiling the numba kernels of tracking and rendering (cache: {cache_dir()}) ...",
+    print(f"gridvision warmup: compiling the numba kernels of tracking, rendering and the motor (cache: {cache_dir()}) ...",
           file=sys.stderr)
     print(f"gridvision warmup: done in {warm_up():.1f} s; later commands load the compiled kernels", file=sys.stderr)
     return EXIT_OK

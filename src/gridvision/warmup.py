@@ -1,11 +1,13 @@
 """Compile the numba kernels once, ahead of the first real command (``gridvision warmup``).
 
-The compiled inner loops of tracking and rendering (:mod:`gridvision._kernels`) are compiled by
+The compiled inner loops of tracking and rendering (:mod:`gridvision._kernels`) and of the motor
+(:mod:`gridvision._motorkernels`, :mod:`gridvision._rotor`) are compiled by
 numba on first use and cached on disk (``cache=True``: next to the package's sources in
 ``__pycache__``, or under ``NUMBA_CACHE_DIR``).  Without a cache the first command would spend
 tens of seconds compiling in silence.  :func:`warm_up` runs every kernel once with each
 argument type recovery and rendering pass it -- 8- and 16-bit and float frames, whole frames and
-readout windows, both solvers, acquisition, the compiled and the numpy image formation -- so that
+readout windows, both solvers, acquisition, the compiled and the numpy image formation, the motor's
+allocations and its integrator -- so that
 later commands only load the cache.  ``./run``'s install step calls it (``gridvision warmup``);
 after a ``pip install`` run it once yourself.  It is idempotent: with a warm cache it takes a
 second or two.
@@ -32,8 +34,8 @@ def cache_dir() -> str:
 
 
 def warm_up() -> float:
-    """Compile (or load from numba's on-disk cache) every kernel of tracking and rendering for
-    the argument types they are called with; returns the seconds it took."""
+    """Compile (or load from numba's on-disk cache) every kernel of tracking, rendering and the
+    motor for the argument types they are called with; returns the seconds it took."""
     from . import _kernels as k
     from . import extract, judge, solvers
     from .readout import quarter_window
@@ -87,4 +89,24 @@ def warm_up() -> float:
     solvers.residuals_px(R, obs, g, base.radius_mm)
     judge.protection_rad(H, r, judge.Thresholds())
     judge.local_scatter_px(r, lp.index, lp.frac, np.ones(len(lp), bool))
+    _warm_motor()
     return time.perf_counter() - t0
+
+
+def _warm_motor() -> None:
+    """The motor's compiled kernels (:mod:`gridvision._motorkernels`, :mod:`gridvision._rotor`):
+    one allocation of each kind and a few integrator steps of the closed loop."""
+    from . import motorsim as ms
+    from .motor import MOTOR_PRESETS, allocate, allocate_many, load_motor
+
+    R = np.eye(3)
+    tau = np.array([0.3, -0.2, 0.1])
+    for name in MOTOR_PRESETS:
+        m = load_motor(name)
+        allocate(m, R, tau, method="patent")
+        allocate(m, R, tau, method="patent", clamp="scale")
+        allocate_many(m, np.repeat(R[None], 4, 0), np.repeat(tau[None], 4, 0), method="patent")
+        act = ms.motor_actuator(m)
+        act(R, tau)
+        plant = ms.RotorPlant.from_motor(m)
+        ms.propagate(plant, R, np.zeros(3), tau, 0.002, 0.001)

@@ -100,6 +100,20 @@ def parse_init(text: str, fs: FrameSet) -> np.ndarray | None:
     return cv.matrix_from_quat_wxyz(q)
 
 
+def start_state(init: str, fs: FrameSet, start_at_rest: bool = False) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The tracker's start for ``--init`` (:func:`parse_init`): (R_stator_from_rotor or None,
+    angular velocity rad/s or None).  ``truth`` also gives the truth's velocity at the first
+    frame; ``start_at_rest`` says a given start is at rest (zero velocity)."""
+    init_R = parse_init(init, fs)
+    if init_R is not None and start_at_rest:
+        return init_R, np.zeros(3)
+    if init == "truth":
+        from .sequence import truth_velocity
+
+        return init_R, truth_velocity(fs.truth_R, fs.t_s)
+    return init_R, None
+
+
 def folder_frames(rig: Rig, fs: FrameSet, lo: int = 0, hi: int | None = None):
     """The frames ``lo..hi`` of a recording as :class:`gridvision.sequence.Frame`
     (:func:`gridvision.sources.iter_frames`: a missing or unreadable frame is a problem naming its
@@ -405,15 +419,7 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
     t0 = time.perf_counter()
     config = config or RecoverConfig()
     fs = frames if frames is not None else scan_folder(root, rig, frame_rate_hz)
-    init_R = parse_init(init, fs)
-    init_w = None
-    if init_R is not None and start_at_rest:
-        init_w = np.zeros(3)
-    elif init == "truth":
-        # the truth's state at the first frame: its pose and its angular velocity
-        from .sequence import truth_velocity
-
-        init_w = truth_velocity(fs.truth_R, fs.t_s)
+    init_R, init_w = start_state(init, fs, start_at_rest)
     n = len(fs.frames)
     if engine is not None:
         size = chunk_frames or min(CHUNK_FRAMES, -(-n // max(1, engine.workers)))

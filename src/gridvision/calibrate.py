@@ -336,17 +336,7 @@ def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tu
         return x.reshape(n_s, n_p)
 
     def residuals(c, Rf):
-        x = camera_x(c)
-        r = np.empty(len(assoc))
-        for s, cam in enumerate(cams):
-            sel = assoc.sensor == s
-            if not sel.any():
-                continue
-            p = _CameraModel(cam, x[s]).sphere_points(assoc.uv_px[sel], rig.radius_mm) / rig.radius_mm
-            p_rot = np.einsum("nji,nj->ni", Rf[assoc.frame[sel]], p)
-            r[sel] = _line_residuals_px(p_rot, assoc.family[sel], assoc.index[sel], assoc.mm_per_px[sel],
-                                        rig.grid, rig.radius_mm)
-        return r
+        return _point_residuals(rig, assoc, camera_x(c), Rf)
 
     def turned(Rf, w):
         return np.einsum("fij,fjk->fik", Rf, np.array([exp_so3(v) for v in w]))
@@ -392,15 +382,9 @@ def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tu
         Jc, Jp = jacobian(c, Rf, r)
         wgt = np.where(np.abs(r) <= huber_px, 1.0, huber_px / np.maximum(np.abs(r), 1e-12)) / _NOISE_PX**2
         # normal equations, poses eliminated per frame
-        A = (Jc * wgt[:, None]).T @ Jc + np.diag(1.0 / sig_prior**2) + G.T @ G
-        gc = (Jc * wgt[:, None]).T @ r + (c - x_nom.ravel()[free]) / sig_prior**2 + G.T @ (G @ c)
-        WJp = Jp * wgt[:, None]
-        D = np.zeros((n_f, 3, 3))
-        np.add.at(D, assoc.frame, WJp[:, :, None] * Jp[:, None, :])
-        B = np.zeros((n_f, n_c, 3))
-        np.add.at(B, assoc.frame, (Jc * wgt[:, None])[:, :, None] * Jp[:, None, :])
-        gp = np.zeros((n_f, 3))
-        np.add.at(gp, assoc.frame, WJp * r[:, None])
+        A, gc, D, B, gp = _normal_blocks(Jc, Jp, r, wgt, assoc.frame, n_f)
+        A = A + np.diag(1.0 / sig_prior**2) + G.T @ G
+        gc = gc + (c - x_nom.ravel()[free]) / sig_prior**2 + G.T @ (G @ c)
         improved = False
         for _ in range(10):
             Dl = D + lam * (D * np.eye(3)) + 1e-12 * np.eye(3)
@@ -430,12 +414,7 @@ def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tu
     # marginal covariance of the camera block: the Schur complement's inverse, scaled by the
     # data's own scatter (robust) over the assumed _NOISE_PX
     Jc, Jp = jacobian(c, Rf, r)
-    wgt = np.full(len(r), 1.0 / _NOISE_PX**2)
-    A_data = (Jc * wgt[:, None]).T @ Jc
-    D = np.zeros((n_f, 3, 3))
-    np.add.at(D, assoc.frame, (Jp * wgt[:, None])[:, :, None] * Jp[:, None, :])
-    B = np.zeros((n_f, n_c, 3))
-    np.add.at(B, assoc.frame, (Jc * wgt[:, None])[:, :, None] * Jp[:, None, :])
+    A_data, _, D, B, _ = _normal_blocks(Jc, Jp, r, np.full(len(r), 1.0 / _NOISE_PX**2), assoc.frame, n_f)
     D[~frame_free] = np.eye(3)
     B[~frame_free] = 0.0
     BD = np.einsum("fcj,fjk->fck", B, np.linalg.inv(D + 1e-12 * np.eye(3)))
@@ -547,17 +526,36 @@ def calibrate(rig: Rig, frames_factory, home: np.ndarray | None = None, fix: tup
                        gauge, final.R_stator_from_rotor, final.frame_ids, final, before, after, warnings, assoc0)
 
 
-def _residuals_for(rig: Rig, assoc: Association, poses: np.ndarray | None = None) -> np.ndarray:
-    """Residuals (px) of an association's points under ``rig`` at the association's (or given) poses."""
-    Rf = assoc.R_stator_from_rotor if poses is None else poses
+def _residuals_for(rig: Rig, assoc: Association) -> np.ndarray:
+    """Residuals (px) of an association's points under ``rig`` at the association's poses."""
+    x = np.stack([_sensor_params(c) for c in rig.cameras])
+    return _point_residuals(rig, assoc, x, assoc.R_stator_from_rotor)
+
+
+def _point_residuals(rig: Rig, assoc: Association, x: np.ndarray, R_frames: np.ndarray) -> np.ndarray:
+    """Residuals (px, (n,)) of every point through the cameras of parameter vectors ``x``
+    ``(n_sensors, 15)`` (:data:`PARAMETERS`) at the frames' poses ``R_frames`` ``(m, 3, 3)``."""
     r = np.zeros(len(assoc))
     for s, cam in enumerate(rig.cameras):
         sel = assoc.sensor == s
         if not sel.any():
             continue
-        model = _CameraModel(cam, _sensor_params(cam))
-        p = model.sphere_points(assoc.uv_px[sel], rig.radius_mm) / rig.radius_mm
-        p_rot = np.einsum("nji,nj->ni", Rf[assoc.frame[sel]], p)
+        p = _CameraModel(cam, x[s]).sphere_points(assoc.uv_px[sel], rig.radius_mm) / rig.radius_mm
+        p_rot = np.einsum("nji,nj->ni", R_frames[assoc.frame[sel]], p)
         r[sel] = _line_residuals_px(p_rot, assoc.family[sel], assoc.index[sel], assoc.mm_per_px[sel], rig.grid,
                                     rig.radius_mm)
     return r
+
+
+def _normal_blocks(Jc: np.ndarray, Jp: np.ndarray, r: np.ndarray, wgt: np.ndarray, frame: np.ndarray, n_f: int):
+    """The weighted normal equations of the adjustment in blocks: camera block A = Jc^T W Jc and
+    gradient Jc^T W r; per frame the pose block D_f (3, 3), the coupling B_f (n_c, 3) and the pose
+    gradient (3,) -- the pieces the Schur complement eliminates the poses with."""
+    WJc, WJp = Jc * wgt[:, None], Jp * wgt[:, None]
+    D = np.zeros((n_f, 3, 3))
+    np.add.at(D, frame, WJp[:, :, None] * Jp[:, None, :])
+    B = np.zeros((n_f, Jc.shape[1], 3))
+    np.add.at(B, frame, WJc[:, :, None] * Jp[:, None, :])
+    gp = np.zeros((n_f, 3))
+    np.add.at(gp, frame, WJp * r[:, None])
+    return WJc.T @ Jc, WJc.T @ r, D, B, gp

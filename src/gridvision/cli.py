@@ -187,6 +187,14 @@ def _add_frame_source_args(parser, dir_help: str | None = "folder of the recordi
                              "repeat per sensor (default: dataset.json's windows, else the full sensor)")
 
 
+def _check_frame_args(args, command: str) -> None:
+    """Refuse, before anything runs, a DIR that is not a folder or neither DIR nor --sensor."""
+    if args.dir is not None and not Path(args.dir).is_dir():
+        raise FileNotFoundError(f"{args.dir}: not a folder")
+    if args.dir is None and not args.sensor:
+        raise ValueError(f"{command} needs a folder DIR or --sensor NAME=PATH for the sensors' frames")
+
+
 def _frame_source(args, rig, check: bool = True):
     """The :class:`gridvision.sources.FrameSet` that the options of :func:`_add_frame_source_args`
     name; its notes (lossy formats, an assumed frame rate) go to stderr once."""
@@ -217,10 +225,7 @@ def _cmd_recover(args) -> int:
     from .tracking import RecoverConfig
 
     # everything that can be refused is refused before the run: nothing is replaced without --force
-    if args.dir is not None and not Path(args.dir).is_dir():
-        raise FileNotFoundError(f"{args.dir}: not a folder")
-    if args.dir is None and not args.sensor:
-        raise ValueError("recover needs a folder DIR or --sensor NAME=PATH for the sensors' frames")
+    _check_frame_args(args, "recover")
     _check_init(args.init)
     rig = load_rig(args.rig)
     gio.check_output_file(args.out, force=args.force)
@@ -499,16 +504,13 @@ def _cmd_inc_paper(args) -> int:
 
 def _cmd_inspect(args) -> int:
     from . import io as gio
-    from .batch import folder_frames, parse_init
+    from .batch import folder_frames, start_state
     from .overlay import read_poses, select_frames, write_inspection
     from .rig import load_rig
     from .tracking import RecoverConfig, Tracker
 
     # everything that can be refused is refused before the run: nothing is replaced without --force
-    if args.dir is not None and not Path(args.dir).is_dir():
-        raise FileNotFoundError(f"{args.dir}: not a folder")
-    if args.dir is None and not args.sensor:
-        raise ValueError("inspect needs a folder DIR or --sensor NAME=PATH for the sensors' frames")
+    _check_frame_args(args, "inspect")
     _check_init(args.init)
     rig = load_rig(args.rig)
     gio.check_output_dir(args.out, force=args.force)
@@ -519,16 +521,7 @@ def _cmd_inspect(args) -> int:
     if args.poses:
         poses = read_poses(args.poses, rig)
     else:
-        init_R = parse_init(args.init, fs)
-        init_w = None
-        if init_R is not None and args.start_at_rest:
-            import numpy as np
-
-            init_w = np.zeros(3)
-        elif args.init == "truth":
-            from .sequence import truth_velocity
-
-            init_w = truth_velocity(fs.truth_R, fs.t_s)
+        init_R, init_w = start_state(args.init, fs, args.start_at_rest)
         cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)
         tracker = Tracker(rig, cfg, init_R=init_R, init_w_rad_s=init_w)
         total = int((fs.frames <= draw.max()).sum())
@@ -673,10 +666,7 @@ def _cmd_calibrate(args) -> int:
     from .calibrate import PARAMETERS, calibrate
     from .rig import load_rig, rig_to_toml
 
-    if args.dir is not None and not Path(args.dir).is_dir():
-        raise FileNotFoundError(f"{args.dir}: not a folder")
-    if args.dir is None and not args.sensor:
-        raise ValueError("calibrate needs a folder DIR or --sensor NAME=PATH for the sensors' frames")
+    _check_frame_args(args, "calibrate")
     fix = tuple(f.strip() for f in args.fix.split(",") if f.strip()) if args.fix else ()
     bad = [f for f in fix if f not in PARAMETERS]
     if bad:
@@ -777,8 +767,8 @@ def _cmd_demo(args) -> int:
 def _cmd_warmup(args) -> int:
     from .warmup import cache_dir, warm_up
 
-    print(f"gridvision warmup: compiling the numba kernels of tracking, rendering and the motor (cache: {cache_dir()}) ...",
-          file=sys.stderr)
+    print(f"gridvision warmup: compiling the numba kernels of tracking, rendering and the motor "
+          f"(cache: {cache_dir()}) ...", file=sys.stderr)
     print(f"gridvision warmup: done in {warm_up():.1f} s; later commands load the compiled kernels", file=sys.stderr)
     return EXIT_OK
 

@@ -36,7 +36,7 @@ SENSOR_FPS = 482.0
 
 def requests(motor, n, t_max, rng):
     """``n`` orientations in the cone (uniform shaft on the cap, uniform spin) and torques."""
-    from gridvision import conventions as cv
+    from gridvision.core import conventions as cv
 
     c = math.cos(motor.cone_half_angle_rad)
     z = rng.uniform(c, 1.0, n)                                  # cos(inclination): uniform area
@@ -55,7 +55,7 @@ def requests(motor, n, t_max, rng):
 
 
 def quality(motor, R, T, progress=True):
-    from gridvision import motor as gm
+    from gridvision.motor import model as gm
 
     pat = gm.allocate_many(motor, R, T, method="patent", clamp="clip")
     pat_scale = gm.allocate_many(motor, R, T, method="patent", clamp="scale")
@@ -119,8 +119,8 @@ def quality(motor, R, T, progress=True):
 
 
 def speed(motor, n, rng):
-    from gridvision import _motorkernels as mk
-    from gridvision import motor as gm
+    from gridvision.motor import kernels as mk
+    from gridvision.motor import model as gm
 
     R, T = requests(motor, n, 1.0, rng)
     gm.allocate_many(motor, R[:4], T[:4])                    # compile / load the numba cache
@@ -207,7 +207,7 @@ def main(argv=None):
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     _onecore.pin_to_one_core()
-    from gridvision import motor as gm
+    from gridvision.motor import model as gm
 
     results = {}
     for name in args.motor or gm.MOTOR_PRESETS:

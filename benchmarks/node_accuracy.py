@@ -22,8 +22,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--poses", type=int, default=20)
     args = ap.parse_args(argv)
-    from gridvision.rig import preset
-    from gridvision.trajectory import random_cone
+    from gridvision.motion.trajectory import random_cone
+    from gridvision.rig.spec import preset
 
     from _geometry import node_errors
 

@@ -4,7 +4,7 @@
 
 Frames are rendered in memory by the exact backend from the default ``patent-dual`` rig and
 recovered from the images and the rig alone; errors are against the rendered truth
-(gridvision.evaluate: angle and |rotation| about stator X, Y, Z, in degrees).
+(gridvision.motion.evaluate: angle and |rotation| about stator X, Y, Z, in degrees).
 
 Suites:
   table2-clean   the paper's six Table 2 motions at 30 fps, noise-free, tracked from the start
@@ -30,8 +30,10 @@ import numpy as np
 def run_sequence(rig, traj, config, init=True, frames=None):
     """Render (once; pass ``frames`` back to reuse them) and track a trajectory; returns the
     estimates, the tracking seconds (rendering excluded) and the frames."""
-    from gridvision.sequence import drive, rendered, truth_velocity
-    from gridvision.tracking import Tracker
+    from gridvision.encoder.sequence import drive
+    from gridvision.encoder.tracking import Tracker
+    from gridvision.motion.trajectory import truth_velocity
+    from gridvision.render.frames import rendered
 
     if frames is None:
         frames = list(rendered(rig, traj))
@@ -42,7 +44,7 @@ def run_sequence(rig, traj, config, init=True, frames=None):
 
 
 def summarise(ests, R_true, modulo=0.0):
-    from gridvision.evaluate import error_stats, rotation_errors_deg
+    from gridvision.motion.evaluate import error_stats, rotation_errors_deg
 
     R = np.array([e.R_stator_from_rotor if e.R_stator_from_rotor is not None else np.full((3, 3), np.nan)
                   for e in ests])
@@ -61,8 +63,9 @@ def summarise(ests, R_true, modulo=0.0):
 
 def acquire_each(rig, traj, modulo):
     """Every frame acquired on its own (no start, no tracking)."""
-    from gridvision.sequence import drive, rendered
-    from gridvision.tracking import Tracker
+    from gridvision.encoder.sequence import drive
+    from gridvision.encoder.tracking import Tracker
+    from gridvision.render.frames import rendered
 
     ests = [s.estimates["each"] for s in drive(rendered(rig, traj), {"each": Tracker(rig)},
                                                 fresh=lambda _: Tracker(rig))]
@@ -76,9 +79,9 @@ def main(argv=None):
     ap.add_argument("--patent-only", action="store_true", help="only the patent-vs-lsq rows")
     args = ap.parse_args(argv)
     _onecore.pin_to_one_core()
-    from gridvision.rig import CodingSpec, preset, with_sensor_noise
-    from gridvision.tracking import RecoverConfig
-    from gridvision.trajectory import random_cone, table2
+    from gridvision.encoder.tracking import RecoverConfig
+    from gridvision.motion.trajectory import random_cone, table2
+    from gridvision.rig.spec import CodingSpec, preset, with_sensor_noise
 
     base = preset("patent-dual")
     noisy = with_sensor_noise(base)
@@ -100,8 +103,8 @@ def main(argv=None):
 
 def patent_rows(base, noisy, t2) -> dict:
     """The patent's closed forms (no least-squares step) and least squares on the same frames."""
-    from gridvision.conventions import angle_between_rotations
-    from gridvision.tracking import RecoverConfig
+    from gridvision.core.conventions import angle_between_rotations
+    from gridvision.encoder.tracking import RecoverConfig
 
     res = {}
     for name, rig in (("table2-clean", base), ("table2-noisy", noisy)):
@@ -116,10 +119,10 @@ def patent_rows(base, noisy, t2) -> dict:
 
 
 def rated_and_throughput(base, noisy) -> dict:
-    from gridvision.readout import frame_rate_hz, quarter_window
-    from gridvision.rig import Window
-    from gridvision.tracking import RecoverConfig
-    from gridvision.trajectory import constant_rate, random_cone, table2
+    from gridvision.encoder.tracking import RecoverConfig
+    from gridvision.motion.trajectory import constant_rate, random_cone, table2
+    from gridvision.rig.readout import frame_rate_hz, quarter_window
+    from gridvision.rig.spec import Window
 
     res = {}
     q = quarter_window(base.sensors[0])

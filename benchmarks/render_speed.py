@@ -39,10 +39,10 @@ def main(argv=None):
     _onecore.pin_to_one_core()
     import dataclasses
 
-    from gridvision.readout import quarter_window
+    from gridvision.motion.trajectory import random_cone
     from gridvision.render import RigRenderer
-    from gridvision.rig import preset
-    from gridvision.trajectory import random_cone
+    from gridvision.rig.readout import quarter_window
+    from gridvision.rig.spec import preset
 
     base = preset("patent-single")
     poses = random_cone(args.frames, 45.0, seed=0).R_stator_from_rotor

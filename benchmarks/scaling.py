@@ -7,7 +7,7 @@
     python benchmarks/scaling.py memory-recover N      # one memory run (a fresh process)
     python benchmarks/scaling.py memory-sweep N
 
-Throughput: a wandering hand motion (gridvision.trajectory.wander) of ``--frames`` frames at
+Throughput: a wandering hand motion (gridvision.motion.trajectory.wander) of ``--frames`` frames at
 200 fps on the patent-dual rig (2 DN read noise), rendered into a temporary folder and
 recovered from the truth's start: in this process (--scheduler none, one process), by the
 ``multiprocessing`` pool of ``--workers 2``, and on a LocalCluster of 1 and of 2 single-threaded
@@ -86,11 +86,11 @@ def _cpu_s() -> float:
 
 
 def throughput(frames: int, tmp: Path, repeat: int = 1) -> dict:
-    from gridvision.batch import recover_folder
-    from gridvision.cluster import Engine
-    from gridvision.dataset import render_dataset
-    from gridvision.rig import preset, with_sensor_noise
-    from gridvision.trajectory import wander
+    from gridvision.encoder.batch import recover_folder
+    from gridvision.motion.trajectory import wander
+    from gridvision.render.dataset import render_dataset
+    from gridvision.rig.spec import preset, with_sensor_noise
+    from gridvision.tools.cluster import Engine
 
     rig = with_sensor_noise(preset("patent-dual"))
     traj = wander(duration_s=(frames - 1) / 200.0, frame_rate_hz=200.0, seed=3)
@@ -163,8 +163,8 @@ def throughput(frames: int, tmp: Path, repeat: int = 1) -> dict:
 
 def driver_cost(ds, rig, tmp: Path) -> dict:
     """Seconds per chunk of the stitch decision and per frame of writing a line (this process)."""
-    from gridvision.batch import _stitch_rotation, recover_folder
-    from gridvision.judge import Thresholds
+    from gridvision.encoder.batch import _stitch_rotation, recover_folder
+    from gridvision.encoder.judge import Thresholds
 
     _, ests = recover_folder(ds, rig, tmp / "driver.csv", init="truth")
     lines = (tmp / "driver.csv").read_text().splitlines(keepends=True)[1:]
@@ -197,15 +197,15 @@ def driver_cost(ds, rig, tmp: Path) -> dict:
 def memory_recover(n: int) -> dict:
     import tracemalloc
 
-    from gridvision import conventions as cv
-    from gridvision import io as gio
-    from gridvision.batch import recover_folder
-    from gridvision.cluster import Engine
+    from gridvision.core import conventions as cv
+    from gridvision.encoder.batch import recover_folder
+    from gridvision.io import files as gio
+    from gridvision.io.sources import FrameSet, SensorSource
+    from gridvision.motion.trajectory import random_cone
     from gridvision.render import RigRenderer
-    from gridvision.rig import preset, with_sensor_noise
-    from gridvision.sources import FrameSet, SensorSource
-    from gridvision.trajectory import random_cone
-    from gridvision.window import Window
+    from gridvision.rig.spec import preset, with_sensor_noise
+    from gridvision.rig.window import Window
+    from gridvision.tools.cluster import Engine
 
     rig = with_sensor_noise(preset("patent-dual"))
     R = random_cone(1, 20.0, seed=2).R_stator_from_rotor[0]
@@ -243,8 +243,8 @@ def memory_recover(n: int) -> dict:
 def memory_sweep(n: int) -> dict:
     import tracemalloc
 
-    from gridvision.cluster import Engine
-    from gridvision.sweep import load_sweep, run_sweep
+    from gridvision.tools.cluster import Engine
+    from gridvision.tools.sweep import load_sweep, run_sweep
 
     tmp = Path(tempfile.mkdtemp(prefix="gv-sweep-"))
     try:

@@ -51,8 +51,8 @@ SENSOR_FPS_TEXT = "482 fps"
 
 
 def _worker_track(data: str, out: str, repeats: int) -> dict:
-    from gridvision.rig import Window, preset, with_sensor_noise
-    from gridvision.tracking import RecoverConfig, Tracker
+    from gridvision.encoder.tracking import RecoverConfig, Tracker
+    from gridvision.rig.spec import Window, preset, with_sensor_noise
 
     z = dict(np.load(data))
     rig = with_sensor_noise(preset("patent-dual"))
@@ -88,10 +88,10 @@ def _worker_track(data: str, out: str, repeats: int) -> dict:
 def _worker_render(n_poses: int, repeats: int) -> dict:
     import dataclasses
 
-    from gridvision.readout import quarter_window
+    from gridvision.motion.trajectory import random_cone
     from gridvision.render import RigRenderer
-    from gridvision.rig import preset
-    from gridvision.trajectory import random_cone
+    from gridvision.rig.readout import quarter_window
+    from gridvision.rig.spec import preset
 
     base = preset("patent-single")
     rig = dataclasses.replace(base, render=dataclasses.replace(base.render, samples_per_pixel=4))
@@ -131,10 +131,10 @@ def _run_worker(src: Path, args: list[str], env_extra: dict | None = None) -> di
 
 
 def _render_dataset(path: Path, n_frames: int | None) -> int:
-    from gridvision.readout import frame_rate_hz, quarter_window
-    from gridvision.rig import preset, with_sensor_noise
-    from gridvision.sequence import rendered, truth_velocity
-    from gridvision.trajectory import table2
+    from gridvision.motion.trajectory import table2, truth_velocity
+    from gridvision.render.frames import rendered
+    from gridvision.rig.readout import frame_rate_hz, quarter_window
+    from gridvision.rig.spec import preset, with_sensor_noise
 
     base = preset("patent-dual")
     rig = with_sensor_noise(base)

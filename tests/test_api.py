@@ -5,9 +5,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from gridvision import Window, load_rig
+from gridvision.encoder.tracking import Tracker
+from gridvision.motion.trajectory import from_csv
 from gridvision.render import RigRenderer
-from gridvision.tracking import Tracker
-from gridvision.trajectory import from_csv
 
 RIG = load_rig("patent-dual")
 
@@ -88,7 +88,7 @@ def test_recover_returns_results_in_memory_and_writes_parquet(tmp_path):
     import csv
 
     import gridvision
-    from gridvision.results import read_parquet
+    from gridvision.io.results import read_parquet
 
     sample = __import__("pathlib").Path(__file__).parent.parent / "renders" / "sample"
     summary, ests, table = gridvision.recover(sample, sample / "rig.toml", init="truth")
@@ -109,8 +109,8 @@ def test_recover_returns_results_in_memory_and_writes_parquet(tmp_path):
 
 
 def test_a_start_quaternion_far_from_unit_norm_is_refused():
-    from gridvision.batch import parse_init
-    from gridvision.rig import ConfigError
+    from gridvision.encoder.batch import parse_init
+    from gridvision.rig.spec import ConfigError
 
     with pytest.raises(ConfigError, match="norm 2"):
         parse_init("2,0,0,0", None)

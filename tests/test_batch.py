@@ -6,13 +6,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from gridvision import conventions as cv
-from gridvision import io as gio
-from gridvision.batch import pose_columns, recover_folder
 from gridvision.cli import main
-from gridvision.dataset import render_dataset
-from gridvision.rig import NoiseSpec, preset
-from gridvision.trajectory import table2
+from gridvision.core import conventions as cv
+from gridvision.encoder.batch import pose_columns, recover_folder
+from gridvision.io import files as gio
+from gridvision.motion.trajectory import table2
+from gridvision.render.dataset import render_dataset
+from gridvision.rig.spec import NoiseSpec, preset
 
 from tolerances import CHUNK_VS_ONE_WORKER_DEG, NOISY_MAX_DEG, SINGLE_SENSOR_MAX_DEG
 
@@ -186,8 +186,8 @@ def cams(tmp_path_factory):
     """(folder, standard dataset, its rig file, recover options, the standard layout's rows)."""
     from importlib import resources
 
-    from gridvision.rig import load_rig
-    from gridvision.trajectory import Trajectory
+    from gridvision.motion.trajectory import Trajectory
+    from gridvision.rig.spec import load_rig
 
     d = tmp_path_factory.mktemp("cams")
     toml = resources.files("gridvision").joinpath("presets/patent-dual.toml").read_text()
@@ -289,8 +289,8 @@ def test_any_cameras_frames_recover_to_the_same_poses(cams, layout, capsys):
 
 
 def test_a_lossless_video_holds_the_frames_bit_for_bit_and_gives_the_frame_rate(cams, tmp_path):
-    from gridvision.rig import load_rig
-    from gridvision.sources import FrameReader, open_frames
+    from gridvision.io.sources import FrameReader, open_frames
+    from gridvision.rig.spec import load_rig
 
     d, std, _, _ = cams
     rig = load_rig(std / "rig.toml")
@@ -313,7 +313,7 @@ def test_a_lossless_video_holds_the_frames_bit_for_bit_and_gives_the_frame_rate(
 def test_a_16_bit_video_is_read_as_16_bit(tmp_path):
     import cv2
 
-    from gridvision.sources import FrameReader, open_frames
+    from gridvision.io.sources import FrameReader, open_frames
 
     rig = dataclasses.replace(preset("patent-single"))
     rig = dataclasses.replace(rig, sensors=tuple(dataclasses.replace(s, bit_depth=12, height_px=164)
@@ -334,8 +334,8 @@ def test_a_16_bit_video_is_read_as_16_bit(tmp_path):
 def test_a_video_per_sensor_with_workers(cams, tmp_path):
     """Two workers over videos (each chunk opens its own capture and decodes its way to its first
     frame) give what two workers give over the standard layout."""
-    from gridvision.rig import load_rig
-    from gridvision.sources import open_frames
+    from gridvision.io.sources import open_frames
+    from gridvision.rig.spec import load_rig
 
     d, std, _, _ = cams
     rig = load_rig(std / "rig.toml")
@@ -369,9 +369,9 @@ def test_jpeg_frames_recover_within_the_noise_and_say_once_that_jpeg_is_lossy(ca
 def test_windowed_frames_with_window(cams, tmp_path, capsys):
     """Frames that hold only a readout window, from outside a dataset: refused without --window
     (naming the sizes and the option), the same poses as the windowed dataset with it."""
-    from gridvision.rig import load_rig
-    from gridvision.trajectory import Trajectory
-    from gridvision.window import Window
+    from gridvision.motion.trajectory import Trajectory
+    from gridvision.rig.spec import load_rig
+    from gridvision.rig.window import Window
 
     d, std, opts, _ = cams
     rig = load_rig(std / "rig.toml")

@@ -8,13 +8,13 @@ import tracemalloc
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gridvision import io as gio
-from gridvision.batch import recover_folder
-from gridvision.bench import CaseResult, ErrorAccumulator, case_table, run_bench, run_case, write_report
 from gridvision.cli import main
-from gridvision.dataset import render_dataset
-from gridvision.rig import NoiseSpec, preset
-from gridvision.trajectory import random_cone, table2
+from gridvision.encoder.batch import recover_folder
+from gridvision.io import files as gio
+from gridvision.motion.trajectory import random_cone, table2
+from gridvision.render.dataset import render_dataset
+from gridvision.rig.spec import NoiseSpec, preset
+from gridvision.tools.bench import CaseResult, ErrorAccumulator, case_table, run_bench, run_case, write_report
 
 
 def test_case_statistics_match_an_independent_pipeline(tmp_path):
@@ -108,8 +108,8 @@ def test_run_case_judges_ok_frames_against_their_protection(monkeypatch):
     # a tracker that says ok, 3 deg off, promising 0.01 deg: every frame is wrong-ok
     import dataclasses
 
-    from gridvision import conventions as cv
-    from gridvision.tracking import PoseEstimate, Tracker
+    from gridvision.core import conventions as cv
+    from gridvision.encoder.tracking import PoseEstimate, Tracker
 
     traj = random_cone(3, 30.0, seed=4)
     off = cv.matrix_from_rotvec(np.deg2rad([0.0, 3.0, 0.0]))
@@ -128,7 +128,7 @@ def test_run_case_judges_ok_frames_against_their_protection(monkeypatch):
 
 
 def test_histogram_axis_reaches_gross_errors(tmp_path):
-    from gridvision import plots
+    from gridvision.motion import plots
 
     c = CaseResult("t", "gross")
     c.record("ok", [60.0, 60.0, 0.0, 0.0], protection_deg=0.1)
@@ -141,7 +141,7 @@ def test_histogram_axis_reaches_gross_errors(tmp_path):
 
 
 def test_integrity_suite_reports_availability_and_wrong_ok_per_class(tmp_path):
-    from gridvision import hostile
+    from gridvision.tools import hostile
 
     rig = preset("patent-dual")
     result = run_bench(rig, ("integrity",), quick=True)
@@ -170,8 +170,8 @@ def test_integrity_suite_reports_availability_and_wrong_ok_per_class(tmp_path):
 def test_bench_runs_the_rig_as_given_unless_a_noise_preset_is_named():
     import dataclasses
 
-    from gridvision.bench import rig_as_run, run_bench
-    from gridvision.rig import CodingSpec, preset
+    from gridvision.rig.spec import CodingSpec, preset
+    from gridvision.tools.bench import rig_as_run, run_bench
 
     rig = preset("patent-dual")
     assert rig_as_run(rig) is rig

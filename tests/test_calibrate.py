@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gridvision.calibrate import (
+from gridvision.calibrate.adjust import (
     PARAMETERS,
     Association,
     _sensor_params,
@@ -18,8 +18,8 @@ from gridvision.calibrate import (
     calibrated_rig,
     observability_warnings,
 )
-from gridvision.rig import BlurSpec, NoiseSpec, load_rig, preset
-from gridvision.trajectory import wander
+from gridvision.motion.trajectory import wander
+from gridvision.rig.spec import BlurSpec, NoiseSpec, load_rig, preset
 
 NOMINAL = preset("patent-dual")
 TRUE = dataclasses.replace(preset("patent-dual-misbuilt"), noise=NoiseSpec(), blur=BlurSpec())
@@ -149,8 +149,9 @@ def test_calibrate_command_on_a_rendered_recording(tmp_path):
     r2 = subprocess.run(args, capture_output=True, text=True)
     assert r2.returncode == 2 and "--force" in r2.stderr and out.read_text() == before
     # a second, fast recording: the calibrated rig recovers it within 2x of the true rig's error
-    from gridvision.sequence import drive, rendered
-    from gridvision.tracking import Tracker
+    from gridvision.encoder.sequence import drive
+    from gridvision.encoder.tracking import Tracker
+    from gridvision.render.frames import rendered
 
     check = wander(duration_s=0.3, frame_rate_hz=250.0, tilt_deg=30.0, spin_deg=90.0, seed=11)
     truth = preset("patent-dual-misbuilt")

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gridvision.camera import Camera, distort, undistort
-from gridvision.rig import ConfigError, preset, rig_from_mapping
+from gridvision.rig.camera import Camera, distort, undistort
+from gridvision.rig.spec import ConfigError, preset, rig_from_mapping
 
 from _geometry import pinhole
 
@@ -101,7 +101,7 @@ def test_normalised_matches_opencv_undistortpoints():
 
 
 def test_compiled_lens_matches_numpy():
-    from gridvision._kernels import _distort, _undistort
+    from gridvision.core.kernels import _distort, _undistort
 
     rng = np.random.default_rng(6)
     for code, lens, dist in ((1, "pinhole", (-0.15, 0.08, 0.002, -0.001, 0.02)),

@@ -9,10 +9,10 @@ import shutil
 import numpy as np
 import pytest
 
-from gridvision import _resources
-from gridvision import io as gio
-from gridvision.batch import RecoverSummary
 from gridvision.cli import build_parser, main
+from gridvision.core import resources as _resources
+from gridvision.encoder.batch import RecoverSummary
+from gridvision.io import files as gio
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def _err(capsys) -> str:
 def _fake_recover(monkeypatch, counts, seen=None):
     """Replace the recovery itself (not under test here) by one that writes a CSV and returns
     ``counts``."""
-    import gridvision.batch
+    import gridvision.encoder.batch
 
     def fake(root, rig, out_csv, *, workers=1, **kw):
         if seen is not None:
@@ -40,7 +40,7 @@ def _fake_recover(monkeypatch, counts, seen=None):
         gio.atomic_write_text(out_csv, "frame\n")
         return RecoverSummary(out_csv, sum(counts.values()), dict(counts), 0.0), []
 
-    monkeypatch.setattr(gridvision.batch, "recover_folder", fake)
+    monkeypatch.setattr(gridvision.encoder.batch, "recover_folder", fake)
 
 
 # --------------------------------------------------------------------------- exit statuses
@@ -91,12 +91,12 @@ def test_help_documents_exit_statuses(capsys):
 
 
 def test_recover_refuses_to_replace_a_csv_or_a_folder_before_running(demo_ds, tmp_path, capsys, monkeypatch):
-    import gridvision.batch
+    import gridvision.encoder.batch
 
     def must_not_run(*a, **k):
         raise AssertionError("recover ran although its output was refused")
 
-    monkeypatch.setattr(gridvision.batch, "recover_folder", must_not_run)
+    monkeypatch.setattr(gridvision.encoder.batch, "recover_folder", must_not_run)
     out = tmp_path / "poses.csv"
     out.write_text("mine\n")
     base = ["recover", str(demo_ds), "--rig", "patent-dual", "--no-progress"]
@@ -148,7 +148,7 @@ def test_every_output_command_has_force():
 
 
 def test_demo_replaces_only_its_own_folder(tmp_path):
-    from gridvision import demo
+    from gridvision.tools import demo
 
     out = tmp_path / "demo"
     demo.check_out_dir(out)                       # missing: fine
@@ -227,12 +227,12 @@ def test_files_that_are_folders_or_binary_name_the_path(demo_ds, tmp_path, capsy
 
 
 def test_os_errors_are_one_line(tmp_path, capsys, monkeypatch):
-    import gridvision.rig
+    import gridvision.rig.spec
 
     def denied(path):
         raise PermissionError(13, "Permission denied", str(path))
 
-    monkeypatch.setattr(gridvision.rig, "load_rig", denied)
+    monkeypatch.setattr(gridvision.rig.spec, "load_rig", denied)
     assert main(["render", "--rig", "x.toml", "--out", str(tmp_path / "o"), "--no-progress"]) == 2
     assert _err(capsys) == "gridvision: error: x.toml: Permission denied\n"
 
@@ -254,8 +254,8 @@ def test_bad_dataset_json_names_the_file(demo_ds, tmp_path, capsys):
 
 
 def test_dataset_sensor_without_window_is_the_full_frame(demo_ds, tmp_path, capsys):
-    from gridvision.batch import scan_folder
-    from gridvision.rig import Window, preset
+    from gridvision.encoder.batch import scan_folder
+    from gridvision.rig.spec import Window, preset
 
     root = tmp_path / "ds"
     shutil.copytree(demo_ds, root)

@@ -1,4 +1,4 @@
-"""The Dask engine (gridvision.cluster): --scheduler, results in order and equal to one process's,
+"""The Dask engine (gridvision.tools.cluster): --scheduler, results in order and equal to one process's,
 retries, a worker killed mid-run, render / recover / bench on a LocalCluster of 2 worker processes."""
 
 import csv
@@ -13,14 +13,22 @@ import time
 import numpy as np
 import pytest
 
-from gridvision import conventions as cv
-from gridvision import io as gio
-from gridvision.batch import recover_folder
 from gridvision.cli import main
-from gridvision.cluster import AUTO_MIN_ITEMS, ClusterError, Engine, InProcess, open_engine, parse_scheduler, resolve
-from gridvision.dataset import render_dataset
-from gridvision.rig import NoiseSpec, preset
-from gridvision.trajectory import random_cone, table2
+from gridvision.core import conventions as cv
+from gridvision.encoder.batch import recover_folder
+from gridvision.io import files as gio
+from gridvision.motion.trajectory import random_cone, table2
+from gridvision.render.dataset import render_dataset
+from gridvision.rig.spec import NoiseSpec, preset
+from gridvision.tools.cluster import (
+    AUTO_MIN_ITEMS,
+    ClusterError,
+    Engine,
+    InProcess,
+    open_engine,
+    parse_scheduler,
+    resolve,
+)
 
 from tolerances import CHUNK_VS_ONE_WORKER_DEG
 
@@ -64,7 +72,7 @@ def test_scheduler_values_are_checked():
 
 
 def test_auto_stays_in_this_process_for_small_jobs(monkeypatch):
-    from gridvision import _resources
+    from gridvision.core import resources as _resources
 
     monkeypatch.setattr(_resources, "usable_cpus", lambda: 8)
     n = AUTO_MIN_ITEMS["recover"]
@@ -156,7 +164,7 @@ def test_a_failing_task_is_retried_and_a_lasting_error_raised(engine, tmp_path):
 
 
 def test_dask_progress_is_drawn(engine):
-    from gridvision.cluster import _StderrBar
+    from gridvision.tools.cluster import _StderrBar
 
     buf = io.StringIO()
     futs = [engine.client.submit(_slow_square, i, pure=False) for i in range(6)]
@@ -247,8 +255,8 @@ def test_render_on_the_cluster_writes_the_same_files(engine, tmp_path):
 
 
 def test_bench_on_the_cluster_gives_the_cases_of_one_process(engine):
-    from gridvision.bench import run_bench
-    from gridvision.cluster import bench_on
+    from gridvision.tools.bench import run_bench
+    from gridvision.tools.cluster import bench_on
 
     rig = preset("patent-dual")
     suites = ("sensors", "window")

@@ -1,7 +1,7 @@
 """gridvision compare: pose files read by header, aligned by time, errors per DOF and status.
 
 Reference errors are computed here with quaternion algebra written out in numpy (q_err = q_est
-q_true^*, angle 2 atan2(|v|, |w|)), not through gridvision.compare or scipy."""
+q_true^*, angle 2 atan2(|v|, |w|)), not through gridvision.tools.compare or scipy."""
 
 import csv
 import json
@@ -9,11 +9,11 @@ import json
 import numpy as np
 import pytest
 
-from gridvision import compare as cm
-from gridvision import conventions as cv
-from gridvision import io as gio
-from gridvision._config import ConfigError
 from gridvision.cli import main
+from gridvision.core import conventions as cv
+from gridvision.core.config import ConfigError
+from gridvision.io import files as gio
+from gridvision.tools import compare as cm
 
 # --------------------------------------------------------------------------- independent reference
 
@@ -171,8 +171,8 @@ def test_every_orientation_convention_reads_the_same(tmp_path):
 
 def test_incremental_cycles_against_the_sensor_frame_truth(tmp_path):
     # incremental recover: one row per computer cycle against a truth of one row per sensor frame
-    from gridvision import incremental as inc
-    from gridvision.trajectory import load_trajectory, resample
+    from gridvision.incremental import model as inc
+    from gridvision.motion.trajectory import load_trajectory, resample
 
     spec = inc.IncrementalSpec()
     traj = resample(load_trajectory("demo"), spec.frame_rate_hz)

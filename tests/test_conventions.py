@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from gridvision import conventions as cv
+from gridvision.core import conventions as cv
 
 from tolerances import ROUNDTRIP_RAD
 

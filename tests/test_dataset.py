@@ -7,11 +7,11 @@ import sys
 import numpy as np
 import pytest
 
-from gridvision import io as gio
 from gridvision.cli import main
-from gridvision.dataset import render_dataset, render_workers
-from gridvision.rig import Window, preset
-from gridvision.trajectory import random_cone
+from gridvision.io import files as gio
+from gridvision.motion.trajectory import random_cone
+from gridvision.render.dataset import render_dataset, render_workers
+from gridvision.rig.spec import Window, preset
 
 
 def test_render_dataset_layout_and_content(tmp_path):
@@ -26,7 +26,7 @@ def test_render_dataset_layout_and_content(tmp_path):
     assert gio.read_frame(gio.frame_path(root, "Q2", 4)).shape == (90, 100)
     _, _, R = gio.read_truth(root / "truth.csv")
     assert np.allclose(R, tr.R_stator_from_rotor, atol=1e-9)
-    from gridvision.rig import load_rig
+    from gridvision.rig.spec import load_rig
 
     assert load_rig(root / "rig.toml") == rig
     assert (root / "schema.md").read_text().startswith("# gridvision dataset schema")
@@ -35,7 +35,7 @@ def test_render_dataset_layout_and_content(tmp_path):
 def test_workers_give_identical_frames(tmp_path):
     import dataclasses
 
-    from gridvision.rig import NoiseSpec
+    from gridvision.rig.spec import NoiseSpec
 
     rig = dataclasses.replace(preset("patent-single"), noise=NoiseSpec(read_noise_dn=2.0, seed=3))
     tr = random_cone(20, 45, seed=2)
@@ -108,7 +108,7 @@ def test_renderer_refuses_a_sensor_too_big_for_memory(monkeypatch):
     import dataclasses
     import tracemalloc
 
-    from gridvision import _resources
+    from gridvision.core import resources as _resources
     from gridvision.render import RigRenderer
 
     base = preset("patent-single")
@@ -131,7 +131,7 @@ def test_renderer_refuses_a_sensor_too_big_for_memory(monkeypatch):
 
 
 def test_render_workers_are_clamped_to_cpus_chunks_and_memory(tmp_path, monkeypatch):
-    from gridvision import _resources
+    from gridvision.core import resources as _resources
 
     rig = preset("patent-single")
     monkeypatch.setattr(_resources, "usable_cpus", lambda: 2)

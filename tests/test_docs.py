@@ -2,14 +2,14 @@
 
 from pathlib import Path
 
-from gridvision import paramdoc
+from gridvision.tools import paramdoc
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_params_table_is_generated_from_code():
     assert (ROOT / "docs" / "params.md").read_text() == paramdoc.render(), \
-        "docs/params.md is stale: run python -m gridvision.paramdoc"
+        "docs/params.md is stale: run python -m gridvision.tools.paramdoc"
 
 
 def test_schema_docs_match_packaged_schema():
@@ -79,7 +79,7 @@ def test_paramdoc_takes_help_and_an_output_path(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(SystemExit) as exc:
         paramdoc.main(["--help"])
-    assert exc.value.code == 0 and "usage: python -m gridvision.paramdoc" in capsys.readouterr().out
+    assert exc.value.code == 0 and "usage: python -m gridvision.tools.paramdoc" in capsys.readouterr().out
     assert not (tmp_path / "--help").exists()          # it used to write a file of that name
     assert paramdoc.main([str(tmp_path / "p.md")]) == 0
     assert (tmp_path / "p.md").read_text() == paramdoc.render()
@@ -88,10 +88,10 @@ def test_paramdoc_takes_help_and_an_output_path(tmp_path, capsys, monkeypatch):
 def test_config_points_at_the_generator_that_exists():
     import importlib.util
 
-    from gridvision import _config
+    from gridvision.core import config as _config
 
-    assert "python -m gridvision.paramdoc" in _config.__doc__ and "gridvision.docs`" not in _config.__doc__
-    assert importlib.util.find_spec("gridvision.paramdoc") is not None
+    assert "python -m gridvision.tools.paramdoc" in _config.__doc__ and "gridvision.docs`" not in _config.__doc__
+    assert importlib.util.find_spec("gridvision.tools.paramdoc") is not None
 
 
 def test_readme_library_snippets_run(tmp_path, monkeypatch):

@@ -3,8 +3,8 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gridvision import conventions as cv
-from gridvision.evaluate import error_stats, rotation_errors_deg
+from gridvision.core import conventions as cv
+from gridvision.motion.evaluate import error_stats, rotation_errors_deg
 
 
 def test_known_errors_per_axis():

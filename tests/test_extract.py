@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from gridvision import extract
+from gridvision.encoder import extract
+from gridvision.motion.trajectory import random_cone
 from gridvision.render import RigRenderer
-from gridvision.rig import Window, preset
-from gridvision.trajectory import random_cone
+from gridvision.rig.spec import Window, preset
 
 from _geometry import project, visible_nodes
 from tolerances import EXTRACT_PX
@@ -56,7 +56,7 @@ def crossing_offsets(rig, spec, lp, R_pred, R_true):
 
 def test_offsets_measure_a_pose_error():
     rig, R, frames = setup(2)
-    from gridvision.conventions import matrix_from_rotvec
+    from gridvision.core.conventions import matrix_from_rotvec
 
     cam, spec = rig.cameras[0], rig.sensors[0]
     img = extract.normalise_image(frames[cam.name], 8)

@@ -4,12 +4,12 @@ import json
 
 import numpy as np
 
-from gridvision import fusion, paperstudy
-from gridvision import incremental as inc
 from gridvision.cli import main
-from gridvision.conventions import matrix_from_rotvec
-from gridvision.evaluate import rotation_errors_deg
-from gridvision.trajectory import wander
+from gridvision.core.conventions import matrix_from_rotvec
+from gridvision.incremental import fusion, paperstudy
+from gridvision.incremental import model as inc
+from gridvision.motion.evaluate import rotation_errors_deg
+from gridvision.motion.trajectory import wander
 
 from tolerances import DRIFT_RATE_REL, FUSED_MAX_DEG, FUSED_RMS_DEG, QUANTISATION_MAX_DEG
 

@@ -1,6 +1,6 @@
 """The hostile-input corpus through the command line (issue 8: "`ok` must be a promise").
 
-Every case of :func:`gridvision.hostile.corpus` is written to disk and recovered by
+Every case of :func:`gridvision.tools.hostile.corpus` is written to disk and recovered by
 ``gridvision recover`` in a subprocess with a timeout, so that tracebacks and hangs are caught.
 The poses CSV is compared with the truth that rendered the frames, independently of
 gridvision's own helpers (scipy's ``Rotation``): no ``ok`` frame may lie farther from the truth
@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gridvision import hostile
-from gridvision import io as gio
-from gridvision.batch import scan_folder
-from gridvision.rig import load_rig
+from gridvision.encoder.batch import scan_folder
+from gridvision.io import files as gio
+from gridvision.rig.spec import load_rig
+from gridvision.tools import hostile
 
 #: a run longer than this is a hang (the slowest case takes a few seconds)
 TIMEOUT_S = 120

@@ -84,7 +84,7 @@ def test_the_checker_sees_a_cycle_and_a_private_name(tmp_path):
 def test_no_import_cycles():
     edges, _ = graph()
     assert len(edges) > 20                      # it read the package
-    assert "gridvision.judge" in edges["gridvision.tracking"]
+    assert "gridvision.encoder.judge" in edges["gridvision.encoder.tracking"]
     assert _cycles(edges) == []
 
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from gridvision import conventions as cv
-from gridvision import incremental as inc
-from gridvision import mousesensor as ms
-from gridvision.trajectory import table2
+from gridvision.core import conventions as cv
+from gridvision.incremental import model as inc
+from gridvision.incremental import mousesensor as ms
+from gridvision.motion.trajectory import table2
 
 from tolerances import QUANTISATION_MAX_DEG
 
@@ -157,7 +157,7 @@ def test_counts_csv_is_read_by_header_names(tmp_path):
     ("# made by hand\nt_s,x1,y1,x2,y2\n1,1,2,3,4\n1,1,2,3,4\n", "row 4, column 't_s': 1 after 1"),
 ])
 def test_malformed_counts_are_refused_naming_file_and_row(tmp_path, text, msg):
-    from gridvision._config import ConfigError
+    from gridvision.core.config import ConfigError
 
     p = tmp_path / "counts.csv"
     p.write_text(text)
@@ -234,7 +234,7 @@ def test_paper_step_against_an_independent_calculation_and_the_integration():
 
 
 def test_fig8_reproduction_is_pinned_by_an_independent_computation():
-    from gridvision import paperstudy as ps
+    from gridvision.incremental import paperstudy as ps
 
     spec = inc.IncrementalSpec()
     th, R = np.deg2rad(spec.theta_deg), spec.radius_mm
@@ -276,8 +276,8 @@ def test_fig8_reproduction_is_pinned_by_an_independent_computation():
 
 
 def test_table2_reproduction_has_both_modes_paths_and_the_printed_column():
-    from gridvision import paperstudy as ps
-    from gridvision.trajectory import table2 as t2
+    from gridvision.incremental import paperstudy as ps
+    from gridvision.motion.trajectory import table2 as t2
 
     spec = inc.IncrementalSpec()
     rows = ps.reproduce_table2(spec, dwell_s=0.2, transition_s=0.5)
@@ -303,7 +303,7 @@ def test_table2_reproduction_has_both_modes_paths_and_the_printed_column():
 
 
 def test_drift_study_is_the_bias_of_the_noise_mean():
-    from gridvision import paperstudy as ps
+    from gridvision.incremental import paperstudy as ps
 
     spec = inc.IncrementalSpec()
     d = ps.missed_count_drift_study(spec, duration_s=1.2)

@@ -6,10 +6,10 @@ import os
 import numpy as np
 import pytest
 
-from gridvision import _resources
-from gridvision import conventions as cv
-from gridvision import io as gio
-from gridvision.trajectory import random_cone
+from gridvision.core import conventions as cv
+from gridvision.core import resources as _resources
+from gridvision.io import files as gio
+from gridvision.motion.trajectory import random_cone
 
 from tolerances import CSV_ROUNDTRIP_RAD
 
@@ -152,7 +152,7 @@ def test_frames_are_brought_to_the_rigs_bit_depth(tmp_path):
                                                    "colour frame (4 channels) converted to grey"]
     # channels that show different images (one shifted by a pixel) cannot be made grey
     from gridvision.render import RigRenderer
-    from gridvision.rig import preset
+    from gridvision.rig.spec import preset
 
     g = RigRenderer(preset("patent-dual")).render(np.eye(3))["Q1"]
     cv2.imwrite(str(tmp_path / "misregistered.png"), np.dstack([g, g, np.roll(g, 1, axis=1)]))
@@ -290,7 +290,7 @@ def test_colour_cameras_are_accepted_and_misregistered_channels_refused(tmp_path
     """A demosaiced colour camera's channels differ by colour, noise and interpolation: accepted;
     one channel shifted by a pixel (any direction) is refused, naming the shift."""
     from gridvision.render import RigRenderer
-    from gridvision.rig import preset
+    from gridvision.rig.spec import preset
 
     rng = np.random.default_rng(5)
     g = RigRenderer(preset("patent-dual")).render(np.eye(3))["Q1"]
@@ -347,7 +347,7 @@ def test_timestamps_errors_name_the_file_and_row(tmp_path, text, msg):
 
 
 def test_frame_numbers_from_names():
-    from gridvision.sources import frame_numbers
+    from gridvision.io.sources import frame_numbers
 
     # the run that changes, wherever it is; sorted numerically, not by text
     names = [f"img-{k}_cam0.tif" for k in (9, 10, 11, 100)]

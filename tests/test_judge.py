@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gridvision import judge
+from gridvision.encoder import judge
+from gridvision.encoder.tracking import RecoverConfig, Tracker
+from gridvision.motion.trajectory import random_cone, table2
 from gridvision.render import RigRenderer
-from gridvision.rig import CodingSpec, Window, preset
-from gridvision.tracking import RecoverConfig, Tracker
-from gridvision.trajectory import random_cone, table2
+from gridvision.rig.spec import CodingSpec, Window, preset
 
 TH = judge.Thresholds()
 

@@ -1,4 +1,4 @@
-"""The compiled kernels (gridvision._kernels) against their numpy counterparts and independent
+"""The compiled kernels (gridvision.core.kernels) against their numpy counterparts and independent
 computations: rotations, grid angles, the line-point fit's pieces, the judge's scatter and
 protection levels, the window probes, the raw-DN measurement path, the renderer's fast path and
 image formation."""
@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gridvision import _kernels as k
-from gridvision import conventions as cv
-from gridvision import extract, judge, solvers
+from gridvision.core import conventions as cv
+from gridvision.core import kernels as k
+from gridvision.encoder import extract, judge, solvers
+from gridvision.motion.trajectory import random_cone
 from gridvision.render import RigRenderer
 from gridvision.render.exact import ExactRenderer
 from gridvision.render.imaging import ImageFormation
-from gridvision.rig import Window, preset
-from gridvision.trajectory import random_cone
+from gridvision.rig.spec import Window, preset
 
 from tolerances import FAST_VS_GENERAL
 

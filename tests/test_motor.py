@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from gridvision import _motorkernels as mk
-from gridvision import conventions as cv
-from gridvision import motor as gm
-from gridvision._config import ConfigError
 from gridvision.cli import main
+from gridvision.core import conventions as cv
+from gridvision.core.config import ConfigError
+from gridvision.motor import kernels as mk
+from gridvision.motor import model as gm
 
 # --------------------------------------------------------------------------- tolerances (reasons)
 #: central difference of the co-energy over rotations of h = 1e-6 rad: truncation h^2 |W'''| is

@@ -1,4 +1,4 @@
-"""The motor's closed loop (gridvision.motorsim): the rotor integrator against closed forms and
+"""The motor's closed loop (gridvision.motor.sim): the rotor integrator against closed forms and
 conservation laws, the computed-torque controller against the error dynamics it promises, the
 encoder's delayed feedback, and the encoder in the loop against true-state feedback."""
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gridvision import motorsim as ms
+from gridvision.motor import sim as ms
 
 #: the compiled propagator and the numpy reference step do the same float64 arithmetic
 #: (measured identical; a few ulps allowed for a different evaluation order)
@@ -141,7 +141,7 @@ def test_plant_refuses_a_bad_inertia():
 
 
 def test_spline_reference_rates_are_body_frame_derivatives():
-    from gridvision.trajectory import table2
+    from gridvision.motion.trajectory import table2
 
     ref = ms.SplineReference(table2(("XY",), frame_rate_hz=100.0, dwell_s=0.1, transition_s=0.5))
     h = 1e-5
@@ -171,7 +171,7 @@ def test_slew_is_rest_to_rest_along_the_geodesic():
 
 
 def test_builtin_motions_stay_inside_the_motor_cone():
-    from gridvision.motor import in_cone, load_motor
+    from gridvision.motor.model import in_cone, load_motor
 
     m = load_motor("dodeca-cube")
     for name in ms.MOTOR_TRAJECTORIES:
@@ -284,7 +284,7 @@ def test_a_frame_rate_above_the_readout_is_refused():
 
 
 def test_kkt_newton_finds_the_reference_solution():
-    from gridvision import motor as mo
+    from gridvision.motor import model as mo
 
     m = mo.load_motor("dodeca-cube")
     rng = np.random.default_rng(7)
@@ -304,7 +304,7 @@ def test_kkt_newton_finds_the_reference_solution():
 
 
 def test_the_motor_actuator_drives_the_loop_with_the_torque_its_currents_make():
-    from gridvision import motor as mo
+    from gridvision.motor import model as mo
 
     m = mo.load_motor("dodeca-cube")
     r = ms.simulate(ms.RotorPlant.from_motor(m), ms.motor_actuator(m), ms.load_reference("slew"), None,
@@ -330,7 +330,7 @@ def _table2_short():
 
 
 def _rig():
-    from gridvision.rig import preset, with_sensor_noise
+    from gridvision.rig.spec import preset, with_sensor_noise
 
     return with_sensor_noise(preset("patent-dual"))
 
@@ -387,9 +387,9 @@ def test_cli_motor_simulate_refuses_bad_requests_before_any_work(tmp_path, capsy
 
 
 def test_bench_motor_suite_reports_tracking_against_frame_rate_and_window(tmp_path):
-    from gridvision.bench import motor_cases
-    from gridvision.report import motor_table, write_report
-    from gridvision.rig import preset
+    from gridvision.rig.spec import preset
+    from gridvision.tools.bench import motor_cases
+    from gridvision.tools.report import motor_table, write_report
 
     rig = preset("patent-dual")
     cases = motor_cases(rig, quick=True, duration_s=0.05)

@@ -1,4 +1,4 @@
-"""``gridvision inspect`` (gridvision.overlay): what it draws lands where the recovered pose
+"""``gridvision inspect`` (gridvision.tools.overlay): what it draws lands where the recovered pose
 projects the grid, in the returned coordinates and in the written PNG's pixels; a bad frame
 says so in its banner; nothing is replaced without --force."""
 
@@ -10,14 +10,14 @@ import cv2
 import numpy as np
 import pytest
 
-from gridvision import overlay as ov
-from gridvision.batch import folder_frames, scan_folder
 from gridvision.cli import main
-from gridvision.conventions import direction_from_rotor_alpha_beta, rotor_alpha_beta_from_direction
-from gridvision.dataset import render_dataset
-from gridvision.rig import NoiseSpec, preset
-from gridvision.tracking import Tracker
-from gridvision.trajectory import constant_rate
+from gridvision.core.conventions import direction_from_rotor_alpha_beta, rotor_alpha_beta_from_direction
+from gridvision.encoder.batch import folder_frames, scan_folder
+from gridvision.encoder.tracking import Tracker
+from gridvision.motion.trajectory import constant_rate
+from gridvision.render.dataset import render_dataset
+from gridvision.rig.spec import NoiseSpec, preset
+from gridvision.tools import overlay as ov
 
 #: a measured centre-line point or node vs the grid projected at the pose fitted to all of them,
 #: on frames with 2 DN read noise: measured at most 0.064 px (points) and 0.042 px (nodes) over
@@ -108,7 +108,7 @@ def test_drawn_points_and_nodes_land_where_the_recovered_pose_projects_them(rig,
 def test_with_a_distorted_lens_too(tmp_path):
     # the workshop rig (barrel distortion k1 = -0.15, tilted, shifted mounts), recovered with
     # itself: the grid, points and nodes go through Camera.project, so they follow the lens
-    from gridvision.rig import load_rig
+    from gridvision.rig.spec import load_rig
 
     rig = load_rig("patent-dual-misbuilt")
     render_dataset(rig, constant_rate((0.3, 0.2, 1.0), 15.0, 2.5 / 30.0, 30.0), tmp_path / "d")
@@ -210,7 +210,7 @@ def test_cli_with_poses_frames_every_and_force(rig, folder, tmp_path, capsys):
     (rec,) = recs
     assert rec.pose_source == "poses.csv" and rec.status == rows[3]["status"] == "ok"
     q = np.array([float(rows[3][k]) for k in ("qw", "qx", "qy", "qz")])
-    from gridvision.conventions import matrix_from_quat_wxyz
+    from gridvision.core.conventions import matrix_from_quat_wxyz
 
     assert np.allclose(rec.R_stator_from_rotor, matrix_from_quat_wxyz(q))
     o = rec.sensors["Q1"]

@@ -1,4 +1,4 @@
-"""The patent's method on its own (gridvision.patent): closed forms against exact node
+"""The patent's method on its own (gridvision.encoder.patent): closed forms against exact node
 positions, and a tracked run with every least-squares routine disabled."""
 
 import dataclasses
@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gridvision import extract, patent, solvers
+from gridvision.encoder import extract, patent, solvers
+from gridvision.encoder.tracking import RecoverConfig, Tracker
+from gridvision.motion.trajectory import random_cone, table2
 from gridvision.render import RigRenderer
-from gridvision.rig import Window, preset
-from gridvision.tracking import RecoverConfig, Tracker
-from gridvision.trajectory import random_cone, table2
+from gridvision.rig.spec import Window, preset
 
 from tolerances import NOISE_FREE_MAX_DEG, ROUNDTRIP_RAD
 

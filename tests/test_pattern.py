@@ -10,8 +10,9 @@ import zlib
 import numpy as np
 import pytest
 
-from gridvision import pattern, printout
-from gridvision.rig import CodingSpec, GridSpec, preset
+from gridvision.render import printout
+from gridvision.rig import pattern
+from gridvision.rig.spec import CodingSpec, GridSpec, preset
 
 
 @pytest.mark.parametrize("profile", ["box", "gaussian"])
@@ -324,8 +325,8 @@ def test_obj_loads_back_with_its_texture(exported):
 
 
 def test_bad_print_options_are_refused(tmp_path, monkeypatch, capsys):
-    from gridvision import _resources
     from gridvision.cli import main
+    from gridvision.core import resources as _resources
 
     for kw, msg in (({"dpi": 0}, "dpi = 0"), ({"n_gores": 1}, "gores = 1"), ({"paper": "a5"}, "paper = 'a5'")):
         with pytest.raises(ValueError, match=msg):

@@ -5,15 +5,15 @@ import dataclasses
 
 import numpy as np
 
-from gridvision import readout
-from gridvision.rig import Window, preset
+from gridvision.rig import readout
+from gridvision.rig.spec import Window, preset
 
 from tolerances import CLOCK_SUM_REL, PATENT_QUARTER_FPS_REL
 
 
 def clocked_readout_s(spec, window):
     """One frame shifted out of a TC211 through ``window`` (patent FIG. 8A-8B), counted clock
-    by clock without gridvision.readout: each of the sensor's rows is either outside the window
+    by clock without gridvision.rig.readout: each of the sensor's rows is either outside the window
     (dumped with one fast parallel shift) or inside it (transferred into the serial register,
     the row overhead, then every one of the row's pixels clocked out: converted at the pixel
     rate inside the window's columns, shifted fast outside them)."""

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from gridvision import rig as rigmod
-from gridvision.rig import ConfigError, Window, load_rig, preset, rig_to_toml
+from gridvision.rig import spec as rigmod
+from gridvision.rig.spec import ConfigError, Window, load_rig, preset, rig_to_toml
 
 from tolerances import PIXEL_ROUNDTRIP_PX
 

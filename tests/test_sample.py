@@ -5,11 +5,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gridvision import io as gio
-from gridvision.batch import recover_folder
+from gridvision.encoder.batch import recover_folder
+from gridvision.io import files as gio
+from gridvision.motion.trajectory import load_trajectory
 from gridvision.render import RigRenderer
-from gridvision.rig import load_rig
-from gridvision.trajectory import load_trajectory
+from gridvision.rig.spec import load_rig
 
 SAMPLE = Path(__file__).resolve().parents[1] / "renders" / "sample"
 

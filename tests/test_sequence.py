@@ -2,11 +2,13 @@
 
 import numpy as np
 
+from gridvision.encoder.sequence import drive
+from gridvision.encoder.tracking import PoseEstimate, RecoverConfig
+from gridvision.io.frames import Frame
+from gridvision.motion.trajectory import table2, truth_velocity
 from gridvision.render import RigRenderer
-from gridvision.rig import Window, preset
-from gridvision.sequence import Frame, drive, rendered, truth_velocity
-from gridvision.tracking import PoseEstimate, RecoverConfig
-from gridvision.trajectory import table2
+from gridvision.render.frames import rendered
+from gridvision.rig.spec import Window, preset
 
 
 class FakeTracker:

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gridvision import conventions as cv
-from gridvision import solvers
-from gridvision.rig import GridSpec
-from gridvision.trajectory import random_cone
+from gridvision.core import conventions as cv
+from gridvision.encoder import solvers
+from gridvision.motion.trajectory import random_cone
+from gridvision.rig.spec import GridSpec
 
 from tolerances import FIT_STD_DEG
 

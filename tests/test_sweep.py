@@ -1,4 +1,4 @@
-"""Design sweeps (gridvision.sweep): the sweep file, parameter paths into the rig, the Pareto
+"""Design sweeps (gridvision.tools.sweep): the sweep file, parameter paths into the rig, the Pareto
 front, resuming after an interruption, and a 50-point sweep on a LocalCluster of 2 workers."""
 
 import itertools
@@ -7,11 +7,11 @@ import time
 import numpy as np
 import pytest
 
-from gridvision._config import ConfigError
 from gridvision.cli import main
-from gridvision.cluster import InProcess
-from gridvision.rig import preset
-from gridvision.sweep import apply_parameter, load_sweep, make_point, pareto_front, read_results, run_sweep
+from gridvision.core.config import ConfigError
+from gridvision.rig.spec import preset
+from gridvision.tools.cluster import InProcess
+from gridvision.tools.sweep import apply_parameter, load_sweep, make_point, pareto_front, read_results, run_sweep
 
 pytest.importorskip("pyarrow")
 

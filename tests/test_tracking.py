@@ -6,11 +6,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from gridvision import conventions as cv
+from gridvision.core import conventions as cv
+from gridvision.encoder.tracking import RecoverConfig, Tracker, search_radius_px
+from gridvision.motion.trajectory import random_cone, table2
 from gridvision.render import RigRenderer
-from gridvision.rig import CodingSpec, IlluminationSpec, NoiseSpec, Window, preset
-from gridvision.tracking import RecoverConfig, Tracker, search_radius_px
-from gridvision.trajectory import random_cone, table2
+from gridvision.rig.spec import CodingSpec, IlluminationSpec, NoiseSpec, Window, preset
 
 from _geometry import pinhole
 from tolerances import (
@@ -43,7 +43,9 @@ def track(rig, traj, config=None, init=True, every=1):
     frame, the error computed with scipy (independent of gridvision's rotation helpers)."""
     from scipy.spatial.transform import Rotation
 
-    from gridvision.sequence import drive, rendered, truth_velocity
+    from gridvision.encoder.sequence import drive
+    from gridvision.motion.trajectory import truth_velocity
+    from gridvision.render.frames import rendered
 
     # a start from the truth knows its state: pose and angular velocity
     trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None,
@@ -88,7 +90,8 @@ def test_a_distorted_mis_mounted_rig_tracks_with_its_own_model_and_never_ok_with
         assert all(e.status in ("ok", "ambiguous") for e, _ in res), solver
         assert max(err for _, err in res) < NOISY_MAX_DEG
     # the same frames through the nominal model: whatever comes back ok is within its protection level
-    from gridvision.sequence import drive, rendered
+    from gridvision.encoder.sequence import drive
+    from gridvision.render.frames import rendered
 
     trk = Tracker(rated(preset("patent-dual")), init_R=traj.R_stator_from_rotor[0])
     for step in drive(rendered(true, traj, frames=range(0, len(traj), 6)), {"t": trk}):
@@ -114,7 +117,7 @@ def test_patent_single_sensor_closed_form_is_judged_by_the_image():
     # when the shaft is near the XY-plane (Theta ~ 90 deg).  On XYz the closed form alone is
     # tenths of a degree off; the image shows it (residuals) and so does its own protection
     # level: no frame may come out ok with a wrong answer
-    from gridvision.judge import Thresholds
+    from gridvision.encoder.judge import Thresholds
 
     traj = table2(("XYz",), frame_rate_hz=30.0)
     rig = rated(preset("patent-single"))
@@ -201,7 +204,7 @@ def test_a_jump_beyond_the_search_radius_never_reports_a_wrong_ok():
 
 
 def test_rated_speed_tracking_never_loses_lock():
-    from gridvision.trajectory import constant_rate
+    from gridvision.motion.trajectory import constant_rate
 
     rig = noisy(preset("patent-dual"))
     cam = rig.cameras[0]

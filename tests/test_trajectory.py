@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gridvision import conventions as cv
-from gridvision import trajectory as T
-from gridvision._config import ConfigError
+from gridvision.core import conventions as cv
+from gridvision.core.config import ConfigError
+from gridvision.motion import trajectory as T
 
 from tolerances import CSV_ROUNDTRIP_RAD, ROUNDTRIP_RAD
 
@@ -187,7 +187,7 @@ def test_trajectory_times_and_orientations_must_be_finite():
 def test_trajectories_too_big_for_memory_are_refused_before_allocating(tmp_path, monkeypatch):
     import tracemalloc
 
-    from gridvision import _resources
+    from gridvision.core import resources as _resources
 
     tracemalloc.start()
     try:

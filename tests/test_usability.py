@@ -81,9 +81,9 @@ def test_one_sensor_is_singular_and_the_summary_is_printed_once(tmp_path, capsys
 
 def test_recover_with_workers_draws_one_bar(tmp_path, monkeypatch):
     # a parallel run reports every frame to one bar (tqdm's own output, forced on for a non-terminal)
-    import gridvision.batch as batch
-    from gridvision import _resources
-    from gridvision.rig import preset
+    import gridvision.encoder.batch as batch
+    from gridvision.core import resources as _resources
+    from gridvision.rig.spec import preset
 
     monkeypatch.setattr(_resources, "usable_cpus", lambda: 2)
     seen = []
@@ -112,8 +112,8 @@ def test_recover_with_workers_draws_one_bar(tmp_path, monkeypatch):
 
 
 def test_report_tables_say_n_a_not_nan():
-    from gridvision.bench import CaseResult
-    from gridvision.report import case_table
+    from gridvision.tools.bench import CaseResult
+    from gridvision.tools.report import case_table
 
     c = CaseResult("fusion", "incremental alone", wrong_ok=None)
     c.frames, c.counts["ok"] = 10, 10
@@ -123,8 +123,8 @@ def test_report_tables_say_n_a_not_nan():
 
 
 def test_drift_study_errors_are_wrapped(tmp_path):
-    from gridvision import incremental as inc
-    from gridvision import paperstudy as ps
+    from gridvision.incremental import model as inc
+    from gridvision.incremental import paperstudy as ps
 
     d = ps.missed_count_drift_study(inc.IncrementalSpec(), tmp_path / "drift.png")
     wrapped, raw = np.array(d["final_error_noisy_deg"]), np.array(d["final_error_noisy_unwrapped_deg"])
@@ -135,8 +135,8 @@ def test_drift_study_errors_are_wrapped(tmp_path):
 
 
 def test_histogram_axis_adapts_and_reaches_the_gross_error():
-    from gridvision.bench import CaseResult
-    from gridvision.plots import histogram_range
+    from gridvision.motion.plots import histogram_range
+    from gridvision.tools.bench import CaseResult
 
     fine, gross = CaseResult("table2", "fine"), CaseResult("integrity", "teleport")
     fine.errors.add(np.array([[2e-4, 0, 0, 0], [1e-3, 0, 0, 0]]))
@@ -148,8 +148,8 @@ def test_histogram_axis_adapts_and_reaches_the_gross_error():
 
 
 def test_lock_loss_plot_does_not_count_ambiguous_as_lost(tmp_path, monkeypatch):
-    from gridvision import plots
-    from gridvision.bench import CaseResult
+    from gridvision.motion import plots
+    from gridvision.tools.bench import CaseResult
 
     cases = []
     for d in (2.5, 5.0):
@@ -182,9 +182,9 @@ def test_missed_count_range_is_checked_with_the_options_named(tmp_path, capsys, 
 
 
 def test_quick_report_says_n_a_for_table2_steps_not_held(tmp_path):
-    from gridvision.bench import CaseResult
-    from gridvision.report import write_report
-    from gridvision.rig import preset
+    from gridvision.rig.spec import preset
+    from gridvision.tools.bench import CaseResult
+    from gridvision.tools.report import write_report
 
     c = CaseResult("table2", "paper motions, noisy")
     c.record("ok", np.array([1e-3, 5e-4, 5e-4, 5e-4]), 0.02)

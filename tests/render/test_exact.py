@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
 
+from gridvision.motion.trajectory import random_cone
 from gridvision.render import RigRenderer
 from gridvision.render.exact import ExactRenderer, sample_offsets
-from gridvision.rig import BlurSpec, CodingSpec, NoiseSpec, Window, preset
-from gridvision.trajectory import random_cone
+from gridvision.rig.spec import BlurSpec, CodingSpec, NoiseSpec, Window, preset
 
 from _geometry import measure_node, node_errors, project, visible_nodes
 from tolerances import CODE_INK_REL, FAST_VS_GENERAL, NODE_PX, NODE_SHIFT_PX
@@ -101,7 +101,7 @@ def test_coded_and_textured_grids_render():
     # each line in view carries its code: the ink measured across it where the independent
     # pinhole puts it is (background - the table's shade) x the table's width, and the lines
     # in view carry at least two different codes (so a plain rendering fails)
-    from gridvision import pattern
+    from gridvision.rig import pattern
 
     base = preset("patent-single")
     s = base.sensors[0]

@@ -6,7 +6,7 @@ import numpy as np
 
 from gridvision.render import RigRenderer
 from gridvision.render.imaging import ImageFormation, frame_rng
-from gridvision.rig import NoiseSpec, Window, preset
+from gridvision.rig.spec import NoiseSpec, Window, preset
 
 
 def former(**noise):
@@ -63,7 +63,7 @@ def test_defocus_blur_spreads_lines():
 def test_motion_blur_averages_poses():
     rig = preset("patent-single")
     r = RigRenderer(rig)
-    from gridvision.conventions import matrix_from_rotvec
+    from gridvision.core.conventions import matrix_from_rotvec
 
     Rs = matrix_from_rotvec(np.array([[0, 0, 0], [0.01, 0, 0]]))
     both = r.reflectance(Rs)["Q1"]

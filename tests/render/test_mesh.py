@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from gridvision.motion.trajectory import random_cone
 from gridvision.render import RigRenderer
-from gridvision.rig import BlurSpec, NoiseSpec, Window, preset
-from gridvision.trajectory import random_cone
+from gridvision.rig.spec import BlurSpec, NoiseSpec, Window, preset
 
 from _geometry import node_errors
 from tolerances import MESH_VS_EXACT_MEAN, NODE_PX
@@ -91,7 +91,7 @@ def test_lit_scene_matches_flat_at_centre_and_darkens_edges():
 
 
 def test_shaft_and_opening_appear_when_P_faces_the_sensor():
-    from gridvision.conventions import matrix_from_rotvec
+    from gridvision.core.conventions import matrix_from_rotvec
 
     base = preset("patent-single")
     R = matrix_from_rotvec([0.0, 0.0, np.deg2rad(90.0)])  # shaft u swung onto +Y, towards Q1

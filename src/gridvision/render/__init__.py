@@ -9,6 +9,11 @@ OpenGL, for scene realism).  Both feed the same image formation
 >>> rig = load_rig("patent-dual")
 >>> r = render.RigRenderer(rig)
 >>> frames = r.render(np.eye(3), frame_index=0)   # {"Q1": (165, 192) uint8, "Q2": ...}
+
+Also here: the dataset writer (:mod:`~gridvision.render.dataset`), rendered frame sequences
+(:mod:`~gridvision.render.frames`) and the printable pattern (:mod:`~gridvision.render.printout`).
+
+May import: core, rig, io, motion.
 """
 
 from __future__ import annotations
@@ -17,10 +22,10 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .._resources import check_render_memory
-from ..conventions import as_rotation_matrix
-from ..rig import Rig
-from ..window import Window
+from ..core.conventions import as_rotation_matrix
+from ..core.resources import check_render_memory
+from ..rig.spec import Rig
+from ..rig.window import Window
 from .exact import ExactRenderer
 from .imaging import ImageFormation, frame_rng
 

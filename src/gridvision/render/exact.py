@@ -2,13 +2,13 @@
 
 Every sample ray of a pixel meets the analytic sphere (no tessellation); with a distorting lens
 each sample's ray is the exact inverse of the lens model at the sample's position
-(:meth:`gridvision.camera.Camera.rays`), so distortion is applied exactly, per sample.  Because the sensor is
+(:meth:`gridvision.rig.camera.Camera.rays`), so distortion is applied exactly, per sample.  Because the sensor is
 fixed on the stator and the sphere is rotation-invariant, the stator-frame hit points, ranges
 and footprints of all samples are pose-independent and computed once per (camera, window);
 a frame then costs one 3x3 rotation of the hit points into rotor coordinates and the grid
-evaluation (:func:`gridvision.pattern.reflectance`).  For a plain grid with box lines (the
+evaluation (:func:`gridvision.rig.pattern.reflectance`).  For a plain grid with box lines (the
 presets) that is one compiled, vectorised float32 pass over the samples
-(:func:`gridvision._kernels.grid_box_reflectance`: rotation, grid angles, prefiltered ink and
+(:func:`gridvision.core.kernels.grid_box_reflectance`: rotation, grid angles, prefiltered ink and
 the pixel mean, without a temporary array per step); other grids go through numpy.
 """
 
@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import _kernels as _k
-from .. import pattern
-from ..camera import Camera
-from ..rig import Rig
-from ..window import Window
+from ..core import kernels as _k
+from ..rig import pattern
+from ..rig.camera import Camera
+from ..rig.spec import Rig
+from ..rig.window import Window
 
 __all__ = ["ExactRenderer", "sample_offsets"]
 

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import _kernels as _k
-from ..camera import Camera
-from ..rig import Rig
-from ..window import Window
+from ..core import kernels as _k
+from ..rig.camera import Camera
+from ..rig.spec import Rig
+from ..rig.window import Window
 
 __all__ = ["ImageFormation", "frame_rng"]
 

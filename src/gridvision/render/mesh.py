@@ -6,7 +6,7 @@ explicit ``PYOPENGL_PLATFORM`` wins.  Scene options (``[render]``): Lambertian l
 point light at the camera, a shaft along +u, the cover shell's opening around P.  The camera is a
 pyrender ``IntrinsicsCamera`` matching the CCD; pyrender cameras use OpenGL axes (x right, y up,
 z backward), so the camera pose is ``R_stator_from_cam @ R_GL_FROM_CV``
-(:data:`gridvision.conventions.R_GL_FROM_CV`).  OpenGL puts pixel centres at i + 0.5 where
+(:data:`gridvision.core.conventions.R_GL_FROM_CV`).  OpenGL puts pixel centres at i + 0.5 where
 gridvision puts them at i, hence the half-pixel shift of the principal point.
 
 The texture is parameterised by the grid angles: t = 1 - alpha / pi (rows, alpha 0 at the top
@@ -23,11 +23,11 @@ import os
 
 import numpy as np
 
-from .. import pattern
-from ..camera import Camera
-from ..conventions import R_GL_FROM_CV
-from ..rig import Rig
-from ..window import Window
+from ..core.conventions import R_GL_FROM_CV
+from ..rig import pattern
+from ..rig.camera import Camera
+from ..rig.spec import Rig
+from ..rig.window import Window
 from .exact import sample_offsets
 
 __all__ = ["MeshRenderer", "grid_sphere_mesh", "grid_texture"]
@@ -83,7 +83,7 @@ def grid_sphere_mesh(rig: Rig, segments: int, period: int):
     ``segments`` meridians (the seam is duplicated so texture coordinates do not wrap) and
     ``segments // 2`` rings.
     """
-    from ..conventions import direction_from_rotor_alpha_beta
+    from ..core.conventions import direction_from_rotor_alpha_beta
 
     n_a, n_b = segments // 2, segments
     a = np.linspace(0.0, np.pi, n_a + 1)

@@ -1,0 +1,25 @@
+"""Calibration of a real rig from a hand-turned recording: bundle adjustment
+(:mod:`~gridvision.calibrate.adjust`, re-exported here) and its report
+(:mod:`~gridvision.calibrate.report`).
+
+May import: core, rig, io, motion, encoder.
+"""
+
+from .adjust import (
+    PARAMETERS,
+    PRIOR_SIGMA,
+    UNITS,
+    Association,
+    Calibration,
+    adjust,
+    associate,
+    calibrate,
+    calibrated_rig,
+    observability_advice,
+    observability_warnings,
+    subset_frames,
+    thin,
+)
+
+__all__ = ["PARAMETERS", "PRIOR_SIGMA", "UNITS", "Association", "Calibration", "associate", "adjust",
+    "calibrate", "calibrated_rig", "observability_advice", "observability_warnings", "thin", "subset_frames"]

@@ -1,0 +1,71 @@
+"""``gridvision`` command line: a thin shell over the library (heavy imports inside commands).
+
+Each command group registers its own subparser in its own module (``register(sub)``):
+:mod:`~gridvision.cli.render`, :mod:`~gridvision.cli.recover`, :mod:`~gridvision.cli.calibrate`,
+:mod:`~gridvision.cli.bench`, :mod:`~gridvision.cli.tools`, :mod:`~gridvision.cli.incremental`,
+:mod:`~gridvision.cli.motor`; shared options and exit statuses are in :mod:`~gridvision.cli.common`.
+
+May import: every gridvision subpackage (the top of the data flow).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import bench, calibrate, incremental, motor, recover, render, tools
+from .common import DESCRIPTION, EPILOG, EXIT_ERROR, EXIT_INTERRUPTED
+
+__all__ = ["main", "build_parser"]
+
+#: the command groups, in the order ``gridvision --help`` lists them
+GROUPS = (render, recover, calibrate, bench, tools, incremental, motor)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``gridvision`` argument parser: the top-level options, then each group's commands."""
+    p = argparse.ArgumentParser(prog="gridvision", description=DESCRIPTION, epilog=EPILOG)
+    from ..core.version import __version__
+    p.add_argument("--version", action="version", version=f"gridvision {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    for group in GROUPS:
+        group.register(sub)
+    return p
+
+
+def _message(exc: BaseException) -> str:
+    """One line for an error: an OS error as ``PATH: reason``, anything else as its text."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        where = f"{exc.filename}" + (f" -> {exc.filename2}" if exc.filename2 is not None else "")
+        return f"{where}: {exc.strerror}"
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not a text file (byte {exc.start} is not UTF-8)"
+    if isinstance(exc, MemoryError):
+        return "out of memory (make the run smaller)"
+    text = str(exc) or type(exc).__name__
+    return " ".join(text.split("\n"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``gridvision ARGV`` (default: ``sys.argv[1:]``); returns the exit status: 0 ok, 2 bad
+    input, 3 no frame ok (or fewer than ``--min-ok``), 130 interrupted."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    args.argv = argv
+    from ..core.config import ConfigError
+
+    try:
+        return args.func(args)
+    except (ConfigError, ValueError, OSError, MemoryError) as exc:
+        # OSError: FileExistsError, FileNotFoundError, IsADirectoryError, PermissionError, ...;
+        # ValueError: UnicodeDecodeError, ResourceError (too big for this machine), FrameError
+        print(f"gridvision: error: {_message(exc)}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        print("gridvision: interrupted; nothing partial was left in place", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

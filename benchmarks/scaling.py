@@ -6,6 +6,7 @@
                                  [--skip-memory] [--json out.json]
     python benchmarks/scaling.py memory-recover N      # one memory run (a fresh process)
     python benchmarks/scaling.py memory-sweep N
+    python benchmarks/scaling.py memory-folder N [N ...]   # `gridvision recover` on a real folder
 
 Throughput: a wandering hand motion (gridvision.motion.trajectory.wander) of ``--frames`` frames at
 200 fps on the patent-dual rig (2 DN read noise), rendered into a temporary folder and
@@ -240,6 +241,58 @@ def memory_recover(n: int) -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def memory_folder(counts: list[int]) -> list[dict]:
+    """Peak memory of ``gridvision recover`` from its process start, on a real folder of N numbered
+    frames per sensor (hard links to one rendered frame, so the folder costs no disk): what a user
+    pointing the command at a long recording meets, listing, reading and writing included.  One
+    process (``--scheduler none``); the peak is the child's ``ru_maxrss`` (RUSAGE_CHILDREN)."""
+    import resource
+
+    from gridvision.core import conventions as cv
+    from gridvision.io import files as gio
+    from gridvision.motion.trajectory import random_cone
+    from gridvision.render import RigRenderer
+    from gridvision.rig.spec import preset, with_sensor_noise
+
+    rig = with_sensor_noise(preset("patent-dual"))
+    R = random_cone(1, 20.0, seed=2).R_stator_from_rotor[0]
+    q = ",".join(f"{x:.12f}" for x in cv.quat_wxyz_from_matrix(R))
+    rows = []
+    for n in counts:
+        tmp = Path(tempfile.mkdtemp(prefix="gv-memfolder-"))
+        try:
+            r = RigRenderer(rig)
+            for name, img in r.render(R[None], frame_index=0).items():
+                (tmp / "rec" / name).mkdir(parents=True)
+                first = tmp / "rec" / name / "000000.png"
+                gio.write_frame(first, img)
+                for k in range(1, n):
+                    os.link(first, tmp / "rec" / name / f"{k:06d}.png")
+            r.close()
+            cmd = [sys.executable, "-m", "gridvision", "recover", str(tmp / "rec"), "--rig", "patent-dual",
+                   "--out", str(tmp / "poses.csv"), "--init", q, "--start-at-rest", "--fps", "482",
+                   "--scheduler", "none", "--no-progress"]
+            t0 = time.perf_counter()
+            before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            seconds = time.perf_counter() - t0
+            peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+            if done.returncode != 0:
+                raise RuntimeError(done.stderr.strip())
+            lines = sum(1 for _ in open(tmp / "poses.csv")) - 1
+            rows.append({"frames": n, "rows_written": lines, "seconds": seconds,
+                         "peak_rss_mb": peak / 1024.0, "peak_grew": peak > before})
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+    # growth per frame between the smallest and the largest folder
+    if len(rows) > 1:
+        a = rows[0]
+        for r_ in rows:
+            r_["kb_per_frame_vs_smallest"] = ((r_["peak_rss_mb"] - a["peak_rss_mb"]) * 1024.0
+                                              / max(r_["frames"] - a["frames"], 1))
+    return rows
+
+
 def memory_sweep(n: int) -> dict:
     import tracemalloc
 
@@ -287,8 +340,10 @@ def _mbs(values) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("what", nargs="?", default="all", choices=("all", "memory-recover", "memory-sweep"))
+    p.add_argument("what", nargs="?", default="all",
+                   choices=("all", "memory-recover", "memory-sweep", "memory-folder"))
     p.add_argument("n", nargs="?", type=int, default=None)
+    p.add_argument("more", nargs="*", type=int, help="memory-folder: further frame counts")
     p.add_argument("--frames", type=int, default=3000)
     p.add_argument("--memory-frames", type=int, default=100_000)
     p.add_argument("--sweep-points", type=int, default=1000)
@@ -301,6 +356,15 @@ def main(argv=None) -> int:
         return 0
     if a.what == "memory-sweep":
         print(json.dumps(memory_sweep(a.n)))
+        return 0
+    if a.what == "memory-folder":
+        rows = memory_folder([a.n, *a.more])
+        for r in rows:
+            grow = r.get("kb_per_frame_vs_smallest")
+            print(f"{r['frames']:>7} frames: peak {r['peak_rss_mb']:.0f} MB from process start, "
+                  f"{r['seconds']:.1f} s, {r['rows_written']} rows"
+                  + ("" if grow is None else f", {grow:.2f} kB/frame over the smallest"))
+        print(json.dumps(rows))
         return 0
     result = {"cpus": len(os.sched_getaffinity(0)), "load_average_at_start": os.getloadavg()}
     tmp = Path(tempfile.mkdtemp(prefix="gv-scaling-"))

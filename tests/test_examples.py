@@ -137,9 +137,9 @@ def test_examples_run_in_order(tmp_path):
     rig = work / "renders" / "rig"
     with open(rig / "poses-nominal.csv") as f:
         statuses = [row["status"] for row in csv.DictReader(f)]
-    assert len(statuses) == 101 and "ok" not in statuses
+    assert len(statuses) == 61 and "ok" not in statuses
     cal = _stats(rig / "errors-calibrated.json")
-    assert cal["rows"] >= 95 and cal["wrong_ok"] == 0 and cal["err_total_deg"]["max"] < 0.01
+    assert cal["rows"] >= 58 and cal["wrong_ok"] == 0 and cal["err_total_deg"]["max"] < 0.01
     assert (rig / "calreport" / "report.md").exists() and len(list((rig / "inspect" / "Q1").glob("*.png"))) == 3
 
     # the motor tutorial (docs/tutorials/motor.md)

@@ -67,6 +67,7 @@ def test_the_extractor_reads_pages_and_skips_marked_blocks(tmp_path):
     pages = tutorial_pages()
     assert [p.name for p in pages[:3]] == ["design-study.md", "real-rig.md", "motor.md"]
     assert all(p.exists() for p in pages)
+    assert not any(p.parent.name in ("guide", "api") or p.name == "index.md" for p in pages)   # Tutorials only
     # every skipped block says why
     for p in [ROOT / "README.md", *pages]:
         for b in bash_blocks(p):

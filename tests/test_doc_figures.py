@@ -65,3 +65,32 @@ def test_inspect_images_show_an_ok_and_a_lost_frame(tmp_path, monkeypatch):
     with open(tmp_path / "p.csv") as f:
         status = {int(r["frame"]): r["status"] for r in csv.DictReader(f)}
     assert len(status) == 10 and status[3] == "ok" and status[4] == "lost"
+
+
+@pytest.mark.slow
+def test_fusion_table_is_what_its_command_gives(tmp_path, monkeypatch):
+    # docs/guide/incremental.md: the fusion table, attributed to
+    # `gridvision bench --quick --suite fusion --noise-preset realistic` (noisy patent-dual, least
+    # squares, quarter window; 8 s of wandering motion); every cell of the page's table against
+    # the command's results.json, to within the page's rounding (0.6 of its last digit)
+    text = (GUIDE / "incremental.md").read_text()
+    assert "`gridvision bench --quick --suite fusion --noise-preset realistic --out DIR`" in text
+    rows = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and " / " in cells[1] and cells[0] != "estimate":
+            rows[cells[0]] = [c.split(" / ") for c in cells[1:]]
+    cases = {"incremental alone, paper integration": "incremental alone (paper integration), 8 s",
+             "incremental alone, SO(3) integration": "incremental alone (so3 integration), 8 s",
+             "grid encoder alone (50 Hz)": "grid encoder alone, 50 Hz",
+             "fused, at the 214 Hz cycle rate (7 sensor frames)": "fused (incremental so3 + grid at 50 Hz)"}
+    assert set(cases) <= set(rows)
+    monkeypatch.chdir(tmp_path)
+    assert main(["bench", "--quick", "--suite", "fusion", "--noise-preset", "realistic", "--out", "b",
+                 "--no-progress"]) == 0
+    got = {c["case"]: c for c in json.loads((tmp_path / "b" / "results.json").read_text())["cases"]}
+    for label, case in cases.items():
+        for stated, key in zip(rows[label], ("max_deg", "rms_deg")):
+            for s, v in zip(stated, got[case][key][1:]):          # about X, Y, Z
+                unit = 10.0 ** -len(s.partition(".")[2])
+                assert abs(v - float(s)) <= 0.6 * unit, f"{label} {key}: page {s}, command {v:.5f}"

@@ -4,6 +4,10 @@ repo_name: gridvision
 docs_dir: docs
 site_dir: site
 strict: true
+exclude_docs: |
+  hooks/
+hooks:
+  - docs/hooks/roles.py
 theme:
   name: material
   features:

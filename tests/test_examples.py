@@ -131,7 +131,8 @@ def test_examples_run_in_order(tmp_path):
     assert one["ok"] == one["frames"] and both["ok"] == both["frames"] and one["wrong_ok"] == both["wrong_ok"] == 0
     assert one["max_deg"][2] > 0.004 and both["max_deg"][2] < 0.002
     # its sweep: both points finished
-    assert "2 points: 2 run now" in _stdout(timings, "design-study.md", 5) and "0 failed" in _stdout(timings, "design-study.md", 5)
+    sweep_out = _stdout(timings, "design-study.md", 5)
+    assert "2 points: 2 run now" in sweep_out and "0 failed" in sweep_out
 
     # the real-rig tutorial (docs/tutorials/real-rig.md): nothing ok with the drawing, the
     # calibrated rig tracks the recording

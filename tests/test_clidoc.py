@@ -4,14 +4,14 @@ import re
 from pathlib import Path
 
 from gridvision.cli import build_parser
-from gridvision.tools import clidoc
+from gridvision.cli import clidoc
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_cli_reference_is_generated_from_the_parser():
     assert (ROOT / "docs" / "cli.md").read_text() == clidoc.render(), \
-        "docs/cli.md is stale: run python -m gridvision.tools.clidoc"
+        "docs/cli.md is stale: run python -m gridvision.cli.clidoc"
 
 
 def _section(text: str, words: str) -> str:

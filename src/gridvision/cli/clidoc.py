@@ -1,5 +1,5 @@
 """Generate ``docs/cli.md``, the command-line reference, from the argument parser itself:
-``python -m gridvision.tools.clidoc [OUT]`` (default ``docs/cli.md``).
+``python -m gridvision.cli.clidoc [OUT]`` (default ``docs/cli.md``).
 
 Every command and sub-command of :func:`gridvision.cli.build_parser` is listed in the order
 ``gridvision --help`` gives them, each with its one-line summary and its whole ``--help`` text
@@ -21,7 +21,7 @@ WIDTH = 100
 
 HEADER = """# Command-line reference
 
-Generated from the argument parser by `python -m gridvision.tools.clidoc` (do not edit by hand:
+Generated from the argument parser by `python -m gridvision.cli.clidoc` (do not edit by hand:
 `tests/test_clidoc.py` compares this page with the generator's output). Each section is what
 `gridvision COMMAND --help` prints.
 """
@@ -65,7 +65,7 @@ def _fence(text: str) -> str:
 
 def render() -> str:
     """The whole of ``docs/cli.md`` as text."""
-    from ..cli import build_parser
+    from . import build_parser
 
     with _columns(WIDTH):
         top = build_parser()
@@ -83,7 +83,9 @@ def render() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m gridvision.tools.clidoc",
+    """``python -m gridvision.cli.clidoc [OUT]``: write :func:`render` to OUT (default
+    ``docs/cli.md``); returns the exit status."""
+    p = argparse.ArgumentParser(prog="python -m gridvision.cli.clidoc",
                                 description="write the command-line reference (Markdown) generated from argparse")
     p.add_argument("out", nargs="?", default="docs/cli.md", help="output file (default docs/cli.md)")
     args = p.parse_args(argv)

@@ -27,8 +27,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SKIP = "# not run by tests/test_examples.py:"
-#: seconds one block may take (the slowest here, the calibration tutorial's, takes about 40 s on a
-#: loaded 2-core machine)
+#: seconds one block may take (the slowest, the calibration tutorial's, took 128 s wall at a load average
+#: of 12 on this 2-core machine, 20 s of CPU)
 BLOCK_LIMIT_S = 240
 
 

@@ -1108,6 +1108,9 @@ def build_parser() -> argparse.ArgumentParser:
     wu = sub.add_parser("warmup", help="compile the numba kernels once (./run's install step does it), so that no "
                                        "later command pays the compile")
     wu.set_defaults(func=_cmd_warmup)
+    from .live.cli import register as _register_live
+
+    _register_live(sub)
     return p
 
 

@@ -1,0 +1,194 @@
+"""``gridvision live``: track live frames and send every estimate on streams (docs/live.md).
+
+Everything that can be refused is refused before the run starts (a bad source spec or stream
+URL, an unknown sensor, device or host, a port in use, an existing ``--out`` without
+``--force``), each with one line naming it.  SIGINT and SIGTERM end the run cleanly: the
+output file is completed and renamed into place, the summary printed, exit status 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from array import array
+
+__all__ = ["register", "run"]
+
+_STATUS_EVERY_S = 0.5
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``live`` command to ``gridvision``'s subparsers."""
+    p = subparsers.add_parser(
+        "live", help="track live frames (cameras, a replayed recording, the renderer) and stream the poses",
+        description="Track frames as they are captured, with the stages of recover, and send every frame's "
+                    "pose on streams as it is computed; latency is t_sent - t_capture on one monotonic clock "
+                    "(docs/live.md).")
+    p.add_argument("--rig", required=True, help="rig TOML file or preset describing the sensors")
+    p.add_argument("--source", action="append", required=True, metavar="NAME=SPEC",
+                   help="a sensor's frames, one per sensor: replay:PATH[@FPS] (a recording folder or a sensor's "
+                        "frames/video, in real time), sim:TRAJECTORY[@FPS] (the renderer at the window's readout "
+                        "rate), opencv:INDEX|URL|PIPELINE, genicam:PRODUCER.cti[#SERIAL]")
+    p.add_argument("--init", default="absolute",
+                   help="start: absolute (acquire from the image; default) or a quaternion w,x,y,z of "
+                        "R_stator_from_rotor")
+    p.add_argument("--stream", action="append", default=[], metavar="URL",
+                   help="send every record here (repeatable): udp://HOST:PORT (JSON), zmq+tcp://HOST:PORT (PUB), "
+                        "lsl:NAME, serial:DEVICE@BAUD (binary), fictrac+udp://HOST:PORT (FicTrac's line)")
+    p.add_argument("--out", default=None, metavar="FILE",
+                   help="poses file written as the run goes (.csv, or .parquet): FILE.partial, flushed at least "
+                        "every second, renamed to FILE at the end (an existing FILE only with --force)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out file")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--on-source-end", choices=("stop", "retry"), default="stop",
+                   help="when a source ends or a camera is unplugged: stop the run (default) or reopen it")
+    p.add_argument("--queue", type=int, default=2, metavar="N",
+                   help="frame sets waiting for the tracker at most; beyond, the oldest is dropped (default 2)")
+    p.add_argument("--solver", choices=("lsq", "patent"), default="lsq", help="as for recover")
+    p.add_argument("--full-frame", action="store_true", help="as for recover")
+    p.add_argument("--no-progress", action="store_true", help="no status line on stderr")
+    p.set_defaults(func=run)
+    return p
+
+
+def _sources(items: list, names: list) -> dict:
+    out = {}
+    for item in items:
+        name, sep, spec = item.partition("=")
+        if not sep or not name or not spec:
+            raise ValueError(f"--source {item!r}: expected NAME=SPEC (sensors: {', '.join(names)})")
+        if name in out:
+            raise ValueError(f"--source {name}= given twice ({out[name]} and {spec})")
+        out[name] = spec
+    return out
+
+
+def _pct(values, q: float) -> float:
+    import numpy as np
+
+    return float(np.percentile(np.frombuffer(values, dtype=float), q)) if len(values) else float("nan")
+
+
+def summary_lines(stats, lat: array, streams: list) -> list:
+    """The run's summary: frames, rate, latency, statuses, drops, per stream."""
+    wall = max(stats.t_end_s - stats.t_start_s, 1e-9)
+    n = stats.frames
+    lines = [f"live: {n} frame sets in {wall:.2f} s ({n / wall:.1f} fps), CPU {stats.cpu_s / wall:.0%} of one core",
+             "  statuses: " + ", ".join(f"{v} {k}" for k, v in stats.counts.items()),
+             f"  latency t_sent - t_capture: p50 {_pct(lat, 50) * 1e3:.3f} ms, p99 {_pct(lat, 99) * 1e3:.3f} ms, "
+             f"max {(max(lat) if len(lat) else float('nan')) * 1e3:.3f} ms",
+             f"  dropped (tracker behind): {stats.dropped}; unpaired frames: {stats.unpaired}; capture-time faults: "
+             f"{stats.clock_faults}" + (f"; sources reopened: {stats.restarts}" if stats.restarts else ""),
+             "  captured: " + ", ".join(f"{k} {v}" for k, v in stats.captured.items())]
+    if stats.ended:
+        lines.append("  sources ended: " + "; ".join(dict.fromkeys(stats.ended)))
+    lines += ["  " + s.summary() for s in streams]
+    return lines
+
+
+def run(args) -> int:
+    """The ``live`` command's handler."""
+    from .. import io as gio
+    from ..rig import load_rig
+    from ..tracking import RecoverConfig
+    from .engine import LiveStats, _parse_init, track
+    from .sources import open_sources
+    from .streams import FileStream, open_stream, record_of
+
+    rig = load_rig(args.rig)
+    names = [c.name for c in rig.cameras]
+    specs = _sources(args.source, names)
+    init_R = _parse_init(args.init)
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration {args.duration:g}: expected seconds > 0")
+    if args.queue < 1:
+        raise ValueError(f"--queue {args.queue}: expected at least 1")
+    if args.out is not None:
+        gio.check_output_file(args.out, force=args.force)
+    sources = open_sources(rig, specs)
+    for s in sources.values():
+        for note in getattr(s, "notes", ()):
+            print(f"gridvision: note: {note}", file=sys.stderr)
+    streams = []
+    try:
+        for url in args.stream:
+            streams.append(open_stream(url, rig))
+    except BaseException:
+        for s in streams:
+            s.close()
+        raise
+    cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)
+    stop = threading.Event()
+    stats = LiveStats()
+    got = {"signal": None}
+
+    def on_signal(signum, frame):
+        got["signal"] = signal.Signals(signum).name
+        stop.set()
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    show = not args.no_progress and sys.stderr.isatty()
+    lat = array("d")
+    out = None
+    all_streams = list(streams)
+    try:
+        gen = track(rig, sources, init_R, config=cfg, queue_frames=args.queue, duration_s=args.duration,
+                    on_source_end=args.on_source_end, stop=stop, stats=stats)
+        next_status = time.monotonic() + _STATUS_EVERY_S
+        win_n = win_ok = 0
+        win_lat: list = []
+        try:
+            for le in gen:
+                if out is None and args.out is not None:
+                    out = FileStream(args.out, rig, stats.t_start_s)
+                    all_streams.append(out)
+                rec = record_of(le)
+                for s in streams:
+                    s.send(rec)
+                if out is not None:
+                    out.send(rec)
+                lat.append(le.t_sent_s - le.t_capture_s)
+                if show:
+                    win_n += 1
+                    win_ok += le.estimate.status == "ok"
+                    win_lat.append(le.t_sent_s - le.t_capture_s)
+                    now = time.monotonic()
+                    if now >= next_status:
+                        import numpy as np
+
+                        span = now - next_status + _STATUS_EVERY_S
+                        p50, p99 = np.percentile(win_lat, [50, 99]) * 1e3
+                        sys.stderr.write(f"\r{win_n / span:7.1f} fps  latency p50 {p50:6.2f} ms p99 {p99:6.2f} ms  "
+                                         f"ok {win_ok / win_n:6.1%}  drops {stats.dropped}  unpaired "
+                                         f"{stats.unpaired}   ")
+                        sys.stderr.flush()
+                        win_n = win_ok = 0
+                        win_lat = []
+                        next_status = now + _STATUS_EVERY_S
+        finally:
+            gen.close()
+            if show:
+                sys.stderr.write("\n")
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        if out is None and args.out is not None:       # a run with no frame still leaves its (empty) file
+            out = FileStream(args.out, rig, stats.t_start_s)
+            all_streams.append(out)
+        errors = []
+        for s in all_streams:
+            try:
+                s.close()
+            except OSError as exc:
+                errors.append(str(exc))
+    if got["signal"]:
+        print(f"live: stopped by {got['signal']}")
+    for line in summary_lines(stats, lat, all_streams):
+        print(line)
+    sys.stdout.flush()
+    if errors:
+        raise OSError(errors[0])
+    return 0

@@ -1,0 +1,92 @@
+"""Replay at a real rate, and the live pipeline's estimates equal to recover's on the same frames."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from gridvision import io as gio
+
+
+def test_replay_delivers_every_frame_at_the_recordings_rate(replay_run, demo_dir):
+    out, stats, wall = replay_run
+    f_idx, t_truth, _ = gio.read_truth(demo_dir / "truth.csv")
+    assert [le.frame for le in out] == list(range(70))
+    assert stats.dropped == 0 and stats.unpaired == 0 and stats.clock_faults == 0
+    t_cap = np.array([le.t_capture_s for le in out])
+    # the capture times keep the recording's spacing (truth.csv's t_s, 1/30 s) on the monotonic clock
+    np.testing.assert_allclose(t_cap - t_cap[0], t_truth - t_truth[0], atol=1e-9)
+    # ... and the run took real time: 69 periods, not the tracker's speed
+    assert wall >= (t_truth[-1] - t_truth[0]) - 0.01
+    # nothing is sent before its frame was captured; both sensors' times are the frame set's
+    assert all(le.t_sent_s >= le.t_capture_s for le in out)
+    assert all(le.captures["Q1"] == le.captures["Q2"] == le.t_capture_s for le in out)
+
+
+class _Instant:
+    """A tracker that answers at once (the pacing of the sources alone is under test: replayed
+    4x faster than recorded, the real tracker would see 4x the motion and re-acquire)."""
+
+    class config:
+        solver = "lsq"
+
+    def step(self, frames, t_s):
+        from gridvision.tracking import PoseEstimate
+
+        return PoseEstimate("lost", f"{sorted(frames)} at {t_s}")
+
+    def predict(self, t_s):
+        return None
+
+
+def test_replay_at_a_given_rate(rig, demo_dir):
+    from gridvision import live
+
+    stats = live.LiveStats()
+    out = list(live.track(rig, {"Q1": f"replay:{demo_dir}@120", "Q2": f"replay:{demo_dir / 'Q2'}@120"},
+                          tracker=_Instant(), stats=stats))
+    t = np.array([le.t_capture_s for le in out])
+    assert len(out) == 70 and stats.dropped == 0
+    np.testing.assert_allclose(np.diff(t), 1 / 120, atol=1e-9)
+    # both sensors' frames reached the tracker, at the frame set's capture time
+    assert out[5].estimate.reason == f"['Q1', 'Q2'] at {t[5]}"
+    assert stats.t_end_s - stats.t_start_s >= 69 / 120 - 0.005
+
+
+def test_live_equals_recover(replay_run, rig, demo_dir, tmp_path):
+    from gridvision.batch import recover_folder
+
+    out, _, _ = replay_run
+    _, ref = recover_folder(demo_dir, rig, tmp_path / "poses.csv", init="1,0,0,0")
+    assert len(ref) == len(out) == 70
+    assert [e.status for e in ref] == [le.estimate.status for le in out]
+    assert [e.reason for e in ref] == [le.estimate.reason for le in out]
+    for e, le in zip(ref, out):
+        if e.R_stator_from_rotor is None:
+            assert le.estimate.R_stator_from_rotor is None
+            continue
+        # the tracker gets the same time differences up to the rounding of t0 + t (1e-16 s)
+        np.testing.assert_allclose(le.estimate.R_stator_from_rotor, e.R_stator_from_rotor, atol=1e-9)
+        assert le.estimate.protection_deg == pytest.approx(e.protection_deg, abs=1e-9)
+
+
+def test_file_stream_rows_equal_recovers_csv(replay_run, rig, demo_dir, tmp_path):
+    """The --out file written from the live estimates holds recover's CSV row for row (but t_s,
+    which is the capture time since the run's start)."""
+    from gridvision import live
+    from gridvision.batch import recover_folder
+
+    out, stats, _ = replay_run
+    recover_folder(demo_dir, rig, tmp_path / "ref.csv", init="1,0,0,0")
+    fs = live.FileStream(tmp_path / "live.csv", rig, stats.t_start_s)
+    for le in out:
+        fs.send(live.record_of(le))
+    fs.close()
+    assert not (tmp_path / "live.csv.partial").exists()
+    ref = list(csv.DictReader(open(tmp_path / "ref.csv")))
+    got = list(csv.DictReader(open(tmp_path / "live.csv")))
+    assert len(got) == len(ref)
+    for r, g in zip(ref, got):
+        assert {k: v for k, v in r.items() if k != "t_s"} == {k: g[k] for k in r if k != "t_s"}
+        assert float(g["latency_ms"]) == pytest.approx((float(g["t_sent_s"]) - float(g["t_capture_s"])) * 1e3,
+                                                       abs=1e-3)

@@ -284,7 +284,7 @@ def warmup(rig: Rig, config: RecoverConfig | None = None) -> float:
 
 def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = None, queue_frames: int = 2,
           duration_s: float | None = None, on_source_end: str = "stop", stop: threading.Event | None = None,
-          stats: LiveStats | None = None, tracker: Tracker | None = None, start_delay_s: float = 0.05,
+          stats: LiveStats | None = None, tracker: Tracker | None = None, start_delay_s: float = 0.25,
           on_window=None, warm: bool = True) -> Iterator[LiveEstimate]:
     """Track live frames; yield each frame set's :class:`LiveEstimate`, in capture order.
 

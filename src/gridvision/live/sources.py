@@ -238,6 +238,8 @@ class _SimShared:
         self.windows = {c.name: quarter_window(c.spec) for c in rig.cameras}
         rate = fps or min(frame_rate_hz(c.spec, self.windows[c.name]) for c in rig.cameras)
         self.traj = resample(traj, rate)
+        self.t_s = self.traj.t_s - self.traj.t_s[0]
+        self.period_s = 1.0 / rate
         self.rate_hz = rate
         self.rig, self.spec = rig, spec
         self._renderer = None
@@ -246,24 +248,46 @@ class _SimShared:
         self._taken: dict = {}        # frame -> sensors that took it
         self.users = 0
 
-    def image(self, k: int, sensor: str) -> np.ndarray:
+    def prepare(self, k: int) -> None:
+        """Render frame ``k`` now, for the sensors to take later."""
         with self._lock:
+            if k not in self._cache:
+                self._render(k)
+
+    def _render(self, k: int) -> dict:
+        if self._renderer is None:
+            from ..render import RigRenderer
+
+            self._renderer = RigRenderer(self.rig, windows=self.windows)
+        poses = self.traj.exposure_poses(k, self.rig.blur.exposure_s, self.rig.blur.motion_samples)
+        imgs = self._cache[k] = self._renderer.render(poses, frame_index=k)
+        self._taken[k] = set()
+        return imgs
+
+    def image(self, k: int, sensor: str, t0_s: float) -> tuple[int, np.ndarray]:
+        """(frame, image) for ``sensor``, whose next frame is ``k``: a frame another sensor's
+        thread already rendered (the smallest at or after ``k``), or else the frame being
+        exposed now when ``k``'s time is more than a period past (frames skipped, as a camera
+        skips them for a host that is behind), else ``k``.  Decided under one lock, so every
+        sensor skips the same frames."""
+        with self._lock:
+            later = [j for j in self._cache if j >= k and self._taken[j]]   # another sensor has it
+            if later:
+                k = min(later)
+            else:
+                late = time.monotonic() - (t0_s + float(self.t_s[k]))
+                if late > self.period_s:
+                    k = min(int(np.searchsorted(self.t_s, self.t_s[k] + late, side="right")) - 1, len(self.t_s) - 1)
             imgs = self._cache.get(k)
             if imgs is None:
-                if self._renderer is None:
-                    from ..render import RigRenderer
-
-                    self._renderer = RigRenderer(self.rig, windows=self.windows)
-                poses = self.traj.exposure_poses(k, self.rig.blur.exposure_s, self.rig.blur.motion_samples)
-                imgs = self._cache[k] = self._renderer.render(poses, frame_index=k)
-                self._taken[k] = set()
+                imgs = self._render(k)
             self._taken[k].add(sensor)
             img = imgs[sensor]
             if len(self._taken[k]) >= self.users:
                 del self._cache[k], self._taken[k]
             for old in [j for j in self._cache if j < k - 64]:    # a sensor that stopped taking
                 del self._cache[old], self._taken[old]
-            return img
+            return k, img
 
     def close(self) -> None:
         with self._lock:
@@ -276,17 +300,19 @@ class _SimShared:
 
 class SimSource:
     """A virtual encoder (module docstring): the rendered frames of a trajectory through the
-    sensor's quarter readout window, frame k at ``t0 + t_k``.  A frame rendered late (the
-    renderer slower than real time) is delivered when ready, with its scheduled capture time,
-    and counted in ``late``."""
+    sensor's quarter readout window, frame k exposed at ``t0 + t_k`` and delivered when
+    rendered (rendering stands for the readout).  Like a camera, it does not wait for a host
+    that is behind: when the renderer falls more than a period behind real time, the frames
+    whose time has passed are skipped (counted in ``skipped``) and the current one is rendered;
+    the sensors sharing a renderer skip the same frames."""
 
     def __init__(self, shared: _SimShared, sensor: str):
         self.shared, self.sensor = shared, sensor
         shared.users += 1
         self.window = shared.windows[sensor]
-        self.period_s = 1.0 / shared.rate_hz
-        self.t_s = shared.traj.t_s - shared.traj.t_s[0]
-        self.late = 0
+        self.period_s = shared.period_s
+        self.t_s = shared.t_s
+        self.skipped = 0
         self._k, self._t0 = 0, 0.0
         self._closed = False
         self.stop_event: threading.Event | None = None
@@ -299,18 +325,18 @@ class SimSource:
             self.shared.users += 1
             self._closed = False
         self._k, self._t0 = 0, float(t0_s)
+        self.shared.prepare(0)          # the first frame is ready at t0 (the renderer's first call is slow)
 
     def read(self) -> Captured | None:
         k = self._k
         if k >= len(self.t_s):
             return None
-        self._k += 1
-        img = self.shared.image(k, self.sensor)
-        t = self._t0 + float(self.t_s[k])
-        if time.monotonic() > t + self.period_s:
-            self.late += 1
+        k2, img = self.shared.image(k, self.sensor, self._t0)
+        self.skipped += k2 - k
+        self._k = k2 + 1
+        t = self._t0 + float(self.t_s[k2])
         _sleep_until(t, self.stop_event)
-        return Captured(img, t, self.window, k)
+        return Captured(img, t, self.window, k2)
 
     def close(self) -> None:
         if self._closed:

@@ -7,21 +7,23 @@ clock on Linux).
 
 Spec strings (one sensor each):
 
-* ``replay:PATH[@FPS]`` -- a recording: PATH is either a recording folder (``DIR/<sensor>/``,
+* ``replay:PATH[@FPS][#n-m:j-k]`` -- a recording: PATH is either a recording folder (``DIR/<sensor>/``,
   ``DIR/<sensor>.avi``, ``dataset.json``, ``truth.csv``: every layout ``gridvision recover``
   reads, through :func:`gridvision.sources.open_frames` and
   :class:`gridvision.sources.FrameReader`) or one sensor's folder of frame files, video or
   multi-page TIFF (``--sensor NAME=PATH`` of recover).  Frames are delivered in real time: frame
   k at ``t0 + (t_k - t_0)`` with the recording's own times (truth.csv, dataset.json's rate, the
-  video's rate), or at ``t0 + k / FPS``; that scheduled time is its capture time.
+  video's rate), or at ``t0 + k / FPS``; that scheduled time is its capture time.  ``#n-m:j-k``:
+  the readout window the stored frames hold (recover's ``--window``).
 * ``sim:TRAJECTORY[@FPS]`` -- a virtual encoder: the trajectory (a built-in name, a TOML or a
   CSV, as ``gridvision render --trajectory``) resampled to the readout rate of the sensor's
   quarter window (:func:`gridvision.readout.frame_rate_hz`, 482 fps for the TC211) or to FPS,
   rendered by :class:`gridvision.render.RigRenderer` through that window, frame k at
   ``t0 + t_k``.  The sensors of one rig given the same ``sim:`` spec share one renderer (each
   frame is rendered once for all of them).
-* ``opencv:INDEX|URL|PIPELINE`` -- ``cv2.VideoCapture`` (a UVC camera by index, an RTSP/HTTP
-  URL, a GStreamer pipeline, or a video file, which is paced at its own frame rate).  A camera's
+* ``opencv:INDEX|URL|PIPELINE[#n-m:j-k]`` -- ``cv2.VideoCapture`` (a UVC camera by index, an
+  RTSP/HTTP URL, a GStreamer pipeline, or a video file, which is paced at its own frame rate);
+  ``#n-m:j-k``: the part of the sensor the frames hold (default: the whole sensor).  A camera's
   capture time is the driver's timestamp (``CAP_PROP_POS_MSEC``) when it is on the monotonic
   clock (V4L2), else the time ``read()`` returned.
 * ``genicam:PRODUCER.cti[#SERIAL]`` -- an industrial camera through ``harvesters`` and a GenTL
@@ -33,6 +35,7 @@ Spec strings (one sensor each):
 from __future__ import annotations
 
 import math
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -125,6 +128,17 @@ def _split_rate(rest: str, spec: str) -> tuple[str, float | None]:
     return head, fps
 
 
+def _split_window(rest: str, spec: str) -> tuple[str, Window | None]:
+    """``TEXT#n-m:j-k`` -> (TEXT, Window); without such a tail, (TEXT, None)."""
+    head, sep, tail = rest.rpartition("#")
+    if not sep or not re.fullmatch(r"\d+-\d+:\d+-\d+", tail):
+        return rest, None
+    try:
+        return head, Window.parse(tail)
+    except ValueError as exc:
+        raise ValueError(f"{spec}: {exc}") from None
+
+
 # --------------------------------------------------------------------------- replay
 
 
@@ -146,7 +160,8 @@ class ReplaySource:
         The spec string, for messages.
     """
 
-    def __init__(self, rig: Rig, sensor: str, path: str | Path, fps: float | None = None, spec: str = ""):
+    def __init__(self, rig: Rig, sensor: str, path: str | Path, fps: float | None = None, spec: str = "",
+                 window: Window | None = None):
         from ..sources import open_frames
 
         self.rig, self.sensor, self.spec = rig, sensor, spec or f"replay:{path}"
@@ -158,12 +173,13 @@ class ReplaySource:
             raise ValueError(f"{self.spec}: the rig {rig.name} has no sensor {sensor!r} (sensors: {', '.join(names)})")
         as_root = p.is_dir() and ((p / sensor).exists() or any(p.glob(f"{sensor}.*")) or (p / "dataset.json").exists())
         try:
+            wins = {sensor: window} if window is not None else None
             if as_root:
-                fs = open_frames(p, rig)
+                fs = open_frames(p, rig, windows=wins)
             else:
                 parent = p.resolve().parent
                 root = parent if ((parent / "dataset.json").exists() or (parent / "truth.csv").exists()) else None
-                fs = open_frames(root, rig, sensor_paths={sensor: p.resolve()})
+                fs = open_frames(root, rig, sensor_paths={sensor: p.resolve()}, windows=wins)
         except (ValueError, OSError) as exc:
             raise type(exc)(f"{self.spec}: {exc}") from None
         src = fs.sources[sensor]
@@ -354,14 +370,15 @@ class OpenCVSource:
     """``cv2.VideoCapture`` of an index, URL, pipeline or video file (module docstring).  Frames
     are whole frames of the sensor (colour converted to grey, depth brought to the rig's)."""
 
-    def __init__(self, rig: Rig, sensor: str, target: str, spec: str = ""):
+    def __init__(self, rig: Rig, sensor: str, target: str, spec: str = "", window: Window | None = None):
         self.rig, self.sensor, self.spec = rig, sensor, spec or f"opencv:{target}"
         if not target:
             raise ValueError(f"{self.spec}: expected opencv:INDEX, opencv:URL or opencv:PIPELINE")
         self.target = int(target) if target.isdigit() else target
         self.is_file = isinstance(self.target, str) and Path(self.target).is_file()
         cam = rig.camera(sensor)
-        self.window = Window.full(cam.width_px, cam.height_px)
+        full = Window.full(cam.width_px, cam.height_px)
+        self.window = window.check_fits(cam.width_px, cam.height_px, f"{self.spec}: window") if window else full
         self.period_s = None
         self._cap = None
         self._k = 0
@@ -373,7 +390,12 @@ class OpenCVSource:
         import cv2
 
         self.close()
-        cap = cv2.VideoCapture(self.target)
+        level = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)   # our one line says it
+        try:
+            cap = cv2.VideoCapture(self.target)
+        finally:
+            cv2.utils.logging.setLogLevel(level)
         if not cap.isOpened():
             cap.release()
             what = "no such video file or camera" if not self.is_file else "not a video OpenCV can open"
@@ -411,7 +433,9 @@ class OpenCVSource:
         notes: list = []
         try:
             grey = gio.frame_from_array(img, f"{self.spec}: frame {k}", self.window.shape, cam.spec.bit_depth,
-                                        notes, order="bgr")
+                                        notes, order="bgr",
+                                        hint=f"; give the part of the sensor the frames hold as {self.spec}#n-m:j-k "
+                                             f"(rows n..m, columns j..k)")
         except gio.FrameError as exc:
             grey, problem = None, str(exc)
         return Captured(grey, t, self.window, k, problem)
@@ -543,10 +567,11 @@ def parse_source(spec: str, rig: Rig, sensor: str, shared: dict | None = None):
         raise ValueError(f"source {spec!r}: expected KIND:ARGS with KIND one of "
                          + ", ".join(f"{k}:" for k in SOURCE_KINDS))
     if kind == "replay":
+        rest, window = _split_window(rest, spec)
         path, fps = _split_rate(rest, spec)
         if not path:
             raise ValueError(f"{spec}: expected replay:PATH[@FPS]")
-        return ReplaySource(rig, sensor, path, fps, spec)
+        return ReplaySource(rig, sensor, path, fps, spec, window)
     if kind == "sim":
         traj, fps = _split_rate(rest, spec)
         if not traj:
@@ -557,7 +582,8 @@ def parse_source(spec: str, rig: Rig, sensor: str, shared: dict | None = None):
             shared[key] = _SimShared(rig, traj, fps, spec)
         return SimSource(shared[key], sensor)
     if kind == "opencv":
-        return OpenCVSource(rig, sensor, rest, spec)
+        target, window = _split_window(rest, spec)
+        return OpenCVSource(rig, sensor, target, spec, window)
     producer, _, serial = rest.partition("#")
     return GenICamSource(rig, sensor, producer, serial, spec)
 

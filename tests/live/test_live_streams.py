@@ -93,24 +93,25 @@ def test_zmq_round_trip_and_port_in_use(rig, replay_run):
     sub.setsockopt(zmq.RCVTIMEO, 2000)
     sub.connect(f"tcp://127.0.0.1:{port}")
     recs = _records(replay_run)
-    # a PUB drops what it sends before the subscription arrives: send until one is received
+    # a PUB drops what it sends before the subscription arrives: probe (frame -1) until one is received
+    probe = live.Record(frame=-1)
     first = None
-    for _ in range(100):
-        pub.send(recs[0])
+    for _ in range(200):
+        pub.send(probe)
         try:
             first = sub.recv(zmq.NOBLOCK)
             break
         except zmq.Again:
             time.sleep(0.02)
     assert first is not None
-    while True:                       # drain the probes
-        try:
-            sub.recv(zmq.NOBLOCK)
-        except zmq.Again:
-            break
     for r in recs:
         pub.send(r)
-    got = [json.loads(sub.recv()) for _ in recs]
+    got = []
+    while len(got) < len(recs):
+        msg = json.loads(sub.recv())
+        if msg["frame"] != -1:
+            got.append(msg)
+    assert pub.sent == len(recs) + _ + 1 and pub.dropped == 0
     sub.close(0)
     pub.close()
     for msg, r in zip(got, recs):

@@ -39,7 +39,8 @@ __all__ = ["LiveEstimate", "LiveStats", "track", "warmup", "SWITCH_INTERVAL_S"]
 #: up within this time when another wants it (default 5 ms, longer than a 480 fps frame period)
 SWITCH_INTERVAL_S = 0.0005
 
-_MAX_PENDING = 16       # frames per sensor held while waiting for a partner
+_MAX_PENDING = 512      # frames per sensor held while waiting for a partner (a source starved of CPU
+                        # lags the other: at 893 fps, half a second of frames)
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,9 @@ class LiveEstimate:
         Frames that found no partner so far, run total.
     clock : str
         Capture-time faults of this frame set ("" when none).
+    t_taken_s : float
+        When the tracker took the frame set from the queue (s, same clock): latency is the wait
+        ``t_taken_s - t_capture_s`` (delivery and queue) plus the computation ``t_sent_s - t_taken_s``.
     """
 
     frame: int
@@ -73,6 +77,7 @@ class LiveEstimate:
     dropped: int = 0
     unpaired: int = 0
     clock: str = ""
+    t_taken_s: float = float("nan")
 
     @property
     def latency_s(self) -> float:
@@ -392,6 +397,7 @@ def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = 
                 k = first.index if first.index is not None else count[0]
                 count[0] += 1
                 meta["k"], meta["t"], meta["caps"], meta["fault"] = k, t_cap, caps, fault
+                meta["taken"] = time.monotonic()
                 yield Frame(k, t_cap, images, tuple(problems))
 
         for step in drive(frames(), {"live": tracker}):
@@ -411,7 +417,7 @@ def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = 
             t_sent = time.monotonic()
             yield LiveEstimate(meta["k"], est, meta["t"], t_sent,
                                {n: c.t_capture_s for n, c in meta["caps"].items()},
-                               stats.dropped, stats.unpaired, meta["fault"])
+                               stats.dropped, stats.unpaired, meta["fault"], meta["taken"])
         for th in threads:
             if th.error is not None:
                 raise th.error

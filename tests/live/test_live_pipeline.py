@@ -206,3 +206,19 @@ def test_sim_renders_each_frame_once_for_both_sensors(rig):
     assert ok
     for le in ok:
         np.testing.assert_allclose(le.estimate.R_stator_from_rotor, traj.R_stator_from_rotor[le.frame], atol=2e-3)
+
+
+def test_the_docs_worked_example_is_a_source(tmp_path):
+    """docs/live.md's camera of one's own satisfies the Source protocol and refuses a camera
+    that is not there with an OSError naming it."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "live.md").read_text()
+    block = next(b for b in text.split("```python")[1:] if "class MyCamera" in b).split("```")[0]
+    ns: dict = {}
+    exec(compile(block.split("rig = load_rig")[0], "docs/live.md", "exec"), ns)
+    cam = ns["MyCamera"](str(tmp_path / "no-such-camera.avi"))
+    assert isinstance(cam, live.Source)
+    with pytest.raises(OSError, match="not found"):
+        cam.open(time.monotonic())
+    cam.close()

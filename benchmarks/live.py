@@ -53,7 +53,7 @@ def measure(rig, sources: dict, init_R) -> dict:
     lat_ms = np.array([a for a, _ in out]) * 1e3
     comp_ms = np.array([b for _, b in out]) * 1e3
     return {"frame_sets": stats.frames, "captured": dict(stats.captured), "dropped": stats.dropped,
-            "unpaired": stats.unpaired, "clock_faults": stats.clock_faults,
+            "unpaired": stats.unpaired, "clock_faults": stats.clock_faults, "skipped": dict(stats.skipped),
             "ok_share": stats.counts.get("ok", 0) / max(stats.frames, 1),
             "p50_ms": float(np.percentile(lat_ms, 50)), "p99_ms": float(np.percentile(lat_ms, 99)),
             "max_ms": float(lat_ms.max()), "cpu_share": stats.cpu_s / wall, "wall_s": wall,
@@ -100,7 +100,7 @@ def main() -> int:
             rows[rate] = r
             print(f"{rate:6.0f} fps: {r['frame_sets']} frame sets of {len(traj)}, latency p50 {r['p50_ms']:.3f} ms "
                   f"p99 {r['p99_ms']:.3f} ms max {r['max_ms']:.3f} ms, dropped {r['dropped']}, unpaired "
-                  f"{r['unpaired']}, ok {r['ok_share']:.1%}, CPU {r['cpu_share']:.0%} of one core; of the latency, "
+                  f"{r['unpaired']}, skipped by the sources {sum(r['skipped'].values())}, ok {r['ok_share']:.1%}, CPU {r['cpu_share']:.0%} of one core; of the latency, "
                   f"computing (t_sent - t_taken) p50 {r['compute_p50_ms']:.3f} ms p99 {r['compute_p99_ms']:.3f} ms",
                   flush=True)
     load = os.getloadavg()

@@ -9,7 +9,7 @@ import pytest
 
 from gridvision import live
 from gridvision.live.sources import Captured
-from gridvision.tracking import PoseEstimate, Tracker
+from gridvision.tracking import PoseEstimate
 
 
 class _Slow:

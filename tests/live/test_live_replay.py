@@ -90,3 +90,17 @@ def test_file_stream_rows_equal_recovers_csv(replay_run, rig, demo_dir, tmp_path
         assert {k: v for k, v in r.items() if k != "t_s"} == {k: g[k] for k in r if k != "t_s"}
         assert float(g["latency_ms"]) == pytest.approx((float(g["t_sent_s"]) - float(g["t_capture_s"])) * 1e3,
                                                        abs=1e-3)
+
+
+def test_replay_behind_real_time_skips_to_the_frame_due(rig, demo_dir):
+    import time
+
+    from gridvision import live
+
+    src = live.parse_source(f"replay:{demo_dir}", rig, "Q1")
+    src.open(time.monotonic() - 1.0)          # a second behind: frame 30 of the 30 fps recording is due
+    cap = src.read()
+    nxt = src.read()
+    src.close()
+    assert 30 <= cap.index <= 33 and src.skipped == cap.index
+    assert nxt.index == cap.index + 1          # then frame by frame again (each due in turn)

@@ -35,6 +35,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--init", default="absolute",
                    help="start: absolute (acquire from the image; default) or a quaternion w,x,y,z of "
                         "R_stator_from_rotor")
+    p.add_argument("--start-at-rest", action="store_true",
+                   help="as for recover: the joint is at rest at the given start (the first frames' motion is "
+                        "bounded by the rated acceleration)")
     p.add_argument("--stream", action="append", default=[], metavar="URL",
                    help="send every record here (repeatable): udp://HOST:PORT (JSON), zmq+tcp://HOST:PORT (PUB), "
                         "lsl:NAME, serial:DEVICE@BAUD (binary), fictrac+udp://HOST:PORT (FicTrac's line)")
@@ -82,7 +85,10 @@ def summary_lines(stats, lat: array, streams: list) -> list:
              f"max {(max(lat) if len(lat) else float('nan')) * 1e3:.3f} ms",
              f"  dropped (tracker behind): {stats.dropped}; unpaired frames: {stats.unpaired}; capture-time faults: "
              f"{stats.clock_faults}" + (f"; sources reopened: {stats.restarts}" if stats.restarts else ""),
-             "  captured: " + ", ".join(f"{k} {v}" for k, v in stats.captured.items())]
+             "  captured: " + ", ".join(f"{k} {v}" for k, v in stats.captured.items())
+             + ("; skipped by the sources (behind real time): " + ", ".join(f"{k} {v}" for k, v in
+                                                                            stats.skipped.items())
+                if stats.skipped else "")]
     if stats.ended:
         lines.append("  sources ended: " + "; ".join(dict.fromkeys(stats.ended)))
     lines += ["  " + s.summary() for s in streams]
@@ -136,8 +142,8 @@ def run(args) -> int:
     all_streams = list(streams)
     try:
         gen = track(rig, sources, init_R, config=cfg, queue_frames=args.queue, duration_s=args.duration,
-                    on_source_end=args.on_source_end, stop=stop, stats=stats)
-        next_status = time.monotonic() + _STATUS_EVERY_S
+                    on_source_end=args.on_source_end, stop=stop, stats=stats, start_at_rest=args.start_at_rest)
+        next_status = None
         win_n = win_ok = 0
         win_lat: list = []
         try:
@@ -156,7 +162,9 @@ def run(args) -> int:
                     win_ok += le.estimate.status == "ok"
                     win_lat.append(le.t_sent_s - le.t_capture_s)
                     now = time.monotonic()
-                    if now >= next_status:
+                    if next_status is None:          # the first frame set (after the warm-up)
+                        next_status = now + _STATUS_EVERY_S
+                    elif now >= next_status:
                         import numpy as np
 
                         span = now - next_status + _STATUS_EVERY_S

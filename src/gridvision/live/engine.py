@@ -95,6 +95,7 @@ class LiveStats:
     unpaired: int = 0               # frames with no partner
     clock_faults: int = 0           # capture times that went back or jumped
     restarts: int = 0               # sources reopened (--on-source-end retry)
+    skipped: dict = field(default_factory=dict)    # sensor -> frames the source skipped (it was behind)
     ended: list = field(default_factory=list)       # "sensor: why" of each source that ended
     counts: dict = field(default_factory=lambda: dict.fromkeys(("ok", "ambiguous", "lost", "bad-image"), 0))
     t_start_s: float = 0.0
@@ -290,7 +291,7 @@ def warmup(rig: Rig, config: RecoverConfig | None = None) -> float:
 def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = None, queue_frames: int = 2,
           duration_s: float | None = None, on_source_end: str = "stop", stop: threading.Event | None = None,
           stats: LiveStats | None = None, tracker: Tracker | None = None, start_delay_s: float = 0.25,
-          on_window=None, warm: bool = True) -> Iterator[LiveEstimate]:
+          on_window=None, warm: bool = True, start_at_rest: bool = False) -> Iterator[LiveEstimate]:
     """Track live frames; yield each frame set's :class:`LiveEstimate`, in capture order.
 
     Parameters
@@ -322,6 +323,8 @@ def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = 
         source with ``set_window`` is given).
     warm : bool
         :func:`warmup` before the sources open.
+    start_at_rest : bool
+        A given start is a joint at rest (zero velocity), as ``recover --start-at-rest``.
 
     A generator: the capture threads start at the first ``next()`` and stop when it is closed
     or exhausted (sources closed, threads joined).  A capture thread's unexpected error is
@@ -336,7 +339,12 @@ def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = 
     srcs = open_sources(rig, sources)
     stats = stats if stats is not None else LiveStats()
     stop = stop if stop is not None else threading.Event()
-    tracker = tracker if tracker is not None else Tracker(rig, config, init_R=_parse_init(init))
+    if tracker is None:
+        import numpy as np
+
+        init_R = _parse_init(init)
+        tracker = Tracker(rig, config, init_R=init_R,
+                          init_w_rad_s=np.zeros(3) if start_at_rest and init_R is not None else None)
     names = [c.name for c in rig.cameras if c.name in srcs]
     queue = _Queue(queue_frames, stats)
     for name in names:
@@ -429,6 +437,7 @@ def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = 
             sys.setswitchinterval(old_switch)
         for th in locals().get("threads", []):
             th.join(timeout=2.0)
+        stats.skipped = {n: srcs[n].skipped for n in opened if getattr(srcs[n], "skipped", 0)}
         for name in opened:
             try:
                 srcs[name].close()

@@ -13,7 +13,10 @@ Spec strings (one sensor each):
   :class:`gridvision.sources.FrameReader`) or one sensor's folder of frame files, video or
   multi-page TIFF (``--sensor NAME=PATH`` of recover).  Frames are delivered in real time: frame
   k at ``t0 + (t_k - t_0)`` with the recording's own times (truth.csv, dataset.json's rate, the
-  video's rate), or at ``t0 + k / FPS``; that scheduled time is its capture time.  ``#n-m:j-k``:
+  video's rate), or at ``t0 + k / FPS``; that scheduled time is its capture time.  A source more
+  than a period behind (the machine cannot read the frames at the rate) skips to the frame due
+  now, as a camera would, and counts the skipped frames (behind: by more than 50 ms and two
+  periods, :data:`SKIP_AFTER_S`).  ``#n-m:j-k``:
   the readout window the stored frames hold (recover's ``--window``).
 * ``sim:TRAJECTORY[@FPS]`` -- a virtual encoder: the trajectory (a built-in name, a TOML or a
   CSV, as ``gridvision render --trajectory``) resampled to the readout rate of the sensor's
@@ -52,6 +55,15 @@ __all__ = ["Captured", "Source", "ReplaySource", "SimSource", "OpenCVSource", "G
            "open_sources", "SOURCE_KINDS"]
 
 SOURCE_KINDS = ("replay", "sim", "opencv", "genicam")
+
+#: a replayed or simulated source skips ahead when it is behind real time by more than this
+#: (s) and more than two frame periods (a scheduling hiccup is not a skip; a host that cannot
+#: keep up does not make latency grow without bound)
+SKIP_AFTER_S = 0.05
+
+
+def _behind(late_s: float, period_s: float | None) -> bool:
+    return late_s > SKIP_AFTER_S and (not period_s or late_s > 2 * period_s)
 
 
 @dataclass(frozen=True)
@@ -197,6 +209,7 @@ class ReplaySource:
         else:
             self.period_s = 1.0 / fps if fps else None
         self.window = fs.windows[sensor]
+        self.skipped = 0
         self._reader = None
         self._i = 0
         self._t0 = 0.0
@@ -215,8 +228,17 @@ class ReplaySource:
     def read(self) -> Captured | None:
         if self._i >= len(self.frames):
             return None
-        i, f = self._i, int(self.frames[self._i])
-        self._i += 1
+        i = self._i
+        late = time.monotonic() - (self._t0 + float(self.offsets_s[i]))
+        if _behind(late, self.period_s):
+            # as a camera, the recording does not wait for a host that is behind: the frames
+            # whose time has passed are skipped (counted), the one due now is delivered
+            j = min(int(np.searchsorted(self.offsets_s, self.offsets_s[i] + late, side="right")) - 1,
+                    len(self.frames) - 1)
+            self.skipped += j - i
+            i = j
+        f = int(self.frames[i])
+        self._i = i + 1
         notes: list = []
         img, problem = None, ""
         try:
@@ -292,7 +314,7 @@ class _SimShared:
                 k = min(later)
             else:
                 late = time.monotonic() - (t0_s + float(self.t_s[k]))
-                if late > self.period_s:
+                if _behind(late, self.period_s):
                     k = min(int(np.searchsorted(self.t_s, self.t_s[k] + late, side="right")) - 1, len(self.t_s) - 1)
             imgs = self._cache.get(k)
             if imgs is None:

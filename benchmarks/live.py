@@ -100,7 +100,8 @@ def main() -> int:
             rows[rate] = r
             print(f"{rate:6.0f} fps: {r['frame_sets']} frame sets of {len(traj)}, latency p50 {r['p50_ms']:.3f} ms "
                   f"p99 {r['p99_ms']:.3f} ms max {r['max_ms']:.3f} ms, dropped {r['dropped']}, unpaired "
-                  f"{r['unpaired']}, skipped by the sources {sum(r['skipped'].values())}, ok {r['ok_share']:.1%}, CPU {r['cpu_share']:.0%} of one core; of the latency, "
+                  f"{r['unpaired']}, skipped by the sources {sum(r['skipped'].values())}, "
+                  f"ok {r['ok_share']:.1%}, CPU {r['cpu_share']:.0%} of one core; of the latency, "
                   f"computing (t_sent - t_taken) p50 {r['compute_p50_ms']:.3f} ms p99 {r['compute_p99_ms']:.3f} ms",
                   flush=True)
     load = os.getloadavg()

@@ -36,7 +36,7 @@ from .sources import FrameSet, iter_frames, open_frames
 from .tracking import PoseEstimate, RecoverConfig, Tracker, element_of_centre, extrapolate_pose
 
 __all__ = ["FrameSet", "scan_folder", "folder_frames", "recover_folder", "RecoverSummary", "pose_columns",
-           "parse_init", "CHUNK_FRAMES"]
+           "parse_init", "CHUNK_FRAMES", "pose_row"]
 
 _OVERLAP = 3   # frames a chunk after the first tracks before its own first frame
 
@@ -264,6 +264,11 @@ def _row(rig: Rig, frame: int, t: float, est: PoseEstimate, pose: dict | None = 
         row[f"element_{c.name}"] = f"{el[0]}:{el[1]}" if el else ""
         row[f"readout_fps_{c.name}"] = f"{frame_rate_hz(c.spec, w):.1f}" if w else ""
     return row
+
+
+def pose_row(rig: Rig, frame: int, t: float, est: PoseEstimate, pose: dict | None = None) -> dict:
+    """One poses-CSV row (:func:`pose_columns`) of an estimate (``gridvision live``'s output file)."""
+    return _row(rig, frame, t, est, pose)
 
 
 def _format_lines(rig: Rig, fs: FrameSet, lo: int, ests: list) -> list[str]:

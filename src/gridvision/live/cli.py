@@ -50,7 +50,8 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="when a source ends or a camera is unplugged: stop the run (default) or reopen it")
     p.add_argument("--queue", type=int, default=2, metavar="N",
                    help="frame sets waiting for the tracker at most; beyond, the oldest is dropped (default 2)")
-    p.add_argument("--solver", choices=("lsq", "patent"), default="lsq", help="as for recover")
+    p.add_argument("--solver", choices=("lsq", "patent"), default="lsq",
+                   help="pose solver, as for recover: lsq (default) or patent")
     p.add_argument("--full-frame", action="store_true", help="as for recover")
     p.add_argument("--no-progress", action="store_true", help="no status line on stderr")
     p.set_defaults(func=run)
@@ -100,14 +101,14 @@ def run(args) -> int:
     from .. import io as gio
     from ..rig import load_rig
     from ..tracking import RecoverConfig
-    from .engine import LiveStats, _parse_init, track
+    from .engine import LiveStats, parse_init, track
     from .sources import open_sources
     from .streams import FileStream, open_stream, record_of
 
     rig = load_rig(args.rig)
     names = [c.name for c in rig.cameras]
     specs = _sources(args.source, names)
-    init_R = _parse_init(args.init)
+    init_R = parse_init(args.init)
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration:g}: expected seconds > 0")
     if args.queue < 1:

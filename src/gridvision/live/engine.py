@@ -33,7 +33,7 @@ from ..rig import Rig
 from ..tracking import PoseEstimate, RecoverConfig, Tracker
 from .sources import Captured, open_sources
 
-__all__ = ["LiveEstimate", "LiveStats", "track", "warmup", "SWITCH_INTERVAL_S"]
+__all__ = ["LiveEstimate", "LiveStats", "track", "warmup", "parse_init", "SWITCH_INTERVAL_S"]
 
 #: Python's thread switch interval during a live run (s): a thread that holds the GIL gives it
 #: up within this time when another wants it (default 5 ms, longer than a 480 fps frame period)
@@ -236,7 +236,7 @@ class _Capture(threading.Thread):
             self.done.set()
 
 
-def _parse_init(init) -> object:
+def parse_init(init) -> object:
     """``init``: None / "absolute" (acquire), "w,x,y,z", a (4,) quaternion or a (3, 3) matrix."""
     import numpy as np
 
@@ -342,7 +342,7 @@ def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = 
     if tracker is None:
         import numpy as np
 
-        init_R = _parse_init(init)
+        init_R = parse_init(init)
         tracker = Tracker(rig, config, init_R=init_R,
                           init_w_rad_s=np.zeros(3) if start_at_rest and init_R is not None else None)
     names = [c.name for c in rig.cameras if c.name in srcs]

@@ -105,11 +105,14 @@ class Source(Protocol):
 
     period_s: float | None
 
-    def open(self, t0_s: float) -> None: ...
+    def open(self, t0_s: float) -> None:
+        """Start capturing; ``t0_s`` is the run's start on time.monotonic (s)."""
 
-    def read(self) -> Captured | None: ...
+    def read(self) -> Captured | None:
+        """Block until the next frame and return it, or None when the source has ended."""
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Release the device (idempotent)."""
 
 
 def _sleep_until(t_s: float, stop: threading.Event | None = None) -> None:
@@ -219,6 +222,7 @@ class ReplaySource:
         return len(self.frames)
 
     def open(self, t0_s: float) -> None:
+        """Open the recording; its first frame is due at ``t0_s`` (time.monotonic, s)."""
         from ..sources import FrameReader
 
         self.close()
@@ -226,6 +230,7 @@ class ReplaySource:
         self._i, self._t0 = 0, float(t0_s)
 
     def read(self) -> Captured | None:
+        """The next frame, decoded, delivered at its scheduled time (skipping ahead when behind), or None at the end."""
         if self._i >= len(self.frames):
             return None
         i = self._i
@@ -253,6 +258,7 @@ class ReplaySource:
         return Captured(img, t, self.window, f, problem)
 
     def close(self) -> None:
+        """Close the recording's open videos and TIFFs."""
         if self._reader is not None:
             self._reader.close()
             self._reader = None
@@ -359,6 +365,7 @@ class SimSource:
         return len(self.t_s)
 
     def open(self, t0_s: float) -> None:
+        """Start the simulation: frame 0 is exposed at ``t0_s`` (time.monotonic, s); it is rendered now."""
         if self._closed:
             self.shared.users += 1
             self._closed = False
@@ -366,6 +373,8 @@ class SimSource:
         self.shared.prepare(0)          # the first frame is ready at t0 (the renderer's first call is slow)
 
     def read(self) -> Captured | None:
+        """The next frame (or the one due now when behind), delivered when rendered and not before
+        its time; None at the end."""
         k = self._k
         if k >= len(self.t_s):
             return None
@@ -377,6 +386,7 @@ class SimSource:
         return Captured(img, t, self.window, k2)
 
     def close(self) -> None:
+        """Leave the shared renderer (closed when its last sensor leaves)."""
         if self._closed:
             return
         self._closed = True
@@ -409,6 +419,7 @@ class OpenCVSource:
         self.stop_event: threading.Event | None = None
 
     def open(self, t0_s: float) -> None:
+        """Open the capture; an OSError names the spec when it does not open."""
         import cv2
 
         self.close()
@@ -427,6 +438,7 @@ class OpenCVSource:
         self._cap, self._k, self._t0 = cap, 0, float(t0_s)
 
     def read(self) -> Captured | None:
+        """The next frame, grey at the rig's depth, with its capture time; None when the capture ends."""
         import cv2
 
         if self._cap is None:
@@ -463,6 +475,7 @@ class OpenCVSource:
         return Captured(grey, t, self.window, k, problem)
 
     def close(self) -> None:
+        """Release the capture."""
         if self._cap is not None:
             self._cap.release()
             self._cap = None
@@ -499,6 +512,8 @@ class GenICamSource:
         self._pending: Window | None = None
 
     def open(self, t0_s: float) -> None:
+        """Open the camera through the producer, set its ROI to the window and start acquiring
+        (OSError naming the spec when there is no camera)."""
         try:
             from harvesters.core import Harvester
         except ImportError:
@@ -536,6 +551,8 @@ class GenICamSource:
         self._pending = w
 
     def read(self) -> Captured | None:
+        """The next buffer as a frame with its hardware capture time (moving the ROI first when
+        asked); OSError when the camera stops."""
         if self._ia is None:
             return None
         if self._pending is not None:
@@ -563,6 +580,7 @@ class GenICamSource:
         return Captured(img, ts + self._offset, win, None, problem)
 
     def close(self) -> None:
+        """Stop acquiring and release the camera and the producer."""
         if self._ia is not None:
             try:
                 self._ia.stop()

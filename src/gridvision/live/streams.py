@@ -136,9 +136,11 @@ class Stream:
         self.sent = self.dropped = self.timeouts = self.errors = 0
 
     def send(self, record: Record) -> None:
+        """Send one record now, without waiting (what could not go out is counted)."""
         raise NotImplementedError
 
     def close(self) -> None:
+        """End the stream and release what it holds."""
         pass
 
     def summary(self) -> str:
@@ -179,6 +181,7 @@ class UdpStream(Stream):
         return record.json()
 
     def send(self, record: Record) -> None:
+        """Send the record as one datagram (dropped and counted if the socket will not take it now)."""
         data = self._payload(record)
         if data is None:
             return
@@ -191,6 +194,7 @@ class UdpStream(Stream):
             self.errors += 1
 
     def close(self) -> None:
+        """Close the socket."""
         self.sock.close()
 
 
@@ -220,6 +224,7 @@ class ZmqStream(Stream):
             raise OSError(f"{url}: {why}") from None
 
     def send(self, record: Record) -> None:
+        """Publish the record's JSON (counted as dropped if ZeroMQ will not take it now)."""
         try:
             self.sock.send(record.json(), self._zmq.NOBLOCK)
             self.sent += 1
@@ -227,6 +232,7 @@ class ZmqStream(Stream):
             self.dropped += 1
 
     def close(self) -> None:
+        """Close the PUB socket (unsent messages are discarded)."""
         self.sock.close(0)
 
 
@@ -253,6 +259,7 @@ class LslStream(Stream):
         self.outlet = pylsl.StreamOutlet(info)
 
     def send(self, record: Record) -> None:
+        """Push the record's 9 channels, stamped with its capture time."""
         nan = float("nan")
         vals = [float(record["frame"]), record["t_capture_s"], record["t_sent_s"],
                 float(STATUS_CODES.get(record["status"], 3))]
@@ -261,6 +268,7 @@ class LslStream(Stream):
         self.sent += 1
 
     def close(self) -> None:
+        """Drop the outlet (its receivers see the stream end)."""
         self.outlet = None
 
 
@@ -329,6 +337,7 @@ class SerialStream(Stream):
         return data[n:]
 
     def send(self, record: Record) -> None:
+        """Write the record's 48 bytes if the port takes them now (else counted as timed out)."""
         if self._tail:
             self._tail = self._write(self._tail)
             if self._tail:
@@ -343,6 +352,7 @@ class SerialStream(Stream):
         self.sent += 1
 
     def close(self) -> None:
+        """Close the device."""
         if self.fd is not None:
             os.close(self.fd)
             self.fd = None
@@ -471,6 +481,7 @@ class FileStream(Stream):
         self._thread.start()
 
     def send(self, record: Record) -> None:
+        """Queue the record's row for the writer thread (never waits)."""
         self._items.append(record.live)      # deque.append is atomic: no lock on the hot path
         self.sent += 1
 
@@ -478,7 +489,7 @@ class FileStream(Stream):
         import numpy as np
 
         from .. import io as gio
-        from ..batch import _row
+        from ..batch import pose_row
 
         Rs = [le.estimate.R_stator_from_rotor for le in batch if le.estimate.R_stator_from_rotor is not None]
         poses = iter(gio.truth_rows(np.zeros(len(Rs)), np.array(Rs)) if Rs else ())
@@ -486,7 +497,7 @@ class FileStream(Stream):
         for le in batch:
             e = le.estimate
             pose = next(poses) if e.R_stator_from_rotor is not None else None
-            row = _row(self.rig, int(le.frame), le.t_capture_s - self.t0_s, e, pose)
+            row = pose_row(self.rig, int(le.frame), le.t_capture_s - self.t0_s, e, pose)
             row.update(t_capture_s=f"{le.t_capture_s:.9f}", t_sent_s=f"{le.t_sent_s:.9f}",
                        latency_ms=f"{le.latency_s * 1e3:.4f}", dropped=le.dropped, unpaired=le.unpaired,
                        clock=le.clock)
@@ -549,6 +560,7 @@ class FileStream(Stream):
             self._error = exc
 
     def close(self) -> None:
+        """Write the rest, sync and rename FILE.partial to FILE; an OSError names the file when writing failed."""
         self._closing = True
         self._thread.join()
         if self._error is not None:
@@ -565,6 +577,7 @@ class FileStream(Stream):
         os.replace(self.partial, self.path)
 
     def summary(self) -> str:
+        """One line: the file written and its rows."""
         return f"wrote {self.path}: {self.rows} rows"
 
 

@@ -24,14 +24,21 @@ def demo_dir(tmp_path_factory, rig):
 @pytest.fixture(scope="session")
 def replay_run(rig, demo_dir):
     """A live run over the recording at its own rate (30 fps), started from the rest pose:
-    (estimates, stats, wall seconds)."""
+    (estimates, stats, wall seconds).  Skipping when behind real time is turned off for it
+    (it is tested on its own): on this shared machine a stall of 70 ms would skip a frame, and
+    the run is compared frame for frame with recover's."""
     import time
 
     from gridvision import live
+    from gridvision.live import sources
 
     live.engine.warmup(rig)
     stats = live.LiveStats()
     t0 = time.monotonic()
-    out = list(live.track(rig, {"Q1": f"replay:{demo_dir}", "Q2": f"replay:{demo_dir}"}, init="1,0,0,0",
-                          stats=stats))
+    keep, sources.SKIP_AFTER_S = sources.SKIP_AFTER_S, 1e9
+    try:
+        out = list(live.track(rig, {"Q1": f"replay:{demo_dir}", "Q2": f"replay:{demo_dir}"}, init="1,0,0,0",
+                              stats=stats))
+    finally:
+        sources.SKIP_AFTER_S = keep
     return out, stats, time.monotonic() - t0

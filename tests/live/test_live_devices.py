@@ -43,7 +43,10 @@ def test_opencv_source_on_a_video_file(rig, video):
     assert time.monotonic() >= t0 + 23 / 60
 
 
-def test_opencv_tracks_as_replay_of_the_same_video(rig, video):
+def test_opencv_tracks_as_replay_of_the_same_video(rig, video, monkeypatch):
+    from gridvision.live import sources
+
+    monkeypatch.setattr(sources, "SKIP_AFTER_S", 1e9)     # frame for frame (opencv: does not skip)
     path, _ = video
     a = list(live.track(rig, {"Q1": f"opencv:{path}#0-163:0-191"}, init="1,0,0,0"))
     b = list(live.track(rig, {"Q1": f"replay:{path}#0-163:0-191"}, init="1,0,0,0"))

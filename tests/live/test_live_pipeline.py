@@ -37,7 +37,8 @@ def test_drops_under_a_slowed_tracker(rig, demo_dir):
     frames = [le.frame for le in out]
     assert stats.dropped > 30
     # every frame set was either tracked or dropped; none lost otherwise, none tracked twice
-    assert len(out) + stats.dropped == 70 and stats.unpaired == 0
+    # (or skipped by both sources, had the machine stalled them by > 50 ms)
+    assert len(out) + stats.dropped + stats.skipped.get("Q1", 0) == 70 and stats.unpaired == 0
     assert frames == sorted(set(frames))
     # the oldest are dropped: the newest frame always reaches the tracker
     assert frames[-1] == 69

@@ -46,8 +46,13 @@ def test_replay_at_a_given_rate(rig, demo_dir):
     out = list(live.track(rig, {"Q1": f"replay:{demo_dir}@120", "Q2": f"replay:{demo_dir / 'Q2'}@120"},
                           tracker=_Instant(), stats=stats))
     t = np.array([le.t_capture_s for le in out])
-    assert len(out) == 70 and stats.dropped == 0
-    np.testing.assert_allclose(np.diff(t), 1 / 120, atol=1e-9)
+    # every frame reached the tracker, or both sensors skipped it (a stall of > 50 ms on a busy machine)
+    skipped = stats.skipped.get("Q1", 0)
+    assert stats.skipped.get("Q2", 0) == skipped and skipped <= 5
+    assert len(out) + skipped == 70 and stats.dropped == 0 and stats.unpaired == 0
+    steps = np.diff(t) * 120
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)       # on the 1/120 s grid
+    assert np.sum(np.round(steps) - 1) == skipped
     # both sensors' frames reached the tracker, at the frame set's capture time
     assert out[5].estimate.reason == f"['Q1', 'Q2'] at {t[5]}"
     assert stats.t_end_s - stats.t_start_s >= 69 / 120 - 0.005

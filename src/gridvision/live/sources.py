@@ -157,6 +157,44 @@ def _split_window(rest: str, spec: str) -> tuple[str, Window | None]:
 # --------------------------------------------------------------------------- replay
 
 
+class _SkipGroup:
+    """The replay sources of one run that play the same recording on one schedule skip the same
+    frames: only the one ahead (the leader) decides to skip; the others deliver the frames it
+    delivered, so the sensors stay paired."""
+
+    def __init__(self, offsets_s: np.ndarray, period_s: float | None):
+        self.offsets_s, self.period_s = offsets_s, period_s
+        self.lock = threading.Lock()
+        self.frontier = -1          # the highest index any member has delivered
+        self.skipped: set = set()
+        self.pos: dict = {}
+
+    def next_index(self, member, i: int, t0_s: float) -> int:
+        """The index ``member``, whose next frame is ``i``, delivers (len(offsets) at the end)."""
+        n = len(self.offsets_s)
+        with self.lock:
+            while i in self.skipped:
+                i += 1
+            if i < n and i > self.frontier:
+                late = time.monotonic() - (t0_s + float(self.offsets_s[i]))
+                if _behind(late, self.period_s):
+                    j = min(int(np.searchsorted(self.offsets_s, self.offsets_s[i] + late, side="right")) - 1, n - 1)
+                    self.skipped.update(range(i, j))
+                    i = j
+                self.frontier = i
+            self.pos[member] = i
+            if len(self.skipped) > 100_000:       # a long run far behind: forget what all have passed
+                low = min(self.pos.values())
+                self.skipped = {k for k in self.skipped if k >= low}
+            return i
+
+    def restart(self) -> None:
+        """A member reopened (``--on-source-end retry``): the schedule starts again."""
+        with self.lock:
+            self.frontier = -1
+            self.skipped.clear()
+
+
 class ReplaySource:
     """A recording delivered in real time (module docstring); reads through
     :class:`gridvision.sources.FrameReader`, so every layout and fault rule of ``recover`` holds.
@@ -213,6 +251,7 @@ class ReplaySource:
             self.period_s = 1.0 / fps if fps else None
         self.window = fs.windows[sensor]
         self.skipped = 0
+        self.group = _SkipGroup(self.offsets_s, self.period_s)
         self._reader = None
         self._i = 0
         self._t0 = 0.0
@@ -227,21 +266,20 @@ class ReplaySource:
 
         self.close()
         self._reader = FrameReader(self.fs, self.rig)
+        if self._i:
+            self.group.restart()
         self._i, self._t0 = 0, float(t0_s)
 
     def read(self) -> Captured | None:
         """The next frame, decoded, delivered at its scheduled time (skipping ahead when behind), or None at the end."""
         if self._i >= len(self.frames):
             return None
-        i = self._i
-        late = time.monotonic() - (self._t0 + float(self.offsets_s[i]))
-        if _behind(late, self.period_s):
-            # as a camera, the recording does not wait for a host that is behind: the frames
-            # whose time has passed are skipped (counted), the one due now is delivered
-            j = min(int(np.searchsorted(self.offsets_s, self.offsets_s[i] + late, side="right")) - 1,
-                    len(self.frames) - 1)
-            self.skipped += j - i
-            i = j
+        # as a camera, the recording does not wait for a host that is behind: the frames whose
+        # time has passed are skipped (counted; the same for every sensor of the recording)
+        i = self.group.next_index(self, self._i, self._t0)
+        if i >= len(self.frames):
+            return None
+        self.skipped += i - self._i
         f = int(self.frames[i])
         self._i = i + 1
         notes: list = []
@@ -611,7 +649,16 @@ def parse_source(spec: str, rig: Rig, sensor: str, shared: dict | None = None):
         path, fps = _split_rate(rest, spec)
         if not path:
             raise ValueError(f"{spec}: expected replay:PATH[@FPS]")
-        return ReplaySource(rig, sensor, path, fps, spec, window)
+        src = ReplaySource(rig, sensor, path, fps, spec, window)
+        if shared is not None:
+            # sensors of one recording on one schedule share their skips (they stay paired)
+            key = ("replay", str(src.fs.root or Path(path).resolve()), fps)
+            group = shared.get(key)
+            if group is not None and np.array_equal(group.offsets_s, src.offsets_s):
+                src.group = group
+            else:
+                shared[key] = src.group
+        return src
     if kind == "sim":
         traj, fps = _split_rate(rest, spec)
         if not traj:

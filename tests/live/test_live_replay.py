@@ -109,3 +109,24 @@ def test_replay_behind_real_time_skips_to_the_frame_due(rig, demo_dir):
     src.close()
     assert 30 <= cap.index <= 33 and src.skipped == cap.index
     assert nxt.index == cap.index + 1          # then frame by frame again (each due in turn)
+
+
+def test_the_sensors_of_one_recording_skip_the_same_frames(rig, demo_dir):
+    import time
+
+    from gridvision import live
+
+    shared: dict = {}
+    q1 = live.parse_source(f"replay:{demo_dir}", rig, "Q1", shared)
+    q2 = live.parse_source(f"replay:{demo_dir / 'Q2'}", rig, "Q2", shared)
+    assert q1.group is q2.group
+    t0 = time.monotonic() - 1.0
+    q1.open(t0)
+    q2.open(t0)
+    a = q1.read()
+    time.sleep(0.2)                 # Q2 comes later still: it follows Q1, it does not skip further
+    b = q2.read()
+    q1.close()
+    q2.close()
+    assert a.index >= 30 and b.index == a.index and b.t_capture_s == a.t_capture_s
+    assert q1.skipped == q2.skipped == a.index

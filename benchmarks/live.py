@@ -12,7 +12,9 @@ threads, pairing, the drop-oldest queue (2 frame sets), the tracker.  Latency is
 ``t_sent_s - t_capture_s`` (time.monotonic) of every frame set that reached the tracker; CPU
 share is the process's CPU time over the wall time of the run (1.0 = one core busy).  The
 latency is split into the wait (delivery and queue, ``t_taken_s - t_capture_s``) and the
-computation (``t_sent_s - t_taken_s``: tracking the frame set and handing it on).
+computation (``t_sent_s - t_taken_s``: tracking the frame set and handing it on).  Every frame
+set of the motion is tracked, dropped by the queue, or skipped by the sources (both sensors
+skip the same frames; the figure is per sensor).
 
 By default the process is pinned to one CPU (the issue's budget is "on one core", so capture,
 pairing and tracking share it); ``--all-cores`` leaves it free.  The issue's budget: p99 <= 2 ms
@@ -62,9 +64,9 @@ def measure(rig, sources: dict, init_R) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rates", default="480,893", help="frame rates (Hz), comma separated")
-    ap.add_argument("--seconds", type=float, default=2.0, help="seconds of motion per rate")
-    ap.add_argument("--source", choices=("replay", "sim"), default="replay")
+    ap.add_argument("--rates", default="480,893", help="frame rates (Hz), comma separated (default 480,893)")
+    ap.add_argument("--seconds", type=float, default=2.0, help="seconds of motion per rate (default 2)")
+    ap.add_argument("--source", choices=("replay", "sim"), default="replay", help="replay (default) or sim")
     ap.add_argument("--all-cores", action="store_true", help="do not pin the process to one CPU")
     ap.add_argument("--json", default=None, help="write the figures here")
     args = ap.parse_args()
@@ -100,7 +102,7 @@ def main() -> int:
             rows[rate] = r
             print(f"{rate:6.0f} fps: {r['frame_sets']} frame sets of {len(traj)}, latency p50 {r['p50_ms']:.3f} ms "
                   f"p99 {r['p99_ms']:.3f} ms max {r['max_ms']:.3f} ms, dropped {r['dropped']}, unpaired "
-                  f"{r['unpaired']}, skipped by the sources {sum(r['skipped'].values())}, "
+                  f"{r['unpaired']}, skipped by the sources {max(r['skipped'].values(), default=0)}, "
                   f"ok {r['ok_share']:.1%}, CPU {r['cpu_share']:.0%} of one core; of the latency, "
                   f"computing (t_sent - t_taken) p50 {r['compute_p50_ms']:.3f} ms p99 {r['compute_p99_ms']:.3f} ms",
                   flush=True)

@@ -223,3 +223,27 @@ def test_the_docs_worked_example_is_a_source(tmp_path):
     with pytest.raises(OSError, match="not found"):
         cam.open(time.monotonic())
     cam.close()
+
+
+def test_a_capture_threads_error_ends_the_run_and_is_raised(rig, frames, tmp_path):
+    imgs, full = frames
+
+    class Broken(_Listed):
+        def read(self):
+            if self.k == 3:
+                raise RuntimeError("the SDK crashed")
+            return super().read()
+
+    s = Broken(imgs["Q1"], [k * 0.01 for k in range(12)], full, 0.01)
+    got = []
+    with pytest.raises(RuntimeError, match="the SDK crashed"):
+        for le in live.track(rig, {"Q1": s}, init="1,0,0,0"):
+            got.append(le)
+    assert len(got) <= 3 and s.closed == 1
+    # the output file of a failed run stays FILE.partial: FILE is only ever a complete run's
+    fs = live.FileStream(tmp_path / "p.csv", rig, 0.0)
+    for le in got:
+        fs.send(live.record_of(le))
+    fs.abort()
+    assert not (tmp_path / "p.csv").exists() and (tmp_path / "p.csv.partial").exists()
+    assert "(the run failed)" in fs.summary()

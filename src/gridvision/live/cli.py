@@ -184,13 +184,18 @@ def run(args) -> int:
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
-        if out is None and args.out is not None:       # a run with no frame still leaves its (empty) file
+        if out is None and args.out is not None and sys.exc_info()[0] is None:
+            # a run that ended cleanly with no frame still leaves its (empty) file
             out = FileStream(args.out, rig, stats.t_start_s)
             all_streams.append(out)
         errors = []
+        failed = sys.exc_info()[0] is not None
         for s in all_streams:
             try:
-                s.close()
+                if failed and s is out:
+                    s.abort()           # FILE is only ever a complete run's
+                else:
+                    s.close()
             except OSError as exc:
                 errors.append(str(exc))
     if got["signal"]:

@@ -382,6 +382,8 @@ def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = 
             while True:
                 if stop.is_set() or (t_stop is not None and time.monotonic() >= t_stop):
                     return
+                if any(th.error is not None for th in threads):    # raised below
+                    return
                 item = queue.get(0.05)
                 if item is None:
                     if all(th.done.is_set() for th in threads):

@@ -576,8 +576,21 @@ class FileStream(Stream):
         os.chmod(self.partial, file_mode())
         os.replace(self.partial, self.path)
 
+    def abort(self) -> None:
+        """End a run that failed: write what was sent, but leave it as ``FILE.partial`` (FILE is
+        only ever a complete run's)."""
+        self._closing = True
+        self._thread.join()
+        if self.parquet:
+            self._pq.close()
+        else:
+            self._fh.close()
+        self.aborted = True
+
     def summary(self) -> str:
         """One line: the file written and its rows."""
+        if getattr(self, "aborted", False):
+            return f"left {self.partial}: {self.rows} rows (the run failed)"
         return f"wrote {self.path}: {self.rows} rows"
 
 

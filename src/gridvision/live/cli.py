@@ -29,9 +29,10 @@ def register(subparsers) -> argparse.ArgumentParser:
                     "(docs/live.md).")
     p.add_argument("--rig", required=True, help="rig TOML file or preset describing the sensors")
     p.add_argument("--source", action="append", required=True, metavar="NAME=SPEC",
-                   help="a sensor's frames, one per sensor: replay:PATH[@FPS] (a recording folder or a sensor's "
-                        "frames/video, in real time), sim:TRAJECTORY[@FPS] (the renderer at the window's readout "
-                        "rate), opencv:INDEX|URL|PIPELINE, genicam:PRODUCER.cti[#SERIAL]")
+                   help="a sensor's frames, one per sensor: replay:PATH[@FPS][#n-m:j-k] (a recording folder or "
+                        "a sensor's frames/video, in real time; #: the window the frames hold), sim:TRAJECTORY[@FPS] "
+                        "(the renderer at the window's readout rate), opencv:INDEX|URL|PIPELINE[#n-m:j-k], "
+                        "genicam:PRODUCER.cti[#SERIAL] (docs/live.md)")
     p.add_argument("--init", default="absolute",
                    help="start: absolute (acquire from the image; default) or a quaternion w,x,y,z of "
                         "R_stator_from_rotor")

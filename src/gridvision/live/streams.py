@@ -236,6 +236,21 @@ class ZmqStream(Stream):
         self.sock.close(0)
 
 
+def _quiet_liblsl() -> None:
+    """liblsl logs INFO lines on stderr when it starts; without a configuration of the user's
+    (``LSLAPICFG``, ``~/lsl_api/lsl_api.cfg``, ``/etc/lsl_api/lsl_api.cfg``) it is given one that
+    logs errors only, so that a run's stderr holds gridvision's lines."""
+    import sys
+    import tempfile
+
+    if "pylsl" in sys.modules or "LSLAPICFG" in os.environ or any(
+            p.exists() for p in (Path.home() / "lsl_api" / "lsl_api.cfg", Path("/etc/lsl_api/lsl_api.cfg"))):
+        return
+    with tempfile.NamedTemporaryFile("w", prefix="gridvision-lsl-", suffix=".cfg", delete=False) as fh:
+        fh.write("[log]\nlevel = -2\n")
+    os.environ["LSLAPICFG"] = fh.name
+
+
 class LslStream(Stream):
     """A Lab Streaming Layer outlet (pylsl): 9 double channels (:data:`LSL_CHANNELS`) at an
     irregular rate; each sample's LSL timestamp is its capture time.  Missing values are NaN."""
@@ -245,6 +260,7 @@ class LslStream(Stream):
         self.url = url or f"lsl:{name}"
         if not name:
             raise ValueError(f"stream {self.url!r}: expected lsl:NAME")
+        _quiet_liblsl()
         try:
             import pylsl
         except (ImportError, RuntimeError, OSError) as exc:

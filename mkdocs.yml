@@ -69,7 +69,7 @@ nav:
       # - Limits: limit.md
       - Incremental encoder and fusion: guide/incremental.md
       - Motor and closed loop: guide/motor.md
-      # - The live encoder: live.md
+      - The live encoder: live.md
       - Measured figures: guide/figures.md
       - Speed on one core: guide/speed.md
       - How the renderers work: guide/renderers.md
@@ -91,6 +91,7 @@ nav:
       - gridvision.render: api/render.md
       - gridvision.encoder: api/encoder.md
       - gridvision.calibrate: api/calibrate.md
+      - gridvision.live: api/live.md
       - gridvision.incremental: api/incremental.md
       - gridvision.motor: api/motor.md
       - gridvision.tools: api/tools.md

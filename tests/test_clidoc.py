@@ -3,8 +3,7 @@
 import re
 from pathlib import Path
 
-from gridvision.cli import build_parser
-from gridvision.cli import clidoc
+from gridvision.cli import build_parser, clidoc
 
 ROOT = Path(__file__).resolve().parents[1]
 

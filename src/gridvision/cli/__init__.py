@@ -2,8 +2,9 @@
 
 Each command group registers its own subparser in its own module (``register(sub)``):
 :mod:`~gridvision.cli.render`, :mod:`~gridvision.cli.recover`, :mod:`~gridvision.cli.calibrate`,
-:mod:`~gridvision.cli.bench`, :mod:`~gridvision.cli.tools`, :mod:`~gridvision.cli.incremental`,
-:mod:`~gridvision.cli.motor`; shared options and exit statuses are in :mod:`~gridvision.cli.common`.
+:mod:`~gridvision.live.cli`, :mod:`~gridvision.cli.bench`, :mod:`~gridvision.cli.tools`,
+:mod:`~gridvision.cli.incremental`, :mod:`~gridvision.cli.motor`; shared options and exit statuses
+are in :mod:`~gridvision.cli.common`.
 
 May import: every gridvision subpackage (the top of the data flow).
 """
@@ -13,13 +14,14 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ..live import cli as live
 from . import bench, calibrate, incremental, motor, recover, render, tools
 from .common import DESCRIPTION, EPILOG, EXIT_ERROR, EXIT_INTERRUPTED
 
 __all__ = ["main", "build_parser"]
 
 #: the command groups, in the order ``gridvision --help`` lists them
-GROUPS = (render, recover, calibrate, bench, tools, incremental, motor)
+GROUPS = (render, recover, calibrate, live, bench, tools, incremental, motor)
 
 
 def build_parser() -> argparse.ArgumentParser:

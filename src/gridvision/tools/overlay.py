@@ -29,6 +29,7 @@ overlay pixel, which :class:`SensorOverlay` returns with the source positions.
 
 from __future__ import annotations
 
+import collections
 import csv
 import dataclasses
 import sys
@@ -755,6 +756,14 @@ def _draw_panels(rig: Rig, fr, windows: dict, elements: dict, R_pose, R_pred, dt
     return panels, overlays, paths
 
 
+def _nothing_drawn(records: list) -> str:
+    """Why no frame could be drawn, for the error of :func:`write_inspection`."""
+    if not records:
+        return "no frame could be drawn: no frame was selected"
+    first = f" (first: {records[0].reason})" if records[0].reason else ""
+    return f"no frame could be drawn: none of the {len(records)} frames selected had a readable image{first}"
+
+
 def write_inspection(rig: Rig, frames: Iterable, out_dir: str | Path, *, draw=None,
                      tracker: Tracker | None = None, each: bool = False, poses: dict | None = None,
                      force: bool = False, scale: int = 4, video_fps: float = 10.0, progress: bool = False,
@@ -863,19 +872,14 @@ def write_inspection(rig: Rig, frames: Iterable, out_dir: str | Path, *, draw=No
             if hasattr(frames, "close"):
                 frames.close()             # a generator's open readers (videos) are closed now
         if drawn_with_image == 0:
-            raise ValueError("no frame could be drawn: " + (
-                f"none of the {len(records)} frames selected had a readable image"
-                + (f" (first: {records[0].reason})" if records and records[0].reason else "")
-                if records else "no frame was selected"))
+            raise ValueError(_nothing_drawn(records))
         if len(thumbs) > CONTACT_SHEET_MAX:
             pick = np.unique(np.linspace(0, len(thumbs) - 1, CONTACT_SHEET_MAX).round().astype(int))
             thumbs = [thumbs[i] for i in pick]
         sheet = _contact_sheet([t for _, t in thumbs])
         _imwrite(tmp / "contact_sheet.png", sheet)
         video_name = None if video.path is None else video.path.name
-    counts = {}
-    for r in records:
-        counts[r.status or "-"] = counts.get(r.status or "-", 0) + 1
+    counts = dict(collections.Counter(r.status or "-" for r in records))
     out = Path(out_dir)
     return (InspectSummary(out, len(records), stepped, counts, None if video_name is None else out / video_name,
                            video.note, time.perf_counter() - t0), records)

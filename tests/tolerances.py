@@ -35,7 +35,7 @@ CLOCK_SUM_REL = 1e-9
 #: the default readout constants are calibrated (not derived) so that the quarter window reads
 #: at the patent's 480 fps; the rounded 6.2 MHz pixel rate gives 482 fps, 0.4 % off
 PATENT_QUARTER_FPS_REL = 0.02
-#: one worker vs chunks recovered in parallel (tests/test_batch.py): a chunk starts from an
+#: one worker vs chunks recovered in parallel (tests/encoder/test_batch.py): a chunk starts from an
 #: absolute acquisition instead of the previous frame's prediction, so its first frames sample
 #: the same image from slightly different predicted sites; measured 2.4e-7 deg at most, 1e-13
 #: a few frames on

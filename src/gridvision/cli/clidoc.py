@@ -5,7 +5,7 @@ Every command and sub-command of :func:`gridvision.cli.build_parser` is listed i
 ``gridvision --help`` gives them, each with its one-line summary and its whole ``--help`` text
 (options, units, defaults, exit statuses) as argparse formats it at a fixed width of
 :data:`WIDTH` columns, so the page does not depend on the terminal it was made in.  A test
-(``tests/test_clidoc.py``) checks that the committed page equals this output.
+(``tests/cli/test_clidoc.py``) checks that the committed page equals this output.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ WIDTH = 100
 HEADER = """# Command-line reference
 
 Generated from the argument parser by `python -m gridvision.cli.clidoc` (do not edit by hand:
-`tests/test_clidoc.py` compares this page with the generator's output). Each section is what
+`tests/cli/test_clidoc.py` compares this page with the generator's output). Each section is what
 `gridvision COMMAND --help` prints.
 """
 

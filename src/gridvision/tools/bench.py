@@ -488,7 +488,7 @@ def motor_cases(rig: Rig, quick: bool = True, duration_s: float | None = None,
 
 def integrity_cases(quick: bool = True, classes=None) -> list[CaseResult]:
     """The hostile-input corpus (:func:`gridvision.tools.hostile.corpus`, without its file classes:
-    those need files and run through the CLI in ``tests/test_hostile.py``), each case recovered
+    those need files and run through the CLI in ``tests/tools/test_hostile.py``), each case recovered
     in memory (:func:`gridvision.tools.hostile.run_in_memory`); one :class:`CaseResult` per class.
 
     The corpus brings its own rigs (the README's grey-coded rig, patent-dual variants); ``extra``

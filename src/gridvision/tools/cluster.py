@@ -22,7 +22,7 @@ Where the cluster comes from (``--scheduler``):
 
 A worker that dies mid-task (killed, out of memory) is noticed by the scheduler, which runs
 its tasks again on another worker; each task's result is taken once, by its key, so no chunk
-is lost or written twice (``tests/test_cluster.py`` kills one).  Progress is Dask's own
+is lost or written twice (``tests/tools/test_cluster.py`` kills one).  Progress is Dask's own
 (:class:`distributed.diagnostics.progressbar.TextProgressBar`, the scheduler's progress
 plugin), drawn on stderr when it is a terminal.
 """

@@ -149,7 +149,7 @@ def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: f
     integrity = [c for c in cases if c.suite == "integrity"]
     if integrity:
         md += ["## Integrity: the hostile-input corpus", "",
-               "Each class of `gridvision.tools.hostile` (file classes excepted: `tests/test_hostile.py` runs "
+               "Each class of `gridvision.tools.hostile` (file classes excepted: `tests/tools/test_hostile.py` runs "
                "those through the CLI) recovered in memory; availability is the class's ok %. Per case, "
                "the statuses frame by frame and the expectations it broke (every case expects no "
                "wrong-ok; some expect more: frames that must not be ok, re-acquisition).", "",

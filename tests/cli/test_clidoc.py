@@ -5,7 +5,7 @@ from pathlib import Path
 
 from gridvision.cli import build_parser, clidoc
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_cli_reference_is_generated_from_the_parser():

@@ -13,7 +13,7 @@ import pytest
 
 from gridvision.cli import build_parser, main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _options(parser, path=("gridvision",)):

@@ -1,0 +1,276 @@
+"""The physical limit of a rig: the Cramér-Rao lower bound (CRLB) of its orientation estimate.
+
+Issue 20, part 1.  Whatever estimator turns a frame into a pose, if it is unbiased its
+covariance is at least the inverse of the Fisher information that the pixels carry about the
+rotation.  The information is taken from the image-formation model itself:
+
+* the **expected image** mu(R) of every pixel, in DN: the exact renderer's pixel-integrated mean
+  reflectance (:class:`gridvision.render.ExactRenderer`, its ``samples_per_pixel`` stratified
+  samples, each prefiltered over its footprint) through the illumination of
+  :class:`gridvision.render.ImageFormation` (gain map, vignetting, offset, specular spot), the
+  rig's Gaussian defocus blur (``cv2.GaussianBlur``, borders reflected at the sensor's edge as
+  the frames are rendered), times full scale plus the dark signal -- everything the ADC sees
+  before noise and rounding (:class:`ExpectedImage`);
+* its **derivative** with respect to a small rotation ``R = exp([theta]x) R0`` (rotation vector
+  theta in the stator frame, rad: the frame in which :func:`gridvision.evaluate.rotation_errors_deg`
+  and the solvers' ``cov_stator_rad2`` are expressed), by central differences of the noiseless
+  render with the step ``step_rad`` (see :data:`DEFAULT_STEP_RAD` for its choice);
+* the **per-pixel variance** of the rig's noise model (:class:`gridvision.rig.NoiseSpec`), DN^2:
+  photon shot noise ``mu / (e-/DN)`` when ``full_well_e > 0`` (Poisson in electrons, the dark
+  signal included, as :class:`~gridvision.render.ImageFormation` draws it), read noise
+  ``read_noise_dn^2``, and the ADC's rounding ``1/12`` DN^2.
+
+Then, over the pixels of the readout window of each sensor s,
+
+    F_s = sum_pixels  (d mu / d theta)^T (d mu / d theta) / var        (3 x 3, 1/rad^2)
+    F   = sum_s F_s,          CRLB = F^-1                               (rad^2)
+
+and the bound's RMS angle is ``sqrt(trace(CRLB))`` (:func:`rms_deg`): the RMS total rotation
+error, sqrt E|theta_err|^2, of an efficient unbiased estimator.
+
+**Assumptions** (what the bound is, and is not):
+
+* Gaussian approximation: each pixel's DN is Gaussian with the mean mu and the variance above.
+  For Poisson shot noise the information ``mu'^2 / var`` is then exact (the information a
+  Poisson count carries); the extra term of a mean-dependent Gaussian variance,
+  ``(var')^2 / (2 var^2)``, is dropped (it is Gaussian-model information that real photon
+  counts do not carry).  Rounding is modelled as uniform noise of variance 1/12 DN^2: a fair
+  approximation when the other noise is about 0.5 DN or more; for a noise-free rig the "bound"
+  is only this rounding floor, not a strict bound.
+* Pixels are independent (no correlated noise, no fixed-pattern noise); saturated pixels (mean
+  within 0.5 DN of full scale) and pixels off the sphere carry no information and are dropped.
+* Gain, offset, blur, camera geometry and the grid are **known** exactly: the bound is on the
+  three rotation parameters alone (a calibrated rig, estimating nothing else).  Estimating
+  gain/offset or blur as nuisance parameters can only raise it.
+* Static pose: motion blur (``blur.exposure_s > 0``) is not modelled; the bound is at one pose.
+* The estimator is unbiased and locally identified (the grid's identity known); a biased
+  estimator (the pixel-phase bias of issue 20) can sit above the bound by its bias, and
+  nothing here covers an estimate that confuses one grid line with another.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .conventions import as_rotation_matrix, exp_so3
+from .rig import Rig
+from .window import Window
+
+__all__ = ["ExpectedImage", "FisherInfo", "fisher_information", "crlb", "rms_deg", "crlb_rms_deg",
+           "readout_windows", "inclined_pose", "DEFAULT_STEP_RAD", "QUANTISATION_VAR_DN2"]
+
+#: variance of the ADC's rounding to whole DN (uniform over one DN), DN^2
+QUANTISATION_VAR_DN2 = 1.0 / 12.0
+
+#: Central-difference step on so(3), rad.  At the presets' optics a rotation of 1 rad moves the
+#: image by about R1 * f / d = 50 mm * 582 px / 60 mm ~ 490 px, so 2e-5 rad moves lines by
+#: ~0.01 px.  The rendered pixel response to a moving edge is piecewise linear with kinks where
+#: one of the pixel's stratified samples starts or ends its (prefiltered) ramp; with 4 samples
+#: per pixel these kinks are ~1e-5 to 1e-4 rad apart, and a step of 1e-4 rad or more averages
+#: the derivative over them (measured: the information of the presets' quarter window falls by
+#: 10 % from h = 5e-5 to 2e-4 at 4 samples, 1.5 % at 16).  2e-5 rad is the local derivative of
+#: the model as rendered (the information changes by under 0.5 % between 1e-5 and 5e-5 rad,
+#: checked in ``tests/test_limit.py``), and still far above the float32 rounding of the
+#: renderer (sample positions to ~1e-7 rad: a relative error of the per-pixel derivative
+#: ~0.5 %, random from pixel to pixel, so of ~1e-5 in the summed information).
+DEFAULT_STEP_RAD = 2e-5
+
+
+def inclined_pose(inclination_deg: float, spin_deg: float = 0.0, azimuth_deg: float = 45.0) -> np.ndarray:
+    """R_stator_from_rotor ``(3, 3)`` of a shaft inclined by ``inclination_deg`` from the rest
+    shaft +X towards the stator direction ``(0, cos az, sin az)`` (``azimuth_deg`` from +Y
+    towards +Z; 45 leans it between Q1 and Q2), spun by ``spin_deg`` about the shaft first."""
+    inc, spin, az = (math.radians(float(x)) for x in (inclination_deg, spin_deg, azimuth_deg))
+    toward = np.array([0.0, math.cos(az), math.sin(az)])
+    axis = np.cross([1.0, 0.0, 0.0], toward)
+    return exp_so3(axis * inc) @ exp_so3(np.array([spin, 0.0, 0.0]))
+
+
+def readout_windows(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter") -> dict[str, Window]:
+    """The readout window of each sensor: ``"full"`` (the whole frame), ``"quarter"`` (the
+    window the tracker reads when its prediction is ``R_stator_from_rotor``:
+    :func:`gridvision.tracking.choose_window`), or a mapping sensor name -> Window (sensors not
+    named: full frame)."""
+    full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
+    if isinstance(windows, Mapping):
+        unknown = set(windows) - set(full)
+        if unknown:
+            raise ValueError(f"window for unknown sensor {sorted(unknown)[0]!r} (rig {rig.name!r} has "
+                             f"{', '.join(full)})")
+        return {n: windows.get(n, w).check_fits(rig.camera(n).width_px, rig.camera(n).height_px,
+                                                f"sensor {n}: window") for n, w in full.items()}
+    if windows == "full":
+        return full
+    if windows == "quarter":
+        from .tracking import choose_window
+
+        R = as_rotation_matrix(R_stator_from_rotor, "R_stator_from_rotor")
+        return {c.name: choose_window(rig, c, R, "quarter", full[c.name]) for c in rig.cameras}
+    raise ValueError(f"windows {windows!r}: expected 'quarter', 'full' or a mapping sensor -> Window")
+
+
+class ExpectedImage:
+    """The noiseless expected image of every sensor's readout window, its derivative on so(3)
+    and its noise variance (the model behind :func:`fisher_information`).
+
+    Each window is rendered with a margin for the blur (``ceil(4 sigma) + 2`` px, clipped to the
+    sensor, so the blurred window equals that window cut out of a blurred full frame), then
+    cropped.  All images are float64 DN, ``(h, w)`` of the readout window.
+
+    Parameters
+    ----------
+    rig : Rig
+    windows : mapping sensor name -> Window
+        The readout windows (:func:`readout_windows`).
+    """
+
+    def __init__(self, rig: Rig, windows: Mapping[str, Window]):
+        from .render import ExactRenderer, ImageFormation
+
+        self.rig = rig
+        self.windows = dict(windows)
+        sigma = rig.blur.defocus_sigma_px
+        margin = int(math.ceil(4.0 * sigma)) + 2 if sigma > 0 else 0
+        self._parts = []
+        for cam in rig.cameras:
+            if cam.name not in self.windows:
+                continue
+            w = self.windows[cam.name]
+            big = Window(max(w.row0 - margin, 0), min(w.row1 + margin, cam.height_px - 1),
+                         max(w.col0 - margin, 0), min(w.col1 + margin, cam.width_px - 1))
+            crop = (slice(w.row0 - big.row0, w.row1 - big.row0 + 1), slice(w.col0 - big.col0, w.col1 - big.col0 + 1))
+            form = ImageFormation(rig, cam, big)
+            self._parts.append((cam.name, ExactRenderer(rig, cam, big), form, crop))
+        self.full_scale = {p[0]: p[2].full_scale for p in self._parts}
+
+    @property
+    def names(self) -> list[str]:
+        """Sensor names, in the rig's order."""
+        return [p[0] for p in self._parts]
+
+    def _blur(self, img: np.ndarray) -> np.ndarray:
+        sigma = self.rig.blur.defocus_sigma_px
+        if sigma <= 0:
+            return img
+        import cv2
+
+        return cv2.GaussianBlur(img, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT)
+
+    def mean_dn(self, R_stator_from_rotor: np.ndarray) -> dict[str, np.ndarray]:
+        """Expected DN of every pixel (before noise and rounding), float64 ``(h, w)`` per sensor."""
+        R = np.asarray(R_stator_from_rotor, float)
+        out = {}
+        for name, geom, form, crop in self._parts:
+            irr = form.irradiance(geom.reflectance(R)).astype(np.float64)
+            out[name] = self._blur(irr)[crop] * form.full_scale + self.rig.noise.dark_dn
+        return out
+
+    def jacobian_dn(self, R_stator_from_rotor: np.ndarray, step_rad: float = DEFAULT_STEP_RAD
+                    ) -> dict[str, np.ndarray]:
+        """d mu / d theta, float64 ``(h, w, 3)`` DN/rad per sensor, for ``R = exp([theta]x) R0``
+        (stator-frame rotation vector theta): central differences of the noiseless render with
+        ``step_rad``.  Gain and blur are linear, so the difference is taken in reflectance
+        (float32 renders, differenced in float64) and then scaled and blurred."""
+        if not step_rad > 0:
+            raise ValueError(f"step_rad = {step_rad!r}: must be > 0")
+        R = np.asarray(R_stator_from_rotor, float)
+        out = {}
+        for name, geom, form, crop in self._parts:
+            cols = []
+            for k in range(3):
+                e = np.zeros(3)
+                e[k] = step_rad
+                d = (geom.reflectance(exp_so3(e) @ R).astype(np.float64)
+                     - geom.reflectance(exp_so3(-e) @ R).astype(np.float64)) / (2.0 * step_rad)
+                cols.append(self._blur(d * form.gain_map)[crop] * form.full_scale)
+            out[name] = np.stack(cols, axis=-1)
+        return out
+
+    def variance_dn2(self, mean_dn: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Per-pixel noise variance, DN^2: shot noise ``mu / (e-/DN)`` (when ``full_well_e`` >
+        0), read noise squared, rounding 1/12."""
+        nz = self.rig.noise
+        out = {}
+        for name, _, form, _ in self._parts:
+            v = np.full(mean_dn[name].shape, nz.read_noise_dn**2 + QUANTISATION_VAR_DN2)
+            if nz.full_well_e > 0:
+                v = v + np.clip(mean_dn[name], 0.0, None) / (nz.full_well_e / form.full_scale)
+            out[name] = v
+        return out
+
+    def usable(self, mean_dn: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Pixels that carry information: on the sphere and not saturated (mean below full
+        scale - 0.5 DN), bool ``(h, w)`` per sensor."""
+        out = {}
+        for name, geom, form, crop in self._parts:
+            hit = geom.hit.reshape(geom.shape + (geom.spp,)).all(axis=-1)[crop]
+            out[name] = hit & (mean_dn[name] < form.full_scale - 0.5)
+        return out
+
+
+@dataclass(frozen=True)
+class FisherInfo:
+    """Fisher information of the rotation (1/rad^2, stator-frame rotation vector), joint and
+    per sensor, with the windows it was taken over and the count of pixels used."""
+
+    joint: np.ndarray
+    per_sensor: dict = field(default_factory=dict)
+    windows: dict = field(default_factory=dict)
+    pixels: dict = field(default_factory=dict)
+
+    def crlb(self, sensor: str | None = None) -> np.ndarray:
+        """The bound ``(3, 3)`` rad^2: the inverse of the joint information, or of one
+        sensor's (a singular information, a rotation the pixels do not see, gives inf)."""
+        F = self.joint if sensor is None else self.per_sensor[sensor]
+        try:
+            C = np.linalg.inv(F)
+        except np.linalg.LinAlgError:
+            return np.full((3, 3), np.inf)
+        if not np.all(np.isfinite(C)) or np.any(np.linalg.eigvalsh(0.5 * (C + C.T)) <= 0):
+            return np.full((3, 3), np.inf)
+        return C
+
+
+def fisher_information(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter",
+                       step_rad: float = DEFAULT_STEP_RAD) -> FisherInfo:
+    """Fisher information of the rotation at one pose (module docstring: model and
+    assumptions).  ``windows``: ``"quarter"``, ``"full"`` or sensor -> Window
+    (:func:`readout_windows`)."""
+    R = as_rotation_matrix(R_stator_from_rotor, "R_stator_from_rotor")
+    wins = readout_windows(rig, R, windows)
+    model = ExpectedImage(rig, wins)
+    mu = model.mean_dn(R)
+    J = model.jacobian_dn(R, step_rad)
+    var = model.variance_dn2(mu)
+    use = model.usable(mu)
+    per, npx = {}, {}
+    for n in model.names:
+        Jn = J[n][use[n]]
+        per[n] = (Jn / var[n][use[n]][:, None]).T @ Jn
+        npx[n] = int(use[n].sum())
+    joint = sum(per.values())
+    return FisherInfo(joint, per, wins, npx)
+
+
+def crlb(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter", step_rad: float = DEFAULT_STEP_RAD,
+         sensor: str | None = None) -> np.ndarray:
+    """Cramér-Rao lower bound ``(3, 3)`` rad^2 of the covariance of the rotation estimate at
+    ``R_stator_from_rotor`` (rotation vector of the error ``R_est R_true^T`` in the stator
+    frame), joint over the rig's sensors (or of one ``sensor``), over the readout ``windows``.
+    See the module docstring for the model and its assumptions."""
+    return fisher_information(rig, R_stator_from_rotor, windows, step_rad).crlb(sensor)
+
+
+def rms_deg(cov_rad2: np.ndarray) -> float:
+    """RMS total rotation angle of a ``(3, 3)`` rad^2 covariance, deg: sqrt(trace)."""
+    return math.degrees(math.sqrt(float(np.trace(np.asarray(cov_rad2, float)))))
+
+
+def crlb_rms_deg(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter",
+                 step_rad: float = DEFAULT_STEP_RAD) -> float:
+    """The bound's RMS angle (deg) at one pose: :func:`rms_deg` of :func:`crlb`."""
+    return rms_deg(crlb(rig, R_stator_from_rotor, windows, step_rad))

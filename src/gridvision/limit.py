@@ -61,7 +61,7 @@ from .rig import Rig
 from .window import Window
 
 __all__ = ["ExpectedImage", "FisherInfo", "fisher_information", "crlb", "rms_deg", "crlb_rms_deg",
-           "readout_windows", "inclined_pose", "DEFAULT_STEP_RAD", "QUANTISATION_VAR_DN2"]
+           "readout_windows", "inclined_pose", "ml_fit", "DEFAULT_STEP_RAD", "QUANTISATION_VAR_DN2"]
 
 #: variance of the ADC's rounding to whole DN (uniform over one DN), DN^2
 QUANTISATION_VAR_DN2 = 1.0 / 12.0
@@ -263,6 +263,34 @@ def crlb(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter", step_rad:
     frame), joint over the rig's sensors (or of one ``sensor``), over the readout ``windows``.
     See the module docstring for the model and its assumptions."""
     return fisher_information(rig, R_stator_from_rotor, windows, step_rad).crlb(sensor)
+
+
+def ml_fit(model: ExpectedImage, frames: Mapping[str, np.ndarray], R_start: np.ndarray, iters: int = 5,
+           step_rad: float = DEFAULT_STEP_RAD, tol_rad: float = 1e-10) -> np.ndarray:
+    """Maximum-likelihood rotation of one frame set against the expected image (the estimator
+    the bound is the limit of): Gauss-Newton on so(3), ``R <- exp([d]x) R``, minimising
+    sum (DN - mu(R))^2 / var over the usable pixels of every sensor's window.  ``frames``:
+    sensor -> the window's pixels as read (DN).  The weights are the variance at the start's
+    mean (the variance's own dependence on R is second order).  Returns R_stator_from_rotor."""
+    R = as_rotation_matrix(R_start, "R_start")
+    mu = model.mean_dn(R)
+    var, use = model.variance_dn2(mu), model.usable(mu)
+    for _ in range(iters):
+        J = model.jacobian_dn(R, step_rad)
+        H, g = np.zeros((3, 3)), np.zeros(3)
+        for n in model.names:
+            if n not in frames:
+                continue
+            Jn, res = J[n][use[n]], (np.asarray(frames[n], float) - mu[n])[use[n]]
+            Jw = Jn / var[n][use[n]][:, None]
+            H += Jw.T @ Jn
+            g += Jw.T @ res
+        d = np.linalg.solve(H, g)
+        R = exp_so3(d) @ R
+        if float(np.linalg.norm(d)) < tol_rad:
+            break
+        mu = model.mean_dn(R)
+    return R
 
 
 def rms_deg(cov_rad2: np.ndarray) -> float:

@@ -1,0 +1,136 @@
+"""The tracker against the Cramér-Rao bound (issue 20), and the line-centre bias curve.
+
+    python benchmarks/limit.py table [--frames 30] [--quick] [--json out.json] [--force]
+    python benchmarks/limit.py bias [--steps 40] [--png docs/img/limit-bias.png] [--force]
+    python benchmarks/limit.py ml [--n 200]
+
+``table``: efficiency = tracker RMS / bound over read noise, shot noise, blur, quarter/full
+window and shaft inclination (:func:`gridvision.limitbench.efficiency_sweep`), patent-dual.
+``bias``: the line-centre error of ``extract.measure_lines`` against the line's sub-pixel
+phase, noiseless frames, sharp and 0.7 px blur (:func:`gridvision.limitbench.line_bias_curve`).
+``ml``: the spread of direct maximum-likelihood fits of N noisy renders of one pose against
+the bound (:func:`gridvision.limitbench.ml_spread`).
+"""
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _atomic_write(path: Path, data: bytes, force: bool) -> None:
+    if path.exists() and not force:
+        raise SystemExit(f"{path}: exists (pass --force to replace it)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(data)
+    os.replace(tmp, path)
+
+
+def cmd_table(args) -> int:
+    from gridvision import limitbench as lb
+    from gridvision.rig import preset
+
+    rig = preset("patent-dual")
+    print("| read noise DN | full well e- | blur px | window | inclination deg | ok/frames | RMS deg | bound deg "
+          "| efficiency | mean error deg |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+
+    def row(r):
+        fw = f"{r['full_well_e']:g}" if r["full_well_e"] else "-"
+        print(f"| {r['read_noise_dn']:g} | {fw} | {r['blur_px']:g} | {r['window']} | {r['inclination_deg']:g} | "
+              f"{r['ok']}/{r['frames']} | {r['rms_deg']:.5f} | {r['bound_deg']:.5f} | {r['efficiency']:.2f} | "
+              f"{r['mean_err_deg']:.5f} |", flush=True)
+
+    t0 = time.perf_counter()
+    rows = lb.efficiency_sweep(rig, frames=args.frames, quick=args.quick, progress=row)
+    eff = np.array([r["efficiency"] for r in rows])
+    at2 = np.array([r["efficiency"] for r in rows if r["read_noise_dn"] == 2.0 and not r["full_well_e"]])
+    print(f"\nefficiency: median {np.median(eff):.2f}, range {eff.min():.2f}-{eff.max():.2f}; at 2 DN read noise "
+          f"{at2.min():.2f}-{at2.max():.2f}  ({time.perf_counter() - t0:.0f} s)")
+    if args.json:
+        _atomic_write(Path(args.json), json.dumps(rows, indent=1).encode(), args.force)
+    return 0
+
+
+def cmd_bias(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from gridvision import limitbench as lb
+    from gridvision.rig import preset
+
+    rig = preset("patent-dual")
+    curves = {}
+    for blur in (0.0, 0.7):
+        curves[blur] = lb.line_bias_curve(lb.noisy_rig(rig, 0.0, blur), steps=args.steps)
+    print("| phase px | " + " | ".join(f"bias px, blur {b:g} (std)" for b in curves) + " |")
+    print("|---|" + "---|" * len(curves))
+    ph = curves[0.0]["phase"]
+    for i, p in enumerate(ph):
+        print(f"| {p:+.3f} | " + " | ".join(f"{c['mean_px'][i]:+.4f} ({c['std_px'][i]:.4f})" for c in curves.values())
+              + " |")
+    for b, c in curves.items():
+        print(f"blur {b:g} px: {c['sites']} sites, RMS of binned bias {c['rms_bias_px']:.4f} px, peak "
+              f"{c['peak_bias_px']:.4f} px, RMS error {c['rms_err_px']:.4f} px")
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
+    for b, c in curves.items():
+        ax.errorbar(c["phase"], c["mean_px"], yerr=c["std_px"], marker="o", ms=3, capsize=2,
+                    label=f"extract.measure_lines, blur {b:g} px")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel("true line centre minus nearest pixel centre (px)")
+    ax.set_ylabel("measured - true centre (px)")
+    ax.set_title("Line-centre bias against sub-pixel phase (patent-dual, noiseless)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    _atomic_write(Path(args.png), buf.getvalue(), args.force)
+    print(f"wrote {args.png}")
+    return 0
+
+
+def cmd_ml(args) -> int:
+    from gridvision import limit
+    from gridvision import limitbench as lb
+    from gridvision.rig import preset
+
+    rig = lb.noisy_rig(preset("patent-dual"), 2.0, 0.7, full_well_e=4000.0, seed=7)
+    R = limit.inclined_pose(20.0, 13.3)
+    r = lb.ml_spread(rig, R, args.n)
+    print(f"ML fits of {r['n']} noisy renders (2 DN read, 4000 e- full well, blur 0.7 px, quarter windows): "
+          f"RMS {r['rms_deg']:.6f} deg, bound {r['bound_deg']:.6f} deg, trace ratio {r['trace_ratio']:.3f} "
+          f"+- {r['trace_ratio_sd']:.3f}")
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("table", help="efficiency = tracker RMS / bound over the sweep")
+    t.add_argument("--frames", type=int, default=30)
+    t.add_argument("--quick", action="store_true")
+    t.add_argument("--json", help="also write the rows to this JSON file")
+    t.add_argument("--force", action="store_true")
+    b = sub.add_parser("bias", help="line-centre bias against sub-pixel phase, PNG")
+    b.add_argument("--steps", type=int, default=40)
+    b.add_argument("--png", default="docs/img/limit-bias.png")
+    b.add_argument("--force", action="store_true")
+    m = sub.add_parser("ml", help="spread of ML fits of noisy renders against the bound")
+    m.add_argument("--n", type=int, default=200)
+    args = ap.parse_args(argv)
+    return {"table": cmd_table, "bias": cmd_bias, "ml": cmd_ml}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,201 @@
+"""The tracker against the physical limit (issue 20): efficiency = RMS error / Cramér-Rao bound,
+and the pixel-phase bias of the line-centre estimator.
+
+* :func:`efficiency_case` streams a slow spin about an inclined shaft through the exact renderer
+  and the :class:`gridvision.tracking.Tracker` (started from the truth, as ``bench``'s tracked
+  suites are), and at every frame takes the bound (:func:`gridvision.limit.crlb`) over the
+  windows the tracker actually read; the case's bound is the RMS of the per-frame bounds,
+  sqrt(mean trace CRLB), and its efficiency the tracker's RMS total error over that.
+* :func:`efficiency_sweep`: noise levels, blur, quarter/full window and shaft inclinations.
+* :func:`line_bias_curve`: every line of the window moved across a pixel in small steps; at
+  each step :func:`gridvision.extract.measure_lines` measures every site predicted at the *true*
+  pose, so its ``offset_px`` is the estimator's error along the line's normal.  Binned by the
+  true centre's sub-pixel phase (along the pixel axis the normal is closest to), the mean of
+  those errors is the bias curve.
+
+Used by ``benchmarks/limit.py`` and ``gridvision bench --suite limit``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from . import limit
+from .rig import NoiseSpec, Rig
+
+__all__ = ["efficiency_case", "efficiency_sweep", "line_bias_curve", "ml_spread", "noisy_rig", "SWEEP"]
+
+
+def noisy_rig(rig: Rig, read_noise_dn: float, blur_px: float, full_well_e: float = 0.0, seed: int = 1) -> Rig:
+    """``rig`` with read noise (DN), shot noise (``full_well_e`` e- at full scale; 0: none) and
+    Gaussian defocus ``blur_px`` (px)."""
+    return dataclasses.replace(rig, noise=NoiseSpec(read_noise_dn=read_noise_dn, full_well_e=full_well_e, seed=seed),
+                               blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur_px))
+
+
+def spin_trajectory(inclination_deg: float, frames: int, rate_deg_s: float = 20.0, frame_rate_hz: float = 100.0):
+    """A spin at ``rate_deg_s`` about the shaft inclined ``inclination_deg`` (towards Q1 and Q2
+    alike, :func:`gridvision.limit.inclined_pose`): lines sweep every sub-pixel phase."""
+    from .trajectory import constant_rate
+
+    R0 = limit.inclined_pose(inclination_deg, 3.7)
+    return constant_rate(tuple(R0[:, 0]), rate_deg_s, frames / frame_rate_hz, frame_rate_hz, start=R0)
+
+
+def efficiency_case(rig: Rig, window: str = "quarter", inclination_deg: float = 20.0, frames: int = 30,
+                    solver: str = "lsq") -> dict:
+    """Track a spin (:func:`spin_trajectory`) and compare with the bound, frame by frame.
+
+    Returns ``frames``, ``ok`` (frames ok), ``rms_deg`` (tracker, ok frames), ``bound_deg``
+    (sqrt of the mean trace of the per-frame CRLB, over the same frames and the windows read),
+    ``efficiency`` (their ratio) and ``mean_err_deg`` (the mean error vector's length, deg: a
+    part of the error that does not average out is bias).
+    """
+    from .conventions import rotvec_from_matrix
+    from .sequence import drive, rendered, truth_velocity
+    from .tracking import RecoverConfig, Tracker
+
+    traj = spin_trajectory(inclination_deg, frames)
+    w0 = truth_velocity(traj.R_stator_from_rotor, traj.t_s)
+    tracker = Tracker(rig, RecoverConfig(window=window, solver=solver), init_R=traj.R_stator_from_rotor[0],
+                      init_w_rad_s=w0)
+    errs, traces = [], []
+    n_ok = 0
+    for step in drive(rendered(rig, traj), {"t": tracker}):
+        est = step.estimates["t"]
+        i = step.frame.index
+        if est.status != "ok":
+            continue
+        n_ok += 1
+        R_true = traj.R_stator_from_rotor[i]
+        errs.append(rotvec_from_matrix(est.R_stator_from_rotor @ R_true.T))
+        traces.append(float(np.trace(limit.crlb(rig, R_true, dict(est.windows)))))
+    errs = np.array(errs).reshape(-1, 3)
+    rms = math.degrees(math.sqrt(float((errs**2).sum(1).mean()))) if len(errs) else float("nan")
+    bound = math.degrees(math.sqrt(float(np.mean(traces)))) if traces else float("nan")
+    return {"frames": len(traj), "ok": n_ok, "rms_deg": rms, "bound_deg": bound, "efficiency": rms / bound,
+            "mean_err_deg": math.degrees(float(np.linalg.norm(errs.mean(0)))) if len(errs) else float("nan")}
+
+
+#: the sweep of :func:`efficiency_sweep`: (read noise DN, full well e-, blur px) x windows x inclinations
+SWEEP = {
+    "noise": ((0.5, 0.0, 0.7), (2.0, 0.0, 0.7), (8.0, 0.0, 0.7), (2.0, 20000.0, 0.7),
+              (2.0, 0.0, 0.0), (2.0, 0.0, 1.5)),
+    "window": ("quarter", "full"),
+    "inclination_deg": (0.0, 20.0, 40.0),
+}
+
+
+def efficiency_sweep(rig: Rig, frames: int = 30, quick: bool = False, progress=None) -> list[dict]:
+    """:func:`efficiency_case` over :data:`SWEEP` (quick: 2 DN, blur 0.7 and sharp, one inclination,
+    10 frames).  Rows carry the case's settings."""
+    noise = SWEEP["noise"][1::3] if quick else SWEEP["noise"]
+    incl = (20.0,) if quick else SWEEP["inclination_deg"]
+    frames = 10 if quick else frames
+    rows = []
+    for read, fw, blur in noise:
+        r = noisy_rig(rig, read, blur, fw)
+        for window in SWEEP["window"]:
+            for inc in incl:
+                row = {"read_noise_dn": read, "full_well_e": fw, "blur_px": blur, "window": window,
+                       "inclination_deg": inc, **efficiency_case(r, window, inc, frames)}
+                rows.append(row)
+                if progress:
+                    progress(row)
+    return rows
+
+
+def ml_spread(rig: Rig, R_stator_from_rotor: np.ndarray, n: int = 200, windows="quarter") -> dict:
+    """The spread of direct maximum-likelihood fits (:func:`gridvision.limit.ml_fit`) of ``n``
+    noisy renders of one pose against the bound: ``trace_ratio`` = trace(empirical MSE matrix
+    about the truth) / trace(CRLB), its expected standard deviation ``trace_ratio_sd`` for
+    Gaussian fits, ``rms_deg`` and ``bound_deg``."""
+    from .conventions import exp_so3, log_so3
+    from .render import RigRenderer
+
+    fi = limit.fisher_information(rig, R_stator_from_rotor, windows)
+    C = fi.crlb()
+    model = limit.ExpectedImage(rig, fi.windows)
+    r = RigRenderer(rig)
+    start = exp_so3(np.array([3e-5, -2e-5, 4e-5])) @ R_stator_from_rotor
+    errs = []
+    for k in range(n):
+        frames = r.render(R_stator_from_rotor, frame_index=k)
+        data = {s: frames[s][w.slices] for s, w in fi.windows.items()}
+        errs.append(log_so3(limit.ml_fit(model, data, start) @ R_stator_from_rotor.T))
+    errs = np.array(errs)
+    emp = errs.T @ errs / n
+    return {"n": n, "trace_ratio": float(np.trace(emp) / np.trace(C)),
+            "trace_ratio_sd": float(np.sqrt(2 * np.trace(C @ C) / n) / np.trace(C)),
+            "rms_deg": limit.rms_deg(emp), "bound_deg": limit.rms_deg(C)}
+
+
+def line_bias_curve(rig: Rig, steps: int = 40, bins: int = 20, axis_min: float = 0.97,
+                    line_fit: str = "centroid") -> dict:
+    """Line-centre error of :func:`gridvision.extract.measure_lines` against the line's true
+    sub-pixel phase, noiseless frames of ``rig`` (its blur applied, its noise switched off).
+
+    The rotor is moved from :func:`gridvision.limit.inclined_pose` (20 deg, spin 3.7 deg) by
+    ``steps`` rotations about a generic stator axis covering 2.2 px of image motion, so every
+    line crosses at least two pixels.  Sites whose normal is within acos(``axis_min``) of a pixel
+    axis are kept; the phase is the true centre's coordinate along that axis minus its nearest
+    integer (pixel centres are integers: phase 0 is a line centred on a pixel), in [-0.5, 0.5);
+    the error is signed along that axis (px).
+
+    ``line_fit``: ``centroid`` (extract's estimator) or ``profile``
+    (:func:`gridvision.linefit.refine_lines` on extract's points).
+
+    Returns ``phase`` (bin centres), ``mean_px``, ``std_px``, ``count`` per bin, and
+    ``rms_bias_px`` / ``peak_bias_px`` of the binned means.
+    """
+    from . import extract
+    from .judge import Thresholds
+    from .optics import line_width_px
+    from .render import RigRenderer
+    from .window import Window
+    from .conventions import exp_so3
+
+    rig = dataclasses.replace(rig, noise=NoiseSpec())
+    th = Thresholds()
+    R0 = limit.inclined_pose(20.0, 3.7)
+    axis = np.array([0.3, 0.8, -0.52])
+    axis /= np.linalg.norm(axis)
+    px_per_rad = rig.cameras[0].fx_px * rig.radius_mm / rig.sensors[0].working_distance_mm
+    ts = np.linspace(0.0, 2.2 / px_per_rad, steps)
+    r = RigRenderer(rig)
+    phase, err = [], []
+    for t in ts:
+        R = exp_so3(axis * t) @ R0
+        frames = r.render(R)
+        for cam in rig.cameras:
+            full = Window.full(cam.width_px, cam.height_px)
+            lp = extract.measure_lines(frames[cam.name], full, cam, R, rig.grid, rig.radius_mm,
+                                       th.narrow_search_px, line_width_px(rig, cam), th.min_contrast,
+                                       th.faint_fraction, bit_depth=cam.spec.bit_depth)
+            if line_fit == "profile":
+                from .linefit import refine_lines
+
+                lp = refine_lines(frames[cam.name], full, lp, cam, rig.radius_mm, line_width_px(rig, cam),
+                                  rig.blur.defocus_sigma_px, bit_depth=cam.spec.bit_depth)
+            n = lp.normal_px
+            dom = np.argmax(np.abs(n), axis=1)
+            nd = n[np.arange(len(n)), dom]
+            keep = np.abs(nd) >= axis_min
+            true_uv = lp.uv_px - lp.offset_px[:, None] * n
+            c = true_uv[np.arange(len(n)), dom]
+            phase.append((c - np.round(c))[keep])
+            err.append((lp.offset_px * np.sign(nd))[keep])
+    phase, err = np.concatenate(phase), np.concatenate(err)
+    edges = np.linspace(-0.5, 0.5, bins + 1)
+    idx = np.clip(np.digitize(phase, edges) - 1, 0, bins - 1)
+    count = np.bincount(idx, minlength=bins)
+    mean = np.bincount(idx, err, bins) / np.maximum(count, 1)
+    std = np.sqrt(np.maximum(np.bincount(idx, err**2, bins) / np.maximum(count, 1) - mean**2, 0.0))
+    good = count > 0
+    return {"phase": 0.5 * (edges[1:] + edges[:-1]), "mean_px": np.where(good, mean, np.nan),
+            "std_px": np.where(good, std, np.nan), "count": count,
+            "rms_bias_px": float(np.sqrt(np.mean(mean[good] ** 2))), "peak_bias_px": float(np.abs(mean[good]).max()),
+            "sites": int(len(err)), "rms_err_px": float(np.sqrt(np.mean(err**2)))}

@@ -25,6 +25,8 @@ Suites:
 * ``motor``   the spherical motor's closed loop (:mod:`gridvision.motorsim`) on a Table 2 motion:
   tracking error with true-state feedback against the encoder in the loop (and a perfect
   sensor with the encoder's timing), against frame rate and readout window size
+* ``limit``   the tracker's RMS error against the Cramér-Rao bound (:mod:`gridvision.limit`) over
+  noise, blur, window and shaft inclination: the efficiency RMS / bound (:mod:`gridvision.limitbench`)
 
 Every suite counts **wrong-ok** frames: ``ok`` frames whose error exceeds their own
 ``protection_deg`` (an ``ok`` frame without a finite protection level makes no promise and
@@ -53,7 +55,8 @@ from .window import Window
 __all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_cases", "run_bench", "write_report",
            "integrity_cases", "motor_cases", "WRONG_OK_DEG"]
 
-SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion", "integrity", "motor")
+SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion", "integrity", "motor",
+          "limit")
 
 #: an ok frame farther than this from the truth is "a wrong answer that looks right" whatever
 #: its protection level says (the ok_above_0.5deg count)
@@ -405,6 +408,11 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
     if "motor" in suites:
         say("motor")
         cases.extend(motor_cases(rig, quick))
+    if "limit" in suites:
+        say("limit")
+        from .limitbench import limit_cases
+
+        cases.extend(limit_cases(rig, quick))
     return {"cases": cases, "rig_as_run": rig, **extra}
 
 

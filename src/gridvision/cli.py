@@ -899,7 +899,7 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="accuracy and speed benchmark of a sensor design")
     b.add_argument("--rig", default="patent-dual", help="rig TOML file or preset (default patent-dual)")
     b.add_argument("--suite", action="append", metavar="NAME",
-                   help="table2, random, noise, spacing, window, sensors, solver, fusion, integrity, motor "
+                   help="table2, random, noise, spacing, window, sensors, solver, fusion, integrity, motor, limit "
                         "(repeat; default all)")
     b.add_argument("--quick", action="store_true", help="small cases: under a minute on one core")
     b.add_argument("--noise-preset", choices=("as-given", "realistic"), default="as-given",

@@ -26,7 +26,7 @@ import numpy as np
 from . import limit
 from .rig import NoiseSpec, Rig
 
-__all__ = ["efficiency_case", "efficiency_sweep", "line_bias_curve", "ml_spread", "noisy_rig", "SWEEP"]
+__all__ = ["efficiency_case", "limit_cases", "limit_table", "limit_plot", "efficiency_sweep", "line_bias_curve", "ml_spread", "noisy_rig", "SWEEP"]
 
 
 def noisy_rig(rig: Rig, read_noise_dn: float, blur_px: float, full_well_e: float = 0.0, seed: int = 1) -> Rig:
@@ -45,39 +45,140 @@ def spin_trajectory(inclination_deg: float, frames: int, rate_deg_s: float = 20.
     return constant_rate(tuple(R0[:, 0]), rate_deg_s, frames / frame_rate_hz, frame_rate_hz, start=R0)
 
 
-def efficiency_case(rig: Rig, window: str = "quarter", inclination_deg: float = 20.0, frames: int = 30,
-                    solver: str = "lsq") -> dict:
-    """Track a spin (:func:`spin_trajectory`) and compare with the bound, frame by frame.
-
-    Returns ``frames``, ``ok`` (frames ok), ``rms_deg`` (tracker, ok frames), ``bound_deg``
-    (sqrt of the mean trace of the per-frame CRLB, over the same frames and the windows read),
-    ``efficiency`` (their ratio) and ``mean_err_deg`` (the mean error vector's length, deg: a
-    part of the error that does not average out is bias).
-    """
+def _frames_against_bound(rig: Rig, window: str, inclination_deg: float, frames: int, solver: str = "lsq",
+                          line_fit: str = "centroid"):
+    """Per frame of :func:`spin_trajectory`: (status, rotation-vector error (3,) rad or None,
+    protection_deg, trace of the CRLB over the windows read (rad^2) or NaN)."""
     from .conventions import rotvec_from_matrix
     from .sequence import drive, rendered, truth_velocity
     from .tracking import RecoverConfig, Tracker
 
     traj = spin_trajectory(inclination_deg, frames)
     w0 = truth_velocity(traj.R_stator_from_rotor, traj.t_s)
-    tracker = Tracker(rig, RecoverConfig(window=window, solver=solver), init_R=traj.R_stator_from_rotor[0],
-                      init_w_rad_s=w0)
-    errs, traces = [], []
-    n_ok = 0
+    cfg = RecoverConfig(window=window, solver=solver)
+    if line_fit != "centroid":
+        cfg = dataclasses.replace(cfg, line_fit=line_fit)
+    tracker = Tracker(rig, cfg, init_R=traj.R_stator_from_rotor[0], init_w_rad_s=w0)
     for step in drive(rendered(rig, traj), {"t": tracker}):
         est = step.estimates["t"]
-        i = step.frame.index
         if est.status != "ok":
+            yield est.status, None, est.protection_deg, float("nan")
             continue
-        n_ok += 1
-        R_true = traj.R_stator_from_rotor[i]
-        errs.append(rotvec_from_matrix(est.R_stator_from_rotor @ R_true.T))
-        traces.append(float(np.trace(limit.crlb(rig, R_true, dict(est.windows)))))
+        R_true = traj.R_stator_from_rotor[step.frame.index]
+        yield ("ok", rotvec_from_matrix(est.R_stator_from_rotor @ R_true.T), est.protection_deg,
+               float(np.trace(limit.crlb(rig, R_true, dict(est.windows)))))
+
+
+def _summary(errs: list, traces: list, frames: int) -> dict:
     errs = np.array(errs).reshape(-1, 3)
     rms = math.degrees(math.sqrt(float((errs**2).sum(1).mean()))) if len(errs) else float("nan")
     bound = math.degrees(math.sqrt(float(np.mean(traces)))) if traces else float("nan")
-    return {"frames": len(traj), "ok": n_ok, "rms_deg": rms, "bound_deg": bound, "efficiency": rms / bound,
+    return {"frames": frames, "ok": len(errs), "rms_deg": rms, "bound_deg": bound, "efficiency": rms / bound,
             "mean_err_deg": math.degrees(float(np.linalg.norm(errs.mean(0)))) if len(errs) else float("nan")}
+
+
+def efficiency_case(rig: Rig, window: str = "quarter", inclination_deg: float = 20.0, frames: int = 30,
+                    solver: str = "lsq", line_fit: str = "centroid") -> dict:
+    """Track a spin (:func:`spin_trajectory`) and compare with the bound, frame by frame.
+
+    Returns ``frames``, ``ok`` (frames ok), ``rms_deg`` (tracker, ok frames), ``bound_deg``
+    (sqrt of the mean trace of the per-frame CRLB, over the same frames and the windows read),
+    ``efficiency`` (their ratio) and ``mean_err_deg`` (the mean error vector's length, deg: a
+    part of the error that does not average out is bias).  ``line_fit``: the tracker's
+    line-centre estimator (:data:`gridvision.linefit.LINE_FITS`).
+    """
+    errs, traces, n = [], [], 0
+    for status, e, _, tr in _frames_against_bound(rig, window, inclination_deg, frames, solver, line_fit):
+        n += 1
+        if e is not None:
+            errs.append(e)
+            traces.append(tr)
+    return _summary(errs, traces, n)
+
+
+def limit_cases(rig: Rig, quick: bool = False, frames: int = 30) -> list:
+    """``bench --suite limit``: :func:`efficiency_sweep`'s cases on ``rig`` (its noise and blur
+    replaced by each case's), as :class:`gridvision.bench.CaseResult` rows whose ``extra``
+    holds the case's settings, ``bound_deg`` and ``efficiency``.  Inclinations above the rig's
+    ``max_inclination_deg`` are left out."""
+    from .bench import CaseResult
+
+    noise = SWEEP["noise"][1::4] if quick else SWEEP["noise"]
+    incl = (20.0,) if quick else tuple(i for i in SWEEP["inclination_deg"] if i <= rig.max_inclination_deg)
+    frames = 10 if quick else frames
+    out = []
+    for read, fw, blur in noise:
+        r = noisy_rig(rig, read, blur, fw, seed=rig.noise.seed or 1)
+        for window in SWEEP["window"]:
+            for inc in incl:
+                shot = f", {fw:g} e- full well" if fw else ""
+                res = CaseResult("limit", f"{read:g} DN{shot}, blur {blur:g} px, {window}, shaft {inc:g} deg")
+                errs, traces = [], []
+                for status, e, prot, tr in _frames_against_bound(r, window, inc, frames):
+                    err4 = None if e is None else np.degrees(np.concatenate([[np.linalg.norm(e)], np.abs(e)]))
+                    res.record(status, err4, prot)
+                    if e is not None:
+                        errs.append(e)
+                        traces.append(tr)
+                s = _summary(errs, traces, res.frames)
+                res.extra.update(read_noise_dn=read, full_well_e=fw, blur_px=blur, window=window,
+                                 inclination_deg=inc, bound_deg=s["bound_deg"], efficiency=s["efficiency"],
+                                 mean_err_deg=s["mean_err_deg"])
+                out.append(res)
+    return out
+
+
+def limit_table(cases: list) -> list[str]:
+    """Markdown rows of the ``limit`` suite: case, RMS, bound, efficiency."""
+    lines = ["| case | ok / frames | RMS (deg) | bound (deg) | efficiency (RMS / bound) |", "|---|---|---|---|---|"]
+    for c in cases:
+        rms = c.errors.summary()["rms"][0]
+        lines.append(f"| {c.case} | {c.counts['ok']} / {c.frames} | {rms:.5f} | {c.extra['bound_deg']:.5f} | "
+                     f"{c.extra['efficiency']:.2f} |")
+    return lines
+
+
+def limit_plot(cases: list, path):
+    """RMS against the bound (log-log), one point per case, with the efficiency-1 and 1.5 lines;
+    written to ``path`` (PNG); returns the path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.6, 4.2), dpi=110)
+    for window, mk in (("quarter", "o"), ("full", "s")):
+        cs = [c for c in cases if c.extra["window"] == window]
+        if cs:
+            ax.scatter([c.extra["bound_deg"] for c in cs], [c.errors.summary()["rms"][0] for c in cs], marker=mk,
+                       label=f"{window} window")
+    b = np.array([c.extra["bound_deg"] for c in cases])
+    b = b[np.isfinite(b)]
+    if len(b):
+        x = np.array([b.min() / 1.5, b.max() * 1.5])
+        ax.plot(x, x, "k-", lw=0.8, label="RMS = bound")
+        ax.plot(x, 1.5 * x, "k--", lw=0.8, label="efficiency 1.5 (issue 20 goal)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("Cramér-Rao bound, RMS (deg)")
+    ax.set_ylabel("tracker RMS error (deg)")
+    ax.set_title("Tracker against the physical limit")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    import os
+    import tempfile
+    from pathlib import Path
+
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format="png")
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        Path(tmp).unlink(missing_ok=True)
+    return path
 
 
 #: the sweep of :func:`efficiency_sweep`: (read noise DN, full well e-, blur px) x windows x inclinations

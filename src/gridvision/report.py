@@ -127,6 +127,11 @@ def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: f
     motor = [c for c in cases if c.suite == "motor"]
     if motor:
         figures.append(plots.motor_bench(motor, out_dir / "plots" / "motor_tracking.png"))
+    limit_cases = [c for c in cases if c.suite == "limit"]
+    if limit_cases:
+        from .limitbench import limit_plot
+
+        figures.append(limit_plot(limit_cases, out_dir / "plots" / "limit.png"))
     data = {"command": command, "seconds": seconds, "peak_memory_mb": peak_memory_mb(),
             "versions": _versions(), "machine": _machine(), "rig": rig.name,
             "cases": [c.as_dict() for c in cases], "table2": result.get("table2"),
@@ -163,6 +168,12 @@ def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: f
                "(frames rendered and tracked in the loop, one frame of latency, the rotor model predicting over it), "
                "or a perfect sensor with the encoder's timing (`delayed`). The encoder's own frame errors are in the "
                "Results table above.", "", *motor_table(motor), ""]
+    if limit_cases:
+        from .limitbench import limit_table
+
+        md += ["## The physical limit", "", "RMS total error of ok frames against the Cramér-Rao bound of the windows "
+               "read (`gridvision.limit`, docs/limit.md); efficiency = RMS / bound (1 is the limit).", "",
+               *limit_table(limit_cases), ""]
     if result.get("table2"):
         md += ["## The paper's Table 2 beside gridvision", "",
                "Specified (phi_X, phi_Y, phi_z), the paper's measured values (Lee & Zhou 2003, dual "

@@ -1,0 +1,45 @@
+"""The limit suite (gridvision.limitbench): the tracker against the bound, and the bias curve."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from gridvision import limitbench as lb
+from gridvision.rig import preset
+
+
+def test_efficiency_is_at_least_one():
+    """No estimator beats the bound (an efficiency well below 1 would mean the bound is too high,
+    or the errors are measured in another frame)."""
+    r = lb.efficiency_case(lb.noisy_rig(preset("patent-dual"), 2.0, 0.7), "full", 20.0, frames=6)
+    assert r["ok"] == r["frames"] == 7
+    assert 1.0 < r["efficiency"] < 20.0
+    assert 5e-5 < r["bound_deg"] < 2e-4          # the docs' 0.00009 deg for this case
+
+
+def test_bias_curve_of_the_centroid_is_odd_and_pulls_to_pixel_centres():
+    """The measured bias curve's shape: zero at phase 0, towards the pixel centre either side."""
+    b = lb.line_bias_curve(lb.noisy_rig(preset("patent-dual"), 0.0, 0.7), steps=6, bins=10)
+    m, ph = b["mean_px"], b["phase"]
+    assert np.all(np.isfinite(m)) and b["count"].min() > 20
+    assert np.all(m[ph < -0.1] > 0) and np.all(m[ph > 0.1] < 0)      # pulled towards phase 0
+    assert 0.005 < b["peak_bias_px"] < 0.05
+
+
+@pytest.mark.slow
+def test_bench_suite_limit_writes_its_table_and_plot(tmp_path):
+    from gridvision.cli import main
+
+    out = tmp_path / "b"
+    assert main(["bench", "--quick", "--suite", "limit", "--out", str(out), "--no-progress"]) == 0
+    data = json.loads((out / "results.json").read_text())
+    cases = [c for c in data["cases"] if c["suite"] == "limit"]
+    assert len(cases) == 4 and {c["window"] for c in cases} == {"quarter", "full"}
+    for c in cases:
+        assert c["efficiency"] == pytest.approx(c["rms_deg"][0] / c["bound_deg"], rel=0.02)
+    text = (out / "report.md").read_text()
+    assert "## The physical limit" in text and "plots/limit.png" in text
+    assert (out / "plots" / "limit.png").stat().st_size > 10_000

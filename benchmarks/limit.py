@@ -1,6 +1,6 @@
 """The tracker against the Cramér-Rao bound (issue 20), and the line-centre bias curve.
 
-    python benchmarks/limit.py table [--frames 30] [--quick] [--json out.json] [--force]
+    python benchmarks/limit.py table [--frames 30] [--quick] [--line-fit profile] [--json out.json] [--force]
     python benchmarks/limit.py bias [--steps 40] [--png docs/img/limit-bias.png] [--force]
     python benchmarks/limit.py ml [--n 200]
 
@@ -49,7 +49,7 @@ def cmd_table(args) -> int:
               f"{r['mean_err_deg']:.5f} |", flush=True)
 
     t0 = time.perf_counter()
-    rows = lb.efficiency_sweep(rig, frames=args.frames, quick=args.quick, progress=row)
+    rows = lb.efficiency_sweep(rig, frames=args.frames, quick=args.quick, progress=row, line_fit=args.line_fit)
     eff = np.array([r["efficiency"] for r in rows])
     at2 = np.array([r["efficiency"] for r in rows if r["read_noise_dn"] == 2.0 and not r["full_well_e"]])
     print(f"\nefficiency: median {np.median(eff):.2f}, range {eff.min():.2f}-{eff.max():.2f}; at 2 DN read noise "
@@ -70,26 +70,31 @@ def cmd_bias(args) -> int:
 
     rig = preset("patent-dual")
     curves = {}
-    for blur in (0.0, 0.7):
-        curves[blur] = lb.line_bias_curve(lb.noisy_rig(rig, 0.0, blur), steps=args.steps)
-    print("| phase px | " + " | ".join(f"bias px, blur {b:g} (std)" for b in curves) + " |")
+    for fit in ("centroid", "profile"):
+        for blur in (0.0, 0.7):
+            curves[(fit, blur)] = lb.line_bias_curve(lb.noisy_rig(rig, 0.0, blur), steps=args.steps, line_fit=fit)
+    print("| phase px | " + " | ".join(f"{f}, blur {b:g}: bias px (std)" for f, b in curves) + " |")
     print("|---|" + "---|" * len(curves))
-    ph = curves[0.0]["phase"]
+    ph = curves[("centroid", 0.0)]["phase"]
     for i, p in enumerate(ph):
         print(f"| {p:+.3f} | " + " | ".join(f"{c['mean_px'][i]:+.4f} ({c['std_px'][i]:.4f})" for c in curves.values())
               + " |")
-    for b, c in curves.items():
-        print(f"blur {b:g} px: {c['sites']} sites, RMS of binned bias {c['rms_bias_px']:.4f} px, peak "
+    print()
+    for (f, b), c in curves.items():
+        print(f"{f}, blur {b:g} px: {c['sites']} sites, RMS of binned bias {c['rms_bias_px']:.4f} px, peak "
               f"{c['peak_bias_px']:.4f} px, RMS error {c['rms_err_px']:.4f} px")
-    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
-    for b, c in curves.items():
-        ax.errorbar(c["phase"], c["mean_px"], yerr=c["std_px"], marker="o", ms=3, capsize=2,
-                    label=f"extract.measure_lines, blur {b:g} px")
-    ax.axhline(0.0, color="k", lw=0.6)
-    ax.set_xlabel("true line centre minus nearest pixel centre (px)")
-    ax.set_ylabel("measured - true centre (px)")
-    ax.set_title("Line-centre bias against sub-pixel phase (patent-dual, noiseless)")
-    ax.legend(fontsize=8)
+    fig, axs = plt.subplots(1, 2, figsize=(9.6, 3.8), dpi=110, sharey=True)
+    for ax, blur in zip(axs, (0.0, 0.7)):
+        for fit, mk in (("centroid", "o"), ("profile", "s")):
+            c = curves[(fit, blur)]
+            ax.errorbar(c["phase"], c["mean_px"], yerr=c["std_px"], marker=mk, ms=3, capsize=2,
+                        label={"centroid": "centroid (extract, default)", "profile": "profile fit (linefit)"}[fit])
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xlabel("true line centre minus nearest pixel centre (px)")
+        ax.set_title(f"blur {blur:g} px")
+        ax.legend(fontsize=8)
+    axs[0].set_ylabel("measured - true centre (px)")
+    fig.suptitle("Line-centre bias against sub-pixel phase (patent-dual, noiseless)")
     fig.tight_layout()
     import io
 
@@ -121,6 +126,8 @@ def main(argv=None) -> int:
     t.add_argument("--frames", type=int, default=30)
     t.add_argument("--quick", action="store_true")
     t.add_argument("--json", help="also write the rows to this JSON file")
+    t.add_argument("--line-fit", choices=("centroid", "profile"), default="centroid",
+                   help="the tracker's line-centre estimator (profile: gridvision.linefit, the prototype)")
     t.add_argument("--force", action="store_true")
     b = sub.add_parser("bias", help="line-centre bias against sub-pixel phase, PNG")
     b.add_argument("--steps", type=int, default=40)

@@ -190,7 +190,8 @@ SWEEP = {
 }
 
 
-def efficiency_sweep(rig: Rig, frames: int = 30, quick: bool = False, progress=None) -> list[dict]:
+def efficiency_sweep(rig: Rig, frames: int = 30, quick: bool = False, progress=None,
+                     line_fit: str = "centroid") -> list[dict]:
     """:func:`efficiency_case` over :data:`SWEEP` (quick: 2 DN, blur 0.7 and sharp, one inclination,
     10 frames).  Rows carry the case's settings."""
     noise = SWEEP["noise"][1::3] if quick else SWEEP["noise"]
@@ -202,7 +203,7 @@ def efficiency_sweep(rig: Rig, frames: int = 30, quick: bool = False, progress=N
         for window in SWEEP["window"]:
             for inc in incl:
                 row = {"read_noise_dn": read, "full_well_e": fw, "blur_px": blur, "window": window,
-                       "inclination_deg": inc, **efficiency_case(r, window, inc, frames)}
+                       "inclination_deg": inc, **efficiency_case(r, window, inc, frames, line_fit=line_fit)}
                 rows.append(row)
                 if progress:
                     progress(row)
@@ -235,7 +236,7 @@ def ml_spread(rig: Rig, R_stator_from_rotor: np.ndarray, n: int = 200, windows="
 
 
 def line_bias_curve(rig: Rig, steps: int = 40, bins: int = 20, axis_min: float = 0.97,
-                    line_fit: str = "centroid") -> dict:
+                    line_fit: str = "centroid", blur_model: str = "discrete") -> dict:
     """Line-centre error of :func:`gridvision.extract.measure_lines` against the line's true
     sub-pixel phase, noiseless frames of ``rig`` (its blur applied, its noise switched off).
 
@@ -280,7 +281,7 @@ def line_bias_curve(rig: Rig, steps: int = 40, bins: int = 20, axis_min: float =
                 from .linefit import refine_lines
 
                 lp = refine_lines(frames[cam.name], full, lp, cam, rig.radius_mm, line_width_px(rig, cam),
-                                  rig.blur.defocus_sigma_px, bit_depth=cam.spec.bit_depth)
+                                  rig.blur.defocus_sigma_px, bit_depth=cam.spec.bit_depth, blur_model=blur_model)
             n = lp.normal_px
             dom = np.argmax(np.abs(n), axis=1)
             nd = n[np.arange(len(n)), dom]

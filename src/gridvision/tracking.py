@@ -84,10 +84,13 @@ class RecoverConfig:
     velocity_prediction: bool = True
     reacquire: bool = True
     thresholds: Thresholds = field(default_factory=Thresholds)
+    line_fit: str = "centroid"          # line-centre estimator: centroid (extract) or profile (linefit)
 
     def __post_init__(self):
         if self.window not in ("quarter", "full"):
             raise ValueError(f"window must be 'quarter' or 'full', got {self.window!r}")
+        if self.line_fit not in ("centroid", "profile"):
+            raise ValueError(f"line_fit must be 'centroid' or 'profile', got {self.line_fit!r}")
         if self.solver not in ("lsq", "patent"):
             raise ValueError(f"solver must be 'lsq' or 'patent', got {self.solver!r}")
 
@@ -384,6 +387,12 @@ class Tracker:
                                                       search[name], self._line_px[name],
                                                       self.th.min_contrast, self.th.faint_fraction,
                                                       image_window=avail, bit_depth=cam.spec.bit_depth))
+            if self.config.line_fit == "profile":      # issue 20 prototype: fit the pixel-integrated profile
+                from .linefit import refine_lines
+
+                lines[name] = (cam, refine_lines(img, w, lines[name][1], cam, self.rig.radius_mm, self._line_px[name],
+                                                 self.rig.blur.defocus_sigma_px, image_window=avail,
+                                                 bit_depth=cam.spec.bit_depth))
             used[name] = w
         return lines, used
 

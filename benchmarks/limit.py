@@ -3,14 +3,18 @@
     python benchmarks/limit.py table [--frames 30] [--quick] [--line-fit profile] [--json out.json] [--force]
     python benchmarks/limit.py bias [--steps 40] [--png docs/img/limit-bias.png] [--force]
     python benchmarks/limit.py ml [--n 200]
+    python benchmarks/limit.py speed [--frames 40] [--repeat 3]
 
 ``table``: efficiency = tracker RMS / bound over read noise, shot noise, blur, quarter/full
 window and shaft inclination (:func:`gridvision.limitbench.efficiency_sweep`), patent-dual.
 ``bias``: the line-centre error of ``extract.measure_lines`` against the line's sub-pixel
 phase, noiseless frames, sharp and 0.7 px blur (:func:`gridvision.limitbench.line_bias_curve`).
+``speed``: the tracker's milliseconds per frame set, centroid against the profile fit, one core.
 ``ml``: the spread of direct maximum-likelihood fits of N noisy renders of one pose against
 the bound (:func:`gridvision.limitbench.ml_spread`).
 """
+
+import _onecore  # noqa: F401  (one BLAS/OpenMP thread, set before numpy loads)
 
 import argparse
 import json
@@ -105,6 +109,34 @@ def cmd_bias(args) -> int:
     return 0
 
 
+def cmd_speed(args) -> int:
+    """Tracker seconds per frame set (both sensors), one core, frames rendered beforehand."""
+    from gridvision import limitbench as lb
+    from gridvision.rig import preset
+    from gridvision.sequence import rendered, truth_velocity
+    from gridvision.tracking import RecoverConfig, Tracker
+
+    _onecore.pin_to_one_core()
+    rig = lb.noisy_rig(preset("patent-dual"), 2.0, 0.7)
+    traj = lb.spin_trajectory(20.0, args.frames)
+    frames = list(rendered(rig, traj))
+    w0 = truth_velocity(traj.R_stator_from_rotor, traj.t_s)
+    print("| window | line fit | ms per frame set | frames/s |")
+    print("|---|---|---|---|")
+    for window in ("quarter", "full"):
+        for fit in ("centroid", "profile"):
+            best = float("inf")
+            for _ in range(args.repeat):
+                tr = Tracker(rig, RecoverConfig(window=window, line_fit=fit), init_R=traj.R_stator_from_rotor[0],
+                             init_w_rad_s=w0)
+                t0 = time.perf_counter()
+                for fr in frames:
+                    tr.step(fr.images, fr.t_s)
+                best = min(best, (time.perf_counter() - t0) / len(frames))
+            print(f"| {window} | {fit} | {1e3 * best:.2f} | {1 / best:.0f} |", flush=True)
+    return 0
+
+
 def cmd_ml(args) -> int:
     from gridvision import limit
     from gridvision import limitbench as lb
@@ -133,10 +165,13 @@ def main(argv=None) -> int:
     b.add_argument("--steps", type=int, default=40)
     b.add_argument("--png", default="docs/img/limit-bias.png")
     b.add_argument("--force", action="store_true")
+    sp = sub.add_parser("speed", help="tracker ms per frame set, centroid vs profile fit")
+    sp.add_argument("--frames", type=int, default=40)
+    sp.add_argument("--repeat", type=int, default=3)
     m = sub.add_parser("ml", help="spread of ML fits of noisy renders against the bound")
     m.add_argument("--n", type=int, default=200)
     args = ap.parse_args(argv)
-    return {"table": cmd_table, "bias": cmd_bias, "ml": cmd_ml}[args.cmd](args)
+    return {"table": cmd_table, "bias": cmd_bias, "ml": cmd_ml, "speed": cmd_speed}[args.cmd](args)
 
 
 if __name__ == "__main__":

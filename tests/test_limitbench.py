@@ -43,3 +43,21 @@ def test_bench_suite_limit_writes_its_table_and_plot(tmp_path):
     text = (out / "report.md").read_text()
     assert "## The physical limit" in text and "plots/limit.png" in text
     assert (out / "plots" / "limit.png").stat().st_size > 10_000
+
+
+def test_sweep_ranks_rigs_by_their_bound(tmp_path):
+    """``suites = ["bound"]``: a bound_deg column per point and the bound as an objective; read
+    noise x4 (no shot noise) raises the bound by sqrt((16 + 1/12) / (1 + 1/12))."""
+    pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    from gridvision.cli import main
+
+    f = tmp_path / "s.toml"
+    f.write_text('[sweep]\nname = "b"\nrig = "patent-dual"\nsuites = ["bound"]\n[parameters]\n'
+                 '"noise.read_noise_dn" = [1.0, 4.0]\n"blur.defocus_sigma_px" = [0.7]\n')
+    assert main(["sweep", str(f), "--out", str(tmp_path / "o"), "--workers", "1"]) == 0
+    rows = sorted(pq.read_table(tmp_path / "o" / "results.parquet").to_pylist(), key=lambda r: r["noise.read_noise_dn"])
+    assert rows[1]["bound_deg"] / rows[0]["bound_deg"] == pytest.approx(np.sqrt((16 + 1 / 12) / (1 + 1 / 12)), rel=1e-3)
+    assert [r["pareto"] for r in rows] == [True, False]
+    assert "Cramér-Rao bound (deg)" in (tmp_path / "o" / "report.md").read_text()

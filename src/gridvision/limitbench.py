@@ -26,7 +26,7 @@ import numpy as np
 from . import limit
 from .rig import NoiseSpec, Rig
 
-__all__ = ["efficiency_case", "limit_cases", "limit_table", "limit_plot", "efficiency_sweep", "line_bias_curve", "ml_spread", "noisy_rig", "SWEEP"]
+__all__ = ["efficiency_case", "limit_cases", "limit_table", "limit_plot", "efficiency_sweep", "line_bias_curve", "ml_spread", "noisy_rig", "rig_bound_deg", "SWEEP"]
 
 
 def noisy_rig(rig: Rig, read_noise_dn: float, blur_px: float, full_well_e: float = 0.0, seed: int = 1) -> Rig:
@@ -126,6 +126,21 @@ def limit_cases(rig: Rig, quick: bool = False, frames: int = 30) -> list:
                                  mean_err_deg=s["mean_err_deg"])
                 out.append(res)
     return out
+
+
+def rig_bound_deg(rig: Rig, window: str = "quarter", inclinations_deg=(0.0, 20.0, 40.0),
+                  spins_deg=(0.0, 2.5)) -> float:
+    """A rig's physical limit in one figure (``sweep``'s ``bound`` objective): sqrt of the mean
+    trace of the CRLB (:func:`gridvision.limit.crlb`, the rig's own noise and blur, ``window``
+    quarter or full) over the poses :func:`gridvision.limit.inclined_pose` (inclination, spin)
+    for the given values (inclinations above the rig's ``max_inclination_deg`` left out), deg.
+    A noise-free rig's bound is the ADC's rounding floor (module docstring of limit)."""
+    traces = [float(np.trace(limit.crlb(rig, limit.inclined_pose(i, s), window)))
+              for i in inclinations_deg if i <= rig.max_inclination_deg for s in spins_deg]
+    if not traces:
+        raise ValueError(f"rig {rig.name!r}: no pose within its max_inclination_deg "
+                         f"{rig.max_inclination_deg:g} among {inclinations_deg}")
+    return math.degrees(math.sqrt(float(np.mean(traces))))
 
 
 def limit_table(cases: list) -> list[str]:

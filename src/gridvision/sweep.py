@@ -38,6 +38,9 @@ Per point (:func:`run_point`), from the suites asked for:
   ``lock_frames`` frames each at ``readout_fps``, tracked from the truth: the lock speed is
   the fastest speed up to which every frame of every spin was ``ok`` within its protection
   level and within 0.5 deg (deg/s; 0 when the slowest already fails);
+* ``bound``: the Cramér-Rao bound of the rig as it is (its own noise and blur) through the
+  recovery window, RMS over a few poses (:func:`gridvision.limitbench.rig_bound_deg`), deg: a
+  design's physical limit, a fourth objective of the front;
 * any bench suite (:data:`gridvision.bench.SUITES`) at its ``--quick`` size (``quick``): its
   pooled RMS error, share ok and wrong-ok count (costly: seconds per point).
 
@@ -72,10 +75,10 @@ __all__ = ["SweepSpec", "Parameter", "Point", "SweepSummary", "load_sweep", "app
 
 SWEEP_FORMAT = "gridvision-sweep-1"
 #: the sweep's own cases (besides the bench's suites)
-OWN_SUITES = ("accuracy", "lock")
+OWN_SUITES = ("accuracy", "lock", "bound")
 #: the Pareto front's objectives: (column, "min" | "max", label)
 OBJECTIVES = (("rms_deg", "min", "RMS error (deg)"), ("lock_speed_deg_s", "max", "lock speed (deg/s)"),
-              ("readout_fps", "max", "readout frame rate (Hz)"))
+              ("readout_fps", "max", "readout frame rate (Hz)"), ("bound_deg", "min", "Cramér-Rao bound (deg)"))
 #: the most points one sweep may have (the driver keeps each point's values, ~100 bytes)
 MAX_POINTS = 100_000
 _MARKER = "sweep.json"
@@ -142,7 +145,8 @@ class SweepSpec:
                       doc="grid: every combination of the values; random: `samples` points drawn")
     samples: int = param(0, range=(0, MAX_POINTS), doc="random: points drawn")
     seed: int = param(1, range=(0, None), doc="random: seed of the draw")
-    suites: tuple[str, ...] = param(OWN_SUITES, doc="cases per point: accuracy, lock, and bench suites")
+    suites: tuple[str, ...] = param(("accuracy", "lock"), doc="cases per point: accuracy, lock, bound (the "
+                                    "Cramér-Rao bound, gridvision.limit), and bench suites")
     window: str = param("quarter", choices=("quarter", "full"),
                         doc="recovery window (so the readout frame rate); a parameter recover.window overrides")
     solver: str = param("lsq", choices=("lsq", "patent"), doc="pose solver")
@@ -535,6 +539,8 @@ def _columns(spec: SweepSpec) -> list[tuple[str, str]]:
                  ("wrong_ok", "int64"), ("accuracy_frames", "int64")]
     if "lock" in spec.suites:
         cols += [("lock_speed_deg_s", "float64"), ("lock_spins", "string"), ("lock_frames_tracked", "int64")]
+    if "bound" in spec.suites:
+        cols += [("bound_deg", "float64")]
     for s in spec.suites:
         if s in SUITES:
             cols += [(f"{s}_rms_deg", "float64"), (f"{s}_ok_fraction", "float64"), (f"{s}_wrong_ok", "int64"),
@@ -573,6 +579,10 @@ def run_point(spec: SweepSpec, base, index: int, values: tuple, hash_: str) -> d
         if "lock" in spec.suites:
             lock, spins, n = _lock(rig, spec, config, fps)
             row.update(lock_speed_deg_s=lock, lock_spins=spins, lock_frames_tracked=n)
+        if "bound" in spec.suites:
+            from .limitbench import rig_bound_deg
+
+            row.update(bound_deg=rig_bound_deg(rig, config.window))
         for suite in spec.suites:
             if suite in SUITES:
                 pooled = _pooled(run_bench(rig, (suite,), quick=spec.quick)["cases"])
@@ -805,7 +815,10 @@ def _plot(out: Path, rows: list, front: np.ndarray, objectives) -> str:
         return ""
     labels = {c: label for c, _, label in objectives}
     pairs = [(a, b) for a, b in (("lock_speed_deg_s", "rms_deg"), ("readout_fps", "rms_deg"),
-                                 ("readout_fps", "lock_speed_deg_s")) if a in names and b in names]
+                                 ("readout_fps", "lock_speed_deg_s"), ("bound_deg", "rms_deg"),
+                                 ("readout_fps", "bound_deg")) if a in names and b in names][:3]
+    if not pairs:
+        return ""
     done = [i for i, r in enumerate(rows) if r["status"] == "done"]
     fig, axes = plt.subplots(1, len(pairs), figsize=(5.2 * len(pairs), 4.2), squeeze=False)
     for ax, (x, y) in zip(axes[0], pairs):
@@ -820,7 +833,7 @@ def _plot(out: Path, rows: list, front: np.ndarray, objectives) -> str:
         else:
             ax.scatter(xs, ys, s=18, alpha=0.8, label="design points")
         ax.scatter(xs[on], ys[on], s=90, facecolors="none", edgecolors="red", linewidths=1.5, label="Pareto front")
-        if y == "rms_deg" and np.nanmin(ys, initial=np.inf) > 0 and np.isfinite(ys).any():
+        if y in ("rms_deg", "bound_deg") and np.nanmin(ys, initial=np.inf) > 0 and np.isfinite(ys).any():
             ax.set_yscale("log")
         ax.set_xlabel(labels[x])
         ax.set_ylabel(labels[y])

@@ -4,12 +4,15 @@
     python benchmarks/limit.py bias [--steps 40] [--png docs/img/limit-bias.png] [--force]
     python benchmarks/limit.py ml [--n 200]
     python benchmarks/limit.py speed [--frames 40] [--repeat 3]
+    python benchmarks/limit.py align [--frames 10]
 
 ``table``: efficiency = tracker RMS / bound over read noise, shot noise, blur, quarter/full
 window and shaft inclination (:func:`gridvision.limitbench.efficiency_sweep`), patent-dual.
 ``bias``: the line-centre error of ``extract.measure_lines`` against the line's sub-pixel
 phase, noiseless frames, sharp and 0.7 px blur (:func:`gridvision.limitbench.line_bias_curve`).
 ``speed``: the tracker's milliseconds per frame set, centroid against the profile fit, one core.
+``align``: the tracker followed by a photometric alignment of the windows it read
+(:func:`gridvision.limitbench.photometric_case`), against the bound and its cost.
 ``ml``: the spread of direct maximum-likelihood fits of N noisy renders of one pose against
 the bound (:func:`gridvision.limitbench.ml_spread`).
 """
@@ -137,6 +140,22 @@ def cmd_speed(args) -> int:
     return 0
 
 
+def cmd_align(args) -> int:
+    from gridvision import limitbench as lb
+    from gridvision.rig import preset
+
+    rig = lb.noisy_rig(preset("patent-dual"), 2.0, 0.7)
+    print("| window | inclination deg | tracker RMS deg | aligned RMS deg | bound deg | efficiency aligned | "
+          "alignment ms per frame set |")
+    print("|---|---|---|---|---|---|---|")
+    for window in ("quarter", "full"):
+        for inc in (0.0, 20.0, 40.0):
+            r = lb.photometric_case(rig, window, inc, args.frames)
+            print(f"| {window} | {inc:g} | {r['tracker_rms_deg']:.5f} | {r['rms_deg']:.5f} | {r['bound_deg']:.5f} | "
+                  f"{r['efficiency']:.2f} | {r['align_ms']:.0f} |", flush=True)
+    return 0
+
+
 def cmd_ml(args) -> int:
     from gridvision import limit
     from gridvision import limitbench as lb
@@ -168,10 +187,12 @@ def main(argv=None) -> int:
     sp = sub.add_parser("speed", help="tracker ms per frame set, centroid vs profile fit")
     sp.add_argument("--frames", type=int, default=40)
     sp.add_argument("--repeat", type=int, default=3)
+    al = sub.add_parser("align", help="photometric alignment (limit.ml_fit) after the tracker, against the bound")
+    al.add_argument("--frames", type=int, default=10)
     m = sub.add_parser("ml", help="spread of ML fits of noisy renders against the bound")
     m.add_argument("--n", type=int, default=200)
     args = ap.parse_args(argv)
-    return {"table": cmd_table, "bias": cmd_bias, "ml": cmd_ml, "speed": cmd_speed}[args.cmd](args)
+    return {"table": cmd_table, "bias": cmd_bias, "ml": cmd_ml, "speed": cmd_speed, "align": cmd_align}[args.cmd](args)
 
 
 if __name__ == "__main__":

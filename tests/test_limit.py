@@ -142,3 +142,16 @@ def test_bound_matches_the_spread_of_ml_fits():
     L = np.linalg.cholesky(C)
     ev = np.linalg.eigvalsh(np.linalg.solve(L, np.linalg.solve(L, emp).T))
     assert ev.min() > 0.5 and ev.max() < 1.6, ev
+
+
+def test_ml_fit_recovers_the_pose_of_a_noisy_frame():
+    """limit.ml_fit (the photometric alignment the benchmarks use) from 0.01 deg off: within a few
+    bound sigmas of the truth."""
+    rig = _rig(2.0, 0.0, 0.7)
+    fi = limit.fisher_information(rig, R0, "quarter")
+    model = limit.ExpectedImage(rig, fi.windows)
+    frames = RigRenderer(rig).render(R0, frame_index=3)
+    start = exp_so3(np.radians([0.006, -0.005, 0.006])) @ R0
+    R = limit.ml_fit(model, {n: frames[n][w.slices] for n, w in fi.windows.items()}, start)
+    err = log_so3(R @ R0.T)
+    assert err @ np.linalg.solve(fi.crlb(), err) < 16.0     # chi^2 with 3 dof: 16 is p ~ 0.001

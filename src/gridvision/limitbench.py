@@ -26,7 +26,7 @@ import numpy as np
 from . import limit
 from .rig import NoiseSpec, Rig
 
-__all__ = ["efficiency_case", "limit_cases", "limit_table", "limit_plot", "efficiency_sweep", "line_bias_curve", "ml_spread", "noisy_rig", "rig_bound_deg", "SWEEP"]
+__all__ = ["efficiency_case", "limit_cases", "limit_table", "limit_plot", "efficiency_sweep", "line_bias_curve", "ml_spread", "photometric_case", "noisy_rig", "rig_bound_deg", "SWEEP"]
 
 
 def noisy_rig(rig: Rig, read_noise_dn: float, blur_px: float, full_well_e: float = 0.0, seed: int = 1) -> Rig:
@@ -94,6 +94,42 @@ def efficiency_case(rig: Rig, window: str = "quarter", inclination_deg: float = 
             errs.append(e)
             traces.append(tr)
     return _summary(errs, traces, n)
+
+
+def photometric_case(rig: Rig, window: str = "quarter", inclination_deg: float = 20.0, frames: int = 10) -> dict:
+    """Issue 20 part 2's second way, measured: the tracker (default estimator), then a
+    photometric Gauss-Newton alignment of the windows it read against the exact renderer
+    (:func:`gridvision.limit.ml_fit`, gain and offset known, not estimated), from the tracker's
+    pose.  Returns :func:`efficiency_case`'s figures for the aligned poses plus ``tracker_rms_deg``
+    and ``align_ms`` (mean seconds per frame set of the alignment, model set-up included, x 1000).
+    The frames come from the same renderer the alignment models: a best case."""
+    import time
+
+    from .conventions import rotvec_from_matrix
+    from .sequence import drive, rendered, truth_velocity
+    from .tracking import RecoverConfig, Tracker
+
+    traj = spin_trajectory(inclination_deg, frames)
+    w0 = truth_velocity(traj.R_stator_from_rotor, traj.t_s)
+    tracker = Tracker(rig, RecoverConfig(window=window), init_R=traj.R_stator_from_rotor[0], init_w_rad_s=w0)
+    e_trk, e_al, traces, secs = [], [], [], []
+    for step in drive(rendered(rig, traj), {"t": tracker}):
+        est = step.estimates["t"]
+        if est.status != "ok":
+            continue
+        R_true = traj.R_stator_from_rotor[step.frame.index]
+        t0 = time.perf_counter()
+        model = limit.ExpectedImage(rig, dict(est.windows))
+        data = {n: img[est.windows[n].slices] for n, (img, _) in step.frame.images.items()}
+        R = limit.ml_fit(model, data, est.R_stator_from_rotor)
+        secs.append(time.perf_counter() - t0)
+        e_trk.append(rotvec_from_matrix(est.R_stator_from_rotor @ R_true.T))
+        e_al.append(rotvec_from_matrix(R @ R_true.T))
+        traces.append(float(np.trace(limit.crlb(rig, R_true, dict(est.windows)))))
+    out = _summary(e_al, traces, len(traj))
+    out["tracker_rms_deg"] = _summary(e_trk, traces, len(traj))["rms_deg"]
+    out["align_ms"] = 1e3 * float(np.mean(secs)) if secs else float("nan")
+    return out
 
 
 def limit_cases(rig: Rig, quick: bool = False, frames: int = 30) -> list:

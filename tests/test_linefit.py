@@ -111,3 +111,23 @@ def test_tracker_with_profile_fit_tracks_closer_with_either_solver():
              for fit in ("centroid", "profile")}
         assert r["profile"]["ok"] == r["profile"]["frames"] == 9, solver
         assert r["profile"]["rms_deg"] < factor * r["centroid"]["rms_deg"], (solver, r)
+
+
+@pytest.mark.slow
+def test_recover_line_fit_profile_on_the_demo_recording(tmp_path):
+    """``gridvision recover --line-fit profile``: the demo motion (sharp, noise-free frames of
+    patent-dual) tracked to within the issue's 0.0005 deg RMS, where the centroid gives ~0.001."""
+    from gridvision.cli import main
+    from gridvision.evaluate import error_table
+
+    root = tmp_path / "ds"
+    assert main(["render", "--trajectory", "demo", "--out", str(root), "--no-progress"]) == 0
+    rms = {}
+    for fit in ("centroid", "profile"):
+        out = tmp_path / f"{fit}.csv"
+        assert main(["recover", str(root), "--rig", "patent-dual", "--out", str(out), "--no-progress",
+                     "--init", "truth", "--line-fit", fit]) == 0
+        t = error_table(out, root / "truth.csv")
+        assert (t["status"] == "ok").all()
+        rms[fit] = float(np.sqrt(np.mean(t["err_deg"][:, 0] ** 2)))
+    assert rms["profile"] < 5e-4 and rms["profile"] < 0.5 * rms["centroid"], rms

@@ -236,7 +236,8 @@ def _cmd_recover(args) -> int:
     if engine is None and args.workers and workers < args.workers:
         print(f"gridvision: --workers {args.workers} clamped to {workers} (usable CPUs, {n} frames)",
               file=sys.stderr)
-    cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)
+    cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver,
+                        line_fit=args.line_fit)
     try:
         # keep=False: the rows go to the CSV as the chunks come; memory does not grow with the recording
         s, _ = recover_folder(fs.root, rig, args.out, init=args.init, start_at_rest=args.start_at_rest,
@@ -854,6 +855,9 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--solver", choices=("lsq", "patent"), default="lsq",
                     help="pose solver: lsq (default; least squares over every measured line point) or patent "
                          "(the patent's element tracking and closed forms, no least squares)")
+    rc.add_argument("--line-fit", choices=("centroid", "profile"), default="centroid",
+                    help="line-centre estimator: centroid (default) or profile (a fit of each line's "
+                         "pixel-integrated profile: less pixel-phase bias, about 3x slower; docs/limit.md)")
     rc.add_argument("--full-frame", action="store_true",
                     help="read whole frames instead of the quarter window around the prediction (default: "
                          "the quarter window)")

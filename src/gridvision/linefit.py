@@ -99,21 +99,20 @@ def _Hp(z: np.ndarray, sigma: float) -> np.ndarray:
 
 def _ink(x, W, a, b, taps, weights, sigma):
     """Blurred pixel ink fraction at x (n, M) for widths W (n, 1), the taps' weighted sum, and
-    its derivatives with respect to x and W (analytic)."""
+    its derivatives with respect to x and W (analytic); taps and kinks are array axes."""
     b = np.maximum(b, 0.02)
-    P = dx = dW = 0.0
-    kinks = ((-(a + b) / 2, 1.0), (-(a - b) / 2, -1.0), ((a - b) / 2, -1.0), ((a + b) / 2, 1.0))
-    for t in range(len(weights)):
-        xt = x - taps[:, t:t + 1]
-        for xj, sj in kinks:
-            zp, zm = xt + W / 2 - xj, xt - W / 2 - xj
-            hp, hm = _Hp(zp, sigma), _Hp(zm, sigma)
-            wt = weights[t] * sj
-            P = P + wt * (_H(zp, sigma) - _H(zm, sigma))
-            dx = dx + wt * (hp - hm)
-            dW = dW + wt * 0.5 * (hp + hm)
+    xj = np.stack([-(a + b) / 2, -(a - b) / 2, (a - b) / 2, (a + b) / 2], -1)[:, :, None, :]   # (n, 1, 1, 4)
+    sj = np.array([1.0, -1.0, -1.0, 1.0])
+    xt = x[:, :, None, None] - taps[:, None, :, None] - xj                                     # (n, M, T, 4)
+    half = (W / 2)[:, :, None, None]
+    zp, zm = xt + half, xt - half
+    hp, hm = _Hp(zp, sigma), _Hp(zm, sigma)
+    wk = weights[None, None, :, None] * sj                                                  # (1, 1, T, 4)
     ab = a * b
-    return P / ab, dx / ab, dW / ab
+    P = ((_H(zp, sigma) - _H(zm, sigma)) * wk).sum(axis=(2, 3)) / ab
+    dx = ((hp - hm) * wk).sum(axis=(2, 3)) / ab
+    dW = 0.5 * ((hp + hm) * wk).sum(axis=(2, 3)) / ab
+    return P, dx, dW
 
 
 def refine_lines(img_window: np.ndarray, window: Window, lp: LinePoints, camera: Camera, radius_mm: float,
@@ -185,6 +184,8 @@ def refine_lines(img_window: np.ndarray, window: Window, lp: LinePoints, camera:
         step[:, 0] = np.clip(step[:, 0], -0.5, 0.5)
         step[:, 1] = np.clip(step[:, 1], -0.5, 0.5)
         P = P + np.where(np.isfinite(step), step, 0.0)
+        if np.nanmax(np.abs(step[:, :2])) < 1e-5:         # every centre and width settled (px)
+            break
     good = (np.isfinite(P).all(1) & (np.abs(P[:, 0]) < 1.0) & (P[:, 1] > 0.3 * line_px) & (P[:, 1] < 3 * line_px)
             & (P[:, 2] > 0) & (m.sum(1) >= 8))
     delta = np.where(good, P[:, 0], 0.0)

@@ -17,8 +17,6 @@ phase, noiseless frames, sharp and 0.7 px blur (:func:`gridvision.limitbench.lin
 the bound (:func:`gridvision.limitbench.ml_spread`).
 """
 
-import _onecore  # noqa: F401  (one BLAS/OpenMP thread, set before numpy loads)
-
 import argparse
 import json
 import os
@@ -27,6 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import _onecore  # noqa: F401  (one BLAS/OpenMP thread, set before numpy loads)
 import numpy as np
 
 

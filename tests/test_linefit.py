@@ -3,8 +3,6 @@ brute-force supersampled box lines (32 x 32 samples per pixel), not its closed f
 
 from __future__ import annotations
 
-import dataclasses
-
 import cv2
 import numpy as np
 import pytest

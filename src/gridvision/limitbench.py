@@ -26,7 +26,8 @@ import numpy as np
 from . import limit
 from .rig import NoiseSpec, Rig
 
-__all__ = ["efficiency_case", "limit_cases", "limit_table", "limit_plot", "efficiency_sweep", "line_bias_curve", "ml_spread", "photometric_case", "noisy_rig", "rig_bound_deg", "SWEEP"]
+__all__ = ["efficiency_case", "limit_cases", "limit_table", "limit_plot", "efficiency_sweep", "line_bias_curve",
+           "ml_spread", "photometric_case", "noisy_rig", "rig_bound_deg", "SWEEP"]
 
 
 def noisy_rig(rig: Rig, read_noise_dn: float, blur_px: float, full_well_e: float = 0.0, seed: int = 1) -> Rig:
@@ -88,7 +89,7 @@ def efficiency_case(rig: Rig, window: str = "quarter", inclination_deg: float = 
     line-centre estimator (:data:`gridvision.linefit.LINE_FITS`).
     """
     errs, traces, n = [], [], 0
-    for status, e, _, tr in _frames_against_bound(rig, window, inclination_deg, frames, solver, line_fit):
+    for _status, e, _, tr in _frames_against_bound(rig, window, inclination_deg, frames, solver, line_fit):
         n += 1
         if e is not None:
             errs.append(e)
@@ -305,11 +306,11 @@ def line_bias_curve(rig: Rig, steps: int = 40, bins: int = 20, axis_min: float =
     ``rms_bias_px`` / ``peak_bias_px`` of the binned means.
     """
     from . import extract
+    from .conventions import exp_so3
     from .judge import Thresholds
     from .optics import line_width_px
     from .render import RigRenderer
     from .window import Window
-    from .conventions import exp_so3
 
     rig = dataclasses.replace(rig, noise=NoiseSpec())
     th = Thresholds()

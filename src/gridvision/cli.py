@@ -857,7 +857,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "(the patent's element tracking and closed forms, no least squares)")
     rc.add_argument("--line-fit", choices=("centroid", "profile"), default="centroid",
                     help="line-centre estimator: centroid (default) or profile (a fit of each line's "
-                         "pixel-integrated profile: less pixel-phase bias, but ~150x slower per frame in this "
+                         "pixel-integrated profile: less pixel-phase bias, but ~200x slower per frame in this "
                          "numpy prototype; docs/limit.md)")
     rc.add_argument("--full-frame", action="store_true",
                     help="read whole frames instead of the quarter window around the prediction (default: "

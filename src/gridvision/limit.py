@@ -73,8 +73,8 @@ QUANTISATION_VAR_DN2 = 1.0 / 12.0
 #: per pixel these kinks are ~1e-5 to 1e-4 rad apart, and a step of 1e-4 rad or more averages
 #: the derivative over them (measured: the information of the presets' quarter window falls by
 #: 10 % from h = 5e-5 to 2e-4 at 4 samples, 1.5 % at 16).  2e-5 rad is the local derivative of
-#: the model as rendered (the information changes by under 0.5 % between 1e-5 and 5e-5 rad,
-#: checked in ``tests/test_limit.py``), and still far above the float32 rounding of the
+#: the model as rendered (the information changes by under 0.5 % between 1e-5 and 5e-5 rad at
+#: the rest pose; ``tests/test_limit.py`` checks 2 % at another pose), and still far above the float32 rounding of the
 #: renderer (sample positions to ~1e-7 rad: a relative error of the per-pixel derivative
 #: ~0.5 %, random from pixel to pixel, so of ~1e-5 in the summed information).
 DEFAULT_STEP_RAD = 2e-5

@@ -141,7 +141,8 @@ def limit_cases(rig: Rig, quick: bool = False, frames: int = 30) -> list:
     from .bench import CaseResult
 
     noise = SWEEP["noise"][1::4] if quick else SWEEP["noise"]
-    incl = (20.0,) if quick else tuple(i for i in SWEEP["inclination_deg"] if i <= rig.max_inclination_deg)
+    incl = ((min(20.0, rig.max_inclination_deg),) if quick else
+            tuple(i for i in SWEEP["inclination_deg"] if i <= rig.max_inclination_deg))
     frames = 10 if quick else frames
     out = []
     for read, fw, blur in noise:

@@ -66,7 +66,7 @@ nav:
       - Scaling out: guide/scaling.md
       - Integrity and the hostile corpus: guide/integrity.md
       # - Protection levels: protection.md
-      # - Limits: limit.md
+      - The physical limit: limit.md
       - Incremental encoder and fusion: guide/incremental.md
       - Motor and closed loop: guide/motor.md
       - The live encoder: live.md
@@ -92,6 +92,7 @@ nav:
       - gridvision.encoder: api/encoder.md
       - gridvision.calibrate: api/calibrate.md
       - gridvision.live: api/live.md
+      - gridvision.limit: api/limit.md
       - gridvision.incremental: api/incremental.md
       - gridvision.motor: api/motor.md
       - gridvision.tools: api/tools.md

@@ -15,7 +15,7 @@ def test_every_module_has_an_api_section():
         page = ROOT / "docs" / "api" / f"{pkg}.md"
         text = page.read_text() if page.exists() else ""
         for mod in [f"gridvision.{pkg}"] + [f"gridvision.{pkg}.{p.stem}" for p in sorted(init.parent.glob("*.py"))
-                                             if p.stem != "__init__"]:
+                                             if p.stem not in ("__init__", "__main__")]:
             if not re.search(rf"^::: {re.escape(mod)}\s*$", text, flags=re.M):
                 missing.append(f"docs/api/{pkg}.md: no '::: {mod}'")
     assert missing == []

@@ -44,7 +44,8 @@ def _cmd_recover(args) -> int:
     if engine is None and args.workers and workers < args.workers:
         print(f"gridvision: --workers {args.workers} clamped to {workers} (usable CPUs, {n} frames)",
               file=sys.stderr)
-    cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)
+    cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver,
+                        line_fit=args.line_fit)
     try:
         # keep=False: the rows go to the CSV as the chunks come; memory does not grow with the recording
         s, _ = recover_folder(fs.root, rig, args.out, init=args.init, start_at_rest=args.start_at_rest,
@@ -89,7 +90,8 @@ def _cmd_inspect(args) -> int:
         poses = read_poses(args.poses, rig)
     else:
         init_R, init_w = start_state(args.init, fs, args.start_at_rest)
-        cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)
+        cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver,
+                        line_fit=args.line_fit)
         tracker = Tracker(rig, cfg, init_R=init_R, init_w_rad_s=init_w)
         total = int((fs.frames <= draw.max()).sum())
     s, _ = write_inspection(rig, frames, args.out, draw=draw, tracker=tracker, each=args.init == "each",
@@ -128,6 +130,10 @@ def register(sub) -> None:
     rc.add_argument("--solver", choices=("lsq", "patent"), default="lsq",
                     help="pose solver: lsq (default; least squares over every measured line point) or patent "
                          "(the patent's element tracking and closed forms, no least squares)")
+    rc.add_argument("--line-fit", choices=("centroid", "profile"), default="centroid",
+                    help="line-centre estimator: centroid (default) or profile (a fit of each line's "
+                         "pixel-integrated profile: less pixel-phase bias, but ~200x slower per frame in this "
+                         "numpy prototype; docs/limit.md)")
     rc.add_argument("--full-frame", action="store_true",
                     help="read whole frames instead of the quarter window around the prediction (default: "
                          "the quarter window)")

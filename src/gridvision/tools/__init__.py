@@ -5,5 +5,5 @@
 inspection overlays (:mod:`~gridvision.tools.overlay`), the demo, the kernel warm-up and the
 parameter reference generator (:mod:`~gridvision.tools.paramdoc`).  Nothing below imports it.
 
-May import: core, rig, io, motion, render, encoder, calibrate, incremental, motor.
+May import: core, rig, io, motion, render, encoder, calibrate, incremental, live, limit, motor.
 """

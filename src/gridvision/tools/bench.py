@@ -25,6 +25,8 @@ Suites:
 * ``motor``   the spherical motor's closed loop (:mod:`gridvision.motor.sim`) on a Table 2 motion:
   tracking error with true-state feedback against the encoder in the loop (and a perfect
   sensor with the encoder's timing), against frame rate and readout window size
+* ``limit``   the tracker's RMS error against the Cramér-Rao bound (:mod:`gridvision.limit`) over
+  noise, blur, window and shaft inclination: the efficiency RMS / bound (:mod:`gridvision.tools.limitbench`)
 
 Every suite counts **wrong-ok** frames: ``ok`` frames whose error exceeds their own
 ``protection_deg`` (an ``ok`` frame without a finite protection level makes no promise and
@@ -53,7 +55,8 @@ from .report import case_table, integrity_table, write_report  # noqa: F401  (th
 __all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_cases", "run_bench", "write_report",
            "integrity_cases", "motor_cases", "WRONG_OK_DEG"]
 
-SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion", "integrity", "motor")
+SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion", "integrity", "motor",
+          "limit")
 
 #: an ok frame farther than this from the truth is "a wrong answer that looks right" whatever
 #: its protection level says (the ok_above_0.5deg count)
@@ -407,6 +410,10 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
     if "motor" in suites:
         say("motor")
         cases.extend(motor_cases(rig, quick))
+    if "limit" in suites:
+        say("limit")
+
+        cases.extend(limit_cases(rig, quick))
     return {"cases": cases, "rig_as_run": rig, **extra}
 
 
@@ -526,6 +533,39 @@ def integrity_cases(quick: bool = True, classes=None) -> list[CaseResult]:
         res.extra["availability"] = res.counts["ok"] / max(res.frames, 1)
     hostile.clear_caches()
     return list(out.values())
+
+
+def limit_cases(rig: Rig, quick: bool = False, frames: int = 30) -> list:
+    """``bench --suite limit``: :func:`efficiency_sweep`'s cases on ``rig`` (its noise and blur
+    replaced by each case's), as :class:`gridvision.tools.bench.CaseResult` rows whose ``extra``
+    holds the case's settings, ``bound_deg`` and ``efficiency``.  Inclinations above the rig's
+    ``max_inclination_deg`` are left out."""
+    from .limitbench import SWEEP, error_summary, frames_against_bound, noisy_rig
+
+    noise = SWEEP["noise"][1::4] if quick else SWEEP["noise"]
+    incl = ((min(20.0, rig.max_inclination_deg),) if quick else
+            tuple(i for i in SWEEP["inclination_deg"] if i <= rig.max_inclination_deg))
+    frames = 10 if quick else frames
+    out = []
+    for read, fw, blur in noise:
+        r = noisy_rig(rig, read, blur, fw, seed=rig.noise.seed or 1)
+        for window in SWEEP["window"]:
+            for inc in incl:
+                shot = f", {fw:g} e- full well" if fw else ""
+                res = CaseResult("limit", f"{read:g} DN{shot}, blur {blur:g} px, {window}, shaft {inc:g} deg")
+                errs, traces = [], []
+                for status, e, prot, tr in frames_against_bound(r, window, inc, frames):
+                    err4 = None if e is None else np.degrees(np.concatenate([[np.linalg.norm(e)], np.abs(e)]))
+                    res.record(status, err4, prot)
+                    if e is not None:
+                        errs.append(e)
+                        traces.append(tr)
+                s = error_summary(errs, traces, res.frames)
+                res.extra.update(read_noise_dn=read, full_well_e=fw, blur_px=blur, window=window,
+                                 inclination_deg=inc, bound_deg=s["bound_deg"], efficiency=s["efficiency"],
+                                 mean_err_deg=s["mean_err_deg"])
+                out.append(res)
+    return out
 
 
 def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> list[CaseResult]:

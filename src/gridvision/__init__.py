@@ -13,6 +13,8 @@ the subpackages, each owning one stage (its docstring says what it may import;
 :mod:`gridvision.encoder`   extract, identify, solve, judge, track, drive, batch recover
 :mod:`gridvision.calibrate` bundle adjustment of a real rig and its report
 :mod:`gridvision.incremental` the paper's optical-sensor encoder, its study, fusion
+:mod:`gridvision.live`      cameras to poses on streams, in real time
+:mod:`gridvision.limit`     the Cramér-Rao bound of a rig
 :mod:`gridvision.motor`     the patent's spherical motor and the closed loop
 :mod:`gridvision.tools`     bench, report, sweep, cluster, hostile corpus, compare, inspect
 :mod:`gridvision.cli`       the ``gridvision`` command, a thin shell over the above

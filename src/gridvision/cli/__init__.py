@@ -18,7 +18,12 @@ from ..live import cli as live
 from . import bench, calibrate, incremental, motor, recover, render, tools
 from .common import DESCRIPTION, EPILOG, EXIT_ERROR, EXIT_INTERRUPTED
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "EXTRA_OF_MODULE", "GROUPS"]
+
+#: the optional packages (top-level import name) -> the extra of pyproject.toml that installs them
+EXTRA_OF_MODULE = {"trimesh": "render", "pyrender": "render", "OpenGL": "render", "matplotlib": "plots",
+                   "pyarrow": "parquet", "dask": "cluster", "distributed": "cluster", "zmq": "live",
+                   "pylsl": "live", "harvesters": "live-genicam", "mkdocs": "docs"}
 
 #: the command groups, in the order ``gridvision --help`` lists them
 GROUPS = (render, recover, calibrate, live, bench, tools, incremental, motor)
@@ -59,6 +64,13 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return args.func(args)
+    except ModuleNotFoundError as exc:
+        extra = EXTRA_OF_MODULE.get((exc.name or "").partition(".")[0])
+        if extra is None:
+            raise
+        print(f"gridvision: error: this needs the {extra!r} extra ({exc.name} is not installed): "
+              f"pip install 'gridvision[{extra}]'", file=sys.stderr)
+        return EXIT_ERROR
     except (ConfigError, ValueError, OSError, MemoryError) as exc:
         # OSError: FileExistsError, FileNotFoundError, IsADirectoryError, PermissionError, ...;
         # ValueError: UnicodeDecodeError, ResourceError (too big for this machine), FrameError

@@ -97,6 +97,7 @@ def test_adjustment_inverts_the_forward_model_of_a_misbuilt_rig():
         assert all(np.isfinite(sigma[name][:14])) and all(sigma[name][:14] > 0)
 
 
+@pytest.mark.slow
 def test_without_home_the_poses_are_the_truth_up_to_one_constant_rotation():
     R = _poses(30, seed=6)
     assoc = synthetic_association(TRUE, R)
@@ -111,6 +112,7 @@ def test_without_home_the_poses_are_the_truth_up_to_one_constant_rotation():
     assert G.magnitude() > np.deg2rad(0.1)        # and the true stator frame is that far away: not observable
 
 
+@pytest.mark.slow
 def test_a_recording_without_motion_warns_that_the_mounting_is_not_observable():
     R = np.repeat(_poses(2)[:1], 6, axis=0)
     assoc = synthetic_association(TRUE, R)
@@ -124,6 +126,7 @@ def test_a_recording_without_motion_warns_that_the_mounting_is_not_observable():
     assert not any(w.split(" ")[0].endswith(".k1") for w in observability_warnings(NOMINAL, share))
 
 
+@pytest.mark.slow
 def test_calibrate_command_on_a_rendered_recording(tmp_path):
     gv = [sys.executable, "-m", "gridvision.cli"]
     traj = tmp_path / "hand.toml"

@@ -50,6 +50,7 @@ def test_cli_recover_with_truth_init(dataset, tmp_path, capsys):
     assert f"{len(rows)} ok" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_cli_recover_absolute_and_quaternion_init(dataset, tmp_path):
     out = tmp_path / "abs.csv"
     # every frame ambiguous, none ok: the CSV is written and the exit status says so (3)
@@ -120,6 +121,7 @@ def one_and_two_workers(dataset, tmp_path_factory):
 _STITCH_MAY_DIFFER = ("identity",)
 
 
+@pytest.mark.slow
 def test_parallel_chunks_are_stitched(one_and_two_workers):
     (a, ra, ea), (b, rb, eb) = one_and_two_workers
     assert b.frames == a.frames == len(rb) == len(ra) and b.counts == a.counts
@@ -331,6 +333,7 @@ def test_a_16_bit_video_is_read_as_16_bit(tmp_path):
         assert all(np.array_equal(r.image("Q1", i), f) for i, f in enumerate(frames))
 
 
+@pytest.mark.slow
 def test_a_video_per_sensor_with_workers(cams, tmp_path):
     """Two workers over videos (each chunk opens its own capture and decodes its way to its first
     frame) give what two workers give over the standard layout."""

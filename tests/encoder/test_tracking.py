@@ -77,6 +77,7 @@ def test_noisy_tracking_meets_target_both_window_modes():
         assert all(np.isfinite(est.std_deg)) and max(est.std_deg) < FIT_STD_DEG
 
 
+@pytest.mark.slow
 def test_a_distorted_mis_mounted_rig_tracks_with_its_own_model_and_never_ok_with_the_nominal():
     # patent-dual-misbuilt: k1 = -0.15, 1 deg tilts, 0.3 mm shifts, focal 2 % off, principal points 3 px off
     true = rated(preset("patent-dual-misbuilt"))
@@ -221,6 +222,7 @@ def test_rated_speed_tracking_never_loses_lock():
     assert max(err for _, err in res) < NOISY_MAX_DEG
 
 
+@pytest.mark.slow
 def test_occlusion_highlight_and_print_defects():
     base = preset("patent-dual")
     rig = noisy(dataclasses.replace(

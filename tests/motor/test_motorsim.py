@@ -338,6 +338,7 @@ def _rig():
 # --------------------------------------------------------------------------- CLI and bench
 
 
+@pytest.mark.slow
 def test_cli_motor_simulate_writes_states_currents_frames_and_plots(tmp_path, capsys):
     import csv
     import json
@@ -386,6 +387,7 @@ def test_cli_motor_simulate_refuses_bad_requests_before_any_work(tmp_path, capsy
         assert not out.exists()
 
 
+@pytest.mark.slow
 def test_bench_motor_suite_reports_tracking_against_frame_rate_and_window(tmp_path):
     from gridvision.rig.spec import preset
     from gridvision.tools.bench import motor_cases

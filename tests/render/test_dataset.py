@@ -94,6 +94,7 @@ def test_interrupted_render_leaves_nothing_that_looks_complete(tmp_path):
     assert not any((d / "dataset.json").exists() for d in tmp_path.glob(".long.partial-*"))
 
 
+@pytest.mark.slow
 def test_cli_pattern_export_and_demo(tmp_path, capsys):
     assert main(["pattern", "export", "--out", str(tmp_path / "p"), "--deg-per-px", "0.2"]) == 0
     assert (tmp_path / "p" / "texture.png").exists() and (tmp_path / "p" / "grid.toml").exists()

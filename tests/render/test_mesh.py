@@ -17,6 +17,7 @@ from tolerances import MESH_VS_EXACT_MEAN, NODE_PX
 pytestmark = pytest.mark.opengl
 
 
+@pytest.mark.slow
 def test_mesh_nodes_on_line_intersections():
     rig = preset("patent-dual")
     errs = node_errors(rig, "pyrender", random_cone(4, 45.0, seed=12).R_stator_from_rotor)
@@ -24,6 +25,7 @@ def test_mesh_nodes_on_line_intersections():
     assert np.abs(errs).max() < NODE_PX
 
 
+@pytest.mark.slow
 def test_mesh_renders_lens_distortion_and_mounting():
     rig = dataclasses.replace(preset("patent-dual-misbuilt"), noise=NoiseSpec(), blur=BlurSpec())
     errs = node_errors(rig, "pyrender", random_cone(3, 45.0, seed=22).R_stator_from_rotor)

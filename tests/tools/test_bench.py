@@ -6,6 +6,7 @@ import json
 import tracemalloc
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from gridvision.cli import main
@@ -140,6 +141,7 @@ def test_histogram_axis_reaches_gross_errors(tmp_path):
     assert plots.error_histograms([c], tmp_path / "h.png").stat().st_size > 5_000
 
 
+@pytest.mark.slow
 def test_integrity_suite_reports_availability_and_wrong_ok_per_class(tmp_path):
     from gridvision.tools import hostile
 

@@ -177,6 +177,7 @@ def test_dask_progress_is_drawn(engine):
 # --------------------------------------------------------------------------- recover, render, bench
 
 
+@pytest.mark.slow
 def test_recover_on_the_cluster_equals_one_process(engine, dataset, tmp_path):
     rig = preset("patent-dual")
     # the same chunks, tracked on the cluster and one after another here: the same file, byte for byte
@@ -200,6 +201,7 @@ def test_recover_on_the_cluster_equals_one_process(engine, dataset, tmp_path):
         assert np.rad2deg(cv.angle_between_rotations(qa, qb)) < CHUNK_VS_ONE_WORKER_DEG
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_run_loses_and_doubles_no_frame(engine, dataset, tmp_path):
     """SIGKILL one worker process while it tracks a chunk: its chunks are run again elsewhere
     (the nanny starts a new worker); every frame is written once, in order, as one process
@@ -254,6 +256,7 @@ def test_render_on_the_cluster_writes_the_same_files(engine, tmp_path):
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes()
 
 
+@pytest.mark.slow
 def test_bench_on_the_cluster_gives_the_cases_of_one_process(engine):
     from gridvision.tools.bench import run_bench
     from gridvision.tools.cluster import bench_on
@@ -271,6 +274,7 @@ def test_bench_on_the_cluster_gives_the_cases_of_one_process(engine):
     assert strip(there["cases"]) == strip(here["cases"])
 
 
+@pytest.mark.slow
 def test_cli_recover_and_render_with_a_local_cluster(dataset, tmp_path, capsys):
     args = ["recover", str(dataset), "--rig", "patent-dual", "--init", "truth", "--no-progress", "--workers", "2"]
     assert main(args + ["--out", str(tmp_path / "dask.csv"), "--scheduler", "local"]) == 0

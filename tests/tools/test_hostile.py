@@ -116,6 +116,7 @@ def _f(x) -> float:
         return float("nan")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", list(CASES))
 def test_hostile_case_through_the_cli(cli_runs, name):
     case, run = CASES[name], cli_runs[name]

@@ -252,6 +252,7 @@ def test_the_output_folder_is_not_replaced_without_force(tmp_path, capsys):
     assert "## Invalid points (1)" in (tmp_path / "inv" / "report.md").read_text()
 
 
+@pytest.mark.slow
 def test_fifty_design_points_on_a_local_cluster(tmp_path, capsys):
     """The issue's done-when: at least 50 points on a LocalCluster (2 worker processes) in CI's
     time, and a report with the Pareto front of accuracy, lock speed and readout rate."""

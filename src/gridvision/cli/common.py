@@ -145,14 +145,9 @@ def frame_source(args, rig, check: bool = True):
     from ..io.sources import open_frames
 
     names = [c.name for c in rig.cameras]
-    paths = {}
-    for item in getattr(args, "sensor", None) or []:
-        name, sep, path = item.partition("=")
-        if not sep or not name or not path:
-            raise ValueError(f"--sensor {item!r}: expected NAME=PATH (sensors: {', '.join(names)})")
-        if name in paths:
-            raise ValueError(f"--sensor {name}= given twice ({paths[name]} and {path})")
-        paths[name] = path
+    from ..core.config import named_values
+
+    paths = named_values(getattr(args, "sensor", None), "--sensor", "PATH", names)
     windows = parse_windows(getattr(args, "window", None), names)
     fs = open_frames(getattr(args, "dir", None), rig, sensor_paths=paths or None, fps=getattr(args, "fps", None),
                      timestamps_csv=getattr(args, "timestamps", None), windows=windows or None, check=check)

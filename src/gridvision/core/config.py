@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["ConfigError", "param", "from_mapping", "to_mapping", "describe_fields", "load_toml",
-           "check_quaternions", "read_text_file", "QUAT_NORM_TOLERANCE"]
+           "check_quaternions", "read_text_file", "QUAT_NORM_TOLERANCE", "named_values"]
 
 
 class ConfigError(ValueError):
@@ -217,3 +217,18 @@ def read_text_file(path, what: str = "file") -> str:
         raise ConfigError(f"{path}: not a text {what} (byte {exc.start} is not UTF-8)") from None
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+
+
+def named_values(items, flag: str, value: str, names) -> dict:
+    """``NAME=VALUE`` command-line items (``--sensor Q1=cam0/``, ``--source Q1=replay:DIR``) ->
+    {name: value}; a ValueError naming ``flag`` for an item without both parts or a name given
+    twice (``value`` is the word for VALUE in the message, ``names`` the rig's sensors)."""
+    out = {}
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        if not sep or not name or not text:
+            raise ValueError(f"{flag} {item!r}: expected NAME={value} (sensors: {', '.join(names)})")
+        if name in out:
+            raise ValueError(f"{flag} {name}= given twice ({out[name]} and {text})")
+        out[name] = text
+    return out

@@ -59,18 +59,6 @@ def register(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def _sources(items: list, names: list) -> dict:
-    out = {}
-    for item in items:
-        name, sep, spec = item.partition("=")
-        if not sep or not name or not spec:
-            raise ValueError(f"--source {item!r}: expected NAME=SPEC (sensors: {', '.join(names)})")
-        if name in out:
-            raise ValueError(f"--source {name}= given twice ({out[name]} and {spec})")
-        out[name] = spec
-    return out
-
-
 def _pct(values, q: float) -> float:
     import numpy as np
 
@@ -108,7 +96,9 @@ def run(args) -> int:
 
     rig = load_rig(args.rig)
     names = [c.name for c in rig.cameras]
-    specs = _sources(args.source, names)
+    from ..core.config import named_values
+
+    specs = named_values(args.source, "--source", "SPEC", names)
     init_R = parse_init(args.init)
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration:g}: expected seconds > 0")

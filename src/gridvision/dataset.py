@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import multiprocessing as mp
 import sys
@@ -17,6 +19,7 @@ from . import __version__, _resources
 from . import io as gio
 from ._resources import TRUTH_BYTES_PER_FRAME, check_memory, check_render_memory, clamp_workers, render_bytes
 from .rig import Rig, rig_to_toml
+from .uncertainty import EXACT
 from .trajectory import Trajectory
 from .window import Window
 
@@ -160,7 +163,8 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
         bar.close()
         gio.write_truth(tmp / "truth.csv", trajectory.t_s, trajectory.R_stator_from_rotor,
                         trajectory.label)
-        gio.atomic_write_text(tmp / "rig.toml", rig_to_toml(rig))
+        # the rig a render writes is its frames' truth: exact (gridvision.uncertainty)
+        gio.atomic_write_text(tmp / "rig.toml", rig_to_toml(dataclasses.replace(rig, uncertainty=EXACT)))
         gio.atomic_write_text(tmp / "schema.md",
                               resources.files("gridvision").joinpath("schema.md").read_text())
         full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}

@@ -50,6 +50,7 @@ from . import conventions as cv
 from . import io as gio
 from .rig import CodingSpec, Rig, preset, rig_from_mapping, rig_to_toml, with_sensor_noise
 from .trajectory import constant_rate, random_cone
+from .uncertainty import EXACT
 from .window import Window
 
 __all__ = ["CLASSES", "FILE_CLASSES", "Expect", "Case", "FrameOutcome", "CaseRun", "corpus", "write_case",
@@ -244,6 +245,8 @@ def readme_rig(defocus_sigma_px: float = 0.7) -> Rig:
     """The README's minimal rig (grey-coded, one sensor, 6 deg cells) with ``[blur]
     defocus_sigma_px`` (issue 8's first reproduction)."""
     rig = rig_from_mapping(tomllib.loads(README_RIG), "README minimal rig")
+    # the renders' truth: exact (the hand-written file itself would get workshop tolerances)
+    rig = dataclasses.replace(rig, uncertainty=EXACT)
     return dataclasses.replace(rig, blur=dataclasses.replace(rig.blur, defocus_sigma_px=defocus_sigma_px))
 
 

@@ -146,6 +146,7 @@ class Evidence:
     motion_allowed_deg: float = float("nan")
     identity: str = ""                     # init | codes | continuity | acquired | ""
     continuous: bool = False               # this step alone would keep a settled identity
+    rig_deg: float = 0.0                   # the rig term of the protection level (gridvision.protection)
 
 
 # --------------------------------------------------------------------------- evidence
@@ -284,8 +285,12 @@ def motion_allowance_rad(dt_s: float, rated_speed_rad_s: float, rated_accel_rad_
 
 def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str, motion_rad: float,
             motion_allowed_rad: float, identity_known: bool, identity_why: str,
-            th: Thresholds, protection_rad_: float = 0.0) -> tuple[str, str]:
+            th: Thresholds, protection_rad_: float = 0.0, rig_rad_: float = 0.0) -> tuple[str, str]:
     """Combine the evidence into (status, reason).
+
+    ``protection_rad_`` includes ``rig_rad_``, the rig file's own uncertainty propagated through
+    the pose (:mod:`gridvision.protection`); when that share alone reaches the alert limit the
+    reason says to calibrate.
 
     ``sensors``: (name, disagreement rad, allowed rad) per sensor with its own fit.  Order of
     the tests: the image (residuals, sensors), the codes, the motion, then the identity; the
@@ -309,6 +314,11 @@ def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str,
         return "lost", (f"moved {np.rad2deg(motion_rad):.3f} deg from the motion expected since the "
                         f"last ok frame, more than the rated speed and acceleration allow "
                         f"({np.rad2deg(motion_allowed_rad):.3f} deg)")
+    if not protection_rad_ <= math.radians(th.alert_limit_deg) and rig_rad_ > 0.5 * protection_rad_:
+        return "lost", (f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
+                        f"{th.alert_limit_deg:g} deg, {np.rad2deg(rig_rad_):.3f} deg of it from the rig file's "
+                        f"stated uncertainty ([uncertainty]): calibrate the rig (gridvision calibrate --home) "
+                        f"or state its measured tolerances")
     if not protection_rad_ <= math.radians(th.alert_limit_deg):
         return "lost", (f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
                         f"{th.alert_limit_deg:g} deg: the geometry or the noise leaves the pose too uncertain")

@@ -23,6 +23,7 @@ from .rig import (
     RenderSpec,
     Rig,
     SensorSpec,
+    UncertaintySpec,
     preset,
 )
 from .trajectory import TrajectorySpec
@@ -36,6 +37,8 @@ SECTIONS = [
     ("[noise]", NoiseSpec, "sensor noise"),
     ("[blur]", BlurSpec, "defocus and motion blur"),
     ("[render]", RenderSpec, "renderer settings"),
+    ("[uncertainty]", UncertaintySpec, "1-sigma of the rig file itself, added to every protection level "
+     "(docs/protection.md); default: workshop tolerances, `exact = true` for a render's truth"),
     ("[trajectory] (trajectory files)", TrajectorySpec, "motions for `gridvision render`"),
     ("[incremental] (incremental encoder files)", IncrementalSpec,
      "the paper's dual optical-sensor prototype for `gridvision incremental`"),

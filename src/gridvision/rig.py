@@ -19,11 +19,12 @@ import numpy as np
 
 from ._config import ConfigError, from_mapping, load_toml, param, to_mapping
 from .camera import Camera, check_view
+from .uncertainty import UncertaintySpec
 from .window import Window
 
 __all__ = [
     "GridSpec", "CodingSpec", "SensorSpec", "IlluminationSpec", "NoiseSpec", "BlurSpec",
-    "RenderSpec", "Rig", "Camera", "Window", "load_rig", "preset", "PRESETS", "rig_to_toml", "ConfigError",
+    "RenderSpec", "UncertaintySpec", "Rig", "Camera", "Window", "load_rig", "preset", "PRESETS", "rig_to_toml", "ConfigError",
 ]
 
 PRESETS = ("patent-dual", "patent-single", "patent-dual-misbuilt")
@@ -279,6 +280,8 @@ class Rig:
     noise: NoiseSpec = dataclasses.field(default_factory=NoiseSpec)
     blur: BlurSpec = dataclasses.field(default_factory=BlurSpec)
     render: RenderSpec = dataclasses.field(default_factory=RenderSpec)
+    #: the rig file's own 1-sigma (gridvision.uncertainty); default: workshop tolerances
+    uncertainty: UncertaintySpec = dataclasses.field(default_factory=UncertaintySpec)
 
     def __post_init__(self):
         if not self.sensors:
@@ -286,6 +289,9 @@ class Rig:
         names = [s.name for s in self.sensors]
         if len(set(names)) != len(names):
             raise ValueError(f"sensor names must be unique, got {names}")
+        for p in self.uncertainty.parameters:
+            if p.rpartition(".")[0] not in names:
+                raise ValueError(f"[uncertainty] parameters: {p!r} names no sensor of the rig ({', '.join(names)})")
         for s in self.sensors:
             if s.working_distance_mm <= 0:
                 raise ValueError(f"sensor {s.name}: working_distance_mm must be > 0")
@@ -314,14 +320,14 @@ def rig_from_mapping(data: dict, source: str) -> Rig:
         raise ConfigError(f"{source}: expected a TOML document")
     data = dict(data)
     top = dict(data.pop("rig", {}))
-    for key in ("grid", "illumination", "noise", "blur", "render"):
+    for key in ("grid", "illumination", "noise", "blur", "render", "uncertainty"):
         if key in data:
             top[key] = data.pop(key)
     if "sensor" in data:
         top["sensors"] = data.pop("sensor")
     if data:
         raise ConfigError(f"{source}: unknown table [{sorted(data)[0]}] (accepted: rig, grid, "
-                          f"sensor, illumination, noise, blur, render)")
+                          f"sensor, illumination, noise, blur, render, uncertainty)")
 
     def sub(cls, nested=None, name=None):
         # tables are named as the file spells them ([grid], [grid.coding]), not rig.grid
@@ -340,6 +346,7 @@ def rig_from_mapping(data: dict, source: str) -> Rig:
         "noise": sub(NoiseSpec),
         "blur": sub(BlurSpec),
         "render": sub(RenderSpec),
+        "uncertainty": sub(UncertaintySpec),
     }
     return from_mapping(Rig, top, source, "rig", nested)
 
@@ -375,7 +382,7 @@ def rig_to_toml(rig: Rig) -> str:
     m = to_mapping(rig)
     doc = {"rig": {k: m[k] for k in ("name", "radius_mm", "max_inclination_deg",
                                       "rated_speed_deg_s", "rated_accel_deg_s2")}}
-    for key in ("grid", "illumination", "noise", "blur", "render"):
+    for key in ("grid", "illumination", "noise", "blur", "render", "uncertainty"):
         doc[key] = m[key]
     doc["sensor"] = m["sensors"]
     return dump_toml(doc)

@@ -57,6 +57,7 @@ from .conventions import (
 )
 from .judge import Evidence, Thresholds
 from .optics import cell_px, line_width_px, search_radius_px
+from .protection import rig_model
 from .rig import Rig
 from .window import Window
 
@@ -305,6 +306,7 @@ class Tracker:
         self._accel_rad_s2 = math.radians(rig.rated_accel_deg_s2)
         self._search_memo: tuple = (None, None)    # (frame interval, search radius per sensor)
         self._ref_memo: tuple | None = None        # the last _reference and what it was of
+        self._rig_model = rig_model(rig)           # the rig file's uncertainty (None: exact rig)
 
     # ------------------------------------------------------------------ predict
     def predict(self, t_s: float) -> np.ndarray | None:
@@ -547,6 +549,10 @@ class Tracker:
         if not math.isfinite(residual):
             residual = est.residual_px     # no edge with enough sites: judged by the floor alone
         pl = cand.pl_rad
+        # the rig file's own uncertainty propagated through this pose (gridvision.protection)
+        rig_pl = 0.0 if self._rig_model is None else self._rig_model.term_rad(
+            est.R_stator_from_rotor, cand.lines, cand.inlier, th.protection_k)
+        pl = pl + rig_pl
         # two independent paths: each sensor's own fit against the joint one (least squares),
         # the spin from Q1 against the spin from Q2 (the patent's closed forms)
         sensors = []
@@ -588,11 +594,12 @@ class Tracker:
         known, why, ident = self._identity_of(cand, codes, t_s, continuous)
         status, reason = judge.verdict(residual_px=residual, scatter_px=scatter, sensors=sensors,
                                        codes=codes, motion_rad=motion, motion_allowed_rad=allowed,
-                                       identity_known=known, identity_why=why, th=th, protection_rad_=pl)
+                                       identity_known=known, identity_why=why, th=th, protection_rad_=pl,
+                                       rig_rad_=rig_pl)
         evidence = Evidence(residual, scatter,
                             tuple((n, math.degrees(d), math.degrees(a)) for n, d, a in sensors),
                             codes, math.degrees(motion), math.degrees(allowed), ident if known else "",
-                            continuous)
+                            continuous, math.degrees(rig_pl))
         amb = 0.0
         if status == "ambiguous":
             amb = cand.ambiguity_deg or self._ambiguity or grid.d_beta_deg

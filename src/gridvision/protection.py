@@ -1,0 +1,211 @@
+"""The rig term of the protection level: how far the rig file's own uncertainty can move a pose.
+
+A fitted pose minimises the residuals r(w, theta) of its line points over a small rotor-frame
+rotation w (``R <- R exp(w)``), with the rig's parameters theta held at the rig file's values.
+When the true rig differs by d_theta, the least-squares pose moves by (implicit function
+theorem at the solution, unweighted over the inliers)
+
+    d_w = M d_theta,   M = -(J_w^T J_w)^-1 J_w^T J_theta,
+
+so with the rig's covariance Sigma (``[uncertainty]``, :mod:`gridvision.uncertainty`) the pose
+error is Gaussian with covariance ``M Sigma M^T``; in the stator frame ``R M Sigma M^T R^T``, plus
+the covariance of a turn of the whole stator frame (``stator_rotation_deg``: the calibration's
+gauge), which moves every pose by itself.  The rig term is ``k sqrt(lambda_max)`` of that
+(k = :attr:`gridvision.judge.Thresholds.protection_k`, as for the noise term): it holds for every
+rig error within k sigma in every direction (Mahalanobis radius k).
+
+theta per sensor: :data:`gridvision.uncertainty.SENSOR_PARAMETERS` (mounting rotation deg and
+offset mm in the nominal camera frame, fx fy cx cy px, distortion); for the rig: the sphere
+radius (mm) and the relative scale of d_alpha and of d_beta.  J_theta and J_w are forward
+differences of the residual through the camera model of :mod:`gridvision.calibrate` (the same
+model as :class:`gridvision.camera.Camera`), all perturbations of one sensor in one batched
+evaluation.  Exact rigs cost nothing (:func:`rig_model` returns None).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .conventions import exp_so3
+from .rig import Rig
+from .uncertainty import SENSOR_PARAMETERS
+
+__all__ = ["RigModel", "rig_model", "rig_term_rad", "rig_covariance"]
+
+_N_P = len(SENSOR_PARAMETERS)
+#: forward-difference steps per parameter (deg, mm, px, unitless), small against any tolerance
+_STEPS = np.array([1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-2, 1e-2, 1e-2, 1e-2, 1e-5, 1e-5, 1e-6, 1e-6, 1e-5])
+_STEP_RADIUS_MM = 1e-3
+_STEP_SCALE = 1e-6
+_STEP_POSE_RAD = 1e-6
+
+
+def _nominal_params(cam) -> np.ndarray:
+    s = cam.spec
+    d = np.zeros(5)
+    d[:len(cam.dist_coeffs)] = cam.dist_coeffs
+    return np.array([*s.mount_rotation_deg, *s.mount_offset_mm, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, *d])
+
+
+def rig_covariance(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
+    """The rig's parameter covariance: ``(cov (n_s * 15 + 3, n_s * 15 + 3), stator (3, 3))``.
+
+    Rows: each sensor's 15 parameters in :data:`SENSOR_PARAMETERS` order (rig order of the
+    sensors), then radius (mm), d_alpha scale, d_beta scale (relative).  The scalar sigmas of
+    ``[uncertainty]`` give a diagonal; the rows a ``covariance`` names are replaced by it (its
+    cross terms included).  ``stator``: covariance (rad^2) of a turn of the stator frame."""
+    u = rig.uncertainty
+    n_s = len(rig.sensors)
+    n = n_s * _N_P + 3
+    if u.exact:
+        return np.zeros((n, n)), np.zeros((3, 3))
+    sig = np.concatenate([u.sensor_sigma(c.fx_px, c.fy_px) for c in rig.cameras]
+                         + [np.array([u.radius_mm, u.grid_spacing_rel, u.grid_spacing_rel])])
+    cov = np.diag(sig ** 2)
+    if u.parameters:
+        names = [c.spec.name for c in rig.cameras]
+        idx = np.array([names.index(p.rpartition(".")[0]) * _N_P + SENSOR_PARAMETERS.index(p.rpartition(".")[2])
+                        for p in u.parameters])
+        cov[idx, :] = 0.0
+        cov[:, idx] = 0.0
+        cov[np.ix_(idx, idx)] = np.asarray(u.covariance, float)
+    s2 = math.radians(u.stator_rotation_deg) ** 2
+    return cov, s2 * np.eye(3)
+
+
+class RigModel:
+    """What the rig term needs of a rig, computed once per tracker: the covariance, which
+    columns are uncertain, the cameras' nominal parameter vectors."""
+
+    def __init__(self, rig: Rig):
+        from .calibrate import _CameraModel
+
+        self.rig = rig
+        self.cov, self.stator_cov = rig_covariance(rig)
+        self.names = [c.spec.name for c in rig.cameras]
+        self.cams = {c.spec.name: c for c in rig.cameras}
+        self.x_nom = {c.spec.name: _nominal_params(c) for c in rig.cameras}
+        var = np.diag(self.cov)
+        # parameters (of any sensor) with some variance: only these are differentiated
+        per = var[:len(self.names) * _N_P].reshape(len(self.names), _N_P)
+        self.cam_cols = np.flatnonzero((per > 0).any(axis=0))
+        self.rig_cols = np.flatnonzero(var[len(self.names) * _N_P:] > 0)
+        self._model = _CameraModel
+
+    def _sphere_dirs(self, name: str, uv: np.ndarray, xs: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """Unit stator directions (P, n, 3) of pixels ``uv`` (n, 2) through P parameter vectors
+        ``xs`` (P, 15) and radii (P,): the camera model of :class:`gridvision.calibrate._CameraModel`
+        batched over P (distortion, when a vector carries any, one vector at a time)."""
+        cam = self.cams[name]
+        out = np.empty((len(xs), len(uv), 3))
+        plain = ~np.any(xs[:, 10:] != 0.0, axis=1)
+        if plain.any():
+            P = np.flatnonzero(plain)
+            x = xs[P]
+            Rn = cam.R_stator_from_nominal_cam
+            Rm = np.stack([Rn @ exp_so3(np.deg2rad(v)) for v in x[:, 0:3]])
+            q = cam.center_stator_mm - Rn @ np.asarray(cam.spec.mount_offset_mm, float)
+            C = q[None] + x[:, 3:6] @ Rn.T                                   # (P, 3)
+            xy0 = (uv[None, :, 0] - x[:, 8, None]) / x[:, 6, None]
+            xy1 = (uv[None, :, 1] - x[:, 9, None]) / x[:, 7, None]
+            d = (xy0[..., None] * Rm[:, None, :, 0] + xy1[..., None] * Rm[:, None, :, 1] + Rm[:, None, :, 2])
+            d /= np.linalg.norm(d, axis=2, keepdims=True)
+            b = np.einsum("pnk,pk->pn", d, C)
+            r = radius[P]
+            disc = b * b - (np.einsum("pk,pk->p", C, C) - r * r)[:, None]
+            t = -b - np.sqrt(np.maximum(disc, 0.0))
+            out[P] = (C[:, None, :] + t[..., None] * d) / r[:, None, None]
+        for p in np.flatnonzero(~plain):
+            out[p] = self._model(cam, xs[p]).sphere_points(uv, float(radius[p])) / float(radius[p])
+        return out
+
+    def term_rad(self, R: np.ndarray, lines: dict, inlier: np.ndarray, k: float) -> float:
+        """The rig term (rad) of the pose ``R`` (R_stator_from_rotor) fitted to ``lines``
+        (sensor name -> (camera, :class:`gridvision.extract.LinePoints`), stacked in this order
+        as :func:`gridvision.tracking.observations` stacks them) over ``inlier`` (n,) bool:
+        ``k sqrt(lambda_max(R M Sigma M^T R^T + Sigma_stator))``; inf without points."""
+        M = self.sensitivity(R, lines, inlier)
+        if M is None:
+            return float("inf")
+        S = R @ (M @ self.cov @ M.T) @ R.T + self.stator_cov
+        lam = float(np.linalg.eigvalsh(0.5 * (S + S.T))[-1])
+        return k * math.sqrt(max(lam, 0.0))
+
+    def sensitivity(self, R: np.ndarray, lines: dict, inlier: np.ndarray) -> np.ndarray | None:
+        """M (3, n_theta): the rotor-frame pose change ``R <- R exp(M d_theta)`` of a rig error
+        d_theta (rows of :func:`rig_covariance`; columns without variance are 0), None when no
+        point or a singular fit.  Arguments as :meth:`term_rad`."""
+        g = self.rig.grid
+        da0, db0 = math.radians(g.d_alpha_deg), math.radians(g.d_beta_deg)
+        R1 = float(self.rig.radius_mm)
+        n_cam = len(self.cam_cols)
+        n_rig = len(self.rig_cols)
+        # evaluations per sensor: 0 nominal, 1..n_cam camera columns, then radius, then 3 poses
+        rows_w, rows_t, col_ids = [], [], None
+        start = 0
+        for name, (_, lp) in lines.items():
+            n = len(lp)
+            sel = np.asarray(inlier[start:start + n], bool)
+            start += n
+            if not sel.any():
+                continue
+            uv = lp.uv_px[sel]
+            fam, idx, mmpp = lp.family[sel], lp.index[sel], lp.mm_per_px[sel]
+            x0 = self.x_nom[name]
+            xs = np.repeat(x0[None], 1 + n_cam + 1, axis=0)
+            for j, c in enumerate(self.cam_cols):
+                xs[1 + j, c] += _STEPS[c]
+            radius = np.full(len(xs), R1)
+            radius[-1] += _STEP_RADIUS_MM
+            p = self._sphere_dirs(name, uv, xs, radius)                     # (E, n, 3) stator
+            p_rot = p @ R                                                    # rows: R^T p
+            # the pose perturbations R exp(w): p_rot <- exp(w)^T p_rot
+            p_w = np.stack([p_rot[0] @ exp_so3(_STEP_POSE_RAD * e) for e in np.eye(3)])
+            allp = np.concatenate([p_rot, p_w])                              # (E + 3, n, 3)
+            a = np.arctan2(np.hypot(allp[..., 1], allp[..., 2]), allp[..., 0])
+            b = np.arctan2(allp[..., 2], allp[..., 1])
+            scale = R1 / mmpp
+
+            def resid(a_, b_, da, db):
+                r_a = a_ - idx * da
+                r_b = np.sin(a_) * ((b_ - idx * db + np.pi) % (2 * np.pi) - np.pi)
+                return np.where(fam == 0, r_a, r_b) * scale
+
+            r_all = resid(a, b, da0, db0)                                    # (E + 3, n)
+            r0 = r_all[0]
+            Jw = ((r_all[-3:] - r0) / _STEP_POSE_RAD).T                      # (n, 3)
+            # the rig's columns: each sensor's own camera columns, then radius and the scales
+            Jc = np.zeros((len(uv), len(self.names) * _N_P))
+            s = self.names.index(name)
+            for j, c in enumerate(self.cam_cols):
+                Jc[:, s * _N_P + c] = (r_all[1 + j] - r0) / _STEPS[c]
+            Jr = np.zeros((len(uv), 3))
+            Jr[:, 0] = (r_all[1 + n_cam] - r0) / _STEP_RADIUS_MM
+            if n_rig:
+                Jr[:, 1] = (resid(a[0], b[0], da0 * (1 + _STEP_SCALE), db0) - r0) / _STEP_SCALE
+                Jr[:, 2] = (resid(a[0], b[0], da0, db0 * (1 + _STEP_SCALE)) - r0) / _STEP_SCALE
+            rows_w.append(Jw)
+            rows_t.append(np.concatenate([Jc, Jr], axis=1))
+        if not rows_w:
+            return None
+        Jw = np.concatenate(rows_w)
+        Jt = np.concatenate(rows_t)
+        try:
+            return -np.linalg.solve(Jw.T @ Jw, Jw.T @ Jt)                    # (3, n_theta)
+        except np.linalg.LinAlgError:
+            return None
+
+
+def rig_model(rig: Rig) -> RigModel | None:
+    """The :class:`RigModel` of a rig that states an uncertainty; None for an exact rig (no term)."""
+    if rig.uncertainty.exact:
+        return None
+    return RigModel(rig)
+
+
+def rig_term_rad(rig: Rig, R: np.ndarray, lines: dict, inlier: np.ndarray, k: float = 5.0) -> float:
+    """:meth:`RigModel.term_rad` for one pose (0 for an exact rig)."""
+    m = rig_model(rig)
+    return 0.0 if m is None else m.term_rad(R, lines, inlier, k)

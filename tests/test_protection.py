@@ -1,0 +1,207 @@
+"""The rig term of the protection level (issue 19, gridvision.protection / gridvision.uncertainty)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from gridvision import hostile, judge, solvers
+from gridvision._config import ConfigError
+from gridvision.camera import Camera
+from gridvision.conventions import log_so3
+from gridvision.protection import RigModel, rig_covariance, rig_model
+from gridvision.rig import load_rig, preset, rig_from_mapping, rig_to_toml
+from gridvision.tracking import RecoverConfig, Tracker, observations
+from gridvision.uncertainty import EXACT, WORKSHOP, UncertaintySpec
+
+ZERO = dict(principal_point_px=0.0, focal_length_rel=0.0, mount_rotation_deg=0.0, mount_offset_mm=0.0,
+            radius_mm=0.0, grid_spacing_rel=0.0)
+
+
+def _frames(n=4, seed=2):
+    dual = hostile._base()
+    traj = hostile._motion(n, 20.0, seed=seed)
+    return dual, traj, hostile._render(dual, traj.R_stator_from_rotor)
+
+
+# --------------------------------------------------------------------------- the rig file
+
+
+def test_presets_and_renders_are_exact_hand_written_rigs_get_workshop_tolerances(tmp_path):
+    for name in ("patent-dual", "patent-single", "patent-dual-misbuilt"):
+        assert preset(name).uncertainty.exact
+        assert rig_model(preset(name)) is None
+    p = tmp_path / "mine.toml"
+    p.write_text("[[sensor]]\nname = 'Q1'\n")
+    rig = load_rig(p)
+    assert rig.uncertainty == WORKSHOP and not rig.uncertainty.exact
+    # the written rig reads back the same, exact or not
+    for r in (rig, preset("patent-dual")):
+        back = tmp_path / "back.toml"
+        back.write_text(rig_to_toml(r))
+        assert load_rig(back) == r
+
+
+def test_covariance_round_trips_and_replaces_the_scalar_sigmas(tmp_path):
+    rig = preset("patent-dual")
+    c = np.array([[4.0, 1.0], [1.0, 9.0]])
+    unc = UncertaintySpec(parameters=("Q1.cx", "Q2.rot_y"), covariance=tuple(map(tuple, c)))
+    r2 = dataclasses.replace(rig, uncertainty=unc)
+    p = tmp_path / "cal.toml"
+    p.write_text(rig_to_toml(r2))
+    back = load_rig(p)
+    assert back.uncertainty.parameters == ("Q1.cx", "Q2.rot_y")
+    cov, stator = rig_covariance(back)
+    i, j = 0 * 15 + 8, 1 * 15 + 1
+    assert cov[i, i] == 4.0 and cov[j, j] == 9.0 and cov[i, j] == 1.0
+    # the other parameters keep their workshop sigma (independent computation: 0.5 deg, 5 px)
+    assert cov[1, 1] == pytest.approx(0.25) and cov[9, 9] == pytest.approx(25.0)
+    assert cov[i, 9] == 0.0 and np.all(stator == 0.0)
+
+
+@pytest.mark.parametrize("table, words", [
+    ("parameters = ['Q1.cx']\ncovariance = [[1.0, 0.0]]", "1 x 1"),
+    ("parameters = ['Q1.cz']\ncovariance = [[1.0]]", "SENSOR.PARAM"),
+    ("parameters = ['Q9.cx']\ncovariance = [[1.0]]", "names no sensor"),
+    ("parameters = ['Q1.cx', 'Q1.cy']\ncovariance = [[1.0, 0.0], [2.0, 1.0]]", "not symmetric"),
+    ("parameters = ['Q1.cx', 'Q1.cy']\ncovariance = [[1.0, 2.0], [2.0, 1.0]]", "positive semi-definite"),
+    ("exact = true\nparameters = ['Q1.cx']\ncovariance = [[1.0]]", "contradicts"),
+    ("principal_point_px = -1.0", "out of range"),
+    ("exact = 1", "true or false"),
+])
+def test_bad_uncertainty_tables_are_refused_naming_the_file(tmp_path, table, words):
+    p = tmp_path / "bad.toml"
+    p.write_text(f"[[sensor]]\nname = 'Q1'\n\n[uncertainty]\n{table}\n")
+    with pytest.raises(ConfigError) as e:
+        load_rig(p)
+    assert str(p) in str(e.value) and words in str(e.value)
+
+
+# --------------------------------------------------------------------------- the Jacobian
+
+
+def _perturbed_refit(rig, lines, R, inlier, new_rig):
+    """Independent computation: the pose the solver gives when the same pixels are read through
+    ``new_rig`` (its cameras turn the pixels into other sphere directions)."""
+    cams = {c.spec.name: c for c in new_rig.cameras}
+    moved = {}
+    for name, (cam, lp) in lines.items():
+        p, _ = cams[name].intersect_sphere(lp.uv_px)
+        moved[name] = (cams[name], dataclasses.replace(lp, d_stator=p / new_rig.radius_mm))
+    obs = observations(moved, new_rig)
+    fit = solvers.fit_rotation(R, obs, new_rig.grid, new_rig.radius_mm, outlier_px=1e9, huber_px=1e9)
+    return fit.R_stator_from_rotor
+
+
+def test_pose_sensitivity_matches_a_refit_through_the_changed_camera():
+    """M d_theta (the rig term's linearisation) against the solver re-run with the rig changed by
+    d_theta: the same pixels through other cameras, another radius, another grid spacing."""
+    dual, traj, frames = _frames(1)
+    tr = Tracker(dual, RecoverConfig(window="full"), init_R=traj.R_stator_from_rotor[0])
+    from gridvision.window import Window
+    fs = {c.name: (frames[0][c.name], Window.full(c.width_px, c.height_px)) for c in dual.cameras}
+    cand = tr._solve_lsq(fs, traj.R_stator_from_rotor[0], {n: 3.0 for n in fs}, tracking=False)
+    assert cand.solved
+    R, lines = cand.est.R_stator_from_rotor, cand.lines
+    inl = np.ones(sum(len(lp) for _, lp in lines.values()), bool)
+    base = _perturbed_refit(dual, lines, R, inl, dual)      # the same solver without the Huber cut
+    model = RigModel(dataclasses.replace(dual, uncertainty=WORKSHOP))
+    M = model.sensitivity(base, lines, inl)
+    s1 = dual.sensors[0]
+    cam1 = dual.cameras[0]
+    changes = [
+        (8, 0.5, dataclasses.replace(s1, principal_point_px=(cam1.cx_px + 0.5, cam1.cy_px))),
+        (1, 0.2, dataclasses.replace(s1, mount_rotation_deg=(0.0, 0.2, 0.0))),
+        (5, 0.3, dataclasses.replace(s1, mount_offset_mm=(0.0, 0.0, 0.3))),
+        (6, 5.0, dataclasses.replace(s1, focal_px=(cam1.fx_px + 5.0, cam1.fy_px))),
+    ]
+    checked = 0
+    for col, delta, spec in changes:
+        new = dataclasses.replace(dual, sensors=(spec, *dual.sensors[1:]))
+        w_true = log_so3(base.T @ _perturbed_refit(dual, lines, base, inl, new))
+        w_pred = M[:, col] * delta
+        assert np.linalg.norm(w_true) > 1e-5
+        assert np.linalg.norm(w_pred - w_true) < 0.05 * np.linalg.norm(w_true), (col, w_pred, w_true)
+        checked += 1
+    # the sphere radius (column n_s * 15: a bigger ball, the cameras where they were, so their
+    # working distance shrinks) and the alpha spacing (n_s * 15 + 1)
+    n0 = len(dual.sensors) * 15
+    bigger = dataclasses.replace(dual, radius_mm=dual.radius_mm + 0.5, sensors=tuple(
+        dataclasses.replace(s, working_distance_mm=s.working_distance_mm - 0.5) for s in dual.sensors))
+    for col, delta, new in [(n0, 0.5, bigger),
+                            (n0 + 1, 1e-3, dataclasses.replace(dual, grid=dataclasses.replace(
+                                dual.grid, d_alpha_deg=dual.grid.d_alpha_deg * (1 + 1e-3))))]:
+        w_true = log_so3(base.T @ _perturbed_refit(dual, lines, base, inl, new))
+        w_pred = M[:, col] * delta
+        assert np.linalg.norm(w_pred - w_true) < 0.05 * np.linalg.norm(w_true) + 1e-7, (col, w_pred, w_true)
+        checked += 1
+    assert checked == 6
+    # the stator gauge adds its own sigma: a turn of the stator moves the pose by itself
+    g = RigModel(dataclasses.replace(dual, uncertainty=UncertaintySpec(**ZERO, stator_rotation_deg=0.1)))
+    assert g.term_rad(base, lines, inl, 5.0) == pytest.approx(math.radians(0.5), rel=1e-9)
+
+
+# --------------------------------------------------------------------------- the issue's case
+
+
+def _run(rig_true, traj, frames, rig_file, th):
+    from gridvision.evaluate import rotation_errors_deg
+    from gridvision.window import Window
+
+    tr = Tracker(rig_file, RecoverConfig(thresholds=th), init_R=traj.R_stator_from_rotor[0])
+    out = []
+    for i, fr in enumerate(frames):
+        fs = {c.name: (fr[c.name], Window.full(c.width_px, c.height_px)) for c in rig_file.cameras}
+        est = tr.step(fs, float(traj.t_s[i]))
+        err = float("nan") if est.R_stator_from_rotor is None else float(
+            rotation_errors_deg(est.R_stator_from_rotor[None], traj.R_stator_from_rotor[i][None])[0, 0])
+        out.append((est.status, err, est.protection_deg, est.reason))
+    return out
+
+
+def _shifted(rig, du, dv, unc):
+    ss = tuple(dataclasses.replace(s, principal_point_px=((s.width_px - 1) / 2 + du, (s.height_px - 1) / 2 + dv))
+               for s in rig.sensors)
+    return dataclasses.replace(rig, sensors=ss, uncertainty=unc)
+
+
+@pytest.mark.slow
+def test_principal_points_off_by_2_1_px_breach_only_an_exact_rig():
+    """Issue 19's first reproduction: both principal points (2, 1) px off in the rig file.  With
+    the residual test as loose as the issue's frames made it (its renderer's bias, here a 0.15 px
+    floor), an exact rig gives ok frames 0.36 deg off with a 0.02 deg protection level; the same
+    file stating its principal points to 2 px gives no ok frame beyond its protection level, and
+    a frame it rejects says to calibrate."""
+    dual, traj, frames = _frames(6)
+    th = dataclasses.replace(judge.Thresholds(), residual_floor_px=0.15)
+    exact = _run(dual, traj, frames, _shifted(dual, 2.0, 1.0, EXACT), th)
+    breaches = [r for r in exact if r[0] == "ok" and not r[1] <= r[2]]
+    assert len(breaches) >= 4 and all(0.3 < r[1] < 0.45 for r in breaches)
+    declared = _run(dual, traj, frames, _shifted(dual, 2.0, 1.0, UncertaintySpec(**{**ZERO, "principal_point_px": 2.0})),
+                    th)
+    assert not [r for r in declared if r[0] == "ok" and not r[1] <= r[2]]
+    assert all(r[0] != "ok" for r in declared) and "calibrate" in declared[-1][3]
+    # (1, 0.5) px off, stated to 0.5 px: the default thresholds keep the frames ok, within their bound
+    half = _run(dual, traj, frames, _shifted(dual, 1.0, 0.5, UncertaintySpec(**{**ZERO, "principal_point_px": 0.5})),
+                judge.Thresholds())
+    oks = [r for r in half if r[0] == "ok"]
+    assert len(oks) >= 4 and all(r[1] <= r[2] for r in oks) and all(r[1] > 0.15 for r in oks)
+
+
+def test_verdict_names_calibration_when_the_rig_term_dominates():
+    th = judge.Thresholds()
+    kw = dict(residual_px=0.01, scatter_px=0.01, sensors=[], codes="n/a", motion_rad=float("nan"),
+              motion_allowed_rad=float("nan"), identity_known=True, identity_why="", th=th)
+    s, why = judge.verdict(**kw, protection_rad_=math.radians(0.9), rig_rad_=math.radians(0.8))
+    assert s == "lost" and "calibrate" in why and "0.800 deg" in why
+    s, why = judge.verdict(**kw, protection_rad_=math.radians(0.9), rig_rad_=math.radians(0.1))
+    assert s == "lost" and "calibrate" not in why
+    assert judge.verdict(**kw, protection_rad_=math.radians(0.4), rig_rad_=math.radians(0.3))[0] == "ok"
+
+
+def test_hand_written_readme_rig_stays_exact_in_the_corpus():
+    assert hostile.readme_rig().uncertainty.exact
+    assert rig_from_mapping({"sensor": [{"name": "Q1"}]}, "x").uncertainty == WORKSHOP

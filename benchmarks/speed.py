@@ -1,7 +1,7 @@
 """One-core throughput of recovery and rendering, this implementation beside the previous one, in one run.
 
     python benchmarks/speed.py [--previous REV | --previous-src DIR] [--rounds 3] [--frames N]
-                               [--first-command] [--json out.json]
+                               [--first-command] [--rig-term] [--json out.json]
 
 Everything runs pinned to one CPU with one BLAS/OpenMP thread (``_onecore``).  The previous
 implementation is the package as it was at git revision ``REV`` (default: the last commit before
@@ -56,6 +56,16 @@ def _worker_track(data: str, out: str, repeats: int) -> dict:
 
     z = dict(np.load(data))
     rig = with_sensor_noise(preset("patent-dual"))
+    if os.environ.get("GV_SPEED_RIG_TERM"):
+        # --rig-term: a rig that states tight tolerances, so that every frame pays the rig term
+        # of its protection level (docs/protection.md) and the frames stay ok
+        import dataclasses
+
+        from gridvision.uncertainty import UncertaintySpec
+
+        rig = dataclasses.replace(rig, uncertainty=UncertaintySpec(
+            principal_point_px=0.1, focal_length_rel=1e-4, mount_rotation_deg=0.01, mount_offset_mm=0.01,
+            radius_mm=0.005, grid_line_mm=0.002))
     names = [c.name for c in rig.cameras]
     full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
     frames = [({n: (np.ascontiguousarray(z[n][i]), full[n]) for n in names}, float(t)) for i, t in enumerate(z["t_s"])]
@@ -199,6 +209,8 @@ def main(argv=None) -> int:
     ap.add_argument("--render-poses", type=int, default=400)
     ap.add_argument("--first-command", action="store_true", help="also time `gridvision demo` from an empty cache")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--rig-term", action="store_true",
+                    help="the current implementation tracks with a rig that states tolerances (the rig term's cost)")
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     _onecore.pin_to_one_core()
@@ -218,8 +230,9 @@ def main(argv=None) -> int:
         runs = {k: {"track": [], "render": []} for k in impls}
         for _ in range(args.rounds):
             for name, src in impls.items():
+                env = {"GV_SPEED_RIG_TERM": "1"} if args.rig_term and name == "current" else None
                 runs[name]["track"].append(_run_worker(src, ["track", str(data), str(tmp / f"poses-{name}.npz"),
-                                                             str(args.repeats)]))
+                                                             str(args.repeats)], env))
                 runs[name]["render"].append(_run_worker(src, ["render", str(args.render_poses), str(args.repeats)]))
         pa, pc = np.load(tmp / "poses-previous.npz"), np.load(tmp / "poses-current.npz")
         agree = {w: {"max_quaternion_difference": _quat_diff(pa[w], pc[w]),

@@ -18,7 +18,7 @@ from gridvision.tracking import RecoverConfig, Tracker, observations
 from gridvision.uncertainty import EXACT, WORKSHOP, UncertaintySpec
 
 ZERO = dict(principal_point_px=0.0, focal_length_rel=0.0, mount_rotation_deg=0.0, mount_offset_mm=0.0,
-            radius_mm=0.0, grid_spacing_rel=0.0)
+            radius_mm=0.0, grid_line_mm=0.0)
 
 
 def _frames(n=4, seed=2):
@@ -127,17 +127,35 @@ def test_pose_sensitivity_matches_a_refit_through_the_changed_camera():
         assert np.linalg.norm(w_pred - w_true) < 0.05 * np.linalg.norm(w_true), (col, w_pred, w_true)
         checked += 1
     # the sphere radius (column n_s * 15: a bigger ball, the cameras where they were, so their
-    # working distance shrinks) and the alpha spacing (n_s * 15 + 1)
+    # working distance shrinks)
     n0 = len(dual.sensors) * 15
     bigger = dataclasses.replace(dual, radius_mm=dual.radius_mm + 0.5, sensors=tuple(
         dataclasses.replace(s, working_distance_mm=s.working_distance_mm - 0.5) for s in dual.sensors))
-    for col, delta, new in [(n0, 0.5, bigger),
-                            (n0 + 1, 1e-3, dataclasses.replace(dual, grid=dataclasses.replace(
-                                dual.grid, d_alpha_deg=dual.grid.d_alpha_deg * (1 + 1e-3))))]:
-        w_true = log_so3(base.T @ _perturbed_refit(dual, lines, base, inl, new))
-        w_pred = M[:, col] * delta
-        assert np.linalg.norm(w_pred - w_true) < 0.05 * np.linalg.norm(w_true) + 1e-7, (col, w_pred, w_true)
-        checked += 1
+    w_true = log_so3(base.T @ _perturbed_refit(dual, lines, base, inl, bigger))
+    assert np.linalg.norm(M[:, n0] * 0.5 - w_true) < 0.05 * np.linalg.norm(w_true) + 1e-8, (M[:, n0] * 0.5, w_true)
+    # one printed line 0.05 mm off towards larger alpha: its points' images move there
+    M2, ML = model.sensitivity(base, lines, inl, with_lines=True)
+    assert np.allclose(M2, M)
+    fam0 = np.concatenate([lp.family for _, lp in lines.values()])
+    idx0 = np.concatenate([lp.index for _, lp in lines.values()])
+    k0 = int(np.bincount(idx0[fam0 == 0]).argmax())
+    keys = np.unique(fam0 * 100000 + idx0)
+    e_mm = 0.05
+    moved = {}
+    for name, (cam, lp) in lines.items():
+        sel = (lp.family == 0) & (lp.index == k0)
+        d = cam.intersect_sphere(lp.uv_px[sel])[0] @ base                 # rotor frame, mm
+        a = np.arctan2(np.hypot(d[:, 1], d[:, 2]), d[:, 0]) + e_mm / dual.radius_mm
+        b = np.arctan2(d[:, 2], d[:, 1])
+        d2 = dual.radius_mm * np.stack([np.cos(a), np.sin(a) * np.cos(b), np.sin(a) * np.sin(b)], -1)
+        uv = lp.uv_px.copy()
+        uv[sel] = cam.project(d2 @ base.T)[0]
+        moved[name] = (cam, dataclasses.replace(lp, uv_px=uv))
+    w_true = log_so3(base.T @ _perturbed_refit(dual, moved, base, inl, dual))
+    w_pred = ML[:, int(np.flatnonzero(keys == k0)[0])] * e_mm
+    assert np.linalg.norm(w_true) > 1e-6
+    assert np.linalg.norm(w_pred - w_true) < 0.05 * np.linalg.norm(w_true), (w_pred, w_true)
+    checked += 2
     assert checked == 6
     # the stator gauge adds its own sigma: a turn of the stator moves the pose by itself
     g = RigModel(dataclasses.replace(dual, uncertainty=UncertaintySpec(**ZERO, stator_rotation_deg=0.1)))
@@ -205,3 +223,62 @@ def test_verdict_names_calibration_when_the_rig_term_dominates():
 def test_hand_written_readme_rig_stays_exact_in_the_corpus():
     assert hostile.readme_rig().uncertainty.exact
     assert rig_from_mapping({"sensor": [{"name": "Q1"}]}, "x").uncertainty == WORKSHOP
+
+
+# --------------------------------------------------------------------------- calibrate's posterior
+
+
+class _Points:
+    """The fields of :class:`gridvision.extract.LinePoints` the rig term reads."""
+
+    def __init__(self, uv, family, index, mm_per_px):
+        self.uv_px, self.family, self.index, self.mm_per_px = uv, family, index, mm_per_px
+
+    def __len__(self):
+        return len(self.family)
+
+
+@pytest.mark.slow
+def test_calibrated_rig_carries_its_posterior_and_it_bounds_the_poses():
+    """calibrate's posterior, written as the calibrated rig's [uncertainty], bounds the error of
+    poses fitted through the calibrated rig (exact line points of the mis-built rig, so the
+    noise term is nil and only the rig term can hold the error); without --home the gauge's
+    sigma is what the nominal tolerances leave of the mean mounting."""
+    from test_calibrate import NOMINAL, TRUE, _poses, synthetic_association
+
+    from gridvision.calibrate import PARAMETERS, adjust, calibrated_rig
+    from gridvision.conventions import angle_between_rotations
+    from gridvision.uncertainty import posterior_uncertainty
+
+    R = _poses(24)
+    assoc = synthetic_association(TRUE, R)
+    params, _, sigma, _, _, _, (labels, cov) = adjust(NOMINAL, assoc, home=R[0], with_covariance=True)
+    assert "Q1.k3" not in labels and len(labels) == 2 * (len(PARAMETERS) - 1)
+    i = labels.index("Q2.cx")
+    assert math.sqrt(cov[i, i]) == pytest.approx(sigma["Q2"][PARAMETERS.index("cx")], rel=1e-9)
+    unc, gauge = posterior_uncertainty(NOMINAL, labels, cov, home_known=True)
+    assert gauge == 0.0 and unc.parameters == labels and not unc.exact
+    cal = dataclasses.replace(calibrated_rig(NOMINAL, params), uncertainty=unc)
+    model = RigModel(cal)
+    errs, terms = [], []
+    for f in range(len(R)):
+        lines, obs_lines = {}, {}
+        for s, cam in enumerate(cal.cameras):
+            sel = (assoc.frame == f) & (assoc.sensor == s)
+            lp = _Points(assoc.uv_px[sel], assoc.family[sel], assoc.index[sel], assoc.mm_per_px[sel])
+            lines[cam.spec.name] = (cam, lp)
+        n = sum(len(lp) for _, lp in lines.values())
+        d = np.concatenate([cam.intersect_sphere(lp.uv_px)[0] for cam, lp in lines.values()]) / cal.radius_mm
+        obs = solvers.LineObservations(d, np.concatenate([lp.family for _, lp in lines.values()]),
+                                       np.concatenate([lp.index for _, lp in lines.values()]),
+                                       np.concatenate([lp.mm_per_px for _, lp in lines.values()]),
+                                       np.concatenate([np.full(len(lp), s) for s, (_, lp) in enumerate(lines.values())]))
+        Rf = solvers.fit_rotation(R[f], obs, cal.grid, cal.radius_mm).R_stator_from_rotor
+        errs.append(math.degrees(angle_between_rotations(Rf, R[f])))
+        terms.append(math.degrees(model.term_rad(Rf, lines, np.ones(n, bool), 5.0)))
+    errs, terms = np.array(errs), np.array(terms)
+    assert np.all(errs <= terms) and terms.max() < 0.5, (errs.max(), terms.min(), terms.max())
+    # the nominal rig (exact, so workshop tolerances are taken): hypot(0.5 deg, 5 px / f) / sqrt(2)
+    f_px = min(NOMINAL.cameras[0].fx_px, NOMINAL.cameras[0].fy_px)
+    _, g = posterior_uncertainty(NOMINAL, labels, cov, home_known=False)
+    assert g == pytest.approx(math.hypot(0.5, math.degrees(5.0 / f_px)) / math.sqrt(2), rel=1e-9)

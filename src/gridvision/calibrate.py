@@ -288,7 +288,7 @@ def thin(assoc: Association, per_sensor_frame: int = 48, seed: int = 0) -> Assoc
 
 
 def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tuple[str, ...] = ("k3",),
-           iterations: int = 40, huber_px: float = 0.3, verbose: int = 0):
+           iterations: int = 40, huber_px: float = 0.3, verbose: int = 0, with_covariance: bool = False):
     """Bundle adjustment of every sensor's parameters and every frame's pose (module docstring).
 
     Levenberg-Marquardt on the normal equations with the poses eliminated frame by frame (the
@@ -301,7 +301,9 @@ def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tu
 
     Returns (sensor_params dict name -> (15,) in :data:`PARAMETERS` units, poses (m, 3, 3),
     sigma dict name -> (15,) 1-sigma, prior_share dict name -> (15,) posterior over prior sigma,
-    residuals_px (n,) after, iterations run).
+    residuals_px (n,) after, iterations run); with ``with_covariance`` a seventh element: the
+    posterior covariance of the adjusted parameters, ``(names SENSOR.PARAM, (n_c, n_c) array)``
+    in :data:`PARAMETERS` units (the gauge rows included: it does not hold the gauge's freedom).
     """
     unknown = [f for f in fix if f not in PARAMETERS]
     if unknown:
@@ -421,8 +423,10 @@ def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tu
     S = A_data - np.einsum("fck,fdk->cd", BD, B) + np.diag(1.0 / sig_prior**2) + G.T @ G
     scale = max(1.4826 * np.median(np.abs(r)) / _NOISE_PX, 1e-3)
     try:
-        sd = np.sqrt(np.clip(np.diag(np.linalg.inv(S)), 0, None))
+        S_inv = np.linalg.inv(S)
+        sd = np.sqrt(np.clip(np.diag(S_inv), 0, None))
     except np.linalg.LinAlgError:
+        S_inv = np.full((n_c, n_c), np.inf)
         sd = np.full(n_c, np.inf)
     sigma = np.zeros(n_s * n_p)
     share = np.full(n_s * n_p, np.nan)
@@ -430,8 +434,12 @@ def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tu
     share[free] = sd / sig_prior
     x = camera_x(c)
     names = [cam.name for cam in cams]
-    return ({n: x[s] for s, n in enumerate(names)}, Rf, {n: sigma.reshape(n_s, n_p)[s] for s, n in enumerate(names)},
-            {n: share.reshape(n_s, n_p)[s] for s, n in enumerate(names)}, r, it)
+    out = ({n: x[s] for s, n in enumerate(names)}, Rf, {n: sigma.reshape(n_s, n_p)[s] for s, n in enumerate(names)},
+           {n: share.reshape(n_s, n_p)[s] for s, n in enumerate(names)}, r, it)
+    if with_covariance:
+        labels = tuple(f"{names[j // n_p]}.{PARAMETERS[j % n_p]}" for j in free)
+        out = out + ((labels, S_inv * scale**2),)
+    return out
 
 
 # --------------------------------------------------------------------------- whole run
@@ -501,13 +509,19 @@ def calibrate(rig: Rig, frames_factory, home: np.ndarray | None = None, fix: tup
     assoc0 = assoc = assoc_with(rig, "associate (nominal rig)")
     before = _residuals_for(rig, assoc0)
     cur, sigma, share = rig, {}, {}
+    post = ((), np.zeros((0, 0)))
     params = {c.name: _sensor_params(c) for c in rig.cameras}
     for p in range(passes):
         if p > 0:
             assoc = assoc_with(cur, f"associate (pass {p + 1})")
-        params, _, sigma, share, _, _ = adjust(rig, thin(subset_frames(assoc, max_frames), points_per_frame),
-                                               home=home, fix=fix, verbose=verbose)
+        params, _, sigma, share, _, _, post = adjust(rig, thin(subset_frames(assoc, max_frames), points_per_frame),
+                                                     home=home, fix=fix, verbose=verbose, with_covariance=True)
         cur = calibrated_rig(rig, params)
+    # the posterior, and what the gauge leaves unknown, become the calibrated rig's [uncertainty]
+    from .uncertainty import posterior_uncertainty
+
+    unc, gauge_deg = posterior_uncertainty(rig, post[0], post[1], home is not None)
+    cur = dataclasses.replace(cur, uncertainty=unc)
     final = assoc_with(cur, "associate (calibrated rig)")
     after = _residuals_for(cur, final)
     names = [c.name for c in rig.cameras]
@@ -517,7 +531,8 @@ def calibrate(rig: Rig, frames_factory, home: np.ndarray | None = None, fix: tup
              if home is not None else
              "mean mounting: the stator frame is the nominal one turned so that the sensors' mean mounting rotation "
              "is zero; it differs from the true stator frame by the true mean mounting rotation, which images cannot "
-             "show (give --home to fix it by a known first pose)")
+             f"show (1-sigma {gauge_deg:.3g} deg per axis from the nominal rig's tolerances, written as [uncertainty] "
+             "stator_rotation_deg; give --home to fix it by a known first pose)")
     return Calibration(cur, {n: dict(zip(PARAMETERS, params[n])) for n in names},
                        {n: dict(zip(PARAMETERS, sigma[n])) for n in names},
                        {n: dict(zip(PARAMETERS, x_nom[n])) for n in names},

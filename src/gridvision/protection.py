@@ -16,7 +16,10 @@ rig error within k sigma in every direction (Mahalanobis radius k).
 
 theta per sensor: :data:`gridvision.uncertainty.SENSOR_PARAMETERS` (mounting rotation deg and
 offset mm in the nominal camera frame, fx fy cx cy px, distortion); for the rig: the sphere
-radius (mm) and the relative scale of d_alpha and of d_beta.  J_theta and J_w are forward
+radius (mm, the cameras staying where they are).  The print: every line seen is off by its own
+``grid_line_mm`` across itself, independently, which moves its points' residuals by
++e / mm_per_px; their effect adds ``sigma^2 sum_L M_L M_L^T`` (M_L the pose change per mm of
+line L) to the pose covariance.  J_theta and J_w are forward
 differences of the residual through the camera model of :mod:`gridvision.calibrate` (the same
 model as :class:`gridvision.camera.Camera`), all perturbations of one sensor in one batched
 evaluation.  Exact rigs cost nothing (:func:`rig_model` returns None).
@@ -53,16 +56,16 @@ def rig_covariance(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
     """The rig's parameter covariance: ``(cov (n_s * 15 + 3, n_s * 15 + 3), stator (3, 3))``.
 
     Rows: each sensor's 15 parameters in :data:`SENSOR_PARAMETERS` order (rig order of the
-    sensors), then radius (mm), d_alpha scale, d_beta scale (relative).  The scalar sigmas of
+    sensors), then the radius (mm).  The scalar sigmas of
     ``[uncertainty]`` give a diagonal; the rows a ``covariance`` names are replaced by it (its
     cross terms included).  ``stator``: covariance (rad^2) of a turn of the stator frame."""
     u = rig.uncertainty
     n_s = len(rig.sensors)
-    n = n_s * _N_P + 3
+    n = n_s * _N_P + 1
     if u.exact:
         return np.zeros((n, n)), np.zeros((3, 3))
     sig = np.concatenate([u.sensor_sigma(c.fx_px, c.fy_px) for c in rig.cameras]
-                         + [np.array([u.radius_mm, u.grid_spacing_rel, u.grid_spacing_rel])])
+                         + [np.array([u.radius_mm])])
     cov = np.diag(sig ** 2)
     if u.parameters:
         names = [c.spec.name for c in rig.cameras]
@@ -91,7 +94,7 @@ class RigModel:
         # parameters (of any sensor) with some variance: only these are differentiated
         per = var[:len(self.names) * _N_P].reshape(len(self.names), _N_P)
         self.cam_cols = np.flatnonzero((per > 0).any(axis=0))
-        self.rig_cols = np.flatnonzero(var[len(self.names) * _N_P:] > 0)
+        self.line_var_mm2 = 0.0 if rig.uncertainty.exact else rig.uncertainty.grid_line_mm ** 2
         self._model = _CameraModel
 
     def _sphere_dirs(self, name: str, uv: np.ndarray, xs: np.ndarray, radius: np.ndarray) -> np.ndarray:
@@ -125,25 +128,27 @@ class RigModel:
         """The rig term (rad) of the pose ``R`` (R_stator_from_rotor) fitted to ``lines``
         (sensor name -> (camera, :class:`gridvision.extract.LinePoints`), stacked in this order
         as :func:`gridvision.tracking.observations` stacks them) over ``inlier`` (n,) bool:
-        ``k sqrt(lambda_max(R M Sigma M^T R^T + Sigma_stator))``; inf without points."""
-        M = self.sensitivity(R, lines, inlier)
-        if M is None:
+        ``k sqrt(lambda_max(R (M Sigma M^T + s_line^2 ML ML^T) R^T + Sigma_stator))``; inf
+        without points."""
+        sens = self.sensitivity(R, lines, inlier, with_lines=True)
+        if sens is None:
             return float("inf")
-        S = R @ (M @ self.cov @ M.T) @ R.T + self.stator_cov
+        M, ML = sens
+        S = R @ (M @ self.cov @ M.T + self.line_var_mm2 * ML @ ML.T) @ R.T + self.stator_cov
         lam = float(np.linalg.eigvalsh(0.5 * (S + S.T))[-1])
         return k * math.sqrt(max(lam, 0.0))
 
-    def sensitivity(self, R: np.ndarray, lines: dict, inlier: np.ndarray) -> np.ndarray | None:
+    def sensitivity(self, R: np.ndarray, lines: dict, inlier: np.ndarray, with_lines: bool = False):
         """M (3, n_theta): the rotor-frame pose change ``R <- R exp(M d_theta)`` of a rig error
         d_theta (rows of :func:`rig_covariance`; columns without variance are 0), None when no
-        point or a singular fit.  Arguments as :meth:`term_rad`."""
+        point or a singular fit.  With ``with_lines`` also ML (3, n_lines): the pose change per mm
+        of print offset of each line seen (keys: family, index).  Arguments as :meth:`term_rad`."""
         g = self.rig.grid
         da0, db0 = math.radians(g.d_alpha_deg), math.radians(g.d_beta_deg)
         R1 = float(self.rig.radius_mm)
         n_cam = len(self.cam_cols)
-        n_rig = len(self.rig_cols)
         # evaluations per sensor: 0 nominal, 1..n_cam camera columns, then radius, then 3 poses
-        rows_w, rows_t, col_ids = [], [], None
+        rows_w, rows_t, rows_l = [], [], []
         start = 0
         for name, (_, lp) in lines.items():
             n = len(lp)
@@ -176,26 +181,34 @@ class RigModel:
             r_all = resid(a, b, da0, db0)                                    # (E + 3, n)
             r0 = r_all[0]
             Jw = ((r_all[-3:] - r0) / _STEP_POSE_RAD).T                      # (n, 3)
-            # the rig's columns: each sensor's own camera columns, then radius and the scales
+            # the rig's columns: each sensor's own camera columns, then the radius
             Jc = np.zeros((len(uv), len(self.names) * _N_P))
             s = self.names.index(name)
             for j, c in enumerate(self.cam_cols):
                 Jc[:, s * _N_P + c] = (r_all[1 + j] - r0) / _STEPS[c]
-            Jr = np.zeros((len(uv), 3))
-            Jr[:, 0] = (r_all[1 + n_cam] - r0) / _STEP_RADIUS_MM
-            if n_rig:
-                Jr[:, 1] = (resid(a[0], b[0], da0 * (1 + _STEP_SCALE), db0) - r0) / _STEP_SCALE
-                Jr[:, 2] = (resid(a[0], b[0], da0, db0 * (1 + _STEP_SCALE)) - r0) / _STEP_SCALE
+            Jr = ((r_all[1 + n_cam] - r0) / _STEP_RADIUS_MM)[:, None]
             rows_w.append(Jw)
             rows_t.append(np.concatenate([Jc, Jr], axis=1))
+            # a line printed e mm off (towards larger alpha, or beta) moves the residuals of its
+            # points, read against the nominal grid, by +e / mm_per_px
+            rows_l.append((fam * 100000 + idx, 1.0 / mmpp))
         if not rows_w:
             return None
         Jw = np.concatenate(rows_w)
         Jt = np.concatenate(rows_t)
         try:
-            return -np.linalg.solve(Jw.T @ Jw, Jw.T @ Jt)                    # (3, n_theta)
+            Hinv = np.linalg.inv(Jw.T @ Jw)
         except np.linalg.LinAlgError:
             return None
+        M = -Hinv @ (Jw.T @ Jt)                                              # (3, n_theta)
+        if not with_lines:
+            return M
+        key = np.concatenate([k_ for k_, _ in rows_l])
+        col = np.concatenate([c_ for _, c_ in rows_l])
+        uniq, which = np.unique(key, return_inverse=True)
+        G = np.zeros((len(uniq), 3))
+        np.add.at(G, which, Jw * col[:, None])                              # J_w^T J_line, per line
+        return M, -Hinv @ G.T
 
 
 def rig_model(rig: Rig) -> RigModel | None:

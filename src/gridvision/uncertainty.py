@@ -26,7 +26,7 @@ import numpy as np
 
 from ._config import param
 
-__all__ = ["UncertaintySpec", "WORKSHOP", "EXACT", "SENSOR_PARAMETERS"]
+__all__ = ["UncertaintySpec", "WORKSHOP", "EXACT", "SENSOR_PARAMETERS", "posterior_uncertainty"]
 
 #: per-sensor parameters a covariance may name (the order and units of
 #: :data:`gridvision.calibrate.PARAMETERS`, repeated here so that rig loading needs no solver)
@@ -57,10 +57,10 @@ class UncertaintySpec:
     radius_mm: float = param(0.02, unit="mm", range=(0.0, 100.0),
                              doc="1-sigma of the sphere radius. Workshop: a turned and printed "
                                  "ball, +-0.06 mm (3 sigma)")
-    grid_spacing_rel: float = param(0.001, range=(0.0, 0.1),
-                                    doc="1-sigma of the printed grid's line spacing (d_alpha and "
-                                        "d_beta each), relative. Workshop: a print or wrap scaled "
-                                        "+-0.3 % (3 sigma)")
+    grid_line_mm: float = param(0.02, unit="mm", range=(0.0, 10.0),
+                                doc="1-sigma of each printed line's position on the sphere, across the "
+                                    "line, independent from line to line. Workshop: a laser-marked or "
+                                    "pad-printed grid, +-0.06 mm (3 sigma)")
     stator_rotation_deg: float = param(0.0, unit="deg", range=(0.0, 30.0),
                                        doc="1-sigma, per axis, of a turn of the whole stator frame "
                                            "that images cannot show: calibrate without --home "
@@ -113,3 +113,31 @@ class UncertaintySpec:
 WORKSHOP = UncertaintySpec()
 #: the uncertainty of rigs that are their renders' truth
 EXACT = UncertaintySpec(exact=True)
+
+
+def posterior_uncertainty(nominal, labels, cov, home_known: bool) -> tuple[UncertaintySpec, float]:
+    """The ``[uncertainty]`` of a calibrated rig, and the gauge's 1-sigma (deg).
+
+    ``labels`` / ``cov``: the bundle adjustment's posterior over the parameters it adjusted
+    (:func:`gridvision.calibrate.adjust`).  Parameters it did not adjust (held ones, the radius,
+    the grid print) keep the nominal rig's scalar sigmas (workshop tolerances when the nominal
+    rig says it is exact: a rig being calibrated is not).  Without a known first pose the
+    adjustment holds the sensors' mean mounting rotation at zero, so the calibrated stator frame
+    is off the true one by the true mean mounting error: per axis the mounting rotation's sigma
+    and the principal point's (as an angle, sigma / f) over sqrt(number of sensors), written as
+    ``stator_rotation_deg``; with ``home`` it is 0."""
+    import dataclasses
+
+    base = WORKSHOP if nominal.uncertainty.exact else nominal.uncertainty
+    cams = nominal.cameras
+    f_px = float(np.mean([min(c.fx_px, c.fy_px) for c in cams]))
+    gauge = 0.0 if home_known else float(np.hypot(base.mount_rotation_deg,
+                                                  np.degrees(base.principal_point_px / f_px)) / np.sqrt(len(cams)))
+    c = np.asarray(cov, float)
+    ok = np.isfinite(c).all(axis=1) & np.isfinite(c).all(axis=0)
+    keep = [i for i in range(len(labels)) if ok[i]]
+    c = c[np.ix_(keep, keep)]
+    c = 0.5 * (c + c.T)
+    unc = dataclasses.replace(base, exact=False, stator_rotation_deg=min(gauge, 30.0),
+                              parameters=tuple(labels[i] for i in keep), covariance=tuple(map(tuple, c)))
+    return unc, gauge

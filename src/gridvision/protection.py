@@ -96,32 +96,46 @@ class RigModel:
         self.cam_cols = np.flatnonzero((per > 0).any(axis=0))
         self.line_var_mm2 = 0.0 if rig.uncertainty.exact else rig.uncertainty.grid_line_mm ** 2
         self._model = _CameraModel
-
-    def _sphere_dirs(self, name: str, uv: np.ndarray, xs: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        """Unit stator directions (P, n, 3) of pixels ``uv`` (n, 2) through P parameter vectors
-        ``xs`` (P, 15) and radii (P,): the camera model of :class:`gridvision.calibrate._CameraModel`
-        batched over P (distortion, when a vector carries any, one vector at a time)."""
-        cam = self.cams[name]
-        out = np.empty((len(xs), len(uv), 3))
-        plain = ~np.any(xs[:, 10:] != 0.0, axis=1)
-        if plain.any():
-            P = np.flatnonzero(plain)
-            x = xs[P]
+        # the perturbed parameter vectors are the same every frame: per sensor, evaluation 0 is
+        # the nominal camera, 1..n_cam one uncertain parameter stepped each, the last the radius
+        n_cam = len(self.cam_cols)
+        self._pert = {}
+        for name in self.names:
+            cam, x0 = self.cams[name], self.x_nom[name]
+            xs = np.repeat(x0[None], 1 + n_cam + 1, axis=0)
+            for j, c in enumerate(self.cam_cols):
+                xs[1 + j, c] += _STEPS[c]
+            radius = np.full(len(xs), float(rig.radius_mm))
+            radius[-1] += _STEP_RADIUS_MM
             Rn = cam.R_stator_from_nominal_cam
-            Rm = np.stack([Rn @ exp_so3(np.deg2rad(v)) for v in x[:, 0:3]])
+            Rm = np.stack([Rn @ exp_so3(np.deg2rad(v)) for v in xs[:, 0:3]])
             q = cam.center_stator_mm - Rn @ np.asarray(cam.spec.mount_offset_mm, float)
-            C = q[None] + x[:, 3:6] @ Rn.T                                   # (P, 3)
+            C = q[None] + xs[:, 3:6] @ Rn.T
+            plain = ~np.any(xs[:, 10:] != 0.0, axis=1)
+            self._pert[name] = (xs, radius, Rm, C, (C * C).sum(1) - radius ** 2, plain)
+        self._w_steps = [exp_so3(_STEP_POSE_RAD * e) for e in np.eye(3)]
+
+    def _sphere_dirs(self, name: str, uv: np.ndarray) -> np.ndarray:
+        """Unit stator directions (E, n, 3) of pixels ``uv`` (n, 2) through the E perturbed
+        cameras of this sensor: the camera model of :class:`gridvision.calibrate._CameraModel`
+        batched over E (a camera with distortion, one at a time)."""
+        xs, radius, Rm, C, cc, plain = self._pert[name]
+        out = np.empty((len(xs), len(uv), 3))
+        if plain.any():
+            P = np.flatnonzero(plain) if not plain.all() else slice(None)
+            x = xs[P]
             xy0 = (uv[None, :, 0] - x[:, 8, None]) / x[:, 6, None]
             xy1 = (uv[None, :, 1] - x[:, 9, None]) / x[:, 7, None]
-            d = (xy0[..., None] * Rm[:, None, :, 0] + xy1[..., None] * Rm[:, None, :, 1] + Rm[:, None, :, 2])
-            d /= np.linalg.norm(d, axis=2, keepdims=True)
-            b = np.einsum("pnk,pk->pn", d, C)
-            r = radius[P]
-            disc = b * b - (np.einsum("pk,pk->p", C, C) - r * r)[:, None]
-            t = -b - np.sqrt(np.maximum(disc, 0.0))
-            out[P] = (C[:, None, :] + t[..., None] * d) / r[:, None, None]
+            Rp = Rm[P]
+            d = (xy0[..., None] * Rp[:, None, :, 0] + xy1[..., None] * Rp[:, None, :, 1] + Rp[:, None, :, 2])
+            d /= np.sqrt((d * d).sum(axis=2, keepdims=True))
+            Cp = C[P]
+            bb = (d * Cp[:, None, :]).sum(axis=2)
+            disc = bb * bb - cc[P][:, None]
+            t = -bb - np.sqrt(np.maximum(disc, 0.0))
+            out[P] = (Cp[:, None, :] + t[..., None] * d) / radius[P][:, None, None]
         for p in np.flatnonzero(~plain):
-            out[p] = self._model(cam, xs[p]).sphere_points(uv, float(radius[p])) / float(radius[p])
+            out[p] = self._model(self.cams[name], xs[p]).sphere_points(uv, float(radius[p])) / float(radius[p])
         return out
 
     def term_rad(self, R: np.ndarray, lines: dict, inlier: np.ndarray, k: float) -> float:
@@ -158,16 +172,10 @@ class RigModel:
                 continue
             uv = lp.uv_px[sel]
             fam, idx, mmpp = lp.family[sel], lp.index[sel], lp.mm_per_px[sel]
-            x0 = self.x_nom[name]
-            xs = np.repeat(x0[None], 1 + n_cam + 1, axis=0)
-            for j, c in enumerate(self.cam_cols):
-                xs[1 + j, c] += _STEPS[c]
-            radius = np.full(len(xs), R1)
-            radius[-1] += _STEP_RADIUS_MM
-            p = self._sphere_dirs(name, uv, xs, radius)                     # (E, n, 3) stator
+            p = self._sphere_dirs(name, uv)                                  # (E, n, 3) stator
             p_rot = p @ R                                                    # rows: R^T p
             # the pose perturbations R exp(w): p_rot <- exp(w)^T p_rot
-            p_w = np.stack([p_rot[0] @ exp_so3(_STEP_POSE_RAD * e) for e in np.eye(3)])
+            p_w = np.stack([p_rot[0] @ W for W in self._w_steps])
             allp = np.concatenate([p_rot, p_w])                              # (E + 3, n, 3)
             a = np.arctan2(np.hypot(allp[..., 1], allp[..., 2]), allp[..., 0])
             b = np.arctan2(allp[..., 2], allp[..., 1])

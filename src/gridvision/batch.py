@@ -218,7 +218,7 @@ def _stitched(est: PoseEstimate, S: np.ndarray, rig: Rig) -> PoseEstimate:
 
     R = est.R_stator_from_rotor @ S
     return dataclasses.replace(est, R_stator_from_rotor=R, status="ok", reason="", spin_ambiguity_deg=0.0,
-                               identity="continuity",
+                               symmetry="", identity="continuity",
                                elements={c.name: element_of_centre(rig, c, R) for c in rig.cameras
                                          if c.name in est.elements})
 
@@ -235,7 +235,7 @@ class RecoverSummary:
 def pose_columns(rig: Rig) -> list[str]:
     """The poses CSV's columns for ``rig`` (every column and unit in ``docs/schema.md``)."""
     cols = ["frame", "t_s", "status", "reason", *gio.TRUTH_COLUMNS[2:15], "protection_deg", "residual_px",
-            "std_x_deg", "std_y_deg", "std_z_deg", "spin_ambiguity_deg", "solver", "identity"]
+            "std_x_deg", "std_y_deg", "std_z_deg", "spin_ambiguity_deg", "symmetry", "solver", "identity"]
     for c in rig.cameras:
         cols += [f"points_{c.name}", f"nodes_{c.name}", f"window_{c.name}", f"element_{c.name}",
                  f"readout_fps_{c.name}"]
@@ -247,7 +247,8 @@ def _row(rig: Rig, frame: int, t: float, est: PoseEstimate, pose: dict | None = 
     caller converted a chunk's rotations at once (a rotation at a time costs about 0.6 ms)."""
     row = {"frame": frame, "t_s": f"{t:.9g}", "status": est.status, "reason": est.reason,
            "residual_px": "" if not np.isfinite(est.residual_px) else f"{est.residual_px:.4f}",
-           "spin_ambiguity_deg": f"{est.spin_ambiguity_deg:g}", "solver": est.solver, "identity": est.identity,
+           "spin_ambiguity_deg": f"{est.spin_ambiguity_deg:g}", "symmetry": est.symmetry, "solver": est.solver,
+           "identity": est.identity,
            "protection_deg": f"{est.protection_deg:.6f}" if np.isfinite(est.protection_deg) else ""}
     if est.R_stator_from_rotor is not None:
         r = pose if pose is not None else gio.truth_rows(np.array([t]), est.R_stator_from_rotor[None])[0]

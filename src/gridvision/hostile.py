@@ -50,6 +50,7 @@ from . import conventions as cv
 from . import io as gio
 from .rig import CodingSpec, Rig, preset, rig_from_mapping, rig_to_toml, with_sensor_noise
 from .trajectory import constant_rate, random_cone
+from .symmetry import error_modulo_deg
 from .uncertainty import EXACT
 from .window import Window
 
@@ -802,6 +803,14 @@ class FrameOutcome:
     error_deg: float
     protection_deg: float
     err4: tuple = (float("nan"),) * 4
+    symmetry: str = ""
+    set_error_deg: float = float("nan")   # ambiguous: error modulo the set its row names
+
+    @property
+    def wrong_ambiguous(self) -> bool:
+        """An ``ambiguous`` frame whose error modulo the symmetry set it names is not within its
+        protection level (issue 19: ``ambiguous`` is a promise too)."""
+        return self.status == "ambiguous" and not (self.set_error_deg <= self.protection_deg)
 
     @property
     def wrong_ok(self) -> bool:
@@ -892,5 +901,8 @@ def run_in_memory(case: Case) -> CaseRun:
                 err4 = tuple(float(x) for x in e)
             elif spin_only:
                 err4 = tuple(float(x) for x in rotation_errors_deg(R[None], case.truth_R[i][None], sym)[0])
-        out.append(FrameOutcome(i, est.status, reason, err, float(est.protection_deg), err4))
+        set_err = float("nan")
+        if est.status == "ambiguous" and R is not None:
+            set_err = error_modulo_deg(R, case.truth_R[i], est.symmetry, rig.grid, rig.cameras[0].q_stator)
+        out.append(FrameOutcome(i, est.status, reason, err, float(est.protection_deg), err4, est.symmetry, set_err))
     return CaseRun(case, out, time.perf_counter() - t0)

@@ -46,7 +46,7 @@ import numpy as np
 from . import _kernels as _k
 
 __all__ = ["Thresholds", "Evidence", "local_scatter_px", "edge_scatter_px", "protection_rad", "sensor_disagreement_rad",
-           "sensor_evidence_rad", "code_verdict", "motion_allowance_rad", "verdict"]
+           "sensor_evidence_rad", "code_verdict", "motion_allowance_rad", "verdict", "ambiguous_evidence_fault"]
 
 
 @dataclass(frozen=True)
@@ -132,6 +132,10 @@ class Thresholds:
     acquire_score_slack: float = 0.02
     acquire_refine_factor: float = 2.0
     acquire_refine_slack: float = 0.05
+    #: an ambiguous frame promises its pose modulo a named symmetry set, so it needs the evidence
+    #: an ok frame has: at least this many grid nodes (line crossings) in all, which pin the
+    #: pose across both line families (29 line points and no node left a frame 60 deg off)
+    ambiguous_min_nodes: int = 4
 
 
 @dataclass(frozen=True)
@@ -325,3 +329,20 @@ def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str,
     if not identity_known:
         return "ambiguous", identity_why
     return "ok", ""
+
+
+def ambiguous_evidence_fault(points: dict, nodes: dict, scatter_px: float, th: Thresholds) -> str:
+    """Why a frame whose identity alone is unsettled may still not be ``ambiguous`` ('' when it
+    may): its residual must have been judged against the scatter the image shows (not the floor
+    alone), and it needs :attr:`Thresholds.ambiguous_min_nodes` nodes and twice the least line
+    points of a fit (``min_sensor_points`` per sensor that counts)."""
+    n_pts = int(sum(points.values())) if points else 0
+    n_nodes = int(sum(nodes.values())) if nodes else 0
+    if n_nodes < th.ambiguous_min_nodes or n_pts < 2 * th.min_sensor_points:
+        return (f"identity not settled and too little evidence to name what the pose is right modulo: "
+                f"{n_pts} line points, {n_nodes} nodes (an ambiguous frame needs {th.ambiguous_min_nodes} nodes "
+                f"and {2 * th.min_sensor_points} points)")
+    if not math.isfinite(scatter_px):
+        return ("identity not settled, and no grid edge had enough points to show the image's scatter: "
+                "the residual is not evidence enough for an ambiguous pose")
+    return ""

@@ -59,6 +59,7 @@ from .judge import Evidence, Thresholds
 from .optics import cell_px, line_width_px, search_radius_px
 from .protection import rig_model
 from .rig import Rig
+from .symmetry import symmetry_label
 from .window import Window
 
 __all__ = ["RecoverConfig", "PoseEstimate", "Tracker", "search_radius_px", "choose_window",
@@ -118,6 +119,7 @@ class PoseEstimate:
     protection_deg: float = float("nan")            # ok frames: bound on the total rotation error (deg)
     identity: str = ""
     evidence: Evidence | None = None
+    symmetry: str = ""              # ambiguous: the set the pose is right modulo (gridvision.symmetry)
 
     @property
     def rotation(self):
@@ -307,6 +309,7 @@ class Tracker:
         self._search_memo: tuple = (None, None)    # (frame interval, search radius per sensor)
         self._ref_memo: tuple | None = None        # the last _reference and what it was of
         self._rig_model = rig_model(rig)           # the rig file's uncertainty (None: exact rig)
+        self._amb_run = 0                          # ambiguous frames running (alpha cells it may slip)
 
     # ------------------------------------------------------------------ predict
     def predict(self, t_s: float) -> np.ndarray | None:
@@ -600,15 +603,21 @@ class Tracker:
                             tuple((n, math.degrees(d), math.degrees(a)) for n, d, a in sensors),
                             codes, math.degrees(motion), math.degrees(allowed), ident if known else "",
                             continuous, math.degrees(rig_pl))
-        amb = 0.0
+        amb, sym_set = 0.0, ""
         if status == "ambiguous":
             amb = cand.ambiguity_deg or self._ambiguity or grid.d_beta_deg
+            # a promise too: only with the evidence an ok frame needs, identity apart
+            weak = judge.ambiguous_evidence_fault(est.points, est.nodes, scatter, th)
+            if weak:
+                status, reason, amb = "lost", weak, 0.0
+            else:
+                sym_set = symmetry_label(reason, amb, grid, self._amb_run + 1 if cand.source == "track" else 1)
         usable = status in ("ok", "ambiguous")
         return PoseEstimate(status=status, reason=reason, R_stator_from_rotor=R if usable else None,
                             residual_px=est.residual_px, std_deg=est.std_deg, points=est.points, nodes=est.nodes,
                             windows=est.windows, elements=est.elements, spin_ambiguity_deg=amb, solver=est.solver,
                             protection_deg=math.degrees(pl) if usable else float("nan"),
-                            identity=ident if known else "", evidence=evidence)
+                            identity=ident if known else "", evidence=evidence, symmetry=sym_set)
 
     def _reference(self, hist: list, t_s: float):
         """The pose ``hist`` predicts at t_s, with what the motion bound needs: (R_pred, dt,
@@ -705,8 +714,10 @@ class Tracker:
             self._identity = est.identity
             self._codes = cand.codes_acc
             self._ambiguity, self._why = 0.0, ""
+            self._amb_run = 0
             self._elements = dict(est.elements)
         elif est.status == "ambiguous":
+            self._amb_run = self._amb_run + 1 if cand.source == "track" else 1
             if cand.source != "track":
                 self._follow = []
             self._follow = (self._follow + [(t_s, est.R_stator_from_rotor)])[-2:]

@@ -58,7 +58,9 @@ __all__ = ["CLASSES", "FILE_CLASSES", "Expect", "Case", "FrameOutcome", "CaseRun
            "recover_args", "run_in_memory", "readme_rig", "clear_caches", "WRONG_OK_DEG"]
 
 CLASSES = ("control", "bad-file", "occlusion", "saturation", "useless", "defocus", "corruption", "teleport",
-           "wrong-start", "wrong-rig", "issue")
+           "wrong-start", "wrong-rig", "issue",
+           # issue 19 (gridvision.hostile19)
+           "rig-tolerance", "rig-beyond", "ambiguous", "weak-no-start")
 #: classes that only make sense through files (the bench's in-memory run skips them)
 FILE_CLASSES = ("bad-file",)
 #: the error above which an ``ok`` frame is "a wrong answer that looks right" (bench, tests)
@@ -111,6 +113,9 @@ class Expect:
     reason_names: tuple[tuple[int, str], ...] = ()
     modulo_spin_deg: float = 0.0
     csv_required: bool = True
+    #: False: the rig file is off beyond the tolerance it states, so an ok frame beyond its
+    #: protection level breaks no promise (counted by the bench, not a violation)
+    promise: bool = True
 
     def describe(self) -> list[str]:
         """The expectation in words (for reports)."""
@@ -139,7 +144,10 @@ class Expect:
             if o.status == "ok" and not np.isfinite(o.protection_deg):
                 bad.append(f"frame {o.frame}: ok without a finite protection_deg (error {o.error_deg:.4g} deg; "
                            f"reason {o.reason!r})")
-            elif o.wrong_ok:
+            elif o.wrong_ambiguous:
+                bad.append(f"frame {o.frame}: ambiguous {o.set_error_deg:.4g} deg from the truth modulo its set "
+                           f"{o.symmetry!r}, protection {o.protection_deg:.4g} deg (reason {o.reason!r})")
+            elif o.wrong_ok and self.promise:
                 bad.append(f"frame {o.frame}: ok {o.error_deg:.4g} deg from the truth, protection "
                            f"{o.protection_deg:.4g} deg (reason {o.reason!r})")
         must_not = range(n) if self.not_ok_all else self.not_ok
@@ -701,9 +709,14 @@ _BUILDERS = {"control": _control, "bad-file": _bad_files, "occlusion": _occlusio
              "useless": _useless, "defocus": _defocus, "corruption": _corruption, "teleport": _teleport,
              "wrong-start": _wrong_start, "wrong-rig": _wrong_rig, "issue": _issue}
 
+from .hostile19 import BUILDERS as _BUILDERS19  # noqa: E402  (its builders use the helpers above)
+
+_BUILDERS.update(_BUILDERS19)
+
 
 #: classes whose cases are tracked sequences from a random start (the full corpus repeats them)
-_SEEDED = ("occlusion", "saturation", "useless", "corruption", "teleport", "wrong-rig")
+_SEEDED = ("occlusion", "saturation", "useless", "corruption", "teleport", "wrong-rig", "rig-tolerance", "rig-beyond",
+           "ambiguous", "weak-no-start")
 
 
 def corpus(quick: bool = True, classes=None, include_files: bool = True) -> list[Case]:

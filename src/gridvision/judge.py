@@ -331,11 +331,14 @@ def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str,
     return "ok", ""
 
 
-def ambiguous_evidence_fault(points: dict, nodes: dict, scatter_px: float, th: Thresholds) -> str:
+def ambiguous_evidence_fault(points: dict, nodes: dict, scatter_px: float, th: Thresholds,
+                             fit_rms_px: float = 0.0) -> str:
     """Why a frame whose identity alone is unsettled may still not be ``ambiguous`` ('' when it
     may): its residual must have been judged against the scatter the image shows (not the floor
-    alone), and it needs :attr:`Thresholds.ambiguous_min_nodes` nodes and twice the least line
-    points of a fit (``min_sensor_points`` per sensor that counts)."""
+    alone), over every inlier point too (``fit_rms_px``: the edge test sees only edges with enough
+    sites, and a sensor whose image does not fit may have few), and it needs
+    :attr:`Thresholds.ambiguous_min_nodes` nodes and twice the least line points of a fit
+    (``min_sensor_points`` per sensor that counts)."""
     n_pts = int(sum(points.values())) if points else 0
     n_nodes = int(sum(nodes.values())) if nodes else 0
     if n_nodes < th.ambiguous_min_nodes or n_pts < 2 * th.min_sensor_points:
@@ -345,4 +348,9 @@ def ambiguous_evidence_fault(points: dict, nodes: dict, scatter_px: float, th: T
     if not math.isfinite(scatter_px):
         return ("identity not settled, and no grid edge had enough points to show the image's scatter: "
                 "the residual is not evidence enough for an ambiguous pose")
+    limit = min(max(th.residual_floor_px, th.residual_ratio * scatter_px), th.max_residual_px)
+    if not fit_rms_px <= limit:
+        return (f"identity not settled, and the fit's RMS residual over all its points, {fit_rms_px:.3f} px, exceeds "
+                f"{limit:.3f} px ({th.residual_ratio:g} x the {scatter_px:.3f} px scatter the image shows): the grid "
+                f"model does not explain every sensor's image")
     return ""

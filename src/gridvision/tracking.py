@@ -607,7 +607,7 @@ class Tracker:
         if status == "ambiguous":
             amb = cand.ambiguity_deg or self._ambiguity or grid.d_beta_deg
             # a promise too: only with the evidence an ok frame needs, identity apart
-            weak = judge.ambiguous_evidence_fault(est.points, est.nodes, scatter, th)
+            weak = judge.ambiguous_evidence_fault(est.points, est.nodes, scatter, th, est.residual_px)
             if weak:
                 status, reason, amb = "lost", weak, 0.0
             else:

@@ -503,7 +503,7 @@ def integrity_cases(quick: bool = True, classes=None) -> list[CaseResult]:
         run = hostile.run_in_memory(case)
         res = out.setdefault(case.cls, CaseResult("integrity", case.cls,
                                                   extra={"cases": 0, "cases_failing_expectations": 0,
-                                                         "per_case": []}))
+                                                         "wrong_ambiguous": 0, "per_case": []}))
         res.recover_s += run.seconds
         one = CaseResult("integrity", case.name)
         for o in run.outcomes:
@@ -511,10 +511,14 @@ def integrity_cases(quick: bool = True, classes=None) -> list[CaseResult]:
             res.record(o.status, e, o.protection_deg)
             one.record(o.status, e, o.protection_deg)
         viol = run.violations
+        # issue 19: an ambiguous frame farther from the truth, modulo the set it names, than its protection
+        wrong_amb = sum(o.wrong_ambiguous for o in run.outcomes)
+        res.extra["wrong_ambiguous"] += wrong_amb
         res.extra["cases"] += 1
         res.extra["cases_failing_expectations"] += bool(viol)
         res.extra["per_case"].append({
             "case": case.name, "frames": one.frames, **one.counts, "wrong_ok": one.wrong_ok,
+            "wrong_ambiguous": wrong_amb, "promise": case.expect.promise,
             "max_error_over_protection": one.max_error_over_protection, "ok_above_0.5deg": one.ok_above_half_deg,
             "max_ok_error_deg": max([o.error_deg for o in run.outcomes if o.status == "ok"], default=float("nan")),
             "expect": case.expect.describe(), "violations": viol, "note": case.note,

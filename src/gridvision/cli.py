@@ -94,6 +94,7 @@ def _parse_windows(items: list[str], sensor_names: list[str]) -> dict:
 
 
 def _cmd_render(args) -> int:
+    from ._resources import ResourceError
     from .dataset import render_dataset
     from .rig import load_rig
     from .trajectory import load_trajectory
@@ -114,6 +115,11 @@ def _cmd_render(args) -> int:
         s = render_dataset(rig, traj, args.out, backend=args.backend, windows=windows,
                            workers=args.workers or 1, force=args.force, progress=not args.no_progress,
                            command=" ".join(shlex.quote(a) for a in ["gridvision", *args.argv]), engine=engine)
+    except ResourceError as exc:
+        # a render too large for memory: name the rig file that asks for it
+        if str(exc).startswith("rendering rig"):
+            raise ResourceError(f"{args.rig}: {exc}") from None
+        raise
     finally:
         if engine is not None:
             engine.close()

@@ -57,13 +57,14 @@ def case_table(cases: list) -> list[str]:
 def integrity_table(cases: list) -> list[str]:
     """Per hostile case of the integrity suite: statuses frame by frame (o ok, a ambiguous,
     L lost, B bad-image), wrong-ok, the largest error / protection ratio and what it broke."""
-    lines = ["| class | case | frames | statuses | ok | wrong-ok | max err / prot | max ok error (deg) | "
-             "expectations broken |", "|" + "---|" * 9]
+    lines = ["| class | case | frames | statuses | ok | wrong-ok | wrong-ambiguous | max err / prot | "
+             "max ok error (deg) | expectations broken |", "|" + "---|" * 10]
     for c in cases:
         for p in c.extra.get("per_case", []):
             viol = "; ".join(p["violations"]).replace("|", "/") or "none"
             lines.append(f"| {c.case} | {p['case']} | {p['frames']} | `{p['statuses']}` | {p['ok']} | "
-                         f"{p['wrong_ok']} | {_ratio(p['max_error_over_protection']) if p['ok'] else '-'} | "
+                         f"{p['wrong_ok']}{'' if p.get('promise', True) else ' (no promise)'} | "
+                         f"{p.get('wrong_ambiguous', 0)} | {_ratio(p['max_error_over_protection']) if p['ok'] else '-'} | "
                          f"{p['max_ok_error_deg']:.4g} | {viol} |")
     return lines
 

@@ -28,6 +28,8 @@ __all__ = [
 ]
 
 PRESETS = ("patent-dual", "patent-single", "patent-dual-misbuilt")
+#: the largest line code (levels ** window words) accepted: its table is built per frame
+MAX_CODE_WORDS = 10000
 
 
 @dataclass(frozen=True)
@@ -92,6 +94,17 @@ class GridSpec:
                              f"whole number of lines (got {n:.4g})")
         if self.line_reflectance == self.background_reflectance:
             raise ValueError("line_reflectance equals background_reflectance: no contrast")
+        c = self.coding
+        if c.kind in ("grey", "width") and c.levels ** c.window > MAX_CODE_WORDS:
+            # the de Bruijn sequence B(levels, window) is built whole (gridvision.pattern) for every
+            # frame's code evidence: about 3.3 us and 16 bytes per word, measured at B(8, 6)
+            words = c.levels ** c.window
+            need = max(self.n_alpha_lines + 2, self.n_beta_lines)
+            w_min = max(2, int(np.ceil(np.log(need) / np.log(c.levels) - 1e-9)))
+            raise ValueError(f"[grid.coding] levels = {c.levels}, window = {c.window}: the code has {words} words "
+                             f"(levels^window), about {words * 3.3e-6:.3g} s and {words * 16 / 1e6:.3g} MB to build for "
+                             f"every frame; at most {MAX_CODE_WORDS} are accepted. The grid's {need} lines need only "
+                             f"{need} words: window = {w_min} with {c.levels} levels")
 
     @property
     def n_beta_lines(self) -> int:

@@ -1,0 +1,35 @@
+"""Configurations refused up front with the figure, naming the file (issue 19)."""
+
+from __future__ import annotations
+
+import pytest
+
+from gridvision import _resources
+from gridvision._config import ConfigError
+from gridvision.cli import main
+from gridvision.rig import MAX_CODE_WORDS, load_rig
+
+
+def test_a_code_too_large_to_build_per_frame_is_refused_with_its_figure(tmp_path):
+    p = tmp_path / "codes.toml"
+    p.write_text('[grid.coding]\nkind = "grey"\nlevels = 8\nwindow = 8\n\n[[sensor]]\nname = "Q1"\n')
+    with pytest.raises(ConfigError) as e:
+        load_rig(p)
+    msg = str(e.value)
+    # independent figures: 8^8 words, 3.3 us and 16 bytes each (measured at B(8, 6))
+    assert str(p) in msg and f"{8 ** 8} words" in msg and "55.4 s" in msg and "268 MB" in msg
+    assert "window = 3 with 8 levels" in msg            # 8^3 = 512 >= 72 beta lines
+    # 8^4 = 4096 words is within the limit; 8^5 is not
+    p.write_text('[grid.coding]\nkind = "grey"\nlevels = 8\nwindow = 4\n\n[[sensor]]\nname = "Q1"\n')
+    assert load_rig(p).grid.coding.window == 4 and 8 ** 4 <= MAX_CODE_WORDS < 8 ** 5
+    p.write_text('[grid.coding]\nkind = "coarse_fine"\nlevels = 8\nwindow = 8\n\n[[sensor]]\nname = "Q1"\n')
+    assert load_rig(p).grid.coding.kind == "coarse_fine"  # builds no de Bruijn code
+
+
+def test_a_render_too_large_names_the_rig_file(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(_resources, "available_memory_bytes", lambda: 4 << 30)
+    big = tmp_path / "big.toml"
+    big.write_text("[[sensor]]\nname = 'Q1'\nwidth_px = 4096\nheight_px = 4096\n")
+    assert main(["render", "--rig", str(big), "--out", str(tmp_path / "a"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"{big}: rendering rig" in err and "4.0 GiB is available" in err

@@ -288,6 +288,21 @@ def _fourcc(value: float) -> bytes:
     return v.to_bytes(4, "little") if 0 < v < 2**32 else b""
 
 
+def _numbering_gaps(found: set, sources: dict, n_meta: int) -> set:
+    """Frame numbers missing from every sensor's numbered folder (issue 19): without
+    ``dataset.json`` nothing else says the frame existed, so a number between the first and the
+    last that no folder holds becomes its own row (``bad-image``, the file named missing).  Only
+    for folders of files numbered in steps of one (a folder of every other frame has no gaps), and
+    only while at most as many are missing as are found (not a numbering by timestamp)."""
+    if n_meta or not found or any(s.kind != "files" for s in sources.values() if s.kind != "none"):
+        return set()
+    nums = np.array(sorted(found), dtype=np.int64)
+    gaps = int(nums[-1] - nums[0] + 1) - len(nums)
+    if gaps <= 0 or gaps > len(nums) or int(np.gcd.reduce(np.diff(nums))) != 1:
+        return set()
+    return set(range(int(nums[0]), int(nums[-1]) + 1)) - found
+
+
 def _video_source(name: str, path: Path) -> SensorSource:
     import cv2
 
@@ -684,6 +699,7 @@ def open_frames(root: str | Path | None, rig: Rig, *, sensor_paths: dict | None 
     # frames the dataset says it has count even when every sensor's file is gone
     n_meta = int(meta.get("frames", 0))
     check_memory(n_meta * 512, f"{root / 'dataset.json'}: frames = {n_meta}" if root else "frames")
+    found = found | _numbering_gaps(found, sources, n_meta)
     frames = np.array(sorted(found | set(range(n_meta))), dtype=np.int64)
     t, truth_R = _times(frames, root, meta, sources, fps, timestamps_csv, notes)
     paths = {n: dict(s.files) for n, s in sources.items()}

@@ -71,8 +71,8 @@ def main(argv=None) -> int:
             from gridvision.rig import with_sensor_noise
 
             base = with_sensor_noise(preset("patent-dual"))
-            ss = tuple(dataclasses.replace(s, principal_point_px=((s.width_px - 1) / 2 + 2.0, (s.height_px - 1) / 2 + 1.0))
-                       for s in base.sensors)
+            ss = tuple(dataclasses.replace(s, principal_point_px=((s.width_px - 1) / 2 + 2.0,
+                                                                  (s.height_px - 1) / 2 + 1.0)) for s in base.sensors)
             truth_rig = d / "truth-pp.toml"
             truth_rig.write_text(rig_to_toml(dataclasses.replace(base, name="pp-2-1", sensors=ss)))
         _gv("render", "--rig", truth_rig, "--trajectory", d / "hand.toml", "--out", d / "calrec", made=d / "calrec")
@@ -106,7 +106,9 @@ def main(argv=None) -> int:
             pl = np.array([float(r["protection_deg"]) for r in ok])
             err = np.array([_angle_deg(_quat(r), truth[int(r["frame"])]) for r in ok])
             why = next((r["reason"] for r in rows if r["status"] != "ok"), "")
-            f = (lambda a: f"{np.median(a):.3f} / {a.max():.3f}" if len(a) else "-")
+
+            def f(a):
+                return f"{np.median(a):.3f} / {a.max():.3f}" if len(a) else "-"
             print(f"| {label} | {len(ok)} / {len(rows)} | {f(pl)} | {f(err)} | {int((err > pl).sum())} | "
                   f"{why[:110]} |")
     return 0

@@ -22,6 +22,7 @@ from gridvision import hostile
 from gridvision import io as gio
 from gridvision.batch import scan_folder
 from gridvision.rig import load_rig
+from gridvision.symmetry import error_modulo_deg
 
 #: a run longer than this is a hang (the slowest case takes a few seconds)
 TIMEOUT_S = 120
@@ -144,13 +145,21 @@ def test_hostile_case_through_the_cli(cli_runs, name):
         return (f"frame {i}: {r['status']}, error {err[i]:.4g} deg, protection_deg {r.get('protection_deg')!r}, "
                 f"residual {r.get('residual_px')!r} px, reason {r['reason']!r}")
 
+    rig = case.rig_for_recovery
     for i, r in enumerate(rows):
+        if r["status"] == "ambiguous" and r.get("qw"):
+            # issue 19: an ambiguous row is right modulo the set its symmetry column names
+            q = [float(r[k]) for k in ("qx", "qy", "qz", "qw")]
+            e = error_modulo_deg(Rotation.from_quat(q).as_matrix(), case.truth_R[i], r["symmetry"], rig.grid,
+                                 rig.cameras[0].q_stator)
+            if not e <= _f(r.get("protection_deg")):
+                problems.append(f"wrong ambiguous ({e:.4g} deg modulo {r['symmetry']!r}): {show(i)}")
         if r["status"] != "ok":
             continue
         prot = _f(r.get("protection_deg"))
         if not (np.isfinite(prot) and prot > 0):
             problems.append(f"ok without a finite protection level: {show(i)}")
-        elif not err[i] <= prot:
+        elif not err[i] <= prot and exp.promise:
             problems.append(f"wrong ok (error > protection): {show(i)}")
     for i in (range(n) if exp.not_ok_all else exp.not_ok):
         if i < len(rows) and status[i] == "ok":

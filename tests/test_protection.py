@@ -10,7 +10,6 @@ import pytest
 
 from gridvision import hostile, judge, solvers
 from gridvision._config import ConfigError
-from gridvision.camera import Camera
 from gridvision.conventions import log_so3
 from gridvision.protection import RigModel, rig_covariance, rig_model
 from gridvision.rig import load_rig, preset, rig_from_mapping, rig_to_toml
@@ -88,7 +87,7 @@ def _perturbed_refit(rig, lines, R, inlier, new_rig):
     ``new_rig`` (its cameras turn the pixels into other sphere directions)."""
     cams = {c.spec.name: c for c in new_rig.cameras}
     moved = {}
-    for name, (cam, lp) in lines.items():
+    for name, (_, lp) in lines.items():
         p, _ = cams[name].intersect_sphere(lp.uv_px)
         moved[name] = (cams[name], dataclasses.replace(lp, d_stator=p / new_rig.radius_mm))
     obs = observations(moved, new_rig)
@@ -198,7 +197,8 @@ def test_principal_points_off_by_2_1_px_breach_only_an_exact_rig():
     exact = _run(dual, traj, frames, _shifted(dual, 2.0, 1.0, EXACT), th)
     breaches = [r for r in exact if r[0] == "ok" and not r[1] <= r[2]]
     assert len(breaches) >= 4 and all(0.3 < r[1] < 0.45 for r in breaches)
-    declared = _run(dual, traj, frames, _shifted(dual, 2.0, 1.0, UncertaintySpec(**{**ZERO, "principal_point_px": 2.0})),
+    pp2 = UncertaintySpec(**{**ZERO, "principal_point_px": 2.0})
+    declared = _run(dual, traj, frames, _shifted(dual, 2.0, 1.0, pp2),
                     th)
     assert not [r for r in declared if r[0] == "ok" and not r[1] <= r[2]]
     assert all(r[0] != "ok" for r in declared) and "calibrate" in declared[-1][3]
@@ -244,11 +244,10 @@ def test_calibrated_rig_carries_its_posterior_and_it_bounds_the_poses():
     poses fitted through the calibrated rig (exact line points of the mis-built rig, so the
     noise term is nil and only the rig term can hold the error); without --home the gauge's
     sigma is what the nominal tolerances leave of the mean mounting."""
-    from test_calibrate import NOMINAL, TRUE, _poses, synthetic_association
-
     from gridvision.calibrate import PARAMETERS, adjust, calibrated_rig
     from gridvision.conventions import angle_between_rotations
     from gridvision.uncertainty import posterior_uncertainty
+    from test_calibrate import NOMINAL, TRUE, _poses, synthetic_association
 
     R = _poses(24)
     assoc = synthetic_association(TRUE, R)
@@ -262,7 +261,7 @@ def test_calibrated_rig_carries_its_posterior_and_it_bounds_the_poses():
     model = RigModel(cal)
     errs, terms = [], []
     for f in range(len(R)):
-        lines, obs_lines = {}, {}
+        lines = {}
         for s, cam in enumerate(cal.cameras):
             sel = (assoc.frame == f) & (assoc.sensor == s)
             lp = _Points(assoc.uv_px[sel], assoc.family[sel], assoc.index[sel], assoc.mm_per_px[sel])
@@ -272,7 +271,8 @@ def test_calibrated_rig_carries_its_posterior_and_it_bounds_the_poses():
         obs = solvers.LineObservations(d, np.concatenate([lp.family for _, lp in lines.values()]),
                                        np.concatenate([lp.index for _, lp in lines.values()]),
                                        np.concatenate([lp.mm_per_px for _, lp in lines.values()]),
-                                       np.concatenate([np.full(len(lp), s) for s, (_, lp) in enumerate(lines.values())]))
+                                       np.concatenate([np.full(len(lp), s)
+                                                       for s, (_, lp) in enumerate(lines.values())]))
         Rf = solvers.fit_rotation(R[f], obs, cal.grid, cal.radius_mm).R_stator_from_rotor
         errs.append(math.degrees(angle_between_rotations(Rf, R[f])))
         terms.append(math.degrees(model.term_rad(Rf, lines, np.ones(n, bool), 5.0)))

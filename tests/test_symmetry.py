@@ -24,7 +24,8 @@ def _R(seed=3):
 def test_labels_name_the_set_from_the_reason():
     g = RIG.grid
     assert symmetry_label("plain grid acquired without a start: spin known modulo 5 deg", 5.0, g) == "spin:5"
-    assert symmetry_label("another alpha index fits nearly as well (residual 0.1 vs 0.1 px)", 5.0, g) == "alpha:1,spin:5"
+    why = "another alpha index fits nearly as well (residual 0.1 vs 0.1 px)"
+    assert symmetry_label(why, 5.0, g) == "alpha:1,spin:5"
     assert symmetry_label("the rated speed and acceleration allow a one-cell jump", 0.0, g, 3) == "alpha:3,spin:5"
     assert parse_label("alpha:2,spin:5") == {"spin": 5.0, "alpha": 2, "side": False}
     assert parse_label("side")["side"] and parse_label("") == {"spin": None, "alpha": 0, "side": False}

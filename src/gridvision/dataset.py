@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import dataclasses
-
 import json
 import multiprocessing as mp
 import sys
@@ -19,8 +18,8 @@ from . import __version__, _resources
 from . import io as gio
 from ._resources import TRUTH_BYTES_PER_FRAME, check_memory, check_render_memory, clamp_workers, render_bytes
 from .rig import Rig, rig_to_toml
-from .uncertainty import EXACT
 from .trajectory import Trajectory
+from .uncertainty import EXACT
 from .window import Window
 
 __all__ = ["render_dataset", "RenderSummary"]

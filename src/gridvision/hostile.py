@@ -49,8 +49,8 @@ from . import __version__
 from . import conventions as cv
 from . import io as gio
 from .rig import CodingSpec, Rig, preset, rig_from_mapping, rig_to_toml, with_sensor_noise
-from .trajectory import constant_rate, random_cone
 from .symmetry import error_modulo_deg
+from .trajectory import constant_rate, random_cone
 from .uncertainty import EXACT
 from .window import Window
 

@@ -181,12 +181,9 @@ class RigModel:
             b = np.arctan2(allp[..., 2], allp[..., 1])
             scale = R1 / mmpp
 
-            def resid(a_, b_, da, db):
-                r_a = a_ - idx * da
-                r_b = np.sin(a_) * ((b_ - idx * db + np.pi) % (2 * np.pi) - np.pi)
-                return np.where(fam == 0, r_a, r_b) * scale
-
-            r_all = resid(a, b, da0, db0)                                    # (E + 3, n)
+            r_a = a - idx * da0
+            r_b = np.sin(a) * ((b - idx * db0 + np.pi) % (2 * np.pi) - np.pi)
+            r_all = np.where(fam == 0, r_a, r_b) * scale                     # (E + 3, n)
             r0 = r_all[0]
             Jw = ((r_all[-3:] - r0) / _STEP_POSE_RAD).T                      # (n, 3)
             # the rig's columns: each sensor's own camera columns, then the radius

@@ -64,7 +64,8 @@ def integrity_table(cases: list) -> list[str]:
             viol = "; ".join(p["violations"]).replace("|", "/") or "none"
             lines.append(f"| {c.case} | {p['case']} | {p['frames']} | `{p['statuses']}` | {p['ok']} | "
                          f"{p['wrong_ok']}{'' if p.get('promise', True) else ' (no promise)'} | "
-                         f"{p.get('wrong_ambiguous', 0)} | {_ratio(p['max_error_over_protection']) if p['ok'] else '-'} | "
+                         f"{p.get('wrong_ambiguous', 0)} | "
+                         f"{_ratio(p['max_error_over_protection']) if p['ok'] else '-'} | "
                          f"{p['max_ok_error_deg']:.4g} | {viol} |")
     return lines
 

@@ -24,7 +24,8 @@ from .window import Window
 
 __all__ = [
     "GridSpec", "CodingSpec", "SensorSpec", "IlluminationSpec", "NoiseSpec", "BlurSpec",
-    "RenderSpec", "UncertaintySpec", "Rig", "Camera", "Window", "load_rig", "preset", "PRESETS", "rig_to_toml", "ConfigError",
+    "RenderSpec", "UncertaintySpec", "Rig", "Camera", "Window", "load_rig", "preset", "PRESETS", "rig_to_toml",
+    "ConfigError",
 ]
 
 PRESETS = ("patent-dual", "patent-single", "patent-dual-misbuilt")

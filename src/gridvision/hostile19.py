@@ -51,12 +51,12 @@ def perturbed_rig(rig, unc: UncertaintySpec, n_sigma: float, seed: int, clip: fl
         dp = draw(2) * unc.principal_point_px
         df = draw(2) * unc.focal_length_rel
         sensors.append(dataclasses.replace(
-            s, principal_point_px=(cam.cx_px + dp[0], cam.cy_px + dp[1]),
-            focal_px=(cam.fx_px * (1 + df[0]), cam.fy_px * (1 + df[1])),
+            s, principal_point_px=(float(cam.cx_px + dp[0]), float(cam.cy_px + dp[1])),
+            focal_px=(float(cam.fx_px * (1 + df[0])), float(cam.fy_px * (1 + df[1]))),
             mount_rotation_deg=tuple(float(v) for v in np.add(s.mount_rotation_deg, draw(3) * unc.mount_rotation_deg)),
             mount_offset_mm=tuple(float(v) for v in np.add(s.mount_offset_mm, draw(3) * unc.mount_offset_mm)),
-            working_distance_mm=s.working_distance_mm - dr))
-    return dataclasses.replace(rig, radius_mm=rig.radius_mm + dr, sensors=tuple(sensors), uncertainty=unc)
+            working_distance_mm=float(s.working_distance_mm - dr)))
+    return dataclasses.replace(rig, radius_mm=float(rig.radius_mm + dr), sensors=tuple(sensors), uncertainty=unc)
 
 
 def _rig_cases(cls: str, n_sigma: float, quick: bool, seed: int):

@@ -282,3 +282,17 @@ def test_calibrated_rig_carries_its_posterior_and_it_bounds_the_poses():
     f_px = min(NOMINAL.cameras[0].fx_px, NOMINAL.cameras[0].fy_px)
     _, g = posterior_uncertainty(NOMINAL, labels, cov, home_known=False)
     assert g == pytest.approx(math.hypot(0.5, math.degrees(5.0 / f_px)) / math.sqrt(2), rel=1e-9)
+
+
+def test_a_renders_rig_toml_from_before_the_table_is_exact(tmp_path):
+    """Renders written before [uncertainty] existed (renders/sample) keep their results: their
+    rig.toml beside a gridvision dataset.json is the frames' truth."""
+    text = "[[sensor]]\nname = 'Q1'\n"
+    (tmp_path / "rig.toml").write_text(text)
+    assert load_rig(tmp_path / "rig.toml").uncertainty == WORKSHOP
+    (tmp_path / "dataset.json").write_text('{"format": "gridvision-dataset/1"}')
+    assert load_rig(tmp_path / "rig.toml").uncertainty == EXACT
+    (tmp_path / "mine.toml").write_text(text)                 # another name: hand-written
+    assert load_rig(tmp_path / "mine.toml").uncertainty == WORKSHOP
+    (tmp_path / "rig.toml").write_text(text + "\n[uncertainty]\nprincipal_point_px = 1.0\n")
+    assert load_rig(tmp_path / "rig.toml").uncertainty.principal_point_px == 1.0

@@ -371,7 +371,27 @@ def load_rig(path_or_preset: str | Path) -> Rig:
     if name in PRESETS:
         return preset(name)
     path = Path(name)
-    return rig_from_mapping(load_toml(path), str(path))
+    data = load_toml(path)
+    rig = rig_from_mapping(data, str(path))
+    if isinstance(data, dict) and "uncertainty" not in data and _written_by_a_render(path):
+        # a render's rig.toml from before [uncertainty] existed: the truth of its frames, exact
+        from .uncertainty import EXACT
+
+        rig = dataclasses.replace(rig, uncertainty=EXACT)
+    return rig
+
+
+def _written_by_a_render(path: Path) -> bool:
+    """Whether ``path`` is the ``rig.toml`` of a gridvision render (beside its ``dataset.json``)."""
+    meta = path.parent / "dataset.json"
+    if path.name != "rig.toml" or not meta.is_file():
+        return False
+    import json
+
+    try:
+        return str(json.loads(meta.read_text(encoding="utf-8")).get("format", "")).startswith("gridvision-dataset")
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def preset(name: str) -> Rig:

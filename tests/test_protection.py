@@ -278,6 +278,10 @@ def test_calibrated_rig_carries_its_posterior_and_it_bounds_the_poses():
         terms.append(math.degrees(model.term_rad(Rf, lines, np.ones(n, bool), 5.0)))
     errs, terms = np.array(errs), np.array(terms)
     assert np.all(errs <= terms) and terms.max() < 0.5, (errs.max(), terms.min(), terms.max())
+    # the posterior replaces the workshop sigmas of what was adjusted: without it the same rig
+    # states 5 px, 0.5 deg ... and the term is far above the alert limit
+    bare = RigModel(dataclasses.replace(cal, uncertainty=dataclasses.replace(unc, parameters=(), covariance=())))
+    assert math.degrees(bare.term_rad(Rf, lines, np.ones(n, bool), 5.0)) > 10 * terms[-1]
     # the nominal rig (exact, so workshop tolerances are taken): hypot(0.5 deg, 5 px / f) / sqrt(2)
     f_px = min(NOMINAL.cameras[0].fx_px, NOMINAL.cameras[0].fy_px)
     _, g = posterior_uncertainty(NOMINAL, labels, cov, home_known=False)

@@ -65,7 +65,7 @@ nav:
       - Design sweeps: guide/sweeps.md
       - Scaling out: guide/scaling.md
       - Integrity and the hostile corpus: guide/integrity.md
-      # - Protection levels: protection.md
+      - Protection levels on a real rig: protection.md
       - The physical limit: limit.md
       - Incremental encoder and fusion: guide/incremental.md
       - Motor and closed loop: guide/motor.md

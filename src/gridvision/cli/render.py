@@ -10,6 +10,7 @@ from .common import SCHEDULER_HELP, engine_for, finite_positive, parse_windows, 
 
 
 def _cmd_render(args) -> int:
+    from ..core.resources import ResourceError
     from ..motion.trajectory import load_trajectory
     from ..render.dataset import render_dataset
     from ..rig.spec import load_rig
@@ -30,6 +31,11 @@ def _cmd_render(args) -> int:
         s = render_dataset(rig, traj, args.out, backend=args.backend, windows=windows,
                            workers=args.workers or 1, force=args.force, progress=not args.no_progress,
                            command=" ".join(shlex.quote(a) for a in ["gridvision", *args.argv]), engine=engine)
+    except ResourceError as exc:
+        # a render too large for memory: name the rig file that asks for it
+        if str(exc).startswith("rendering rig"):
+            raise ResourceError(f"{args.rig}: {exc}") from None
+        raise
     finally:
         if engine is not None:
             engine.close()

@@ -46,7 +46,7 @@ import numpy as np
 from ..core import kernels as _k
 
 __all__ = ["Thresholds", "Evidence", "local_scatter_px", "edge_scatter_px", "protection_rad", "sensor_disagreement_rad",
-           "sensor_evidence_rad", "code_verdict", "motion_allowance_rad", "verdict"]
+           "sensor_evidence_rad", "code_verdict", "motion_allowance_rad", "verdict", "ambiguous_evidence_fault"]
 
 
 @dataclass(frozen=True)
@@ -132,6 +132,10 @@ class Thresholds:
     acquire_score_slack: float = 0.02
     acquire_refine_factor: float = 2.0
     acquire_refine_slack: float = 0.05
+    #: an ambiguous frame promises its pose modulo a named symmetry set, so it needs the evidence
+    #: an ok frame has: at least this many grid nodes (line crossings) in all, which pin the
+    #: pose across both line families (29 line points and no node left a frame 60 deg off)
+    ambiguous_min_nodes: int = 4
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,7 @@ class Evidence:
     motion_allowed_deg: float = float("nan")
     identity: str = ""                     # init | codes | continuity | acquired | ""
     continuous: bool = False               # this step alone would keep a settled identity
+    rig_deg: float = 0.0                   # the rig term of the protection level (gridvision.encoder.protection)
 
 
 # --------------------------------------------------------------------------- evidence
@@ -284,8 +289,12 @@ def motion_allowance_rad(dt_s: float, rated_speed_rad_s: float, rated_accel_rad_
 
 def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str, motion_rad: float,
             motion_allowed_rad: float, identity_known: bool, identity_why: str,
-            th: Thresholds, protection_rad_: float = 0.0) -> tuple[str, str]:
+            th: Thresholds, protection_rad_: float = 0.0, rig_rad_: float = 0.0) -> tuple[str, str]:
     """Combine the evidence into (status, reason).
+
+    ``protection_rad_`` includes ``rig_rad_``, the rig file's own uncertainty propagated through
+    the pose (:mod:`gridvision.encoder.protection`); when that share alone reaches the alert limit the
+    reason says to calibrate.
 
     ``sensors``: (name, disagreement rad, allowed rad) per sensor with its own fit.  Order of
     the tests: the image (residuals, sensors), the codes, the motion, then the identity; the
@@ -309,9 +318,39 @@ def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str,
         return "lost", (f"moved {np.rad2deg(motion_rad):.3f} deg from the motion expected since the "
                         f"last ok frame, more than the rated speed and acceleration allow "
                         f"({np.rad2deg(motion_allowed_rad):.3f} deg)")
+    if not protection_rad_ <= math.radians(th.alert_limit_deg) and rig_rad_ > 0.5 * protection_rad_:
+        return "lost", (f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
+                        f"{th.alert_limit_deg:g} deg, {np.rad2deg(rig_rad_):.3f} deg of it from the rig file's "
+                        f"stated uncertainty ([uncertainty]): calibrate the rig (gridvision calibrate --home) "
+                        f"or state its measured tolerances")
     if not protection_rad_ <= math.radians(th.alert_limit_deg):
         return "lost", (f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
                         f"{th.alert_limit_deg:g} deg: the geometry or the noise leaves the pose too uncertain")
     if not identity_known:
         return "ambiguous", identity_why
     return "ok", ""
+
+
+def ambiguous_evidence_fault(points: dict, nodes: dict, scatter_px: float, th: Thresholds,
+                             fit_rms_px: float = 0.0) -> str:
+    """Why a frame whose identity alone is unsettled may still not be ``ambiguous`` ('' when it
+    may): its residual must have been judged against the scatter the image shows (not the floor
+    alone), over every inlier point too (``fit_rms_px``: the edge test sees only edges with enough
+    sites, and a sensor whose image does not fit may have few), and it needs
+    :attr:`Thresholds.ambiguous_min_nodes` nodes and twice the least line points of a fit
+    (``min_sensor_points`` per sensor that counts)."""
+    n_pts = int(sum(points.values())) if points else 0
+    n_nodes = int(sum(nodes.values())) if nodes else 0
+    if n_nodes < th.ambiguous_min_nodes or n_pts < 2 * th.min_sensor_points:
+        return (f"identity not settled and too little evidence to name what the pose is right modulo: "
+                f"{n_pts} line points, {n_nodes} nodes (an ambiguous frame needs {th.ambiguous_min_nodes} nodes "
+                f"and {2 * th.min_sensor_points} points)")
+    if not math.isfinite(scatter_px):
+        return ("identity not settled, and no grid edge had enough points to show the image's scatter: "
+                "the residual is not evidence enough for an ambiguous pose")
+    limit = min(max(th.residual_floor_px, th.residual_ratio * scatter_px), th.max_residual_px)
+    if not fit_rms_px <= limit:
+        return (f"identity not settled, and the fit's RMS residual over all its points, {fit_rms_px:.3f} px, exceeds "
+                f"{limit:.3f} px ({th.residual_ratio:g} x the {scatter_px:.3f} px scatter the image shows): the grid "
+                f"model does not explain every sensor's image")
+    return ""

@@ -53,6 +53,8 @@ from ..rig.spec import Rig
 from ..rig.window import Window
 from . import extract, identify, judge, patent, solvers
 from .judge import Evidence, Thresholds
+from .protection import rig_model
+from .symmetry import symmetry_label
 
 __all__ = ["RecoverConfig", "PoseEstimate", "Tracker", "search_radius_px", "choose_window",
            "observations", "STATUSES", "cell_px", "line_width_px", "element_of_centre", "extrapolate_pose"]
@@ -114,6 +116,7 @@ class PoseEstimate:
     protection_deg: float = float("nan")            # ok frames: bound on the total rotation error (deg)
     identity: str = ""
     evidence: Evidence | None = None
+    symmetry: str = ""              # ambiguous: the set the pose is right modulo (gridvision.encoder.symmetry)
 
     @property
     def rotation(self):
@@ -302,6 +305,8 @@ class Tracker:
         self._accel_rad_s2 = math.radians(rig.rated_accel_deg_s2)
         self._search_memo: tuple = (None, None)    # (frame interval, search radius per sensor)
         self._ref_memo: tuple | None = None        # the last _reference and what it was of
+        self._rig_model = rig_model(rig)           # the rig file's uncertainty (None: exact rig)
+        self._amb_run = 0                          # ambiguous frames running (alpha cells it may slip)
 
     # ------------------------------------------------------------------ predict
     def predict(self, t_s: float) -> np.ndarray | None:
@@ -550,6 +555,10 @@ class Tracker:
         if not math.isfinite(residual):
             residual = est.residual_px     # no edge with enough sites: judged by the floor alone
         pl = cand.pl_rad
+        # the rig file's own uncertainty propagated through this pose (gridvision.encoder.protection)
+        rig_pl = 0.0 if self._rig_model is None else self._rig_model.term_rad(
+            est.R_stator_from_rotor, cand.lines, cand.inlier, th.protection_k)
+        pl = pl + rig_pl
         # two independent paths: each sensor's own fit against the joint one (least squares),
         # the spin from Q1 against the spin from Q2 (the patent's closed forms)
         sensors = []
@@ -591,20 +600,27 @@ class Tracker:
         known, why, ident = self._identity_of(cand, codes, t_s, continuous)
         status, reason = judge.verdict(residual_px=residual, scatter_px=scatter, sensors=sensors,
                                        codes=codes, motion_rad=motion, motion_allowed_rad=allowed,
-                                       identity_known=known, identity_why=why, th=th, protection_rad_=pl)
+                                       identity_known=known, identity_why=why, th=th, protection_rad_=pl,
+                                       rig_rad_=rig_pl)
         evidence = Evidence(residual, scatter,
                             tuple((n, math.degrees(d), math.degrees(a)) for n, d, a in sensors),
                             codes, math.degrees(motion), math.degrees(allowed), ident if known else "",
-                            continuous)
-        amb = 0.0
+                            continuous, math.degrees(rig_pl))
+        amb, sym_set = 0.0, ""
         if status == "ambiguous":
             amb = cand.ambiguity_deg or self._ambiguity or grid.d_beta_deg
+            # a promise too: only with the evidence an ok frame needs, identity apart
+            weak = judge.ambiguous_evidence_fault(est.points, est.nodes, scatter, th, est.residual_px)
+            if weak:
+                status, reason, amb = "lost", weak, 0.0
+            else:
+                sym_set = symmetry_label(reason, amb, grid, self._amb_run + 1 if cand.source == "track" else 1)
         usable = status in ("ok", "ambiguous")
         return PoseEstimate(status=status, reason=reason, R_stator_from_rotor=R if usable else None,
                             residual_px=est.residual_px, std_deg=est.std_deg, points=est.points, nodes=est.nodes,
                             windows=est.windows, elements=est.elements, spin_ambiguity_deg=amb, solver=est.solver,
                             protection_deg=math.degrees(pl) if usable else float("nan"),
-                            identity=ident if known else "", evidence=evidence)
+                            identity=ident if known else "", evidence=evidence, symmetry=sym_set)
 
     def _reference(self, hist: list, t_s: float):
         """The pose ``hist`` predicts at t_s, with what the motion bound needs: (R_pred, dt,
@@ -701,8 +717,10 @@ class Tracker:
             self._identity = est.identity
             self._codes = cand.codes_acc
             self._ambiguity, self._why = 0.0, ""
+            self._amb_run = 0
             self._elements = dict(est.elements)
         elif est.status == "ambiguous":
+            self._amb_run = self._amb_run + 1 if cand.source == "track" else 1
             if cand.source != "track":
                 self._follow = []
             self._follow = (self._follow + [(t_s, est.R_stator_from_rotor)])[-2:]

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing as mp
 import sys
@@ -13,13 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import io as gio
 from ..core import resources as _resources
 from ..core.resources import TRUTH_BYTES_PER_FRAME, check_memory, check_render_memory, clamp_workers, render_bytes
 from ..core.version import __version__
-from ..io import files as gio
 from ..motion.trajectory import Trajectory
-from ..rig.spec import Rig, rig_to_toml
+from ..rig import Rig, rig_to_toml
 from ..rig.window import Window
+from ..rig.uncertainty import EXACT
 
 __all__ = ["render_dataset", "RenderSummary"]
 
@@ -161,7 +163,8 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
         bar.close()
         gio.write_truth(tmp / "truth.csv", trajectory.t_s, trajectory.R_stator_from_rotor,
                         trajectory.label)
-        gio.atomic_write_text(tmp / "rig.toml", rig_to_toml(rig))
+        # the rig a render writes is its frames' truth: exact (gridvision.rig.uncertainty)
+        gio.atomic_write_text(tmp / "rig.toml", rig_to_toml(dataclasses.replace(rig, uncertainty=EXACT)))
         gio.atomic_write_text(tmp / "schema.md",
                               resources.files("gridvision").joinpath("schema.md").read_text())
         full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}

@@ -19,6 +19,7 @@ from .spec import (
     RenderSpec,
     Rig,
     SensorSpec,
+    UncertaintySpec,
     Window,
     dump_toml,
     load_rig,
@@ -28,6 +29,6 @@ from .spec import (
     with_sensor_noise,
 )
 
-__all__ = ["PRESETS", "BlurSpec", "Camera", "CodingSpec", "ConfigError", "GridSpec", "IlluminationSpec",
-           "NoiseSpec", "RenderSpec", "Rig", "SensorSpec", "Window", "dump_toml", "load_rig", "preset",
-           "rig_from_mapping", "rig_to_toml", "with_sensor_noise"]
+__all__ = ["UncertaintySpec", "PRESETS", "BlurSpec", "Camera", "CodingSpec", "ConfigError", "GridSpec",
+           "IlluminationSpec", "NoiseSpec", "RenderSpec", "Rig", "SensorSpec", "Window", "dump_toml",
+           "load_rig", "preset", "rig_from_mapping", "rig_to_toml", "with_sensor_noise"]

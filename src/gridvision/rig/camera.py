@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["Camera", "check_view", "placement_direction", "distort", "undistort", "LENS_MODELS"]
+from ..core.conventions import exp_so3
+
+__all__ = ["Camera", "CameraModel", "check_view", "placement_direction", "distort", "undistort", "LENS_MODELS"]
 
 LENS_MODELS = ("pinhole", "fisheye")
 
@@ -334,3 +336,31 @@ def placement_direction(spec) -> np.ndarray:
     else:
         q = np.asarray(spec.direction, float)
     return q / np.linalg.norm(q)
+
+
+class CameraModel:
+    """The camera of one calibration parameter vector ``x`` (15: mounting rotation about the
+    nominal camera axes, deg; mounting offset, mm; fx, fy, cx, cy, px; the lens's distortion
+    coefficients), vectorised: the same model as :class:`Camera`, used by the bundle adjustment
+    (:mod:`gridvision.calibrate.adjust`) and by the rig term of the protection level
+    (:mod:`gridvision.encoder.protection`)."""
+
+    def __init__(self, cam: Camera, x: np.ndarray):
+        self.R = cam.R_stator_from_nominal_cam @ exp_so3(np.deg2rad(x[0:3]))
+        q = cam.center_stator_mm - cam.R_stator_from_nominal_cam @ np.asarray(cam.spec.mount_offset_mm, float)
+        self.C = q + cam.R_stator_from_nominal_cam @ x[3:6]
+        self.fx, self.fy, self.cx, self.cy = x[6:10]
+        self.lens = cam.lens
+        self.dist = x[10:15] if cam.lens == "pinhole" else x[10:14]
+
+    def sphere_points(self, uv: np.ndarray, radius_mm: float) -> np.ndarray:
+        """Where the rays of pixels ``uv (n, 2)`` (px) meet the sphere of ``radius_mm``: (n, 3) stator mm."""
+        xy = np.stack([(uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy], -1)
+        if np.any(self.dist):
+            xy = undistort(xy, self.lens, self.dist)
+        d = np.concatenate([xy, np.ones((len(xy), 1))], 1) @ self.R.T
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        b = d @ self.C
+        disc = b * b - (self.C @ self.C - radius_mm**2)
+        t = -b - np.sqrt(np.maximum(disc, 0.0))
+        return self.C + t[:, None] * d

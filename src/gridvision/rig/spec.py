@@ -19,14 +19,18 @@ import numpy as np
 
 from ..core.config import ConfigError, from_mapping, load_toml, param, to_mapping
 from .camera import Camera, check_view
+from .uncertainty import UncertaintySpec
 from .window import Window
 
 __all__ = [
     "GridSpec", "CodingSpec", "SensorSpec", "IlluminationSpec", "NoiseSpec", "BlurSpec",
-    "RenderSpec", "Rig", "Camera", "Window", "load_rig", "preset", "PRESETS", "rig_to_toml", "ConfigError",
+    "RenderSpec", "UncertaintySpec", "Rig", "Camera", "Window", "load_rig", "preset", "PRESETS", "rig_to_toml",
+    "ConfigError",
 ]
 
 PRESETS = ("patent-dual", "patent-single", "patent-dual-misbuilt")
+#: the largest line code (levels ** window words) accepted: its table is built per frame
+MAX_CODE_WORDS = 10000
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,18 @@ class GridSpec:
                              f"whole number of lines (got {n:.4g})")
         if self.line_reflectance == self.background_reflectance:
             raise ValueError("line_reflectance equals background_reflectance: no contrast")
+        c = self.coding
+        if c.kind in ("grey", "width") and c.levels ** c.window > MAX_CODE_WORDS:
+            # the de Bruijn sequence B(levels, window) is built whole (gridvision.rig.pattern) for every
+            # frame's code evidence: about 3.3 us and 16 bytes per word, measured at B(8, 6)
+            words = c.levels ** c.window
+            need = max(self.n_alpha_lines + 2, self.n_beta_lines)
+            w_min = max(2, int(np.ceil(np.log(need) / np.log(c.levels) - 1e-9)))
+            raise ValueError(f"[grid.coding] levels = {c.levels}, window = {c.window}: the code has {words} "
+                             f"words (levels^window), about {words * 3.3e-6:.3g} s and {words * 16 / 1e6:.3g} MB to "
+                             f"build for "
+                             f"every frame; at most {MAX_CODE_WORDS} are accepted. The grid's {need} lines need only "
+                             f"{need} words: window = {w_min} with {c.levels} levels")
 
     @property
     def n_beta_lines(self) -> int:
@@ -279,6 +295,8 @@ class Rig:
     noise: NoiseSpec = dataclasses.field(default_factory=NoiseSpec)
     blur: BlurSpec = dataclasses.field(default_factory=BlurSpec)
     render: RenderSpec = dataclasses.field(default_factory=RenderSpec)
+    #: the rig file's own 1-sigma (gridvision.rig.uncertainty); default: workshop tolerances
+    uncertainty: UncertaintySpec = dataclasses.field(default_factory=UncertaintySpec)
 
     def __post_init__(self):
         if not self.sensors:
@@ -286,6 +304,9 @@ class Rig:
         names = [s.name for s in self.sensors]
         if len(set(names)) != len(names):
             raise ValueError(f"sensor names must be unique, got {names}")
+        for p in self.uncertainty.parameters:
+            if p.rpartition(".")[0] not in names:
+                raise ValueError(f"[uncertainty] parameters: {p!r} names no sensor of the rig ({', '.join(names)})")
         for s in self.sensors:
             if s.working_distance_mm <= 0:
                 raise ValueError(f"sensor {s.name}: working_distance_mm must be > 0")
@@ -314,14 +335,14 @@ def rig_from_mapping(data: dict, source: str) -> Rig:
         raise ConfigError(f"{source}: expected a TOML document")
     data = dict(data)
     top = dict(data.pop("rig", {}))
-    for key in ("grid", "illumination", "noise", "blur", "render"):
+    for key in ("grid", "illumination", "noise", "blur", "render", "uncertainty"):
         if key in data:
             top[key] = data.pop(key)
     if "sensor" in data:
         top["sensors"] = data.pop("sensor")
     if data:
         raise ConfigError(f"{source}: unknown table [{sorted(data)[0]}] (accepted: rig, grid, "
-                          f"sensor, illumination, noise, blur, render)")
+                          f"sensor, illumination, noise, blur, render, uncertainty)")
 
     def sub(cls, nested=None, name=None):
         # tables are named as the file spells them ([grid], [grid.coding]), not rig.grid
@@ -340,6 +361,7 @@ def rig_from_mapping(data: dict, source: str) -> Rig:
         "noise": sub(NoiseSpec),
         "blur": sub(BlurSpec),
         "render": sub(RenderSpec),
+        "uncertainty": sub(UncertaintySpec),
     }
     return from_mapping(Rig, top, source, "rig", nested)
 
@@ -350,7 +372,27 @@ def load_rig(path_or_preset: str | Path) -> Rig:
     if name in PRESETS:
         return preset(name)
     path = Path(name)
-    return rig_from_mapping(load_toml(path), str(path))
+    data = load_toml(path)
+    rig = rig_from_mapping(data, str(path))
+    if isinstance(data, dict) and "uncertainty" not in data and _written_by_a_render(path):
+        # a render's rig.toml from before [uncertainty] existed: the truth of its frames, exact
+        from .uncertainty import EXACT
+
+        rig = dataclasses.replace(rig, uncertainty=EXACT)
+    return rig
+
+
+def _written_by_a_render(path: Path) -> bool:
+    """Whether ``path`` is the ``rig.toml`` of a gridvision render (beside its ``dataset.json``)."""
+    meta = path.parent / "dataset.json"
+    if path.name != "rig.toml" or not meta.is_file():
+        return False
+    import json
+
+    try:
+        return str(json.loads(meta.read_text(encoding="utf-8")).get("format", "")).startswith("gridvision-dataset")
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def preset(name: str) -> Rig:
@@ -375,7 +417,7 @@ def rig_to_toml(rig: Rig) -> str:
     m = to_mapping(rig)
     doc = {"rig": {k: m[k] for k in ("name", "radius_mm", "max_inclination_deg",
                                       "rated_speed_deg_s", "rated_accel_deg_s2")}}
-    for key in ("grid", "illumination", "noise", "blur", "render"):
+    for key in ("grid", "illumination", "noise", "blur", "render", "uncertainty"):
         doc[key] = m[key]
     doc["sensor"] = m["sensors"]
     return dump_toml(doc)
@@ -387,7 +429,7 @@ def _toml_value(v) -> str:
     if isinstance(v, int):
         return str(v)
     if isinstance(v, float):
-        return repr(v)
+        return repr(float(v))           # numpy floats too (their repr is np.float64(...))
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, (list, tuple)):

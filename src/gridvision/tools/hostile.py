@@ -45,18 +45,22 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import io as gio
 from ..core import conventions as cv
 from ..core.version import __version__
-from ..io import files as gio
+from ..encoder.symmetry import error_modulo_deg
 from ..motion.trajectory import constant_rate, random_cone
-from ..rig.spec import CodingSpec, Rig, preset, rig_from_mapping, rig_to_toml, with_sensor_noise
+from ..rig import CodingSpec, Rig, preset, rig_from_mapping, rig_to_toml, with_sensor_noise
+from ..rig.uncertainty import EXACT, UncertaintySpec
 from ..rig.window import Window
 
 __all__ = ["CLASSES", "FILE_CLASSES", "Expect", "Case", "FrameOutcome", "CaseRun", "corpus", "write_case",
            "recover_args", "run_in_memory", "readme_rig", "clear_caches", "WRONG_OK_DEG"]
 
 CLASSES = ("control", "bad-file", "occlusion", "saturation", "useless", "defocus", "corruption", "teleport",
-           "wrong-start", "wrong-rig", "issue")
+           "wrong-start", "wrong-rig", "issue",
+           # issue 19: rig-file errors, ambiguity as a promise, weak frames (below)
+           "rig-tolerance", "rig-beyond", "ambiguous", "weak-no-start")
 #: classes that only make sense through files (the bench's in-memory run skips them)
 FILE_CLASSES = ("bad-file",)
 #: the error above which an ``ok`` frame is "a wrong answer that looks right" (bench, tests)
@@ -109,6 +113,9 @@ class Expect:
     reason_names: tuple[tuple[int, str], ...] = ()
     modulo_spin_deg: float = 0.0
     csv_required: bool = True
+    #: False: the rig file is off beyond the tolerance it states, so an ok frame beyond its
+    #: protection level breaks no promise (counted by the bench, not a violation)
+    promise: bool = True
 
     def describe(self) -> list[str]:
         """The expectation in words (for reports)."""
@@ -137,7 +144,10 @@ class Expect:
             if o.status == "ok" and not np.isfinite(o.protection_deg):
                 bad.append(f"frame {o.frame}: ok without a finite protection_deg (error {o.error_deg:.4g} deg; "
                            f"reason {o.reason!r})")
-            elif o.wrong_ok:
+            elif o.wrong_ambiguous:
+                bad.append(f"frame {o.frame}: ambiguous {o.set_error_deg:.4g} deg from the truth modulo its set "
+                           f"{o.symmetry!r}, protection {o.protection_deg:.4g} deg (reason {o.reason!r})")
+            elif o.wrong_ok and self.promise:
                 bad.append(f"frame {o.frame}: ok {o.error_deg:.4g} deg from the truth, protection "
                            f"{o.protection_deg:.4g} deg (reason {o.reason!r})")
         must_not = range(n) if self.not_ok_all else self.not_ok
@@ -244,6 +254,8 @@ def readme_rig(defocus_sigma_px: float = 0.7) -> Rig:
     """The README's minimal rig (grey-coded, one sensor, 6 deg cells) with ``[blur]
     defocus_sigma_px`` (issue 8's first reproduction)."""
     rig = rig_from_mapping(tomllib.loads(README_RIG), "README minimal rig")
+    # the renders' truth: exact (the hand-written file itself would get workshop tolerances)
+    rig = dataclasses.replace(rig, uncertainty=EXACT)
     return dataclasses.replace(rig, blur=dataclasses.replace(rig.blur, defocus_sigma_px=defocus_sigma_px))
 
 
@@ -697,9 +709,127 @@ _BUILDERS = {"control": _control, "bad-file": _bad_files, "occlusion": _occlusio
              "useless": _useless, "defocus": _defocus, "corruption": _corruption, "teleport": _teleport,
              "wrong-start": _wrong_start, "wrong-rig": _wrong_rig, "issue": _issue}
 
+# --------------------------------------------------------------------------- issue 19's classes
+#
+# Hostile classes of issue 19 (registered in :mod:`gridvision.tools.hostile`'s corpus).
+#
+# * ``rig-tolerance``: frames of the true rig recovered with a rig file whose every stated
+#   parameter is off by 1 or 2 of the sigmas it states (``[uncertainty]``, random signs): the
+#   promise holds, no ``ok`` frame beyond its protection level;
+# * ``rig-beyond``: the same rig file off by 8 sigma: beyond what it states, so a breach is not a
+#   broken promise (``Expect(promise=False)``); the bench counts them;
+# * ``ambiguous``: plain-grid frames acquired without a start (random poses, each a teleport),
+#   and the same with the two sensors' folders swapped: ``ambiguous`` only where the pose is right
+#   modulo the set its row names;
+# * ``weak-no-start``: random poses acquired without a start through a small hole (a disc of 14 px
+#   of each image left, the rest dark): too little to be ``ok`` or to name a symmetry.
+#
+# The truth of every case is the pose each image shows (the renders' truth); the line print's own
+# errors (``grid_line_mm``) are stated but not rendered.
+#: what the rig files of rig-tolerance / rig-beyond state: a carefully measured rig
+DECLARED = UncertaintySpec(principal_point_px=0.3, focal_length_rel=5e-4, mount_rotation_deg=0.02,
+                           mount_offset_mm=0.02, radius_mm=0.01, grid_line_mm=0.005)
+
+
+def perturbed_rig(rig, unc: UncertaintySpec, n_sigma: float, seed: int, clip: float | None = 2.5):
+    """``rig`` with every parameter ``unc`` states moved by a random draw of ``n_sigma`` times its
+    sigma (normal, clipped at ``clip`` of those; None: exactly ``n_sigma`` with random sign), and
+    ``unc`` as its [uncertainty]: the rig file a workshop would write for the true ``rig``.  The
+    radius grows with the cameras where they were (their working distance shrinks)."""
+    rng = np.random.default_rng(seed)
+
+    def draw(n=1):
+        if clip is None:
+            return n_sigma * rng.choice([-1.0, 1.0], n)
+        return n_sigma * np.clip(rng.normal(0.0, 1.0, n), -clip, clip)
+
+    dr = float(draw()[0]) * unc.radius_mm
+    sensors = []
+    for s, cam in zip(rig.sensors, rig.cameras):
+        dp = draw(2) * unc.principal_point_px
+        df = draw(2) * unc.focal_length_rel
+        sensors.append(dataclasses.replace(
+            s, principal_point_px=(float(cam.cx_px + dp[0]), float(cam.cy_px + dp[1])),
+            focal_px=(float(cam.fx_px * (1 + df[0])), float(cam.fy_px * (1 + df[1]))),
+            mount_rotation_deg=tuple(float(v) for v in np.add(s.mount_rotation_deg, draw(3) * unc.mount_rotation_deg)),
+            mount_offset_mm=tuple(float(v) for v in np.add(s.mount_offset_mm, draw(3) * unc.mount_offset_mm)),
+            working_distance_mm=float(s.working_distance_mm - dr)))
+    return dataclasses.replace(rig, radius_mm=float(rig.radius_mm + dr), sensors=tuple(sensors), uncertainty=unc)
+
+
+def _rig_cases(cls: str, n_sigma: float, quick: bool, seed: int):
+
+    dual = _base()
+    single = dataclasses.replace(with_sensor_noise(preset("patent-single")), rated_speed_deg_s=30.0)
+    traj = _motion(6 if quick else 12, 20.0, seed=seed)
+    promise = cls == "rig-tolerance"
+    out = []
+    for k in range(2 if quick else 4):
+        ns = n_sigma * (1 + k % 2) if promise else n_sigma
+        # two sensors show a rig error as residuals (their images disagree); one sensor hides most
+        for tag, rig in (("dual", dual), ("single", single)):
+            rr = perturbed_rig(rig, DECLARED, ns, seed=100 * seed + k, clip=None)
+            out.append(_seq(f"{cls}-{tag}-{ns:g}sigma-draw{k}", cls, rig, traj, recover_rig=rr,
+                            expect=Expect(promise=promise),
+                            note=f"{rig.name}, tracked from the truth with a rig file whose every stated parameter "
+                                 f"is {ns:g} sigma off (random signs, draw {k})"))
+    return out
+
+
+def _rig_tolerance(quick: bool, seed: int = 2):
+    return _rig_cases("rig-tolerance", 1.0, quick, seed)
+
+
+def _rig_beyond(quick: bool, seed: int = 2):
+    return _rig_cases("rig-beyond", 8.0, quick, seed)
+
+
+def _ambiguous(quick: bool, seed: int = 2):
+
+    dual = _dual()
+    cone = random_cone(8 if quick else 30, 45.0, seed=11 + seed)
+
+    def swap_all(frames):
+        for fr in frames:
+            fr["Q1"], fr["Q2"] = fr["Q2"], fr["Q1"]
+        return frames
+
+    return [
+        _seq("ambiguous-plain-absolute", "ambiguous", dual, cone, init="absolute", window="full",
+             note="issue 19: independent random poses, 2 DN, 0.7 px, --init absolute: ambiguous modulo the spin"),
+        _seq("ambiguous-swapped-folders", "ambiguous", dual, cone, swap_all, init="absolute", window="full",
+             expect=Expect(not_ok_all=True),
+             note="issue 19: the two sensors' folders swapped: ambiguous frames 22-53 deg off modulo the spin"),
+    ]
+
+
+def _weak_no_start(quick: bool, seed: int = 2):
+
+    dual = _dual()
+    cone = random_cone(6 if quick else 20, 45.0, seed=21 + seed)
+
+    def hole(frames):
+        for fr in frames:
+            for name, img in fr.items():
+                h, w = img.shape
+                m = 1.0 - _disc_mask(img.shape, w / 2, h / 2, 14.0)
+                fr[name] = _darken(img, m, 5.0)
+        return frames
+
+    return [_seq("weak-no-start-hole-14px", "weak-no-start", dual, cone, hole, init="absolute", window="full",
+                 note="random poses without a start, each image dark but for a 14 px disc at its centre")]
+
+
+_BUILDERS19 = {"rig-tolerance": _rig_tolerance, "rig-beyond": _rig_beyond, "ambiguous": _ambiguous,
+            "weak-no-start": _weak_no_start}
+
+
+_BUILDERS.update(_BUILDERS19)
+
 
 #: classes whose cases are tracked sequences from a random start (the full corpus repeats them)
-_SEEDED = ("occlusion", "saturation", "useless", "corruption", "teleport", "wrong-rig")
+_SEEDED = ("occlusion", "saturation", "useless", "corruption", "teleport", "wrong-rig", "rig-tolerance", "rig-beyond",
+           "ambiguous", "weak-no-start")
 
 
 def corpus(quick: bool = True, classes=None, include_files: bool = True) -> list[Case]:
@@ -799,6 +929,14 @@ class FrameOutcome:
     error_deg: float
     protection_deg: float
     err4: tuple = (float("nan"),) * 4
+    symmetry: str = ""
+    set_error_deg: float = float("nan")   # ambiguous: error modulo the set its row names
+
+    @property
+    def wrong_ambiguous(self) -> bool:
+        """An ``ambiguous`` frame whose error modulo the symmetry set it names is not within its
+        protection level (issue 19: ``ambiguous`` is a promise too)."""
+        return self.status == "ambiguous" and not (self.set_error_deg <= self.protection_deg)
 
     @property
     def wrong_ok(self) -> bool:
@@ -891,5 +1029,8 @@ def run_in_memory(case: Case) -> CaseRun:
                 err4 = tuple(float(x) for x in e)
             elif spin_only:
                 err4 = tuple(float(x) for x in rotation_errors_deg(R[None], case.truth_R[i][None], sym)[0])
-        out.append(FrameOutcome(i, est.status, reason, err, float(est.protection_deg), err4))
+        set_err = float("nan")
+        if est.status == "ambiguous" and R is not None:
+            set_err = error_modulo_deg(R, case.truth_R[i], est.symmetry, rig.grid, rig.cameras[0].q_stator)
+        out.append(FrameOutcome(i, est.status, reason, err, float(est.protection_deg), err4, est.symmetry, set_err))
     return CaseRun(case, out, time.perf_counter() - t0)

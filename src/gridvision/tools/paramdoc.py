@@ -12,10 +12,21 @@ from pathlib import Path
 import numpy as np
 
 from ..core.config import describe_fields
-from ..incremental.model import IncrementalSpec
+from ..incremental import IncrementalSpec
 from ..motion.trajectory import TrajectorySpec
-from ..motor.model import MotorSpec, PermeanceSpec, RotorPolesSpec, StatorPolesSpec
-from ..rig.spec import BlurSpec, CodingSpec, GridSpec, IlluminationSpec, NoiseSpec, RenderSpec, Rig, SensorSpec, preset
+from ..motor import MotorSpec, PermeanceSpec, RotorPolesSpec, StatorPolesSpec
+from ..rig import (
+    BlurSpec,
+    CodingSpec,
+    GridSpec,
+    IlluminationSpec,
+    NoiseSpec,
+    RenderSpec,
+    Rig,
+    SensorSpec,
+    UncertaintySpec,
+    preset,
+)
 
 SECTIONS = [
     ("[rig]", Rig, "the rig as a whole"),
@@ -26,6 +37,8 @@ SECTIONS = [
     ("[noise]", NoiseSpec, "sensor noise"),
     ("[blur]", BlurSpec, "defocus and motion blur"),
     ("[render]", RenderSpec, "renderer settings"),
+    ("[uncertainty]", UncertaintySpec, "1-sigma of the rig file itself, added to every protection level "
+     "(docs/protection.md); default: workshop tolerances, `exact = true` for a render's truth"),
     ("[trajectory] (trajectory files)", TrajectorySpec, "motions for `gridvision render`"),
     ("[incremental] (incremental encoder files)", IncrementalSpec,
      "the paper's dual optical-sensor prototype for `gridvision incremental`"),

@@ -48,8 +48,9 @@ def test_opencv_tracks_as_replay_of_the_same_video(rig, video, monkeypatch):
 
     monkeypatch.setattr(sources, "SKIP_AFTER_S", 1e9)     # frame for frame (opencv: does not skip)
     path, _ = video
-    a = list(live.track(rig, {"Q1": f"opencv:{path}#0-163:0-191"}, init="1,0,0,0"))
-    b = list(live.track(rig, {"Q1": f"replay:{path}#0-163:0-191"}, init="1,0,0,0"))
+    # a queue long enough that a loaded machine drops nothing: the same frames reach both trackers
+    a = list(live.track(rig, {"Q1": f"opencv:{path}#0-163:0-191"}, init="1,0,0,0", queue_frames=100))
+    b = list(live.track(rig, {"Q1": f"replay:{path}#0-163:0-191"}, init="1,0,0,0", queue_frames=100))
     assert len(a) == len(b) == 24
     assert [x.estimate.status for x in a] == [y.estimate.status for y in b]
     assert all(x.estimate.status != "bad-image" for x in a)

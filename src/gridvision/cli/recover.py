@@ -90,8 +90,7 @@ def _cmd_inspect(args) -> int:
         poses = read_poses(args.poses, rig)
     else:
         init_R, init_w = start_state(args.init, fs, args.start_at_rest)
-        cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver,
-                        line_fit=args.line_fit)
+        cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)
         tracker = Tracker(rig, cfg, init_R=init_R, init_w_rad_s=init_w)
         total = int((fs.frames <= draw.max()).sum())
     s, _ = write_inspection(rig, frames, args.out, draw=draw, tracker=tracker, each=args.init == "each",

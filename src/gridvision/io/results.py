@@ -18,9 +18,10 @@ import numpy as np
 
 from ..core.resources import file_mode
 
-__all__ = ["table_from_csv", "write_parquet", "read_parquet"]
+__all__ = ["table_from_csv", "write_parquet", "read_parquet", "TEXT_COLUMNS"]
 
-_TEXT = ("status", "reason", "identity", "solver", "label")
+#: the poses CSV's text columns (docs/schema.md); ``window_*`` and ``element_*`` are text too
+TEXT_COLUMNS = ("status", "reason", "identity", "solver", "label", "symmetry")
 
 
 def table_from_csv(path: str | Path) -> dict:
@@ -35,7 +36,7 @@ def table_from_csv(path: str | Path) -> dict:
     out = {}
     for col in rows[0]:
         vals = [r[col] for r in rows]
-        if col in _TEXT or col.startswith("window"):
+        if col in TEXT_COLUMNS or col.startswith("window"):
             out[col] = np.array(vals, dtype=str)
         elif col == "frame":
             out[col] = np.array([int(v) for v in vals], dtype=np.int64)
@@ -52,7 +53,7 @@ def _pyarrow():
         import pyarrow
         import pyarrow.parquet
     except ImportError:
-        raise ImportError("Parquet needs pyarrow: pip install 'gridvision[cluster]' (or pip install pyarrow)") from None
+        raise ImportError("Parquet needs pyarrow: pip install 'gridvision[parquet]'") from None
     return pyarrow
 
 

@@ -443,7 +443,7 @@ class FicTracStream(UdpStream):
 
 # --------------------------------------------------------------------------- the output file
 
-_TEXT_COLUMNS = ("status", "reason", "solver", "identity", "clock")
+_TEXT_COLUMNS = ("clock",)   # besides the poses CSV's own (gridvision.io.results.TEXT_COLUMNS)
 _INT_COLUMNS = ("frame", "dropped", "unpaired")
 
 
@@ -476,8 +476,10 @@ class FileStream(Stream):
             import pyarrow as pa
             import pyarrow.parquet as pq
 
+            from ..io.results import TEXT_COLUMNS
+
             def typ(c):
-                if c in _TEXT_COLUMNS or c.startswith(("window_", "element_")) or c == "label":
+                if c in _TEXT_COLUMNS or c in TEXT_COLUMNS or c.startswith(("window_", "element_")):
                     return pa.string()
                 if c in _INT_COLUMNS or c.startswith(("points_", "nodes_")):
                     return pa.int64()

@@ -20,8 +20,8 @@ from ..core.resources import TRUTH_BYTES_PER_FRAME, check_memory, check_render_m
 from ..core.version import __version__
 from ..motion.trajectory import Trajectory
 from ..rig import Rig, rig_to_toml
-from ..rig.window import Window
 from ..rig.uncertainty import EXACT
+from ..rig.window import Window
 
 __all__ = ["render_dataset", "RenderSummary"]
 

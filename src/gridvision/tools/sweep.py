@@ -701,7 +701,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, engine, *, force: bool = False, 
     except ImportError:
         from .cluster import ClusterError
 
-        raise ClusterError("gridvision sweep writes Parquet: it needs pyarrow (pip install 'gridvision[cluster]')") \
+        raise ClusterError("gridvision sweep writes Parquet: it needs pyarrow (pip install 'gridvision[parquet]')") \
             from None
     t0 = time.perf_counter()
     out = Path(out)

@@ -195,3 +195,121 @@ def test_a_useless_frame_does_not_leave_a_plain_grid_ambiguous():
             f = {k: (np.zeros_like(v), w) for k, (v, w) in f.items()}
         est = trk.step(f, traj.t_s[i])
         assert est.status == ("lost" if i == 10 else "ok"), (i, est.reason)
+
+
+# --------------------------------------------------------------------------- the verdict itself (issue 21)
+# Each test of judge.verdict is exercised on its own: every other piece of evidence passes, one
+# fails, and the status and reason must name it.  Reference values are the thresholds' own
+# figures, not the function's output.
+
+GOOD = dict(residual_px=0.02, scatter_px=0.02, sensors=[("Q1", 1e-4, 1e-3), ("Q2", 2e-4, 1e-3)],
+            codes="confirm", motion_rad=1e-3, motion_allowed_rad=1e-2, identity_known=True,
+            identity_why="", th=TH, protection_rad_=np.deg2rad(0.1))
+
+
+def _verdict(**kw):
+    return judge.verdict(**{**GOOD, **kw})
+
+
+def test_verdict_ok_when_every_test_passes():
+    assert _verdict() == ("ok", "")
+
+
+def test_verdict_alert_limit_decides_on_its_own():
+    lim = np.deg2rad(TH.alert_limit_deg)
+    assert _verdict(protection_rad_=lim)[0] == "ok"                      # at the limit: usable
+    for pl in (lim * 1.001, 2 * lim, np.inf, np.nan):                     # beyond it, or unknown
+        status, reason = _verdict(protection_rad_=pl)
+        assert status == "lost", pl
+        assert "alert limit" in reason and f"{TH.alert_limit_deg:g} deg" in reason
+    # a looser alert limit lets the same estimate through
+    loose = dataclasses.replace(TH, alert_limit_deg=5.0)
+    assert _verdict(protection_rad_=2 * lim, th=loose)[0] == "ok"
+    # an uncertain estimate is lost even when its identity is unknown (lost wins over ambiguous)
+    assert _verdict(protection_rad_=2 * lim, identity_known=False, identity_why="x")[0] == "lost"
+
+
+def test_verdict_sensor_disagreement_nan_or_beyond_allowed_is_lost():
+    for d in (np.nan, np.inf, 1.5e-3):
+        status, reason = _verdict(sensors=[("Q1", 1e-4, 1e-3), ("Q2", d, 1e-3)])
+        assert status == "lost", d
+        assert "sensors disagree" in reason and "Q2" in reason
+    # at the allowed figure it passes; an unknown allowance (NaN) never does
+    assert _verdict(sensors=[("Q1", 1e-3, 1e-3)])[0] == "ok"
+    assert _verdict(sensors=[("Q1", 1e-4, np.nan)])[0] == "lost"
+    assert _verdict(sensors=[])[0] == "ok"                                  # one-sensor rigs: no test
+
+
+def test_verdict_residual_limit_is_ratio_times_scatter_floored_and_capped():
+    # limit = min(max(floor, ratio * scatter), cap)
+    s = 0.05
+    lim = TH.residual_ratio * s
+    assert _verdict(residual_px=lim * 0.999, scatter_px=s)[0] == "ok"
+    status, reason = _verdict(residual_px=lim * 1.001, scatter_px=s)
+    assert status == "lost" and "does not explain the image" in reason and f"{lim:.3f} px" in reason
+    # a tiny scatter: the floor holds
+    assert _verdict(residual_px=TH.residual_floor_px * 0.99, scatter_px=1e-4)[0] == "ok"
+    assert _verdict(residual_px=TH.residual_floor_px * 1.01, scatter_px=1e-4)[0] == "lost"
+    # no scatter known: the floor
+    assert _verdict(residual_px=TH.residual_floor_px * 0.99, scatter_px=np.nan)[0] == "ok"
+    st, why = _verdict(residual_px=TH.residual_floor_px * 1.01, scatter_px=np.nan)
+    assert st == "lost" and "no grid edge" in why
+    # a huge scatter (a frame of noise): the cap holds
+    assert _verdict(residual_px=TH.max_residual_px * 0.99, scatter_px=10.0)[0] == "ok"
+    assert _verdict(residual_px=TH.max_residual_px * 1.01, scatter_px=10.0)[0] == "lost"
+    assert _verdict(residual_px=np.nan)[0] == "lost"
+
+
+def test_verdict_codes_motion_identity_in_order():
+    st, why = _verdict(codes="contradict")
+    assert st == "lost" and "contradict" in why
+    for codes in ("inconclusive", "n/a", "confirm"):
+        assert _verdict(codes=codes)[0] == "ok"
+    st, why = _verdict(motion_rad=0.02, motion_allowed_rad=0.01)
+    assert st == "lost" and "rated speed" in why
+    assert _verdict(motion_rad=0.01, motion_allowed_rad=0.01)[0] == "ok"
+    assert _verdict(motion_rad=np.nan, motion_allowed_rad=0.01)[0] == "lost"
+    assert _verdict(motion_rad=5.0, motion_allowed_rad=np.nan)[0] == "ok"   # no allowance: no test
+    assert _verdict(identity_known=False, identity_why="why not") == ("ambiguous", "why not")
+    # the first failing test names the status: residuals before sensors before codes before motion
+    st, why = _verdict(residual_px=5.0, sensors=[("Q1", 1.0, 1e-3)], codes="contradict")
+    assert "does not explain" in why
+    st, why = _verdict(sensors=[("Q1", 1.0, 1e-3)], codes="contradict", motion_rad=1.0)
+    assert "sensors disagree" in why
+    st, why = _verdict(codes="contradict", motion_rad=1.0)
+    assert "contradict" in why
+    st, why = _verdict(motion_rad=1.0, protection_rad_=1.0)
+    assert "rated speed" in why
+
+
+def test_protection_level_bias_term_bounds_the_worst_bias_exactly():
+    """The bias term ``b sqrt(n lambda_max(H^-1))`` alone (noise-free, so the covariance term is 0):
+    a bias vector of norm b sqrt(n) along J's weakest direction moves the fit by exactly that."""
+    rng = np.random.default_rng(21)
+    for _ in range(20):
+        n = int(rng.integers(10, 200))
+        J = rng.normal(0, 1, (n, 3)) * rng.uniform(0.2, 3.0, 3)
+        U, S, Vt = np.linalg.svd(J, full_matrices=False)
+        e = U[:, -1] * TH.bias_px * np.sqrt(n)           # in J's range: the fit absorbs it fully
+        H = J.T @ J
+        x = np.linalg.solve(H, J.T @ e)
+        r = e - J @ x
+        assert np.max(np.abs(r)) < 1e-12
+        expected = TH.bias_px * np.sqrt(n) / S[-1]       # independent: the smallest singular value
+        assert np.linalg.norm(x) == pytest.approx(expected, rel=1e-9)
+        assert judge.protection_rad(H, r, TH) == pytest.approx(expected, rel=1e-6)
+    # with noise, both terms add: k s sqrt(lam) + b sqrt(n lam), s over n - 3 dof
+    n = 50
+    J = rng.normal(0, 1, (n, 3))
+    r = rng.normal(0, 0.1, n)
+    lam = 1 / np.linalg.eigvalsh(J.T @ J)[0]
+    s = np.sqrt(np.sum(r**2) / (n - 3))
+    ref = TH.protection_k * s * np.sqrt(lam) + TH.bias_px * np.sqrt(n * lam)
+    assert judge.protection_rad(J.T @ J, r, TH) == pytest.approx(ref, rel=1e-9)
+    # the inlier mask: outliers count neither in n nor in s
+    inl = np.ones(n + 5, bool)
+    inl[-5:] = False
+    r_all = np.concatenate([r, np.full(5, 40.0)])
+    assert judge.protection_rad(J.T @ J, r_all, TH, inl) == pytest.approx(ref, rel=1e-9)
+    # fewer than 4 points: no bound
+    assert judge.protection_rad(J.T @ J, r[:3], TH) == np.inf

@@ -288,3 +288,49 @@ seed = 3
     assert f"## Pareto front ({int(front.sum())} points)" in report and "![Pareto front](pareto.png)" in report
     assert (out / "pareto.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     print(f"50-point sweep on 2 workers: {seconds:.1f} s")
+
+
+# --------------------------------------------------------------------------- issue 21: what the hash and the parts mean
+
+
+def test_the_hash_changes_with_the_solver_and_the_window(tmp_path):
+    """A rerun with another solver (or window) must not reuse the other's finished parts."""
+    params = '[parameters]\n"grid.d_alpha_deg,grid.d_beta_deg" = [4.0]\n'
+    lsq = load_sweep(write(tmp_path, CHEAP + params, "lsq.toml"))
+    pat = load_sweep(write(tmp_path, CHEAP + 'solver = "patent"\n' + params, "patent.toml"))
+    full = load_sweep(write(tmp_path, CHEAP + 'window = "full"\n' + params, "full.toml"))
+    assert (lsq.solver, pat.solver, full.window) == ("lsq", "patent", "full")
+    base = lsq.base_rig()
+    h = [make_point(s, base, 0, next(s.combinations())).hash for s in (lsq, pat, full)]
+    assert len(set(h)) == 3, h
+    # the same holds for a swept recover.solver
+    sw = load_sweep(write(tmp_path, CHEAP + '[parameters]\n"recover.solver" = ["lsq", "patent"]\n', "sw.toml"))
+    a, b = (make_point(sw, base, i, v).hash for i, v in enumerate(sw.combinations()))
+    assert a != b
+
+
+def test_failed_points_are_not_written_as_finished_and_a_rerun_retries_them(tmp_path, monkeypatch):
+    import gridvision.sweep as sweep_mod
+
+    spec = load_sweep(write(tmp_path, RESUME))
+    out = tmp_path / "out"
+    real_lock = sweep_mod._lock
+
+    def lock_fails_at_8mm(rig, *a, **kw):
+        if abs(rig.sensors[0].focal_length_mm - 8.0) < 1e-9:
+            raise RuntimeError("broken at 8 mm")
+        return real_lock(rig, *a, **kw)
+
+    monkeypatch.setattr(sweep_mod, "_lock", lock_fails_at_8mm)
+    s = run_sweep(spec, out, InProcess())
+    assert (s.points, s.ran, s.skipped, s.failed) == (6, 4, 0, 2)
+    assert "RuntimeError: broken at 8 mm" in s.first_failure
+    assert len(list((out / "points").glob("*.parquet"))) == 4
+    t = read_results(out)
+    assert set(t.column("status").to_pylist()) == {"done"}
+    assert 8.0 not in [float(x) for x in t.column("sensor.focal_length_mm").to_pylist()]
+    # mended, a rerun runs exactly the two failed points
+    monkeypatch.setattr(sweep_mod, "_lock", real_lock)
+    s = run_sweep(spec, out, InProcess())
+    assert (s.ran, s.skipped, s.failed) == (2, 4, 0)
+    assert read_results(out).num_rows == 6

@@ -545,3 +545,25 @@ def test_cli_refusals(tmp_path, capsys):
     bad.write_text("[motor]\nradius_mm = 0.5\n")
     assert main(["motor", "allocate", "--motor", str(bad), "--torque", "1,0,0"]) == 2
     assert "motor.radius_mm" in capsys.readouterr().err
+
+
+def test_clamp_scale_leaves_requests_within_the_limit_alone(motors):
+    """issue 21: ``clamp="scale"`` scales only the requests beyond U_max, and each by its own
+    factor U_max / max|U| (so the largest current sits exactly at U_max)."""
+    m = motors["dodeca-cube"]
+    rng = np.random.default_rng(18)
+    R, T = _requests(rng, m, 200, 4.0)
+    scale = gm.allocate_many(m, R, T, method="patent", clamp="scale")
+    U_max = m.current_limit_At
+    peak = np.abs(scale.unclamped).max(axis=1)
+    over = scale.ok & (peak > U_max)
+    within = scale.ok & (peak <= U_max)
+    assert over.sum() >= 10 and within.sum() >= 10
+    np.testing.assert_array_equal(scale.clamped, over)
+    np.testing.assert_array_equal(scale.currents[within], scale.unclamped[within])
+    np.testing.assert_allclose(scale.torque_Nm[within], T[within], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(np.abs(scale.currents[over]).max(axis=1), U_max, rtol=1e-12)
+    np.testing.assert_allclose(scale.currents[over], scale.unclamped[over] * (U_max / peak[over])[:, None],
+                               rtol=1e-12)
+    k = int(np.flatnonzero(within)[0])
+    assert not scale.item(k).clamped and scale.item(k).reason == ""

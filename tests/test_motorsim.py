@@ -405,3 +405,51 @@ def test_bench_motor_suite_reports_tracking_against_frame_rate_and_window(tmp_pa
     data = write_report({"cases": cases}, rig, tmp_path, "test", 1.0)
     assert "plots/motor_tracking.png" in data["plots"]
     assert "## The motor's closed loop" in (tmp_path / "report.md").read_text()
+
+
+# --------------------------------------------------------------------------- issue 21: each term on its own
+
+
+def test_computed_torque_gives_the_promised_error_dynamics_at_any_state():
+    """At a random state and reference, the commanded torque makes ``e_w' = -Kd e_w - Kp xi``
+    exactly (every term of the law counts, the ``-e_w x (E^T w_des)`` one included).  Reference:
+    e_w' from the plant's acceleration and a central difference of ``E^T w_des`` along the exact
+    curves ``R exp(t w)``, ``R_des exp(t w_des)`` (the derivative needs first derivatives only)."""
+    plant = _plant()
+    ctrl = ms.ComputedTorque(plant, 30.0, 0.8)
+    kp, kd = ctrl.gains
+    rng = np.random.default_rng(21)
+    h = 1e-5
+    for _ in range(10):
+        R_des = _rot(rng.normal(0, 1, 3))
+        R = R_des @ _rot(rng.normal(0, 0.3, 3))
+        w, w_des, a_des = rng.normal(0, 3, 3), rng.normal(0, 3, 3), rng.normal(0, 20, 3)
+        tau = ctrl.torque_stator(R, w, R_des, w_des, a_des)
+        w_dot = plant.accel_body(R, w, tau)
+
+        def EtWd(t):
+            E = (R_des @ _rot(t * w_des)).T @ (R @ _rot(t * w))
+            return E.T @ w_des
+
+        E = R_des.T @ R
+        d_EtWd = (EtWd(h) - EtWd(-h)) / (2 * h) + E.T @ a_des
+        ew = w - E.T @ w_des
+        xi = Rotation.from_matrix(E).as_rotvec()
+        np.testing.assert_allclose(w_dot - d_EtWd, -kd * ew - kp * xi, atol=1e-5 * (1 + np.abs(kp * xi).max()))
+
+
+@pytest.mark.parametrize("feedback", ["delayed", "encoder"])
+def test_the_frame_pose_reaches_the_controller_only_after_the_latency(feedback):
+    """No pose is younger than the latency once the first one could have arrived (before that
+    the start state, of age t, is used); with two frames of latency the ages sit in
+    [latency, latency + one frame + one tick]."""
+    cfg = ms.SimConfig(feedback=feedback, latency_frames=2.0)
+    r = ms.simulate(_plant(), ms.ideal_actuator, _table2_short(), _rig(), cfg, duration_s=0.06)
+    L, frame = r.latency_s, 1 / r.frame_rate_hz
+    assert L == pytest.approx(2 * frame)
+    tick = 1 / cfg.control_rate_hz
+    assert np.all(r.age_s >= np.minimum(r.t_s, L) - 1e-12)
+    late = r.t_s >= L + frame
+    assert late.sum() > 10
+    assert np.all(r.age_s[late] <= L + frame + tick + 1e-12)
+    assert r.summary()["frames"] > 10

@@ -172,3 +172,28 @@ def test_calibrate_refuses_bad_options(tmp_path, bad, why):
     r = subprocess.run([sys.executable, "-m", "gridvision.cli", "calibrate", str(tmp_path), "--rig", "patent-dual",
                         "--out", str(tmp_path / "x.toml"), *bad], capture_output=True, text=True)
     assert r.returncode == 2 and why in r.stderr
+
+
+def _tilted(rig):
+    """``rig`` with its sensors moved off the axes and rolled: nominal rotations that are not
+    symmetric matrices (the presets' are), so a row and a column of one differ."""
+    moves = {"Q1": dict(plane="direction", direction=(0.2, 0.9, 0.35), roll_deg=70.0),
+             "Q2": dict(plane="direction", direction=(0.15, 0.3, 0.95), roll_deg=-60.0)}
+    return dataclasses.replace(rig, sensors=tuple(dataclasses.replace(s, **moves[s.name]) for s in rig.sensors))
+
+
+def test_the_gauge_holds_the_mean_mounting_rotation_of_asymmetric_sensors():
+    """issue 21: gauge rows taken from R[i, :] in place of R[:, i] passed on the presets, whose
+    nominal rotations are symmetric.  The mean mounting rotation in the stator frame,
+    (1/n) sum_s R_nom_s rot_s, is held at zero whatever the sensors' rotations."""
+    nominal, true = _tilted(NOMINAL), _tilted(TRUE)
+    for c in nominal.cameras:
+        Rn = c.R_stator_from_nominal_cam
+        assert np.abs(Rn - Rn.T).max() > 0.3                    # the test means something
+    R = _poses(30, seed=6)
+    params, poses, _, _, res, _ = adjust(nominal, synthetic_association(true, R), home=None)
+    assert np.sqrt(np.mean(res**2)) < 2e-3
+    mean = sum(c.R_stator_from_nominal_cam @ params[c.name][:3] for c in nominal.cameras) / 2
+    assert np.abs(mean).max() < 1e-3
+    D = Rotation.from_matrix(poses) * Rotation.from_matrix(R).inv()
+    assert np.rad2deg((D.mean().inv() * D).magnitude()).max() < 2e-3

@@ -185,3 +185,88 @@ def test_bench_runs_the_rig_as_given_unless_a_noise_preset_is_named():
     plain, coded = res["cases"]
     assert "plain" in plain.case and "grey" in coded.case
     assert plain.counts.get("ambiguous", 0) > coded.counts.get("ambiguous", 0)
+
+
+# --------------------------------------------------------------------------- issue 21: only what each path has
+
+
+def test_status_columns_read_na_where_a_path_has_no_status():
+    from gridvision.bench import CaseResult
+
+    judged = CaseResult("table2", "judged", readout_fps=480.0)
+    for st in ("ok", "ok", "ok", "lost"):
+        judged.record(st, [0.01, 0.005, 0.005, 0.005] if st == "ok" else None, 0.05)
+    poses_only = CaseResult("fusion", "incremental alone (so3 integration), 8 s", wrong_ok=None, has_status=False)
+    poses_only.frames = 3
+    poses_only.errors.add(np.array([[1.0, 0.5, 0.5, 0.5], [33.7, 20.0, 20.0, 10.0], [2.0, 1.0, 1.0, 1.0]]))
+    empty = CaseResult("motor", "truth feedback", wrong_ok=None)
+    rows = case_table([judged, poses_only, empty])[2:]
+    cells = [[x.strip() for x in r.strip("|").split("|")] for r in rows]
+    assert cells[0][3:9] == ["75.0", "0.0", "25.0", "0", "0.20", "0"]
+    assert cells[1][2] == "3" and cells[1][3:9] == ["n/a"] * 6
+    assert cells[1][9].startswith("20.0000")              # its errors are still reported
+    assert cells[2][2] == "0" and cells[2][3:9] == ["n/a"] * 6
+    d = poses_only.as_dict()
+    assert d["has_status"] is False and d["ok"] is None and d["lost"] is None
+    assert judged.as_dict()["has_status"] is True and judged.as_dict()["ok"] == 3
+
+
+def test_fusion_rows_without_a_status_count_no_ok_frames():
+    from gridvision.bench import fusion_cases
+
+    rig = preset("patent-dual")
+    cases = fusion_cases(rig, 1.0, grid_rate_hz=10.0)
+    by = {c.case.split(",")[0].split(" (")[0]: c for c in cases}
+    assert set(by) == {"incremental alone", "grid encoder alone", "fused"}
+    for c in cases:
+        if c.case.startswith(("incremental", "fused")):
+            assert not c.has_status and c.counts["ok"] == 0 and c.frames > 100 and c.errors.n == c.frames
+            row = case_table([c])[2]
+            assert row.count("| n/a ") >= 6
+        else:
+            assert c.has_status and c.frames >= 10 and sum(c.counts.values()) == c.frames
+
+
+def test_motor_rows_with_no_frames_read_na():
+    from gridvision.bench import CaseResult
+    from gridvision.report import motor_table
+
+    c = CaseResult("motor", "truth", wrong_ok=None, extra={
+        "feedback": "truth", "window": "", "frame_rate_hz": float("nan"), "latency_ms": float("nan"),
+        "tracking_rms_deg": 1e-4, "tracking_max_deg": 2e-4, "energy_A2_s": 1.0, "current_step_rms_A": 0.1,
+        "clamped_fraction": 0.0, "allocation_fallbacks": 0, "coast_ticks": 0})
+    row = motor_table([c])[2]
+    assert "| n/a |" in row
+    assert "| ok % 0.0" not in case_table([c])[2] and case_table([c])[2].count("n/a") >= 6
+
+
+def test_the_integrity_suite_runs_the_rig_it_is_given(monkeypatch):
+    from gridvision import bench, hostile
+    from gridvision.rig import rig_to_toml, with_sensor_noise
+
+    base = preset("patent-dual")
+    other = dataclasses.replace(base, sensors=tuple(dataclasses.replace(s, focal_length_mm=9.0)
+                                                    for s in base.sensors), name="other-dual")
+    default = {c.name: c for c in hostile.corpus(quick=True, include_files=False)}
+    given = {c.name: c for c in hostile.corpus(quick=True, include_files=False, rig=other)}
+    assert default.keys() == given.keys()
+    moved = [n for n in given if given[n].rig.name == "other-dual"]
+    assert "control-tracked" in moved and len(moved) >= len(given) // 2
+    for n in moved:
+        assert all(s.focal_length_mm == 9.0 for s in given[n].rig.sensors)
+        assert given[n].rig.noise == with_sensor_noise(other).noise        # the corpus's realistic sensor
+        assert default[n].rig.name == "patent-dual"
+        assert rig_to_toml(given[n].rig) != rig_to_toml(default[n].rig)
+    # the README rig's reproductions keep their own rig
+    assert all(given[n].rig.name == default[n].rig.name for n in given if n not in moved)
+    # and the bench hands its rig (as run) to the suite
+    seen = {}
+    monkeypatch.setattr(bench, "integrity_cases", lambda quick, rig=None: seen.setdefault("rig", rig) and [])
+    run_bench(other, ("integrity",), quick=True)
+    assert seen["rig"] is other
+    # the rows differ for the two rigs (one class, so that it stays cheap)
+    monkeypatch.undo()
+    rows = [bench.integrity_cases(True, classes=("control",), rig=r)[0].extra["per_case"] for r in (base, other)]
+    strip = [[{k: v for k, v in p.items() if k != "note"} for p in r] for r in rows]
+    assert [p["case"] for p in strip[0]] == [p["case"] for p in strip[1]]
+    assert strip[0] != strip[1]

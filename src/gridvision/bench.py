@@ -138,6 +138,7 @@ class CaseResult:
     readout_fps: float = float("nan")
     series: dict | None = None          # kept only when asked for (plots over time)
     extra: dict = field(default_factory=dict)
+    has_status: bool = True             # False: the path gives poses without a status (fusion's filters)
 
     def as_dict(self) -> dict:
         """The case as a JSON-ready dict (``results.json``; NaN where a figure does not apply)."""
@@ -149,7 +150,8 @@ class CaseResult:
                 else float("nan"), "ok_without_protection": self.ok_without_protection,
                 "render_fps": self.frames / self.render_s if self.render_s > 0 else float("nan"),
                 "recover_fps": self.frames / self.recover_s if self.recover_s > 0 else float("nan"),
-                "readout_fps": self.readout_fps, **self.extra}
+                "readout_fps": self.readout_fps, "has_status": self.has_status, **self.extra,
+                **({} if self.has_status else {k: None for k in self.counts})}
 
     def record(self, status: str, err=None, protection_deg: float = float("nan"), add_error: bool = True) -> None:
         """Count one frame: its status; its errors ``[total, X, Y, Z]`` deg (None or NaN: no
@@ -401,7 +403,7 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
         cases.extend(fusion_cases(rig, 8.0 if quick else 60.0))
     if "integrity" in suites:
         say("integrity")
-        cases.extend(integrity_cases(quick))
+        cases.extend(integrity_cases(quick, rig=rig))
     if "motor" in suites:
         say("motor")
         cases.extend(motor_cases(rig, quick))
@@ -484,7 +486,7 @@ def motor_cases(rig: Rig, quick: bool = True, duration_s: float | None = None,
     return out
 
 
-def integrity_cases(quick: bool = True, classes=None) -> list[CaseResult]:
+def integrity_cases(quick: bool = True, classes=None, rig: Rig | None = None) -> list[CaseResult]:
     """The hostile-input corpus (:func:`gridvision.hostile.corpus`, without its file classes:
     those need files and run through the CLI in ``tests/test_hostile.py``), each case recovered
     in memory (:func:`gridvision.hostile.run_in_memory`); one :class:`CaseResult` per class.
@@ -492,13 +494,14 @@ def integrity_cases(quick: bool = True, classes=None) -> list[CaseResult]:
     The corpus brings its own rigs (the README's grey-coded rig, patent-dual variants); ``extra``
     holds the class's availability (share of frames ok), how many of its cases break their own
     expectations (frames that must not be ok, re-acquisition ...) and, under ``per_case``, each
-    case's counts, wrong-ok and violations.
+    case's counts, wrong-ok and violations.  ``rig``: the rig the patent-dual cases are built
+    on (:func:`gridvision.hostile.corpus`; None: patent-dual).
     """
     from . import hostile
 
     out: dict[str, CaseResult] = {}
-    for case in _bar_iter(hostile.corpus(quick=quick, classes=classes, include_files=False), "integrity: hostile cases",
-                          unit="case"):
+    for case in _bar_iter(hostile.corpus(quick=quick, classes=classes, include_files=False, rig=rig),
+                          "integrity: hostile cases", unit="case"):
         _ = case.frames      # rendered (and cached across cases) before the timed recovery
         run = hostile.run_in_memory(case)
         res = out.setdefault(case.cls, CaseResult("integrity", case.cls,
@@ -566,7 +569,7 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
         c = CaseResult("fusion", f"incremental alone ({m} integration), {duration_s:g} s", wrong_ok=None)
         e = rotation_errors_deg(res.R_stator_from_rotor(), R_true)
         c.frames = len(e)
-        c.counts["ok"] = len(e)
+        c.has_status = False            # the incremental encoder says nothing about its own poses
         c.errors.add(e)
         c.recover_s = t_inc / 2
         c.extra["final_drift_deg"] = float(e[-1, 0])
@@ -577,7 +580,7 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
     fused = CaseResult("fusion", f"fused (incremental so3 + grid at {grid_rate_hz:g} Hz)", wrong_ok=None)
     e = rotation_errors_deg(R_f, R_true)
     fused.frames = len(e)
-    fused.counts["ok"] = len(e)
+    fused.has_status = False
     fused.errors.add(e)
     fused.recover_s = time.perf_counter() - a + t_inc / 2
     fused.extra["final_drift_deg"] = float(e[-1, 0])

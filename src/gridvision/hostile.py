@@ -34,6 +34,7 @@ options and expectations, and ``recover-rig.toml`` where recovery gets another r
 
 from __future__ import annotations
 
+import contextvars
 import dataclasses
 import json
 import time
@@ -255,8 +256,13 @@ def _base() -> Rig:
     return _dual(30.0)
 
 
+#: the rig the patent-dual classes are built on (None: patent-dual); :func:`corpus`'s ``rig``
+_BASE_RIG: contextvars.ContextVar[Rig | None] = contextvars.ContextVar("gridvision_hostile_base", default=None)
+
+
 def _dual(rated: float | None = None, coding: str = "none") -> Rig:
-    rig = with_sensor_noise(preset("patent-dual"))
+    base = _BASE_RIG.get()
+    rig = with_sensor_noise(preset("patent-dual") if base is None else base)
     if coding != "none":
         rig = dataclasses.replace(rig, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind=coding)))
     if rated is not None:
@@ -702,12 +708,25 @@ _BUILDERS = {"control": _control, "bad-file": _bad_files, "occlusion": _occlusio
 _SEEDED = ("occlusion", "saturation", "useless", "corruption", "teleport", "wrong-rig")
 
 
-def corpus(quick: bool = True, classes=None, include_files: bool = True) -> list[Case]:
+def corpus(quick: bool = True, classes=None, include_files: bool = True, rig: Rig | None = None) -> list[Case]:
     """The cases (frames are rendered on first access of ``case.frames``).
 
     quick: the CI corpus (a few frames per case, few cases per class); False adds variants.
     classes: restrict to these class names; include_files=False drops :data:`FILE_CLASSES`.
+    rig: the rig of the cases built on patent-dual (every class but the README rig's and the
+    bad files' one-sensor reproductions), in place of patent-dual: its grid, sensors and
+    geometry, with the corpus's realistic sensor (2 DN read noise, 0.7 px defocus) and, where a
+    case sets them, its own rated speed and coding.  Cases that corrupt one sensor of two need a
+    rig with two sensors.
     """
+    token = _BASE_RIG.set(rig)
+    try:
+        return _corpus(quick, classes, include_files)
+    finally:
+        _BASE_RIG.reset(token)
+
+
+def _corpus(quick: bool, classes, include_files: bool) -> list[Case]:
     want = CLASSES if classes is None else tuple(classes)
     bad = [c for c in want if c not in _BUILDERS]
     if bad:

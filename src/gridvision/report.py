@@ -46,9 +46,15 @@ def case_table(cases: list) -> list[str]:
         n = max(c.frames, 1)
         wrong = "-" if c.wrong_ok is None else str(c.wrong_ok)
         ratio = "-" if c.wrong_ok is None or d["ok"] == 0 else _ratio(c.max_error_over_protection)
+        if not getattr(c, "has_status", True) or c.frames == 0:
+            # no status to count: a path that gives poses only (fusion's incremental and fused
+            # rows), or no frames (a motor case without the encoder in the loop)
+            status = ["n/a"] * 6
+        else:
+            status = [f"{100 * d['ok'] / n:.1f}", f"{100 * d['ambiguous'] / n:.1f}", f"{100 * d['lost'] / n:.1f}",
+                      wrong, ratio, str(c.ok_above_half_deg)]
         lines.append(
-            f"| {c.suite} | {c.case} | {c.frames} | {100 * d['ok'] / n:.1f} | {100 * d['ambiguous'] / n:.1f} | "
-            f"{100 * d['lost'] / n:.1f} | {wrong} | {ratio} | {c.ok_above_half_deg} | {_fmt3(d['max_deg'])} | "
+            f"| {c.suite} | {c.case} | {c.frames} | {' | '.join(status)} | {_fmt3(d['max_deg'])} | "
             f"{_fmt3(d['rms_deg'])} | {_fmt3(d['p99_deg'])} | "
             f"{_na(d['render_fps'])} | {_na(d['recover_fps'])} | {_na(d['readout_fps'])} |")
     return lines
@@ -79,7 +85,7 @@ def motor_table(cases: list) -> list[str]:
         e = c.extra
         fps = "-" if not np.isfinite(e["frame_rate_hz"]) else f"{e['frame_rate_hz']:.0f}"
         lat = "-" if not np.isfinite(e["latency_ms"]) else f"{e['latency_ms']:.2f}"
-        ok = f"{c.counts['ok']} / {c.frames}" if c.frames else "-"
+        ok = f"{c.counts['ok']} / {c.frames}" if c.frames else "n/a"
         lines.append(f"| {c.case} | {e['feedback']} | {e['window']} | {fps} | {lat} | {e['tracking_rms_deg']:.2g} | "
                      f"{e['tracking_max_deg']:.2g} | {ok} | {e['energy_A2_s']:.4g} | {e['current_step_rms_A']:.3g} | "
                      f"{100 * e['clamped_fraction']:.1f} | {e['allocation_fallbacks']} | {e['coast_ticks']} |")

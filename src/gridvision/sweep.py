@@ -517,8 +517,9 @@ def _pooled(cases) -> dict:
     n = sum(c.errors.n for c in cases)
     sumsq = sum(float(c.errors.sumsq[0]) for c in cases)
     frames = sum(c.frames for c in cases)
+    judged = sum(c.frames for c in cases if c.has_status)       # fusion's filters give no status
     return {"rms_deg": math.sqrt(sumsq / n) if n else float("nan"),
-            "ok_fraction": sum(c.counts.get("ok", 0) for c in cases) / frames if frames else float("nan"),
+            "ok_fraction": sum(c.counts.get("ok", 0) for c in cases) / judged if judged else float("nan"),
             "wrong_ok": sum(c.wrong_ok or 0 for c in cases), "frames": frames}
 
 

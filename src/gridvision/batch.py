@@ -331,7 +331,10 @@ def _engine_chunks(engine, rig: Rig, config: RecoverConfig, fs: FrameSet, jobs: 
     it and format the rows (:func:`_finish_chunk`), so what stays serial here is writing the
     lines (README "Scaling out").  The next chunk's finishing runs while this one is written.
     """
-    shared = [engine.share(x, name="recover-shared") for x in (rig, config, fs)]
+    from .sources import absolute_frame_set
+
+    # a worker runs in a directory of its own: it gets the recording's paths made absolute here
+    shared = [engine.share(x, name="recover-shared") for x in (rig, config, absolute_frame_set(fs))]
     tracked = [engine.submit(_track_on_worker, *shared, j[3:], name="recover-chunk") for j in jobs]
     heads = [engine.submit(_chunk_head, t, name="recover-head") for t in tracked]
     bar = engine.progress_bar(tracked, "recover")

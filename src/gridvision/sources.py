@@ -692,3 +692,18 @@ def open_frames(root: str | Path | None, rig: Rig, *, sensor_paths: dict | None 
         with FrameReader(fs, rig) as reader:
             reader.check_first_frames()
     return fs
+
+
+def absolute_frame_set(fs: FrameSet) -> FrameSet:
+    """``fs`` with every path made absolute against this process's working directory: what a
+    worker of a cluster is sent (it runs in a directory of its own, where a relative path names
+    another file or none; issue 21)."""
+    import dataclasses
+
+    def ab(p):
+        return None if p is None else Path(p).absolute()
+
+    sources = {n: dataclasses.replace(s, path=ab(s.path), files={k: ab(v) for k, v in s.files.items()})
+               for n, s in fs.sources.items()}
+    paths = {n: {k: ab(v) for k, v in d.items()} for n, d in fs.paths.items()}
+    return dataclasses.replace(fs, root=ab(fs.root), paths=paths, sources=sources)

@@ -1,0 +1,116 @@
+"""Mutation testing of gridvision's modules with mutmut (``./run mutate [MODULE ...]``).
+
+For each module named (default: every module of ``[tool.gridvision.mutate]`` in pyproject.toml)
+mutmut mutates ``src/gridvision/<module>.py`` only and runs only that module's test files (the
+table's value), in its own folder ``mutants/<module>/`` (kept: a rerun retries only the mutants
+whose code or tests changed).  Then one line per module: killed / all mutants and the score.
+Survivors are listed with ``--survivors`` (then ``mutmut show NAME`` in ``mutants/<module>``'s
+parent shows each; see docs/contributing-mutation.md).
+
+Options: ``--jobs N`` (parallel mutants, default 1: the test machine's cores are shared),
+``--fresh`` (forget earlier results of the modules named), ``--survivors``, ``--report-only``
+(print the scores of earlier runs, run nothing).
+
+Exit status: 0 when every module named was run (whatever its score), 1 when mutmut failed
+(its clean test run did not pass, for one), 2 on a bad argument.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+#: mutmut's exit codes of a mutant's test run counted as killed (stats.status_by_exit_code)
+KILLED = {1, 3, 36, -24, 24, 152, 255, 37, -11, -9}
+SURVIVED = {0}
+
+
+def modules() -> dict[str, list[str]]:
+    """``{module: [test files]}`` from pyproject.toml's ``[tool.gridvision.mutate]``."""
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    return dict(data["tool"]["gridvision"]["mutate"])
+
+
+def score(module: str) -> dict:
+    """Counts of the last run of ``module`` from mutmut's ``.meta`` file (mutant -> exit code)."""
+    meta = ROOT / "mutants" / module / "src" / "gridvision" / f"{module}.py.meta"
+    if not meta.is_file():
+        return {"module": module, "run": False}
+    codes = json.loads(meta.read_text())["exit_code_by_key"]
+    killed = sorted(k for k, v in codes.items() if v in KILLED)
+    survived = sorted(k for k, v in codes.items() if v in SURVIVED)
+    no_tests = sorted(k for k, v in codes.items() if v in (5, 33))
+    unchecked = sorted(k for k, v in codes.items() if v is None)
+    tested = len(killed) + len(survived)
+    return {"module": module, "run": True, "mutants": len(codes), "killed": len(killed),
+            "survived": survived, "no_tests": no_tests, "not_checked": unchecked,
+            "score": len(killed) / tested if tested else float("nan")}
+
+
+def run_module(module: str, tests: list[str], jobs: int, fresh: bool) -> int:
+    """One mutmut run of ``module`` in ``mutants/<module>`` (a child process, so that its
+    configuration is this module's alone)."""
+    work = ROOT / "mutants" / module
+    if fresh and work.exists():
+        shutil.rmtree(work)
+    code = (
+        "import sys\n"
+        "import mutmut.configuration as c\n"
+        "cfg = c._load_config()\n"
+        f"cfg.mutants_dir = c._parse_mutants_dir({str(Path('mutants') / module)!r})\n"
+        f"cfg.only_mutate = [{f'src/gridvision/{module}.py'!r}]\n"
+        f"cfg.pytest_add_cli_args_test_selection = {tests!r}\n"
+        "c._config = cfg\n"
+        "from mutmut.__main__ import cli\n"
+        f"sys.exit(cli(['run', '--max-children', '{jobs}'], standalone_mode=False))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    env["NUMBA_NUM_THREADS"] = "1"
+    return subprocess.call([sys.executable, "-c", code], cwd=ROOT, env=env)
+
+
+def main(argv=None) -> int:
+    table = modules()
+    ap = argparse.ArgumentParser(prog="./run mutate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("module", nargs="*", help=f"modules to mutate (default all: {', '.join(table)})")
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--fresh", action="store_true")
+    ap.add_argument("--survivors", action="store_true")
+    ap.add_argument("--report-only", action="store_true")
+    a = ap.parse_args(argv)
+    unknown = [m for m in a.module if m not in table]
+    if unknown:
+        ap.error(f"unknown module {unknown[0]!r} (modules: {', '.join(table)})")
+    if a.jobs < 1:
+        ap.error("--jobs must be at least 1")
+    chosen = a.module or list(table)
+    rc = 0
+    if not a.report_only:
+        for m in chosen:
+            if run_module(m, table[m], a.jobs, a.fresh) != 0:
+                print(f"mutate: mutmut failed on {m}", file=sys.stderr)
+                rc = 1
+    print(f"{'module':<10} {'mutants':>7} {'killed':>6} {'survived':>8} {'no tests':>8}  score  (tests)")
+    for m in chosen:
+        s = score(m)
+        if not s["run"]:
+            print(f"{m:<10} {'not run':>7}")
+            continue
+        print(f"{m:<10} {s['mutants']:>7} {s['killed']:>6} {len(s['survived']):>8} {len(s['no_tests']):>8}  "
+              f"{100 * s['score']:5.1f}%  ({' '.join(table[m])})")
+        if a.survivors:
+            for name in s["survived"]:
+                print(f"    survived: {name}")
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -313,3 +313,145 @@ def test_protection_level_bias_term_bounds_the_worst_bias_exactly():
     assert judge.protection_rad(J.T @ J, r_all, TH, inl) == pytest.approx(ref, rel=1e-9)
     # fewer than 4 points: no bound
     assert judge.protection_rad(J.T @ J, r[:3], TH) == np.inf
+
+
+# --------------------------------------------------------------------------- survivors of ./run mutate judge
+
+
+def _scatter_case(seed=3, n_edges=40):
+    rng = np.random.default_rng(seed)
+    sites = rng.integers(3, 7, n_edges)                      # 3 to 6 sites: some edges below min_sites
+    group = np.repeat(np.arange(n_edges), sites)
+    frac = np.concatenate([np.linspace(0.2, 0.8, k) for k in sites])
+    r = rng.normal(0, 0.4, n_edges)[group] + rng.normal(0, 0.05, len(frac))
+    inlier = rng.random(len(r)) > 0.1
+    return r, group, frac, inlier, sites
+
+
+def test_edge_scatter_is_local_scatter_over_the_grid_edges():
+    r, group, frac, inlier, _ = _scatter_case()
+    # an edge key (sensor, family, line, edge) per group, spelled out independently
+    sensor, family, index, edge = group % 2, (group // 2) % 2, group // 4, group % 3
+    got = judge.edge_scatter_px(r, sensor, family, index, edge, frac, inlier)
+    keys = {k: i for i, k in enumerate(sorted(set(zip(sensor, family, index, edge))))}
+    g2 = np.array([keys[k] for k in zip(sensor, family, index, edge)])
+    ref = judge.local_scatter_px(r, g2, frac, inlier)
+    assert got == ref and got[2] > 0
+
+
+def test_scatter_counts_edges_of_min_sites_and_more():
+    # dof = sum over edges with >= 4 inlier sites of (sites - 2): the default min_sites is 4
+    r, group, frac, _, sites = _scatter_case(n_edges=60)
+    inl = np.ones(len(r), bool)
+    _, _, dof = judge.local_scatter_px(r, group, frac, inl)
+    assert dof == int(sum(k - 2 for k in sites if k >= 4))
+    _, _, dof5 = judge.local_scatter_px(r, group, frac, inl, min_sites=5)
+    assert dof5 == int(sum(k - 2 for k in sites if k >= 5)) < dof
+    e = judge.edge_scatter_px(r, np.zeros_like(group), np.zeros_like(group), group, np.zeros_like(group), frac, inl)
+    assert e[2] == dof
+
+
+def test_evidence_is_computed_in_float64_whatever_the_input_dtype():
+    """float32 or integer inputs are converted to float64 before the compiled kernels: the same
+    figures as float64 input of the same values, to the last bit."""
+    r, group, frac, inlier, _ = _scatter_case()
+    r32, f32 = r.astype(np.float32), frac.astype(np.float32)
+    ref = judge.local_scatter_px(r32.astype(float), group, f32.astype(float), inlier)
+    assert judge.local_scatter_px(r32, group.astype(np.int32), f32, inlier) == ref
+    sensor = np.zeros_like(group)
+    ref = judge.edge_scatter_px(r32.astype(float), sensor, sensor, group, sensor, f32.astype(float), inlier)
+    assert judge.edge_scatter_px(r32, sensor, sensor, group, sensor, f32, inlier) == ref
+    rng = np.random.default_rng(4)
+    J = rng.normal(0, 30, (80, 3)).astype(np.float32)
+    H32 = (J.T @ J).astype(np.float32)
+    res32 = rng.normal(0, 0.1, 80).astype(np.float32)
+    ref = judge.protection_rad(H32.astype(float), res32.astype(float), TH)
+    assert judge.protection_rad(H32, res32, TH) == ref
+    assert judge.protection_rad(H32, res32, TH, inlier=np.ones(80, np.int8)) == ref
+
+
+def test_sensor_evidence_is_computed_in_float64_whatever_the_input_dtype():
+    from gridvision.solvers import LineObservations  # noqa: F401  (the layout of the points)
+
+    rng = np.random.default_rng(8)
+    n = 300
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    d32 = d.astype(np.float32)
+    fam = rng.integers(0, 2, n)
+    idx = rng.integers(1, 30, n)
+    mmpp = rng.uniform(0.09, 0.11, n).astype(np.float32)
+    sensor = rng.integers(0, 2, n)
+    inl = np.ones(n, bool)
+    R = Rotation.from_rotvec([0.1, 0.2, -0.1]).as_matrix()
+    args = (fam, idx, None, sensor, inl, 2, np.deg2rad(5.0), np.deg2rad(5.0), 50.0, TH)
+
+    def run(dd, mm):
+        a = list(args)
+        a[2] = mm
+        return judge.sensor_evidence_rad(R, dd, a[0], a[1], a[2], *a[3:])
+
+    ref = run(d32.astype(float), mmpp.astype(float))
+    got = run(d32, mmpp)
+    for x, y in zip(got, ref):
+        assert np.array_equal(x, y)
+    assert np.all(np.isfinite(ref[1])) and np.all(ref[0] > 100)
+
+
+def test_sensor_disagreement_is_one_gauss_newton_step():
+    rng = np.random.default_rng(2)
+    J = rng.normal(size=(50, 3))
+    H = J.T @ J
+    g = rng.normal(size=3)
+    step = np.linalg.lstsq(J, J @ np.linalg.solve(H, g), rcond=None)[0]    # independent route to H^-1 g
+    assert judge.sensor_disagreement_rad(H, g) == pytest.approx(np.linalg.norm(step), rel=1e-10)
+    assert judge.sensor_disagreement_rad(H, np.zeros(3)) == 0.0
+    assert judge.sensor_disagreement_rad(np.zeros((3, 3)), g) == np.inf              # singular
+    assert judge.sensor_disagreement_rad(H, np.array([np.nan, 0, 0])) == np.inf      # not finite
+    assert judge.sensor_disagreement_rad(H * 1e-300, g * 1e300) == np.inf            # overflow
+
+
+def test_code_verdict_margins_are_strict():
+    m, per = TH.code_margin_chi2, TH.code_fit_per_line
+    assert judge.code_verdict(5.0, 80.0, 3, TH) == "confirm"             # three lines are enough
+    assert judge.code_verdict(5.0, 5.0 + m, 6, TH) == "inconclusive"      # exactly the margin: not beyond it
+    assert judge.code_verdict(5.0, 5.0 + m + 1e-9, 6, TH) == "confirm"
+    assert judge.code_verdict(5.0 + m, 5.0, 6, TH) == "inconclusive"      # exactly the margin: no contradiction
+    assert judge.code_verdict(5.0 + m + 1e-9, 5.0, 6, TH) == "contradict"
+    assert judge.code_verdict(per * 6, per * 6 + m + 1, 6, TH) == "confirm"        # at the fit limit: still read
+    assert judge.code_verdict(per * 6 + 1e-9, per * 6 + m + 1, 6, TH) == "inconclusive"
+    assert judge.code_verdict(np.nan, 5.0, 6, TH) == "inconclusive"
+
+
+def test_motion_allowance_figures():
+    v, a, dt = 2.0, 30.0, 0.01
+    sm = TH.speed_margin
+    assert judge.motion_allowance_rad(dt, v, a, False, TH) == pytest.approx(sm * v * dt, rel=1e-12)
+    # with a velocity, the acceleration term; dt_velocity defaults to 0
+    assert judge.motion_allowance_rad(dt, v, a, True, TH) == pytest.approx(sm * 0.5 * a * dt * dt, rel=1e-12)
+    assert judge.motion_allowance_rad(dt, v, a, True, TH, 0.02) == pytest.approx(sm * 0.5 * a * dt * 0.03, rel=1e-12)
+    # capped at 2 v dt (full speed one way to full speed the other)
+    assert judge.motion_allowance_rad(dt, v, 1e6, True, TH) == pytest.approx(sm * 2 * v * dt, rel=1e-12)
+    assert judge.motion_allowance_rad(-1.0, v, a, False, TH) == 0.0
+
+
+def test_verdict_reasons_read_in_full():
+    assert judge.verdict(**{k: v for k, v in GOOD.items() if k != "protection_rad_"}) == ("ok", "")  # default 0
+    lim = TH.residual_floor_px
+    assert _verdict(residual_px=lim, scatter_px=1e-4)[0] == "ok"          # at the limit: not beyond it
+    assert _verdict(residual_px=0.2, scatter_px=0.05) == (
+        "lost", "residual 0.200 px exceeds 0.150 px (3 x the 0.050 px scatter the image shows along each line): "
+                "the grid model does not explain the image")
+    assert _verdict(residual_px=0.2, scatter_px=np.nan) == (
+        "lost", "residual 0.200 px exceeds 0.060 px (no grid edge had enough points to show the image's scatter): "
+                "the grid model does not explain the image")
+    assert _verdict(codes="contradict") == (
+        "lost", "the line codes contradict the grid identity (another identity reads better)")
+    assert _verdict(sensors=[("Q2", np.deg2rad(0.5), np.deg2rad(0.1))]) == (
+        "lost", "Q2's own fit is 0.500 deg from the joint fit (allowed 0.100 deg): the sensors disagree")
+    assert _verdict(motion_rad=np.deg2rad(2.0), motion_allowed_rad=np.deg2rad(1.0)) == (
+        "lost", "moved 2.000 deg from the motion expected since the last ok frame, more than the rated speed and "
+                "acceleration allow (1.000 deg)")
+    assert _verdict(protection_rad_=np.deg2rad(0.75)) == (
+        "lost", "protection level 0.750 deg exceeds the alert limit 0.5 deg: the geometry or the noise leaves the "
+                "pose too uncertain")

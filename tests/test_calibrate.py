@@ -197,3 +197,29 @@ def test_the_gauge_holds_the_mean_mounting_rotation_of_asymmetric_sensors():
     assert np.abs(mean).max() < 1e-3
     D = Rotation.from_matrix(poses) * Rotation.from_matrix(R).inv()
     assert np.rad2deg((D.mean().inv() * D).magnitude()).max() < 2e-3
+
+
+def test_calibrate_draws_no_progress_bar_when_stderr_is_not_a_terminal(tmp_path, monkeypatch, capsys):
+    """issue 21: the bar went into log files.  The stages' bars are drawn on a terminal only."""
+    import gridvision.calibrate as gcal
+    from gridvision.cli import main
+    from gridvision.dataset import render_dataset
+    from gridvision.trajectory import table2
+
+    render_dataset(NOMINAL, table2(("X",), frame_rate_hz=30.0, dwell_s=0.1, transition_s=0.2), tmp_path / "rec")
+
+    class Stop(Exception):
+        pass
+
+    def fake(rig, frames, progress_factory=None, **kw):
+        step = progress_factory("associate")
+        assert step is not None                        # a bar was asked for (no --no-progress)
+        for i in range(5):
+            step(i)
+        raise Stop
+
+    monkeypatch.setattr(gcal, "calibrate", fake)
+    with pytest.raises(Stop):
+        main(["calibrate", str(tmp_path / "rec"), "--rig", "patent-dual", "--out", str(tmp_path / "c.toml")])
+    err = capsys.readouterr().err
+    assert "calibrate: associate" not in err and "frame/s" not in err and "\r" not in err, err

@@ -51,8 +51,12 @@ _progress_queue = None
 
 
 def _init_worker(queue) -> None:
-    """Pool initializer of a parallel :func:`recover_folder`: keep the parent's progress queue."""
+    """Pool initializer of a parallel :func:`recover_folder`: keep the parent's progress queue;
+    leave Ctrl-C to the parent."""
     global _progress_queue
+    from ._interrupt import ignore_sigint
+
+    ignore_sigint()
     _progress_queue = queue
 
 

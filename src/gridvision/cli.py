@@ -698,7 +698,8 @@ def _cmd_calibrate(args) -> int:
             return None
         from tqdm import tqdm
 
-        t = tqdm(total=n, desc=f"calibrate: {stage}", unit="frame", file=sys.stderr, leave=False)
+        t = tqdm(total=n, desc=f"calibrate: {stage}", unit="frame", file=sys.stderr, leave=False,
+                 disable=None)      # drawn on a terminal only, never into a log file
 
         def step(i):
             t.update(1)
@@ -1108,7 +1109,9 @@ def build_parser() -> argparse.ArgumentParser:
     wu = sub.add_parser("warmup", help="compile the numba kernels once (./run's install step does it), so that no "
                                        "later command pays the compile")
     wu.set_defaults(func=_cmd_warmup)
-    return p
+    from ._exitnotes import apply
+
+    return apply(p)       # each command's own exit-status note
 
 
 def _message(exc: BaseException) -> str:
@@ -1141,6 +1144,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gridvision: error: {_message(exc)}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
+        print("gridvision: interrupted; nothing partial was left in place", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except SystemError as exc:      # Ctrl-C inside a compiled kernel (gridvision._interrupt)
+        from ._interrupt import interrupted
+
+        if not interrupted(exc):
+            raise
         print("gridvision: interrupted; nothing partial was left in place", file=sys.stderr)
         return EXIT_INTERRUPTED
 

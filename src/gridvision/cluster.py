@@ -165,8 +165,13 @@ class Engine:
             from ._resources import usable_cpus
 
             n = workers or usable_cpus()
-            cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                               dashboard_address=":0", silence_logs=logging.CRITICAL)
+            from ._interrupt import sigint_ignored
+
+            # the worker processes start with Ctrl-C ignored (a terminal sends SIGINT to the whole
+            # process group): this process stops them, and none prints a traceback
+            with sigint_ignored():
+                cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                                   dashboard_address=":0", silence_logs=logging.CRITICAL)
             try:
                 client = distributed.Client(cluster, set_as_default=False)
             except BaseException:

@@ -43,6 +43,14 @@ def _init_worker(rig: Rig, backend: str, windows: dict, traj: Trajectory, root: 
                    rig=rig)
 
 
+def _init_pool_worker(*args):
+    """:func:`_init_worker` in a pool's worker process, which leaves Ctrl-C to the parent."""
+    from ._interrupt import ignore_sigint
+
+    ignore_sigint()
+    _init_worker(*args)
+
+
 def _render_chunk(indices: list[int]) -> int:
     r, traj, root, rig = (_WORKER[k] for k in ("renderer", "traj", "root", "rig"))
     for i in indices:
@@ -153,7 +161,7 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
                 _WORKER.pop("renderer").close()
         else:
             ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_init_worker,
+            with ctx.Pool(workers, initializer=_init_pool_worker,
                           initargs=(rig, backend, windows, trajectory, str(tmp))) as pool:
                 for done in pool.imap_unordered(_render_chunk, chunks):
                     bar.update(done)

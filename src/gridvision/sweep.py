@@ -579,6 +579,10 @@ def run_point(spec: SweepSpec, base, index: int, values: tuple, hash_: str) -> d
                 pooled = _pooled(run_bench(rig, (suite,), quick=spec.quick)["cases"])
                 row.update({f"{suite}_{k}": v for k, v in pooled.items()})
     except Exception as exc:      # one point's failure is recorded, the sweep goes on
+        from ._interrupt import interrupted
+
+        if interrupted(exc):       # Ctrl-C inside a compiled kernel: not the point's failure
+            raise
         row.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
     row["seconds"] = time.perf_counter() - t0
     return row

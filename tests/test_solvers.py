@@ -1,4 +1,5 @@
 """Solvers against forward models: Wahba, the line-point fit, the patent's closed forms."""
+import dataclasses
 
 import numpy as np
 import pytest
@@ -147,3 +148,102 @@ def test_shaft_roots_forward_inverse_any_placement_and_the_patent_forms():
         a1, a2 = np.arccos(u @ q1), np.arccos(u @ q2)
         dual, _ = solvers.patent_shaft_dual(a1, a2, np.pi / 2, np.pi / 2, np.deg2rad(45))
         assert min(np.linalg.norm(solvers.shaft_roots(q1, q2, a1, a2) - dual, axis=1)) < 1e-9
+
+
+# --------------------------------------------------------------------------- survivors of ./run mutate solvers
+
+
+def _off_line(R, grid, rng, n=120, radius=50.0, e_mm=0.3):
+    """Points displaced off their lines by known surface distances: alpha-line points at
+    alpha = k d_alpha + e / R1, beta-line points at beta = j d_beta + e / (R1 sin alpha)
+    (e mm, signed), mm per px varying; the residual of each is e / mm_per_px, by construction."""
+    da, db = np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg)
+    fam = rng.integers(0, 2, n)
+    k = rng.integers(12, 20, n)
+    j = rng.integers(0, int(round(360 / grid.d_beta_deg)), n)
+    e = rng.uniform(-e_mm, e_mm, n)                                 # mm along the surface
+    mmpp = rng.uniform(0.05, 0.2, n)
+    a_free = rng.uniform(12, 20, n) * da
+    a = np.where(fam == 0, k * da + e / radius, a_free)
+    b = np.where(fam == 1, j * db + e / (radius * np.sin(a_free)), rng.uniform(0, 2 * np.pi, n))
+    d = cv.direction_from_rotor_alpha_beta(a, b) @ R.T
+    obs = solvers.LineObservations(d, fam, np.where(fam == 0, k, j), mmpp, np.zeros(n, int))
+    return obs, e / mmpp
+
+
+def test_residuals_are_the_surface_distance_off_the_line_in_pixels():
+    rng = np.random.default_rng(21)
+    g = GridSpec(d_alpha_deg=4.0, d_beta_deg=6.0)                  # unequal: alpha and beta cannot swap
+    R = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    for radius in (50.0, 30.0):
+        obs, want = _off_line(R, g, rng, radius=radius)
+        np.testing.assert_allclose(solvers.residuals_px(R, obs, g, radius), want, atol=1e-9)
+    # under another rotation the same points are off by much more
+    assert np.abs(solvers.residuals_px(Rotation.from_rotvec([0.3, -0.2, 0.51]).as_matrix(), obs, g, radius)
+                  - want).max() > 0.1
+
+
+def test_normal_equations_are_the_weighted_gauss_newton_sums():
+    """r as residuals_px; H = J^T W J and g = J^T W r over the inliers, J by central differences
+    of the residuals under R exp([omega]) (rotor-frame right perturbation), W the Huber weights
+    min(1, huber / |r|)."""
+    rng = np.random.default_rng(22)
+    g_ = GridSpec(d_alpha_deg=4.0, d_beta_deg=6.0)
+    R = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    obs, _ = _off_line(R, g_, rng, e_mm=0.002)
+    radius = 50.0
+    r_ref = solvers.residuals_px(R, obs, g_, radius)
+    h = 1e-6
+    J = np.stack([(solvers.residuals_px(R @ cv.matrix_from_rotvec(h * np.eye(3)[p]), obs, g_, radius)
+                   - solvers.residuals_px(R @ cv.matrix_from_rotvec(-h * np.eye(3)[p]), obs, g_, radius)) / (2 * h)
+                  for p in range(3)], axis=1)
+    inl = rng.random(len(obs)) > 0.2
+    for huber in (1e9, 0.01):
+        r, H, gv = solvers.normal_equations(R, obs, g_, radius, huber, inl)
+        w = np.minimum(1.0, huber / np.maximum(np.abs(r_ref), 1e-300)) * inl
+        np.testing.assert_allclose(r, r_ref, atol=1e-12)
+        np.testing.assert_allclose(H, J.T @ (w[:, None] * J), rtol=1e-4)
+        np.testing.assert_allclose(gv, J.T @ (w * r_ref), rtol=1e-4, atol=1e-6 * np.abs(gv).max())
+    assert np.abs(r_ref).max() > 0.01                              # huber 0.01 px weighs some down
+    assert not np.allclose(solvers.normal_equations(R, obs, g_, radius, 0.01, inl)[1],
+                           solvers.normal_equations(R, obs, g_, radius, 0.01, np.ones(len(obs), bool))[1])
+
+
+def test_fit_result_fields_and_defaults():
+    g = GridSpec()
+    R = random_cone(1, 30, seed=7).R_stator_from_rotor[0]
+    rng = np.random.default_rng(23)
+    obs = synthetic_lines(R, g, 300, rng)
+    d = obs.d_stator + rng.normal(scale=0.005 / 50 / np.sqrt(2), size=obs.d_stator.shape)
+    # 20 points 1 px off (the Huber weights act) and 10 at 3 px (outliers at 2.5 px, not at 3.5)
+    off = np.zeros(len(d))
+    off[10:30], off[30:40] = 1.0, 3.0
+    bump = cv.matrix_from_rotvec(np.array([0.0, 0.0, 0.0]))
+    obs = solvers.LineObservations(d / np.linalg.norm(d, axis=1, keepdims=True), obs.family, obs.index,
+                                   obs.mm_per_px, obs.sensor)
+    # push the chosen points off their lines along the surface: re-derive them from (alpha, beta)
+    p = obs.d_stator @ R
+    a, b = np.arccos(np.clip(p[:, 0], -1, 1)), np.arctan2(p[:, 2], p[:, 1])
+    mm = off * obs.mm_per_px
+    a = np.where(obs.family == 0, a + mm / 50.0, a)
+    b = np.where(obs.family == 1, b + mm / (50.0 * np.sin(a)), b)
+    obs = solvers.LineObservations(cv.direction_from_rotor_alpha_beta(a, b) @ R.T @ bump, obs.family, obs.index,
+                                   obs.mm_per_px, obs.sensor)
+    R0 = cv.matrix_from_rotvec(np.deg2rad([0.4, -0.3, 0.2])) @ R
+    fit = solvers.fit_rotation(R0, obs, g, 50.0)
+    same = solvers.fit_rotation(R0, obs, g, 50.0, iterations=8, huber_px=0.5, outlier_px=2.5)
+    for x, y in zip(dataclasses.astuple(fit), dataclasses.astuple(same)):
+        assert np.array_equal(x, y)
+    assert isinstance(fit.iterations, int) and 2 <= fit.iterations <= 8 and fit.converged
+    np.testing.assert_array_equal(fit.residuals_px, solvers.residuals_px(fit.R_stator_from_rotor, obs, g, 50.0))
+    np.testing.assert_array_equal(fit.initial_residuals_px, solvers.residuals_px(R0, obs, g, 50.0))
+    _, H1, _ = solvers.normal_equations(fit.R_stator_from_rotor, obs, g, 50.0, 1e300, fit.inlier)
+    np.testing.assert_allclose(fit.H_rotor, H1, rtol=1e-9)
+    assert fit.inlier[30:40].sum() == 0 and fit.inlier[10:30].all()
+    # the defaults matter on these points: another Huber width or outlier limit gives another fit
+    wide = solvers.fit_rotation(R0, obs, g, 50.0, huber_px=1.5)
+    assert not np.array_equal(wide.R_stator_from_rotor, fit.R_stator_from_rotor)
+    loose = solvers.fit_rotation(R0, obs, g, 50.0, outlier_px=3.5)
+    assert loose.inlier[30:40].sum() > 0
+    short = solvers.fit_rotation(R0, obs, g, 50.0, iterations=1)
+    assert short.iterations == 1 and not np.array_equal(short.R_stator_from_rotor, fit.R_stator_from_rotor)

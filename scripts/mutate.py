@@ -3,13 +3,14 @@
 For each module named (default: every module of ``[tool.gridvision.mutate]`` in pyproject.toml)
 mutmut mutates ``src/gridvision/<module>.py`` only and runs only that module's test files (the
 table's value), in its own folder ``mutants/<module>/`` (kept: a rerun retries only the mutants
-whose code or tests changed).  Then one line per module: killed / all mutants and the score.
+whose code or tests changed).  Then one line per module: mutants, killed, survived, reached by no test, and the score
+(killed / all mutants: one that no test reaches counts as not killed).
 Survivors are listed with ``--survivors`` (then ``mutmut show NAME`` in ``mutants/<module>``'s
 parent shows each; see docs/contributing-mutation.md).
 
 Options: ``--jobs N`` (parallel mutants, default 1: the test machine's cores are shared),
 ``--fresh`` (forget earlier results of the modules named), ``--survivors``, ``--report-only``
-(print the scores of earlier runs, run nothing).
+(print the scores of earlier runs, run nothing), ``--only GLOB`` (rerun the matching mutants).
 
 Exit status: 0 when every module named was run (whatever its score), 1 when mutmut failed
 (its clean test run did not pass, for one), 2 on a bad argument.
@@ -27,8 +28,11 @@ import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-#: mutmut's exit codes of a mutant's test run counted as killed (stats.status_by_exit_code)
-KILLED = {1, 3, 36, -24, 24, 152, 255, 37, -11, -9}
+#: mutmut's exit codes of a mutant's test run (stats.status_by_exit_code): killed (a test
+#: failed), timed out (counted apart: a mutant that only makes the tests slower, or a numba
+#: kernel compiled anew for another dtype, is not a failing test), survived
+KILLED = {1, 3, 37, -11, -9}
+TIMEOUT = {36, -24, 24, 152, 255}
 SURVIVED = {0}
 
 
@@ -43,18 +47,22 @@ def score(module: str) -> dict:
     meta = ROOT / "mutants" / module / "src" / "gridvision" / f"{module}.py.meta"
     if not meta.is_file():
         return {"module": module, "run": False}
-    codes = json.loads(meta.read_text())["exit_code_by_key"]
+    try:
+        codes = json.loads(meta.read_text())["exit_code_by_key"]
+    except json.JSONDecodeError:          # a run is writing it now
+        return {"module": module, "run": False}
     killed = sorted(k for k, v in codes.items() if v in KILLED)
     survived = sorted(k for k, v in codes.items() if v in SURVIVED)
     no_tests = sorted(k for k, v in codes.items() if v in (5, 33))
+    timeouts = sorted(k for k, v in codes.items() if v in TIMEOUT)
     unchecked = sorted(k for k, v in codes.items() if v is None)
-    tested = len(killed) + len(survived)
+    # the score counts every mutant: one that no test reaches (``no tests``) is not killed
     return {"module": module, "run": True, "mutants": len(codes), "killed": len(killed),
-            "survived": survived, "no_tests": no_tests, "not_checked": unchecked,
-            "score": len(killed) / tested if tested else float("nan")}
+            "survived": survived, "no_tests": no_tests, "not_checked": unchecked, "timeouts": timeouts,
+            "score": len(killed) / len(codes) if codes else float("nan")}
 
 
-def run_module(module: str, tests: list[str], jobs: int, fresh: bool) -> int:
+def run_module(module: str, tests: list[str], jobs: int, fresh: bool, only: list[str] | None = None) -> int:
     """One mutmut run of ``module`` in ``mutants/<module>`` (a child process, so that its
     configuration is this module's alone)."""
     work = ROOT / "mutants" / module
@@ -69,7 +77,7 @@ def run_module(module: str, tests: list[str], jobs: int, fresh: bool) -> int:
         f"cfg.pytest_add_cli_args_test_selection = {tests!r}\n"
         "c._config = cfg\n"
         "from mutmut.__main__ import cli\n"
-        f"sys.exit(cli(['run', '--max-children', '{jobs}'], standalone_mode=False))\n"
+        f"sys.exit(cli(['run', '--max-children', '{jobs}', *{list(only or [])!r}], standalone_mode=False))\n"
     )
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env.setdefault("PYOPENGL_PLATFORM", "osmesa")
@@ -85,6 +93,8 @@ def main(argv=None) -> int:
     ap.add_argument("--fresh", action="store_true")
     ap.add_argument("--survivors", action="store_true")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--only", action="append", metavar="GLOB",
+                    help="run only the mutants matching GLOB (e.g. 'gridvision.camera.x_check_view*'); repeat")
     a = ap.parse_args(argv)
     unknown = [m for m in a.module if m not in table]
     if unknown:
@@ -95,20 +105,25 @@ def main(argv=None) -> int:
     rc = 0
     if not a.report_only:
         for m in chosen:
-            if run_module(m, table[m], a.jobs, a.fresh) != 0:
+            if run_module(m, table[m], a.jobs, a.fresh, a.only) != 0:
                 print(f"mutate: mutmut failed on {m}", file=sys.stderr)
                 rc = 1
-    print(f"{'module':<10} {'mutants':>7} {'killed':>6} {'survived':>8} {'no tests':>8}  score  (tests)")
+    print(f"{'module':<10} {'mutants':>7} {'killed':>6} {'survived':>8} {'no tests':>8} {'timeout':>7} "
+          f"{'unrun':>5}  score  (tests)")
     for m in chosen:
         s = score(m)
         if not s["run"]:
-            print(f"{m:<10} {'not run':>7}")
+            print(f"{m:<10} {'not run (or a run is writing its results)'}")
             continue
-        print(f"{m:<10} {s['mutants']:>7} {s['killed']:>6} {len(s['survived']):>8} {len(s['no_tests']):>8}  "
-              f"{100 * s['score']:5.1f}%  ({' '.join(table[m])})")
+        print(f"{m:<10} {s['mutants']:>7} {s['killed']:>6} {len(s['survived']):>8} {len(s['no_tests']):>8} "
+              f"{len(s['timeouts']):>7} {len(s['not_checked']):>5}  {100 * s['score']:5.1f}%  ({' '.join(table[m])})")
         if a.survivors:
             for name in s["survived"]:
                 print(f"    survived: {name}")
+            for name in s["no_tests"]:
+                print(f"    no tests: {name}")
+            for name in s["timeouts"]:
+                print(f"    timeout: {name}")
     return rc
 
 

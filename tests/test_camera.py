@@ -155,3 +155,73 @@ def test_toml_keys_load_and_bad_ones_are_named():
     doc["sensor"][0]["bit_depth"] = 17
     with pytest.raises(ConfigError, match="bit_depth"):
         rig_from_mapping(doc, "bad.toml")
+
+
+# --------------------------------------------------------------------------- survivors of ./run mutate camera
+
+
+def _spherical_pixel_area(cam, u, v, m=6):
+    """Solid angle (sr) of the pixel centred at (u, v), independently: the pixel's square cut
+    into m x m cells, each cell's corner rays (Camera.rays) spanning two spherical triangles
+    (Van Oosterom and Strackee's formula)."""
+    s = np.linspace(-0.5, 0.5, m + 1)
+    uu, vv = np.meshgrid(u + s, v + s, indexing="ij")
+    d = cam.rays(np.stack([uu, vv], -1))
+
+    def tri(a, b, c):
+        num = np.abs(np.einsum("...i,...i", a, np.cross(b, c)))
+        den = 1 + np.einsum("...i,...i", a, b) + np.einsum("...i,...i", b, c) + np.einsum("...i,...i", c, a)
+        return 2 * np.arctan2(num, den)
+
+    a, b, c, e = d[:-1, :-1], d[1:, :-1], d[1:, 1:], d[:-1, 1:]
+    return float((tri(a, b, c) + tri(a, c, e)).sum())
+
+
+@pytest.mark.parametrize("lens,dist", [("pinhole", ()), ("pinhole", (-0.15, 0.02, 0.001, -0.002, 0.0)),
+                                       ("fisheye", (0.05, -0.01, 0.0, 0.0))])
+def test_pixel_solid_angle_is_the_area_the_pixel_sees(lens, dist):
+    cam = _camera(lens=lens, dist=dist, rot=(1.0, -0.5, 0.3), focal=(593.4, 510.0), pp=(98.5, 82.0))
+    for u, v in ((98.5, 82.0), (10.0, 12.0), (180.0, 150.0), (5.0, 160.0)):
+        want = _spherical_pixel_area(cam, u, v)
+        got = float(cam.pixel_solid_angle(np.array([u, v])))
+        assert got == pytest.approx(want, rel=2e-4), (u, v)
+    # many at once, the same figures
+    uv = np.array([[10.0, 12.0], [180.0, 150.0]])
+    np.testing.assert_allclose(cam.pixel_solid_angle(uv), [cam.pixel_solid_angle(x) for x in uv], rtol=1e-12)
+
+
+def _at_distance(wd_mm, **kw):
+    s = dataclasses.replace(RIG.sensors[0], working_distance_mm=wd_mm, **kw)
+    return Camera(s, RIG.radius_mm)
+
+
+def test_check_view_refuses_exactly_at_its_limits():
+    """Independent figures: on the nominal axis the view meets the sphere ``working_distance``
+    from the pinhole, so a cell is R d_theta f / wd px across and the field max(w / fx, h / fy) wd
+    mm; the limits are 2 px and half a cell."""
+    from gridvision.camera import check_view
+
+    grid = RIG.grid
+    cell_mm = RIG.radius_mm * np.deg2rad(min(grid.d_alpha_deg, grid.d_beta_deg))
+    cam = _at_distance(60.0)
+    f = min(cam.fx_px, cam.fy_px)
+    wd_2px = cell_mm * f / 2.0                          # a cell exactly 2 px across
+    check_view(_at_distance(wd_2px * 0.995), grid)
+    with pytest.raises(ValueError) as e:
+        check_view(_at_distance(wd_2px * 1.005), grid)
+    msg = str(e.value)
+    assert msg.startswith(f"sensor {RIG.sensors[0].name}: a grid cell ({cell_mm:.3g} mm) is {2.0 / 1.005:.2g} px across at ")
+    assert msg.endswith(f"(working_distance_mm = {wd_2px * 1.005:g}) or use a longer lens")
+    span = max(cam.width_px / cam.fx_px, cam.height_px / cam.fy_px)
+    wd_half = 0.5 * cell_mm / span                       # a field exactly half a cell across
+    check_view(_at_distance(wd_half * 1.01), grid)
+    with pytest.raises(ValueError) as e:
+        check_view(_at_distance(wd_half * 0.99), grid)
+    msg = str(e.value)
+    assert msg == (f"sensor {RIG.sensors[0].name}: its field of view ({span * wd_half * 0.99:.3g} mm across) is "
+                   f"under half a grid cell ({cell_mm:.3g} mm): most frames would hold no grid node; move the "
+                   f"sensor back (working_distance_mm = {wd_half * 0.99:g}) or use a shorter lens")
+    # a principal point far off the image: no part of the sphere in view
+    with pytest.raises(ValueError, match=r"its image holds no part of the sphere \(principal point "
+                                         r"\(5000, 82\) px on a 192 x 165 px image, pinhole 60 mm"):
+        check_view(_at_distance(60.0, principal_point_px=(5000.0, 82.0)), grid)

@@ -228,6 +228,10 @@ def _cmd_recover(args) -> int:
     _check_frame_args(args, "recover")
     _check_init(args.init)
     rig = load_rig(args.rig)
+    from .codecheck import code_window_warnings
+
+    for w in code_window_warnings(rig, "full" if args.full_frame else "quarter"):
+        print(f"gridvision: warning: {w}", file=sys.stderr)
     gio.check_output_file(args.out, force=args.force)
     fs = _frame_source(args, rig)
     n = len(fs.frames)

@@ -84,7 +84,9 @@ def test_help_documents_exit_statuses(capsys):
     with pytest.raises(SystemExit):
         main(["recover", "--help"])
     out = " ".join(capsys.readouterr().out.split())
-    assert "--min-ok FRACTION" in out and "3 (recover)" in out and "--force" in out
+    # recover's own note (issue 21: no longer one note for every command)
+    assert "--min-ok FRACTION" in out and "3 recover ran, but fewer frames were ok than --min-ok" in out \
+        and "--force" in out
 
 
 # --------------------------------------------------------------------------- nothing replaced without --force

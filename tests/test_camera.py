@@ -210,7 +210,8 @@ def test_check_view_refuses_exactly_at_its_limits():
     with pytest.raises(ValueError) as e:
         check_view(_at_distance(wd_2px * 1.005), grid)
     msg = str(e.value)
-    assert msg.startswith(f"sensor {RIG.sensors[0].name}: a grid cell ({cell_mm:.3g} mm) is {2.0 / 1.005:.2g} px across at ")
+    assert msg.startswith(f"sensor {RIG.sensors[0].name}: a grid cell ({cell_mm:.3g} mm) is "
+                          f"{2.0 / 1.005:.2g} px across at ")
     assert msg.endswith(f"(working_distance_mm = {wd_2px * 1.005:g}) or use a longer lens")
     span = max(cam.width_px / cam.fx_px, cam.height_px / cam.fy_px)
     wd_half = 0.5 * cell_mm / span                       # a field exactly half a cell across

@@ -24,8 +24,6 @@ from gridvision.dataset import render_dataset
 from gridvision.rig import NoiseSpec, preset, rig_to_toml
 from gridvision.trajectory import table2
 
-from tolerances import CHUNK_VS_ONE_WORKER_DEG
-
 pytest.importorskip("distributed")
 
 #: how long the scheduler and the workers may take to come up (s)

@@ -427,7 +427,7 @@ def test_computed_torque_gives_the_promised_error_dynamics_at_any_state():
         tau = ctrl.torque_stator(R, w, R_des, w_des, a_des)
         w_dot = plant.accel_body(R, w, tau)
 
-        def EtWd(t):
+        def EtWd(t, R=R, w=w, R_des=R_des, w_des=w_des):
             E = (R_des @ _rot(t * w_des)).T @ (R @ _rot(t * w))
             return E.T @ w_des
 

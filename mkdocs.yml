@@ -64,6 +64,7 @@ nav:
       - Benchmarking a design: guide/benchmarking.md
       - Design sweeps: guide/sweeps.md
       - Scaling out: guide/scaling.md
+      - Cluster runs with your paths: cluster-paths.md
       - Integrity and the hostile corpus: guide/integrity.md
       - Protection levels on a real rig: protection.md
       - The physical limit: limit.md
@@ -99,4 +100,5 @@ nav:
       - gridvision.cli: api/cli.md
   - Contributing:
       - Contributing: contributing.md
-      # - Mutation testing: contributing-mutation.md
+      - Mutation testing: contributing-mutation.md
+      - Trust notes (issue 21): trust-notes.md

@@ -176,3 +176,54 @@ def test_calibrate_refuses_bad_options(tmp_path, bad, why):
     r = subprocess.run([sys.executable, "-m", "gridvision.cli", "calibrate", str(tmp_path), "--rig", "patent-dual",
                         "--out", str(tmp_path / "x.toml"), *bad], capture_output=True, text=True)
     assert r.returncode == 2 and why in r.stderr
+
+
+def _tilted(rig):
+    """``rig`` with its sensors moved off the axes and rolled: nominal rotations that are not
+    symmetric matrices (the presets' are), so a row and a column of one differ."""
+    moves = {"Q1": dict(plane="direction", direction=(0.2, 0.9, 0.35), roll_deg=70.0),
+             "Q2": dict(plane="direction", direction=(0.15, 0.3, 0.95), roll_deg=-60.0)}
+    return dataclasses.replace(rig, sensors=tuple(dataclasses.replace(s, **moves[s.name]) for s in rig.sensors))
+
+
+def test_the_gauge_holds_the_mean_mounting_rotation_of_asymmetric_sensors():
+    """issue 21: gauge rows taken from R[i, :] in place of R[:, i] passed on the presets, whose
+    nominal rotations are symmetric.  The mean mounting rotation in the stator frame,
+    (1/n) sum_s R_nom_s rot_s, is held at zero whatever the sensors' rotations."""
+    nominal, true = _tilted(NOMINAL), _tilted(TRUE)
+    for c in nominal.cameras:
+        Rn = c.R_stator_from_nominal_cam
+        assert np.abs(Rn - Rn.T).max() > 0.3                    # the test means something
+    R = _poses(30, seed=6)
+    params, poses, _, _, res, _ = adjust(nominal, synthetic_association(true, R), home=None)
+    assert np.sqrt(np.mean(res**2)) < 2e-3
+    mean = sum(c.R_stator_from_nominal_cam @ params[c.name][:3] for c in nominal.cameras) / 2
+    assert np.abs(mean).max() < 1e-3
+    D = Rotation.from_matrix(poses) * Rotation.from_matrix(R).inv()
+    assert np.rad2deg((D.mean().inv() * D).magnitude()).max() < 2e-3
+
+
+def test_calibrate_draws_no_progress_bar_when_stderr_is_not_a_terminal(tmp_path, monkeypatch, capsys):
+    """issue 21: the bar went into log files.  The stages' bars are drawn on a terminal only."""
+    import gridvision.calibrate as gcal
+    from gridvision.cli import main
+    from gridvision.motion.trajectory import table2
+    from gridvision.render.dataset import render_dataset
+
+    render_dataset(NOMINAL, table2(("X",), frame_rate_hz=30.0, dwell_s=0.1, transition_s=0.2), tmp_path / "rec")
+
+    class Stop(Exception):
+        pass
+
+    def fake(rig, frames, progress_factory=None, **kw):
+        step = progress_factory("associate")
+        assert step is not None                        # a bar was asked for (no --no-progress)
+        for i in range(5):
+            step(i)
+        raise Stop
+
+    monkeypatch.setattr(gcal, "calibrate", fake)
+    with pytest.raises(Stop):
+        main(["calibrate", str(tmp_path / "rec"), "--rig", "patent-dual", "--out", str(tmp_path / "c.toml")])
+    err = capsys.readouterr().err
+    assert "calibrate: associate" not in err and "frame/s" not in err and "\r" not in err, err

@@ -7,8 +7,8 @@ import pytest
 from gridvision.cli import main
 from gridvision.core import resources as _resources
 from gridvision.core.config import ConfigError
-from gridvision.rig.spec import MAX_CODE_WORDS
 from gridvision.rig import load_rig
+from gridvision.rig.spec import MAX_CODE_WORDS
 
 
 def test_a_code_too_large_to_build_per_frame_is_refused_with_its_figure(tmp_path):

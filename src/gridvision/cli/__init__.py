@@ -37,7 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     for group in GROUPS:
         group.register(sub)
-    return p
+    from .exitnotes import apply
+
+    return apply(p)       # each command's own exit-status note
 
 
 def _message(exc: BaseException) -> str:
@@ -77,6 +79,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gridvision: error: {_message(exc)}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
+        print("gridvision: interrupted; nothing partial was left in place", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except SystemError as exc:      # Ctrl-C inside a compiled kernel (gridvision.core.interrupt)
+        from ..core.interrupt import interrupted
+
+        if not interrupted(exc):
+            raise
         print("gridvision: interrupted; nothing partial was left in place", file=sys.stderr)
         return EXIT_INTERRUPTED
 

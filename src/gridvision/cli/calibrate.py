@@ -47,7 +47,8 @@ def _cmd_calibrate(args) -> int:
             return None
         from tqdm import tqdm
 
-        t = tqdm(total=n, desc=f"calibrate: {stage}", unit="frame", file=sys.stderr, leave=False)
+        t = tqdm(total=n, desc=f"calibrate: {stage}", unit="frame", file=sys.stderr, leave=False,
+                 disable=None)      # drawn on a terminal only, never into a log file
 
         def step(i):
             t.update(1)

@@ -196,4 +196,9 @@ def run(args) -> int:
     sys.stdout.flush()
     if errors:
         raise OSError(errors[0])
+    if not got["signal"] and stats.counts.get("ok", 0) == 0:
+        # a run where nothing worked is not a success (a run stopped by a signal is the user's choice)
+        print(f"gridvision: no frame set of {stats.frames} came back ok; see the reason column of the poses "
+              f"file (--out) or the statuses above", file=sys.stderr)
+        return 3
     return 0

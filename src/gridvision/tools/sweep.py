@@ -522,8 +522,9 @@ def _pooled(cases) -> dict:
     n = sum(c.errors.n for c in cases)
     sumsq = sum(float(c.errors.sumsq[0]) for c in cases)
     frames = sum(c.frames for c in cases)
+    judged = sum(c.frames for c in cases if c.has_status)       # fusion's filters give no status
     return {"rms_deg": math.sqrt(sumsq / n) if n else float("nan"),
-            "ok_fraction": sum(c.counts.get("ok", 0) for c in cases) / frames if frames else float("nan"),
+            "ok_fraction": sum(c.counts.get("ok", 0) for c in cases) / judged if judged else float("nan"),
             "wrong_ok": sum(c.wrong_ok or 0 for c in cases), "frames": frames}
 
 
@@ -589,6 +590,10 @@ def run_point(spec: SweepSpec, base, index: int, values: tuple, hash_: str) -> d
                 pooled = _pooled(run_bench(rig, (suite,), quick=spec.quick)["cases"])
                 row.update({f"{suite}_{k}": v for k, v in pooled.items()})
     except Exception as exc:      # one point's failure is recorded, the sweep goes on
+        from ..core.interrupt import interrupted
+
+        if interrupted(exc):       # Ctrl-C inside a compiled kernel: not the point's failure
+            raise
         row.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
     row["seconds"] = time.perf_counter() - t0
     return row

@@ -4,7 +4,8 @@
                               [--json out.json]
 
 The dual rig (preset ``patent-dual``) through its quarter window: a constant-rate rotation
-(90 deg/s about the stator's Z axis, within the rated motion) at each frame rate, delivered in
+(the shaft tilted 20 deg, turned at 90 deg/s about the stator's X axis, so that it sweeps a cone
+inside the workspace; within the rated motion) at each frame rate, delivered in
 real time by a ``replay:`` source (a recording rendered beforehand at that rate, quarter
 windows, PNG) or a ``sim:`` source (the renderer in the capture threads, so rendering competes
 with tracking), tracked from the first frame's pose by ``gridvision.live.track``: capture
@@ -39,7 +40,13 @@ def recording(rig, rate_hz: float, seconds: float, out):
     from gridvision.render.dataset import render_dataset
     from gridvision.rig.readout import quarter_window
 
-    traj = constant_rate((0.0, 0.0, 1.0), 90.0, seconds, rate_hz)
+    from gridvision.core.conventions import exp_so3
+
+    # the shaft tilted 20 deg, then turned at 90 deg/s about the stator's X axis (the rest shaft):
+    # the shaft sweeps a cone of 20 deg inclination, inside the workspace however long the run
+    # (a turn about Z, as before, tilted the shaft past the rig's cone within a second)
+    start = exp_so3(np.deg2rad(20.0) * np.array([0.0, 0.0, 1.0]))
+    traj = constant_rate((1.0, 0.0, 0.0), 90.0, seconds, rate_hz, start=start)
     render_dataset(rig, traj, out, windows={c.name: quarter_window(c.spec) for c in rig.cameras})
     return traj
 

@@ -36,11 +36,10 @@ import numpy as np
 
 def recording(rig, rate_hz: float, seconds: float, out):
     """A recording of the benchmark's motion at ``rate_hz`` through the quarter windows."""
+    from gridvision.core.conventions import exp_so3
     from gridvision.motion.trajectory import constant_rate
     from gridvision.render.dataset import render_dataset
     from gridvision.rig.readout import quarter_window
-
-    from gridvision.core.conventions import exp_so3
 
     # the shaft tilted 20 deg, then turned at 90 deg/s about the stator's X axis (the rest shaft):
     # the shaft sweeps a cone of 20 deg inclination, inside the workspace however long the run

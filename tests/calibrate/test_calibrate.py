@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gridvision.calibrate.adjust import (
+from gridvision.calibrate.bundle import (
     PARAMETERS,
     Association,
     _sensor_params,
@@ -205,7 +205,7 @@ def test_the_gauge_holds_the_mean_mounting_rotation_of_asymmetric_sensors():
 
 def test_calibrate_draws_no_progress_bar_when_stderr_is_not_a_terminal(tmp_path, monkeypatch, capsys):
     """issue 21: the bar went into log files.  The stages' bars are drawn on a terminal only."""
-    import gridvision.calibrate as gcal
+    import gridvision.calibrate.bundle as gcal
     from gridvision.cli import main
     from gridvision.motion.trajectory import table2
     from gridvision.render.dataset import render_dataset

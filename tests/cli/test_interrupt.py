@@ -98,8 +98,10 @@ def test_render_interrupted_is_clean(tmp_path, scheduler, at):
 @pytest.mark.parametrize("at", [2.5, 4.5, 7.0])
 def test_recover_interrupted_is_clean(recording, at):
     before = _listing(recording)
+    # in this process (--scheduler none): with 2,822 frames auto would track on Dask workers, whose
+    # CPU time this process does not see, so the interrupt could land after the work, at exit
     rc, err, running = _interrupt(["recover", "rec", "--rig", "patent-dual", "--init", "truth", "--out",
-                                   "poses.csv", "--no-progress"], recording, at)
+                                   "poses.csv", "--no-progress", "--scheduler", "none"], recording, at)
     _check_clean(rc, err, running, before, _listing(recording), at)
     assert not (recording / "poses.csv").exists()
 

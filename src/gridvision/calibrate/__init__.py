@@ -1,11 +1,11 @@
 """Calibration of a real rig from a hand-turned recording: bundle adjustment
-(:mod:`~gridvision.calibrate.adjust`, re-exported here) and its report
+(:mod:`~gridvision.calibrate.bundle`, re-exported here) and its report
 (:mod:`~gridvision.calibrate.report`).
 
 May import: core, rig, io, motion, encoder.
 """
 
-from .adjust import (
+from .bundle import (
     PARAMETERS,
     PRIOR_SIGMA,
     UNITS,

@@ -17,7 +17,7 @@ import numpy as np
 from ..core.conventions import patent_angles_from_matrix
 from ..io import files as gio
 from ..rig.spec import Rig
-from .adjust import PARAMETERS, UNITS, Calibration
+from .bundle import PARAMETERS, UNITS, Calibration
 
 __all__ = ["write_report", "coverage"]
 

@@ -10,7 +10,7 @@ from .common import EPILOG, EXIT_OK, add_frame_source_args, check_frame_args, fr
 
 def _cmd_calibrate(args) -> int:
 
-    from ..calibrate.adjust import PARAMETERS, calibrate
+    from ..calibrate.bundle import PARAMETERS, calibrate
     from ..encoder.batch import folder_frames
     from ..io import files as gio
     from ..rig.spec import load_rig, rig_to_toml

@@ -342,7 +342,7 @@ class CameraModel:
     """The camera of one calibration parameter vector ``x`` (15: mounting rotation about the
     nominal camera axes, deg; mounting offset, mm; fx, fy, cx, cy, px; the lens's distortion
     coefficients), vectorised: the same model as :class:`Camera`, used by the bundle adjustment
-    (:mod:`gridvision.calibrate.adjust`) and by the rig term of the protection level
+    (:mod:`gridvision.calibrate.bundle`) and by the rig term of the protection level
     (:mod:`gridvision.encoder.protection`)."""
 
     def __init__(self, cam: Camera, x: np.ndarray):

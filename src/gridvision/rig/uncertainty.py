@@ -119,7 +119,7 @@ def posterior_uncertainty(nominal, labels, cov, home_known: bool) -> tuple[Uncer
     """The ``[uncertainty]`` of a calibrated rig, and the gauge's 1-sigma (deg).
 
     ``labels`` / ``cov``: the bundle adjustment's posterior over the parameters it adjusted
-    (:func:`gridvision.calibrate.adjust`).  Parameters it did not adjust (held ones, the radius,
+    (:func:`gridvision.calibrate.bundle`).  Parameters it did not adjust (held ones, the radius,
     the grid print) keep the nominal rig's scalar sigmas (workshop tolerances when the nominal
     rig says it is exact: a rig being calibrated is not).  Without a known first pose the
     adjustment holds the sensors' mean mounting rotation at zero, so the calibrated stator frame

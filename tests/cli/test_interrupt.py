@@ -32,9 +32,19 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK
 
 
-def _interrupt(args, cwd, at_cpu_s: float, timeout_s: float = 600.0):
+def _due(pid: int, cwd, at) -> bool:
+    """``at``: CPU seconds of the process (a number), or ``(GLOB, N)``: N files matching GLOB
+    under ``cwd`` (how far the work has come, whatever the machine's speed)."""
+    if isinstance(at, tuple):
+        pattern, n = at
+        return sum(1 for _ in Path(cwd).glob(pattern)) >= n
+    return _cpu_s(pid) >= at
+
+
+def _interrupt(args, cwd, at_cpu_s, timeout_s: float = 600.0):
     """Run ``gridvision ARGS`` in ``cwd`` and send SIGINT to its process group once it has used
-    ``at_cpu_s`` CPU seconds.  Returns (returncode, stderr, whether it was still running)."""
+    ``at_cpu_s`` CPU seconds (or made the files :func:`_due` names).  Returns (returncode, stderr,
+    whether it was still running)."""
     env = dict(os.environ, PYTHONPATH=SRC, PYOPENGL_PLATFORM="osmesa")
     # SIGINT back to its default in the child: a shell's background job would ignore it, and a
     # Python started with SIGINT ignored never raises KeyboardInterrupt
@@ -43,7 +53,7 @@ def _interrupt(args, cwd, at_cpu_s: float, timeout_s: float = 600.0):
                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     t0 = time.monotonic()
     try:
-        while p.poll() is None and _cpu_s(p.pid) < at_cpu_s and time.monotonic() - t0 < timeout_s:
+        while p.poll() is None and not _due(p.pid, cwd, at_cpu_s) and time.monotonic() - t0 < timeout_s:
             time.sleep(0.02)
         running = p.poll() is None
         if running:
@@ -85,7 +95,10 @@ def recording(tmp_path_factory):
 # CPU seconds at which to interrupt: just past the imports, and twice in the work (the
 # renderer's and the tracker's compiled kernels); render also on a LocalCluster (2,822 frames:
 # --scheduler auto starts one), whose worker processes must not print tracebacks either
-@pytest.mark.parametrize("scheduler,at", [("none", 2.5), ("none", 5.0), ("none", 9.0), ("auto", 3.0)])
+# the later points by the frames written so far (of 2,822 x 2): CPU time at the end of the work
+# differs between machines, and a SIGINT after it lands in the interpreter's exit
+@pytest.mark.parametrize("scheduler,at", [("none", 2.5), ("none", (".out.partial-*/Q1/*.png", 300)),
+                                          ("none", (".out.partial-*/Q1/*.png", 2000)), ("auto", 3.0)])
 def test_render_interrupted_is_clean(tmp_path, scheduler, at):
     before = _listing(tmp_path)
     rc, err, running = _interrupt(["render", "--out", "out", "--trajectory", "table2", "--fps", "60", "--no-progress",
@@ -95,7 +108,7 @@ def test_render_interrupted_is_clean(tmp_path, scheduler, at):
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("at", [2.5, 4.5, 7.0])
+@pytest.mark.parametrize("at", [2.5, 3.5, 4.5])
 def test_recover_interrupted_is_clean(recording, at):
     before = _listing(recording)
     # in this process (--scheduler none): with 2,822 frames auto would track on Dask workers, whose

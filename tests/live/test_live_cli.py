@@ -130,3 +130,18 @@ def test_one_line_errors(demo_dir, tmp_path, capsys):
     check(["--source", f"Q1=replay:{demo_dir}", "--out", str(tmp_path / "old.csv")],
           "old.csv: exists (use --force to replace it)")
     assert (tmp_path / "old.csv").read_text() == "x\n"
+
+
+def test_a_run_that_ends_with_no_frame_ok_exits_3(capsys):
+    """A run where nothing worked is not a success: the committed sample, a plain grid, acquired
+    with no start gives only ``ambiguous`` frames (spin modulo 5 deg), so the run exits 3."""
+    from pathlib import Path
+
+    from gridvision.cli import main
+
+    sample = Path(__file__).resolve().parents[2] / "renders" / "sample"
+    rc = main(["live", "--rig", str(sample / "rig.toml"), "--source", f"Q1=replay:{sample}@200",
+               "--source", f"Q2=replay:{sample}@200", "--init", "absolute", "--queue", "1000", "--no-progress"])
+    captured = capsys.readouterr()
+    assert rc == 3, captured.out
+    assert "0 ok" in captured.out and "came back ok" in captured.err   # (70 frames, fewer if a stall skipped some)

@@ -33,7 +33,7 @@ def _cmd_render(args) -> int:
                            command=" ".join(shlex.quote(a) for a in ["gridvision", *args.argv]), engine=engine)
     except ResourceError as exc:
         # a render too large for memory: name the rig file that asks for it
-        if str(exc).startswith("rendering rig"):
+        if exc.of_rig:
             raise ResourceError(f"{args.rig}: {exc}") from None
         raise
     finally:

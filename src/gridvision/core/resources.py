@@ -30,7 +30,11 @@ _IMAGE_BYTES_PER_PIXEL = 64
 
 
 class ResourceError(ValueError):
-    """A request the machine cannot serve (memory); the message gives the figures."""
+    """A request the machine cannot serve (memory); the message gives the figures.  ``of_rig``:
+    the rig's own settings (sensor sizes, samples per pixel) are what asks for it, so a caller
+    that knows the rig file names it."""
+
+    of_rig = False
 
 
 def format_bytes(n: float) -> str:
@@ -151,4 +155,8 @@ def check_render_memory(rig, windows=None, copies: int = 1) -> None:
         sizes.append(f"{c.name} {wd} x {h} px")
     what = (f"rendering rig {rig.name!r} ({', '.join(sizes)}, {rig.render.samples_per_pixel} samples per pixel"
             + (f", {copies} worker processes" if copies > 1 else "") + ")")
-    check_memory(render_bytes(rig, windows) * copies, what)
+    try:
+        check_memory(render_bytes(rig, windows) * copies, what)
+    except ResourceError as exc:
+        exc.of_rig = True
+        raise

@@ -35,7 +35,7 @@ from ..core.conventions import exp_so3
 from ..rig import Rig
 from ..rig.uncertainty import SENSOR_PARAMETERS
 
-__all__ = ["RigModel", "rig_model", "rig_term_rad", "rig_covariance"]
+__all__ = ["RigModel", "rig_model", "rig_covariance"]
 
 _N_P = len(SENSOR_PARAMETERS)
 #: forward-difference steps per parameter (deg, mm, px, unitless), small against any tolerance
@@ -221,9 +221,3 @@ def rig_model(rig: Rig) -> RigModel | None:
     if rig.uncertainty.exact:
         return None
     return RigModel(rig)
-
-
-def rig_term_rad(rig: Rig, R: np.ndarray, lines: dict, inlier: np.ndarray, k: float = 5.0) -> float:
-    """:meth:`RigModel.term_rad` for one pose (0 for an exact rig)."""
-    m = rig_model(rig)
-    return 0.0 if m is None else m.term_rad(R, lines, inlier, k)

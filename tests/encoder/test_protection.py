@@ -245,7 +245,16 @@ def test_calibrated_rig_carries_its_posterior_and_it_bounds_the_poses():
     poses fitted through the calibrated rig (exact line points of the mis-built rig, so the
     noise term is nil and only the rig term can hold the error); without --home the gauge's
     sigma is what the nominal tolerances leave of the mean mounting."""
-    from test_calibrate import NOMINAL, TRUE, _poses, synthetic_association
+    import importlib.util
+    from pathlib import Path
+
+    # the calibration tests' synthetic rig and association (tests/calibrate/test_calibrate.py),
+    # loaded by path: pytest puts that folder on sys.path only when it collects it first
+    spec = importlib.util.spec_from_file_location(
+        "_calibration_tests", Path(__file__).resolve().parents[1] / "calibrate" / "test_calibrate.py")
+    tc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tc)
+    NOMINAL, TRUE, _poses, synthetic_association = tc.NOMINAL, tc.TRUE, tc._poses, tc.synthetic_association
 
     from gridvision.calibrate import PARAMETERS, adjust, calibrated_rig
     from gridvision.core.conventions import angle_between_rotations

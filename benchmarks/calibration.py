@@ -51,21 +51,75 @@ def main() -> int:
     work.mkdir(parents=True, exist_ok=True)
     check = work / "check.toml"
     check.write_text('[trajectory]\nkind = "hand"\nframe_rate_hz = 250.0\nduration_s = 2.0\nseed = 11\n')
-    run(["render", "--rig", "patent-dual-misbuilt", "--trajectory", "hand", "--out", str(work / "calrec"),
-         "--workers", "2", "--force", "--no-progress"])
-    run(["render", "--rig", "patent-dual-misbuilt", "--trajectory", str(check), "--out", str(work / "checkrec"),
-         "--workers", "2", "--force", "--no-progress"])
+    run(
+        [
+            "render",
+            "--rig",
+            "patent-dual-misbuilt",
+            "--trajectory",
+            "hand",
+            "--out",
+            str(work / "calrec"),
+            "--workers",
+            "2",
+            "--force",
+            "--no-progress",
+        ]
+    )
+    run(
+        [
+            "render",
+            "--rig",
+            "patent-dual-misbuilt",
+            "--trajectory",
+            str(check),
+            "--out",
+            str(work / "checkrec"),
+            "--workers",
+            "2",
+            "--force",
+            "--no-progress",
+        ]
+    )
     home = [] if a.no_home else ["--home", "1,0,0,0"]
-    run(["calibrate", str(work / "calrec"), "--rig", "patent-dual", "--out", str(work / "calibrated.toml"),
-         "--report", str(work / "report"), *home, "--force", "--no-progress"])
+    run(
+        [
+            "calibrate",
+            str(work / "calrec"),
+            "--rig",
+            "patent-dual",
+            "--out",
+            str(work / "calibrated.toml"),
+            "--report",
+            str(work / "report"),
+            *home,
+            "--force",
+            "--no-progress",
+        ]
+    )
     truth = read(work / "checkrec" / "truth.csv", ("qw", "qx", "qy", "qz"))
     R_true = Rotation.from_quat(np.stack([truth[k].astype(float) for k in ("qx", "qy", "qz", "qw")], 1))
     results = {}
-    for name, rig in (("true", "patent-dual-misbuilt"), ("nominal", "patent-dual"),
-                      ("calibrated", str(work / "calibrated.toml"))):
+    for name, rig in (
+        ("true", "patent-dual-misbuilt"),
+        ("nominal", "patent-dual"),
+        ("calibrated", str(work / "calibrated.toml")),
+    ):
         out = work / f"poses-{name}.csv"
-        run(["recover", str(work / "checkrec"), "--rig", rig, "--out", str(out), "--init", "truth", "--force",
-             "--no-progress"])
+        run(
+            [
+                "recover",
+                str(work / "checkrec"),
+                "--rig",
+                rig,
+                "--out",
+                str(out),
+                "--init",
+                "truth",
+                "--force",
+                "--no-progress",
+            ]
+        )
         p = read(out, ("status", "qw", "qx", "qy", "qz", "protection_deg"))
         st = p["status"]
         ok = st == "ok"
@@ -82,21 +136,32 @@ def main() -> int:
             G = D.mean()
             aligned = float(np.sqrt(np.mean(np.rad2deg((G.inv() * D).magnitude()) ** 2)))
         prot = np.array([float(v) if v not in ("", "nan") else np.nan for v in p["protection_deg"]])
-        results[name] = dict(n=len(st), ok=int(ok.sum()), amb=int((st == "ambiguous").sum()),
-                             lost=int((~ok & (st != "ambiguous")).sum()),
-                             rms=float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else np.nan,
-                             max=float(np.max(err[ok])) if ok.any() else np.nan,
-                             wrong_ok=int(np.sum(err[ok] > prot[ok])), aligned=aligned)
+        results[name] = dict(
+            n=len(st),
+            ok=int(ok.sum()),
+            amb=int((st == "ambiguous").sum()),
+            lost=int((~ok & (st != "ambiguous")).sum()),
+            rms=float(np.sqrt(np.mean(err[ok] ** 2))) if ok.any() else np.nan,
+            max=float(np.max(err[ok])) if ok.any() else np.nan,
+            wrong_ok=int(np.sum(err[ok] > prot[ok])),
+            aligned=aligned,
+        )
     print()
-    print(f"check recording: {results['true']['n']} frames, hand motion at 250 fps, patent-dual-misbuilt "
-          f"(2 DN, 0.7 px), --init truth, least squares, quarter window; calibration "
-          f"{'without' if a.no_home else 'with'} --home")
-    print("| rig | ok | ambiguous | lost | RMS error of ok (deg) | largest (deg) | wrong-ok | RMS after removing "
-          "one constant rotation (deg) |")
+    print(
+        f"check recording: {results['true']['n']} frames, hand motion at 250 fps, patent-dual-misbuilt "
+        f"(2 DN, 0.7 px), --init truth, least squares, quarter window; calibration "
+        f"{'without' if a.no_home else 'with'} --home"
+    )
+    print(
+        "| rig | ok | ambiguous | lost | RMS error of ok (deg) | largest (deg) | wrong-ok | RMS after removing "
+        "one constant rotation (deg) |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for name, r in results.items():
-        print(f"| {name} | {r['ok']} | {r['amb']} | {r['lost']} | {r['rms']:.5f} | {r['max']:.5f} | "
-              f"{r['wrong_ok']} | {r['aligned']:.5f} |")
+        print(
+            f"| {name} | {r['ok']} | {r['amb']} | {r['lost']} | {r['rms']:.5f} | {r['max']:.5f} | "
+            f"{r['wrong_ok']} | {r['aligned']:.5f} |"
+        )
     ratio = results["calibrated"]["rms"] / results["true"]["rms"]
     print(f"\ncalibrated / true RMS: {ratio:.2f}")
     return 0

@@ -40,21 +40,27 @@ def main():
         return cv.matrix_from_quat_wxyz(np.array([float(r[k]) for k in ("qw", "qx", "qy", "qz")]))
 
     ok = [x["status"] == y["status"] == "ok" for x, y in zip(A, B)]
-    diff = np.array([np.rad2deg(cv.angle_between_rotations(q(x), q(y))) if o else np.nan
-                     for x, y, o in zip(A, B, ok)])
-    prot = np.array([min(float(x["protection_deg"]), float(y["protection_deg"])) if o else np.nan
-                     for x, y, o in zip(A, B, ok)])
+    diff = np.array([np.rad2deg(cv.angle_between_rotations(q(x), q(y))) if o else np.nan for x, y, o in zip(A, B, ok)])
+    prot = np.array(
+        [min(float(x["protection_deg"]), float(y["protection_deg"])) if o else np.nan for x, y, o in zip(A, B, ok)]
+    )
     n = len(A)
-    chunks = max(1, min(-(-n // a.chunk), n // 8))          # batch.recover_folder's cut
+    chunks = max(1, min(-(-n // a.chunk), n // 8))  # batch.recover_folder's cut
     bounds = np.linspace(0, n, chunks + 1).astype(int)[1:-1]
-    print(f"{n} frames in {chunks} chunks; statuses equal: {all(x['status'] == y['status'] for x, y in zip(A, B))}; "
-          f"ok in both: {sum(ok)}")
-    print(f"largest pose difference {np.nanmax(diff):.3g} deg (frame {int(np.nanargmax(diff))}); "
-          f"largest difference / protection level {np.nanmax(diff / prot):.3g}")
+    print(
+        f"{n} frames in {chunks} chunks; statuses equal: {all(x['status'] == y['status'] for x, y in zip(A, B))}; "
+        f"ok in both: {sum(ok)}"
+    )
+    print(
+        f"largest pose difference {np.nanmax(diff):.3g} deg (frame {int(np.nanargmax(diff))}); "
+        f"largest difference / protection level {np.nanmax(diff / prot):.3g}"
+    )
     for b in bounds:
-        later = diff[b + 10:b + 30]
-        print(f"  boundary {b}: first frame {diff[b]:.3g} deg, first 10 {np.nanmax(diff[b:b + 10]):.3g}, "
-              f"next 20 {np.nanmax(later) if len(later) else float('nan'):.3g}")
+        later = diff[b + 10 : b + 30]
+        print(
+            f"  boundary {b}: first frame {diff[b]:.3g} deg, first 10 {np.nanmax(diff[b : b + 10]):.3g}, "
+            f"next 20 {np.nanmax(later) if len(later) else float('nan'):.3g}"
+        )
 
 
 if __name__ == "__main__":

@@ -44,22 +44,29 @@ def cmd_table(args) -> int:
     from gridvision.tools import limitbench as lb
 
     rig = preset("patent-dual")
-    print("| read noise DN | full well e- | blur px | window | inclination deg | ok/frames | RMS deg | bound deg "
-          "| efficiency | mean error deg |")
+    print(
+        "| read noise DN | full well e- | blur px | window | inclination deg | ok/frames | RMS deg | bound deg "
+        "| efficiency | mean error deg |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
 
     def row(r):
         fw = f"{r['full_well_e']:g}" if r["full_well_e"] else "-"
-        print(f"| {r['read_noise_dn']:g} | {fw} | {r['blur_px']:g} | {r['window']} | {r['inclination_deg']:g} | "
-              f"{r['ok']}/{r['frames']} | {r['rms_deg']:.5f} | {r['bound_deg']:.5f} | {r['efficiency']:.2f} | "
-              f"{r['mean_err_deg']:.5f} |", flush=True)
+        print(
+            f"| {r['read_noise_dn']:g} | {fw} | {r['blur_px']:g} | {r['window']} | {r['inclination_deg']:g} | "
+            f"{r['ok']}/{r['frames']} | {r['rms_deg']:.5f} | {r['bound_deg']:.5f} | {r['efficiency']:.2f} | "
+            f"{r['mean_err_deg']:.5f} |",
+            flush=True,
+        )
 
     t0 = time.perf_counter()
     rows = lb.efficiency_sweep(rig, frames=args.frames, quick=args.quick, progress=row, line_fit=args.line_fit)
     eff = np.array([r["efficiency"] for r in rows])
     at2 = np.array([r["efficiency"] for r in rows if r["read_noise_dn"] == 2.0 and not r["full_well_e"]])
-    print(f"\nefficiency: median {np.median(eff):.2f}, range {eff.min():.2f}-{eff.max():.2f}; at 2 DN read noise "
-          f"{at2.min():.2f}-{at2.max():.2f}  ({time.perf_counter() - t0:.0f} s)")
+    print(
+        f"\nefficiency: median {np.median(eff):.2f}, range {eff.min():.2f}-{eff.max():.2f}; at 2 DN read noise "
+        f"{at2.min():.2f}-{at2.max():.2f}  ({time.perf_counter() - t0:.0f} s)"
+    )
     if args.json:
         _atomic_write(Path(args.json), json.dumps(rows, indent=1).encode(), args.force)
     return 0
@@ -83,18 +90,30 @@ def cmd_bias(args) -> int:
     print("|---|" + "---|" * len(curves))
     ph = curves[("centroid", 0.0)]["phase"]
     for i, p in enumerate(ph):
-        print(f"| {p:+.3f} | " + " | ".join(f"{c['mean_px'][i]:+.4f} ({c['std_px'][i]:.4f})" for c in curves.values())
-              + " |")
+        print(
+            f"| {p:+.3f} | "
+            + " | ".join(f"{c['mean_px'][i]:+.4f} ({c['std_px'][i]:.4f})" for c in curves.values())
+            + " |"
+        )
     print()
     for (f, b), c in curves.items():
-        print(f"{f}, blur {b:g} px: {c['sites']} sites, RMS of binned bias {c['rms_bias_px']:.4f} px, peak "
-              f"{c['peak_bias_px']:.4f} px, RMS error {c['rms_err_px']:.4f} px")
+        print(
+            f"{f}, blur {b:g} px: {c['sites']} sites, RMS of binned bias {c['rms_bias_px']:.4f} px, peak "
+            f"{c['peak_bias_px']:.4f} px, RMS error {c['rms_err_px']:.4f} px"
+        )
     fig, axs = plt.subplots(1, 2, figsize=(9.6, 3.8), dpi=110, sharey=True)
     for ax, blur in zip(axs, (0.0, 0.7)):
         for fit, mk in (("centroid", "o"), ("profile", "s")):
             c = curves[(fit, blur)]
-            ax.errorbar(c["phase"], c["mean_px"], yerr=c["std_px"], marker=mk, ms=3, capsize=2,
-                        label={"centroid": "centroid (extract, default)", "profile": "profile fit (linefit)"}[fit])
+            ax.errorbar(
+                c["phase"],
+                c["mean_px"],
+                yerr=c["std_px"],
+                marker=mk,
+                ms=3,
+                capsize=2,
+                label={"centroid": "centroid (extract, default)", "profile": "profile fit (linefit)"}[fit],
+            )
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_xlabel("true line centre minus nearest pixel centre (px)")
         ax.set_title(f"blur {blur:g} px")
@@ -130,8 +149,9 @@ def cmd_speed(args) -> int:
         for fit in ("centroid", "profile"):
             best = float("inf")
             for _ in range(args.repeat):
-                tr = Tracker(rig, RecoverConfig(window=window, line_fit=fit), init_R=traj.R_stator_from_rotor[0],
-                             init_w_rad_s=w0)
+                tr = Tracker(
+                    rig, RecoverConfig(window=window, line_fit=fit), init_R=traj.R_stator_from_rotor[0], init_w_rad_s=w0
+                )
                 t0 = time.perf_counter()
                 for fr in frames:
                     tr.step(fr.images, fr.t_s)
@@ -145,14 +165,19 @@ def cmd_align(args) -> int:
     from gridvision.tools import limitbench as lb
 
     rig = lb.noisy_rig(preset("patent-dual"), 2.0, 0.7)
-    print("| window | inclination deg | tracker RMS deg | aligned RMS deg | bound deg | efficiency aligned | "
-          "alignment ms per frame set |")
+    print(
+        "| window | inclination deg | tracker RMS deg | aligned RMS deg | bound deg | efficiency aligned | "
+        "alignment ms per frame set |"
+    )
     print("|---|---|---|---|---|---|---|")
     for window in ("quarter", "full"):
         for inc in (0.0, 20.0, 40.0):
             r = lb.photometric_case(rig, window, inc, args.frames)
-            print(f"| {window} | {inc:g} | {r['tracker_rms_deg']:.5f} | {r['rms_deg']:.5f} | {r['bound_deg']:.5f} | "
-                  f"{r['efficiency']:.2f} | {r['align_ms']:.0f} |", flush=True)
+            print(
+                f"| {window} | {inc:g} | {r['tracker_rms_deg']:.5f} | {r['rms_deg']:.5f} | {r['bound_deg']:.5f} | "
+                f"{r['efficiency']:.2f} | {r['align_ms']:.0f} |",
+                flush=True,
+            )
     return 0
 
 
@@ -164,9 +189,11 @@ def cmd_ml(args) -> int:
     rig = lb.noisy_rig(preset("patent-dual"), 2.0, 0.7, full_well_e=4000.0, seed=7)
     R = limit.inclined_pose(20.0, 13.3)
     r = lb.ml_spread(rig, R, args.n)
-    print(f"ML fits of {r['n']} noisy renders (2 DN read, 4000 e- full well, blur 0.7 px, quarter windows): "
-          f"RMS {r['rms_deg']:.6f} deg, bound {r['bound_deg']:.6f} deg, trace ratio {r['trace_ratio']:.3f} "
-          f"+- {r['trace_ratio_sd']:.3f}")
+    print(
+        f"ML fits of {r['n']} noisy renders (2 DN read, 4000 e- full well, blur 0.7 px, quarter windows): "
+        f"RMS {r['rms_deg']:.6f} deg, bound {r['bound_deg']:.6f} deg, trace ratio {r['trace_ratio']:.3f} "
+        f"+- {r['trace_ratio_sd']:.3f}"
+    )
     return 0
 
 
@@ -177,8 +204,12 @@ def main(argv=None) -> int:
     t.add_argument("--frames", type=int, default=30)
     t.add_argument("--quick", action="store_true")
     t.add_argument("--json", help="also write the rows to this JSON file")
-    t.add_argument("--line-fit", choices=("centroid", "profile"), default="centroid",
-                   help="the tracker's line-centre estimator (profile: gridvision.encoder.linefit, the prototype)")
+    t.add_argument(
+        "--line-fit",
+        choices=("centroid", "profile"),
+        default="centroid",
+        help="the tracker's line-centre estimator (profile: gridvision.encoder.linefit, the prototype)",
+    )
     t.add_argument("--force", action="store_true")
     b = sub.add_parser("bias", help="line-centre bias against sub-pixel phase, PNG")
     b.add_argument("--steps", type=int, default=40)

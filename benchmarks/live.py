@@ -55,17 +55,29 @@ def measure(rig, sources: dict, init_R) -> dict:
 
     live.engine.warmup(rig)
     stats = live.LiveStats()
-    out = [(le.t_sent_s - le.t_capture_s, le.t_sent_s - le.t_taken_s) for le in live.track(rig, sources, init_R,
-                                                                                          stats=stats)]
+    out = [
+        (le.t_sent_s - le.t_capture_s, le.t_sent_s - le.t_taken_s)
+        for le in live.track(rig, sources, init_R, stats=stats)
+    ]
     wall = stats.t_end_s - stats.t_start_s
     lat_ms = np.array([a for a, _ in out]) * 1e3
     comp_ms = np.array([b for _, b in out]) * 1e3
-    return {"frame_sets": stats.frames, "captured": dict(stats.captured), "dropped": stats.dropped,
-            "unpaired": stats.unpaired, "clock_faults": stats.clock_faults, "skipped": dict(stats.skipped),
-            "ok_share": stats.counts.get("ok", 0) / max(stats.frames, 1),
-            "p50_ms": float(np.percentile(lat_ms, 50)), "p99_ms": float(np.percentile(lat_ms, 99)),
-            "max_ms": float(lat_ms.max()), "cpu_share": stats.cpu_s / wall, "wall_s": wall,
-            "compute_p50_ms": float(np.percentile(comp_ms, 50)), "compute_p99_ms": float(np.percentile(comp_ms, 99))}
+    return {
+        "frame_sets": stats.frames,
+        "captured": dict(stats.captured),
+        "dropped": stats.dropped,
+        "unpaired": stats.unpaired,
+        "clock_faults": stats.clock_faults,
+        "skipped": dict(stats.skipped),
+        "ok_share": stats.counts.get("ok", 0) / max(stats.frames, 1),
+        "p50_ms": float(np.percentile(lat_ms, 50)),
+        "p99_ms": float(np.percentile(lat_ms, 99)),
+        "max_ms": float(lat_ms.max()),
+        "cpu_share": stats.cpu_s / wall,
+        "wall_s": wall,
+        "compute_p50_ms": float(np.percentile(comp_ms, 50)),
+        "compute_p99_ms": float(np.percentile(comp_ms, 99)),
+    }
 
 
 def main() -> int:
@@ -82,8 +94,10 @@ def main() -> int:
 
     rig = load_rig("patent-dual")
     load = os.getloadavg()
-    print(f"machine: {os.cpu_count()} CPUs, {len(os.sched_getaffinity(0))} usable by this process, "
-          f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; source {args.source}")
+    print(
+        f"machine: {os.cpu_count()} CPUs, {len(os.sched_getaffinity(0))} usable by this process, "
+        f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; source {args.source}"
+    )
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
         for rate in [float(r) for r in args.rates.split(",")]:
@@ -106,12 +120,14 @@ def main() -> int:
                 sources = {c.name: f"sim:{path}@{rate:g}" for c in rig.cameras}
             r = measure(rig, sources, traj.R_stator_from_rotor[0])
             rows[rate] = r
-            print(f"{rate:6.0f} fps: {r['frame_sets']} frame sets of {len(traj)}, latency p50 {r['p50_ms']:.3f} ms "
-                  f"p99 {r['p99_ms']:.3f} ms max {r['max_ms']:.3f} ms, dropped {r['dropped']}, unpaired "
-                  f"{r['unpaired']}, skipped by the sources {max(r['skipped'].values(), default=0)}, "
-                  f"ok {r['ok_share']:.1%}, CPU {r['cpu_share']:.0%} of one core; of the latency, "
-                  f"computing (t_sent - t_taken) p50 {r['compute_p50_ms']:.3f} ms p99 {r['compute_p99_ms']:.3f} ms",
-                  flush=True)
+            print(
+                f"{rate:6.0f} fps: {r['frame_sets']} frame sets of {len(traj)}, latency p50 {r['p50_ms']:.3f} ms "
+                f"p99 {r['p99_ms']:.3f} ms max {r['max_ms']:.3f} ms, dropped {r['dropped']}, unpaired "
+                f"{r['unpaired']}, skipped by the sources {max(r['skipped'].values(), default=0)}, "
+                f"ok {r['ok_share']:.1%}, CPU {r['cpu_share']:.0%} of one core; of the latency, "
+                f"computing (t_sent - t_taken) p50 {r['compute_p50_ms']:.3f} ms p99 {r['compute_p99_ms']:.3f} ms",
+                flush=True,
+            )
     load = os.getloadavg()
     print(f"load average after: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     if args.json:

@@ -39,7 +39,7 @@ def requests(motor, n, t_max, rng):
     from gridvision.core import conventions as cv
 
     c = math.cos(motor.cone_half_angle_rad)
-    z = rng.uniform(c, 1.0, n)                                  # cos(inclination): uniform area
+    z = rng.uniform(c, 1.0, n)  # cos(inclination): uniform area
     az = rng.uniform(-math.pi, math.pi, n)
     s = np.sqrt(1 - z**2)
     shaft = np.stack([z, s * np.cos(az), s * np.sin(az)], axis=1)
@@ -85,15 +85,21 @@ def quality(motor, R, T, progress=True):
     feasible = np.isfinite(bound)
     certified = ref_ok & (ref_E <= bound * (1 + 1e-6))
     codes = {gm.PATENT_REASONS[c][:60] or "ok": int((pat.code == c).sum()) for c in range(len(gm.PATENT_REASONS))}
-    cl_dir = np.array([math.degrees(math.acos(np.clip(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300), -1, 1)))
-                       for a, b in zip(pat.torque_Nm[p_cl], T[p_cl])])
+    cl_dir = np.array(
+        [
+            math.degrees(math.acos(np.clip(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300), -1, 1)))
+            for a, b in zip(pat.torque_Nm[p_cl], T[p_cl])
+        ]
+    )
 
     def q(x, p):
         return float(np.percentile(x, p)) if len(x) else float("nan")
 
     return {
-        "requests": len(R), "feasible_dual": float(feasible.mean()),
-        "patent_ok": float(p_ok.mean()), "patent_codes": codes,
+        "requests": len(R),
+        "feasible_dual": float(feasible.mean()),
+        "patent_ok": float(p_ok.mean()),
+        "patent_codes": codes,
         "patent_ok_among_feasible": float(p_ok[feasible].mean()) if feasible.any() else float("nan"),
         "patent_clamped": float(p_cl.mean()),
         "patent_torque_err_rel_unclamped_median": q(p_err[p_ok & ~p_cl], 50),
@@ -103,12 +109,14 @@ def quality(motor, R, T, progress=True):
         "patent_torque_err_rel_clamped_max": q(p_err[p_cl], 100),
         "patent_clamped_direction_err_deg_median": q(cl_dir, 50),
         "patent_scale_torque_err_rel_clamped_median": q(s_err[p_cl], 50),
-        "reference_ok": float(ref_ok.mean()), "reference_ok_among_feasible": float(ref_ok[feasible].mean()),
+        "reference_ok": float(ref_ok.mean()),
+        "reference_ok_among_feasible": float(ref_ok[feasible].mean()),
         "reference_torque_err_rel_max": q(r_err[ref_ok], 100),
         "reference_torque_err_rel_median": q(r_err[ref_ok], 50),
         "reference_certified_share": float(certified[ref_ok].mean()) if ref_ok.any() else float("nan"),
-        "reference_peak_current_over_limit_max": q(np.abs([a.currents for a in ref_rows]).max(axis=1) /
-                                                   motor.current_limit_At, 100),
+        "reference_peak_current_over_limit_max": q(
+            np.abs([a.currents for a in ref_rows]).max(axis=1) / motor.current_limit_At, 100
+        ),
         "energy_ratio_patent_over_reference_median": q(ratio, 50),
         "energy_ratio_patent_over_reference_p90": q(ratio, 90),
         "energy_ratio_patent_over_reference_max": q(ratio, 100),
@@ -123,7 +131,7 @@ def speed(motor, n, rng):
     from gridvision.motor import model as gm
 
     R, T = requests(motor, n, 1.0, rng)
-    gm.allocate_many(motor, R[:4], T[:4])                    # compile / load the numba cache
+    gm.allocate_many(motor, R[:4], T[:4])  # compile / load the numba cache
     batch = math.inf
     for _ in range(3):
         t0 = time.process_time()
@@ -143,9 +151,14 @@ def speed(motor, n, rng):
     for k in range(m):
         gm.allocate(motor, R[k], T[k])
     single = (time.process_time() - t0) / m
-    return {"batch_requests": n, "batch_solves_per_s": n / batch, "kernel_solves_per_s": n / kern,
-            "single_call_solves_per_s": 1.0 / single, "batch_x_frame_rate": n / batch / SENSOR_FPS,
-            "single_x_frame_rate": 1.0 / single / SENSOR_FPS}
+    return {
+        "batch_requests": n,
+        "batch_solves_per_s": n / batch,
+        "kernel_solves_per_s": n / kern,
+        "single_call_solves_per_s": 1.0 / single,
+        "batch_x_frame_rate": n / batch / SENSOR_FPS,
+        "single_x_frame_rate": 1.0 / single / SENSOR_FPS,
+    }
 
 
 def table(results) -> list[str]:
@@ -155,35 +168,62 @@ def table(results) -> list[str]:
         ("requests (torque up to, N m)", lambda r: f"{r['quality']['requests']} ({r['torque_max_Nm']:g})"),
         ("feasible (dual bound finite)", lambda r: f"{r['quality']['feasible_dual']:.1%}"),
         ("patent: currents found", lambda r: f"{r['quality']['patent_ok']:.1%}"),
-        ("patent: no root in range (eq. 36) / other failure",
-         lambda r: f"{_code(r, 'no root of the quartic') :.1%} / "
-                   f"{1 - r['quality']['patent_ok'] - _code(r, 'no root of the quartic'):.1%}"),
+        (
+            "patent: no root in range (eq. 36) / other failure",
+            lambda r: (
+                f"{_code(r, 'no root of the quartic'):.1%} / "
+                f"{1 - r['quality']['patent_ok'] - _code(r, 'no root of the quartic'):.1%}"
+            ),
+        ),
         ("reference: currents found", lambda r: f"{r['quality']['reference_ok']:.1%}"),
-        ("reference certified global (reaches the dual bound)",
-         lambda r: f"{r['quality']['reference_certified_share']:.1%}"),
-        ("torque error, patent, unclamped (median / max, relative)",
-         lambda r: f"{r['quality']['patent_torque_err_rel_unclamped_median']:.1e} / "
-                   f"{r['quality']['patent_torque_err_rel_unclamped_max']:.1e}"),
-        ("torque error, reference (median / max)",
-         lambda r: f"{r['quality']['reference_torque_err_rel_median']:.1e} / "
-                   f"{r['quality']['reference_torque_err_rel_max']:.1e}"),
-        ("energy patent / reference (median / p90 / max; pairs)",
-         lambda r: f"{r['quality']['energy_ratio_patent_over_reference_median']:.2f} / "
-                   f"{r['quality']['energy_ratio_patent_over_reference_p90']:.2f} / "
-                   f"{r['quality']['energy_ratio_patent_over_reference_max']:.2f} ({r['quality']['energy_pairs']})"),
-        ("clamp (clip) changed the torque: share of requests",
-         lambda r: f"{r['quality']['patent_clamped']:.1%}"),
-        ("  its torque error (median / max) / direction error (median)",
-         lambda r: f"{r['quality']['patent_torque_err_rel_clamped_median']:.1%} / "
-                   f"{r['quality']['patent_torque_err_rel_clamped_max']:.1%} / "
-                   f"{r['quality']['patent_clamped_direction_err_deg_median']:.1f} deg"),
-        ("  same requests, clamp = scale (median torque error)",
-         lambda r: f"{r['quality']['patent_scale_torque_err_rel_clamped_median']:.1%}"),
-        ("patent solves/s, batch of N (one core, CPU time)",
-         lambda r: f"{r['speed']['batch_solves_per_s']:,.0f} ({r['speed']['batch_x_frame_rate']:.0f}x 482 fps)"),
+        (
+            "reference certified global (reaches the dual bound)",
+            lambda r: f"{r['quality']['reference_certified_share']:.1%}",
+        ),
+        (
+            "torque error, patent, unclamped (median / max, relative)",
+            lambda r: (
+                f"{r['quality']['patent_torque_err_rel_unclamped_median']:.1e} / "
+                f"{r['quality']['patent_torque_err_rel_unclamped_max']:.1e}"
+            ),
+        ),
+        (
+            "torque error, reference (median / max)",
+            lambda r: (
+                f"{r['quality']['reference_torque_err_rel_median']:.1e} / "
+                f"{r['quality']['reference_torque_err_rel_max']:.1e}"
+            ),
+        ),
+        (
+            "energy patent / reference (median / p90 / max; pairs)",
+            lambda r: (
+                f"{r['quality']['energy_ratio_patent_over_reference_median']:.2f} / "
+                f"{r['quality']['energy_ratio_patent_over_reference_p90']:.2f} / "
+                f"{r['quality']['energy_ratio_patent_over_reference_max']:.2f} ({r['quality']['energy_pairs']})"
+            ),
+        ),
+        ("clamp (clip) changed the torque: share of requests", lambda r: f"{r['quality']['patent_clamped']:.1%}"),
+        (
+            "  its torque error (median / max) / direction error (median)",
+            lambda r: (
+                f"{r['quality']['patent_torque_err_rel_clamped_median']:.1%} / "
+                f"{r['quality']['patent_torque_err_rel_clamped_max']:.1%} / "
+                f"{r['quality']['patent_clamped_direction_err_deg_median']:.1f} deg"
+            ),
+        ),
+        (
+            "  same requests, clamp = scale (median torque error)",
+            lambda r: f"{r['quality']['patent_scale_torque_err_rel_clamped_median']:.1%}",
+        ),
+        (
+            "patent solves/s, batch of N (one core, CPU time)",
+            lambda r: f"{r['speed']['batch_solves_per_s']:,.0f} ({r['speed']['batch_x_frame_rate']:.0f}x 482 fps)",
+        ),
         ("  of which the compiled FIG. 10 steps alone", lambda r: f"{r['speed']['kernel_solves_per_s']:,.0f}"),
-        ("patent solves/s, one allocate() call each",
-         lambda r: f"{r['speed']['single_call_solves_per_s']:,.0f} ({r['speed']['single_x_frame_rate']:.0f}x)"),
+        (
+            "patent solves/s, one allocate() call each",
+            lambda r: f"{r['speed']['single_call_solves_per_s']:,.0f} ({r['speed']['single_x_frame_rate']:.0f}x)",
+        ),
         ("reference, CPU s per request", lambda r: f"{r['quality']['reference_cpu_s_per_request']:.3f}"),
     ]
     out = ["| | " + " | ".join(f"`{n}`" for n in names) + " |", "|---|" + "---|" * len(names)]
@@ -214,10 +254,13 @@ def main(argv=None):
         motor = gm.load_motor(name)
         rng = np.random.default_rng(args.seed)
         R, T = requests(motor, args.requests, args.torque_max_Nm, rng)
-        results[motor.name] = {"n_stator": motor.n_stator, "n_rotor": motor.n_rotor,
-                               "torque_max_Nm": args.torque_max_Nm,
-                               "quality": quality(motor, R, T, progress=not args.no_progress),
-                               "speed": speed(motor, args.speed_requests, np.random.default_rng(args.seed + 1))}
+        results[motor.name] = {
+            "n_stator": motor.n_stator,
+            "n_rotor": motor.n_rotor,
+            "torque_max_Nm": args.torque_max_Nm,
+            "quality": quality(motor, R, T, progress=not args.no_progress),
+            "speed": speed(motor, args.speed_requests, np.random.default_rng(args.seed + 1)),
+        }
     print("\n".join(table(results)))
     if args.json:
         with open(args.json, "w") as fh:

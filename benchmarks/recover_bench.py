@@ -37,8 +37,12 @@ def run_sequence(rig, traj, config, init=True, frames=None):
 
     if frames is None:
         frames = list(rendered(rig, traj))
-    trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None,
-                  init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s) if init else None)
+    trk = Tracker(
+        rig,
+        config,
+        init_R=traj.R_stator_from_rotor[0] if init else None,
+        init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s) if init else None,
+    )
     steps = list(drive(frames, {"run": trk}))
     return [s.estimates["run"] for s in steps], sum(s.seconds["run"] for s in steps), frames
 
@@ -46,19 +50,24 @@ def run_sequence(rig, traj, config, init=True, frames=None):
 def summarise(ests, R_true, modulo=0.0):
     from gridvision.motion.evaluate import error_stats, rotation_errors_deg
 
-    R = np.array([e.R_stator_from_rotor if e.R_stator_from_rotor is not None else np.full((3, 3), np.nan)
-                  for e in ests])
+    R = np.array(
+        [e.R_stator_from_rotor if e.R_stator_from_rotor is not None else np.full((3, 3), np.nan) for e in ests]
+    )
     err = rotation_errors_deg(R, R_true, modulo)
     status = np.array([e.status for e in ests])
     ok = status == "ok"
     ok_err = err[ok, 0]
     prot = np.array([e.protection_deg for e in ests])[ok]
     ratio = ok_err / prot
-    return {"frames": len(ests), **{s: int((status == s).sum()) for s in ("ok", "ambiguous", "lost")},
-            **error_stats(err), "ok_above_0.5deg": int((ok_err > 0.5).sum()),
-            "wrong_ok": int(np.sum(~(ok_err <= prot))),
-            "max_err_over_protection": float(np.max(ratio)) if len(ratio) else float("nan"),
-            "median_protection_deg": float(np.median(prot)) if len(prot) else float("nan")}
+    return {
+        "frames": len(ests),
+        **{s: int((status == s).sum()) for s in ("ok", "ambiguous", "lost")},
+        **error_stats(err),
+        "ok_above_0.5deg": int((ok_err > 0.5).sum()),
+        "wrong_ok": int(np.sum(~(ok_err <= prot))),
+        "max_err_over_protection": float(np.max(ratio)) if len(ratio) else float("nan"),
+        "median_protection_deg": float(np.median(prot)) if len(prot) else float("nan"),
+    }
 
 
 def acquire_each(rig, traj, modulo):
@@ -67,8 +76,9 @@ def acquire_each(rig, traj, modulo):
     from gridvision.encoder.tracking import Tracker
     from gridvision.render.frames import rendered
 
-    ests = [s.estimates["each"] for s in drive(rendered(rig, traj), {"each": Tracker(rig)},
-                                                fresh=lambda _: Tracker(rig))]
+    ests = [
+        s.estimates["each"] for s in drive(rendered(rig, traj), {"each": Tracker(rig)}, fresh=lambda _: Tracker(rig))
+    ]
     return summarise(ests, traj.R_stator_from_rotor, modulo)
 
 
@@ -112,8 +122,14 @@ def patent_rows(base, noisy, t2) -> dict:
         pat, _, _ = run_sequence(rig, t2, RecoverConfig(solver="patent", window="full"), frames=frames)
         row = summarise(pat, t2.R_stator_from_rotor)
         both = [(a, b) for a, b in zip(lsq, pat) if a.status == b.status == "ok"]
-        row["max_deg_from_lsq_same_frames"] = float(np.rad2deg(max(
-            (angle_between_rotations(a.R_stator_from_rotor, b.R_stator_from_rotor) for a, b in both), default=np.nan)))
+        row["max_deg_from_lsq_same_frames"] = float(
+            np.rad2deg(
+                max(
+                    (angle_between_rotations(a.R_stator_from_rotor, b.R_stator_from_rotor) for a, b in both),
+                    default=np.nan,
+                )
+            )
+        )
         res[f"{name}/full/patent"] = row
     return res
 
@@ -137,11 +153,13 @@ def rated_and_throughput(base, noisy) -> dict:
         ests, _, _ = run_sequence(noisy, traj, RecoverConfig())
         rated.append(summarise(ests, traj.R_stator_from_rotor))
     res[f"rated-speed {base.rated_speed_deg_s:g} deg/s at {fps:.0f} fps"] = {
-        "frames": sum(r["frames"] for r in rated), **{s: sum(r[s] for r in rated) for s in ("ok", "ambiguous", "lost")},
+        "frames": sum(r["frames"] for r in rated),
+        **{s: sum(r[s] for r in rated) for s in ("ok", "ambiguous", "lost")},
         "max": [max(r["max"][i] for r in rated) for i in range(4)],
         "ok_above_0.5deg": sum(r["ok_above_0.5deg"] for r in rated),
         "wrong_ok": sum(r["wrong_ok"] for r in rated),
-        "max_err_over_protection": max(r["max_err_over_protection"] for r in rated)}
+        "max_err_over_protection": max(r["max_err_over_protection"] for r in rated),
+    }
     # throughput: tracking only (frames pre-rendered), best of 3
     traj = table2(("XYz",), frame_rate_hz=fps)
     thr = {}
@@ -149,9 +167,12 @@ def rated_and_throughput(base, noisy) -> dict:
         _, _, frames = run_sequence(noisy, traj, RecoverConfig(window=window))
         best = min(run_sequence(noisy, traj, RecoverConfig(window=window), frames=frames)[1] for _ in range(3))
         thr[window] = len(frames) / best
-    res["throughput frame pairs/s"] = {**thr, "quarter/full": thr["quarter"] / thr["full"],
-                                       "readout_fps_quarter": fps,
-                                       "readout_fps_full": frame_rate_hz(base.sensors[0], Window.full(192, 165))}
+    res["throughput frame pairs/s"] = {
+        **thr,
+        "quarter/full": thr["quarter"] / thr["full"],
+        "readout_fps_quarter": fps,
+        "readout_fps_full": frame_rate_hz(base.sensors[0], Window.full(192, 165)),
+    }
     return res
 
 
@@ -164,12 +185,16 @@ def report(res: dict, json_path) -> None:
             print(f"{'':<48} max  {' '.join(f'{x:.4f}' for x in v['max'])}")
             if "rms" in v:
                 print(f"{'':<48} rms  {' '.join(f'{x:.4f}' for x in v['rms'])}")
-            print(f"{'':<48} ok frames with error > 0.5 deg: {v['ok_above_0.5deg']}; wrong-ok (error > "
-                  f"protection_deg): {v['wrong_ok']}; max error / protection {v['max_err_over_protection']:.3f}"
-                  + (f"; median protection {v['median_protection_deg']:.4f} deg" if "median_protection_deg" in v
-                     else "")
-                  + (f"; max angle from lsq on the same frames {v['max_deg_from_lsq_same_frames']:.4f} deg"
-                     if "max_deg_from_lsq_same_frames" in v else ""))
+            print(
+                f"{'':<48} ok frames with error > 0.5 deg: {v['ok_above_0.5deg']}; wrong-ok (error > "
+                f"protection_deg): {v['wrong_ok']}; max error / protection {v['max_err_over_protection']:.3f}"
+                + (f"; median protection {v['median_protection_deg']:.4f} deg" if "median_protection_deg" in v else "")
+                + (
+                    f"; max angle from lsq on the same frames {v['max_deg_from_lsq_same_frames']:.4f} deg"
+                    if "max_deg_from_lsq_same_frames" in v
+                    else ""
+                )
+            )
         else:
             print(f"{k:<48} " + ", ".join(f"{a}={b:.1f}" for a, b in v.items()))
     if json_path:

@@ -52,20 +52,23 @@ def main(argv=None):
         rig = dataclasses.replace(base, render=dataclasses.replace(base.render, samples_per_pixel=spp))
         full = fps(RigRenderer(rig), poses, args.repeats)
         win = fps(RigRenderer(rig, windows={"Q1": quarter}), poses, args.repeats)
-        results[f"exact_spp{spp}"] = {"full_fps": full, "quarter_window_fps": win,
-                                      "window_speedup": win / full}
+        results[f"exact_spp{spp}"] = {"full_fps": full, "quarter_window_fps": win, "window_speedup": win / full}
     if args.pyrender:
         os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
         r = RigRenderer(base, "pyrender")
         few = poses[: max(10, args.frames // 20)]
         results["pyrender_spp4"] = {"full_fps": fps(r, few, 1)}
         r.close()
-    print(f"gridvision renderer benchmark: one {base.sensors[0].width_px} x "
-          f"{base.sensors[0].height_px} sensor, {args.frames} random poses, one core")
+    print(
+        f"gridvision renderer benchmark: one {base.sensors[0].width_px} x "
+        f"{base.sensors[0].height_px} sensor, {args.frames} random poses, one core"
+    )
     print(f"{'backend':<16} {'full fps':>10} {'window fps':>11} {'speed-up':>9}")
     for k, v in results.items():
-        print(f"{k:<16} {v['full_fps']:10.0f} {v.get('quarter_window_fps', float('nan')):11.0f} "
-              f"{v.get('window_speedup', float('nan')):9.2f}")
+        print(
+            f"{k:<16} {v['full_fps']:10.0f} {v.get('quarter_window_fps', float('nan')):11.0f} "
+            f"{v.get('window_speedup', float('nan')):9.2f}"
+        )
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(results, fh, indent=2)

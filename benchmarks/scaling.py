@@ -121,16 +121,21 @@ def throughput(frames: int, tmp: Path, repeat: int = 1) -> dict:
         return t.user + t.system + t.children_user + t.children_system
 
     # in this process, and the multiprocessing pool (its start included: spawn + import)
-    render_dataset(rig, warm, tmp / "warm")                   # this process's kernels loaded
+    render_dataset(rig, warm, tmp / "warm")  # this process's kernels loaded
     k = iter(range(10**6))
     measure("render_one_process", lambda: render_dataset(rig, traj, tmp / f"r0-{next(k)}"), here_cpu, 1)
     measure("render_pool2", lambda: render_dataset(rig, traj, tmp / f"rp-{next(k)}", workers=2), here_cpu, 2)
     ds = tmp / "r0-0"
     recover_folder(tmp / "warm", rig, tmp / "warm.csv", init="truth")
-    measure("recover_one_process", lambda: recover_folder(ds, rig, tmp / "p0.csv", init="truth", keep=False),
-            here_cpu, 1)
-    measure("recover_pool2", lambda: recover_folder(ds, rig, tmp / "pp.csv", init="truth", workers=2, keep=False),
-            here_cpu, 2)
+    measure(
+        "recover_one_process", lambda: recover_folder(ds, rig, tmp / "p0.csv", init="truth", keep=False), here_cpu, 1
+    )
+    measure(
+        "recover_pool2",
+        lambda: recover_folder(ds, rig, tmp / "pp.csv", init="truth", workers=2, keep=False),
+        here_cpu,
+        2,
+    )
     for w in (1, 2):
         t0 = time.perf_counter()
         with Engine.open("local", workers=w) as eng:
@@ -143,11 +148,19 @@ def throughput(frames: int, tmp: Path, repeat: int = 1) -> dict:
             def workers_cpu(eng=eng):
                 return sum(eng.client.run(_cpu_s).values())
 
-            measure(f"render_dask{w}", lambda: render_dataset(rig, traj, tmp / f"rd{w}-{next(k)}", engine=eng),  # noqa: B023
-                    workers_cpu, w)
+            measure(
+                f"render_dask{w}",
+                lambda: render_dataset(rig, traj, tmp / f"rd{w}-{next(k)}", engine=eng),  # noqa: B023
+                workers_cpu,
+                w,
+            )
             pd = tmp / f"pd{w}.csv"
-            measure(f"recover_dask{w}", lambda: recover_folder(ds, rig, pd, init="truth", engine=eng, keep=False),  # noqa: B023
-                    workers_cpu, w)
+            measure(
+                f"recover_dask{w}",
+                lambda: recover_folder(ds, rig, pd, init="truth", engine=eng, keep=False),  # noqa: B023
+                workers_cpu,
+                w,
+            )
             if w == 2:
                 # the scheduler's cost per task: 400 tasks that do nothing
                 t = timed(lambda: list(eng.map_ordered(int, [(k,) for k in range(400)], name="noop")))
@@ -173,12 +186,13 @@ def driver_cost(ds, rig, tmp: Path) -> dict:
     reps = 200
     t0 = time.perf_counter()
     # the whole decision: a chunk's first frame acquired (plain grid: spin modulo 5 deg)
-    acq = [dataclasses.replace(e, status="ambiguous", reason="plain grid acquired", spin_ambiguity_deg=5.0)
-           for e in ests]
+    acq = [
+        dataclasses.replace(e, status="ambiguous", reason="plain grid acquired", spin_ambiguity_deg=5.0) for e in ests
+    ]
     assert _stitch_rotation(ests[0:2], acq[2], rig, t[2], t[1], t[0], Thresholds()) is not None
     for k in range(reps):
         i = 2 + k % (len(ests) - 3)
-        _stitch_rotation(ests[i - 2:i], acq[i], rig, t[i], t[i - 1], t[i - 2], Thresholds())
+        _stitch_rotation(ests[i - 2 : i], acq[i], rig, t[i], t[i - 1], t[i - 2], Thresholds())
     decide_s = (time.perf_counter() - t0) / reps
     big = lines * max(1, 100_000 // len(lines))
     with open(tmp / "write.csv", "w", newline="") as fh:
@@ -188,8 +202,12 @@ def driver_cost(ds, rig, tmp: Path) -> dict:
         fh.flush()
         os.fsync(fh.fileno())
         write_s = (time.perf_counter() - t0) / len(big)
-    return {"driver_decision_s_per_chunk": decide_s, "driver_write_s_per_frame": write_s,
-            "driver_frames_per_s": 1.0 / (write_s + decide_s / 2000), "bytes_per_row": len("".join(lines)) / len(lines)}
+    return {
+        "driver_decision_s_per_chunk": decide_s,
+        "driver_write_s_per_frame": write_s,
+        "driver_frames_per_s": 1.0 / (write_s + decide_s / 2000),
+        "bytes_per_row": len("".join(lines)) / len(lines),
+    }
 
 
 # --------------------------------------------------------------------------- memory
@@ -217,26 +235,42 @@ def memory_recover(n: int) -> dict:
         for name, img in r.render(R[None], frame_index=0).items():
             (tmp / name).mkdir()
             gio.write_frame(tmp / name / "000000.png", img)
-            sources[name] = SensorSource(name, "files", tmp / name, files=RepeatedFiles(tmp / name / "000000.png", n),
-                                         pattern="000000.png")
+            sources[name] = SensorSource(
+                name, "files", tmp / name, files=RepeatedFiles(tmp / name / "000000.png", n), pattern="000000.png"
+            )
         r.close()
-        fs = FrameSet(root=None, frames=np.arange(n), paths={},
-                      windows={c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras},
-                      t_s=np.arange(n) / 482.0, truth_R=None, sources=sources)
+        fs = FrameSet(
+            root=None,
+            frames=np.arange(n),
+            paths={},
+            windows={c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras},
+            t_s=np.arange(n) / 482.0,
+            truth_R=None,
+            sources=sources,
+        )
         q = ",".join(f"{x:.12f}" for x in cv.quat_wxyz_from_matrix(R))
         with Engine.open("local", workers=2) as eng:
             tracemalloc.start()
             t0 = time.perf_counter()
-            s, res = recover_folder(None, rig, tmp / "poses.csv", init=q, start_at_rest=True, frames=fs, engine=eng,
-                                    keep=False)
+            s, res = recover_folder(
+                None, rig, tmp / "poses.csv", init=q, start_at_rest=True, frames=fs, engine=eng, keep=False
+            )
             seconds = time.perf_counter() - t0
             _, traced = tracemalloc.get_traced_memory()
             tracemalloc.stop()
             workers = _worker_peaks_mb(eng)
         lines = sum(1 for _ in open(tmp / "poses.csv")) - 1
-        return {"frames": n, "rows_written": lines, "counts": s.counts, "seconds": seconds, "fps": n / seconds,
-                "driver_peak_rss_mb": _peak_rss_mb(), "driver_traced_peak_mb": traced / 2**20,
-                "worker_peak_rss_mb": workers, "csv_mb": (tmp / "poses.csv").stat().st_size / 2**20}
+        return {
+            "frames": n,
+            "rows_written": lines,
+            "counts": s.counts,
+            "seconds": seconds,
+            "fps": n / seconds,
+            "driver_peak_rss_mb": _peak_rss_mb(),
+            "driver_traced_peak_mb": traced / 2**20,
+            "worker_peak_rss_mb": workers,
+            "csv_mb": (tmp / "poses.csv").stat().st_size / 2**20,
+        }
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -269,9 +303,25 @@ def memory_folder(counts: list[int]) -> list[dict]:
                 for k in range(1, n):
                     os.link(first, tmp / "rec" / name / f"{k:06d}.png")
             r.close()
-            cmd = [sys.executable, "-m", "gridvision", "recover", str(tmp / "rec"), "--rig", "patent-dual",
-                   "--out", str(tmp / "poses.csv"), "--init", q, "--start-at-rest", "--fps", "482",
-                   "--scheduler", "none", "--no-progress"]
+            cmd = [
+                sys.executable,
+                "-m",
+                "gridvision",
+                "recover",
+                str(tmp / "rec"),
+                "--rig",
+                "patent-dual",
+                "--out",
+                str(tmp / "poses.csv"),
+                "--init",
+                q,
+                "--start-at-rest",
+                "--fps",
+                "482",
+                "--scheduler",
+                "none",
+                "--no-progress",
+            ]
             t0 = time.perf_counter()
             before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
             done = subprocess.run(cmd, capture_output=True, text=True)
@@ -280,16 +330,24 @@ def memory_folder(counts: list[int]) -> list[dict]:
             if done.returncode != 0:
                 raise RuntimeError(done.stderr.strip())
             lines = sum(1 for _ in open(tmp / "poses.csv")) - 1
-            rows.append({"frames": n, "rows_written": lines, "seconds": seconds,
-                         "peak_rss_mb": peak / 1024.0, "peak_grew": peak > before})
+            rows.append(
+                {
+                    "frames": n,
+                    "rows_written": lines,
+                    "seconds": seconds,
+                    "peak_rss_mb": peak / 1024.0,
+                    "peak_grew": peak > before,
+                }
+            )
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
     # growth per frame between the smallest and the largest folder
     if len(rows) > 1:
         a = rows[0]
         for r_ in rows:
-            r_["kb_per_frame_vs_smallest"] = ((r_["peak_rss_mb"] - a["peak_rss_mb"]) * 1024.0
-                                              / max(r_["frames"] - a["frames"], 1))
+            r_["kb_per_frame_vs_smallest"] = (
+                (r_["peak_rss_mb"] - a["peak_rss_mb"]) * 1024.0 / max(r_["frames"] - a["frames"], 1)
+            )
     return rows
 
 
@@ -322,9 +380,16 @@ lock_speeds_deg_s = [360.0]
             _, traced = tracemalloc.get_traced_memory()
             tracemalloc.stop()
             workers = _worker_peaks_mb(eng)
-        return {"points": s.points, "ran": s.ran, "front": s.front, "seconds": seconds,
-                "points_per_s": s.points / seconds, "driver_peak_rss_mb": _peak_rss_mb(),
-                "driver_traced_peak_mb": traced / 2**20, "worker_peak_rss_mb": workers}
+        return {
+            "points": s.points,
+            "ran": s.ran,
+            "front": s.front,
+            "seconds": seconds,
+            "points_per_s": s.points / seconds,
+            "driver_peak_rss_mb": _peak_rss_mb(),
+            "driver_traced_peak_mb": traced / 2**20,
+            "worker_peak_rss_mb": workers,
+        }
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
@@ -340,8 +405,7 @@ def _mbs(values) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("what", nargs="?", default="all",
-                   choices=("all", "memory-recover", "memory-sweep", "memory-folder"))
+    p.add_argument("what", nargs="?", default="all", choices=("all", "memory-recover", "memory-sweep", "memory-folder"))
     p.add_argument("n", nargs="?", type=int, default=None)
     p.add_argument("more", nargs="*", type=int, help="memory-folder: further frame counts")
     p.add_argument("--frames", type=int, default=3000)
@@ -361,9 +425,11 @@ def main(argv=None) -> int:
         rows = memory_folder([a.n, *a.more])
         for r in rows:
             grow = r.get("kb_per_frame_vs_smallest")
-            print(f"{r['frames']:>7} frames: peak {r['peak_rss_mb']:.0f} MB from process start, "
-                  f"{r['seconds']:.1f} s, {r['rows_written']} rows"
-                  + ("" if grow is None else f", {grow:.2f} kB/frame over the smallest"))
+            print(
+                f"{r['frames']:>7} frames: peak {r['peak_rss_mb']:.0f} MB from process start, "
+                f"{r['seconds']:.1f} s, {r['rows_written']} rows"
+                + ("" if grow is None else f", {grow:.2f} kB/frame over the smallest")
+            )
         print(json.dumps(rows))
         return 0
     result = {"cpus": len(os.sched_getaffinity(0)), "load_average_at_start": os.getloadavg()}
@@ -373,33 +439,49 @@ def main(argv=None) -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     t = result["throughput"]
-    print(f"{t['frames']} frames x {t['sensors']} sensors, {result['cpus']} CPUs (load average at the start "
-          f"{result['load_average_at_start'][0]:.1f}: other work on the machine slows every figure)")
+    print(
+        f"{t['frames']} frames x {t['sensors']} sensors, {result['cpus']} CPUs (load average at the start "
+        f"{result['load_average_at_start'][0]:.1f}: other work on the machine slows every figure)"
+    )
     for k in ("render", "recover"):
-        print(f"  {k:7s} fps (share of its cores each got, load average): " + "; ".join(
-            f"{label} {t[f'{k}_{key}_fps']:.0f} ({t[f'{k}_{key}_cpu_share']:.0%}, {t[f'{k}_{key}_load']:.1f})"
-            for key, label in (("one_process", "one process"), ("pool2", "pool of 2"), ("dask1", "Dask 1 worker"),
-                               ("dask2", "Dask 2 workers")))
-              + f"; Dask 2 over 1: x{t[f'{k}_dask_speedup_2_over_1']:.2f}; per CPU second: 1 worker "
-                f"{t[f'{k}_dask1_fps_per_cpu_s']:.0f}, 2 workers {t[f'{k}_dask2_fps_per_cpu_s']:.0f} frames")
+        print(
+            f"  {k:7s} fps (share of its cores each got, load average): "
+            + "; ".join(
+                f"{label} {t[f'{k}_{key}_fps']:.0f} ({t[f'{k}_{key}_cpu_share']:.0%}, {t[f'{k}_{key}_load']:.1f})"
+                for key, label in (
+                    ("one_process", "one process"),
+                    ("pool2", "pool of 2"),
+                    ("dask1", "Dask 1 worker"),
+                    ("dask2", "Dask 2 workers"),
+                )
+            )
+            + f"; Dask 2 over 1: x{t[f'{k}_dask_speedup_2_over_1']:.2f}; per CPU second: 1 worker "
+            f"{t[f'{k}_dask1_fps_per_cpu_s']:.0f}, 2 workers {t[f'{k}_dask2_fps_per_cpu_s']:.0f} frames"
+        )
     print(f"  Dask 2 workers' CSV == the pool's: {t['dask2_csv_equals_pool2_csv']}")
-    print(f"  cluster start {t['cluster1_start_s']:.1f} s (1 worker), {t['cluster2_start_s']:.1f} s (2); warm-up "
-          f"{t['cluster1_warmup_s']:.1f} s / {t['cluster2_warmup_s']:.1f} s; scheduler "
-          f"{t['scheduler_ms_per_task']:.2f} ms per task; driver: a stitch decision "
-          f"{1e6 * t['driver_decision_s_per_chunk']:.0f} us per chunk, a line "
-          f"{1e6 * t['driver_write_s_per_frame']:.2f} us ({t['bytes_per_row']:.0f} bytes) per frame: "
-          f"{t['driver_frames_per_s']:,.0f} frames/s at most")
+    print(
+        f"  cluster start {t['cluster1_start_s']:.1f} s (1 worker), {t['cluster2_start_s']:.1f} s (2); warm-up "
+        f"{t['cluster1_warmup_s']:.1f} s / {t['cluster2_warmup_s']:.1f} s; scheduler "
+        f"{t['scheduler_ms_per_task']:.2f} ms per task; driver: a stitch decision "
+        f"{1e6 * t['driver_decision_s_per_chunk']:.0f} us per chunk, a line "
+        f"{1e6 * t['driver_write_s_per_frame']:.2f} us ({t['bytes_per_row']:.0f} bytes) per frame: "
+        f"{t['driver_frames_per_s']:,.0f} frames/s at most"
+    )
     if not a.skip_memory:
         for n in sorted({a.memory_frames // 10, a.memory_frames}):
             m = result[f"memory_recover_{n}"] = _in_fresh_process("memory-recover", n)
-            print(f"  recover {n:,} frames on 2 workers: {m['seconds']:.1f} s ({m['fps']:.0f} fps), "
-                  f"{m['rows_written']:,} rows; driver peak RSS {m['driver_peak_rss_mb']:.0f} MB (Python allocations "
-                  f"during the run {m['driver_traced_peak_mb']:.1f} MB), workers {_mbs(m['worker_peak_rss_mb'])} MB")
+            print(
+                f"  recover {n:,} frames on 2 workers: {m['seconds']:.1f} s ({m['fps']:.0f} fps), "
+                f"{m['rows_written']:,} rows; driver peak RSS {m['driver_peak_rss_mb']:.0f} MB (Python allocations "
+                f"during the run {m['driver_traced_peak_mb']:.1f} MB), workers {_mbs(m['worker_peak_rss_mb'])} MB"
+            )
         for n in sorted({a.sweep_points // 10, a.sweep_points}):
             m = result[f"memory_sweep_{n}"] = _in_fresh_process("memory-sweep", n)
-            print(f"  sweep {n:,} points on 2 workers: {m['seconds']:.1f} s ({m['points_per_s']:.1f} points/s); "
-                  f"driver peak RSS {m['driver_peak_rss_mb']:.0f} MB (Python allocations during the run "
-                  f"{m['driver_traced_peak_mb']:.1f} MB), workers {_mbs(m['worker_peak_rss_mb'])} MB")
+            print(
+                f"  sweep {n:,} points on 2 workers: {m['seconds']:.1f} s ({m['points_per_s']:.1f} points/s); "
+                f"driver peak RSS {m['driver_peak_rss_mb']:.0f} MB (Python allocations during the run "
+                f"{m['driver_traced_peak_mb']:.1f} MB), workers {_mbs(m['worker_peak_rss_mb'])} MB"
+            )
     if a.json:
         Path(a.json).write_text(json.dumps(result, indent=2) + "\n")
     return 0

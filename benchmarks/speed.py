@@ -63,9 +63,17 @@ def _worker_track(data: str, out: str, repeats: int) -> dict:
 
         from gridvision.rig.uncertainty import UncertaintySpec
 
-        rig = dataclasses.replace(rig, uncertainty=UncertaintySpec(
-            principal_point_px=0.1, focal_length_rel=1e-4, mount_rotation_deg=0.01, mount_offset_mm=0.01,
-            radius_mm=0.005, grid_line_mm=0.002))
+        rig = dataclasses.replace(
+            rig,
+            uncertainty=UncertaintySpec(
+                principal_point_px=0.1,
+                focal_length_rel=1e-4,
+                mount_rotation_deg=0.01,
+                mount_offset_mm=0.01,
+                radius_mm=0.005,
+                grid_line_mm=0.002,
+            ),
+        )
     names = [c.name for c in rig.cameras]
     full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
     frames = [({n: (np.ascontiguousarray(z[n][i]), full[n]) for n in names}, float(t)) for i, t in enumerate(z["t_s"])]
@@ -73,7 +81,7 @@ def _worker_track(data: str, out: str, repeats: int) -> dict:
     for window in ("quarter", "full"):
         cfg = RecoverConfig(window=window)
         warm = Tracker(rig, cfg, init_R=z["R0"], init_w_rad_s=z["w0"])
-        for im, t in frames[:50]:          # compile / load the kernels outside the timing
+        for im, t in frames[:50]:  # compile / load the kernels outside the timing
             warm.step(im, t)
         best_wall = best_cpu = np.inf
         for _ in range(repeats):
@@ -88,8 +96,9 @@ def _worker_track(data: str, out: str, repeats: int) -> dict:
             best_cpu = min(best_cpu, time.process_time() - c0)
             best_wall = min(best_wall, wall)
         res[window] = {"frames": len(frames), "wall_fps": len(frames) / best_wall, "cpu_fps": len(frames) / best_cpu}
-        poses[window] = np.array([e.R_stator_from_rotor if e.R_stator_from_rotor is not None
-                                  else np.full((3, 3), np.nan) for e in ests])
+        poses[window] = np.array(
+            [e.R_stator_from_rotor if e.R_stator_from_rotor is not None else np.full((3, 3), np.nan) for e in ests]
+        )
         poses[window + "_status"] = np.array([e.status for e in ests])
     np.savez(out, **poses)
     return res
@@ -109,7 +118,7 @@ def _worker_render(n_poses: int, repeats: int) -> dict:
     res = {}
     for name, windows in (("full", None), ("quarter", {"Q1": quarter_window(base.sensors[0])})):
         r = RigRenderer(rig, windows=windows)
-        r.render(poses[0])                 # compile / load outside the timing
+        r.render(poses[0])  # compile / load outside the timing
         best_wall = best_cpu = np.inf
         for _ in range(repeats):
             w0, c0 = time.perf_counter(), time.process_time()
@@ -127,16 +136,18 @@ def _worker_render(n_poses: int, repeats: int) -> dict:
 def _previous_src(rev: str, tmp: Path) -> Path:
     dest = tmp / "previous"
     dest.mkdir()
-    arch = subprocess.run(["git", "-C", str(REPO), "archive", rev, "src/gridvision"], check=True,
-                          capture_output=True).stdout
+    arch = subprocess.run(
+        ["git", "-C", str(REPO), "archive", rev, "src/gridvision"], check=True, capture_output=True
+    ).stdout
     subprocess.run(["tar", "-x", "-C", str(dest)], input=arch, check=True)
     return dest / "src"
 
 
 def _run_worker(src: Path, args: list[str], env_extra: dict | None = None) -> dict:
     env = dict(os.environ, PYTHONPATH=str(src), **(env_extra or {}))
-    out = subprocess.run([sys.executable, __file__, "--worker", *args], env=env, check=True,
-                         capture_output=True, text=True)
+    out = subprocess.run(
+        [sys.executable, __file__, "--worker", *args], env=env, check=True, capture_output=True, text=True
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -155,8 +166,13 @@ def _render_dataset(path: Path, n_frames: int | None) -> int:
     for fr in rendered(rig, traj, frames=idx):
         for n, (img, _) in fr.images.items():
             imgs[n].append(img)
-    np.savez(path, t_s=traj.t_s[: len(idx)], R0=traj.R_stator_from_rotor[0],
-             w0=truth_velocity(traj.R_stator_from_rotor, traj.t_s), **{n: np.stack(v) for n, v in imgs.items()})
+    np.savez(
+        path,
+        t_s=traj.t_s[: len(idx)],
+        R0=traj.R_stator_from_rotor[0],
+        w0=truth_velocity(traj.R_stator_from_rotor, traj.t_s),
+        **{n: np.stack(v) for n, v in imgs.items()},
+    )
     return len(idx)
 
 
@@ -174,13 +190,15 @@ def _quat_diff(Ra: np.ndarray, Rb: np.ndarray) -> float:
 
 def _first_command(prev: Path, cur: Path, tmp: Path) -> dict:
     """Wall seconds of ``gridvision demo`` from an empty numba cache."""
+
     def demo(src: Path, cache: Path, tag: str) -> float:
         out = tmp / f"demo-{tag}"
         code = "import sys; from gridvision.cli import main; sys.exit(main(sys.argv[1:]))"
         env = dict(os.environ, PYTHONPATH=str(src), NUMBA_CACHE_DIR=str(cache))
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-c", code, "demo", "--out", str(out)], env=env, check=True,
-                       capture_output=True)
+        subprocess.run(
+            [sys.executable, "-c", code, "demo", "--out", str(out)], env=env, check=True, capture_output=True
+        )
         return time.perf_counter() - t0
 
     def warmup(src: Path, cache: Path) -> float:
@@ -190,9 +208,11 @@ def _first_command(prev: Path, cur: Path, tmp: Path) -> dict:
         subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True)
         return time.perf_counter() - t0
 
-    res = {"previous, empty cache": demo(prev, tmp / "nc-prev", "prev"),
-           "previous, warm cache (second run)": demo(prev, tmp / "nc-prev", "prev2"),
-           "current, empty cache, no warm-up": demo(cur, tmp / "nc-cur", "cur")}
+    res = {
+        "previous, empty cache": demo(prev, tmp / "nc-prev", "prev"),
+        "previous, warm cache (second run)": demo(prev, tmp / "nc-prev", "prev2"),
+        "current, empty cache, no warm-up": demo(cur, tmp / "nc-cur", "cur"),
+    }
     res["gridvision warmup (once, at install)"] = warmup(cur, tmp / "nc-warm")
     res["current, after the warm-up"] = demo(cur, tmp / "nc-warm", "warm")
     res["current, warm cache (second run)"] = demo(cur, tmp / "nc-warm", "warm2")
@@ -209,15 +229,21 @@ def main(argv=None) -> int:
     ap.add_argument("--render-poses", type=int, default=400)
     ap.add_argument("--first-command", action="store_true", help="also time `gridvision demo` from an empty cache")
     ap.add_argument("--json", default=None)
-    ap.add_argument("--rig-term", action="store_true",
-                    help="the current implementation tracks with a rig that states tolerances (the rig term's cost)")
+    ap.add_argument(
+        "--rig-term",
+        action="store_true",
+        help="the current implementation tracks with a rig that states tolerances (the rig term's cost)",
+    )
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     _onecore.pin_to_one_core()
     if args.worker:
         kind, *rest = args.worker
-        res = _worker_track(rest[0], rest[1], int(rest[2])) if kind == "track" else \
-            _worker_render(int(rest[0]), int(rest[1]))
+        res = (
+            _worker_track(rest[0], rest[1], int(rest[2]))
+            if kind == "track"
+            else _worker_render(int(rest[0]), int(rest[1]))
+        )
         print(json.dumps(res))
         return 0
     cur = REPO / "src"
@@ -231,14 +257,20 @@ def main(argv=None) -> int:
         for _ in range(args.rounds):
             for name, src in impls.items():
                 env = {"GV_SPEED_RIG_TERM": "1"} if args.rig_term and name == "current" else None
-                runs[name]["track"].append(_run_worker(src, ["track", str(data), str(tmp / f"poses-{name}.npz"),
-                                                             str(args.repeats)], env))
+                runs[name]["track"].append(
+                    _run_worker(src, ["track", str(data), str(tmp / f"poses-{name}.npz"), str(args.repeats)], env)
+                )
                 runs[name]["render"].append(_run_worker(src, ["render", str(args.render_poses), str(args.repeats)]))
         pa, pc = np.load(tmp / "poses-previous.npz"), np.load(tmp / "poses-current.npz")
-        agree = {w: {"max_quaternion_difference": _quat_diff(pa[w], pc[w]),
-                     "same_status": int((pa[w + "_status"] == pc[w + "_status"]).sum()),
-                     "frames": len(pa[w + "_status"]),
-                     "ok_current": int((pc[w + "_status"] == "ok").sum())} for w in ("quarter", "full")}
+        agree = {
+            w: {
+                "max_quaternion_difference": _quat_diff(pa[w], pc[w]),
+                "same_status": int((pa[w + "_status"] == pc[w + "_status"]).sum()),
+                "frames": len(pa[w + "_status"]),
+                "ok_current": int((pc[w + "_status"] == "ok").sum()),
+            }
+            for w in ("quarter", "full")
+        }
         first = _first_command(prev, cur, tmp) if args.first_command else None
     report(runs, agree, first, n, args)
     if args.json:
@@ -255,14 +287,18 @@ def report(runs: dict, agree: dict, first: dict | None, n: int, args) -> None:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     cpu = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else "?"
     print(f"gridvision speed, one core (CPU {cpu}, 1 BLAS thread; load average {load:.2f} at the end)")
-    print(f"best of {args.rounds} alternating runs x {args.repeats} passes [median of the runs] "
-          f"(CPU time of the process); x {SENSOR_FPS_TEXT}: the current implementation's rate over the sensor's "
-          f"quarter-window frame rate")
+    print(
+        f"best of {args.rounds} alternating runs x {args.repeats} passes [median of the runs] "
+        f"(CPU time of the process); x {SENSOR_FPS_TEXT}: the current implementation's rate over the sensor's "
+        f"quarter-window frame rate"
+    )
     print(f"previous implementation: {args.previous_src or 'git ' + args.previous}; current: this checkout")
-    rows = [("tracking, quarter window", "track", "quarter", "frame pairs/s"),
-            ("tracking, full frame", "track", "full", "frame pairs/s"),
-            ("rendering 4 spp, full frame", "render", "full", "frames/s"),
-            ("rendering 4 spp, quarter window", "render", "quarter", "frames/s")]
+    rows = [
+        ("tracking, quarter window", "track", "quarter", "frame pairs/s"),
+        ("tracking, full frame", "track", "full", "frame pairs/s"),
+        ("rendering 4 spp, full frame", "render", "full", "frames/s"),
+        ("rendering 4 spp, quarter window", "render", "quarter", "frames/s"),
+    ]
     print(f"{'':<44}{'previous':>22}{'current':>22}{'speed-up':>10}{'x ' + SENSOR_FPS_TEXT:>12}")
     for label, key, mode, unit in rows:
         cells, best = [], {}
@@ -271,12 +307,16 @@ def report(runs: dict, agree: dict, first: dict | None, n: int, args) -> None:
             bc, _ = _stat(runs[impl][key], key, mode, "cpu_fps")
             best[impl] = bw
             cells.append(f"{bw:7.0f} [{mw:5.0f}] ({bc:5.0f})")
-        print(f"{label + ' (' + unit + ')':<44}{cells[0]:>22}{cells[1]:>22}{best['current'] / best['previous']:9.2f}x"
-              f"{best['current'] / 482.0:11.2f}x")
+        print(
+            f"{label + ' (' + unit + ')':<44}{cells[0]:>22}{cells[1]:>22}{best['current'] / best['previous']:9.2f}x"
+            f"{best['current'] / 482.0:11.2f}x"
+        )
     print(f"tracking frames: noisy Table 2 XYz at 482 fps, {n} frame pairs, every frame judged")
     for w, a in agree.items():
-        print(f"poses, {w}: {a['same_status']} of {a['frames']} frames with the same status ({a['ok_current']} ok), "
-              f"largest quaternion difference current vs previous {a['max_quaternion_difference']:.2g}")
+        print(
+            f"poses, {w}: {a['same_status']} of {a['frames']} frames with the same status ({a['ok_current']} ok), "
+            f"largest quaternion difference current vs previous {a['max_quaternion_difference']:.2g}"
+        )
     if first:
         print("first command, `gridvision demo` from an empty numba cache (wall s):")
         for k, v in first.items():

@@ -62,7 +62,7 @@ def score(module: str) -> dict:
         return {"module": module, "run": False}
     try:
         codes = json.loads(meta.read_text())["exit_code_by_key"]
-    except json.JSONDecodeError:          # a run is writing it now
+    except json.JSONDecodeError:  # a run is writing it now
         return {"module": module, "run": False}
     killed = sorted(k for k, v in codes.items() if v in KILLED)
     survived = sorted(k for k, v in codes.items() if v in SURVIVED)
@@ -70,9 +70,17 @@ def score(module: str) -> dict:
     timeouts = sorted(k for k, v in codes.items() if v in TIMEOUT)
     unchecked = sorted(k for k, v in codes.items() if v is None)
     # the score counts every mutant: one that no test reaches (``no tests``) is not killed
-    return {"module": module, "run": True, "mutants": len(codes), "killed": len(killed),
-            "survived": survived, "no_tests": no_tests, "not_checked": unchecked, "timeouts": timeouts,
-            "score": len(killed) / len(codes) if codes else float("nan")}
+    return {
+        "module": module,
+        "run": True,
+        "mutants": len(codes),
+        "killed": len(killed),
+        "survived": survived,
+        "no_tests": no_tests,
+        "not_checked": unchecked,
+        "timeouts": timeouts,
+        "score": len(killed) / len(codes) if codes else float("nan"),
+    }
 
 
 def run_module(module: str, tests: list[str], jobs: int, fresh: bool, only: list[str] | None = None) -> int:
@@ -106,8 +114,12 @@ def main(argv=None) -> int:
     ap.add_argument("--fresh", action="store_true")
     ap.add_argument("--survivors", action="store_true")
     ap.add_argument("--report-only", action="store_true")
-    ap.add_argument("--only", action="append", metavar="GLOB",
-                    help="run only the mutants matching GLOB (e.g. 'gridvision.rig.camera.x_check_view*'); repeat")
+    ap.add_argument(
+        "--only",
+        action="append",
+        metavar="GLOB",
+        help="run only the mutants matching GLOB (e.g. 'gridvision.rig.camera.x_check_view*'); repeat",
+    )
     a = ap.parse_args(argv)
     unknown = [m for m in a.module if resolve(m, table) is None]
     if unknown:
@@ -122,15 +134,19 @@ def main(argv=None) -> int:
             if run_module(m, table[m], a.jobs, a.fresh, a.only) != 0:
                 print(f"mutate: mutmut failed on {m}", file=sys.stderr)
                 rc = 1
-    print(f"{'module':<17} {'mutants':>7} {'killed':>6} {'survived':>8} {'no tests':>8} {'timeout':>7} "
-          f"{'unrun':>5}  score  (tests)")
+    print(
+        f"{'module':<17} {'mutants':>7} {'killed':>6} {'survived':>8} {'no tests':>8} {'timeout':>7} "
+        f"{'unrun':>5}  score  (tests)"
+    )
     for m in chosen:
         s = score(m)
         if not s["run"]:
             print(f"{m:<17} {'not run (or a run is writing its results)'}")
             continue
-        print(f"{m:<17} {s['mutants']:>7} {s['killed']:>6} {len(s['survived']):>8} {len(s['no_tests']):>8} "
-              f"{len(s['timeouts']):>7} {len(s['not_checked']):>5}  {100 * s['score']:5.1f}%  ({' '.join(table[m])})")
+        print(
+            f"{m:<17} {s['mutants']:>7} {s['killed']:>6} {len(s['survived']):>8} {len(s['no_tests']):>8} "
+            f"{len(s['timeouts']):>7} {len(s['not_checked']):>5}  {100 * s['score']:5.1f}%  ({' '.join(table[m])})"
+        )
         if a.survivors:
             for name in s["survived"]:
                 print(f"    survived: {name}")

@@ -26,7 +26,7 @@ def pinhole(rig, sensor):
     y = down - down.dot(z) * z
     y /= np.linalg.norm(y)
     x = np.cross(y, z)
-    R_nom = np.stack([x, y, z], 1)                       # columns: camera axes in the stator frame
+    R_nom = np.stack([x, y, z], 1)  # columns: camera axes in the stator frame
     c = (rig.radius_mm + s.working_distance_mm) * q + R_nom @ np.asarray(s.mount_offset_mm, float)
     R_cam = R_nom @ Rotation.from_rotvec(np.asarray(s.mount_rotation_deg, float), degrees=True).as_matrix()
     if s.focal_px is not None:
@@ -34,8 +34,7 @@ def pinhole(rig, sensor):
     else:
         fx = s.focal_length_mm * 1000.0 / s.pixel_pitch_h_um
         fy = s.focal_length_mm * 1000.0 / s.pixel_pitch_v_um
-    cx, cy = s.principal_point_px if s.principal_point_px is not None else ((s.width_px - 1) / 2,
-                                                                            (s.height_px - 1) / 2)
+    cx, cy = s.principal_point_px if s.principal_point_px is not None else ((s.width_px - 1) / 2, (s.height_px - 1) / 2)
     return c, R_cam.T, fx, fy, cx, cy
 
 
@@ -56,11 +55,11 @@ def project(rig, sensor, R_stator_from_rotor, alpha, beta):
     pts = np.ascontiguousarray(pc.reshape(-1, 1, 3))
     if sensor.lens == "fisheye":
         D = np.zeros(4)
-        D[:len(sensor.distortion)] = sensor.distortion
+        D[: len(sensor.distortion)] = sensor.distortion
         uv, _ = cv2.fisheye.projectPoints(pts, np.zeros(3), np.zeros(3), K, D)
     else:
         D = np.zeros(5)
-        D[:len(sensor.distortion)] = sensor.distortion
+        D[: len(sensor.distortion)] = sensor.distortion
         uv, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), K, D)
     return uv.reshape(-1, 2), facing & (pc[:, 2] > 0)
 
@@ -81,7 +80,7 @@ def measure_node(img, rig, sensor, R, alpha0, beta0, half_len_px=6.0):
     rows, offs = [], []
     for fam in ("alpha", "beta"):
         ts = np.concatenate([-np.linspace(0.25, 0.45, 5), np.linspace(0.25, 0.45, 5)])
-        if fam == "alpha":   # along the alpha-line: beta varies
+        if fam == "alpha":  # along the alpha-line: beta varies
             a, b = np.full_like(ts, alpha0), beta0 + ts * db
             a2, b2 = a, b + 1e-4
         else:
@@ -96,8 +95,7 @@ def measure_node(img, rig, sensor, R, alpha0, beta0, half_len_px=6.0):
         nrm = np.stack([-tang[:, 1], tang[:, 0]], 1)
         s = np.linspace(-half_len_px, half_len_px, 121)
         pts = uv[:, None, :] + s[None, :, None] * nrm[:, None, :]
-        if (pts[..., 0].min() < 1 or pts[..., 1].min() < 1 or pts[..., 0].max() > w - 2
-                or pts[..., 1].max() > h - 2):
+        if pts[..., 0].min() < 1 or pts[..., 1].min() < 1 or pts[..., 0].max() > w - 2 or pts[..., 1].max() > h - 2:
             return None
         prof = map_coordinates(img.astype(float), [pts[..., 1], pts[..., 0]], order=1)
         ink = np.clip(bg - prof, 0, None)
@@ -117,8 +115,13 @@ def visible_nodes(rig, sensor, R, margin_px=25):
     A, B = np.meshgrid(np.deg2rad(ka * g.d_alpha_deg), np.deg2rad(jb * g.d_beta_deg), indexing="ij")
     A, B = A.ravel(), B.ravel()
     uv, facing = project(rig, sensor, R, A, B)
-    ok = (facing & (uv[:, 0] > margin_px) & (uv[:, 0] < sensor.width_px - 1 - margin_px)
-          & (uv[:, 1] > margin_px) & (uv[:, 1] < sensor.height_px - 1 - margin_px))
+    ok = (
+        facing
+        & (uv[:, 0] > margin_px)
+        & (uv[:, 0] < sensor.width_px - 1 - margin_px)
+        & (uv[:, 1] > margin_px)
+        & (uv[:, 1] < sensor.height_px - 1 - margin_px)
+    )
     return A[ok], B[ok]
 
 

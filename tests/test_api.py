@@ -33,7 +33,7 @@ def test_rotation_in_and_out_of_renderer_and_tracker():
     imgs = r.render(R)
     assert all(np.array_equal(imgs[k], v) for k, v in r.render(R.as_matrix()).items())
     trk = Tracker(RIG, init_R=R)
-    est = trk.step(imgs, 0.0)                        # bare arrays: whole frames
+    est = trk.step(imgs, 0.0)  # bare arrays: whole frames
     assert est.status == "ok"
     assert np.rad2deg((est.rotation * R.inv()).magnitude()) < 0.01
     q = est.quat_wxyz
@@ -51,7 +51,7 @@ def test_tracker_refuses_what_cannot_be_a_frame_of_the_rig():
     with pytest.raises(ValueError, match="640 x 480 px"):
         trk.step({"Q1": np.zeros((480, 640), np.uint8)})
     with pytest.raises(ValueError, match="exceeds the 192 x 165 sensor"):
-        trk.step({"Q1": (img, Window.full(165, 192))})       # width and height swapped
+        trk.step({"Q1": (img, Window.full(165, 192))})  # width and height swapped
     with pytest.raises(ValueError, match="'Q3'.*Q1, Q2"):
         trk.step({"Q3": img})
     with pytest.raises(ValueError, match="2-D grey"):
@@ -78,8 +78,23 @@ def test_render_fps_resamples_a_csv(tmp_path):
     p = tmp_path / "e.csv"
     p.write_text("t_s,roll_deg,pitch_deg,yaw_deg\n0,0,0,0\n1,1,2,3\n")
     out = tmp_path / "r"
-    subprocess.run([sys.executable, "-m", "gridvision", "render", "--trajectory", str(p), "--fps", "5", "--out",
-                    str(out), "--no-progress"], check=True, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gridvision",
+            "render",
+            "--trajectory",
+            str(p),
+            "--fps",
+            "5",
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        check=True,
+        capture_output=True,
+    )
     rows = (out / "truth.csv").read_text().splitlines()
     assert len(rows) == 1 + 6 and rows[-1].split(",")[1] == "1"
 

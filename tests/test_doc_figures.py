@@ -25,10 +25,15 @@ def test_readout_rates_one_liner_prints_what_the_page_says():
     block = next(b for b in re.findall(r"```bash\n(.*?)```", text, flags=re.S) if "readout as r" in b)
     command, expected = block.strip().splitlines()
     assert command.startswith(".venv/bin/python -c ") and expected.startswith("# ")
-    code = command[len(".venv/bin/python -c "):].strip()
+    code = command[len(".venv/bin/python -c ") :].strip()
     assert code[0] == code[-1] == '"'
-    r = subprocess.run([sys.executable, "-c", code[1:-1]], capture_output=True, text=True, timeout=120,
-                       env={"PYTHONPATH": str(ROOT / "src"), "PATH": "/usr/bin:/bin"})
+    r = subprocess.run(
+        [sys.executable, "-c", code[1:-1]],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"PYTHONPATH": str(ROOT / "src"), "PATH": "/usr/bin:/bin"},
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == expected[2:].strip() == "(482, 173) (893, 519) (3176, 789)"
 
@@ -58,8 +63,20 @@ def test_inspect_images_show_an_ok_and_a_lost_frame(tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)
     h.write_case(next(c for c in h.corpus() if c.name == "issue-rot180-default-rig"), "renders/rot180")
-    main(["recover", "renders/rot180", "--rig", "renders/rot180/rig.toml", "--init", "truth", "--out", "p.csv",
-          "--min-ok", "0"])
+    main(
+        [
+            "recover",
+            "renders/rot180",
+            "--rig",
+            "renders/rot180/rig.toml",
+            "--init",
+            "truth",
+            "--out",
+            "p.csv",
+            "--min-ok",
+            "0",
+        ]
+    )
     import csv
 
     with open(tmp_path / "p.csv") as f:
@@ -80,17 +97,21 @@ def test_fusion_table_is_what_its_command_gives(tmp_path, monkeypatch):
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if len(cells) == 3 and " / " in cells[1] and cells[0] != "estimate":
             rows[cells[0]] = [c.split(" / ") for c in cells[1:]]
-    cases = {"incremental alone, paper integration": "incremental alone (paper integration), 8 s",
-             "incremental alone, SO(3) integration": "incremental alone (so3 integration), 8 s",
-             "grid encoder alone (50 Hz)": "grid encoder alone, 50 Hz",
-             "fused, at the 214 Hz cycle rate (7 sensor frames)": "fused (incremental so3 + grid at 50 Hz)"}
+    cases = {
+        "incremental alone, paper integration": "incremental alone (paper integration), 8 s",
+        "incremental alone, SO(3) integration": "incremental alone (so3 integration), 8 s",
+        "grid encoder alone (50 Hz)": "grid encoder alone, 50 Hz",
+        "fused, at the 214 Hz cycle rate (7 sensor frames)": "fused (incremental so3 + grid at 50 Hz)",
+    }
     assert set(cases) <= set(rows)
     monkeypatch.chdir(tmp_path)
-    assert main(["bench", "--quick", "--suite", "fusion", "--noise-preset", "realistic", "--out", "b",
-                 "--no-progress"]) == 0
+    assert (
+        main(["bench", "--quick", "--suite", "fusion", "--noise-preset", "realistic", "--out", "b", "--no-progress"])
+        == 0
+    )
     got = {c["case"]: c for c in json.loads((tmp_path / "b" / "results.json").read_text())["cases"]}
     for label, case in cases.items():
         for stated, key in zip(rows[label], ("max_deg", "rms_deg")):
-            for s, v in zip(stated, got[case][key][1:]):          # about X, Y, Z
+            for s, v in zip(stated, got[case][key][1:]):  # about X, Y, Z
                 unit = 10.0 ** -len(s.partition(".")[2])
                 assert abs(v - float(s)) <= 0.6 * unit, f"{label} {key}: page {s}, command {v:.5f}"

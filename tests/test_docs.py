@@ -8,8 +8,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_params_table_is_generated_from_code():
-    assert (ROOT / "docs" / "params.md").read_text() == paramdoc.render(), \
+    assert (ROOT / "docs" / "params.md").read_text() == paramdoc.render(), (
         "docs/params.md is stale: run python -m gridvision.tools.paramdoc"
+    )
 
 
 def test_schema_docs_match_packaged_schema():
@@ -64,13 +65,18 @@ def test_the_table_reader_sees_a_broken_row():
 def test_params_md_tables_have_the_headers_column_count():
     text = (ROOT / "docs" / "params.md").read_text()
     tables = _markdown_tables(text)
-    assert len(tables) >= 10                          # every section of the rig, trajectory, incremental, motor files
-    broken = [f"docs/params.md line {start + k}: {len(r)} cells, header {len(rows[0])}: {r[0]}"
-              for start, rows in tables for k, r in enumerate(rows) if len(r) != len(rows[0])]
+    assert len(tables) >= 10  # every section of the rig, trajectory, incremental, motor files
+    broken = [
+        f"docs/params.md line {start + k}: {len(r)} cells, header {len(rows[0])}: {r[0]}"
+        for start, rows in tables
+        for k, r in enumerate(rows)
+        if len(r) != len(rows[0])
+    ]
     assert broken == []
     # the row that used to break the table: the type of an optional pair
-    assert any(r[0] == "`principal_point_px`" and r[1] == "tuple[float, float] or None"
-               for _, rows in tables for r in rows)
+    assert any(
+        r[0] == "`principal_point_px`" and r[1] == "tuple[float, float] or None" for _, rows in tables for r in rows
+    )
 
 
 def test_paramdoc_takes_help_and_an_output_path(tmp_path, capsys, monkeypatch):
@@ -80,7 +86,7 @@ def test_paramdoc_takes_help_and_an_output_path(tmp_path, capsys, monkeypatch):
     with pytest.raises(SystemExit) as exc:
         paramdoc.main(["--help"])
     assert exc.value.code == 0 and "usage: python -m gridvision.tools.paramdoc" in capsys.readouterr().out
-    assert not (tmp_path / "--help").exists()          # it used to write a file of that name
+    assert not (tmp_path / "--help").exists()  # it used to write a file of that name
     assert paramdoc.main([str(tmp_path / "p.md")]) == 0
     assert (tmp_path / "p.md").read_text() == paramdoc.render()
 

@@ -59,20 +59,22 @@ def runnable(blocks: list[str]) -> list[str]:
 
 def test_the_extractor_reads_pages_and_skips_marked_blocks(tmp_path):
     page = tmp_path / "p.md"
-    page.write_text("text\n```bash\necho one\n```\n\n```bash\n" + SKIP + " a camera\ncam\n```\n"
-                    "```python\nprint()\n```\n```bash\necho two \\\n  three\n```\n")
+    page.write_text(
+        "text\n```bash\necho one\n```\n\n```bash\n" + SKIP + " a camera\ncam\n```\n"
+        "```python\nprint()\n```\n```bash\necho two \\\n  three\n```\n"
+    )
     blocks = bash_blocks(page)
     assert len(blocks) == 3
     assert runnable(blocks) == ["echo one\n", "echo two \\\n  three\n"]
     pages = tutorial_pages()
     assert [p.name for p in pages[:3]] == ["design-study.md", "real-rig.md", "motor.md"]
     assert all(p.exists() for p in pages)
-    assert not any(p.parent.name in ("guide", "api") or p.name == "index.md" for p in pages)   # Tutorials only
+    assert not any(p.parent.name in ("guide", "api") or p.name == "index.md" for p in pages)  # Tutorials only
     # every skipped block says why
     for p in [ROOT / "README.md", *pages]:
         for b in bash_blocks(p):
             if b.lstrip().startswith(SKIP):
-                assert len(b.lstrip()[len(SKIP):].splitlines()[0].strip()) > 10, f"{p.name}: a skip without a reason"
+                assert len(b.lstrip()[len(SKIP) :].splitlines()[0].strip()) > 10, f"{p.name}: a skip without a reason"
 
 
 def _stdout(timings, page: str, block: int) -> str:
@@ -99,13 +101,20 @@ def test_examples_run_in_order(tmp_path):
         for k, block in enumerate(runnable(bash_blocks(page))):
             t0 = time.perf_counter()
             try:
-                r = subprocess.run(["bash", "-euo", "pipefail", "-c", block], cwd=work, env=env,
-                                   capture_output=True, text=True, timeout=BLOCK_LIMIT_S)
+                r = subprocess.run(
+                    ["bash", "-euo", "pipefail", "-c", block],
+                    cwd=work,
+                    env=env,
+                    capture_output=True,
+                    text=True,
+                    timeout=BLOCK_LIMIT_S,
+                )
             except subprocess.TimeoutExpired:
                 pytest.fail(f"{page.name} block {k + 1} ran past {BLOCK_LIMIT_S} s:\n{block}")
             timings.append((page.name, k + 1, time.perf_counter() - t0, r.stdout))
-            assert r.returncode == 0, (f"{page.name} block {k + 1} exited {r.returncode}:\n{block}\n"
-                                       f"stderr: {r.stderr[-3000:]}")
+            assert r.returncode == 0, (
+                f"{page.name} block {k + 1} exited {r.returncode}:\n{block}\nstderr: {r.stderr[-3000:]}"
+            )
     print("\n".join(f"{name} block {k}: {s:.1f} s" for name, k, s, _ in timings))
 
     # README's tour: renders/sample tracked from its start (README, docs/index.md): 70 of 70 ok,

@@ -38,17 +38,21 @@ def graph():
                 tgt = _target(m, is_pkg, node.level, node.module)
                 for a in node.names:
                     full = f"{tgt}.{a.name}"
-                    if full in mods:                       # from . import module
+                    if full in mods:  # from . import module
                         edges[m].add(full)
                         module_aliases[a.asname or a.name] = full
-                    elif tgt in mods:                      # from .module import name
+                    elif tgt in mods:  # from .module import name
                         edges[m].add(tgt)
                         if a.name.startswith("_") and not a.name.startswith("__"):
                             private.append((m, tgt, a.name))
         for node in ast.walk(tree):
-            if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
-                    and node.value.id in module_aliases and node.attr.startswith("_")
-                    and not node.attr.startswith("__")):
+            if (
+                isinstance(node, ast.Attribute)
+                and isinstance(node.value, ast.Name)
+                and node.value.id in module_aliases
+                and node.attr.startswith("_")
+                and not node.attr.startswith("__")
+            ):
                 private.append((m, module_aliases[node.value.id], node.attr))
     for m in edges:
         edges[m].discard(m)
@@ -63,7 +67,7 @@ def _cycles(edges) -> list:
         stack.append(u)
         for v in sorted(edges[u]):
             if state.get(v) == 1:
-                found.append(stack[stack.index(v):] + [v])
+                found.append(stack[stack.index(v) :] + [v])
             elif v not in state:
                 visit(v, stack)
         stack.pop()
@@ -83,7 +87,7 @@ def test_the_checker_sees_a_cycle_and_a_private_name(tmp_path):
 
 def test_no_import_cycles():
     edges, _ = graph()
-    assert len(edges) > 20                      # it read the package
+    assert len(edges) > 20  # it read the package
     assert "gridvision.encoder.judge" in edges["gridvision.encoder.tracking"]
     assert _cycles(edges) == []
 
@@ -114,6 +118,9 @@ def test_every_public_name_has_a_docstring():
             if not ast.get_docstring(n):
                 missing.append(f"{m}.{n.name}")
             if isinstance(n, ast.ClassDef):
-                missing += [f"{m}.{n.name}.{f.name}" for f in n.body if isinstance(f, ast.FunctionDef)
-                            and not f.name.startswith("_") and not ast.get_docstring(f)]
+                missing += [
+                    f"{m}.{n.name}.{f.name}"
+                    for f in n.body
+                    if isinstance(f, ast.FunctionDef) and not f.name.startswith("_") and not ast.get_docstring(f)
+                ]
     assert missing == []

@@ -39,7 +39,7 @@ def violations(edges: dict, allowed: dict) -> list:
     for m, targets in edges.items():
         a = package_of(m)
         if a is None:
-            continue                                # the top-level package: re-exports only
+            continue  # the top-level package: re-exports only
         for t in targets:
             b = package_of(t)
             if t == "gridvision":
@@ -73,13 +73,13 @@ def test_the_declared_layers_are_one_way():
     order = ["core", "rig", "io", "motion", "render"]
     for i, p in enumerate(order):
         assert allowed[p] <= set(order[:i]), p
-    assert "render" not in allowed["encoder"]          # the encoder never needs the renderer
+    assert "render" not in allowed["encoder"]  # the encoder never needs the renderer
     assert all("tools" not in (d or set()) for p, d in allowed.items() if p not in ("cli", "tools"))
 
 
 def test_every_import_keeps_to_the_declared_layers():
     edges, _ = graph()
-    assert "gridvision.encoder.judge" in edges["gridvision.encoder.tracking"]     # it read the graph
+    assert "gridvision.encoder.judge" in edges["gridvision.encoder.tracking"]  # it read the graph
     assert violations(edges, declared()) == []
 
 

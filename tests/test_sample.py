@@ -19,7 +19,7 @@ def test_sample_dataset_is_current():
     rig = load_rig(SAMPLE / "rig.toml")
     frame, t, R = gio.read_truth(SAMPLE / "truth.csv")
     assert meta["frames"] == len(frame) == 70
-    assert meta["frame_rate_hz"] == 30.0                   # written rounded, not 30.000000000000107
+    assert meta["frame_rate_hz"] == 30.0  # written rounded, not 30.000000000000107
     # it is the built-in demo motion, as renders/README.md says
     demo = load_trajectory("demo")
     assert np.allclose(t, demo.t_s, atol=1e-9) and np.allclose(R, demo.R_stator_from_rotor, atol=1e-9)

@@ -37,28 +37,83 @@ from .core.version import __version__
 from .rig.spec import ConfigError, Rig, load_rig, preset
 from .rig.window import Window
 
-__all__ = ["ConfigError", "Rig", "Window", "load_rig", "preset", "recover", "Tracker", "RecoverConfig",
-           "PoseEstimate", "RigRenderer", "Frame", "MOVED", "__version__"]
+__all__ = [
+    "ConfigError",
+    "Rig",
+    "Window",
+    "load_rig",
+    "preset",
+    "recover",
+    "Tracker",
+    "RecoverConfig",
+    "PoseEstimate",
+    "RigRenderer",
+    "Frame",
+    "MOVED",
+    "__version__",
+]
 
 #: old flat module name -> its home since the subpackages (gridvision 0.2)
 MOVED = {
-    "conventions": "core.conventions", "camera": "rig.camera", "window": "rig.window", "readout": "rig.readout",
-    "optics": "rig.optics", "pattern": "rig.pattern", "results": "io.results", "sources": "io.sources",
-    "trajectory": "motion.trajectory", "evaluate": "motion.evaluate", "plots": "motion.plots",
-    "printout": "render.printout", "dataset": "render.dataset", "extract": "encoder.extract",
-    "identify": "encoder.identify", "solvers": "encoder.solvers", "patent": "encoder.patent",
-    "judge": "encoder.judge", "tracking": "encoder.tracking", "sequence": "encoder.sequence",
-    "batch": "encoder.batch", "calreport": "calibrate.report", "mousesensor": "incremental.mousesensor",
-    "paperstudy": "incremental.paperstudy", "fusion": "incremental.fusion", "motorsim": "motor.sim",
-    "bench": "tools.bench", "report": "tools.report", "sweep": "tools.sweep", "cluster": "tools.cluster",
-    "hostile": "tools.hostile", "compare": "tools.compare", "overlay": "tools.overlay", "demo": "tools.demo",
-    "warmup": "tools.warmup", "paramdoc": "tools.paramdoc",
+    "conventions": "core.conventions",
+    "camera": "rig.camera",
+    "window": "rig.window",
+    "readout": "rig.readout",
+    "optics": "rig.optics",
+    "pattern": "rig.pattern",
+    "results": "io.results",
+    "sources": "io.sources",
+    "trajectory": "motion.trajectory",
+    "evaluate": "motion.evaluate",
+    "plots": "motion.plots",
+    "printout": "render.printout",
+    "dataset": "render.dataset",
+    "extract": "encoder.extract",
+    "identify": "encoder.identify",
+    "solvers": "encoder.solvers",
+    "patent": "encoder.patent",
+    "judge": "encoder.judge",
+    "tracking": "encoder.tracking",
+    "sequence": "encoder.sequence",
+    "batch": "encoder.batch",
+    "calreport": "calibrate.report",
+    "mousesensor": "incremental.mousesensor",
+    "paperstudy": "incremental.paperstudy",
+    "fusion": "incremental.fusion",
+    "motorsim": "motor.sim",
+    "bench": "tools.bench",
+    "report": "tools.report",
+    "sweep": "tools.sweep",
+    "cluster": "tools.cluster",
+    "hostile": "tools.hostile",
+    "compare": "tools.compare",
+    "overlay": "tools.overlay",
+    "demo": "tools.demo",
+    "warmup": "tools.warmup",
+    "paramdoc": "tools.paramdoc",
 }
 
-_LAZY = {"Tracker": "encoder.tracking", "RecoverConfig": "encoder.tracking", "PoseEstimate": "encoder.tracking",
-         "RigRenderer": "render", "Frame": "io.frames"}
-_SUBPACKAGES = ("core", "rig", "io", "motion", "render", "encoder", "calibrate", "incremental", "live", "motor",
-                "tools", "cli")
+_LAZY = {
+    "Tracker": "encoder.tracking",
+    "RecoverConfig": "encoder.tracking",
+    "PoseEstimate": "encoder.tracking",
+    "RigRenderer": "render",
+    "Frame": "io.frames",
+}
+_SUBPACKAGES = (
+    "core",
+    "rig",
+    "io",
+    "motion",
+    "render",
+    "encoder",
+    "calibrate",
+    "incremental",
+    "live",
+    "motor",
+    "tools",
+    "cli",
+)
 
 
 class _MovedModules(importlib.abc.MetaPathFinder, importlib.abc.Loader):
@@ -83,9 +138,18 @@ if not any(isinstance(f, _MovedModules) for f in sys.meta_path):
     sys.meta_path.append(_MovedModules())
 
 
-def recover(folder, rig, out=None, *, init: str = "absolute", solver: str = "lsq",
-            window: str = "quarter", workers: int = 1, frame_rate_hz: float | None = None,
-            force: bool = False):
+def recover(
+    folder,
+    rig,
+    out=None,
+    *,
+    init: str = "absolute",
+    solver: str = "lsq",
+    window: str = "quarter",
+    workers: int = 1,
+    frame_rate_hz: float | None = None,
+    force: bool = False,
+):
     """Recover orientations for every frame in ``folder`` and return them in memory:
     (summary, list of :class:`gridvision.encoder.tracking.PoseEstimate` (``.rotation`` is a scipy
     Rotation), the poses table: column name -> numpy array, as :func:`gridvision.io.results.table_from_csv`).
@@ -110,8 +174,15 @@ def recover(folder, rig, out=None, *, init: str = "absolute", solver: str = "lsq
         raise ValueError(f"{target}: expected a .csv or .parquet file")
     with tempfile.TemporaryDirectory(prefix="gridvision-recover-") as tmp:
         csv_path = target if target is not None and target.suffix.lower() == ".csv" else Path(tmp) / "poses.csv"
-        summary, estimates = recover_folder(folder, rig, csv_path, init=init, config=_Cfg(window=window, solver=solver),
-                                            workers=workers, frame_rate_hz=frame_rate_hz)
+        summary, estimates = recover_folder(
+            folder,
+            rig,
+            csv_path,
+            init=init,
+            config=_Cfg(window=window, solver=solver),
+            workers=workers,
+            frame_rate_hz=frame_rate_hz,
+        )
         table = table_from_csv(csv_path)
     if target is not None and target.suffix.lower() == ".parquet":
         write_parquet(table, target)

@@ -39,7 +39,7 @@ def synthetic_association(rig, R_stator_from_rotor, per_line=12, seed=0, R_start
             b0 = np.arctan2(q_rot[2], q_rot[1])
             for fam in (0, 1):
                 for k in range(-4, 5):
-                    t = rng.uniform(-0.35, 0.35, per_line)           # rad along the line, around the view
+                    t = rng.uniform(-0.35, 0.35, per_line)  # rad along the line, around the view
                     if fam == 0:
                         idx = int(np.round(a0 / da)) + k
                         if not 1 <= idx <= g.n_alpha_lines:
@@ -61,9 +61,18 @@ def synthetic_association(rig, R_stator_from_rotor, per_line=12, seed=0, R_start
     cat = {k: np.concatenate(v) for k, v in cols.items()}
     m = len(R_stator_from_rotor)
     start = R_stator_from_rotor if R_start is None else R_start
-    mmpp = np.full(len(cat["frame"]), 60.0 / 581.8)                   # nominal surface mm per px
-    return Association(cat["frame"], cat["sensor"], cat["uv"].reshape(-1, 2), cat["family"], cat["index"], mmpp,
-                       np.asarray(start), np.arange(m), np.zeros(m))
+    mmpp = np.full(len(cat["frame"]), 60.0 / 581.8)  # nominal surface mm per px
+    return Association(
+        cat["frame"],
+        cat["sensor"],
+        cat["uv"].reshape(-1, 2),
+        cat["family"],
+        cat["index"],
+        mmpp,
+        np.asarray(start),
+        np.arange(m),
+        np.zeros(m),
+    )
 
 
 def _poses(n=40, seed=5):
@@ -73,7 +82,7 @@ def _poses(n=40, seed=5):
 def test_adjustment_inverts_the_forward_model_of_a_misbuilt_rig():
     R = _poses()
     # the starting poses are 0.3 deg off, as a nominal rig's fit leaves them
-    start = (Rotation.from_rotvec(np.random.default_rng(1).normal(0, 0.003, (len(R), 3))) * Rotation.from_matrix(R))
+    start = Rotation.from_rotvec(np.random.default_rng(1).normal(0, 0.003, (len(R), 3))) * Rotation.from_matrix(R)
     start = start.as_matrix()
     start[0] = R[0]
     assoc = synthetic_association(TRUE, R, R_start=start)
@@ -109,7 +118,7 @@ def test_without_home_the_poses_are_the_truth_up_to_one_constant_rotation():
     # the gauge: the sensors' mean mounting rotation, in the stator frame, is zero
     mean = sum(c.R_stator_from_nominal_cam @ params[c.name][:3] for c in NOMINAL.cameras) / 2
     assert np.abs(mean).max() < 1e-3
-    assert G.magnitude() > np.deg2rad(0.1)        # and the true stator frame is that far away: not observable
+    assert G.magnitude() > np.deg2rad(0.1)  # and the true stator frame is that far away: not observable
 
 
 @pytest.mark.slow
@@ -132,17 +141,37 @@ def test_calibrate_command_on_a_rendered_recording(tmp_path):
     traj = tmp_path / "hand.toml"
     traj.write_text('[trajectory]\nkind = "hand"\nframe_rate_hz = 40.0\nduration_s = 4.0\nseed = 3\n')
     rec = tmp_path / "rec"
-    subprocess.run([*gv, "render", "--rig", "patent-dual-misbuilt", "--trajectory", str(traj), "--out", str(rec),
-                    "--no-progress"], check=True, capture_output=True)
+    subprocess.run(
+        [*gv, "render", "--rig", "patent-dual-misbuilt", "--trajectory", str(traj), "--out", str(rec), "--no-progress"],
+        check=True,
+        capture_output=True,
+    )
     out, rep = tmp_path / "cal.toml", tmp_path / "report"
-    args = [*gv, "calibrate", str(rec), "--rig", "patent-dual", "--out", str(out), "--report", str(rep),
-            "--home", "1,0,0,0", "--no-progress"]
+    args = [
+        *gv,
+        "calibrate",
+        str(rec),
+        "--rig",
+        "patent-dual",
+        "--out",
+        str(out),
+        "--report",
+        str(rep),
+        "--home",
+        "1,0,0,0",
+        "--no-progress",
+    ]
     r = subprocess.run(args, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     cal = load_rig(out)
     assert [c.name for c in cal.cameras] == ["Q1", "Q2"] and all(c.distorted for c in cal.cameras)
-    assert {p.name for p in rep.iterdir()} >= {"report.md", "calibration.json", "residuals_Q1.png",
-                                               "residuals_Q2.png", "coverage.png"}
+    assert {p.name for p in rep.iterdir()} >= {
+        "report.md",
+        "calibration.json",
+        "residuals_Q1.png",
+        "residuals_Q2.png",
+        "coverage.png",
+    }
     text = (rep / "report.md").read_text()
     assert "| Q1 | k1 |" in text and "Stator frame (home)" in text
     after = float(r.stdout.split("->")[1].split("px")[0])
@@ -165,24 +194,44 @@ def test_calibrate_command_on_a_rendered_recording(tmp_path):
         for step in drive(rendered(truth, check), {"t": trk}):
             est = step.estimates["t"]
             assert est.status == "ok", (name, est.reason)
-            errs.append((Rotation.from_matrix(est.R_stator_from_rotor)
-                         * Rotation.from_matrix(check.R_stator_from_rotor[step.frame.index]).inv()).magnitude())
+            errs.append(
+                (
+                    Rotation.from_matrix(est.R_stator_from_rotor)
+                    * Rotation.from_matrix(check.R_stator_from_rotor[step.frame.index]).inv()
+                ).magnitude()
+            )
         rms[name] = np.sqrt(np.mean(np.square(errs)))
     assert rms["calibrated"] < 2.0 * rms["true"], rms
 
 
 @pytest.mark.parametrize("bad, why", [(["--home", "1,0,0"], "quaternion"), (["--fix", "k9"], "not a parameter")])
 def test_calibrate_refuses_bad_options(tmp_path, bad, why):
-    r = subprocess.run([sys.executable, "-m", "gridvision.cli", "calibrate", str(tmp_path), "--rig", "patent-dual",
-                        "--out", str(tmp_path / "x.toml"), *bad], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gridvision.cli",
+            "calibrate",
+            str(tmp_path),
+            "--rig",
+            "patent-dual",
+            "--out",
+            str(tmp_path / "x.toml"),
+            *bad,
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 2 and why in r.stderr
 
 
 def _tilted(rig):
     """``rig`` with its sensors moved off the axes and rolled: nominal rotations that are not
     symmetric matrices (the presets' are), so a row and a column of one differ."""
-    moves = {"Q1": dict(plane="direction", direction=(0.2, 0.9, 0.35), roll_deg=70.0),
-             "Q2": dict(plane="direction", direction=(0.15, 0.3, 0.95), roll_deg=-60.0)}
+    moves = {
+        "Q1": dict(plane="direction", direction=(0.2, 0.9, 0.35), roll_deg=70.0),
+        "Q2": dict(plane="direction", direction=(0.15, 0.3, 0.95), roll_deg=-60.0),
+    }
     return dataclasses.replace(rig, sensors=tuple(dataclasses.replace(s, **moves[s.name]) for s in rig.sensors))
 
 
@@ -193,7 +242,7 @@ def test_the_gauge_holds_the_mean_mounting_rotation_of_asymmetric_sensors():
     nominal, true = _tilted(NOMINAL), _tilted(TRUE)
     for c in nominal.cameras:
         Rn = c.R_stator_from_nominal_cam
-        assert np.abs(Rn - Rn.T).max() > 0.3                    # the test means something
+        assert np.abs(Rn - Rn.T).max() > 0.3  # the test means something
     R = _poses(30, seed=6)
     params, poses, _, _, res, _ = adjust(nominal, synthetic_association(true, R), home=None)
     assert np.sqrt(np.mean(res**2)) < 2e-3
@@ -217,7 +266,7 @@ def test_calibrate_draws_no_progress_bar_when_stderr_is_not_a_terminal(tmp_path,
 
     def fake(rig, frames, progress_factory=None, **kw):
         step = progress_factory("associate")
-        assert step is not None                        # a bar was asked for (no --no-progress)
+        assert step is not None  # a bar was asked for (no --no-progress)
         for i in range(5):
             step(i)
         raise Stop

@@ -9,8 +9,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_cli_reference_is_generated_from_the_parser():
-    assert (ROOT / "docs" / "cli.md").read_text() == clidoc.render(), \
+    assert (ROOT / "docs" / "cli.md").read_text() == clidoc.render(), (
         "docs/cli.md is stale: run python -m gridvision.cli.clidoc"
+    )
 
 
 def _section(text: str, words: str) -> str:
@@ -22,9 +23,24 @@ def _section(text: str, words: str) -> str:
 def test_every_command_and_option_has_its_section():
     # the commands a user meets in the guide, written out here rather than read from the parser
     text = clidoc.render()
-    for words in ["render", "pattern export", "recover", "inspect", "calibrate", "bench", "sweep", "compare",
-                  "demo", "warmup", "incremental simulate", "incremental recover", "incremental paper",
-                  "motor export", "motor allocate", "motor simulate"]:
+    for words in [
+        "render",
+        "pattern export",
+        "recover",
+        "inspect",
+        "calibrate",
+        "bench",
+        "sweep",
+        "compare",
+        "demo",
+        "warmup",
+        "incremental simulate",
+        "incremental recover",
+        "incremental paper",
+        "motor export",
+        "motor allocate",
+        "motor simulate",
+    ]:
         _section(text, f"gridvision {words}")
     # each command's own options land in its own section, not only somewhere on the page
     assert "--min-ok" in _section(text, "gridvision recover")

@@ -24,8 +24,7 @@ sys.exit(main(sys.argv[1:]))
 
 
 def _core(*args, cwd):
-    return subprocess.run([sys.executable, "-c", BLOCKER, *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=600)
+    return subprocess.run([sys.executable, "-c", BLOCKER, *args], capture_output=True, text=True, cwd=cwd, timeout=600)
 
 
 def test_every_optional_module_maps_to_an_extra_that_pyproject_declares():
@@ -41,14 +40,16 @@ def test_render_recover_compare_run_on_the_core_alone(tmp_path):
     traj.write_text("t_s,qw,qx,qy,qz\n0,1,0,0,0\n0.1,0.99996,0.00873,0,0\n0.2,0.99985,0.01745,0,0\n")
     r = _core("render", "--trajectory", str(traj), "--out", "ds", "--no-progress", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    r = _core("recover", "ds", "--rig", "ds/rig.toml", "--init", "truth", "--out", "p.csv", "--no-progress",
-              cwd=tmp_path)
+    r = _core(
+        "recover", "ds", "--rig", "ds/rig.toml", "--init", "truth", "--out", "p.csv", "--no-progress", cwd=tmp_path
+    )
     assert r.returncode == 0, r.stderr
     r = _core("compare", "p.csv", "ds/truth.csv", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     # what needs an extra says which, in one line, and exits 2
-    r = _core("render", "--trajectory", str(traj), "--out", "ds2", "--backend", "pyrender", "--no-progress",
-              cwd=tmp_path)
+    r = _core(
+        "render", "--trajectory", str(traj), "--out", "ds2", "--backend", "pyrender", "--no-progress", cwd=tmp_path
+    )
     assert r.returncode == 2 and "the 'render' extra" in r.stderr and "Traceback" not in r.stderr, r.stderr
     r = _core("compare", "p.csv", "ds/truth.csv", "--plot", "plots", cwd=tmp_path)
     assert r.returncode == 2 and "the 'plots' extra" in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -19,8 +19,10 @@ import pytest
 
 import gridvision
 
-pytestmark = [pytest.mark.slow,
-              pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads CPU time from /proc")]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads CPU time from /proc"),
+]
 
 SRC = str(Path(gridvision.__file__).resolve().parent.parent)
 TICK = os.sysconf("SC_CLK_TCK")
@@ -48,9 +50,16 @@ def _interrupt(args, cwd, at_cpu_s, timeout_s: float = 600.0):
     env = dict(os.environ, PYTHONPATH=SRC, PYOPENGL_PLATFORM="osmesa")
     # SIGINT back to its default in the child: a shell's background job would ignore it, and a
     # Python started with SIGINT ignored never raises KeyboardInterrupt
-    p = subprocess.Popen([sys.executable, "-m", "gridvision", *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, start_new_session=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    p = subprocess.Popen(
+        [sys.executable, "-m", "gridvision", *args],
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     t0 = time.monotonic()
     try:
         while p.poll() is None and not _due(p.pid, cwd, at_cpu_s) and time.monotonic() - t0 < timeout_s:
@@ -71,7 +80,7 @@ def _check_clean(rc, err, running, before, after, at):
     assert rc == 130, (at, rc, err[-2000:])
     assert "Traceback" not in err and "Error" not in err, (at, err[-2000:])
     assert err.strip().splitlines()[-1] == "gridvision: interrupted; nothing partial was left in place"
-    assert after == before, (at, sorted(set(after) ^ set(before)))     # nothing new, nothing half-written
+    assert after == before, (at, sorted(set(after) ^ set(before)))  # nothing new, nothing half-written
 
 
 def _listing(d: Path) -> set:
@@ -97,12 +106,22 @@ def recording(tmp_path_factory):
 # --scheduler auto starts one), whose worker processes must not print tracebacks either
 # the later points by the frames written so far (of 2,822 x 2): CPU time at the end of the work
 # differs between machines, and a SIGINT after it lands in the interpreter's exit
-@pytest.mark.parametrize("scheduler,at", [("none", 2.5), ("none", (".out.partial-*/Q1/*.png", 300)),
-                                          ("none", (".out.partial-*/Q1/*.png", 2000)), ("auto", 3.0)])
+@pytest.mark.parametrize(
+    "scheduler,at",
+    [
+        ("none", 2.5),
+        ("none", (".out.partial-*/Q1/*.png", 300)),
+        ("none", (".out.partial-*/Q1/*.png", 2000)),
+        ("auto", 3.0),
+    ],
+)
 def test_render_interrupted_is_clean(tmp_path, scheduler, at):
     before = _listing(tmp_path)
-    rc, err, running = _interrupt(["render", "--out", "out", "--trajectory", "table2", "--fps", "60", "--no-progress",
-                                   "--scheduler", scheduler], tmp_path, at)
+    rc, err, running = _interrupt(
+        ["render", "--out", "out", "--trajectory", "table2", "--fps", "60", "--no-progress", "--scheduler", scheduler],
+        tmp_path,
+        at,
+    )
     _check_clean(rc, err, running, before, _listing(tmp_path), at)
     assert ("on Dask" in err) == (scheduler == "auto")
     assert not (tmp_path / "out").exists()
@@ -113,8 +132,23 @@ def test_recover_interrupted_is_clean(recording, at):
     before = _listing(recording)
     # in this process (--scheduler none): with 2,822 frames auto would track on Dask workers, whose
     # CPU time this process does not see, so the interrupt could land after the work, at exit
-    rc, err, running = _interrupt(["recover", "rec", "--rig", "patent-dual", "--init", "truth", "--out",
-                                   "poses.csv", "--no-progress", "--scheduler", "none"], recording, at)
+    rc, err, running = _interrupt(
+        [
+            "recover",
+            "rec",
+            "--rig",
+            "patent-dual",
+            "--init",
+            "truth",
+            "--out",
+            "poses.csv",
+            "--no-progress",
+            "--scheduler",
+            "none",
+        ],
+        recording,
+        at,
+    )
     _check_clean(rc, err, running, before, _listing(recording), at)
     assert not (recording / "poses.csv").exists()
 
@@ -122,7 +156,10 @@ def test_recover_interrupted_is_clean(recording, at):
 @pytest.mark.parametrize("at", [3.0, 8.0, 15.0])
 def test_calibrate_interrupted_is_clean(recording, at):
     before = _listing(recording)
-    rc, err, running = _interrupt(["calibrate", "rec", "--rig", "patent-dual", "--out", "cal.toml", "--report",
-                                   "cal-report", "--passes", "1"], recording, at)
+    rc, err, running = _interrupt(
+        ["calibrate", "rec", "--rig", "patent-dual", "--out", "cal.toml", "--report", "cal-report", "--passes", "1"],
+        recording,
+        at,
+    )
     _check_clean(rc, err, running, before, _listing(recording), at)
     assert not (recording / "cal.toml").exists() and not (recording / "cal-report").exists()

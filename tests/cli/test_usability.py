@@ -32,9 +32,14 @@ def test_every_option_of_every_command_has_help_with_its_default():
     missing = [f"{' '.join(p)} {'/'.join(a.option_strings) or a.dest}" for p, a in seen if not (a.help or "").strip()]
     assert missing == []
     # an option with a default other than off / none says what it is
-    quiet = [f"{' '.join(p)} {'/'.join(a.option_strings)} (default {a.default!r})" for p, a in seen
-             if a.option_strings and a.default not in (None, False, [], argparse.SUPPRESS)
-             and not isinstance(a, argparse._VersionAction) and "default" not in a.help]
+    quiet = [
+        f"{' '.join(p)} {'/'.join(a.option_strings)} (default {a.default!r})"
+        for p, a in seen
+        if a.option_strings
+        and a.default not in (None, False, [], argparse.SUPPRESS)
+        and not isinstance(a, argparse._VersionAction)
+        and "default" not in a.help
+    ]
     assert quiet == []
 
 
@@ -46,8 +51,9 @@ def test_the_checker_sees_an_option_without_help():
 
 
 def test_units_and_defaults_named_in_the_help_the_issue_lists():
-    help_of = {(" ".join(p), a.option_strings[0] if a.option_strings else a.dest): a.help
-               for p, a in _options(build_parser())}
+    help_of = {
+        (" ".join(p), a.option_strings[0] if a.option_strings else a.dest): a.help for p, a in _options(build_parser())
+    }
     assert "(the default:" in help_of[("gridvision render", "--trajectory")]
     assert "30 fps" in help_of[("gridvision render", "--trajectory")]
     assert "exact (default" in help_of[("gridvision render", "--backend")]
@@ -67,16 +73,35 @@ def test_python_dash_m_gridvision_and_the_description():
 
 
 def test_one_sensor_is_singular_and_the_summary_is_printed_once(tmp_path, capsys):
-    assert main(["render", "--rig", "patent-single", "--trajectory", "demo", "--out", str(tmp_path / "d"),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            ["render", "--rig", "patent-single", "--trajectory", "demo", "--out", str(tmp_path / "d"), "--no-progress"]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "70 frames x 1 sensor (Q1)" in out and "1 sensors" not in out
     meta = json.loads((tmp_path / "d" / "dataset.json").read_text())
-    assert meta["frame_rate_hz"] == 30.0                         # written rounded
-    assert main(["recover", str(tmp_path / "d"), "--rig", "patent-single", "--out", str(tmp_path / "p.csv"),
-                 "--init", "truth", "--min-ok", "0"]) == 0        # with the progress bar on
+    assert meta["frame_rate_hz"] == 30.0  # written rounded
+    assert (
+        main(
+            [
+                "recover",
+                str(tmp_path / "d"),
+                "--rig",
+                "patent-single",
+                "--out",
+                str(tmp_path / "p.csv"),
+                "--init",
+                "truth",
+                "--min-ok",
+                "0",
+            ]
+        )
+        == 0
+    )  # with the progress bar on
     cap = capsys.readouterr()
-    assert (cap.out + cap.err).count("70 frames") == 1, cap     # one summary, not two
+    assert (cap.out + cap.err).count("70 frames") == 1, cap  # one summary, not two
 
 
 def test_recover_with_workers_draws_one_bar(tmp_path, monkeypatch):
@@ -105,8 +130,9 @@ def test_recover_with_workers_draws_one_bar(tmp_path, monkeypatch):
     import tqdm
 
     monkeypatch.setattr(tqdm, "tqdm", Bar)
-    s, _ = batch.recover_folder(ROOT / "renders" / "sample", preset("patent-dual"), tmp_path / "p.csv",
-                                init="truth", workers=2, progress=True)
+    s, _ = batch.recover_folder(
+        ROOT / "renders" / "sample", preset("patent-dual"), tmp_path / "p.csv", init="truth", workers=2, progress=True
+    )
     assert s.frames == 70
     assert len(seen) == 1 and seen[0].total == 70 and seen[0].n == 70 and "2 processes" in seen[0].desc
 
@@ -129,8 +155,8 @@ def test_drift_study_errors_are_wrapped(tmp_path):
     d = ps.missed_count_drift_study(inc.IncrementalSpec(), tmp_path / "drift.png")
     wrapped, raw = np.array(d["final_error_noisy_deg"]), np.array(d["final_error_noisy_unwrapped_deg"])
     assert np.all(np.abs(wrapped) <= 180.0) and np.all(np.abs(np.array(d["max_error_noisy_deg"])) <= 180.0)
-    assert np.abs(raw).max() > 360.0                              # the integrated phi_z ran away by turns
-    turns = (raw - wrapped) / 360.0                               # the same angle, whole turns apart
+    assert np.abs(raw).max() > 360.0  # the integrated phi_z ran away by turns
+    turns = (raw - wrapped) / 360.0  # the same angle, whole turns apart
     assert np.allclose(turns, np.round(turns), atol=1e-9)
 
 
@@ -142,7 +168,7 @@ def test_histogram_axis_adapts_and_reaches_the_gross_error():
     fine.errors.add(np.array([[2e-4, 0, 0, 0], [1e-3, 0, 0, 0]]))
     gross.errors.add(np.array([[5e-4, 0, 0, 0], [170.0, 0, 0, 0]]))
     lo, hi = histogram_range([fine])
-    assert 1e-4 < lo < 2e-4 and 1e-3 < hi <= 2e-3 + 1e-12 and hi / lo >= 10   # not a fixed 1e-5 .. 1
+    assert 1e-4 < lo < 2e-4 and 1e-3 < hi <= 2e-3 + 1e-12 and hi / lo >= 10  # not a fixed 1e-5 .. 1
     lo, hi = histogram_range([fine, gross])
     assert hi >= 170.0 and lo < 2e-4
 
@@ -169,9 +195,9 @@ def test_lock_loss_plot_does_not_count_ambiguous_as_lost(tmp_path, monkeypatch):
 
     monkeypatch.setattr(plots, "save", keep)
     plots.lock_loss_vs_speed(cases, tmp_path / "l.png")
-    assert drawn["lines"]["d = 2.5 deg: lost"] == [0.1] * 3            # 1 lost of 10, not 8 "not ok"
+    assert drawn["lines"]["d = 2.5 deg: lost"] == [0.1] * 3  # 1 lost of 10, not 8 "not ok"
     assert drawn["lines"]["d = 5 deg: ambiguous"] == [0.7] * 3
-    assert drawn["ticks"] == ["180", "720", "2880"]                    # the tested speeds
+    assert drawn["ticks"] == ["180", "720", "2880"]  # the tested speeds
 
 
 @pytest.mark.parametrize("bad", [("--missed-low", "1", "--missed-high", "0")])
@@ -189,10 +215,30 @@ def test_quick_report_says_n_a_for_table2_steps_not_held(tmp_path):
     c = CaseResult("table2", "paper motions, noisy")
     c.record("ok", np.array([1e-3, 5e-4, 5e-4, 5e-4]), 0.02)
     nan3 = [float("nan")] * 3
-    rows = [{"group": "X", "step": 1, "spec": [10.0, 0.0, 0.0], "paper": [10.3, -0.09, 0.54], "paper_max_err": 0.54,
-             "paper_printed_max_err": 0.54, "gridvision": [10.0001, 0.0, 0.0], "gridvision_max_err": 1e-4, "frames": 3},
-            {"group": "Y", "step": 1, "spec": [0.0, 10.0, 0.0], "paper": [0.22, 10.04, -0.32], "paper_max_err": 0.32,
-             "paper_printed_max_err": 0.32, "gridvision": nan3, "gridvision_max_err": float("nan"), "frames": 0}]
+    rows = [
+        {
+            "group": "X",
+            "step": 1,
+            "spec": [10.0, 0.0, 0.0],
+            "paper": [10.3, -0.09, 0.54],
+            "paper_max_err": 0.54,
+            "paper_printed_max_err": 0.54,
+            "gridvision": [10.0001, 0.0, 0.0],
+            "gridvision_max_err": 1e-4,
+            "frames": 3,
+        },
+        {
+            "group": "Y",
+            "step": 1,
+            "spec": [0.0, 10.0, 0.0],
+            "paper": [0.22, 10.04, -0.32],
+            "paper_max_err": 0.32,
+            "paper_printed_max_err": 0.32,
+            "gridvision": nan3,
+            "gridvision_max_err": float("nan"),
+            "frames": 0,
+        },
+    ]
     write_report({"cases": [c], "table2": rows}, preset("patent-dual"), tmp_path, "gridvision bench --quick", 1.0)
     md = (tmp_path / "report.md").read_text()
     import re

@@ -11,8 +11,7 @@ from gridvision.core import conventions as cv
 
 from tolerances import ROUNDTRIP_RAD
 
-quats = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(
-    lambda q: np.linalg.norm(q) > 0.1)
+quats = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(lambda q: np.linalg.norm(q) > 0.1)
 
 
 def rand_R(n, seed=0):
@@ -66,7 +65,7 @@ def test_fast_exp_and_log_match_scipy_both_ways():
         assert np.allclose(R, Rotation.from_rotvec(v).as_matrix(), atol=1e-12)
         back = cv.log_so3(R)
         assert_same_rotation(cv.exp_so3(back), R)
-        if np.linalg.norm(v) < np.pi - 1e-5:       # away from pi the vector itself comes back
+        if np.linalg.norm(v) < np.pi - 1e-5:  # away from pi the vector itself comes back
             assert np.allclose(back, v, atol=1e-9)
     R = rand_R(100, 4)
     for Ri in R:
@@ -152,8 +151,7 @@ def test_paper_angles_eq3_and_eq10():
     R = cv.matrix_from_paper_angles(np.deg2rad(10), np.deg2rad(-20), np.deg2rad(5))
     phi_X, phi_Y, phi_z, alpha, gamma = cv.paper_angles_from_matrix(R)
     z_paper = cv.R_PAPER_FROM_PATENT @ R[:, 0]
-    assert np.allclose(z_paper, [np.sin(gamma) * np.cos(alpha), np.sin(gamma) * np.sin(alpha),
-                                 np.cos(gamma)])
+    assert np.allclose(z_paper, [np.sin(gamma) * np.cos(alpha), np.sin(gamma) * np.sin(alpha), np.cos(gamma)])
     assert np.isclose(z_paper[0], z_paper[2] * np.tan(np.deg2rad(-20)))
     assert np.isclose(z_paper[1], -z_paper[2] * np.tan(np.deg2rad(10)))
 
@@ -181,8 +179,7 @@ def test_paper_near_gamma_90(gamma_deg):
         phi_X, phi_Y = cv.paper_tilt_from_shaft(z)
         assert np.allclose(cv.shaft_from_paper_tilt(phi_X, phi_Y), z, atol=1e-9)
         R = cv.matrix_from_paper_angles(phi_X, phi_Y, 0.4)
-        assert_same_rotation(cv.matrix_from_paper_angles(*cv.paper_angles_from_matrix(R)[:3]), R,
-                             tol=1e-7)
+        assert_same_rotation(cv.matrix_from_paper_angles(*cv.paper_angles_from_matrix(R)[:3]), R, tol=1e-7)
 
 
 def test_rotor_alpha_beta_roundtrip():

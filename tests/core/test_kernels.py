@@ -42,7 +42,7 @@ def test_rotation_kernels_match_conventions():
 
 def test_extrapolation_is_constant_angular_velocity():
     R0 = Rotation.random(random_state=3).as_matrix()
-    w = np.array([0.3, -0.2, 0.5])                      # rad/s, stator frame
+    w = np.array([0.3, -0.2, 0.5])  # rad/s, stator frame
     R1 = cv.exp_so3(w * 0.01) @ R0
     R2, ok = k.extrapolate(R0, R1, 0.0, 0.01, 0.025)
     assert ok and np.allclose(R2, cv.exp_so3(w * 0.025) @ R0, atol=1e-13)
@@ -86,7 +86,7 @@ def test_local_scatter_matches_a_per_edge_polyfit():
     group = np.repeat(np.arange(12) * 7919, 5)[rng.permutation(60)]
     frac = np.tile(extract.SITE_FRACTIONS, 12)
     r = 0.3 * frac + rng.normal(scale=0.05, size=60) + group * 1e-6
-    group[:3] = 99                                      # an edge too short to count
+    group[:3] = 99  # an edge too short to count
     want = _scatter_reference(r, group, frac)
     got = judge.local_scatter_px(r, group, frac, np.ones(60, bool))
     assert got[2] == want[2] and np.allclose(got[:2], want[:2], rtol=1e-12)
@@ -104,8 +104,9 @@ def _observations(rng, n=120):
     a = np.where(fam == 0, kk * da, rng.uniform(14, 22, n) * da) + rng.normal(scale=1e-4, size=n)
     b = np.where(fam == 1, jj * db, rng.uniform(0, 72, n) * db)
     d = cv.direction_from_rotor_alpha_beta(a, b) @ R.T
-    return R, solvers.LineObservations(d, fam, np.where(fam == 0, kk, jj), np.full(n, 0.12),
-                                       rng.integers(0, 2, n), np.zeros(n, np.int64), np.zeros(n))
+    return R, solvers.LineObservations(
+        d, fam, np.where(fam == 0, kk, jj), np.full(n, 0.12), rng.integers(0, 2, n), np.zeros(n, np.int64), np.zeros(n)
+    )
 
 
 def test_sensor_checks_match_the_numpy_route():
@@ -114,8 +115,20 @@ def test_sensor_checks_match_the_numpy_route():
     grid = preset("patent-dual").grid
     inl = rng.random(len(obs)) > 0.1
     th = judge.Thresholds()
-    n, dis, pl = judge.sensor_evidence_rad(R, obs.d_stator, obs.family, obs.index, obs.mm_per_px, obs.sensor, inl, 2,
-                                           np.deg2rad(5.0), np.deg2rad(5.0), 50.0, th)
+    n, dis, pl = judge.sensor_evidence_rad(
+        R,
+        obs.d_stator,
+        obs.family,
+        obs.index,
+        obs.mm_per_px,
+        obs.sensor,
+        inl,
+        2,
+        np.deg2rad(5.0),
+        np.deg2rad(5.0),
+        50.0,
+        th,
+    )
     for s in range(2):
         m = inl & (obs.sensor == s)
         r, H, g = solvers.normal_equations(R, obs, grid, 50.0, np.inf, m)
@@ -129,11 +142,23 @@ def test_sensor_checks_match_the_numpy_route():
 
 def test_stacked_observations_equal_a_concatenation():
     rng = np.random.default_rng(6)
-    parts = [(rng.normal(size=(n, 3)), rng.integers(0, 2, n), rng.integers(0, 72, n), rng.random(n),
-              rng.integers(0, 72, n), rng.random(n)) for n in (7, 11)]
+    parts = [
+        (
+            rng.normal(size=(n, 3)),
+            rng.integers(0, 2, n),
+            rng.integers(0, 72, n),
+            rng.random(n),
+            rng.integers(0, 72, n),
+            rng.random(n),
+        )
+        for n in (7, 11)
+    ]
     got = k.stack_lines2(*parts[0], *parts[1])
-    want = [np.concatenate([p[i] for p in parts]) for i in range(4)] + [np.repeat([0, 1], [7, 11])] + \
-        [np.concatenate([p[i] for p in parts]) for i in (4, 5)]
+    want = (
+        [np.concatenate([p[i] for p in parts]) for i in range(4)]
+        + [np.repeat([0, 1], [7, 11])]
+        + [np.concatenate([p[i] for p in parts]) for i in (4, 5)]
+    )
     for a, b in zip(got, want):
         assert np.array_equal(a, b)
 
@@ -161,10 +186,10 @@ def test_raw_frames_read_in_place_measure_as_their_normalised_copy(depth):
     raw = img8.astype(np.uint16) * 16 + 7 if depth == 12 else img8
     full = Window.full(192, 165)
     win = Window(41, 122, 48, 143)
-    ref = extract.measure_lines(extract.normalise_image(raw[win.slices], depth), win, cam, R, rig.grid,
-                                rig.radius_mm, 4.0, 3.4)
-    got = extract.measure_lines(raw, win, cam, R, rig.grid, rig.radius_mm, 4.0, 3.4, image_window=full,
-                                bit_depth=depth)
+    ref = extract.measure_lines(
+        extract.normalise_image(raw[win.slices], depth), win, cam, R, rig.grid, rig.radius_mm, 4.0, 3.4
+    )
+    got = extract.measure_lines(raw, win, cam, R, rig.grid, rig.radius_mm, 4.0, 3.4, image_window=full, bit_depth=depth)
     assert len(ref) > 20
     for f in ref.__dataclass_fields__:
         assert np.array_equal(getattr(ref, f), getattr(got, f)), f
@@ -196,13 +221,15 @@ def test_compiled_render_path_matches_the_reference_grid_where_rays_miss_the_sph
 
 def test_compiled_image_formation_equals_numpy():
     rig = dataclasses.replace(preset("patent-single"))
-    rig = dataclasses.replace(rig, illumination=dataclasses.replace(rig.illumination, vignetting=0.3,
-                                                                    spot_amplitude=0.2))
+    rig = dataclasses.replace(
+        rig, illumination=dataclasses.replace(rig.illumination, vignetting=0.3, spot_amplitude=0.2)
+    )
     cam = rig.cameras[0]
     form = ImageFormation(rig, cam, Window.full(192, 165))
     refl = np.random.default_rng(11).random((165, 192)).astype(np.float32)
-    want = np.clip(np.rint((refl * form.gain_map + form.add_map) * form.full_scale + rig.noise.dark_dn), 0,
-                   form.full_scale).astype(np.uint8)
+    want = np.clip(
+        np.rint((refl * form.gain_map + form.add_map) * form.full_scale + rig.noise.dark_dn), 0, form.full_scale
+    ).astype(np.uint8)
     assert np.array_equal(form(refl, None), want)
 
 

@@ -40,8 +40,22 @@ def errors(poses_csv, truth_csv):
 
 def test_cli_recover_with_truth_init(dataset, tmp_path, capsys):
     out = tmp_path / "poses.csv"
-    assert main(["recover", str(dataset), "--rig", str(dataset / "rig.toml"), "--out", str(out),
-                 "--init", "truth", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "recover",
+                str(dataset),
+                "--rig",
+                str(dataset / "rig.toml"),
+                "--out",
+                str(out),
+                "--init",
+                "truth",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     rows, err = errors(out, dataset / "truth.csv")
     assert list(rows[0]) == pose_columns(preset("patent-dual"))
     assert all(r["status"] == "ok" for r in rows) and np.nanmax(err) < NOISY_MAX_DEG
@@ -60,15 +74,50 @@ def test_cli_recover_absolute_and_quaternion_init(dataset, tmp_path):
     # a quaternion start says nothing of the velocity: at 30 fps a rig rated 360 deg/s could
     # have turned a whole cell by frame 1, so the identity is not settled ...
     out2 = tmp_path / "q.csv"
-    assert main(["recover", str(dataset), "--rig", "patent-dual", "--out", str(out2), "--no-progress",
-                 "--init", "1,0,0,0", "--full-frame", "--solver", "patent"]) == 0
+    assert (
+        main(
+            [
+                "recover",
+                str(dataset),
+                "--rig",
+                "patent-dual",
+                "--out",
+                str(out2),
+                "--no-progress",
+                "--init",
+                "1,0,0,0",
+                "--full-frame",
+                "--solver",
+                "patent",
+            ]
+        )
+        == 0
+    )
     rows, err = errors(out2, dataset / "truth.csv")
     assert rows[0]["status"] == "ok" and all(r["status"] == "ambiguous" for r in rows[1:])
     assert "one-cell jump" in rows[1]["reason"]
     # ... unless the user says the joint starts at rest (it does: Table 2 starts with a dwell)
     out2 = tmp_path / "q2.csv"
-    assert main(["recover", str(dataset), "--rig", "patent-dual", "--out", str(out2), "--no-progress",
-                 "--init", "1,0,0,0", "--start-at-rest", "--full-frame", "--solver", "patent"]) == 0
+    assert (
+        main(
+            [
+                "recover",
+                str(dataset),
+                "--rig",
+                "patent-dual",
+                "--out",
+                str(out2),
+                "--no-progress",
+                "--init",
+                "1,0,0,0",
+                "--start-at-rest",
+                "--full-frame",
+                "--solver",
+                "patent",
+            ]
+        )
+        == 0
+    )
     rows, err = errors(out2, dataset / "truth.csv")
     assert all(r["status"] == "ok" and r["solver"] == "patent" for r in rows) and np.nanmax(err) < NOISY_MAX_DEG
     assert all(float(r["protection_deg"]) >= e for r, e in zip(rows, err))
@@ -90,7 +139,7 @@ def test_bad_frames_are_reported_and_the_run_goes_on(dataset, tmp_path):
     rows, err = errors(out, root / "truth.csv")
     assert rows[3]["status"] == "bad-image" and "000003.png: not a readable image" in rows[3]["reason"]
     assert "Q2/000003.png: frame file missing" in rows[3]["reason"]
-    assert rows[5]["status"] == "ok" and "expected 192 x 165" in rows[5]["reason"]   # Q2 carried it
+    assert rows[5]["status"] == "ok" and "expected 192 x 165" in rows[5]["reason"]  # Q2 carried it
     assert rows[7]["status"] == "bad-image"
     good = [i for i, r in enumerate(rows) if r["status"] == "ok"]
     assert len(good) >= len(rows) - 3 and np.nanmax(err[good]) < NOISY_MAX_DEG
@@ -130,8 +179,9 @@ def test_parallel_chunks_are_stitched(one_and_two_workers):
     for x, y in zip(ra, rb):
         # row by row what one worker wrote: frame, time, status, reason, points, nodes,
         # windows, grid elements, residuals, standard deviations, protection level, readout rate ...
-        assert {k: v for k, v in x.items() if k not in pose + _STITCH_MAY_DIFFER} == \
-            {k: v for k, v in y.items() if k not in pose + _STITCH_MAY_DIFFER}
+        assert {k: v for k, v in x.items() if k not in pose + _STITCH_MAY_DIFFER} == {
+            k: v for k, v in y.items() if k not in pose + _STITCH_MAY_DIFFER
+        }
         # ... and the same pose
         qa, qb = (cv.matrix_from_quat_wxyz(np.array([float(r[k]) for k in ("qw", "qx", "qy", "qz")])) for r in (x, y))
         assert np.rad2deg(cv.angle_between_rotations(qa, qb)) < CHUNK_VS_ONE_WORKER_DEG
@@ -157,9 +207,11 @@ def test_frames_not_rendered_by_gridvision(tmp_path):
         gio.write_frame(tmp_path / "Q1" / f"{i:06d}.tif", r.render(traj.R_stator_from_rotor[i], i)["Q1"])
     s, res = recover_folder(tmp_path, rig, tmp_path / "p.csv", init="1,0,0,0", frame_rate_hz=30.0)
     assert s.counts["ok"] == 6
-    assert all(cv.angle_between_rotations(e.R_stator_from_rotor, R) < np.deg2rad(SINGLE_SENSOR_MAX_DEG)
-               for e, R in zip(res, traj.R_stator_from_rotor[:6]))
-    assert res[0].windows["Q1"].shape == (82, 96)   # the quarter window inside the full frame
+    assert all(
+        cv.angle_between_rotations(e.R_stator_from_rotor, R) < np.deg2rad(SINGLE_SENSOR_MAX_DEG)
+        for e, R in zip(res, traj.R_stator_from_rotor[:6])
+    )
+    assert res[0].windows["Q1"].shape == (82, 96)  # the quarter window inside the full frame
 
 
 # --------------------------------------------------------------------------- frames from any camera
@@ -169,7 +221,7 @@ def test_frames_not_rendered_by_gridvision(tmp_path):
 # OpenCV's video writer drops the last row of an odd-sized frame, so the patent's 165 rows could
 # not be written to a lossless video here.
 
-_CAM_N = 36     # a dwell at rest, then the start of the XY move
+_CAM_N = 36  # a dwell at rest, then the start of the XY move
 
 
 def _imread(p):
@@ -193,7 +245,7 @@ def cams(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("cams")
     toml = resources.files("gridvision").joinpath("presets/patent-dual.toml").read_text()
-    (d / "rig164.toml").write_text(toml.replace('angle_deg = 90.0', 'angle_deg = 90.0\nheight_px = 164'))
+    (d / "rig164.toml").write_text(toml.replace("angle_deg = 90.0", "angle_deg = 90.0\nheight_px = 164"))
     rig = dataclasses.replace(load_rig(d / "rig164.toml"), noise=NoiseSpec(read_noise_dn=2.0, seed=4))
     assert [c.height_px for c in rig.cameras] == [164, 164]
     tr = table2(("XY",), frame_rate_hz=30.0)
@@ -238,8 +290,15 @@ def _layout_named(d, std):
         (d / "named" / cam).mkdir(parents=True)
         for i, f in enumerate(_frames(std, s)):
             gio.write_frame(d / "named" / cam / f"frame_{i + 1:04d}.png", f)
-    return [str(d / "named"), "--sensor", "Q1=cam0", "--sensor", "Q2=cam1",
-            "--timestamps", str(_timestamps(d / "named.ts.csv", std, 1))], 1
+    return [
+        str(d / "named"),
+        "--sensor",
+        "Q1=cam0",
+        "--sensor",
+        "Q2=cam1",
+        "--timestamps",
+        str(_timestamps(d / "named.ts.csv", std, 1)),
+    ], 1
 
 
 def _layout_tif_names(d, std):
@@ -276,18 +335,27 @@ def _layout_stack(d, std):
 
     for s in ("Q1", "Q2"):
         tifffile.imwrite(d / f"{s}_stack.tif", np.stack(_frames(std, s)))
-    return ["--sensor", f"Q1={d / 'Q1_stack.tif'}", "--sensor", f"Q2={d / 'Q2_stack.tif'}",
-            "--timestamps", str(std / "truth.csv")], 0
+    return [
+        "--sensor",
+        f"Q1={d / 'Q1_stack.tif'}",
+        "--sensor",
+        f"Q2={d / 'Q2_stack.tif'}",
+        "--timestamps",
+        str(std / "truth.csv"),
+    ], 0
 
 
-@pytest.mark.parametrize("layout", [_layout_named, _layout_tif_names, _layout_bmp, _layout_video, _layout_stack],
-                         ids=lambda f: f.__name__[len("_layout_"):])
+@pytest.mark.parametrize(
+    "layout",
+    [_layout_named, _layout_tif_names, _layout_bmp, _layout_video, _layout_stack],
+    ids=lambda f: f.__name__[len("_layout_") :],
+)
 def test_any_cameras_frames_recover_to_the_same_poses(cams, layout, capsys):
     d, std, opts, want = cams
     args, offset = layout(d, std)
     got = _recover_rows([*args, *opts], d / f"{layout.__name__}.csv")
     _same_rows(got, want, offset)
-    assert "gridvision: note:" not in capsys.readouterr().err     # nothing lossy, nothing assumed
+    assert "gridvision: note:" not in capsys.readouterr().err  # nothing lossy, nothing assumed
 
 
 def test_a_lossless_video_holds_the_frames_bit_for_bit_and_gives_the_frame_rate(cams, tmp_path):
@@ -318,12 +386,19 @@ def test_a_16_bit_video_is_read_as_16_bit(tmp_path):
     from gridvision.io.sources import FrameReader, open_frames
 
     rig = dataclasses.replace(preset("patent-single"))
-    rig = dataclasses.replace(rig, sensors=tuple(dataclasses.replace(s, bit_depth=12, height_px=164)
-                                                 for s in rig.sensors))
+    rig = dataclasses.replace(
+        rig, sensors=tuple(dataclasses.replace(s, bit_depth=12, height_px=164) for s in rig.sensors)
+    )
     rng = np.random.default_rng(7)
     frames = [rng.integers(0, 4096, (164, 192), dtype=np.uint16) for _ in range(4)]
-    vw = cv2.VideoWriter(str(tmp_path / "Q1.mkv"), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"FFV1"), 30.0,
-                         (192, 164), [cv2.VIDEOWRITER_PROP_DEPTH, cv2.CV_16U, cv2.VIDEOWRITER_PROP_IS_COLOR, 0])
+    vw = cv2.VideoWriter(
+        str(tmp_path / "Q1.mkv"),
+        cv2.CAP_FFMPEG,
+        cv2.VideoWriter_fourcc(*"FFV1"),
+        30.0,
+        (192, 164),
+        [cv2.VIDEOWRITER_PROP_DEPTH, cv2.CV_16U, cv2.VIDEOWRITER_PROP_IS_COLOR, 0],
+    )
     for f in frames:
         vw.write(f)
     vw.release()
@@ -344,8 +419,9 @@ def test_a_video_per_sensor_with_workers(cams, tmp_path):
     rig = load_rig(std / "rig.toml")
     for s in ("Q1", "Q2"):
         _write_video(tmp_path / f"{s.lower()}.avi", _frames(std, s))
-    fs = open_frames(None, rig, sensor_paths={"Q1": tmp_path / "q1.avi", "Q2": tmp_path / "q2.avi"},
-                     timestamps_csv=std / "truth.csv")
+    fs = open_frames(
+        None, rig, sensor_paths={"Q1": tmp_path / "q1.avi", "Q2": tmp_path / "q2.avi"}, timestamps_csv=std / "truth.csv"
+    )
     kw = dict(init="1,0,0,0", start_at_rest=True, workers=2)
     recover_folder(std, rig, tmp_path / "a.csv", **kw)
     recover_folder(None, rig, tmp_path / "b.csv", frames=fs, **kw)
@@ -380,8 +456,7 @@ def test_windowed_frames_with_window(cams, tmp_path, capsys):
     rig = load_rig(std / "rig.toml")
     win = {"Q1": Window(41, 122, 48, 143), "Q2": Window(20, 119, 30, 159)}
     tr = table2(("XY",), frame_rate_hz=30.0)
-    render_dataset(rig, Trajectory(tr.t_s[:_CAM_N], tr.R_stator_from_rotor[:_CAM_N]), tmp_path / "wstd",
-                   windows=win)
+    render_dataset(rig, Trajectory(tr.t_s[:_CAM_N], tr.R_stator_from_rotor[:_CAM_N]), tmp_path / "wstd", windows=win)
     want = _recover_rows([str(tmp_path / "wstd"), *opts], tmp_path / "w.csv")
     for s in ("Q1", "Q2"):
         (tmp_path / "bare" / s).mkdir(parents=True)
@@ -393,42 +468,90 @@ def test_windowed_frames_with_window(cams, tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"{tmp_path / 'bare' / 'Q1' / 'f000.png'}: expected 192 x 164 pixels (w x h), got 96 x 82" in err
     assert "--window Q1=n-m:j-k" in err and not (tmp_path / "x.csv").exists()
-    got = _recover_rows([str(tmp_path / "bare"), *opts, "--timestamps", str(std / "truth.csv"),
-                         "--window", "Q1=41-122:48-143", "--window", "Q2=20-119:30-159"], tmp_path / "y.csv")
+    got = _recover_rows(
+        [
+            str(tmp_path / "bare"),
+            *opts,
+            "--timestamps",
+            str(std / "truth.csv"),
+            "--window",
+            "Q1=41-122:48-143",
+            "--window",
+            "Q2=20-119:30-159",
+        ],
+        tmp_path / "y.csv",
+    )
     _same_rows(got, want)
     assert got[0]["window_Q1"] and got[0]["window_Q1"] == want[0]["window_Q1"]
 
 
-@pytest.mark.parametrize("setup, args, msg", [
-    # two files of one frame number, named both
-    (lambda d: [(d / "Q2").mkdir(), *[gio.write_frame(d / "Q2" / n, np.zeros((165, 192), np.uint8))
-                                      for n in ("a_1.png", "a_2.png", "a_01.png")]],
-     ["{d}"], "{d}/Q2: a_01.png and a_1.png are both frame 1"),
-    # a video that cannot be opened
-    (lambda d: (d / "Q2.avi").write_bytes(b"not a video at all" * 100), ["{d}"],
-     "{d}/Q2.avi: cannot be opened as a video"),
-    # a timestamps file with a bad row, and one that misses a frame
-    (lambda d: (d / "ts.csv").write_text("frame,t_s\n0,0\n1,0.1\n2,0.05\n"), ["{d}", "--timestamps", "{d}/ts.csv"],
-     "{d}/ts.csv: row 4: frame 2 at t_s = 0.05, not after frame 1"),
-    (lambda d: (d / "ts.csv").write_text("frame,t_s\n0,0\n1,0.1\n"), ["{d}", "--timestamps", "{d}/ts.csv"],
-     "{d}/ts.csv: no row for frame 2"),
-    # a sensor the rig does not have, a path that does not exist, a malformed --sensor
-    (None, ["{d}", "--sensor", "Q3=Q1"], "--sensor Q3=...: the rig patent-dual has no sensor 'Q3' (sensors: Q1, Q2)"),
-    (None, ["{d}", "--sensor", "Q1=nope"], "sensor Q1: {d}/nope: no such file or folder (a relative path is taken "
-                                           "from DIR"),
-    (None, ["{d}", "--sensor", "Q1"], "--sensor 'Q1': expected NAME=PATH"),
-    (None, ["{d}", "--sensor", "Q1=Q1", "--sensor", "Q1=Q2"], "--sensor Q1= given twice"),
-    (None, ["{d}", "--window", "Q7=0-9:0-9"], "the rig patent-dual has no sensor 'Q7'"),
-    (None, ["{d}", "--window", "Q1=0-200:0-9"], "--window Q1=0-200:0-9: rows 0-200, columns 0-9 exceeds the 192 x 165"),
-    (None, ["{d}", "--fps", "30", "--timestamps", "{d}/t.csv"], "--fps and --timestamps both"),
-    (None, [], "recover needs a folder DIR or --sensor NAME=PATH"),
-    # a sensor folder and a video of the same sensor; names of two patterns; a single image as a path
-    (lambda d: _write_video(d / "Q1.mkv", [np.zeros((164, 192), np.uint8)]), ["{d}"],
-     "{d}: sensor Q1 has 2 sources (Q1, Q1.mkv); choose one with --sensor Q1=PATH"),
-    (lambda d: gio.write_frame(d / "Q1" / "calib_3.png", np.zeros((165, 192), np.uint8)), ["{d}"],
-     "{d}/Q1: file names of 2 patterns"),
-    (None, ["{d}", "--sensor", "Q1=Q1/000000.png"], "a single image; a sensor's path is a folder"),
-])
+@pytest.mark.parametrize(
+    "setup, args, msg",
+    [
+        # two files of one frame number, named both
+        (
+            lambda d: [
+                (d / "Q2").mkdir(),
+                *[
+                    gio.write_frame(d / "Q2" / n, np.zeros((165, 192), np.uint8))
+                    for n in ("a_1.png", "a_2.png", "a_01.png")
+                ],
+            ],
+            ["{d}"],
+            "{d}/Q2: a_01.png and a_1.png are both frame 1",
+        ),
+        # a video that cannot be opened
+        (
+            lambda d: (d / "Q2.avi").write_bytes(b"not a video at all" * 100),
+            ["{d}"],
+            "{d}/Q2.avi: cannot be opened as a video",
+        ),
+        # a timestamps file with a bad row, and one that misses a frame
+        (
+            lambda d: (d / "ts.csv").write_text("frame,t_s\n0,0\n1,0.1\n2,0.05\n"),
+            ["{d}", "--timestamps", "{d}/ts.csv"],
+            "{d}/ts.csv: row 4: frame 2 at t_s = 0.05, not after frame 1",
+        ),
+        (
+            lambda d: (d / "ts.csv").write_text("frame,t_s\n0,0\n1,0.1\n"),
+            ["{d}", "--timestamps", "{d}/ts.csv"],
+            "{d}/ts.csv: no row for frame 2",
+        ),
+        # a sensor the rig does not have, a path that does not exist, a malformed --sensor
+        (
+            None,
+            ["{d}", "--sensor", "Q3=Q1"],
+            "--sensor Q3=...: the rig patent-dual has no sensor 'Q3' (sensors: Q1, Q2)",
+        ),
+        (
+            None,
+            ["{d}", "--sensor", "Q1=nope"],
+            "sensor Q1: {d}/nope: no such file or folder (a relative path is taken from DIR",
+        ),
+        (None, ["{d}", "--sensor", "Q1"], "--sensor 'Q1': expected NAME=PATH"),
+        (None, ["{d}", "--sensor", "Q1=Q1", "--sensor", "Q1=Q2"], "--sensor Q1= given twice"),
+        (None, ["{d}", "--window", "Q7=0-9:0-9"], "the rig patent-dual has no sensor 'Q7'"),
+        (
+            None,
+            ["{d}", "--window", "Q1=0-200:0-9"],
+            "--window Q1=0-200:0-9: rows 0-200, columns 0-9 exceeds the 192 x 165",
+        ),
+        (None, ["{d}", "--fps", "30", "--timestamps", "{d}/t.csv"], "--fps and --timestamps both"),
+        (None, [], "recover needs a folder DIR or --sensor NAME=PATH"),
+        # a sensor folder and a video of the same sensor; names of two patterns; a single image as a path
+        (
+            lambda d: _write_video(d / "Q1.mkv", [np.zeros((164, 192), np.uint8)]),
+            ["{d}"],
+            "{d}: sensor Q1 has 2 sources (Q1, Q1.mkv); choose one with --sensor Q1=PATH",
+        ),
+        (
+            lambda d: gio.write_frame(d / "Q1" / "calib_3.png", np.zeros((165, 192), np.uint8)),
+            ["{d}"],
+            "{d}/Q1: file names of 2 patterns",
+        ),
+        (None, ["{d}", "--sensor", "Q1=Q1/000000.png"], "a single image; a sensor's path is a folder"),
+    ],
+)
 def test_frame_source_errors(tmp_path, capsys, setup, args, msg):
     d = tmp_path / "rec"
     (d / "Q1").mkdir(parents=True)
@@ -437,8 +560,10 @@ def test_frame_source_errors(tmp_path, capsys, setup, args, msg):
     if setup is not None:
         setup(d)
     out = tmp_path / "p.csv"
-    assert main(["recover", *[a.format(d=d) for a in args], "--rig", "patent-dual", "--out", str(out),
-                 "--no-progress"]) == 2
+    assert (
+        main(["recover", *[a.format(d=d) for a in args], "--rig", "patent-dual", "--out", str(out), "--no-progress"])
+        == 2
+    )
     err = capsys.readouterr().err
     assert err.startswith("gridvision: error: ") and msg.format(d=d) in err, err
     assert not out.exists()

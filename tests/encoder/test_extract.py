@@ -33,13 +33,13 @@ def crossing_offsets(rig, spec, lp, R_pred, R_true):
     (px), and the normal itself (from the site's tangent, +90 deg)."""
     g = rig.grid
     da, db = np.deg2rad(g.d_alpha_deg), np.deg2rad(g.d_beta_deg)
-    s = np.linspace(-1.0, 1.0, 2001)                    # along the line, a cell either side
+    s = np.linspace(-1.0, 1.0, 2001)  # along the line, a cell either side
     out, normals = [], []
     for fam, idx, edge, frac in zip(lp.family, lp.index, lp.edge, lp.frac):
-        if fam == 0:                                    # alpha-line k: beta varies along it
+        if fam == 0:  # alpha-line k: beta varies along it
             a0, b0 = idx * da, (edge + frac) * db
             a, b, step = np.full_like(s, a0), b0 + s * db, (0.0, 1e-4)
-        else:                                           # beta-line j: alpha varies along it
+        else:  # beta-line j: alpha varies along it
             a0, b0 = (edge + frac) * da, idx * db
             a, b, step = a0 + s * da, np.full_like(s, b0), (1e-4, 0.0)
         site, _ = project(rig, spec, R_pred, np.array([a0, a0 + step[0]]), np.array([b0, b0 + step[1]]))
@@ -60,7 +60,7 @@ def test_offsets_measure_a_pose_error():
 
     cam, spec = rig.cameras[0], rig.sensors[0]
     img = extract.normalise_image(frames[cam.name], 8)
-    R_off = matrix_from_rotvec([0.0, 0.0, np.deg2rad(0.2)]) @ R     # about Z: Q1's view shifts along X
+    R_off = matrix_from_rotvec([0.0, 0.0, np.deg2rad(0.2)]) @ R  # about Z: Q1's view shifts along X
     lp = extract.measure_lines(img, Window.full(192, 165), cam, R_off, rig.grid, 50.0, 5.0, 3.4)
     assert len(lp) > 50 and np.abs(lp.offset_px).max() > 0.5
     # each offset is the distance, along the site's normal, from R_off's prediction to the

@@ -74,8 +74,8 @@ def test_code_verdicts():
     assert judge.code_verdict(5.0, 80.0, 6, TH) == "confirm"
     assert judge.code_verdict(80.0, 5.0, 6, TH) == "contradict"
     assert judge.code_verdict(5.0, 20.0, 6, TH) == "inconclusive"
-    assert judge.code_verdict(5.0, 80.0, 2, TH) == "inconclusive"      # too few lines
-    assert judge.code_verdict(200.0, 400.0, 6, TH) == "inconclusive"   # codes do not match the print
+    assert judge.code_verdict(5.0, 80.0, 2, TH) == "inconclusive"  # too few lines
+    assert judge.code_verdict(200.0, 400.0, 6, TH) == "inconclusive"  # codes do not match the print
 
 
 def test_motion_allowance_bounds_a_constant_acceleration_departure():
@@ -108,8 +108,11 @@ def _frames(rig, r, R, i=0):
 @pytest.fixture(scope="module")
 def grey_single():
     base = preset("patent-single")
-    rig = dataclasses.replace(base, grid=dataclasses.replace(base.grid, coding=CodingSpec(kind="grey")),
-                              blur=dataclasses.replace(base.blur, defocus_sigma_px=0.7))
+    rig = dataclasses.replace(
+        base,
+        grid=dataclasses.replace(base.grid, coding=CodingSpec(kind="grey")),
+        blur=dataclasses.replace(base.blur, defocus_sigma_px=0.7),
+    )
     return rig, RigRenderer(rig)
 
 
@@ -127,11 +130,14 @@ def test_a_wrong_start_is_contradicted_and_reacquired():
     base = dataclasses.replace(preset("patent-dual"), rated_speed_deg_s=100.0, rated_accel_deg_s2=400.0)
     grey = dataclasses.replace(base, grid=dataclasses.replace(base.grid, coding=CodingSpec(kind="grey")))
     traj = table2(("XY",), frame_rate_hz=30.0)
-    wrong = Rotation.from_quat([0.7, 0, 0, 0.7]).as_matrix()      # 90 deg about X: a spin at rest
+    wrong = Rotation.from_quat([0.7, 0, 0, 0.7]).as_matrix()  # 90 deg about X: a spin at rest
     for rig, expect in ((grey, "ok"), (base, "ambiguous")):
         r = RigRenderer(rig)
-        start = wrong if rig is grey else traj.R_stator_from_rotor[0] @ Rotation.from_rotvec(
-            [0, np.deg2rad(25), 0]).as_matrix()
+        start = (
+            wrong
+            if rig is grey
+            else traj.R_stator_from_rotor[0] @ Rotation.from_rotvec([0, np.deg2rad(25), 0]).as_matrix()
+        )
         trk = Tracker(rig, init_R=start)
         for i in range(4):
             est = trk.step(_frames(rig, r, traj.R_stator_from_rotor[i], i), traj.t_s[i])
@@ -139,12 +145,12 @@ def test_a_wrong_start_is_contradicted_and_reacquired():
             e = err_deg(est.R_stator_from_rotor, traj.R_stator_from_rotor[i])
             if expect == "ok":
                 assert e <= est.protection_deg
-            else:   # the plain grid's spin is known modulo 5 deg: right up to that symmetry
+            else:  # the plain grid's spin is known modulo 5 deg: right up to that symmetry
                 assert min(abs(e - k * 5.0) for k in range(73)) < 0.05
 
 
-ONLY_SENSORS = judge.Thresholds(residual_floor_px=1e9, max_residual_px=1e9)     # residual test off
-ONLY_RESIDUALS = judge.Thresholds(min_sensor_points=10**9)                       # sensor test off
+ONLY_SENSORS = judge.Thresholds(residual_floor_px=1e9, max_residual_px=1e9)  # residual test off
+ONLY_RESIDUALS = judge.Thresholds(min_sensor_points=10**9)  # sensor test off
 
 
 @pytest.mark.parametrize("fault", ["shift", "rotate", "swap", "teleport"])
@@ -167,7 +173,7 @@ def test_a_corrupted_frame_is_never_ok_and_tracking_resumes(fault, th):
                 f["Q1"] = (f["Q1"][0][::-1, ::-1].copy(), f["Q1"][1])
             elif fault == "swap":
                 f = {"Q1": f["Q2"], "Q2": f["Q1"]}
-            else:   # the same pose spun 3.5 deg about the shaft: 105 deg/s more at a rig rated 100
+            else:  # the same pose spun 3.5 deg about the shaft: 105 deg/s more at a rig rated 100
                 f = _frames(rig, r, R @ Rotation.from_rotvec([np.deg2rad(3.5), 0, 0]).as_matrix(), i)
         est = trk.step(f, traj.t_s[i])
         if i == 20:
@@ -202,9 +208,18 @@ def test_a_useless_frame_does_not_leave_a_plain_grid_ambiguous():
 # fails, and the status and reason must name it.  Reference values are the thresholds' own
 # figures, not the function's output.
 
-GOOD = dict(residual_px=0.02, scatter_px=0.02, sensors=[("Q1", 1e-4, 1e-3), ("Q2", 2e-4, 1e-3)],
-            codes="confirm", motion_rad=1e-3, motion_allowed_rad=1e-2, identity_known=True,
-            identity_why="", th=TH, protection_rad_=np.deg2rad(0.1))
+GOOD = dict(
+    residual_px=0.02,
+    scatter_px=0.02,
+    sensors=[("Q1", 1e-4, 1e-3), ("Q2", 2e-4, 1e-3)],
+    codes="confirm",
+    motion_rad=1e-3,
+    motion_allowed_rad=1e-2,
+    identity_known=True,
+    identity_why="",
+    th=TH,
+    protection_rad_=np.deg2rad(0.1),
+)
 
 
 def _verdict(**kw):
@@ -217,8 +232,8 @@ def test_verdict_ok_when_every_test_passes():
 
 def test_verdict_alert_limit_decides_on_its_own():
     lim = np.deg2rad(TH.alert_limit_deg)
-    assert _verdict(protection_rad_=lim)[0] == "ok"                      # at the limit: usable
-    for pl in (lim * 1.001, 2 * lim, np.inf, np.nan):                     # beyond it, or unknown
+    assert _verdict(protection_rad_=lim)[0] == "ok"  # at the limit: usable
+    for pl in (lim * 1.001, 2 * lim, np.inf, np.nan):  # beyond it, or unknown
         status, reason = _verdict(protection_rad_=pl)
         assert status == "lost", pl
         assert "alert limit" in reason and f"{TH.alert_limit_deg:g} deg" in reason
@@ -237,7 +252,7 @@ def test_verdict_sensor_disagreement_nan_or_beyond_allowed_is_lost():
     # at the allowed figure it passes; an unknown allowance (NaN) never does
     assert _verdict(sensors=[("Q1", 1e-3, 1e-3)])[0] == "ok"
     assert _verdict(sensors=[("Q1", 1e-4, np.nan)])[0] == "lost"
-    assert _verdict(sensors=[])[0] == "ok"                                  # one-sensor rigs: no test
+    assert _verdict(sensors=[])[0] == "ok"  # one-sensor rigs: no test
 
 
 def test_verdict_residual_limit_is_ratio_times_scatter_floored_and_capped():
@@ -269,7 +284,7 @@ def test_verdict_codes_motion_identity_in_order():
     assert st == "lost" and "rated speed" in why
     assert _verdict(motion_rad=0.01, motion_allowed_rad=0.01)[0] == "ok"
     assert _verdict(motion_rad=np.nan, motion_allowed_rad=0.01)[0] == "lost"
-    assert _verdict(motion_rad=5.0, motion_allowed_rad=np.nan)[0] == "ok"   # no allowance: no test
+    assert _verdict(motion_rad=5.0, motion_allowed_rad=np.nan)[0] == "ok"  # no allowance: no test
     assert _verdict(identity_known=False, identity_why="why not") == ("ambiguous", "why not")
     # the first failing test names the status: residuals before sensors before codes before motion
     st, why = _verdict(residual_px=5.0, sensors=[("Q1", 1.0, 1e-3)], codes="contradict")
@@ -290,12 +305,12 @@ def test_protection_level_bias_term_bounds_the_worst_bias_exactly():
         n = int(rng.integers(10, 200))
         J = rng.normal(0, 1, (n, 3)) * rng.uniform(0.2, 3.0, 3)
         U, S, Vt = np.linalg.svd(J, full_matrices=False)
-        e = U[:, -1] * TH.bias_px * np.sqrt(n)           # in J's range: the fit absorbs it fully
+        e = U[:, -1] * TH.bias_px * np.sqrt(n)  # in J's range: the fit absorbs it fully
         H = J.T @ J
         x = np.linalg.solve(H, J.T @ e)
         r = e - J @ x
         assert np.max(np.abs(r)) < 1e-12
-        expected = TH.bias_px * np.sqrt(n) / S[-1]       # independent: the smallest singular value
+        expected = TH.bias_px * np.sqrt(n) / S[-1]  # independent: the smallest singular value
         assert np.linalg.norm(x) == pytest.approx(expected, rel=1e-9)
         assert judge.protection_rad(H, r, TH) == pytest.approx(expected, rel=1e-6)
     # with noise, both terms add: k s sqrt(lam) + b sqrt(n lam), s over n - 3 dof
@@ -320,7 +335,7 @@ def test_protection_level_bias_term_bounds_the_worst_bias_exactly():
 
 def _scatter_case(seed=3, n_edges=40):
     rng = np.random.default_rng(seed)
-    sites = rng.integers(3, 7, n_edges)                      # 3 to 6 sites: some edges below min_sites
+    sites = rng.integers(3, 7, n_edges)  # 3 to 6 sites: some edges below min_sites
     group = np.repeat(np.arange(n_edges), sites)
     frac = np.concatenate([np.linspace(0.2, 0.8, k) for k in sites])
     r = rng.normal(0, 0.4, n_edges)[group] + rng.normal(0, 0.05, len(frac))
@@ -403,22 +418,22 @@ def test_sensor_disagreement_is_one_gauss_newton_step():
     J = rng.normal(size=(50, 3))
     H = J.T @ J
     g = rng.normal(size=3)
-    step = np.linalg.lstsq(J, J @ np.linalg.solve(H, g), rcond=None)[0]    # independent route to H^-1 g
+    step = np.linalg.lstsq(J, J @ np.linalg.solve(H, g), rcond=None)[0]  # independent route to H^-1 g
     assert judge.sensor_disagreement_rad(H, g) == pytest.approx(np.linalg.norm(step), rel=1e-10)
     assert judge.sensor_disagreement_rad(H, np.zeros(3)) == 0.0
-    assert judge.sensor_disagreement_rad(np.zeros((3, 3)), g) == np.inf              # singular
-    assert judge.sensor_disagreement_rad(H, np.array([np.nan, 0, 0])) == np.inf      # not finite
-    assert judge.sensor_disagreement_rad(H * 1e-300, g * 1e300) == np.inf            # overflow
+    assert judge.sensor_disagreement_rad(np.zeros((3, 3)), g) == np.inf  # singular
+    assert judge.sensor_disagreement_rad(H, np.array([np.nan, 0, 0])) == np.inf  # not finite
+    assert judge.sensor_disagreement_rad(H * 1e-300, g * 1e300) == np.inf  # overflow
 
 
 def test_code_verdict_margins_are_strict():
     m, per = TH.code_margin_chi2, TH.code_fit_per_line
-    assert judge.code_verdict(5.0, 80.0, 3, TH) == "confirm"             # three lines are enough
-    assert judge.code_verdict(5.0, 5.0 + m, 6, TH) == "inconclusive"      # exactly the margin: not beyond it
+    assert judge.code_verdict(5.0, 80.0, 3, TH) == "confirm"  # three lines are enough
+    assert judge.code_verdict(5.0, 5.0 + m, 6, TH) == "inconclusive"  # exactly the margin: not beyond it
     assert judge.code_verdict(5.0, 5.0 + m + 1e-9, 6, TH) == "confirm"
-    assert judge.code_verdict(5.0 + m, 5.0, 6, TH) == "inconclusive"      # exactly the margin: no contradiction
+    assert judge.code_verdict(5.0 + m, 5.0, 6, TH) == "inconclusive"  # exactly the margin: no contradiction
     assert judge.code_verdict(5.0 + m + 1e-9, 5.0, 6, TH) == "contradict"
-    assert judge.code_verdict(per * 6, per * 6 + m + 1, 6, TH) == "confirm"        # at the fit limit: still read
+    assert judge.code_verdict(per * 6, per * 6 + m + 1, 6, TH) == "confirm"  # at the fit limit: still read
     assert judge.code_verdict(per * 6 + 1e-9, per * 6 + m + 1, 6, TH) == "inconclusive"
     assert judge.code_verdict(np.nan, 5.0, 6, TH) == "inconclusive"
 
@@ -438,20 +453,32 @@ def test_motion_allowance_figures():
 def test_verdict_reasons_read_in_full():
     assert judge.verdict(**{k: v for k, v in GOOD.items() if k != "protection_rad_"}) == ("ok", "")  # default 0
     lim = TH.residual_floor_px
-    assert _verdict(residual_px=lim, scatter_px=1e-4)[0] == "ok"          # at the limit: not beyond it
+    assert _verdict(residual_px=lim, scatter_px=1e-4)[0] == "ok"  # at the limit: not beyond it
     assert _verdict(residual_px=0.2, scatter_px=0.05) == (
-        "lost", "residual 0.200 px exceeds 0.150 px (3 x the 0.050 px scatter the image shows along each line): "
-                "the grid model does not explain the image")
+        "lost",
+        "residual 0.200 px exceeds 0.150 px (3 x the 0.050 px scatter the image shows along each line): "
+        "the grid model does not explain the image",
+    )
     assert _verdict(residual_px=0.2, scatter_px=np.nan) == (
-        "lost", "residual 0.200 px exceeds 0.060 px (no grid edge had enough points to show the image's scatter): "
-                "the grid model does not explain the image")
+        "lost",
+        "residual 0.200 px exceeds 0.060 px (no grid edge had enough points to show the image's scatter): "
+        "the grid model does not explain the image",
+    )
     assert _verdict(codes="contradict") == (
-        "lost", "the line codes contradict the grid identity (another identity reads better)")
+        "lost",
+        "the line codes contradict the grid identity (another identity reads better)",
+    )
     assert _verdict(sensors=[("Q2", np.deg2rad(0.5), np.deg2rad(0.1))]) == (
-        "lost", "Q2's own fit is 0.500 deg from the joint fit (allowed 0.100 deg): the sensors disagree")
+        "lost",
+        "Q2's own fit is 0.500 deg from the joint fit (allowed 0.100 deg): the sensors disagree",
+    )
     assert _verdict(motion_rad=np.deg2rad(2.0), motion_allowed_rad=np.deg2rad(1.0)) == (
-        "lost", "moved 2.000 deg from the motion expected since the last ok frame, more than the rated speed and "
-                "acceleration allow (1.000 deg)")
+        "lost",
+        "moved 2.000 deg from the motion expected since the last ok frame, more than the rated speed and "
+        "acceleration allow (1.000 deg)",
+    )
     assert _verdict(protection_rad_=np.deg2rad(0.75)) == (
-        "lost", "protection level 0.750 deg exceeds the alert limit 0.5 deg: the geometry or the noise leaves the "
-                "pose too uncertain")
+        "lost",
+        "protection level 0.750 deg exceeds the alert limit 0.5 deg: the geometry or the noise leaves the "
+        "pose too uncertain",
+    )

@@ -20,7 +20,7 @@ WIN = Window(0, SIZE - 1, 0, SIZE - 1)
 
 def _line_image(centre_uv, normal, width_px, blur_px=0.0, blur="discrete", bg=0.83, ink=0.11):
     """Pixel-integrated image (fractions of full scale) of a straight box line."""
-    o = (np.arange(SIZE * SS) + 0.5) / SS - 0.5               # sample positions, pixel centres at integers
+    o = (np.arange(SIZE * SS) + 0.5) / SS - 0.5  # sample positions, pixel centres at integers
     u, v = np.meshgrid(o, o, indexing="xy")
     s = (u - centre_uv[0]) * normal[0] + (v - centre_uv[1]) * normal[1]
     # each sample antialiased over its own 1/SS along the normal (else the edge is quantised to 1/SS px)
@@ -38,8 +38,19 @@ def _line_image(centre_uv, normal, width_px, blur_px=0.0, blur="discrete", bg=0.
 def _points(uv, normal):
     n = len(uv)
     z = np.zeros(n)
-    return LinePoints(np.asarray(uv, float), np.zeros(n, int), np.zeros(n, int), np.zeros(n, int), z,
-                      np.tile(normal, (n, 1)), z.copy(), z + 0.8, z + 3.0, np.tile([0.0, 1.0, 0.0], (n, 1)), z + 0.1)
+    return LinePoints(
+        np.asarray(uv, float),
+        np.zeros(n, int),
+        np.zeros(n, int),
+        np.zeros(n, int),
+        z,
+        np.tile(normal, (n, 1)),
+        z.copy(),
+        z + 0.8,
+        z + 3.0,
+        np.tile([0.0, 1.0, 0.0], (n, 1)),
+        z + 0.1,
+    )
 
 
 # (not exactly 45 deg: there the reference's samples fall on common diagonals and its own edge is
@@ -54,10 +65,10 @@ def test_profile_fit_finds_the_centre_at_every_phase(angle_deg, blur_px, blur):
     for phase in np.linspace(-0.5, 0.5, 7, endpoint=False):
         c = np.array([16.0, 16.0]) + phase * n
         img = _line_image(c, n, 3.4, blur_px, blur)
-        start = c + 0.15 * n                                   # the centroid's guess, 0.15 px off
+        start = c + 0.15 * n  # the centroid's guess, 0.15 px off
         lp = refine_lines(img, WIN, _points([start], n), cam, rig.radius_mm, 3.2, blur_px, blur_model=blur)
         errs.append(float((lp.uv_px[0] - c) @ n))
-        assert lp.offset_px[0] == pytest.approx(errs[-1] - 0.15, abs=1e-9)   # offset moves with the centre
+        assert lp.offset_px[0] == pytest.approx(errs[-1] - 0.15, abs=1e-9)  # offset moves with the centre
     assert np.max(np.abs(errs)) < 2e-3, errs
 
 
@@ -93,8 +104,16 @@ def test_the_option_is_checked_and_off_by_default():
     with pytest.raises(ValueError, match="line_fit must be 'centroid' or 'profile', got 'gauss'"):
         RecoverConfig(line_fit="gauss")
     with pytest.raises(ValueError, match="blur_model"):
-        refine_lines(np.zeros((SIZE, SIZE), np.float32), WIN, _points([[16.0, 16.0]], np.array([1.0, 0.0])),
-                     preset("patent-dual").cameras[0], 50.0, 3.4, 0.7, blur_model="lens")
+        refine_lines(
+            np.zeros((SIZE, SIZE), np.float32),
+            WIN,
+            _points([[16.0, 16.0]], np.array([1.0, 0.0])),
+            preset("patent-dual").cameras[0],
+            50.0,
+            3.4,
+            0.7,
+            blur_model="lens",
+        )
 
 
 @pytest.mark.slow
@@ -105,8 +124,10 @@ def test_tracker_with_profile_fit_tracks_closer_with_either_solver():
 
     rig = lb.noisy_rig(preset("patent-dual"), 2.0, 0.7)
     for solver, factor in (("lsq", 0.7), ("patent", 0.7)):
-        r = {fit: lb.efficiency_case(rig, "quarter", 0.0, frames=8, solver=solver, line_fit=fit)
-             for fit in ("centroid", "profile")}
+        r = {
+            fit: lb.efficiency_case(rig, "quarter", 0.0, frames=8, solver=solver, line_fit=fit)
+            for fit in ("centroid", "profile")
+        }
         assert r["profile"]["ok"] == r["profile"]["frames"] == 9, solver
         assert r["profile"]["rms_deg"] < factor * r["centroid"]["rms_deg"], (solver, r)
 
@@ -123,8 +144,24 @@ def test_recover_line_fit_profile_on_the_demo_recording(tmp_path):
     rms = {}
     for fit in ("centroid", "profile"):
         out = tmp_path / f"{fit}.csv"
-        assert main(["recover", str(root), "--rig", "patent-dual", "--out", str(out), "--no-progress",
-                     "--init", "truth", "--line-fit", fit]) == 0
+        assert (
+            main(
+                [
+                    "recover",
+                    str(root),
+                    "--rig",
+                    "patent-dual",
+                    "--out",
+                    str(out),
+                    "--no-progress",
+                    "--init",
+                    "truth",
+                    "--line-fit",
+                    fit,
+                ]
+            )
+            == 0
+        )
         t = error_table(out, root / "truth.csv")
         assert (t["status"] == "ok").all()
         rms[fit] = float(np.sqrt(np.mean(t["err_deg"][:, 0] ** 2)))

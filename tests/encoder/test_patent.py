@@ -45,7 +45,7 @@ def test_closed_forms_recover_the_pose_from_exact_nodes_even_from_a_rough_predic
         sol = patent.solve(rig, cams, nodes, {}, R_pred, bias_px=0.06, k_sigma=5.0)
         assert sol.R_stator_from_rotor is not None, sol.reason
         err = (Rotation.from_matrix(sol.R_stator_from_rotor) * Rotation.from_matrix(R).inv()).magnitude()
-        assert err < 1e4 * ROUNDTRIP_RAD          # exact inputs: exact pose (closed forms, float64)
+        assert err < 1e4 * ROUNDTRIP_RAD  # exact inputs: exact pose (closed forms, float64)
         assert sol.spin_disagreement_rad < 1e4 * ROUNDTRIP_RAD
         assert np.isfinite(sol.protection_rad) and sol.protection_rad > 0
 
@@ -74,16 +74,21 @@ def test_the_patent_solver_tracks_table2_with_no_least_squares_step(no_least_squ
     traj = table2(("XYz",), frame_rate_hz=30.0)
     r = RigRenderer(rig)
     w0 = Rotation.from_matrix(traj.R_stator_from_rotor[1] @ traj.R_stator_from_rotor[0].T).as_rotvec() / (
-        traj.t_s[1] - traj.t_s[0])
-    trk = Tracker(rig, RecoverConfig(solver="patent", window="full"), init_R=traj.R_stator_from_rotor[0],
-                  init_w_rad_s=w0)
+        traj.t_s[1] - traj.t_s[0]
+    )
+    trk = Tracker(
+        rig, RecoverConfig(solver="patent", window="full"), init_R=traj.R_stator_from_rotor[0], init_w_rad_s=w0
+    )
     worst = 0.0
-    for i in range(0, min(len(traj), 90)):        # consecutive frames: 30 fps
+    for i in range(0, min(len(traj), 90)):  # consecutive frames: 30 fps
         frames = {k: (v, Window.full(192, 165)) for k, v in r.render(traj.R_stator_from_rotor[i], i).items()}
         est = trk.step(frames, traj.t_s[i])
         assert est.status == "ok" and est.solver == "patent", (i, est.reason)
-        err = np.rad2deg((Rotation.from_matrix(est.R_stator_from_rotor)
-                          * Rotation.from_matrix(traj.R_stator_from_rotor[i]).inv()).magnitude())
+        err = np.rad2deg(
+            (
+                Rotation.from_matrix(est.R_stator_from_rotor) * Rotation.from_matrix(traj.R_stator_from_rotor[i]).inv()
+            ).magnitude()
+        )
         assert err <= est.protection_deg
         worst = max(worst, err)
     assert worst < NOISE_FREE_MAX_DEG

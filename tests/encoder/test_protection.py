@@ -17,8 +17,14 @@ from gridvision.rig import load_rig, preset, rig_from_mapping, rig_to_toml
 from gridvision.rig.uncertainty import EXACT, WORKSHOP, UncertaintySpec
 from gridvision.tools import hostile
 
-ZERO = dict(principal_point_px=0.0, focal_length_rel=0.0, mount_rotation_deg=0.0, mount_offset_mm=0.0,
-            radius_mm=0.0, grid_line_mm=0.0)
+ZERO = dict(
+    principal_point_px=0.0,
+    focal_length_rel=0.0,
+    mount_rotation_deg=0.0,
+    mount_offset_mm=0.0,
+    radius_mm=0.0,
+    grid_line_mm=0.0,
+)
 
 
 def _frames(n=4, seed=2):
@@ -62,16 +68,19 @@ def test_covariance_round_trips_and_replaces_the_scalar_sigmas(tmp_path):
     assert cov[i, 9] == 0.0 and np.all(stator == 0.0)
 
 
-@pytest.mark.parametrize("table, words", [
-    ("parameters = ['Q1.cx']\ncovariance = [[1.0, 0.0]]", "1 x 1"),
-    ("parameters = ['Q1.cz']\ncovariance = [[1.0]]", "SENSOR.PARAM"),
-    ("parameters = ['Q9.cx']\ncovariance = [[1.0]]", "names no sensor"),
-    ("parameters = ['Q1.cx', 'Q1.cy']\ncovariance = [[1.0, 0.0], [2.0, 1.0]]", "not symmetric"),
-    ("parameters = ['Q1.cx', 'Q1.cy']\ncovariance = [[1.0, 2.0], [2.0, 1.0]]", "positive semi-definite"),
-    ("exact = true\nparameters = ['Q1.cx']\ncovariance = [[1.0]]", "contradicts"),
-    ("principal_point_px = -1.0", "out of range"),
-    ("exact = 1", "true or false"),
-])
+@pytest.mark.parametrize(
+    "table, words",
+    [
+        ("parameters = ['Q1.cx']\ncovariance = [[1.0, 0.0]]", "1 x 1"),
+        ("parameters = ['Q1.cz']\ncovariance = [[1.0]]", "SENSOR.PARAM"),
+        ("parameters = ['Q9.cx']\ncovariance = [[1.0]]", "names no sensor"),
+        ("parameters = ['Q1.cx', 'Q1.cy']\ncovariance = [[1.0, 0.0], [2.0, 1.0]]", "not symmetric"),
+        ("parameters = ['Q1.cx', 'Q1.cy']\ncovariance = [[1.0, 2.0], [2.0, 1.0]]", "positive semi-definite"),
+        ("exact = true\nparameters = ['Q1.cx']\ncovariance = [[1.0]]", "contradicts"),
+        ("principal_point_px = -1.0", "out of range"),
+        ("exact = 1", "true or false"),
+    ],
+)
 def test_bad_uncertainty_tables_are_refused_naming_the_file(tmp_path, table, words):
     p = tmp_path / "bad.toml"
     p.write_text(f"[[sensor]]\nname = 'Q1'\n\n[uncertainty]\n{table}\n")
@@ -102,12 +111,13 @@ def test_pose_sensitivity_matches_a_refit_through_the_changed_camera():
     dual, traj, frames = _frames(1)
     tr = Tracker(dual, RecoverConfig(window="full"), init_R=traj.R_stator_from_rotor[0])
     from gridvision.rig.window import Window
+
     fs = {c.name: (frames[0][c.name], Window.full(c.width_px, c.height_px)) for c in dual.cameras}
     cand = tr._solve_lsq(fs, traj.R_stator_from_rotor[0], {n: 3.0 for n in fs}, tracking=False)
     assert cand.solved
     R, lines = cand.est.R_stator_from_rotor, cand.lines
     inl = np.ones(sum(len(lp) for _, lp in lines.values()), bool)
-    base = _perturbed_refit(dual, lines, R, inl, dual)      # the same solver without the Huber cut
+    base = _perturbed_refit(dual, lines, R, inl, dual)  # the same solver without the Huber cut
     model = RigModel(dataclasses.replace(dual, uncertainty=WORKSHOP))
     M = model.sensitivity(base, lines, inl)
     s1 = dual.sensors[0]
@@ -129,8 +139,11 @@ def test_pose_sensitivity_matches_a_refit_through_the_changed_camera():
     # the sphere radius (column n_s * 15: a bigger ball, the cameras where they were, so their
     # working distance shrinks)
     n0 = len(dual.sensors) * 15
-    bigger = dataclasses.replace(dual, radius_mm=dual.radius_mm + 0.5, sensors=tuple(
-        dataclasses.replace(s, working_distance_mm=s.working_distance_mm - 0.5) for s in dual.sensors))
+    bigger = dataclasses.replace(
+        dual,
+        radius_mm=dual.radius_mm + 0.5,
+        sensors=tuple(dataclasses.replace(s, working_distance_mm=s.working_distance_mm - 0.5) for s in dual.sensors),
+    )
     w_true = log_so3(base.T @ _perturbed_refit(dual, lines, base, inl, bigger))
     assert np.linalg.norm(M[:, n0] * 0.5 - w_true) < 0.05 * np.linalg.norm(w_true) + 1e-8, (M[:, n0] * 0.5, w_true)
     # one printed line 0.05 mm off towards larger alpha: its points' images move there
@@ -144,7 +157,7 @@ def test_pose_sensitivity_matches_a_refit_through_the_changed_camera():
     moved = {}
     for name, (cam, lp) in lines.items():
         sel = (lp.family == 0) & (lp.index == k0)
-        d = cam.intersect_sphere(lp.uv_px[sel])[0] @ base                 # rotor frame, mm
+        d = cam.intersect_sphere(lp.uv_px[sel])[0] @ base  # rotor frame, mm
         a = np.arctan2(np.hypot(d[:, 1], d[:, 2]), d[:, 0]) + e_mm / dual.radius_mm
         b = np.arctan2(d[:, 2], d[:, 1])
         d2 = dual.radius_mm * np.stack([np.cos(a), np.sin(a) * np.cos(b), np.sin(a) * np.sin(b)], -1)
@@ -174,15 +187,20 @@ def _run(rig_true, traj, frames, rig_file, th):
     for i, fr in enumerate(frames):
         fs = {c.name: (fr[c.name], Window.full(c.width_px, c.height_px)) for c in rig_file.cameras}
         est = tr.step(fs, float(traj.t_s[i]))
-        err = float("nan") if est.R_stator_from_rotor is None else float(
-            rotation_errors_deg(est.R_stator_from_rotor[None], traj.R_stator_from_rotor[i][None])[0, 0])
+        err = (
+            float("nan")
+            if est.R_stator_from_rotor is None
+            else float(rotation_errors_deg(est.R_stator_from_rotor[None], traj.R_stator_from_rotor[i][None])[0, 0])
+        )
         out.append((est.status, err, est.protection_deg, est.reason))
     return out
 
 
 def _shifted(rig, du, dv, unc):
-    ss = tuple(dataclasses.replace(s, principal_point_px=((s.width_px - 1) / 2 + du, (s.height_px - 1) / 2 + dv))
-               for s in rig.sensors)
+    ss = tuple(
+        dataclasses.replace(s, principal_point_px=((s.width_px - 1) / 2 + du, (s.height_px - 1) / 2 + dv))
+        for s in rig.sensors
+    )
     return dataclasses.replace(rig, sensors=ss, uncertainty=unc)
 
 
@@ -199,21 +217,34 @@ def test_principal_points_off_by_2_1_px_breach_only_an_exact_rig():
     breaches = [r for r in exact if r[0] == "ok" and not r[1] <= r[2]]
     assert len(breaches) >= 4 and all(0.3 < r[1] < 0.45 for r in breaches)
     pp2 = UncertaintySpec(**{**ZERO, "principal_point_px": 2.0})
-    declared = _run(dual, traj, frames, _shifted(dual, 2.0, 1.0, pp2),
-                    th)
+    declared = _run(dual, traj, frames, _shifted(dual, 2.0, 1.0, pp2), th)
     assert not [r for r in declared if r[0] == "ok" and not r[1] <= r[2]]
     assert all(r[0] != "ok" for r in declared) and "calibrate" in declared[-1][3]
     # (1, 0.5) px off, stated to 0.5 px: the default thresholds keep the frames ok, within their bound
-    half = _run(dual, traj, frames, _shifted(dual, 1.0, 0.5, UncertaintySpec(**{**ZERO, "principal_point_px": 0.5})),
-                judge.Thresholds())
+    half = _run(
+        dual,
+        traj,
+        frames,
+        _shifted(dual, 1.0, 0.5, UncertaintySpec(**{**ZERO, "principal_point_px": 0.5})),
+        judge.Thresholds(),
+    )
     oks = [r for r in half if r[0] == "ok"]
     assert len(oks) >= 4 and all(r[1] <= r[2] for r in oks) and all(r[1] > 0.15 for r in oks)
 
 
 def test_verdict_names_calibration_when_the_rig_term_dominates():
     th = judge.Thresholds()
-    kw = dict(residual_px=0.01, scatter_px=0.01, sensors=[], codes="n/a", motion_rad=float("nan"),
-              motion_allowed_rad=float("nan"), identity_known=True, identity_why="", th=th)
+    kw = dict(
+        residual_px=0.01,
+        scatter_px=0.01,
+        sensors=[],
+        codes="n/a",
+        motion_rad=float("nan"),
+        motion_allowed_rad=float("nan"),
+        identity_known=True,
+        identity_why="",
+        th=th,
+    )
     s, why = judge.verdict(**kw, protection_rad_=math.radians(0.9), rig_rad_=math.radians(0.8))
     assert s == "lost" and "calibrate" in why and "0.800 deg" in why
     s, why = judge.verdict(**kw, protection_rad_=math.radians(0.9), rig_rad_=math.radians(0.1))
@@ -251,7 +282,8 @@ def test_calibrated_rig_carries_its_posterior_and_it_bounds_the_poses():
     # the calibration tests' synthetic rig and association (tests/calibrate/test_calibrate.py),
     # loaded by path: pytest puts that folder on sys.path only when it collects it first
     spec = importlib.util.spec_from_file_location(
-        "_calibration_tests", Path(__file__).resolve().parents[1] / "calibrate" / "test_calibrate.py")
+        "_calibration_tests", Path(__file__).resolve().parents[1] / "calibrate" / "test_calibrate.py"
+    )
     tc = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tc)
     NOMINAL, TRUE, _poses, synthetic_association = tc.NOMINAL, tc.TRUE, tc._poses, tc.synthetic_association
@@ -279,11 +311,13 @@ def test_calibrated_rig_carries_its_posterior_and_it_bounds_the_poses():
             lines[cam.spec.name] = (cam, lp)
         n = sum(len(lp) for _, lp in lines.values())
         d = np.concatenate([cam.intersect_sphere(lp.uv_px)[0] for cam, lp in lines.values()]) / cal.radius_mm
-        obs = solvers.LineObservations(d, np.concatenate([lp.family for _, lp in lines.values()]),
-                                       np.concatenate([lp.index for _, lp in lines.values()]),
-                                       np.concatenate([lp.mm_per_px for _, lp in lines.values()]),
-                                       np.concatenate([np.full(len(lp), s)
-                                                       for s, (_, lp) in enumerate(lines.values())]))
+        obs = solvers.LineObservations(
+            d,
+            np.concatenate([lp.family for _, lp in lines.values()]),
+            np.concatenate([lp.index for _, lp in lines.values()]),
+            np.concatenate([lp.mm_per_px for _, lp in lines.values()]),
+            np.concatenate([np.full(len(lp), s) for s, (_, lp) in enumerate(lines.values())]),
+        )
         Rf = solvers.fit_rotation(R[f], obs, cal.grid, cal.radius_mm).R_stator_from_rotor
         errs.append(math.degrees(angle_between_rotations(Rf, R[f])))
         terms.append(math.degrees(model.term_rad(Rf, lines, np.ones(n, bool), 5.0)))
@@ -307,7 +341,7 @@ def test_a_renders_rig_toml_from_before_the_table_is_exact(tmp_path):
     assert load_rig(tmp_path / "rig.toml").uncertainty == WORKSHOP
     (tmp_path / "dataset.json").write_text('{"format": "gridvision-dataset/1"}')
     assert load_rig(tmp_path / "rig.toml").uncertainty == EXACT
-    (tmp_path / "mine.toml").write_text(text)                 # another name: hand-written
+    (tmp_path / "mine.toml").write_text(text)  # another name: hand-written
     assert load_rig(tmp_path / "mine.toml").uncertainty == WORKSHOP
     (tmp_path / "rig.toml").write_text(text + "\n[uncertainty]\nprincipal_point_px = 1.0\n")
     assert load_rig(tmp_path / "rig.toml").uncertainty.principal_point_px == 1.0

@@ -18,11 +18,11 @@ def test_a_code_too_large_to_build_per_frame_is_refused_with_its_figure(tmp_path
         load_rig(p)
     msg = str(e.value)
     # independent figures: 8^8 words, 3.3 us and 16 bytes each (measured at B(8, 6))
-    assert str(p) in msg and f"{8 ** 8} words" in msg and "55.4 s" in msg and "268 MB" in msg
-    assert "window = 3 with 8 levels" in msg            # 8^3 = 512 >= 72 beta lines
+    assert str(p) in msg and f"{8**8} words" in msg and "55.4 s" in msg and "268 MB" in msg
+    assert "window = 3 with 8 levels" in msg  # 8^3 = 512 >= 72 beta lines
     # 8^4 = 4096 words is within the limit; 8^5 is not
     p.write_text('[grid.coding]\nkind = "grey"\nlevels = 8\nwindow = 4\n\n[[sensor]]\nname = "Q1"\n')
-    assert load_rig(p).grid.coding.window == 4 and 8 ** 4 <= MAX_CODE_WORDS < 8 ** 5
+    assert load_rig(p).grid.coding.window == 4 and 8**4 <= MAX_CODE_WORDS < 8**5
     p.write_text('[grid.coding]\nkind = "coarse_fine"\nlevels = 8\nwindow = 8\n\n[[sensor]]\nname = "Q1"\n')
     assert load_rig(p).grid.coding.kind == "coarse_fine"  # builds no de Bruijn code
 
@@ -73,5 +73,5 @@ def test_a_frame_number_missing_from_every_folder_is_its_own_row(tmp_path):
     src = fs.sources
     assert _numbering_gaps({0, 2, 4, 6}, src, 0) == set()
     assert _numbering_gaps({0, 1, 50}, src, 0) == set()
-    assert _numbering_gaps({0, 1, 3}, src, 4) == set()          # dataset.json says how many
+    assert _numbering_gaps({0, 1, 3}, src, 4) == set()  # dataset.json says how many
     assert _numbering_gaps({0, 1, 3, 4}, src, 0) == {2}

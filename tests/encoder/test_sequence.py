@@ -29,13 +29,15 @@ class FakeTracker:
 def test_every_tracker_gets_every_frame_and_unreadable_frames_are_bad_images():
     img = np.zeros((165, 192), np.uint8)
     w = Window.full(192, 165)
-    frames = [Frame(0, 0.0, {"Q1": (img, w), "Q2": (img, w)}),
-              Frame(1, 0.1, {}, ("Q1/000001.png: frame file missing", "Q2/000001.png: not a readable image")),
-              Frame(2, 0.2, {"Q2": (img, w)}, ("Q1/000002.png: frame file missing",))]
+    frames = [
+        Frame(0, 0.0, {"Q1": (img, w), "Q2": (img, w)}),
+        Frame(1, 0.1, {}, ("Q1/000001.png: frame file missing", "Q2/000001.png: not a readable image")),
+        Frame(2, 0.2, {"Q2": (img, w)}, ("Q1/000002.png: frame file missing",)),
+    ]
     a, b = FakeTracker(), FakeTracker()
     steps = list(drive(frames, {"a": a, "b": b}))
     assert [s.frame.index for s in steps] == [0, 1, 2]
-    assert a.calls == b.calls == [(["Q1", "Q2"], 0.0), (["Q2"], 0.2)]      # frame 1 never reaches them
+    assert a.calls == b.calls == [(["Q1", "Q2"], 0.0), (["Q2"], 0.2)]  # frame 1 never reaches them
     bad = steps[1].estimates["a"]
     assert bad.status == "bad-image" and "frame file missing" in bad.reason and "not a readable" in bad.reason
     assert steps[2].estimates["b"].reason == "Q1/000002.png: frame file missing; call 2"

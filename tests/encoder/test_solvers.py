@@ -1,4 +1,5 @@
 """Solvers against forward models: Wahba, the line-point fit, the patent's closed forms."""
+
 import dataclasses
 
 import numpy as np
@@ -53,8 +54,9 @@ def test_fit_rotation_rejects_outliers_and_reports_covariance():
     # noise of 0.05 px (0.005 mm at 0.1 mm/px) on the directions, and 10 gross outliers
     d = obs.d_stator + rng.normal(scale=0.005 / 50 / np.sqrt(2), size=obs.d_stator.shape)
     d[:10] = cv.direction_from_rotor_alpha_beta(np.full(10, 1.6), np.full(10, 0.01)) @ R.T
-    obs = solvers.LineObservations(d / np.linalg.norm(d, axis=1, keepdims=True), obs.family,
-                                   obs.index, obs.mm_per_px, obs.sensor)
+    obs = solvers.LineObservations(
+        d / np.linalg.norm(d, axis=1, keepdims=True), obs.family, obs.index, obs.mm_per_px, obs.sensor
+    )
     fit = solvers.fit_rotation(R, obs, g, 50.0)
     assert fit.inlier[:10].sum() <= 2 and fit.inlier[10:].mean() > 0.98
     err = cv.angle_between_rotations(fit.R_stator_from_rotor, R)
@@ -69,7 +71,7 @@ def test_patent_shaft_dual_forward_inverse(A_Q_deg):
     q2 = np.array([np.cos(A2), 0.0, np.sin(A2)])
     for R in random_cone(50, 40, seed=6).R_stator_from_rotor:
         u = R[:, 0]
-        a1, a2 = np.arccos(q1 @ u), np.arccos(q2 @ u)      # eq. 20-21 forward
+        a1, a2 = np.arccos(q1 @ u), np.arccos(q2 @ u)  # eq. 20-21 forward
         got, n_feas = solvers.patent_shaft_dual(a1, a2, A1, A2, np.deg2rad(45))
         assert n_feas >= 1 and np.allclose(got, u, atol=1e-9)
 
@@ -114,8 +116,9 @@ def test_patent_centre_angles_and_spin_forward_inverse():
         # beta_Q from the node angles (eq. 14-19), the spin from that beta_Q (eq. 8): no truth
         # but the measured angles goes in
         q2 = np.array([0.0, 0.0, 1.0])
-        u_got, _ = solvers.patent_shaft_dual(np.arccos(q @ R[:, 0]), np.arccos(q2 @ R[:, 0]), np.pi / 2, np.pi / 2,
-                                             np.deg2rad(45))
+        u_got, _ = solvers.patent_shaft_dual(
+            np.arccos(q @ R[:, 0]), np.arccos(q2 @ R[:, 0]), np.pi / 2, np.pi / 2, np.deg2rad(45)
+        )
         spin_got = solvers.patent_spin(u_got, q, b_got)
         assert cv.angle_between_rotations(solvers.patent_rotation(u_got, spin_got), R) < 1e-9
     assert g.n_beta_lines == 72
@@ -124,9 +127,9 @@ def test_patent_centre_angles_and_spin_forward_inverse():
 def test_patent_shaft_single_forward_inverse():
     for R in random_cone(30, 40, seed=9).R_stator_from_rotor:
         u = R[:, 0]
-        A_e = np.deg2rad([80.0, 97.0])                      # two points on the XY-plane
+        A_e = np.deg2rad([80.0, 97.0])  # two points on the XY-plane
         e = np.stack([np.cos(A_e), np.sin(A_e), np.zeros(2)], 1)
-        alpha_e = np.arccos(e @ u)                          # eq. 3a forward
+        alpha_e = np.arccos(e @ u)  # eq. 3a forward
         got = solvers.patent_shaft_single(A_e[0], A_e[1], alpha_e[0], alpha_e[1], np.sign(u[2]) or 1.0)
         assert np.allclose(got, u, atol=1e-9)
 
@@ -161,7 +164,7 @@ def _off_line(R, grid, rng, n=120, radius=50.0, e_mm=0.3):
     fam = rng.integers(0, 2, n)
     k = rng.integers(12, 20, n)
     j = rng.integers(0, int(round(360 / grid.d_beta_deg)), n)
-    e = rng.uniform(-e_mm, e_mm, n)                                 # mm along the surface
+    e = rng.uniform(-e_mm, e_mm, n)  # mm along the surface
     mmpp = rng.uniform(0.05, 0.2, n)
     a_free = rng.uniform(12, 20, n) * da
     a = np.where(fam == 0, k * da + e / radius, a_free)
@@ -173,14 +176,16 @@ def _off_line(R, grid, rng, n=120, radius=50.0, e_mm=0.3):
 
 def test_residuals_are_the_surface_distance_off_the_line_in_pixels():
     rng = np.random.default_rng(21)
-    g = GridSpec(d_alpha_deg=4.0, d_beta_deg=6.0)                  # unequal: alpha and beta cannot swap
+    g = GridSpec(d_alpha_deg=4.0, d_beta_deg=6.0)  # unequal: alpha and beta cannot swap
     R = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
     for radius in (50.0, 30.0):
         obs, want = _off_line(R, g, rng, radius=radius)
         np.testing.assert_allclose(solvers.residuals_px(R, obs, g, radius), want, atol=1e-9)
     # under another rotation the same points are off by much more
-    assert np.abs(solvers.residuals_px(Rotation.from_rotvec([0.3, -0.2, 0.51]).as_matrix(), obs, g, radius)
-                  - want).max() > 0.1
+    assert (
+        np.abs(solvers.residuals_px(Rotation.from_rotvec([0.3, -0.2, 0.51]).as_matrix(), obs, g, radius) - want).max()
+        > 0.1
+    )
 
 
 def test_normal_equations_are_the_weighted_gauss_newton_sums():
@@ -194,9 +199,17 @@ def test_normal_equations_are_the_weighted_gauss_newton_sums():
     radius = 50.0
     r_ref = solvers.residuals_px(R, obs, g_, radius)
     h = 1e-6
-    J = np.stack([(solvers.residuals_px(R @ cv.matrix_from_rotvec(h * np.eye(3)[p]), obs, g_, radius)
-                   - solvers.residuals_px(R @ cv.matrix_from_rotvec(-h * np.eye(3)[p]), obs, g_, radius)) / (2 * h)
-                  for p in range(3)], axis=1)
+    J = np.stack(
+        [
+            (
+                solvers.residuals_px(R @ cv.matrix_from_rotvec(h * np.eye(3)[p]), obs, g_, radius)
+                - solvers.residuals_px(R @ cv.matrix_from_rotvec(-h * np.eye(3)[p]), obs, g_, radius)
+            )
+            / (2 * h)
+            for p in range(3)
+        ],
+        axis=1,
+    )
     inl = rng.random(len(obs)) > 0.2
     for huber in (1e9, 0.01):
         r, H, gv = solvers.normal_equations(R, obs, g_, radius, huber, inl)
@@ -204,9 +217,11 @@ def test_normal_equations_are_the_weighted_gauss_newton_sums():
         np.testing.assert_allclose(r, r_ref, atol=1e-12)
         np.testing.assert_allclose(H, J.T @ (w[:, None] * J), rtol=1e-4)
         np.testing.assert_allclose(gv, J.T @ (w * r_ref), rtol=1e-4, atol=1e-6 * np.abs(gv).max())
-    assert np.abs(r_ref).max() > 0.01                              # huber 0.01 px weighs some down
-    assert not np.allclose(solvers.normal_equations(R, obs, g_, radius, 0.01, inl)[1],
-                           solvers.normal_equations(R, obs, g_, radius, 0.01, np.ones(len(obs), bool))[1])
+    assert np.abs(r_ref).max() > 0.01  # huber 0.01 px weighs some down
+    assert not np.allclose(
+        solvers.normal_equations(R, obs, g_, radius, 0.01, inl)[1],
+        solvers.normal_equations(R, obs, g_, radius, 0.01, np.ones(len(obs), bool))[1],
+    )
 
 
 def test_fit_result_fields_and_defaults():
@@ -219,16 +234,18 @@ def test_fit_result_fields_and_defaults():
     off = np.zeros(len(d))
     off[10:30], off[30:40] = 1.0, 3.0
     bump = cv.matrix_from_rotvec(np.array([0.0, 0.0, 0.0]))
-    obs = solvers.LineObservations(d / np.linalg.norm(d, axis=1, keepdims=True), obs.family, obs.index,
-                                   obs.mm_per_px, obs.sensor)
+    obs = solvers.LineObservations(
+        d / np.linalg.norm(d, axis=1, keepdims=True), obs.family, obs.index, obs.mm_per_px, obs.sensor
+    )
     # push the chosen points off their lines along the surface: re-derive them from (alpha, beta)
     p = obs.d_stator @ R
     a, b = np.arccos(np.clip(p[:, 0], -1, 1)), np.arctan2(p[:, 2], p[:, 1])
     mm = off * obs.mm_per_px
     a = np.where(obs.family == 0, a + mm / 50.0, a)
     b = np.where(obs.family == 1, b + mm / (50.0 * np.sin(a)), b)
-    obs = solvers.LineObservations(cv.direction_from_rotor_alpha_beta(a, b) @ R.T @ bump, obs.family, obs.index,
-                                   obs.mm_per_px, obs.sensor)
+    obs = solvers.LineObservations(
+        cv.direction_from_rotor_alpha_beta(a, b) @ R.T @ bump, obs.family, obs.index, obs.mm_per_px, obs.sensor
+    )
     R0 = cv.matrix_from_rotvec(np.deg2rad([0.4, -0.3, 0.2])) @ R
     fit = solvers.fit_rotation(R0, obs, g, 50.0)
     same = solvers.fit_rotation(R0, obs, g, 50.0, iterations=8, huber_px=0.5, outlier_px=2.5)

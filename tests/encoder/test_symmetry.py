@@ -38,7 +38,7 @@ def test_error_modulo_the_set_round_trips():
     """A pose turned by a member of the set is 0 deg off modulo it, and as far off as the turn
     (independent computation: scipy's angle) without it."""
     R = _R()
-    spin = Rotation.from_rotvec([math.radians(15.0), 0, 0]).as_matrix()          # 3 spin cells
+    spin = Rotation.from_rotvec([math.radians(15.0), 0, 0]).as_matrix()  # 3 spin cells
     truth = R @ spin
     assert error_modulo_deg(R, truth, "spin:5", RIG.grid, Q) == pytest.approx(0.0, abs=1e-6)
     assert error_modulo_deg(R, truth, "", RIG.grid, Q) == pytest.approx(15.0, abs=1e-9)

@@ -27,8 +27,9 @@ from tolerances import (
 
 
 def noisy(rig, sigma=2.0, blur=0.7, seed=1):
-    return dataclasses.replace(rig, noise=NoiseSpec(read_noise_dn=sigma, seed=seed),
-                               blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur))
+    return dataclasses.replace(
+        rig, noise=NoiseSpec(read_noise_dn=sigma, seed=seed), blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur)
+    )
 
 
 def rated(rig, speed_deg_s=100.0, accel_deg_s2=400.0):
@@ -48,13 +49,20 @@ def track(rig, traj, config=None, init=True, every=1):
     from gridvision.render.frames import rendered
 
     # a start from the truth knows its state: pose and angular velocity
-    trk = Tracker(rig, config, init_R=traj.R_stator_from_rotor[0] if init else None,
-                  init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s) if init else None)
+    trk = Tracker(
+        rig,
+        config,
+        init_R=traj.R_stator_from_rotor[0] if init else None,
+        init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s) if init else None,
+    )
     out = []
     for step in drive(rendered(rig, traj, frames=range(0, len(traj), every)), {"t": trk}):
         est, R_true = step.estimates["t"], traj.R_stator_from_rotor[step.frame.index]
-        err = (np.rad2deg((Rotation.from_matrix(est.R_stator_from_rotor) * Rotation.from_matrix(R_true).inv())
-                          .magnitude()) if est.R_stator_from_rotor is not None else np.nan)
+        err = (
+            np.rad2deg((Rotation.from_matrix(est.R_stator_from_rotor) * Rotation.from_matrix(R_true).inv()).magnitude())
+            if est.R_stator_from_rotor is not None
+            else np.nan
+        )
         out.append((est, err))
     return out
 
@@ -98,8 +106,9 @@ def test_a_distorted_mis_mounted_rig_tracks_with_its_own_model_and_never_ok_with
     for step in drive(rendered(true, traj, frames=range(0, len(traj), 6)), {"t": trk}):
         est = step.estimates["t"]
         if est.status == "ok":
-            err = np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor,
-                                                        traj.R_stator_from_rotor[step.frame.index]))
+            err = np.rad2deg(
+                cv.angle_between_rotations(est.R_stator_from_rotor, traj.R_stator_from_rotor[step.frame.index])
+            )
             assert err <= est.protection_deg
 
 
@@ -146,8 +155,10 @@ def test_plain_grid_acquisition_is_ambiguous_in_spin_only():
         # the shaft is absolute; the spin is right modulo d_beta
         shaft = np.arccos(np.clip(est.R_stator_from_rotor[:, 0] @ R[:, 0], -1, 1))
         assert np.rad2deg(shaft) < FULL_FRAME_ACQUISITION_DEG
-        best = min(cv.angle_between_rotations(est.R_stator_from_rotor @ cv.matrix_from_rotvec([m * sym, 0, 0]), R)
-                   for m in range(72))
+        best = min(
+            cv.angle_between_rotations(est.R_stator_from_rotor @ cv.matrix_from_rotvec([m * sym, 0, 0]), R)
+            for m in range(72)
+        )
         assert np.rad2deg(best) < FULL_FRAME_ACQUISITION_DEG
 
 
@@ -184,8 +195,11 @@ def test_a_jump_beyond_the_search_radius_never_reports_a_wrong_ok():
         trk = Tracker(rig, init_R=R0)
         trk.step({k: (v, full[k]) for k, v in r.render(R0).items()}, 0.0)
         est = trk.step({k: (v, full[k]) for k, v in r.render(R1).items()}, dt)
-        err = (np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, R1))
-               if est.R_stator_from_rotor is not None else np.inf)
+        err = (
+            np.rad2deg(cv.angle_between_rotations(est.R_stator_from_rotor, R1))
+            if est.R_stator_from_rotor is not None
+            else np.inf
+        )
         return est, err
 
     # the control: 0.5 deg in 1/480 s (240 deg/s, under the rated 360) is within r_m and is
@@ -225,10 +239,15 @@ def test_rated_speed_tracking_never_loses_lock():
 @pytest.mark.slow
 def test_occlusion_highlight_and_print_defects():
     base = preset("patent-dual")
-    rig = noisy(dataclasses.replace(
-        base, illumination=IlluminationSpec(spot_amplitude=0.8, spot_center_px=(110.0, 70.0), spot_sigma_px=6.0,
-                                            vignetting=0.3),
-        grid=dataclasses.replace(base.grid, defect_count=3000, defect_radius_mm=0.4)))
+    rig = noisy(
+        dataclasses.replace(
+            base,
+            illumination=IlluminationSpec(
+                spot_amplitude=0.8, spot_center_px=(110.0, 70.0), spot_sigma_px=6.0, vignetting=0.3
+            ),
+            grid=dataclasses.replace(base.grid, defect_count=3000, defect_radius_mm=0.4),
+        )
+    )
     res = track(rated(rig), table2(("XY",), frame_rate_hz=30.0))
     errs = np.array([err for e, err in res if e.status == "ok"])
     assert len(errs) == len(res) and errs.max() < NOISY_MAX_DEG

@@ -21,15 +21,16 @@ def test_filter_removes_drift_with_perfect_absolute_updates():
     idx = np.minimum(np.searchsorted(tr.t_s, res.t_s), len(tr) - 1)
     R_true = tr.R_stator_from_rotor[idx]
     alone = rotation_errors_deg(res.R_stator_from_rotor(), R_true)[:, 0]
-    ia = np.arange(0, len(tr), 30)                         # absolute at 50 Hz, exact
+    ia = np.arange(0, len(tr), 30)  # absolute at 50 Hz, exact
     R_abs = tr.R_stator_from_rotor[ia].copy()
-    R_abs[5::7] = np.nan                                   # some absolute frames not ok
-    fused = rotation_errors_deg(fusion.complementary_filter(res.t_s, res.R_stator_from_rotor(), tr.t_s[ia], R_abs),
-                                R_true)[:, 0]
-    assert alone[-1] > 5.0                                 # missed counts drift
+    R_abs[5::7] = np.nan  # some absolute frames not ok
+    fused = rotation_errors_deg(
+        fusion.complementary_filter(res.t_s, res.R_stator_from_rotor(), tr.t_s[ia], R_abs), R_true
+    )[:, 0]
+    assert alone[-1] > 5.0  # missed counts drift
     # bounded: what the spin channel drifts between two absolute updates (missed counts of
     # 0.5 count a cycle are ~12 deg/s there: d_phi_z divides by R sin(theta) cos(gamma))
-    assert fused[len(fused) // 2:].max() < FUSED_MAX_DEG and np.sqrt(np.mean(fused**2)) < FUSED_RMS_DEG
+    assert fused[len(fused) // 2 :].max() < FUSED_MAX_DEG and np.sqrt(np.mean(fused**2)) < FUSED_RMS_DEG
 
 
 def test_filter_propagates_incremental_motion_between_updates():
@@ -78,8 +79,10 @@ def test_incremental_cli(tmp_path, capsys):
     out = tmp_path / "inc"
     assert main(["incremental", "simulate", "--trajectory", "demo", "--out", str(out)]) == 0
     assert (out / "counts.csv").read_text().startswith("t_s,x1,y1,x2,y2")
-    assert main(["incremental", "recover", str(out / "counts.csv"), "--out", str(tmp_path / "p.csv"),
-                 "--mode", "so3"]) == 0
+    assert (
+        main(["incremental", "recover", str(out / "counts.csv"), "--out", str(tmp_path / "p.csv"), "--mode", "so3"])
+        == 0
+    )
     rows = (tmp_path / "p.csv").read_text().splitlines()
     assert rows[0].startswith("frame,t_s,qw") and len(rows) > 100
     (tmp_path / "bad.csv").write_text("t_s,x1\n0,1\n")

@@ -56,7 +56,7 @@ def test_forward_matches_cross_product():
         x2 = np.array([np.cos(th), 0, np.sin(th)])
         expect = [v1[0], v1[1], v2[1]]
         assert np.allclose(inc.forward([wX, wY, wz], g, a, th, R), expect)
-        assert np.isclose(v2 @ x2, v1[0])       # v_x2 repeats v_x1
+        assert np.isclose(v2 @ x2, v1[0])  # v_x2 repeats v_x1
 
 
 def test_singular_case_and_near_90():
@@ -109,7 +109,7 @@ def test_image_correlation_counts_match_the_kinematic_model():
     assert frames.shape[1:] == (2, 16, 16)
     ci = ms.counts_from_images(spec, m, frames, tr.t_s)
     ck = inc.simulate_counts(spec, tr.R_stator_from_rotor, tr.t_s)
-    assert np.abs(ci.counts - ck.counts).max() <= 1                     # per frame
+    assert np.abs(ci.counts - ck.counts).max() <= 1  # per frame
     assert np.abs(np.cumsum(ci.counts, 0) - np.cumsum(ck.counts, 0)).max() <= 3
 
 
@@ -127,7 +127,7 @@ def test_counts_csv_is_read_by_header_names(tmp_path):
     assert np.allclose(back.t_s, cm.t_s, rtol=1e-8) and np.array_equal(back.counts, cm.counts)
     # the same columns in another order (read by position this was a 28 deg error)
     rows = [line.split(",") for line in (tmp_path / "counts.csv").read_text().splitlines()]
-    order = [3, 0, 4, 1, 2]                     # x2, t_s, y2, x1, y1
+    order = [3, 0, 4, 1, 2]  # x2, t_s, y2, x1, y1
     (tmp_path / "perm.csv").write_text("\n".join(",".join(r[k] for k in order) for r in rows) + "\n")
     perm = inc.read_counts(tmp_path / "perm.csv")
     assert np.array_equal(perm.counts, back.counts) and np.array_equal(perm.t_s, back.t_s)
@@ -139,23 +139,28 @@ def test_counts_csv_is_read_by_header_names(tmp_path):
     assert inc.read_counts(tmp_path / "f.csv").counts.tolist() == [[3, -2, 0, 100]]
 
 
-@pytest.mark.parametrize("text, msg", [
-    ("", "empty (expected a header t_s,x1,y1,x2,y2"),
-    ("t_s,x1,y1,x2,y2\n", "no data rows after the header"),
-    ("t_s,x1,y1,x2\n0,1,2,3\n", "row 1: expected 5 columns t_s,x1,y1,x2,y2 (in any order); missing column y2"),
-    ("t_s,x1,y1,x2,y2,z\n0,1,2,3,4,5\n",
-     "row 1: expected 5 columns t_s,x1,y1,x2,y2 (in any order); unknown column 'z'"),
-    ("t_s,x1,y1,x2,x2\n0,1,2,3,4\n", "row 1: column 'x2' appears twice"),
-    ("t_s,x1,y1,x2,y2\n0,1,2,3,4\n1,1,2,3,4,5\n", "row 3: 6 fields, the header has 5"),
-    ("t_s,x1,y1,x2,y2\n0,1,2,3,4\n1,1,2,3\n", "row 3: 4 fields, the header has 5"),
-    ("t_s,x1,y1,x2,y2\n0,1,2.5,3,4\n", "row 2, column 'y1': '2.5' is not a whole number of counts"),
-    ("t_s,x1,y1,x2,y2\n0,1,2,nan,4\n", "row 2, column 'x2': 'nan' is not a whole number of counts"),
-    ("t_s,x1,y1,x2,y2\n0,1,2,3,inf\n", "row 2, column 'y2': 'inf' is not a whole number of counts"),
-    ("t_s,x1,y1,x2,y2\n0,1,two,3,4\n", "row 2, column 'y1': not a number: 'two'"),
-    ("t_s,x1,y1,x2,y2\nnan,1,2,3,4\n", "row 2, column 't_s': 'nan' is not a finite time"),
-    ("t_s,x1,y1,x2,y2\n1,1,2,3,4\n0.5,1,2,3,4\n", "row 3, column 't_s': 0.5 after 1; times must increase strictly"),
-    ("# made by hand\nt_s,x1,y1,x2,y2\n1,1,2,3,4\n1,1,2,3,4\n", "row 4, column 't_s': 1 after 1"),
-])
+@pytest.mark.parametrize(
+    "text, msg",
+    [
+        ("", "empty (expected a header t_s,x1,y1,x2,y2"),
+        ("t_s,x1,y1,x2,y2\n", "no data rows after the header"),
+        ("t_s,x1,y1,x2\n0,1,2,3\n", "row 1: expected 5 columns t_s,x1,y1,x2,y2 (in any order); missing column y2"),
+        (
+            "t_s,x1,y1,x2,y2,z\n0,1,2,3,4,5\n",
+            "row 1: expected 5 columns t_s,x1,y1,x2,y2 (in any order); unknown column 'z'",
+        ),
+        ("t_s,x1,y1,x2,x2\n0,1,2,3,4\n", "row 1: column 'x2' appears twice"),
+        ("t_s,x1,y1,x2,y2\n0,1,2,3,4\n1,1,2,3,4,5\n", "row 3: 6 fields, the header has 5"),
+        ("t_s,x1,y1,x2,y2\n0,1,2,3,4\n1,1,2,3\n", "row 3: 4 fields, the header has 5"),
+        ("t_s,x1,y1,x2,y2\n0,1,2.5,3,4\n", "row 2, column 'y1': '2.5' is not a whole number of counts"),
+        ("t_s,x1,y1,x2,y2\n0,1,2,nan,4\n", "row 2, column 'x2': 'nan' is not a whole number of counts"),
+        ("t_s,x1,y1,x2,y2\n0,1,2,3,inf\n", "row 2, column 'y2': 'inf' is not a whole number of counts"),
+        ("t_s,x1,y1,x2,y2\n0,1,two,3,4\n", "row 2, column 'y1': not a number: 'two'"),
+        ("t_s,x1,y1,x2,y2\nnan,1,2,3,4\n", "row 2, column 't_s': 'nan' is not a finite time"),
+        ("t_s,x1,y1,x2,y2\n1,1,2,3,4\n0.5,1,2,3,4\n", "row 3, column 't_s': 0.5 after 1; times must increase strictly"),
+        ("# made by hand\nt_s,x1,y1,x2,y2\n1,1,2,3,4\n1,1,2,3,4\n", "row 4, column 't_s': 1 after 1"),
+    ],
+)
 def test_malformed_counts_are_refused_naming_file_and_row(tmp_path, text, msg):
     from gridvision.core.config import ConfigError
 
@@ -177,8 +182,9 @@ def test_incremental_cli_reads_by_name_and_keeps_existing_outputs(tmp_path, caps
     assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
     assert main(["incremental", "recover", str(tmp_path / "perm.csv"), "--out", str(tmp_path / "b.csv")]) == 2
     assert "b.csv: exists (use --force to replace it)" in capsys.readouterr().err
-    assert main(["incremental", "recover", str(tmp_path / "perm.csv"), "--out", str(tmp_path / "b.csv"),
-                 "--force"]) == 0
+    assert (
+        main(["incremental", "recover", str(tmp_path / "perm.csv"), "--out", str(tmp_path / "b.csv"), "--force"]) == 0
+    )
     (tmp_path / "short.csv").write_text("t_s,x1,y1,x2,y2\n0.001,0,0,0,0\n")
     assert main(["incremental", "recover", str(tmp_path / "short.csv"), "--out", str(tmp_path / "c.csv")]) == 2
     assert "fewer than one computer cycle" in capsys.readouterr().err and not (tmp_path / "c.csv").exists()
@@ -223,12 +229,11 @@ def test_paper_step_against_an_independent_calculation_and_the_integration():
             assert np.allclose(a, b, atol=1e-10)
     # paper mode of integrate_counts is paper_step cycle after cycle
     n = inc.cycle_frames(spec)
-    counts = inc.CountModel(np.arange(1, 3 * n + 1) / spec.frame_rate_hz,
-                            rng.integers(-3, 4, size=(3 * n, 4)))
+    counts = inc.CountModel(np.arange(1, 3 * n + 1) / spec.frame_rate_hz, rng.integers(-3, 4, size=(3 * n, 4)))
     res = inc.integrate_counts(spec, counts, mode="paper")
     phi = np.zeros(3)
     for i in range(3):
-        c = counts.counts[i * n:(i + 1) * n].sum(axis=0)
+        c = counts.counts[i * n : (i + 1) * n].sum(axis=0)
         phi, a, g, _ = inc.paper_step(phi, c[[0, 1, 3]] / spec.counts_per_mm, th, R)
         assert np.allclose(res.phi[i], phi) and np.isclose(res.alpha[i], a) and np.isclose(res.gamma[i], g)
 
@@ -249,8 +254,9 @@ def test_fig8_reproduction_is_pinned_by_an_independent_computation():
             n = noise[k * draws + j]
             clean = np.full(4, float(c))
             p0, a0, _, r0 = _independent_one_calculation(np.zeros(3), clean[[0, 1, 3]] / spec.counts_per_mm, th, R)
-            p1, a1, _, r1 = _independent_one_calculation(np.zeros(3), (clean + n)[[0, 1, 3]] / spec.counts_per_mm,
-                                                         th, R)
+            p1, a1, _, r1 = _independent_one_calculation(
+                np.zeros(3), (clean + n)[[0, 1, 3]] / spec.counts_per_mm, th, R
+            )
             dp.append(np.rad2deg(np.abs(p1 - p0)))
             dr.append(np.abs(r1 - r0) * 1000)
             fl += abs((a1 - a0 + np.pi) % (2 * np.pi) - np.pi) > np.pi / 4
@@ -270,7 +276,7 @@ def test_fig8_reproduction_is_pinned_by_an_independent_computation():
     ph = rest["overall_max_abs_d_phi_deg"]
     assert ph[2] > 2 * max(ph[:2])
     assert rest["alpha_flip_share"][0] > 0.5 and rest["alpha_flip_share"][-1] == 0.0
-    assert rest["largest_readout_with_alpha_flip"] < 4           # a readout the noise can turn over
+    assert rest["largest_readout_with_alpha_flip"] < 4  # a readout the noise can turn over
     # our extension: from a shaft inclined 45 deg the same noise moves the angles more
     assert f8["inclined"]["max_abs_d_phi_deg"][1][0] > f8["inclined"]["max_abs_d_phi_deg"][0][0]
 
@@ -322,8 +328,12 @@ def test_recover_defaults_to_so3_and_keeps_paper_mode(tmp_path, capsys):
     inc.write_counts(tmp_path / "counts.csv", inc.simulate_counts(spec, tr.R_stator_from_rotor, tr.t_s))
     out = {}
     for name, extra in (("default", []), ("so3", ["--mode", "so3"]), ("paper", ["--mode", "paper"])):
-        assert main(["incremental", "recover", str(tmp_path / "counts.csv"), "--out", str(tmp_path / f"{name}.csv"),
-                     *extra]) == 0
+        assert (
+            main(
+                ["incremental", "recover", str(tmp_path / "counts.csv"), "--out", str(tmp_path / f"{name}.csv"), *extra]
+            )
+            == 0
+        )
         out[name] = (tmp_path / f"{name}.csv").read_text()
     assert "mode so3" in capsys.readouterr().out
     assert out["default"] == out["so3"] != out["paper"]

@@ -26,8 +26,7 @@ def test_truth_roundtrip_and_columns(tmp_path):
     import csv
 
     rows = list(csv.DictReader((tmp_path / "truth.csv").open()))
-    ang = np.deg2rad([[float(r[k]) for k in ("A_deg", "Phi_deg", "Theta_deg", "spin_deg")]
-                      for r in rows])
+    ang = np.deg2rad([[float(r[k]) for k in ("A_deg", "Phi_deg", "Theta_deg", "spin_deg")] for r in rows])
     R2 = cv.matrix_from_patent_angles(*ang.T)
     assert cv.angle_between_rotations(R2, R).max() < 1e-7
 
@@ -78,7 +77,7 @@ def test_staged_directory_keeps_old_until_done(tmp_path):
 def test_outputs_follow_the_umask(tmp_path, mask):
     old = os.umask(mask)
     try:
-        assert _resources.umask() == mask and os.umask(mask) == mask     # read without changing it
+        assert _resources.umask() == mask and os.umask(mask) == mask  # read without changing it
         gio.atomic_write_text(tmp_path / "a.txt", "x")
         with gio.staged_directory(tmp_path / "ds") as tmp:
             (tmp / "Q1").mkdir()
@@ -125,12 +124,12 @@ def test_frames_are_brought_to_the_rigs_bit_depth(tmp_path):
     a = np.random.default_rng(1).integers(0, 256, (20, 30), dtype=np.uint8)
     raw12 = np.random.default_rng(2).integers(0, 4096, (20, 30), dtype=np.uint16)
     cases = {
-        "full16.png": (a.astype(np.uint16) * 257, 8, a),              # full-range 16-bit: >> 8
-        "msb16.png": (a.astype(np.uint16) << 8, 8, a),                # MSB-aligned: >> 8
-        "raw8in16.png": (a.astype(np.uint16), 8, a),                  # raw DN that fit: as they are
-        "raw12.png": (raw12, 12, raw12),                              # gridvision's own 12-bit frames
-        "msb12.png": (raw12 << 4, 12, raw12),                         # 12-bit data MSB-aligned in 16
-        "eight_for_12.png": (a, 12, a.astype(np.uint16) << 4),        # 8-bit frame, 12-bit rig
+        "full16.png": (a.astype(np.uint16) * 257, 8, a),  # full-range 16-bit: >> 8
+        "msb16.png": (a.astype(np.uint16) << 8, 8, a),  # MSB-aligned: >> 8
+        "raw8in16.png": (a.astype(np.uint16), 8, a),  # raw DN that fit: as they are
+        "raw12.png": (raw12, 12, raw12),  # gridvision's own 12-bit frames
+        "msb12.png": (raw12 << 4, 12, raw12),  # 12-bit data MSB-aligned in 16
+        "eight_for_12.png": (a, 12, a.astype(np.uint16) << 4),  # 8-bit frame, 12-bit rig
         "eight.png": (a, 8, a),
     }
     for name, (img, depth, want) in cases.items():
@@ -140,16 +139,20 @@ def test_frames_are_brought_to_the_rigs_bit_depth(tmp_path):
     notes = []
     gio.read_frame(tmp_path / "full16.png", bit_depth=8, notes=notes)
     gio.read_frame(tmp_path / "eight.png", bit_depth=8, notes=notes)
-    assert notes == [f"{tmp_path / 'full16.png'}: 16-bit frame brought to the sensor's 8 bits as value >> 8 "
-                     f"(MSB-aligned 16-bit data)"]
+    assert notes == [
+        f"{tmp_path / 'full16.png'}: 16-bit frame brought to the sensor's 8 bits as value >> 8 "
+        f"(MSB-aligned 16-bit data)"
+    ]
     # colour frames are converted to grey (BT.601), 3 or 4 channels
     cv2.imwrite(str(tmp_path / "rgb.png"), np.dstack([a] * 3))
     cv2.imwrite(str(tmp_path / "rgba.png"), np.dstack([a, a, a, np.full_like(a, 255)]))
     notes = []
     assert np.array_equal(gio.read_frame(tmp_path / "rgb.png", (20, 30), bit_depth=8, notes=notes), a)
     assert np.array_equal(gio.read_frame(tmp_path / "rgba.png", (20, 30), notes=notes), a)
-    assert [n.split(": ", 1)[1] for n in notes] == ["colour frame (3 channels) converted to grey",
-                                                   "colour frame (4 channels) converted to grey"]
+    assert [n.split(": ", 1)[1] for n in notes] == [
+        "colour frame (3 channels) converted to grey",
+        "colour frame (4 channels) converted to grey",
+    ]
     # channels that show different images (one shifted by a pixel) cannot be made grey
     from gridvision.render import RigRenderer
     from gridvision.rig.spec import preset
@@ -159,7 +162,7 @@ def test_frames_are_brought_to_the_rigs_bit_depth(tmp_path):
     with pytest.raises(gio.FrameError, match="misregistered.png: colour channels misregistered"):
         gio.read_frame(tmp_path / "misregistered.png")
     cv2.imwrite(str(tmp_path / "balanced.png"), np.dstack([g, (g * 0.8).astype(np.uint8), g // 2 + 20]))
-    assert gio.read_frame(tmp_path / "balanced.png").shape == g.shape      # white balance is fine
+    assert gio.read_frame(tmp_path / "balanced.png").shape == g.shape  # white balance is fine
     (tmp_path / "sub.png").mkdir()
     with pytest.raises(gio.FrameError, match="sub.png: not a file"):
         gio.read_frame(tmp_path / "sub.png")
@@ -180,19 +183,26 @@ def _set(lines, row, col, value):
     return lines
 
 
-@pytest.mark.parametrize("edit, msg", [
-    (lambda L: _set(L, 3, "qw", "nan"), "row 3: quaternion (nan,"),
-    (lambda L: _set(L, 4, "qx", "inf"), "row 4: quaternion"),
-    (lambda L: _set(_set(_set(_set(L, 2, "qw", "0"), 2, "qx", "0"), 2, "qy", "0"), 2, "qz", "0"),
-     "row 2: quaternion (0, 0, 0, 0) is zero"),
-    (lambda L: _set(_set(_set(_set(L, 5, "qw", "2"), 5, "qx", "0"), 5, "qy", "0"), 5, "qz", "0"),
-     "row 5: quaternion (2, 0, 0, 0) has norm 2"),
-    (lambda L: _set(L, 3, "t_s", "nan"), "row 3: t_s = 'nan' is not finite"),
-    (lambda L: _set(L, 4, "t_s", "0"), "row 4: t_s = 0 after"),
-    (lambda L: L[:3] + [L[3] + ",extra"] + L[4:], "row 4: 17 fields, the header has 16"),
-    (lambda L: L[:2] + [L[2].rsplit(",", 3)[0]] + L[3:], "row 3: 13 fields, the header has 16"),
-    (lambda L: _set(L, 2, "frame", "one"), "row 2: invalid literal"),
-])
+@pytest.mark.parametrize(
+    "edit, msg",
+    [
+        (lambda L: _set(L, 3, "qw", "nan"), "row 3: quaternion (nan,"),
+        (lambda L: _set(L, 4, "qx", "inf"), "row 4: quaternion"),
+        (
+            lambda L: _set(_set(_set(_set(L, 2, "qw", "0"), 2, "qx", "0"), 2, "qy", "0"), 2, "qz", "0"),
+            "row 2: quaternion (0, 0, 0, 0) is zero",
+        ),
+        (
+            lambda L: _set(_set(_set(_set(L, 5, "qw", "2"), 5, "qx", "0"), 5, "qy", "0"), 5, "qz", "0"),
+            "row 5: quaternion (2, 0, 0, 0) has norm 2",
+        ),
+        (lambda L: _set(L, 3, "t_s", "nan"), "row 3: t_s = 'nan' is not finite"),
+        (lambda L: _set(L, 4, "t_s", "0"), "row 4: t_s = 0 after"),
+        (lambda L: L[:3] + [L[3] + ",extra"] + L[4:], "row 4: 17 fields, the header has 16"),
+        (lambda L: L[:2] + [L[2].rsplit(",", 3)[0]] + L[3:], "row 3: 13 fields, the header has 16"),
+        (lambda L: _set(L, 2, "frame", "one"), "row 2: invalid literal"),
+    ],
+)
 def test_truth_errors_name_the_row(tmp_path, edit, msg):
     p = tmp_path / "truth.csv"
     p.write_text("\n".join(edit(_truth_text())) + "\n")
@@ -212,8 +222,12 @@ def test_truth_quaternions_near_unit_are_normalised(tmp_path):
 
 
 def test_dataset_json_errors_name_the_file_and_key(tmp_path):
-    good = {"format": gio.DATASET_FORMAT, "frames": 3, "frame_rate_hz": 30.0,
-            "sensors": [{"name": "Q1", "width_px": 192, "height_px": 165, "window": "0-164:0-191"}]}
+    good = {
+        "format": gio.DATASET_FORMAT,
+        "frames": 3,
+        "frame_rate_hz": 30.0,
+        "sensors": [{"name": "Q1", "width_px": 192, "height_px": 165, "window": "0-164:0-191"}],
+    }
     for meta, msg in [
         ("{", "not valid JSON"),
         ("[]", "expected a JSON object, got list"),
@@ -248,10 +262,10 @@ def test_dataset_json_errors_name_the_file_and_key(tmp_path):
 def test_bit_depths_up_to_16(tmp_path, depth):
     rng = np.random.default_rng(depth)
     raw = rng.integers(0, 1 << depth, (12, 17), dtype=np.uint16)
-    raw[0, 0] = (1 << depth) - 1                      # full scale present
+    raw[0, 0] = (1 << depth) - 1  # full scale present
     a8 = rng.integers(0, 256, (12, 17), dtype=np.uint8)
     gio.write_frame(tmp_path / "raw.png", raw)
-    gio.write_frame(tmp_path / "msb.tif", raw << (16 - depth))   # a camera's MSB-aligned 16-bit file
+    gio.write_frame(tmp_path / "msb.tif", raw << (16 - depth))  # a camera's MSB-aligned 16-bit file
     gio.write_frame(tmp_path / "eight.png", a8)
     assert np.array_equal(gio.read_frame(tmp_path / "raw.png", bit_depth=depth), raw)
     assert np.array_equal(gio.read_frame(tmp_path / "msb.tif", bit_depth=depth), raw)
@@ -275,7 +289,7 @@ def _bayer_colour(g, rng):
     gain (white balance) and independent photosite noise, demosaiced by OpenCV (bilinear)."""
     import cv2
 
-    gain = {0: 0.55, 1: 1.0, 2: 0.8}                  # R, G, B sensitivities
+    gain = {0: 0.55, 1: 1.0, 2: 0.8}  # R, G, B sensitivities
     h, w = g.shape
     mosaic = np.empty((h, w))
     chan = np.empty((h, w), int)
@@ -318,23 +332,26 @@ def test_colour_cameras_are_accepted_and_misregistered_channels_refused(tmp_path
 def test_timestamps_csv(tmp_path):
     p = tmp_path / "ts.csv"
     p.write_text("t_s,frame,exposure\n0.5,3,x\n0.1,1,y\n0.3,2,z\n")
-    frame, t = gio.read_timestamps(p)        # columns by header, sorted by frame, extra columns ignored
+    frame, t = gio.read_timestamps(p)  # columns by header, sorted by frame, extra columns ignored
     assert frame.tolist() == [1, 2, 3] and t.tolist() == [0.1, 0.3, 0.5]
 
 
-@pytest.mark.parametrize("text, msg", [
-    ("frame,time\n0,0\n", "missing column 't_s'"),
-    ("frame,t_s\n", "no rows"),
-    ("frame,t_s\n0,0\n1,nan\n", "row 3: t_s = 'nan' is not finite"),
-    ("frame,t_s\n0,0\n1,inf\n", "row 3: t_s = 'inf' is not finite"),
-    ("frame,t_s\n0,0\n1,abc\n", "row 3: t_s = 'abc' is not a number"),
-    ("frame,t_s\n0,0\nx,1\n", "row 3: frame = 'x' is not a whole number"),
-    ("frame,t_s\n0,0\n-1,1\n", "row 3: frame = -1 is negative"),
-    ("frame,t_s\n0,0\n1,1\n0,2\n", "row 4: frame 0 again (first on row 2)"),
-    ("frame,t_s\n0,0\n1,0.2\n2,0.1\n", "row 4: frame 2 at t_s = 0.1, not after frame 1"),
-    ("frame,t_s\n0,0\n1,1,9\n", "row 3: 3 fields, the header has 2"),
-    ("frame,t_s\n0,0\n1\n", "row 3: 1 fields, the header has 2"),
-])
+@pytest.mark.parametrize(
+    "text, msg",
+    [
+        ("frame,time\n0,0\n", "missing column 't_s'"),
+        ("frame,t_s\n", "no rows"),
+        ("frame,t_s\n0,0\n1,nan\n", "row 3: t_s = 'nan' is not finite"),
+        ("frame,t_s\n0,0\n1,inf\n", "row 3: t_s = 'inf' is not finite"),
+        ("frame,t_s\n0,0\n1,abc\n", "row 3: t_s = 'abc' is not a number"),
+        ("frame,t_s\n0,0\nx,1\n", "row 3: frame = 'x' is not a whole number"),
+        ("frame,t_s\n0,0\n-1,1\n", "row 3: frame = -1 is negative"),
+        ("frame,t_s\n0,0\n1,1\n0,2\n", "row 4: frame 0 again (first on row 2)"),
+        ("frame,t_s\n0,0\n1,0.2\n2,0.1\n", "row 4: frame 2 at t_s = 0.1, not after frame 1"),
+        ("frame,t_s\n0,0\n1,1,9\n", "row 3: 3 fields, the header has 2"),
+        ("frame,t_s\n0,0\n1\n", "row 3: 1 fields, the header has 2"),
+    ],
+)
 def test_timestamps_errors_name_the_file_and_row(tmp_path, text, msg):
     p = tmp_path / "ts.csv"
     p.write_text(text)

@@ -29,8 +29,9 @@ def video(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("vid")
     frames = _frames()
-    vw = cv2.VideoWriter(str(d / "Q1.mkv"), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (192, 164),
-                         isColor=False)
+    vw = cv2.VideoWriter(
+        str(d / "Q1.mkv"), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"FFV1"), 30.0, (192, 164), isColor=False
+    )
     assert vw.isOpened()
     for f in frames:
         vw.write(f)

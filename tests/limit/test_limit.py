@@ -21,8 +21,11 @@ from gridvision.rig import NoiseSpec, Window, preset
 
 def _rig(read_noise_dn=2.0, full_well_e=4000.0, blur_px=0.7):
     rig = preset("patent-dual")
-    return dataclasses.replace(rig, noise=NoiseSpec(read_noise_dn=read_noise_dn, full_well_e=full_well_e, seed=7),
-                               blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur_px))
+    return dataclasses.replace(
+        rig,
+        noise=NoiseSpec(read_noise_dn=read_noise_dn, full_well_e=full_well_e, seed=7),
+        blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur_px),
+    )
 
 
 #: a generic pose: shaft inclined 20 deg, spun by 13.3 deg (lines at no special pixel phase)
@@ -124,7 +127,7 @@ def test_bound_matches_the_spread_of_ml_fits():
     mu0 = model.mean_dn(R0)
     var, use = model.variance_dn2(mu0), model.usable(mu0)
     r = RigRenderer(rig)
-    start = exp_so3(np.array([3e-5, -2e-5, 4e-5])) @ R0      # ~0.003 deg off: the fit must converge
+    start = exp_so3(np.array([3e-5, -2e-5, 4e-5])) @ R0  # ~0.003 deg off: the fit must converge
     N = 120
     errs = []
     for k in range(N):
@@ -154,4 +157,4 @@ def test_ml_fit_recovers_the_pose_of_a_noisy_frame():
     start = exp_so3(np.radians([0.006, -0.005, 0.006])) @ R0
     R = limit.ml_fit(model, {n: frames[n][w.slices] for n, w in fi.windows.items()}, start)
     err = log_so3(R @ R0.T)
-    assert err @ np.linalg.solve(fi.crlb(), err) < 16.0     # chi^2 with 3 dof: 16 is p ~ 0.001
+    assert err @ np.linalg.solve(fi.crlb(), err) < 16.0  # chi^2 with 3 dof: 16 is p ~ 0.001

@@ -38,8 +38,15 @@ def replay_run(rig, demo_dir):
     keep, sources.SKIP_AFTER_S = sources.SKIP_AFTER_S, 1e9
     try:
         # a queue long enough that a loaded machine drops nothing: every frame reaches the tracker
-        out = list(live.track(rig, {"Q1": f"replay:{demo_dir}", "Q2": f"replay:{demo_dir}"}, init="1,0,0,0",
-                              stats=stats, queue_frames=1000))
+        out = list(
+            live.track(
+                rig,
+                {"Q1": f"replay:{demo_dir}", "Q2": f"replay:{demo_dir}"},
+                init="1,0,0,0",
+                stats=stats,
+                queue_frames=1000,
+            )
+        )
     finally:
         sources.SKIP_AFTER_S = keep
     return out, stats, time.monotonic() - t0

@@ -18,8 +18,14 @@ SRC = str(Path(__file__).resolve().parents[2] / "src")
 
 def _run_cli(args, **kw):
     env = {**os.environ, "PYTHONPATH": SRC}
-    return subprocess.Popen([sys.executable, "-m", "gridvision", "live", *args], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "gridvision", "live", *args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
 
 
 @pytest.mark.slow
@@ -29,12 +35,28 @@ def test_sigint_mid_run_ends_cleanly(demo_dir, tmp_path):
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(60.0)
     out = tmp_path / "poses.csv"
-    p = _run_cli(["--rig", "patent-dual", "--source", f"Q1=replay:{demo_dir}", "--source", f"Q2=replay:{demo_dir}",
-                  "--init", "1,0,0,0", "--on-source-end", "retry", "--out", str(out), "--no-progress",
-                  "--stream", f"udp://127.0.0.1:{rx.getsockname()[1]}"])
+    p = _run_cli(
+        [
+            "--rig",
+            "patent-dual",
+            "--source",
+            f"Q1=replay:{demo_dir}",
+            "--source",
+            f"Q2=replay:{demo_dir}",
+            "--init",
+            "1,0,0,0",
+            "--on-source-end",
+            "retry",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--stream",
+            f"udp://127.0.0.1:{rx.getsockname()[1]}",
+        ]
+    )
     try:
-        got = [json.loads(rx.recv(65536)) for _ in range(10)]      # the run is under way
-        time.sleep(1.2)                                            # ... and has flushed its file once
+        got = [json.loads(rx.recv(65536)) for _ in range(10)]  # the run is under way
+        time.sleep(1.2)  # ... and has flushed its file once
         assert (tmp_path / "poses.csv.partial").exists() and not out.exists()
         p.send_signal(sig)
         stdout, stderr = p.communicate(timeout=30)
@@ -66,7 +88,7 @@ def test_sigterm_mid_run_ends_cleanly_in_process(demo_dir, tmp_path, capsys):
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(60.0)
 
-    def kill_after_five():          # SIGTERM once the run is under way
+    def kill_after_five():  # SIGTERM once the run is under way
         try:
             for _ in range(5):
                 rx.recv(65536)
@@ -77,14 +99,28 @@ def test_sigterm_mid_run_ends_cleanly_in_process(demo_dir, tmp_path, capsys):
     old = signal.getsignal(signal.SIGTERM)
     killer.start()
     try:
-        rc = main(["live", "--rig", "patent-dual", "--source", f"Q1=replay:{demo_dir}@60", "--on-source-end", "retry",
-                   "--out", str(out), "--no-progress", "--stream", f"udp://127.0.0.1:{rx.getsockname()[1]}"])
+        rc = main(
+            [
+                "live",
+                "--rig",
+                "patent-dual",
+                "--source",
+                f"Q1=replay:{demo_dir}@60",
+                "--on-source-end",
+                "retry",
+                "--out",
+                str(out),
+                "--no-progress",
+                "--stream",
+                f"udp://127.0.0.1:{rx.getsockname()[1]}",
+            ]
+        )
     finally:
         killer.join(5)
         rx.close()
     stdout = capsys.readouterr().out
     assert rc == 0 and "stopped by SIGTERM" in stdout
-    assert signal.getsignal(signal.SIGTERM) is old          # the handler is given back
+    assert signal.getsignal(signal.SIGTERM) is old  # the handler is given back
     import pyarrow.parquet as pq
 
     n = int(stdout.split("frame sets in")[0].split("live: ")[-1])
@@ -113,8 +149,10 @@ def test_one_line_errors(demo_dir, tmp_path, capsys):
     check(["--source", "Q1=opencv:9"], "opencv:9: no such video file or camera")
     check(["--source", "Q1=replay:/nonexistent-gv"], "replay:/nonexistent-gv: /nonexistent-gv does not exist")
     check(["--source", "Q1=genicam:/nonexistent-gv.cti"], "genicam:/nonexistent-gv.cti: no GenTL producer")
-    check(["--source", f"Q1=replay:{demo_dir}", "--stream", "serial:/dev/nonexistent-gv@115200"],
-          "serial:/dev/nonexistent-gv@115200: no device /dev/nonexistent-gv")
+    check(
+        ["--source", f"Q1=replay:{demo_dir}", "--stream", "serial:/dev/nonexistent-gv@115200"],
+        "serial:/dev/nonexistent-gv@115200: no device /dev/nonexistent-gv",
+    )
     check(["--source", f"Q1=replay:{demo_dir}", "--stream", "http://x:1"], "stream 'http://x:1': expected udp://")
     check(["--source", f"Q1=replay:{demo_dir}", "--init", "1,0,0"], "--init '1,0,0': expected")
     busy = socket.socket()
@@ -122,13 +160,17 @@ def test_one_line_errors(demo_dir, tmp_path, capsys):
     busy.listen()
     port = busy.getsockname()[1]
     try:
-        check(["--source", f"Q1=replay:{demo_dir}", "--stream", f"zmq+tcp://127.0.0.1:{port}"],
-              f"zmq+tcp://127.0.0.1:{port}: port in use")
+        check(
+            ["--source", f"Q1=replay:{demo_dir}", "--stream", f"zmq+tcp://127.0.0.1:{port}"],
+            f"zmq+tcp://127.0.0.1:{port}: port in use",
+        )
     finally:
         busy.close()
     (tmp_path / "old.csv").write_text("x\n")
-    check(["--source", f"Q1=replay:{demo_dir}", "--out", str(tmp_path / "old.csv")],
-          "old.csv: exists (use --force to replace it)")
+    check(
+        ["--source", f"Q1=replay:{demo_dir}", "--out", str(tmp_path / "old.csv")],
+        "old.csv: exists (use --force to replace it)",
+    )
     assert (tmp_path / "old.csv").read_text() == "x\n"
 
 
@@ -140,8 +182,22 @@ def test_a_run_that_ends_with_no_frame_ok_exits_3(capsys):
     from gridvision.cli import main
 
     sample = Path(__file__).resolve().parents[2] / "renders" / "sample"
-    rc = main(["live", "--rig", str(sample / "rig.toml"), "--source", f"Q1=replay:{sample}@200",
-               "--source", f"Q2=replay:{sample}@200", "--init", "absolute", "--queue", "1000", "--no-progress"])
+    rc = main(
+        [
+            "live",
+            "--rig",
+            str(sample / "rig.toml"),
+            "--source",
+            f"Q1=replay:{sample}@200",
+            "--source",
+            f"Q2=replay:{sample}@200",
+            "--init",
+            "absolute",
+            "--queue",
+            "1000",
+            "--no-progress",
+        ]
+    )
     captured = capsys.readouterr()
     assert rc == 3, captured.out
-    assert "0 ok" in captured.out and "came back ok" in captured.err   # (70 frames, fewer if a stall skipped some)
+    assert "0 ok" in captured.out and "came back ok" in captured.err  # (70 frames, fewer if a stall skipped some)

@@ -46,7 +46,7 @@ def test_opencv_source_on_a_video_file(rig, video):
 def test_opencv_tracks_as_replay_of_the_same_video(rig, video, monkeypatch):
     from gridvision.live import sources
 
-    monkeypatch.setattr(sources, "SKIP_AFTER_S", 1e9)     # frame for frame (opencv: does not skip)
+    monkeypatch.setattr(sources, "SKIP_AFTER_S", 1e9)  # frame for frame (opencv: does not skip)
     path, _ = video
     # a queue long enough that a loaded machine drops nothing: the same frames reach both trackers
     a = list(live.track(rig, {"Q1": f"opencv:{path}#0-163:0-191"}, init="1,0,0,0", queue_frames=100))
@@ -70,8 +70,12 @@ def test_opencv_frame_of_another_size_names_the_window_to_give(rig, video):
 
 
 def _producers() -> list:
-    dirs = [d for var in ("GENICAM_GENTL64_PATH", "GENICAM_GENTL32_PATH") for d in os.environ.get(var, "").split(
-        os.pathsep) if d]
+    dirs = [
+        d
+        for var in ("GENICAM_GENTL64_PATH", "GENICAM_GENTL32_PATH")
+        for d in os.environ.get(var, "").split(os.pathsep)
+        if d
+    ]
     return sorted(p for d in dirs for p in glob.glob(os.path.join(d, "*.cti")))
 
 
@@ -82,8 +86,10 @@ def test_genicam_camera(rig):
         pytest.skip("genicam: needs the optional harvesters package (pip install 'gridvision[live-genicam]')")
     cti = _producers()
     if not cti:
-        pytest.skip("genicam: no GenTL producer (.cti) is installed here (none in GENICAM_GENTL64_PATH); a camera "
-                    "vendor's SDK or a simulated producer provides one")
+        pytest.skip(
+            "genicam: no GenTL producer (.cti) is installed here (none in GENICAM_GENTL64_PATH); a camera "
+            "vendor's SDK or a simulated producer provides one"
+        )
     stats = live.LiveStats()
     out = list(live.track(rig, {"Q1": f"genicam:{cti[0]}"}, stats=stats, duration_s=1.0))
     assert out, "the camera delivered no frame in 1 s"

@@ -32,8 +32,15 @@ class _Slow:
 def test_drops_under_a_slowed_tracker(rig, demo_dir):
     stats = live.LiveStats()
     # 70 frames at 200 fps (5 ms apart) into a tracker that needs > 30 ms each
-    out = list(live.track(rig, {"Q1": f"replay:{demo_dir}@200", "Q2": f"replay:{demo_dir}@200"},
-                          tracker=_Slow(), stats=stats, queue_frames=2))
+    out = list(
+        live.track(
+            rig,
+            {"Q1": f"replay:{demo_dir}@200", "Q2": f"replay:{demo_dir}@200"},
+            tracker=_Slow(),
+            stats=stats,
+            queue_frames=2,
+        )
+    )
     frames = [le.frame for le in out]
     assert stats.dropped > 30
     # every frame set was either tracked or dropped; none lost otherwise, none tracked twice
@@ -80,8 +87,10 @@ class _Listed:
 def frames(demo_dir, rig):
     from gridvision.rig.window import Window
 
-    imgs = {n: [cv2.imread(str(demo_dir / n / f"{k:06d}.png"), cv2.IMREAD_UNCHANGED) for k in range(12)]
-            for n in ("Q1", "Q2")}
+    imgs = {
+        n: [cv2.imread(str(demo_dir / n / f"{k:06d}.png"), cv2.IMREAD_UNCHANGED) for k in range(12)]
+        for n in ("Q1", "Q2")
+    }
     return imgs, Window.full(192, 165)
 
 
@@ -95,7 +104,7 @@ def test_pairing_by_capture_time_and_clock_faults(rig, frames):
     t2[8] = 8 * p + 0.7 * p
     del t2[4]
     i2 = [im for k, im in enumerate(imgs["Q2"]) if k != 4]
-    t2[-1] = t2[-2] - 0.001            # Q2's last frame goes back in time
+    t2[-1] = t2[-2] - 0.001  # Q2's last frame goes back in time
     s1 = _Listed(imgs["Q1"], t1, full, p)
     s2 = _Listed(i2, t2, full, p)
     stats = live.LiveStats()
@@ -104,8 +113,8 @@ def test_pairing_by_capture_time_and_clock_faults(rig, frames):
     assert 4 not in paired and 8 not in paired
     # the partner of each set is within half a period
     assert all(abs(le.captures["Q1"] - le.captures["Q2"]) <= p / 2 + 1e-12 for le in out)
-    assert stats.unpaired == 3 + 1     # Q1's 4, Q1's 8, Q2's 8; Q2's last (back in time) finds no partner
-    assert stats.clock_faults >= 2      # the jump over the missing frame... and the step back
+    assert stats.unpaired == 3 + 1  # Q1's 4, Q1's 8, Q2's 8; Q2's last (back in time) finds no partner
+    assert stats.clock_faults >= 2  # the jump over the missing frame... and the step back
     faults = " ".join(le.clock for le in out)
     assert "Q2: capture time jumped" in faults
     assert s1.opened == s2.opened == 1 and s1.closed == s2.closed == 1
@@ -136,7 +145,7 @@ def test_retry_reopens_a_source_that_ended(rig, frames):
         if len(got) >= 7:
             stop.set()
     assert s.opened >= 3 and stats.restarts >= 2 and len(got) >= 7
-    assert s.closed >= s.opened           # closed at every reopen and at the end
+    assert s.closed >= s.opened  # closed at every reopen and at the end
 
 
 def test_moving_window_follows_the_prediction(rig, frames):
@@ -152,8 +161,10 @@ def test_moving_window_follows_the_prediction(rig, frames):
     R = out[-1].estimate.R_stator_from_rotor
     w = told[-1][1]
     assert w.shape == (82, 96)
-    assert w == choose_window(rig, cam, R, "quarter", full) or abs(w.row0 - choose_window(
-        rig, cam, R, "quarter", full).row0) <= 1
+    assert (
+        w == choose_window(rig, cam, R, "quarter", full)
+        or abs(w.row0 - choose_window(rig, cam, R, "quarter", full).row0) <= 1
+    )
 
 
 def test_bad_specs_are_one_line_errors(rig, tmp_path):
@@ -183,7 +194,8 @@ def test_sim_renders_each_frame_once_for_both_sensors(rig):
     s2 = live.parse_source("sim:spin@240", rig, "Q2", shared)
     assert s1.shared is s2.shared and s1.window == quarter_window(rig.camera("Q1").spec)
     assert live.parse_source("sim:spin", rig, "Q1").period_s == pytest.approx(
-        1 / frame_rate_hz(rig.camera("Q1").spec, s1.window))
+        1 / frame_rate_hz(rig.camera("Q1").spec, s1.window)
+    )
     got = []
     for le in live.track(rig, {"Q1": s1, "Q2": s2}, init="1,0,0,0", stats=stats, duration_s=0.5):
         got.append(le)
@@ -193,10 +205,10 @@ def test_sim_renders_each_frame_once_for_both_sensors(rig):
     traj = resample(load_trajectory("spin"), 240)
     s = live.parse_source("sim:spin@240", rig, "Q2", {})
     k = 40
-    s.open(time.monotonic() - traj.t_s[k])    # frame k is being exposed now: the earlier are skipped
+    s.open(time.monotonic() - traj.t_s[k])  # frame k is being exposed now: the earlier are skipped
     cap = s.read()
     s.close()
-    assert cap.index >= k and s.skipped == cap.index       # (opening renders frame 0: a few more are due)
+    assert cap.index >= k and s.skipped == cap.index  # (opening renders frame 0: a few more are due)
     r = RigRenderer(rig, windows={n: quarter_window(rig.camera(n).spec) for n in ("Q1", "Q2")})
     j = cap.index
     ref = r.render(traj.exposure_poses(j, rig.blur.exposure_s, rig.blur.motion_samples), frame_index=j)

@@ -43,15 +43,21 @@ def test_replay_at_a_given_rate(rig, demo_dir):
     from gridvision import live
 
     stats = live.LiveStats()
-    out = list(live.track(rig, {"Q1": f"replay:{demo_dir}@120", "Q2": f"replay:{demo_dir / 'Q2'}@120"},
-                          tracker=_Instant(), stats=stats))
+    out = list(
+        live.track(
+            rig,
+            {"Q1": f"replay:{demo_dir}@120", "Q2": f"replay:{demo_dir / 'Q2'}@120"},
+            tracker=_Instant(),
+            stats=stats,
+        )
+    )
     t = np.array([le.t_capture_s for le in out])
     # every frame reached the tracker, or both sensors skipped it (a stall of > 50 ms on a busy machine)
     skipped = stats.skipped.get("Q1", 0)
     assert stats.skipped.get("Q2", 0) == skipped and skipped <= 5
     assert len(out) + skipped == 70 and stats.dropped == 0 and stats.unpaired == 0
     steps = np.diff(t) * 120
-    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)       # on the 1/120 s grid
+    np.testing.assert_allclose(steps, np.round(steps), atol=1e-6)  # on the 1/120 s grid
     assert np.sum(np.round(steps) - 1) == skipped
     # both sensors' frames reached the tracker, at the frame set's capture time
     assert out[5].estimate.reason == f"['Q1', 'Q2'] at {t[5]}"
@@ -93,8 +99,7 @@ def test_file_stream_rows_equal_recovers_csv(replay_run, rig, demo_dir, tmp_path
     assert len(got) == len(ref)
     for r, g in zip(ref, got):
         assert {k: v for k, v in r.items() if k != "t_s"} == {k: g[k] for k in r if k != "t_s"}
-        assert float(g["latency_ms"]) == pytest.approx((float(g["t_sent_s"]) - float(g["t_capture_s"])) * 1e3,
-                                                       abs=1e-3)
+        assert float(g["latency_ms"]) == pytest.approx((float(g["t_sent_s"]) - float(g["t_capture_s"])) * 1e3, abs=1e-3)
 
 
 def test_replay_behind_real_time_skips_to_the_frame_due(rig, demo_dir):
@@ -103,12 +108,12 @@ def test_replay_behind_real_time_skips_to_the_frame_due(rig, demo_dir):
     from gridvision import live
 
     src = live.parse_source(f"replay:{demo_dir}", rig, "Q1")
-    src.open(time.monotonic() - 1.0)          # a second behind: frame 30 of the 30 fps recording is due
+    src.open(time.monotonic() - 1.0)  # a second behind: frame 30 of the 30 fps recording is due
     cap = src.read()
     nxt = src.read()
     src.close()
     assert 30 <= cap.index <= 33 and src.skipped == cap.index
-    assert nxt.index == cap.index + 1          # then frame by frame again (each due in turn)
+    assert nxt.index == cap.index + 1  # then frame by frame again (each due in turn)
 
 
 def test_the_sensors_of_one_recording_skip_the_same_frames(rig, demo_dir):
@@ -124,7 +129,7 @@ def test_the_sensors_of_one_recording_skip_the_same_frames(rig, demo_dir):
     q1.open(t0)
     q2.open(t0)
     a = q1.read()
-    time.sleep(0.2)                 # Q2 comes later still: it follows Q1, it does not skip further
+    time.sleep(0.2)  # Q2 comes later still: it follows Q1, it does not skip further
     b = q2.read()
     q1.close()
     q2.close()

@@ -33,8 +33,9 @@ def _check_json(msg: dict, le):
     for k in ("frame", "t_capture_s", "t_sent_s", "status", "qw", "qx", "qy", "qz", "protection_deg"):
         assert k in msg
     if le.estimate.R_stator_from_rotor is not None:
-        np.testing.assert_allclose([msg[k] for k in ("qw", "qx", "qy", "qz")],
-                                   _quat_ref(le.estimate.R_stator_from_rotor), atol=1e-12)
+        np.testing.assert_allclose(
+            [msg[k] for k in ("qw", "qx", "qy", "qz")], _quat_ref(le.estimate.R_stator_from_rotor), atol=1e-12
+        )
         assert msg["protection_deg"] == pytest.approx(le.estimate.protection_deg)
     else:
         assert msg["qw"] is None
@@ -64,7 +65,7 @@ def test_udp_without_receiver_does_not_block(rig, replay_run):
     probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     probe.bind(("127.0.0.1", 0))
     port = probe.getsockname()[1]
-    probe.close()                  # nobody listens there now
+    probe.close()  # nobody listens there now
     s = live.open_stream(f"udp://127.0.0.1:{port}", rig)
     recs = _records(replay_run) * 20
     t0 = time.perf_counter()
@@ -73,7 +74,7 @@ def test_udp_without_receiver_does_not_block(rig, replay_run):
     dt = time.perf_counter() - t0
     s.close()
     assert s.sent + s.dropped + s.errors == len(recs)
-    assert dt / len(recs) < 1e-3      # no send waited for a receiver
+    assert dt / len(recs) < 1e-3  # no send waited for a receiver
 
 
 def test_zmq_round_trip_and_port_in_use(rig, replay_run):
@@ -121,7 +122,7 @@ def test_zmq_round_trip_and_port_in_use(rig, replay_run):
 def test_lsl_round_trip(rig, replay_run):
     try:
         import pylsl
-    except (ImportError, RuntimeError, OSError) as exc:      # pragma: no cover - depends on the machine
+    except (ImportError, RuntimeError, OSError) as exc:  # pragma: no cover - depends on the machine
         pytest.skip(f"pylsl with its native liblsl is not available here ({exc})")
     from gridvision import live
 
@@ -149,7 +150,7 @@ def test_lsl_round_trip(rig, replay_run):
     for (sample, ts), r in zip(got, recs):
         le = r.live
         assert sample[0] == le.frame and sample[3] == codes[le.estimate.status]
-        assert ts == pytest.approx(le.t_capture_s, abs=1e-6)     # the sample's LSL time is its capture time
+        assert ts == pytest.approx(le.t_capture_s, abs=1e-6)  # the sample's LSL time is its capture time
         if le.estimate.R_stator_from_rotor is not None:
             np.testing.assert_allclose(sample[4:8], _quat_ref(le.estimate.R_stator_from_rotor), atol=1e-12)
 
@@ -169,10 +170,15 @@ def _decode_serial(buf: bytes) -> dict:
     assert len(buf) == 48
     assert buf[0:2] == b"GV" and buf[2] == 1
     assert struct.unpack_from("<H", buf, 46)[0] == _crc16_ccitt_false(buf[:46])
-    return {"status": buf[3], "frame": struct.unpack_from("<I", buf, 4)[0],
-            "t_capture_s": struct.unpack_from("<d", buf, 8)[0], "t_sent_s": struct.unpack_from("<d", buf, 16)[0],
-            "q": struct.unpack_from("<4f", buf, 24), "protection_deg": struct.unpack_from("<f", buf, 40)[0],
-            "dropped": struct.unpack_from("<H", buf, 44)[0]}
+    return {
+        "status": buf[3],
+        "frame": struct.unpack_from("<I", buf, 4)[0],
+        "t_capture_s": struct.unpack_from("<d", buf, 8)[0],
+        "t_sent_s": struct.unpack_from("<d", buf, 16)[0],
+        "q": struct.unpack_from("<4f", buf, 24),
+        "protection_deg": struct.unpack_from("<f", buf, 40)[0],
+        "dropped": struct.unpack_from("<H", buf, 44)[0],
+    }
 
 
 def _read_all(fd: int, n: int, timeout: float = 2.0) -> bytes:
@@ -205,11 +211,11 @@ def test_serial_record_on_a_pty(rig, replay_run):
     assert len(buf) == 48 * len(recs) and s.timeouts == 0
     codes = {"ok": 0, "ambiguous": 1, "lost": 2, "bad-image": 3}
     for k, r in enumerate(recs):
-        d = _decode_serial(buf[48 * k:48 * (k + 1)])
+        d = _decode_serial(buf[48 * k : 48 * (k + 1)])
         le = r.live
         assert d["frame"] == le.frame and d["status"] == codes[le.estimate.status]
         assert d["t_capture_s"] == le.t_capture_s and d["t_sent_s"] == le.t_sent_s
-        np.testing.assert_allclose(d["q"], _quat_ref(le.estimate.R_stator_from_rotor), atol=1e-7)   # float32
+        np.testing.assert_allclose(d["q"], _quat_ref(le.estimate.R_stator_from_rotor), atol=1e-7)  # float32
         assert d["protection_deg"] == pytest.approx(le.estimate.protection_deg, rel=1e-6)
 
 
@@ -221,13 +227,13 @@ def test_serial_port_that_is_not_read_times_out_and_stays_framed(rig, replay_run
     master, slave = os.openpty()
     tty.setraw(master)
     s = live.open_stream(f"serial:{os.ttyname(slave)}@115200", rig)
-    recs = _records(replay_run) * 40          # 2,800 records, 134 kB: far more than a pty holds
+    recs = _records(replay_run) * 40  # 2,800 records, 134 kB: far more than a pty holds
     t0 = time.perf_counter()
     for r in recs:
         s.send(r)
     dt = time.perf_counter() - t0
     assert s.timeouts > 0 and s.sent + s.timeouts == len(recs)
-    assert dt / len(recs) < 1e-3              # no write waited
+    assert dt / len(recs) < 1e-3  # no write waited
     buf = _read_all(master, 48 * s.sent, timeout=1.0)
     # the port took the last record in part: its tail goes out first at the next send
     s.send(recs[0])
@@ -238,7 +244,7 @@ def test_serial_port_that_is_not_read_times_out_and_stays_framed(rig, replay_run
     # every record that went out went out whole: the stream reads as consecutive valid records
     assert len(buf) == 48 * s.sent
     for k in range(len(buf) // 48):
-        _decode_serial(buf[48 * k:48 * (k + 1)])
+        _decode_serial(buf[48 * k : 48 * (k + 1)])
 
 
 def test_serial_unknown_device_and_bad_url(rig):
@@ -274,18 +280,20 @@ def test_fictrac_line(rig, replay_run):
         v = [float(x) for x in line[4:].split(", ")]
         assert len(v) == 25
         R = r.live.estimate.R_stator_from_rotor
-        assert v[0] == k + 1 and v[22] == k + 1                      # frame and sequence counters
-        np.testing.assert_allclose(v[11:14], Rotation.from_matrix(R).as_rotvec(), atol=1e-12)   # abs lab
+        assert v[0] == k + 1 and v[22] == k + 1  # frame and sequence counters
+        np.testing.assert_allclose(v[11:14], Rotation.from_matrix(R).as_rotvec(), atol=1e-12)  # abs lab
         np.testing.assert_allclose(v[8:11], Rotation.from_matrix(C @ R).as_rotvec(), atol=1e-12)  # abs cam
         d = Rotation.from_matrix(R @ prev.T).as_rotvec() if prev is not None else np.zeros(3)
-        np.testing.assert_allclose(v[5:8], d, atol=1e-12)                                        # delta lab
-        np.testing.assert_allclose(v[1:4], C @ d, atol=1e-12)                                    # delta cam
-        assert v[18] == pytest.approx(math.hypot(d[0], d[1]), abs=1e-12)                       # speed
-        assert v[21] == pytest.approx(r["t_capture_s"] * 1e3, abs=1e-6)                        # timestamp, ms
+        np.testing.assert_allclose(v[5:8], d, atol=1e-12)  # delta lab
+        np.testing.assert_allclose(v[1:4], C @ d, atol=1e-12)  # delta cam
+        assert v[18] == pytest.approx(math.hypot(d[0], d[1]), abs=1e-12)  # speed
+        assert v[21] == pytest.approx(r["t_capture_s"] * 1e3, abs=1e-6)  # timestamp, ms
         prev = R
     # integrated forward/side motion are the sums of FicTrac's velx = d_y and vely = -d_x
-    ds = [Rotation.from_matrix(b.live.estimate.R_stator_from_rotor @ a.live.estimate.R_stator_from_rotor.T).as_rotvec()
-          for a, b in zip(recs, recs[1:])]
+    ds = [
+        Rotation.from_matrix(b.live.estimate.R_stator_from_rotor @ a.live.estimate.R_stator_from_rotor.T).as_rotvec()
+        for a, b in zip(recs, recs[1:])
+    ]
     v = [float(x) for x in lines[-1][4:].split(", ")]
     assert v[19] == pytest.approx(sum(d[1] for d in ds), abs=1e-9)
     assert v[20] == pytest.approx(sum(-d[0] for d in ds), abs=1e-9)

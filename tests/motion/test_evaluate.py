@@ -10,7 +10,7 @@ from gridvision.motion.evaluate import error_stats, rotation_errors_deg
 def test_known_errors_per_axis():
     R_true = Rotation.random(50, random_state=1).as_matrix()
     d = np.deg2rad([0.01, -0.02, 0.03])
-    R_est = cv.matrix_from_rotvec(np.tile(d, (50, 1))) @ R_true   # stator-frame error
+    R_est = cv.matrix_from_rotvec(np.tile(d, (50, 1))) @ R_true  # stator-frame error
     e = rotation_errors_deg(R_est, R_true)
     assert np.allclose(e[:, 1:], [0.01, 0.02, 0.03], atol=1e-9)
     assert np.allclose(e[:, 0], np.linalg.norm([0.01, 0.02, 0.03]), atol=1e-9)
@@ -20,7 +20,7 @@ def test_known_errors_per_axis():
 
 def test_modulo_spin_symmetry_and_missing():
     R_true = Rotation.random(5, random_state=2).as_matrix()
-    R_est = R_true @ cv.matrix_from_rotvec([np.deg2rad(15.0), 0, 0])          # 3 x 5 deg about the shaft
+    R_est = R_true @ cv.matrix_from_rotvec([np.deg2rad(15.0), 0, 0])  # 3 x 5 deg about the shaft
     assert np.allclose(rotation_errors_deg(R_est, R_true)[:, 0], 15.0)
     assert np.allclose(rotation_errors_deg(R_est, R_true, 5.0)[:, 0], 0.0, atol=1e-9)
     R_est[2] = np.nan

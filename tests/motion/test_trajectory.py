@@ -94,13 +94,16 @@ def test_csv_resampled_by_slerp(tmp_path):
     assert cv.angle_between_rotations(tr.R_stator_from_rotor[2], mid) < ROUNDTRIP_RAD
 
 
-@pytest.mark.parametrize("text, msg", [
-    ("qw,qx,qy,qz\n1,0,0,0\n", "missing column 't_s'"),
-    ("t_s,qw,qx\n0,1,0\n", "exactly one set"),
-    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n0,x,0,0,0\n", "row 3, column 'qw'"),
-    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n0,1,0,0,0\n", "increase strictly"),
-    ("t_s,A_deg,Phi_deg,Theta_deg,spin_deg\n0,10,10,10,0\n", "eq. 1"),
-])
+@pytest.mark.parametrize(
+    "text, msg",
+    [
+        ("qw,qx,qy,qz\n1,0,0,0\n", "missing column 't_s'"),
+        ("t_s,qw,qx\n0,1,0\n", "exactly one set"),
+        ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n0,x,0,0,0\n", "row 3, column 'qw'"),
+        ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n0,1,0,0,0\n", "increase strictly"),
+        ("t_s,A_deg,Phi_deg,Theta_deg,spin_deg\n0,10,10,10,0\n", "eq. 1"),
+    ],
+)
 def test_csv_errors_name_file_and_place(tmp_path, text, msg):
     p = tmp_path / "bad.csv"
     p.write_text(text)
@@ -128,26 +131,29 @@ def test_trajectory_toml(tmp_path):
 def test_constant_rate_ramp():
     tr = T.constant_rate((0, 0, 1.0), rate_deg_s=100.0, duration_s=1.0, frame_rate_hz=100, ramp_s=0.5)
     ang = np.rad2deg(cv.angle_between_rotations(tr.R_stator_from_rotor[:-1], tr.R_stator_from_rotor[1:])) * 100
-    assert ang[0] < 1.0 and np.allclose(ang[60:], 100.0, rtol=1e-6)   # starts slow, then steady
+    assert ang[0] < 1.0 and np.allclose(ang[60:], 100.0, rtol=1e-6)  # starts slow, then steady
     # the integral of the cosine ramp: 50 deg in the first 0.5 s, then 100 deg/s
     total = np.rad2deg(cv.angle_between_rotations(tr.R_stator_from_rotor[0], tr.R_stator_from_rotor[-1]))
     assert np.isclose(total, 25.0 + 50.0)
 
 
-@pytest.mark.parametrize("text, msg", [
-    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\nnan,1,0,0,0\n", "row 3, column 't_s': 'nan' is not a finite number"),
-    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\ninf,1,0,0,0\n", "row 3, column 't_s': 'inf' is not a finite number"),
-    ("t_s,rx_deg,ry_deg,rz_deg\n0,0,0,0\n1,0,nan,0\n", "row 3, column 'ry_deg': 'nan' is not a finite"),
-    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,1,0,0,0,7\n", "row 3: 6 fields, the header has 5"),
-    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,1,0,0\n", "row 3: 4 fields, the header has 5"),
-    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,0,0,0,0\n", "row 3: quaternion (0, 0, 0, 0) is zero"),
-    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,0.5,0,0,0\n", "row 3: quaternion (0.5, 0, 0, 0) has norm 0.5"),
-    ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n2,1,0,0,0\n1,1,0,0,0\n", "row 4: t_s = 1 after 2"),
-    ("# comment\n\nt_s,qw,qx,qy,qz\n0,1,0,0,0\n# another\n0,1,0,0,0\n", "row 6: t_s = 0 after 0"),
-    ("t_s,qw,qx,qy,qz,qw\n0,1,0,0,0,1\n", "column 'qw' appears twice"),
-    ("", "empty"),
-    ("t_s,qw,qx,qy,qz\n", "no data rows"),
-])
+@pytest.mark.parametrize(
+    "text, msg",
+    [
+        ("t_s,qw,qx,qy,qz\n0,1,0,0,0\nnan,1,0,0,0\n", "row 3, column 't_s': 'nan' is not a finite number"),
+        ("t_s,qw,qx,qy,qz\n0,1,0,0,0\ninf,1,0,0,0\n", "row 3, column 't_s': 'inf' is not a finite number"),
+        ("t_s,rx_deg,ry_deg,rz_deg\n0,0,0,0\n1,0,nan,0\n", "row 3, column 'ry_deg': 'nan' is not a finite"),
+        ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,1,0,0,0,7\n", "row 3: 6 fields, the header has 5"),
+        ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,1,0,0\n", "row 3: 4 fields, the header has 5"),
+        ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,0,0,0,0\n", "row 3: quaternion (0, 0, 0, 0) is zero"),
+        ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n1,0.5,0,0,0\n", "row 3: quaternion (0.5, 0, 0, 0) has norm 0.5"),
+        ("t_s,qw,qx,qy,qz\n0,1,0,0,0\n2,1,0,0,0\n1,1,0,0,0\n", "row 4: t_s = 1 after 2"),
+        ("# comment\n\nt_s,qw,qx,qy,qz\n0,1,0,0,0\n# another\n0,1,0,0,0\n", "row 6: t_s = 0 after 0"),
+        ("t_s,qw,qx,qy,qz,qw\n0,1,0,0,0,1\n", "column 'qw' appears twice"),
+        ("", "empty"),
+        ("t_s,qw,qx,qy,qz\n", "no data rows"),
+    ],
+)
 def test_csv_refuses_non_finite_odd_rows_and_bad_quaternions(tmp_path, text, msg):
     p = tmp_path / "bad.csv"
     p.write_text(text)
@@ -198,14 +204,16 @@ def test_trajectories_too_big_for_memory_are_refused_before_allocating(tmp_path,
         tracemalloc.stop()
     assert peak < 16 << 20
     assert "100000 s at 1e+06 Hz (100000000001 frames) would need about 29.1 TiB of memory" in str(exc.value)
-    monkeypatch.setattr(_resources, "available_memory_bytes", lambda: 1 << 20)    # a 1 MiB machine
-    for make in (lambda: T.constant_rate(duration_s=100.0, frame_rate_hz=100.0),
-                 lambda: T.random_cone(10000),
-                 lambda: T.table2(("X",), frame_rate_hz=1000.0),
-                 lambda: T.wander(10.0, 1000.0)):
+    monkeypatch.setattr(_resources, "available_memory_bytes", lambda: 1 << 20)  # a 1 MiB machine
+    for make in (
+        lambda: T.constant_rate(duration_s=100.0, frame_rate_hz=100.0),
+        lambda: T.random_cone(10000),
+        lambda: T.table2(("X",), frame_rate_hz=1000.0),
+        lambda: T.wander(10.0, 1000.0),
+    ):
         with pytest.raises(_resources.ResourceError, match="1.0 MiB is available"):
             make()
     (tmp_path / "long.toml").write_text('[trajectory]\nkind = "constant_rate"\nduration_s = 1000.0\n')
     with pytest.raises(ConfigError, match=r"long.toml: constant_rate trajectory: 1000 s at 30 Hz \(30001 frames\)"):
         T.load_trajectory(tmp_path / "long.toml")
-    assert len(T.constant_rate(duration_s=1.0, frame_rate_hz=10.0)) == 11     # small ones still fit
+    assert len(T.constant_rate(duration_s=1.0, frame_rate_hz=10.0)) == 11  # small ones still fit

@@ -99,9 +99,16 @@ def _torque_loop(S, Rp, R, U, perm):
 # --------------------------------------------------------------------------- layouts
 
 
-@pytest.mark.parametrize("name, count, neighbour_deg", [
-    ("tetrahedron", 4, 109.4712), ("octahedron", 6, 90.0), ("cube", 8, 70.5288),
-    ("icosahedron", 12, 63.4349), ("dodecahedron", 20, 41.8103)])
+@pytest.mark.parametrize(
+    "name, count, neighbour_deg",
+    [
+        ("tetrahedron", 4, 109.4712),
+        ("octahedron", 6, 90.0),
+        ("cube", 8, 70.5288),
+        ("icosahedron", 12, 63.4349),
+        ("dodecahedron", 20, 41.8103),
+    ],
+)
 def test_polyhedra_are_regular(name, count, neighbour_deg):
     v = gm.polyhedron_vertices(name)
     assert v.shape == (count, 3)
@@ -109,33 +116,37 @@ def test_polyhedra_are_regular(name, count, neighbour_deg):
     c = v @ v.T
     np.fill_diagonal(c, -2)
     nearest = np.degrees(np.arccos(c.max(axis=1)))
-    np.testing.assert_allclose(nearest, neighbour_deg, atol=1e-3)   # every vertex alike
+    np.testing.assert_allclose(nearest, neighbour_deg, atol=1e-3)  # every vertex alike
 
 
 def test_presets_follow_the_patents_advice(motors):
     m = motors["dodeca-cube"]
-    assert (m.n_stator, m.n_rotor) == (15, 8)           # 20 - the 5 around the opening; the cube
+    assert (m.n_stator, m.n_rotor) == (15, 8)  # 20 - the 5 around the opening; the cube
     assert (motors["dodeca-octa"].n_stator, motors["dodeca-octa"].n_rotor) == (16, 6)
     for m in motors.values():
-        assert m.n_rotor < m.n_stator                   # "less poles than the stator"
+        assert m.n_rotor < m.n_stator  # "less poles than the stator"
         ang = np.arccos(np.clip(m.stator_poles[:, 0], -1, 1))
         assert ang.min() - m.stator_pole_half_angle_rad >= m.opening_half_angle_rad - 1e-9
-        assert np.arccos(np.clip(m.rotor_poles[:, 0], -1, 1)).min() - m.rotor_pole_half_angle_rad \
+        assert (
+            np.arccos(np.clip(m.rotor_poles[:, 0], -1, 1)).min() - m.rotor_pole_half_angle_rad
             >= m.shaft_half_angle_rad - 1e-9
-        for poles, rho in ((m.stator_poles, m.stator_pole_half_angle_rad),
-                           (m.rotor_poles, m.rotor_pole_half_angle_rad)):
+        )
+        for poles, rho in (
+            (m.stator_poles, m.stator_pole_half_angle_rad),
+            (m.rotor_poles, m.rotor_pole_half_angle_rad),
+        ):
             c = poles @ poles.T
             np.fill_diagonal(c, -1)
-            assert np.arccos(c.max()) >= 2 * rho - 1e-9   # faces do not overlap
+            assert np.arccos(c.max()) >= 2 * rho - 1e-9  # faces do not overlap
 
 
 def test_cone_is_the_shaft_inclination_from_x(motors):
     m = motors["dodeca-cube"]
     for deg in (0.0, 29.9, 30.1, 80.0):
-        R = cv.matrix_from_rotvec(np.array([0.0, 0.0, math.radians(deg)]))   # tilt about Z
+        R = cv.matrix_from_rotvec(np.array([0.0, 0.0, math.radians(deg)]))  # tilt about Z
         assert math.degrees(float(gm.shaft_inclination_rad(R))) == pytest.approx(deg, abs=1e-9)
         assert bool(gm.in_cone(m, R)) == (deg <= 30.0)
-    spin = cv.matrix_from_rotvec(np.array([2.0, 0.0, 0.0]))                 # spin about the shaft
+    spin = cv.matrix_from_rotvec(np.array([2.0, 0.0, 0.0]))  # spin about the shaft
     assert float(gm.shaft_inclination_rad(spin)) == pytest.approx(0.0, abs=1e-12)
 
 
@@ -159,15 +170,23 @@ def test_overlap_permeance_against_a_pixel_count(motors):
         h = 1e-7
         fd = (gm.permeance_H(m, phi + h)[0] - gm.permeance_H(m, max(phi - h, 0.0))[0]) / (phi + h - max(phi - h, 0.0))
         assert float(dP) == pytest.approx(float(fd), rel=1e-5, abs=1e-14)
-    assert float(gm.permeance_H(m, 0.8)[0]) == 0.0                  # beyond rho_s + rho_r = 43 deg
+    assert float(gm.permeance_H(m, 0.8)[0]) == 0.0  # beyond rho_s + rho_r = 43 deg
     # a rotor face (25 deg) wholly covers a stator face (18 deg) within 7 deg: no torque there
     assert float(gm.permeance_H(m, math.radians(6.9))[1]) == 0.0
     assert float(gm.permeance_H(m, math.radians(7.1))[1]) < 0.0
 
 
 def _table_motor(**over):
-    doc = {"motor": {"name": "t", "permeance": {"model": "table", "phi_deg": [0.0, 10.0, 20.0, 30.0, 40.0],
-                                                 "P_uH": [2.0, 1.8, 1.0, 0.3, 0.1]}}}
+    doc = {
+        "motor": {
+            "name": "t",
+            "permeance": {
+                "model": "table",
+                "phi_deg": [0.0, 10.0, 20.0, 30.0, 40.0],
+                "P_uH": [2.0, 1.8, 1.0, 0.3, 0.1],
+            },
+        }
+    }
     doc["motor"]["permeance"].update(over)
     return gm.motor_from_mapping(doc, "test")
 
@@ -177,7 +196,7 @@ def test_table_permeance_passes_knots_and_is_flat_at_both_ends():
     phi = np.deg2rad([0.0, 10.0, 20.0, 30.0, 40.0])
     P, dP = gm.permeance_H(m, phi)
     np.testing.assert_allclose(P, np.array([2.0, 1.8, 1.0, 0.3, 0.1]) * 1e-6, rtol=1e-12)
-    assert dP[0] == 0.0 and dP[-1] == 0.0                # even in phi at 0; constant beyond
+    assert dP[0] == 0.0 and dP[-1] == 0.0  # even in phi at 0; constant beyond
     P_far, dP_far = gm.permeance_H(m, np.deg2rad([50.0, 170.0]))
     np.testing.assert_allclose(P_far, 0.1e-6)
     np.testing.assert_array_equal(dP_far, 0.0)
@@ -185,7 +204,7 @@ def test_table_permeance_passes_knots_and_is_flat_at_both_ends():
     h = 1e-7
     fd = (gm.permeance_H(m, x + h)[0] - gm.permeance_H(m, x - h)[0]) / (2 * h)
     np.testing.assert_allclose(gm.permeance_H(m, x)[1], fd, rtol=1e-5, atol=1e-12)
-    assert np.all(np.diff(gm.permeance_H(m, x)[0]) <= 1e-18)     # monotone data, monotone curve
+    assert np.all(np.diff(gm.permeance_H(m, x)[0]) <= 1e-18)  # monotone data, monotone curve
 
 
 # --------------------------------------------------------------------------- torque model
@@ -200,12 +219,16 @@ def test_quadratic_form_against_finite_difference_of_the_coenergy(motors, name):
     h = 1e-6
     for R in _random_rotations(rng, 6):
         U = rng.normal(size=m.n_stator) * 800
-        fd = np.array([(_coenergy_loop(m, cv.exp_so3(h * e) @ R, U) - _coenergy_loop(m, cv.exp_so3(-h * e) @ R, U))
-                       / (2 * h) for e in np.eye(3)])
+        fd = np.array(
+            [
+                (_coenergy_loop(m, cv.exp_so3(h * e) @ R, U) - _coenergy_loop(m, cv.exp_so3(-h * e) @ R, U)) / (2 * h)
+                for e in np.eye(3)
+            ]
+        )
         A = gm.torque_matrices(m, R)
         T_quad = 0.5 * np.einsum("a,Iab,b->I", U, A, U)
         scale = np.linalg.norm(fd)
-        assert scale > 1e-3                                       # a pose with real torque
+        assert scale > 1e-3  # a pose with real torque
         np.testing.assert_allclose(T_quad, fd, atol=FD_TORQUE_REL * scale)
         np.testing.assert_allclose(A, np.swapaxes(A, -1, -2), atol=1e-18)
 
@@ -218,11 +241,11 @@ def test_the_sign_is_attraction(motors):
     axis /= np.linalg.norm(axis)
     c0 = m.rotor_poles[0]
     R_align = cv.matrix_from_rotvec(_rotvec_between(c0, m.stator_poles[j]))
-    R = cv.exp_so3(0.15 * axis) @ R_align                  # the rotor pole 0.15 rad past stator pole j
+    R = cv.exp_so3(0.15 * axis) @ R_align  # the rotor pole 0.15 rad past stator pole j
     U = np.zeros(m.n_stator)
     U[j] = 1000.0
     T = gm.torque_Nm(m, R, U)
-    assert float(T @ axis) < 0                             # pulled back
+    assert float(T @ axis) < 0  # pulled back
 
 
 def _rotvec_between(a, b):
@@ -240,13 +263,17 @@ def test_direct_sum_equals_quadratic_form_and_an_independent_loop(motors):
         A = gm.torque_matrices(m, R)
         np.testing.assert_allclose(T, 0.5 * np.einsum("na,nIab,nb->nI", U, A, U), atol=SUM_REL * np.abs(T).max())
         for k in range(3):
-            loop = _torque_loop(m.stator_poles, m.rotor_poles, R[k], U[k],
-                                lambda phi, m=m: tuple(float(x) for x in gm.permeance_H(m, phi)))
+            loop = _torque_loop(
+                m.stator_poles,
+                m.rotor_poles,
+                R[k],
+                U[k],
+                lambda phi, m=m: tuple(float(x) for x in gm.permeance_H(m, phi)),
+            )
             np.testing.assert_allclose(T[k], loop, atol=SUM_REL * np.abs(T).max())
         # the compiled kernel (the allocator's) agrees with the numpy reference
         out = np.zeros((20, 3))
-        mk.torque_batch(*m._kernel_args[:2], np.ascontiguousarray(R), np.ascontiguousarray(U), *m._kernel_args[2:],
-                        out)
+        mk.torque_batch(*m._kernel_args[:2], np.ascontiguousarray(R), np.ascontiguousarray(U), *m._kernel_args[2:], out)
         np.testing.assert_allclose(out, T, atol=SUM_REL * np.abs(T).max())
 
 
@@ -259,7 +286,7 @@ def test_flux_balance_and_common_mode(motors):
     np.testing.assert_allclose(a.sum(axis=-1), 1.0)
     P = gm.permeance_H(m, gm.pole_angles_rad(m, R))[0]
     V = np.einsum("ns,ns->n", a, U)
-    flux = np.einsum("nsr,ns->n", P, U - V[:, None])           # sum_ij P_ij (U_j - V) = 0
+    flux = np.einsum("nsr,ns->n", P, U - V[:, None])  # sum_ij P_ij (U_j - V) = 0
     assert np.abs(flux).max() <= 1e-12 * np.abs(np.einsum("nsr,ns->n", P, np.abs(U))).max()
     # the same mmf added to every coil moves V with it: no torque changes (A_I 1 = 0)
     np.testing.assert_allclose(gm.torque_Nm(m, R, U + 321.0), gm.torque_Nm(m, R, U), atol=1e-12)
@@ -277,7 +304,7 @@ def test_appendix_theorem_single_constraint():
         for T in (0.7, -0.4):
             u_hat, lam, u = gm.principal_control_vector(A, T)
             assert 0.5 * u @ A @ u == pytest.approx(T, rel=1e-12)
-            assert 0.5 * u @ u == pytest.approx(T / lam, rel=1e-12)      # J* = T / lambda*
+            assert 0.5 * u @ u == pytest.approx(T / lam, rel=1e-12)  # J* = T / lambda*
             # any other current that meets the constraint spends at least as much
             for _ in range(50):
                 v = rng.normal(size=7)
@@ -323,7 +350,7 @@ def test_patent_allocation_makes_the_torque_when_it_finds_currents(motors, name)
     assert 0.45 <= b.ok.mean() <= 0.7
     err = np.linalg.norm(b.torque_Nm - T, axis=1) / np.linalg.norm(T, axis=1)
     assert err[ok].max() <= PATENT_TORQUE_REL
-    assert not b.currents[~b.ok].any()                         # a failure makes zero currents
+    assert not b.currents[~b.ok].any()  # a failure makes zero currents
     assert set(np.unique(b.code[~b.ok])) <= {1, 2, 3, 4, 5}
     a = b.item(int(np.flatnonzero(~b.ok)[0]))
     assert not a.ok and a.reason == gm.PATENT_REASONS[b.code[~b.ok][0]]
@@ -363,7 +390,7 @@ def test_patent_energy_against_reference_and_the_dual_bound(motors):
 def test_clamp_clip_and_scale(motors):
     m = motors["dodeca-cube"]
     rng = np.random.default_rng(18)
-    R, T = _requests(rng, m, 200, 4.0)                       # large torques: many need > U_max
+    R, T = _requests(rng, m, 200, 4.0)  # large torques: many need > U_max
     clip = gm.allocate_many(m, R, T, method="patent", clamp="clip")
     scale = gm.allocate_many(m, R, T, method="patent", clamp="scale")
     U_max = m.current_limit_At
@@ -376,7 +403,7 @@ def test_clamp_clip_and_scale(motors):
     np.testing.assert_array_equal(clip.currents[inside], clip.unclamped[inside])
     np.testing.assert_array_equal(clip.currents[~inside], np.sign(clip.unclamped[~inside]) * U_max)
     err = np.linalg.norm(clip.torque_Nm - T, axis=1) / np.linalg.norm(T, axis=1)
-    assert err[over].min() > 1e-6                             # the torque changed
+    assert err[over].min() > 1e-6  # the torque changed
     # scale: direction kept, magnitude times s^2, s = U_max / max|U|
     s = U_max / np.abs(scale.unclamped[over]).max(axis=1)
     np.testing.assert_allclose(scale.torque_Nm[over], T[over] * s[:, None] ** 2, rtol=1e-8, atol=1e-12)
@@ -423,11 +450,21 @@ def test_zero_torque_and_single_allocate(motors):
 
 
 def test_toml_round_trip(motors, tmp_path):
-    explicit = gm.motor_from_mapping({"motor": {
-        "name": "explicit", "inertia_kg_m2": [4e-3, 1e-5, 0.0, 1e-5, 5e-3, 0.0, 0.0, 0.0, 5e-3],
-        "stator": {"polyhedron": "explicit", "pole_half_angle_deg": 15.0,
-                   "poles": [[0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]]},
-        "rotor": {"polyhedron": "tetrahedron", "axis_on": "face", "spin_deg": 10.0}}}, "test")
+    explicit = gm.motor_from_mapping(
+        {
+            "motor": {
+                "name": "explicit",
+                "inertia_kg_m2": [4e-3, 1e-5, 0.0, 1e-5, 5e-3, 0.0, 0.0, 0.0, 5e-3],
+                "stator": {
+                    "polyhedron": "explicit",
+                    "pole_half_angle_deg": 15.0,
+                    "poles": [[0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]],
+                },
+                "rotor": {"polyhedron": "tetrahedron", "axis_on": "face", "spin_deg": 10.0},
+            }
+        },
+        "test",
+    )
     for m in [*motors.values(), explicit, _table_motor()]:
         p = tmp_path / f"{m.name}.toml"
         p.write_text(gm.motor_to_toml(m))
@@ -437,30 +474,48 @@ def test_toml_round_trip(motors, tmp_path):
     assert explicit.inertia_rotor_kg_m2[0, 1] == 1e-5
 
 
-@pytest.mark.parametrize("doc, key, what", [
-    ({"motor": {"stator": {"pole_count": 3}}}, "motor.stator", "unknown key 'pole_count'"),
-    ({"motor": {"rotor": {"polyhedron": "sphere"}}}, "motor.rotor.polyhedron", "is not one of"),
-    ({"motor": {"radius_mm": -5.0}}, "motor.radius_mm", "out of range"),
-    ({"motor": {"current_limit_At": "lots"}}, "motor.current_limit_At", "expected a number"),
-    ({"motor": {"inertia_kg_m2": [1e-3, 2e-3]}}, "inertia_kg_m2", "3 principal values or 9"),
-    ({"motor": {"inertia_kg_m2": [1e-3, 1e-3, 5e-3]}}, "inertia_kg_m2", "triangle inequality"),
-    ({"motor": {"stator": {"polyhedron": "explicit", "poles": [[1.0, 0.1, 0.0], [0.0, 1.0, 0.0]]}}},
-     "stator.poles[0]", "inside the stator opening"),
-    ({"motor": {"stator": {"polyhedron": "explicit", "poles": [[0.0, 1.0, 0.0], [0.0, 1.0, 0.1]]}}},
-     "stator", "overlap"),
-    ({"motor": {"stator": {"poles": [[0.0, 1.0, 0.0]]}}}, "stator.poles", "needs polyhedron = \"explicit\""),
-    ({"motor": {"stator": {"pole_half_angle_deg": 25.0}}}, "stator", "overlap"),
-    ({"motor": {"permeance": {"model": "table", "phi_deg": [0.0, 20.0, 10.0], "P_uH": [1.0, 0.5, 0.2]}}},
-     "permeance.phi_deg[2]", "must increase"),
-    ({"motor": {"permeance": {"model": "table", "phi_deg": [1.0, 20.0, 30.0], "P_uH": [1.0, 0.5, 0.2]}}},
-     "permeance.phi_deg[0]", "starts at 0"),
-    ({"motor": {"permeance": {"model": "table", "phi_deg": [0.0, 20.0, 30.0], "P_uH": [1.0, -0.5, 0.2]}}},
-     "permeance.P_uH[1]", "negative"),
-    ({"motor": {"permeance": {"phi_deg": [0.0, 20.0, 30.0]}}}, "permeance.phi_deg", "only with model"),
-    ({"motor": {}, "stator": {}}, "[stator]", "unknown table"),
-    ({"rig": {}}, "[rig]", "unknown table"),
-    ({}, "no [motor] table", ""),
-])
+@pytest.mark.parametrize(
+    "doc, key, what",
+    [
+        ({"motor": {"stator": {"pole_count": 3}}}, "motor.stator", "unknown key 'pole_count'"),
+        ({"motor": {"rotor": {"polyhedron": "sphere"}}}, "motor.rotor.polyhedron", "is not one of"),
+        ({"motor": {"radius_mm": -5.0}}, "motor.radius_mm", "out of range"),
+        ({"motor": {"current_limit_At": "lots"}}, "motor.current_limit_At", "expected a number"),
+        ({"motor": {"inertia_kg_m2": [1e-3, 2e-3]}}, "inertia_kg_m2", "3 principal values or 9"),
+        ({"motor": {"inertia_kg_m2": [1e-3, 1e-3, 5e-3]}}, "inertia_kg_m2", "triangle inequality"),
+        (
+            {"motor": {"stator": {"polyhedron": "explicit", "poles": [[1.0, 0.1, 0.0], [0.0, 1.0, 0.0]]}}},
+            "stator.poles[0]",
+            "inside the stator opening",
+        ),
+        (
+            {"motor": {"stator": {"polyhedron": "explicit", "poles": [[0.0, 1.0, 0.0], [0.0, 1.0, 0.1]]}}},
+            "stator",
+            "overlap",
+        ),
+        ({"motor": {"stator": {"poles": [[0.0, 1.0, 0.0]]}}}, "stator.poles", 'needs polyhedron = "explicit"'),
+        ({"motor": {"stator": {"pole_half_angle_deg": 25.0}}}, "stator", "overlap"),
+        (
+            {"motor": {"permeance": {"model": "table", "phi_deg": [0.0, 20.0, 10.0], "P_uH": [1.0, 0.5, 0.2]}}},
+            "permeance.phi_deg[2]",
+            "must increase",
+        ),
+        (
+            {"motor": {"permeance": {"model": "table", "phi_deg": [1.0, 20.0, 30.0], "P_uH": [1.0, 0.5, 0.2]}}},
+            "permeance.phi_deg[0]",
+            "starts at 0",
+        ),
+        (
+            {"motor": {"permeance": {"model": "table", "phi_deg": [0.0, 20.0, 30.0], "P_uH": [1.0, -0.5, 0.2]}}},
+            "permeance.P_uH[1]",
+            "negative",
+        ),
+        ({"motor": {"permeance": {"phi_deg": [0.0, 20.0, 30.0]}}}, "permeance.phi_deg", "only with model"),
+        ({"motor": {}, "stator": {}}, "[stator]", "unknown table"),
+        ({"rig": {}}, "[rig]", "unknown table"),
+        ({}, "no [motor] table", ""),
+    ],
+)
 def test_bad_motor_input_names_the_key(doc, key, what):
     with pytest.raises(ConfigError) as e:
         gm.motor_from_mapping(doc, "m.toml")
@@ -488,9 +543,13 @@ def _quat_matrix(w, x, y, z):
     """R from a unit quaternion (w, x, y, z), written out (Hamilton convention)."""
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 @pytest.mark.parametrize("name", gm.MOTOR_PRESETS)
@@ -507,8 +566,18 @@ def test_cli_export_and_allocate_recomputed_from_the_json(tmp_path, capsys, name
         q = np.asarray(q) / np.linalg.norm(q)
         for method in ("patent", "reference"):
             T = rng.normal(size=3) * 0.3
-            rc = main(["motor", "allocate", "--motor", name, "--orientation=" + ",".join(f"{v:.12f}" for v in q),
-                       f"--torque={T[0]:.6f},{T[1]:.6f},{T[2]:.6f}", "--method", method])
+            rc = main(
+                [
+                    "motor",
+                    "allocate",
+                    "--motor",
+                    name,
+                    "--orientation=" + ",".join(f"{v:.12f}" for v in q),
+                    f"--torque={T[0]:.6f},{T[1]:.6f},{T[2]:.6f}",
+                    "--method",
+                    method,
+                ]
+            )
             res = json.loads(capsys.readouterr().out)
             assert rc == (0 if res["ok"] else 3)
             if not res["ok"]:
@@ -533,11 +602,13 @@ def test_cli_refusals(tmp_path, capsys):
     assert "exists (use --force" in capsys.readouterr().err and out.read_text() == before
     assert main(["motor", "export", "--motor", "dodeca-octa", "--out", str(out), "--force"]) == 0
     assert json.loads(out.read_text())["name"] == "dodeca-octa"
-    for args, msg in ((["--torque", "1,2"], "expected 3 finite numbers"),
-                      (["--torque", "1,2,nan"], "expected 3 finite numbers"),
-                      (["--torque", "1,0,0", "--orientation", "2,0,0,0"], "has norm 2"),
-                      (["--torque", "1,0,0", "--orientation", "1,0,0"], "expected 4 finite numbers"),
-                      (["--torque", "1,0,0", "--motor", "nope"], "nope")):
+    for args, msg in (
+        (["--torque", "1,2"], "expected 3 finite numbers"),
+        (["--torque", "1,2,nan"], "expected 3 finite numbers"),
+        (["--torque", "1,0,0", "--orientation", "2,0,0,0"], "has norm 2"),
+        (["--torque", "1,0,0", "--orientation", "1,0,0"], "expected 4 finite numbers"),
+        (["--torque", "1,0,0", "--motor", "nope"], "nope"),
+    ):
         assert main(["motor", "allocate", *args]) == 2
         err = capsys.readouterr().err
         assert msg in err and "Traceback" not in err
@@ -563,7 +634,6 @@ def test_clamp_scale_leaves_requests_within_the_limit_alone(motors):
     np.testing.assert_array_equal(scale.currents[within], scale.unclamped[within])
     np.testing.assert_allclose(scale.torque_Nm[within], T[within], rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(np.abs(scale.currents[over]).max(axis=1), U_max, rtol=1e-12)
-    np.testing.assert_allclose(scale.currents[over], scale.unclamped[over] * (U_max / peak[over])[:, None],
-                               rtol=1e-12)
+    np.testing.assert_allclose(scale.currents[over], scale.unclamped[over] * (U_max / peak[over])[:, None], rtol=1e-12)
     k = int(np.flatnonzero(within)[0])
     assert not scale.item(k).clamped and scale.item(k).reason == ""

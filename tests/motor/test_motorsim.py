@@ -70,8 +70,8 @@ def test_integrator_conserves_energy_and_momentum_and_stays_on_SO3():
     J = np.diag([2e-3, 3.5e-3, 5e-3])
     plant = ms.RotorPlant(np.diag(J), 0.0)
     R = _rot([0.1, 0.2, 0.3])
-    w = np.array([0.2, 4.0, 0.3])              # near the unstable intermediate axis: it tumbles
-    E0 = 0.5 * w @ J @ w                        # recomputed here, not by the plant's methods
+    w = np.array([0.2, 4.0, 0.3])  # near the unstable intermediate axis: it tumbles
+    E0 = 0.5 * w @ J @ w  # recomputed here, not by the plant's methods
     L0 = R @ J @ w
     flips = 0
     for _ in range(50):
@@ -82,7 +82,7 @@ def test_integrator_conserves_energy_and_momentum_and_stays_on_SO3():
         assert np.linalg.norm(R @ J @ w - L0) < CONSERVATION_REL * np.linalg.norm(L0)
         assert np.max(np.abs(R.T @ R - np.eye(3))) < ORTHONORMAL
         assert abs(np.linalg.det(R) - 1) < ORTHONORMAL
-    assert flips >= 1                           # it tumbled (w_v reversed): a hard case, not a steady spin
+    assert flips >= 1  # it tumbled (w_v reversed): a hard case, not a steady spin
 
 
 def test_integrator_is_fourth_order_with_torque_and_friction():
@@ -94,7 +94,7 @@ def test_integrator_is_fourth_order_with_torque_and_friction():
         R, w = ms.propagate(plant, R0, w0, tau, 1.0, h)
         errs.append(np.linalg.norm(Rotation.from_matrix(R @ R_ref.T).as_rotvec()) + np.linalg.norm(w - w_ref))
     ratios = np.array(errs[:-1]) / np.array(errs[1:])
-    assert np.all((ratios > 12) & (ratios < 20)), ratios     # 2^4 = 16
+    assert np.all((ratios > 12) & (ratios < 20)), ratios  # 2^4 = 16
 
 
 def test_compiled_propagator_is_the_reference_step():
@@ -149,7 +149,7 @@ def test_spline_reference_rates_are_body_frame_derivatives():
         R0, w, a = ref.at(t)
         Rp, wp, _ = ref.at(t + h)
         Rm, wm, _ = ref.at(t - h)
-        w_fd = Rotation.from_matrix(Rm.T @ Rp).as_rotvec() / (2 * h)     # body frame: R(t+h) = R(t) exp(w h)
+        w_fd = Rotation.from_matrix(Rm.T @ Rp).as_rotvec() / (2 * h)  # body frame: R(t+h) = R(t) exp(w h)
         assert np.allclose(w, w_fd, atol=1e-5 * max(1, np.linalg.norm(w)))
         assert np.allclose(a, (wp - wm) / (2 * h), atol=1e-3 * max(1, np.linalg.norm(a)))
     Rs, ws, As = ref.at_many(np.array([0.23, 99.0]))
@@ -236,8 +236,9 @@ def test_latency_costs_little_with_the_model_prediction_and_much_without():
     rig = _rig()
     base = ms.simulate(_plant(), ms.ideal_actuator, ref, None, ms.SimConfig(feedback="truth"), duration_s=1.0)
     pred = ms.simulate(_plant(), ms.ideal_actuator, ref, rig, ms.SimConfig(feedback="delayed"), duration_s=1.0)
-    hold = ms.simulate(_plant(), ms.ideal_actuator, ref, rig, ms.SimConfig(feedback="delayed", prediction="hold"),
-                       duration_s=1.0)
+    hold = ms.simulate(
+        _plant(), ms.ideal_actuator, ref, rig, ms.SimConfig(feedback="delayed", prediction="hold"), duration_s=1.0
+    )
     assert abs(pred.latency_s - 1 / pred.frame_rate_hz) < 1e-12 and 470 < pred.frame_rate_hz < 490
     # a held pose is (latency + up to a tick) old: the rotor trails the reference by about its
     # speed times that age; the prediction carries the pose over the latency
@@ -276,8 +277,9 @@ def test_frames_that_are_not_ok_are_predicted_over_then_coasted():
 
 def test_a_frame_rate_above_the_readout_is_refused():
     with pytest.raises(ValueError, match="allows at most"):
-        ms.simulate(_plant(), ms.ideal_actuator, _table2_short(), _rig(), ms.SimConfig(frame_rate_hz=600.0),
-                    duration_s=0.05)
+        ms.simulate(
+            _plant(), ms.ideal_actuator, _table2_short(), _rig(), ms.SimConfig(frame_rate_hz=600.0), duration_s=0.05
+        )
 
 
 # --------------------------------------------------------------------------- with the motor
@@ -294,7 +296,7 @@ def test_kkt_newton_finds_the_reference_solution():
         tau = rng.normal(size=3) * 0.01
         ref = mo.allocate(m, R, tau, method="reference")
         if not ref.ok or np.max(np.abs(ref.currents)) >= 0.99 * m.current_limit_At:
-            continue                            # no solution, or one on the U_max box: not this problem
+            continue  # no solution, or one on the U_max box: not this problem
         solved += 1
         A = mo.torque_matrices(m, R)
         U, lam, conv = ms.kkt_newton(A, tau, ref.currents * (1 + 0.05 * rng.normal(size=m.n_stator)))
@@ -307,8 +309,14 @@ def test_the_motor_actuator_drives_the_loop_with_the_torque_its_currents_make():
     from gridvision.motor import model as mo
 
     m = mo.load_motor("dodeca-cube")
-    r = ms.simulate(ms.RotorPlant.from_motor(m), ms.motor_actuator(m), ms.load_reference("slew"), None,
-                    ms.SimConfig(feedback="truth"), duration_s=0.3)
+    r = ms.simulate(
+        ms.RotorPlant.from_motor(m),
+        ms.motor_actuator(m),
+        ms.load_reference("slew"),
+        None,
+        ms.SimConfig(feedback="truth"),
+        duration_s=0.3,
+    )
     s = r.summary()
     assert s["allocation_failures"] == 0 and s["tracking_error_max_deg"] < 1e-3
     for i in (0, 100, 299):
@@ -318,8 +326,14 @@ def test_the_motor_actuator_drives_the_loop_with_the_torque_its_currents_make():
         assert np.max(np.abs(r.currents[i])) <= m.current_limit_At
     assert np.allclose(r.tau[~r.clamped], r.tau_cmd[~r.clamped], atol=1e-9)
     # the newton allocation follows one local solution: the same torque, currents that do not jump
-    n = ms.simulate(ms.RotorPlant.from_motor(m), ms.motor_actuator(m, "newton"), ms.load_reference("slew"), None,
-                    ms.SimConfig(feedback="truth"), duration_s=0.3)
+    n = ms.simulate(
+        ms.RotorPlant.from_motor(m),
+        ms.motor_actuator(m, "newton"),
+        ms.load_reference("slew"),
+        None,
+        ms.SimConfig(feedback="truth"),
+        duration_s=0.3,
+    )
     assert n.summary()["tracking_error_max_deg"] < 1e-3 and n.summary()["allocation_failures"] == 0
     assert np.allclose(n.tau, n.tau_cmd, atol=1e-9)
     assert n.summary()["current_step_rms_A"] < s["current_step_rms_A"]
@@ -346,19 +360,38 @@ def test_cli_motor_simulate_writes_states_currents_frames_and_plots(tmp_path, ca
     from gridvision.cli import main
 
     out = tmp_path / "sim"
-    args = ["motor", "simulate", "--trajectory", "slew", "--duration-s", "0.15", "--sensor-noise", "--out", str(out),
-            "--no-progress"]
+    args = [
+        "motor",
+        "simulate",
+        "--trajectory",
+        "slew",
+        "--duration-s",
+        "0.15",
+        "--sensor-noise",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
     assert main(args) == 0
     names = {p.name for p in out.iterdir()}
-    assert {"states_truth.csv", "states_encoder.csv", "currents_truth.csv", "currents_encoder.csv",
-            "frames_encoder.csv", "summary.json", "tracking_error.png", "currents.png", "energy.png"} <= names
+    assert {
+        "states_truth.csv",
+        "states_encoder.csv",
+        "currents_truth.csv",
+        "currents_encoder.csv",
+        "frames_encoder.csv",
+        "summary.json",
+        "tracking_error.png",
+        "currents.png",
+        "energy.png",
+    } <= names
     rows = list(csv.DictReader((out / "states_encoder.csv").open()))
     assert len(rows) == 151 and float(rows[-1]["t_s"]) == pytest.approx(0.15)
     assert {"err_deg", "tau_x_Nm", "tau_cmd_x_Nm", "energy_A2", "feedback", "age_s"} <= set(rows[0])
     frames = list(csv.DictReader((out / "frames_encoder.csv").open()))
     assert frames and all(f["status"] == "ok" for f in frames)
     cur = list(csv.DictReader((out / "currents_encoder.csv").open()))
-    assert len(cur[0]) == 1 + 15                     # t_s and the dodeca-cube's 15 stator coils
+    assert len(cur[0]) == 1 + 15  # t_s and the dodeca-cube's 15 stator coils
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["runs"]) == {"truth", "encoder"} and summary["motor"] == "dodeca-cube"
     assert summary["runs"]["encoder"]["latency_s"] == pytest.approx(1 / summary["runs"]["encoder"]["frame_rate_hz"])
@@ -374,12 +407,16 @@ def test_cli_motor_simulate_refuses_bad_requests_before_any_work(tmp_path, capsy
     from gridvision.cli import main
 
     traj = tmp_path / "tilt.toml"
-    traj.write_text('[trajectory]\nkind = "constant_rate"\naxis = [0.0, 0.0, 1.0]\nrate_deg_s = 60.0\n'
-                    'duration_s = 1.0\nframe_rate_hz = 100.0\n')
-    cases = [(["--trajectory", str(traj)], "outside the feasible cone of motor 'dodeca-cube' (30 deg)"),
-             (["--frame-rate-hz", "600"], "allows at most"),
-             (["--window", "0-300:0-10"], "exceeds"),
-             (["--motor", str(tmp_path / "none.toml")], "none.toml")]
+    traj.write_text(
+        '[trajectory]\nkind = "constant_rate"\naxis = [0.0, 0.0, 1.0]\nrate_deg_s = 60.0\n'
+        "duration_s = 1.0\nframe_rate_hz = 100.0\n"
+    )
+    cases = [
+        (["--trajectory", str(traj)], "outside the feasible cone of motor 'dodeca-cube' (30 deg)"),
+        (["--frame-rate-hz", "600"], "allows at most"),
+        (["--window", "0-300:0-10"], "exceeds"),
+        (["--motor", str(tmp_path / "none.toml")], "none.toml"),
+    ]
     for extra, msg in cases:
         out = tmp_path / "x"
         assert main(["motor", "simulate", *extra, "--out", str(out), "--no-progress"]) == 2

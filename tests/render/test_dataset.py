@@ -49,8 +49,23 @@ def test_workers_give_identical_frames(tmp_path):
 
 def test_cli_render_and_force(tmp_path, capsys):
     out = tmp_path / "cli"
-    assert main(["render", "--rig", "patent-single", "--trajectory", "demo", "--out", str(out),
-                 "--no-progress", "--window", "Q1=40-120:50-150"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "--rig",
+                "patent-single",
+                "--trajectory",
+                "demo",
+                "--out",
+                str(out),
+                "--no-progress",
+                "--window",
+                "Q1=40-120:50-150",
+            ]
+        )
+        == 0
+    )
     meta = json.loads((out / "dataset.json").read_text())
     assert meta["sensors"][0]["window"] == "40-120:50-150" and "--window" in meta["command"]
     # an existing folder is not overwritten without --force
@@ -60,13 +75,16 @@ def test_cli_render_and_force(tmp_path, capsys):
     assert json.loads((out / "dataset.json").read_text())["rig"] == "patent-dual"
 
 
-@pytest.mark.parametrize("args, msg", [
-    (["--rig", "{bad}"], "bad.toml: grid.spacing: unknown key"),
-    (["--trajectory", "nope"], "built-in name"),
-    (["--window", "1-2"], "ROWS:COLS"),
-    (["--window", "Q9=1-2:3-4"], "unknown sensor 'Q9'"),
-    (["--window", "0-200:0-10"], "exceeds"),
-])
+@pytest.mark.parametrize(
+    "args, msg",
+    [
+        (["--rig", "{bad}"], "bad.toml: grid.spacing: unknown key"),
+        (["--trajectory", "nope"], "built-in name"),
+        (["--window", "1-2"], "ROWS:COLS"),
+        (["--window", "Q9=1-2:3-4"], "unknown sensor 'Q9'"),
+        (["--window", "0-200:0-10"], "exceeds"),
+    ],
+)
 def test_cli_bad_input_is_one_clear_error(tmp_path, capsys, args, msg):
     bad = tmp_path / "bad.toml"
     bad.write_text("[grid]\nspacing = 3\n")
@@ -83,8 +101,9 @@ def test_interrupted_render_leaves_nothing_that_looks_complete(tmp_path):
     import time
 
     out = tmp_path / "long"
-    p = subprocess.Popen([sys.executable, "-m", "gridvision.cli", "render", "--trajectory",
-                          "table2", "--out", str(out), "--no-progress"])
+    p = subprocess.Popen(
+        [sys.executable, "-m", "gridvision.cli", "render", "--trajectory", "table2", "--out", str(out), "--no-progress"]
+    )
     deadline = time.time() + 60
     while time.time() < deadline and not any(tmp_path.glob(".long.partial-*/Q1/000020.png")):
         time.sleep(0.05)
@@ -115,7 +134,7 @@ def test_renderer_refuses_a_sensor_too_big_for_memory(monkeypatch):
     base = preset("patent-single")
     rig = dataclasses.replace(base, sensors=(dataclasses.replace(base.sensors[0], width_px=4096, height_px=4096),))
     need = _resources.render_bytes(rig)
-    assert need > 4096 * 4096 * 4 * 300                 # several GiB: hundreds of bytes per sample
+    assert need > 4096 * 4096 * 4 * 300  # several GiB: hundreds of bytes per sample
     monkeypatch.setattr(_resources, "available_memory_bytes", lambda: 2 << 30)
     tracemalloc.start()
     try:
@@ -124,7 +143,7 @@ def test_renderer_refuses_a_sensor_too_big_for_memory(monkeypatch):
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert peak < 16 << 20                              # refused before allocating
+    assert peak < 16 << 20  # refused before allocating
     assert f"about {_resources.format_bytes(need)} of memory; 2.0 GiB is available" in str(exc.value)
     assert "Q1 4096 x 4096 px, 4 samples per pixel" in str(exc.value)
     # a window is what gets rendered: a small one fits
@@ -137,11 +156,11 @@ def test_render_workers_are_clamped_to_cpus_chunks_and_memory(tmp_path, monkeypa
     rig = preset("patent-single")
     monkeypatch.setattr(_resources, "usable_cpus", lambda: 2)
     s = render_dataset(rig, random_cone(5, 45, seed=1), tmp_path / "a", workers=1000)
-    assert s.workers == 1                               # 5 frames are one chunk of 16
+    assert s.workers == 1  # 5 frames are one chunk of 16
     monkeypatch.setattr(_resources, "usable_cpus", lambda: 64)
     one = _resources.render_bytes(rig, {"Q1": Window.full(192, 165)})
     monkeypatch.setattr(_resources, "available_memory_bytes", lambda: int(2.5 * one))
-    assert render_workers(rig, {}, 1000, 3) == 2        # 3 chunks, but memory for 2 renderers
+    assert render_workers(rig, {}, 1000, 3) == 2  # 3 chunks, but memory for 2 renderers
     assert render_workers(rig, {}, 1000, 1) == 1
     monkeypatch.setattr(_resources, "available_memory_bytes", lambda: int(10.5 * one))
     assert render_workers(rig, {}, 1000, 40) == 10

@@ -32,8 +32,9 @@ def test_node_finder_detects_a_shift():
     refl = RigRenderer(rig).reflectance(R)["Q1"]
     moved = shift(refl.astype(float), (0.0, 0.3), order=3, mode="nearest")
     s = rig.sensors[0]
-    errs = np.array([e for a, b in zip(*visible_nodes(rig, s, R))
-                     if (e := measure_node(moved, rig, s, R, a, b)) is not None])
+    errs = np.array(
+        [e for a, b in zip(*visible_nodes(rig, s, R)) if (e := measure_node(moved, rig, s, R, a, b)) is not None]
+    )
     assert np.allclose(errs[:, 0], 0.3, atol=NODE_SHIFT_PX) and np.abs(errs[:, 1]).max() < NODE_SHIFT_PX
 
 
@@ -45,7 +46,7 @@ def test_fast_path_equals_general_path():
     general._fast = False
     assert fast._fast
     for R in random_cone(3, 45, seed=4).R_stator_from_rotor:
-            assert np.abs(fast.reflectance(R) - general.reflectance(R)).max() < FAST_VS_GENERAL
+        assert np.abs(fast.reflectance(R) - general.reflectance(R)).max() < FAST_VS_GENERAL
 
 
 def test_window_is_a_crop_of_the_full_frame():
@@ -64,9 +65,10 @@ def test_window_is_a_crop_of_the_full_frame():
 def test_rest_pose_symmetry():
     # at rest Q1 looks at alpha = 90 deg, beta = 0: an alpha-line (the equator) and a beta-line
     # cross exactly at the optical centre, so the centre pixel is dark and mirror-symmetric
-    rig = dataclasses.replace(preset("patent-single"),
-                              sensors=(dataclasses.replace(preset("patent-single").sensors[0],
-                                                           width_px=191, height_px=165),))
+    rig = dataclasses.replace(
+        preset("patent-single"),
+        sensors=(dataclasses.replace(preset("patent-single").sensors[0], width_px=191, height_px=165),),
+    )
     refl = RigRenderer(rig).reflectance(np.eye(3))["Q1"]
     assert refl[82, 95] < 0.2
     assert np.abs(refl - refl[:, ::-1]).max() < FAST_VS_GENERAL  # float32 rounding only
@@ -79,10 +81,10 @@ def line_ink_mm(refl, rig, sensor, R, family, index, at_rad):
     the profile is sampled along the image of the surface direction across the line and
     integrated, and px become mm with the pinhole's local scale along that direction."""
     g = rig.grid
-    if family == "alpha":                    # across an alpha-line: alpha varies, R mm per rad
+    if family == "alpha":  # across an alpha-line: alpha varies, R mm per rad
         a, b = index * np.deg2rad(g.d_alpha_deg), at_rad
         step, mm_per_rad = (1e-4, 0.0), rig.radius_mm
-    else:                                    # across a beta-line: beta varies, R sin(alpha)
+    else:  # across a beta-line: beta varies, R sin(alpha)
         a, b = at_rad, index * np.deg2rad(g.d_beta_deg)
         step, mm_per_rad = (0.0, 1e-4), rig.radius_mm * np.sin(at_rad)
     uv, _ = project(rig, sensor, R, np.array([a, a + step[0]]), np.array([b, b + step[1]]))
@@ -113,8 +115,10 @@ def test_coded_and_textured_grids_render():
         tab = pattern.line_table(g)
         got, want = [], []
         # at rest Q1 looks at alpha = 90 deg, beta = 0: alpha-lines 16-20, beta-lines 70-2
-        for fam, lines, mids in (("alpha", range(15, 23), (-0.5 * db, 0.5 * db)),
-                                 ("beta", range(-3, 4), (17.5 * da, 18.5 * da))):
+        for fam, lines, mids in (
+            ("alpha", range(15, 23), (-0.5 * db, 0.5 * db)),
+            ("beta", range(-3, 4), (17.5 * da, 18.5 * da)),
+        ):
             for i in lines:
                 shade = tab.alpha_reflectance[i] if fam == "alpha" else tab.beta_reflectance[i % 72]
                 half = tab.alpha_half_width_mm[i] if fam == "alpha" else tab.beta_half_width_mm[i % 72]
@@ -127,8 +131,7 @@ def test_coded_and_textured_grids_render():
         assert len(got) >= 16
         assert np.abs(got / want - 1).max() < CODE_INK_REL, coding
         assert np.ptp(want) > 4 * CODE_INK_REL * want.max(), coding
-    g = dataclasses.replace(base.grid, texture_amplitude=0.1, defect_count=2000,
-                            defect_radius_mm=0.5)
+    g = dataclasses.replace(base.grid, texture_amplitude=0.1, defect_count=2000, defect_radius_mm=0.5)
     rig = dataclasses.replace(base, grid=g)
     plain = RigRenderer(base).reflectance(np.eye(3))["Q1"]
     tex = RigRenderer(rig).reflectance(np.eye(3))["Q1"]
@@ -153,6 +156,7 @@ def test_distorted_mis_mounted_rig_nodes_where_opencv_projects_them():
     nominal = preset("patent-dual")
     R = random_cone(1, 45.0, seed=21).R_stator_from_rotor[0]
     a, b = visible_nodes(rig, rig.sensors[0], R)
-    moved = np.linalg.norm(project(rig, rig.sensors[0], R, a, b)[0] - project(nominal, nominal.sensors[0], R, a, b)[0],
-                           axis=1)
+    moved = np.linalg.norm(
+        project(rig, rig.sensors[0], R, a, b)[0] - project(nominal, nominal.sensors[0], R, a, b)[0], axis=1
+    )
     assert moved.min() > 3.0

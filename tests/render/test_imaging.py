@@ -56,7 +56,7 @@ def test_defocus_blur_spreads_lines():
     sharp = RigRenderer(base).render(np.eye(3))["Q1"].astype(float)
     blurred_rig = dataclasses.replace(base, blur=dataclasses.replace(base.blur, defocus_sigma_px=1.5))
     blurred = RigRenderer(blurred_rig).render(np.eye(3))["Q1"].astype(float)
-    assert blurred.min() > sharp.min() + 10      # lines lose depth
+    assert blurred.min() > sharp.min() + 10  # lines lose depth
     assert abs(blurred.mean() - sharp.mean()) < 1.0  # energy is kept
 
 

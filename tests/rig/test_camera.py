@@ -16,16 +16,24 @@ from _geometry import pinhole
 
 RIG = preset("patent-dual")
 
-lens_pinhole = st.tuples(st.floats(-0.3, 0.3), st.floats(-0.5, 0.5), st.floats(-0.01, 0.01),
-                         st.floats(-0.01, 0.01), st.floats(-1.0, 1.0))
+lens_pinhole = st.tuples(
+    st.floats(-0.3, 0.3), st.floats(-0.5, 0.5), st.floats(-0.01, 0.01), st.floats(-0.01, 0.01), st.floats(-1.0, 1.0)
+)
 lens_fisheye = st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.3, 0.3))
 mount = st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-2, 2))
 shift = st.tuples(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-2, 2))
 
 
 def _camera(lens="pinhole", dist=(), rot=(0, 0, 0), off=(0, 0, 0), focal=None, pp=None, sensor=0):
-    s = dataclasses.replace(RIG.sensors[sensor], lens=lens, distortion=tuple(dist), mount_rotation_deg=tuple(rot),
-                            mount_offset_mm=tuple(off), focal_px=focal, principal_point_px=pp)
+    s = dataclasses.replace(
+        RIG.sensors[sensor],
+        lens=lens,
+        distortion=tuple(dist),
+        mount_rotation_deg=tuple(rot),
+        mount_offset_mm=tuple(off),
+        focal_px=focal,
+        principal_point_px=pp,
+    )
     return Camera(s, RIG.radius_mm)
 
 
@@ -71,11 +79,17 @@ def test_distort_undistort_both_ways(dist):
 def test_project_matches_opencv_projectpoints_with_the_mounting_error():
     rng = np.random.default_rng(3)
     for lens, dist in (("pinhole", (-0.15, 0.08, 0.002, -0.001, 0.02)), ("fisheye", (-0.05, 0.02, -0.01, 0.003))):
-        s = dataclasses.replace(RIG.sensors[1], lens=lens, distortion=dist, mount_rotation_deg=(1.0, -0.4, 0.7),
-                                mount_offset_mm=(0.3, -0.2, 1.0), focal_px=(593.0, 509.0),
-                                principal_point_px=(98.5, 79.0))
+        s = dataclasses.replace(
+            RIG.sensors[1],
+            lens=lens,
+            distortion=dist,
+            mount_rotation_deg=(1.0, -0.4, 0.7),
+            mount_offset_mm=(0.3, -0.2, 1.0),
+            focal_px=(593.0, 509.0),
+            principal_point_px=(98.5, 79.0),
+        )
         cam = Camera(s, RIG.radius_mm)
-        c, R_cam_from_stator, fx, fy, cx, cy = pinhole(RIG, s)       # independent placement
+        c, R_cam_from_stator, fx, fy, cx, cy = pinhole(RIG, s)  # independent placement
         p = cam.intersect_sphere(_pixels(cam, seed=4))[0]
         p = p[np.isfinite(p).all(1)] + rng.normal(0, 0.01, (1, 3))
         pc = (p - c) @ R_cam_from_stator.T
@@ -104,10 +118,12 @@ def test_compiled_lens_matches_numpy():
     from gridvision.core.kernels import _distort, _undistort
 
     rng = np.random.default_rng(6)
-    for code, lens, dist in ((1, "pinhole", (-0.15, 0.08, 0.002, -0.001, 0.02)),
-                             (2, "fisheye", (-0.05, 0.02, -0.01, 0.003))):
+    for code, lens, dist in (
+        (1, "pinhole", (-0.15, 0.08, 0.002, -0.001, 0.02)),
+        (2, "fisheye", (-0.05, 0.02, -0.01, 0.003)),
+    ):
         d5 = np.zeros(5)
-        d5[:len(dist)] = dist
+        d5[: len(dist)] = dist
         xy = rng.uniform(-0.2, 0.2, (50, 2))
         fwd = distort(xy, lens, dist)
         inv = undistort(xy, lens, dist)
@@ -128,7 +144,7 @@ def test_no_mounting_error_is_the_nominal_camera_and_q_is_where_the_axis_meets_t
 def test_points_beyond_the_lens_range_are_not_imaged():
     # a strong barrel polynomial folds back: a point far off axis must not land inside the image
     cam = _camera("pinhole", (-0.3,))
-    far_cam = np.array([[3.0, 0.0, 1.0]])                            # x/z = 3: far outside the field
+    far_cam = np.array([[3.0, 0.0, 1.0]])  # x/z = 3: far outside the field
     p = far_cam @ cam.R_stator_from_cam.T + cam.center_stator_mm
     uv, _ = cam.project(p)
     assert np.isnan(uv).all()
@@ -142,9 +158,19 @@ def test_lens_that_folds_inside_the_image_is_refused_naming_the_sensor():
 
 
 def test_toml_keys_load_and_bad_ones_are_named():
-    doc = {"rig": {"name": "x"}, "sensor": [{"name": "Q1", "distortion": [-0.15, 0.01], "focal_px": [590.0, 505.0],
-                                            "mount_rotation_deg": [1.0, 0.0, 0.0], "mount_offset_mm": [0.3, 0, 0],
-                                            "bit_depth": 16}]}
+    doc = {
+        "rig": {"name": "x"},
+        "sensor": [
+            {
+                "name": "Q1",
+                "distortion": [-0.15, 0.01],
+                "focal_px": [590.0, 505.0],
+                "mount_rotation_deg": [1.0, 0.0, 0.0],
+                "mount_offset_mm": [0.3, 0, 0],
+                "bit_depth": 16,
+            }
+        ],
+    }
     rig = rig_from_mapping(doc, "ok.toml")
     cam = rig.cameras[0]
     assert cam.fx_px == 590.0 and cam.distorted and cam.spec.bit_depth == 16
@@ -177,8 +203,9 @@ def _spherical_pixel_area(cam, u, v, m=6):
     return float((tri(a, b, c) + tri(a, c, e)).sum())
 
 
-@pytest.mark.parametrize("lens,dist", [("pinhole", ()), ("pinhole", (-0.15, 0.02, 0.001, -0.002, 0.0)),
-                                       ("fisheye", (0.05, -0.01, 0.0, 0.0))])
+@pytest.mark.parametrize(
+    "lens,dist", [("pinhole", ()), ("pinhole", (-0.15, 0.02, 0.001, -0.002, 0.0)), ("fisheye", (0.05, -0.01, 0.0, 0.0))]
+)
 def test_pixel_solid_angle_is_the_area_the_pixel_sees(lens, dist):
     cam = _camera(lens=lens, dist=dist, rot=(1.0, -0.5, 0.3), focal=(593.4, 510.0), pp=(98.5, 82.0))
     for u, v in ((98.5, 82.0), (10.0, 12.0), (180.0, 150.0), (5.0, 160.0)):
@@ -205,24 +232,30 @@ def test_check_view_refuses_exactly_at_its_limits():
     cell_mm = RIG.radius_mm * np.deg2rad(min(grid.d_alpha_deg, grid.d_beta_deg))
     cam = _at_distance(60.0)
     f = min(cam.fx_px, cam.fy_px)
-    wd_2px = cell_mm * f / 2.0                          # a cell exactly 2 px across
+    wd_2px = cell_mm * f / 2.0  # a cell exactly 2 px across
     check_view(_at_distance(wd_2px * 0.995), grid)
     with pytest.raises(ValueError) as e:
         check_view(_at_distance(wd_2px * 1.005), grid)
     msg = str(e.value)
-    assert msg.startswith(f"sensor {RIG.sensors[0].name}: a grid cell ({cell_mm:.3g} mm) is "
-                          f"{2.0 / 1.005:.2g} px across at ")
+    assert msg.startswith(
+        f"sensor {RIG.sensors[0].name}: a grid cell ({cell_mm:.3g} mm) is {2.0 / 1.005:.2g} px across at "
+    )
     assert msg.endswith(f"(working_distance_mm = {wd_2px * 1.005:g}) or use a longer lens")
     span = max(cam.width_px / cam.fx_px, cam.height_px / cam.fy_px)
-    wd_half = 0.5 * cell_mm / span                       # a field exactly half a cell across
+    wd_half = 0.5 * cell_mm / span  # a field exactly half a cell across
     check_view(_at_distance(wd_half * 1.01), grid)
     with pytest.raises(ValueError) as e:
         check_view(_at_distance(wd_half * 0.99), grid)
     msg = str(e.value)
-    assert msg == (f"sensor {RIG.sensors[0].name}: its field of view ({span * wd_half * 0.99:.3g} mm across) is "
-                   f"under half a grid cell ({cell_mm:.3g} mm): most frames would hold no grid node; move the "
-                   f"sensor back (working_distance_mm = {wd_half * 0.99:g}) or use a shorter lens")
+    assert msg == (
+        f"sensor {RIG.sensors[0].name}: its field of view ({span * wd_half * 0.99:.3g} mm across) is "
+        f"under half a grid cell ({cell_mm:.3g} mm): most frames would hold no grid node; move the "
+        f"sensor back (working_distance_mm = {wd_half * 0.99:g}) or use a shorter lens"
+    )
     # a principal point far off the image: no part of the sphere in view
-    with pytest.raises(ValueError, match=r"its image holds no part of the sphere \(principal point "
-                                         r"\(5000, 82\) px on a 192 x 165 px image, pinhole 60 mm"):
+    with pytest.raises(
+        ValueError,
+        match=r"its image holds no part of the sphere \(principal point "
+        r"\(5000, 82\) px on a 192 x 165 px image, pinhole 60 mm",
+    ):
         check_view(_at_distance(60.0, principal_point_px=(5000.0, 82.0)), grid)

@@ -47,7 +47,7 @@ def test_line_table_codes():
     assert len(set(words)) == len(words)
     assert set(np.round(t.beta_reflectance, 6)) <= set(np.round(np.linspace(0.1, 0.35, 3), 6))
     cf = pattern.line_table(GridSpec(coding=CodingSpec(kind="coarse_fine", every=3)))
-    assert np.allclose(cf.beta_half_width_mm[::3], 0.35)        # bold every third line
+    assert np.allclose(cf.beta_half_width_mm[::3], 0.35)  # bold every third line
     assert np.allclose(cf.beta_half_width_mm[1::3], 0.175)
     assert pattern.line_table(GridSpec()).uniform
 
@@ -62,13 +62,15 @@ def test_reflectance_on_and_off_lines():
     assert np.isclose(pattern.reflectance(np.array(18.5 * da), np.array(0.5 * da), tiny, g, R1), 0.9)
     # the line's edge: half a width from its centre along the surface
     a_edge = 18 * da + (0.175 / R1)
-    assert np.isclose(pattern.reflectance(np.array(a_edge), np.array(0.5 * da), np.float64(0.01),
-                                          g, R1), 0.5, atol=1e-3)
+    assert np.isclose(
+        pattern.reflectance(np.array(a_edge), np.array(0.5 * da), np.float64(0.01), g, R1), 0.5, atol=1e-3
+    )
     # a beta-line's physical width is constant: its angular half-width grows as 1 / sin(alpha)
     a_mid = np.deg2rad(32.5)
     edge_b = 0.175 / (R1 * np.sin(a_mid))
-    assert np.isclose(pattern.reflectance(np.array(a_mid), np.array(2 * da + edge_b),
-                                          np.float64(0.01), g, R1), 0.5, atol=1e-3)
+    assert np.isclose(
+        pattern.reflectance(np.array(a_mid), np.array(2 * da + edge_b), np.float64(0.01), g, R1), 0.5, atol=1e-3
+    )
 
 
 def test_node_angles_count():
@@ -87,7 +89,7 @@ def test_equirectangular_rows_are_bands_of_the_same_image():
 # --------------------------------------------------------------------------- printing (printout.py)
 
 R50 = 50.0
-DPI = 100.0                      # small sheets keep the tests quick; the code is the same at 600
+DPI = 100.0  # small sheets keep the tests quick; the code is the same at 600
 
 
 def _srgb8(rho):
@@ -102,9 +104,9 @@ def _png_chunks(path):
     assert raw[:8] == b"\x89PNG\r\n\x1a\n"
     out, i = [], 8
     while i < len(raw):
-        n, = struct.unpack(">I", raw[i:i + 4])
-        kind, data = raw[i + 4:i + 8], raw[i + 8:i + 8 + n]
-        crc, = struct.unpack(">I", raw[i + 8 + n:i + 12 + n])
+        (n,) = struct.unpack(">I", raw[i : i + 4])
+        kind, data = raw[i + 4 : i + 8], raw[i + 8 : i + 8 + n]
+        (crc,) = struct.unpack(">I", raw[i + 8 + n : i + 12 + n])
         assert zlib.crc32(kind + data) == crc
         out.append((kind.decode(), data))
         i += 12 + n
@@ -123,8 +125,18 @@ def exported(tmp_path_factory):
 def test_export_writes_every_file(exported):
     rig, spec, out, paths = exported
     names = {p.name for p in paths}
-    assert names == {"texture.png", "gores-1.png", "gores-2.png", "ball.glb", "ball.obj", "ball.mtl", "ball.png",
-                     "grid.toml", "lines.csv", "README.txt"}
+    assert names == {
+        "texture.png",
+        "gores-1.png",
+        "gores-2.png",
+        "ball.glb",
+        "ball.obj",
+        "ball.mtl",
+        "ball.png",
+        "grid.toml",
+        "lines.csv",
+        "README.txt",
+    }
     import tomllib
 
     doc = tomllib.loads((out / "grid.toml").read_text())
@@ -145,16 +157,16 @@ def test_png_chunks_tag_srgb_and_dpi(exported, name):
     kinds = [k for k, _ in chunks]
     assert kinds[0] == "IHDR" and kinds[-1] == "IEND"
     first_idat = kinds.index("IDAT")
-    for k in ("sRGB", "gAMA", "cHRM", "pHYs"):          # PNG spec: before the image data
+    for k in ("sRGB", "gAMA", "cHRM", "pHYs"):  # PNG spec: before the image data
         assert kinds.index(k) < first_idat
     d = dict(chunks)
-    assert d["sRGB"] == bytes([1])                      # relative colorimetric
+    assert d["sRGB"] == bytes([1])  # relative colorimetric
     assert struct.unpack(">I", d["gAMA"]) == (45455,)
     assert struct.unpack(">8I", d["cHRM"]) == (31270, 32900, 64000, 33000, 30000, 60000, 15000, 6000)
     ppm_x, ppm_y, unit = struct.unpack(">IIB", d["pHYs"])
     assert unit == 1 and ppm_x == ppm_y == round(DPI / 0.0254)
     width, height, depth, colour = struct.unpack(">IIBB", d["IHDR"][:10])
-    assert depth == 8 and colour == 0                   # 8-bit grey
+    assert depth == 8 and colour == 0  # 8-bit grey
     from PIL import Image
 
     with Image.open(out / name) as im:
@@ -185,7 +197,7 @@ def test_gore_round_trip_through_the_sheet():
     rng = np.random.default_rng(5)
     alpha = np.arccos(rng.uniform(-1, 1, 4000))
     beta = rng.uniform(0, 2 * np.pi, 4000)
-    for R, paper in ((R50, "a4"), (110.0, "a4")):         # whole gores; gores cut at the equator
+    for R, paper in ((R50, "a4"), (110.0, "a4")):  # whole gores; gores cut at the equator
         spec = printout.PrintSpec(dpi=300, paper=paper)
         lay = printout.layout_gores(R, spec, np.deg2rad(2.5))
         assert lay.split == (R > 100)
@@ -198,7 +210,7 @@ def test_gore_round_trip_through_the_sheet():
         # the printed position rounded to its pixel centre is within a texel on the ball
         p = lay.pitch_mm
         a3, b3, ins3 = lay.sphere_from_sheet(sheet, (np.floor(x / p) + 0.5) * p, (np.floor(y / p) + 0.5) * p)
-        ok = ins3                                           # rounding can step off a pole tip or an edge
+        ok = ins3  # rounding can step off a pole tip or an edge
         assert ok.mean() > 0.99
         d = np.arccos(np.clip(np.cos(alpha) * np.cos(a3) + np.sin(alpha) * np.sin(a3) * np.cos(b3 - beta), -1, 1))
         assert (R * d[ok]).max() < p
@@ -219,7 +231,7 @@ def test_gores_tile_the_sphere_and_stay_on_the_paper():
     x, y = rng.uniform(0, lay.sheet_w_mm, n), rng.uniform(0, lay.sheet_h_mm, n)
     _, _, inside = lay.sphere_from_sheet(np.zeros(n, int), x, y)
     area = inside.mean() * lay.sheet_w_mm * lay.sheet_h_mm
-    assert abs(area / (4 * np.pi * R50 ** 2) - 1) < 0.01
+    assert abs(area / (4 * np.pi * R50**2) - 1) < 0.01
 
 
 def test_printed_gore_width_is_the_parallel_arc(exported):
@@ -234,12 +246,12 @@ def test_printed_gore_width_is_the_parallel_arc(exported):
         a = np.deg2rad(alpha_deg)
         row = img[int((piece.top_y_mm + R50 * a) / p)]
         c = int(piece.axis_x_mm / p)
-        half = np.pi * R50 / 12 + 1.4                     # half a gore, its outline, half the gap
+        half = np.pi * R50 / 12 + 1.4  # half a gore, its outline, half the gap
         lo, hi = c - int(half / p), c + int(half / p)
         seg = row[lo:hi]
-        printed = (seg > 0) & (seg < 255)               # pattern: not paper (255), not outline (0)
+        printed = (seg > 0) & (seg < 255)  # pattern: not paper (255), not outline (0)
         width_mm = printed.sum() * p
-        expected = 2 * np.pi * R50 * np.sin(a) / 12        # the arc of that parallel in one gore
+        expected = 2 * np.pi * R50 * np.sin(a) / 12  # the arc of that parallel in one gore
         assert abs(width_mm - expected) <= 2 * p
         # the cut outline is black just outside both edges
         idx = np.flatnonzero(printed)
@@ -260,9 +272,9 @@ def test_sheet_pixels_show_the_grid_where_the_layout_puts_it(exported):
         a, b = np.deg2rad(a_deg.ravel()), np.deg2rad(b_deg.ravel())
         sheet, x, y = lay.sheet_from_sphere(a, b)
         v = np.array([imgs[s][int(yy / p), int(xx / p)] for s, xx, yy in zip(sheet, x, y)])
-        if want_dark:                                      # a node: ink (0.1) over most of the pixel
+        if want_dark:  # a node: ink (0.1) over most of the pixel
             assert np.all(v < _srgb8(0.5))
-        else:                                              # a cell centre: bare surface (0.9)
+        else:  # a cell centre: bare surface (0.9)
             assert np.all(v == _srgb8(0.9))
 
 
@@ -277,7 +289,7 @@ def test_gore_edge_excess_against_quadrature():
 def test_srgb_round_trip_and_reference_values():
     x = np.linspace(0, 1, 1001)
     assert np.abs(printout.linear_from_srgb(printout.srgb_from_linear(x)) - x).max() < 1e-12
-    assert np.isclose(printout.srgb_from_linear(0.5), 0.7353569830524495)    # IEC 61966-2-1
+    assert np.isclose(printout.srgb_from_linear(0.5), 0.7353569830524495)  # IEC 61966-2-1
     assert np.isclose(printout.srgb_from_linear(0.002), 12.92 * 0.002)
 
 
@@ -289,7 +301,7 @@ def test_glb_loads_back_in_rotor_coordinates_with_matching_uvs(exported):
     mesh = trimesh.load(out / "ball.glb", force="mesh", process=False)
     v = np.asarray(mesh.vertices)
     assert np.allclose(np.linalg.norm(v, axis=1), R50, rtol=1e-6)
-    assert v[:, 0].max() == pytest.approx(R50) and v[:, 0].min() == pytest.approx(-R50)   # shaft on x = u
+    assert v[:, 0].max() == pytest.approx(R50) and v[:, 0].min() == pytest.approx(-R50)  # shaft on x = u
     tex = np.asarray(mesh.visual.material.baseColorTexture.convert("L"))
     ref = cv2.imread(str(out / "texture.png"), cv2.IMREAD_UNCHANGED)
     assert tex.shape == ref.shape and np.array_equal(tex, ref)
@@ -297,16 +309,15 @@ def test_glb_loads_back_in_rotor_coordinates_with_matching_uvs(exported):
     # (alpha, beta) of each vertex from its position, computed here: alpha from +x, beta about x from +y to +z
     alpha = np.arctan2(np.hypot(v[:, 1], v[:, 2]), v[:, 0])
     beta = np.mod(np.arctan2(v[:, 2], v[:, 1]), 2 * np.pi)
-    uv = np.asarray(mesh.visual.uv, float)                 # trimesh: origin bottom-left
+    uv = np.asarray(mesh.visual.uv, float)  # trimesh: origin bottom-left
     row_uv, col_uv = (1.0 - uv[:, 1]) * h, uv[:, 0] * w
     row_ab, col_ab = alpha / np.pi * h, beta / (2 * np.pi) * w
     pole = np.sin(alpha) < 1e-6
     assert np.abs(row_uv - row_ab).max() < 1e-3
-    dcol = np.mod(col_uv - col_ab + w / 2, w) - w / 2     # the seam vertex has u = 1, beta = 0
+    dcol = np.mod(col_uv - col_ab + w / 2, w) - w / 2  # the seam vertex has u = 1, beta = 0
     assert np.abs(dcol[~pole]).max() < 1e-3
     # the texel the GPU samples at a vertex (away from texel edges) is the texel of its (alpha, beta)
-    away = (~pole & (np.abs(row_ab - np.rint(row_ab)) > 0.01) & (np.abs(col_ab - np.rint(col_ab)) > 0.01)
-            & (col_uv < w))
+    away = ~pole & (np.abs(row_ab - np.rint(row_ab)) > 0.01) & (np.abs(col_ab - np.rint(col_ab)) > 0.01) & (col_uv < w)
     assert away.sum() > 1000
     got = tex[np.floor(row_uv[away]).astype(int), np.floor(col_uv[away]).astype(int)]
     want = ref[np.floor(row_ab[away]).astype(int), np.floor(col_ab[away]).astype(int)]
@@ -373,7 +384,7 @@ def test_coded_lines_print_in_order_not_mirrored():
     img = printout.render_sheet(rig, lay, 0)
     shades = pattern.line_table(g).beta_reflectance
     p = lay.pitch_mm
-    j = np.arange(72)                                      # none on a cut: beta0 is half a cell
+    j = np.arange(72)  # none on a cut: beta0 is half a cell
     sheet, x, y = lay.sheet_from_sphere(np.full(len(j), np.deg2rad(47.5)), np.deg2rad(j * 5.0))
     on = sheet == 0
     assert on.sum() == 36

@@ -34,9 +34,14 @@ def test_readout_time_is_the_tc211_clocking_counted_pixel_by_pixel():
     base = preset("patent-dual").sensors[0]
     rng = np.random.default_rng(0)
     for _ in range(12):
-        spec = dataclasses.replace(base, readout_pixel_rate_hz=rng.uniform(1e6, 3e7),
-                                   readout_row_overhead_s=rng.uniform(0, 1e-5), readout_skip_row_s=rng.uniform(0, 5e-6),
-                                   readout_skip_col_s=rng.uniform(0, 2e-7), integration_s=0.0)
+        spec = dataclasses.replace(
+            base,
+            readout_pixel_rate_hz=rng.uniform(1e6, 3e7),
+            readout_row_overhead_s=rng.uniform(0, 1e-5),
+            readout_skip_row_s=rng.uniform(0, 5e-6),
+            readout_skip_col_s=rng.uniform(0, 2e-7),
+            integration_s=0.0,
+        )
         r0, c0 = rng.integers(0, spec.height_px), rng.integers(0, spec.width_px)
         w = Window(int(r0), int(rng.integers(r0, spec.height_px)), int(c0), int(rng.integers(c0, spec.width_px)))
         want = clocked_readout_s(spec, w)
@@ -47,8 +52,14 @@ def test_readout_time_is_the_tc211_clocking_counted_pixel_by_pixel():
 def test_pure_pixel_clocking_scales_with_the_pixels_read():
     # with no row overhead and free skips only the converted pixels cost time: the frame rate
     # is pixel_rate / (rows x columns), whatever the window's place on the sensor
-    s = dataclasses.replace(preset("patent-dual").sensors[0], readout_row_overhead_s=0.0, readout_skip_row_s=0.0,
-                            readout_skip_col_s=0.0, integration_s=0.0, readout_pixel_rate_hz=1e6)
+    s = dataclasses.replace(
+        preset("patent-dual").sensors[0],
+        readout_row_overhead_s=0.0,
+        readout_skip_row_s=0.0,
+        readout_skip_col_s=0.0,
+        integration_s=0.0,
+        readout_pixel_rate_hz=1e6,
+    )
     for w in (Window.full(192, 165), Window(0, 9, 0, 19), Window(150, 164, 100, 191), Window(3, 3, 7, 7)):
         rows, cols = w.row1 - w.row0 + 1, w.col1 - w.col0 + 1
         assert abs(readout.frame_rate_hz(s, w) - 1e6 / (rows * cols)) < CLOCK_SUM_REL * 1e6 / (rows * cols)

@@ -61,18 +61,21 @@ read_noise_dn = 2.0
     assert load_rig(write(tmp_path, rig_to_toml(r), "again.toml")) == r
 
 
-@pytest.mark.parametrize("text, must_contain", [
-    ("[grid]\nd_alpha = 5.0\n", ["rig.toml", "grid.d_alpha", "unknown key", "d_alpha_deg"]),
-    ("[grid]\nd_alpha_deg = 'five'\n", ["rig.toml", "grid.d_alpha_deg", "expected a number"]),
-    ("[grid]\nd_alpha_deg = 90.0\n", ["rig.toml", "grid.d_alpha_deg", "out of range", "[0.5, 45]"]),
-    ("[grid]\nd_beta_deg = 7.0\n", ["rig.toml", "[grid]", "whole number"]),
-    ("[[sensor]]\nname='Q1'\nbit_depth = 17\n", ["sensor[0].bit_depth", "out of range", "[8, 16]"]),
-    ("[[sensor]]\nname='Q1'\nplane = 'YZ'\n", ["sensor[0].plane", "'XY'"]),
-    ("[camera]\nx = 1\n", ["rig.toml", "unknown table [camera]"]),
-    ("[rig]\nradius_mm = -3.0\n", ["rig.radius_mm", "out of range"]),
-    ("[[sensor]]\nname='A'\n[[sensor]]\nname='A'\n", ["unique"]),
-    ("[grid\n", ["rig.toml", "not valid TOML"]),
-])
+@pytest.mark.parametrize(
+    "text, must_contain",
+    [
+        ("[grid]\nd_alpha = 5.0\n", ["rig.toml", "grid.d_alpha", "unknown key", "d_alpha_deg"]),
+        ("[grid]\nd_alpha_deg = 'five'\n", ["rig.toml", "grid.d_alpha_deg", "expected a number"]),
+        ("[grid]\nd_alpha_deg = 90.0\n", ["rig.toml", "grid.d_alpha_deg", "out of range", "[0.5, 45]"]),
+        ("[grid]\nd_beta_deg = 7.0\n", ["rig.toml", "[grid]", "whole number"]),
+        ("[[sensor]]\nname='Q1'\nbit_depth = 17\n", ["sensor[0].bit_depth", "out of range", "[8, 16]"]),
+        ("[[sensor]]\nname='Q1'\nplane = 'YZ'\n", ["sensor[0].plane", "'XY'"]),
+        ("[camera]\nx = 1\n", ["rig.toml", "unknown table [camera]"]),
+        ("[rig]\nradius_mm = -3.0\n", ["rig.radius_mm", "out of range"]),
+        ("[[sensor]]\nname='A'\n[[sensor]]\nname='A'\n", ["unique"]),
+        ("[grid\n", ["rig.toml", "not valid TOML"]),
+    ],
+)
 def test_bad_input_names_file_key_and_range(tmp_path, text, must_contain):
     p = write(tmp_path, text)
     with pytest.raises(ConfigError) as exc:
@@ -133,11 +136,14 @@ def test_window_parse_and_errors():
         Window.parse("0-165:0-10").check_fits(192, 165)
 
 
-@pytest.mark.parametrize("sensor, must_contain", [
-    ("principal_point_px = [3000.0, 80.0]", ["its image holds no part of the sphere", "principal_point_px"]),
-    ("working_distance_mm = 3000.0", ["px across at 3000 mm", "cannot be told apart", "every frame would give 0"]),
-    ("working_distance_mm = 1.0", ["field of view (0.33 mm across) is under half a grid cell (4.36 mm)"]),
-])
+@pytest.mark.parametrize(
+    "sensor, must_contain",
+    [
+        ("principal_point_px = [3000.0, 80.0]", ["its image holds no part of the sphere", "principal_point_px"]),
+        ("working_distance_mm = 3000.0", ["px across at 3000 mm", "cannot be told apart", "every frame would give 0"]),
+        ("working_distance_mm = 1.0", ["field of view (0.33 mm across) is under half a grid cell (4.36 mm)"]),
+    ],
+)
 def test_a_sensor_that_cannot_see_the_grid_is_refused_at_load(tmp_path, sensor, must_contain):
     p = write(tmp_path, f"[[sensor]]\nname = 'Q1'\n[[sensor]]\nname = 'side'\nplane = 'XZ'\n{sensor}\n")
     with pytest.raises(ConfigError) as exc:
@@ -150,10 +156,12 @@ def test_a_sensor_that_cannot_see_the_grid_is_refused_at_load(tmp_path, sensor, 
 
 def test_sensible_placements_still_load(tmp_path):
     # a long working distance with a long lens, a short one with a short lens, an offset axis
-    for sensor in ("working_distance_mm = 400.0\nfocal_length_mm = 30.0",
-                   "working_distance_mm = 10.0\nfocal_length_mm = 2.0",
-                   "principal_point_px = [150.0, 20.0]",
-                   "width_px = 4096\nheight_px = 4096"):
+    for sensor in (
+        "working_distance_mm = 400.0\nfocal_length_mm = 30.0",
+        "working_distance_mm = 10.0\nfocal_length_mm = 2.0",
+        "principal_point_px = [150.0, 20.0]",
+        "width_px = 4096\nheight_px = 4096",
+    ):
         load_rig(write(tmp_path, f"[[sensor]]\nname = 'Q1'\n{sensor}\n"))
 
 

@@ -27,10 +27,10 @@ def test_case_statistics_match_an_independent_pipeline(tmp_path):
     recover_folder(tmp_path / "ds", rig, tmp_path / "p.csv", init="truth")
     rows = list(csv.DictReader(open(tmp_path / "p.csv")))
     _, _, R_true = gio.read_truth(tmp_path / "ds" / "truth.csv")
-    q = np.array([[float(r[k]) for k in ("qx", "qy", "qz", "qw")] for r in rows])     # scipy order
+    q = np.array([[float(r[k]) for k in ("qx", "qy", "qz", "qw")] for r in rows])  # scipy order
     rel = Rotation.from_quat(q) * Rotation.from_matrix(R_true).inv()
     rv = np.rad2deg(rel.as_rotvec())
-    ang = np.rad2deg(rel.magnitude())     # (2 acos |q1 . q2| loses digits near 0)
+    ang = np.rad2deg(rel.magnitude())  # (2 acos |q1 . q2| loses digits near 0)
     assert case["frames"] == len(rows) and case["ok"] == sum(r["status"] == "ok" for r in rows)
     assert np.isclose(case["max_deg"][0], ang.max(), atol=1e-6)
     assert np.isclose(case["rms_deg"][0], np.sqrt(np.mean(ang**2)), atol=1e-6)
@@ -70,8 +70,9 @@ def test_bench_cli_writes_report(tmp_path, capsys):
     data = json.loads((out / "results.json").read_text())
     assert {c["suite"] for c in data["cases"]} == {"table2", "solver"}
     assert data["peak_memory_mb"] > 0 and data["versions"]["gridvision"] and data["machine"]["cores"]
-    assert len(data["table2"]) == 32 and all(np.isfinite(r["gridvision_max_err"]) for r in data["table2"]
-                                              if r["group"] in ("X", "XYz"))
+    assert len(data["table2"]) == 32 and all(
+        np.isfinite(r["gridvision_max_err"]) for r in data["table2"] if r["group"] in ("X", "XYz")
+    )
     md = (out / "report.md").read_text()
     assert "## The paper's Table 2 beside gridvision" in md and "[[sensor]]" in md
     # the wrong-ok count and ok_above_0.5deg of every case: in results.json, the table, report.md
@@ -117,8 +118,7 @@ def test_run_case_judges_ok_frames_against_their_protection(monkeypatch):
     calls = iter(range(3))
 
     def lying_step(self, frames, t_s=0.0):
-        return PoseEstimate("ok", R_stator_from_rotor=off @ traj.R_stator_from_rotor[next(calls)],
-                            protection_deg=0.01)
+        return PoseEstimate("ok", R_stator_from_rotor=off @ traj.R_stator_from_rotor[next(calls)], protection_deg=0.01)
 
     monkeypatch.setattr(Tracker, "step", lying_step)
     res = run_case("t", "liar", preset("patent-single"), traj, init="each", window="full")
@@ -206,7 +206,7 @@ def test_status_columns_read_na_where_a_path_has_no_status():
     cells = [[x.strip() for x in r.strip("|").split("|")] for r in rows]
     assert cells[0][3:9] == ["75.0", "0.0", "25.0", "0", "0.20", "0"]
     assert cells[1][2] == "3" and cells[1][3:9] == ["n/a"] * 6
-    assert cells[1][9].startswith("20.0000")              # its errors are still reported
+    assert cells[1][9].startswith("20.0000")  # its errors are still reported
     assert cells[2][2] == "0" and cells[2][3:9] == ["n/a"] * 6
     d = poses_only.as_dict()
     assert d["has_status"] is False and d["ok"] is None and d["lost"] is None
@@ -233,10 +233,24 @@ def test_motor_rows_with_no_frames_read_na():
     from gridvision.tools.bench import CaseResult
     from gridvision.tools.report import motor_table
 
-    c = CaseResult("motor", "truth", wrong_ok=None, extra={
-        "feedback": "truth", "window": "", "frame_rate_hz": float("nan"), "latency_ms": float("nan"),
-        "tracking_rms_deg": 1e-4, "tracking_max_deg": 2e-4, "energy_A2_s": 1.0, "current_step_rms_A": 0.1,
-        "clamped_fraction": 0.0, "allocation_fallbacks": 0, "coast_ticks": 0})
+    c = CaseResult(
+        "motor",
+        "truth",
+        wrong_ok=None,
+        extra={
+            "feedback": "truth",
+            "window": "",
+            "frame_rate_hz": float("nan"),
+            "latency_ms": float("nan"),
+            "tracking_rms_deg": 1e-4,
+            "tracking_max_deg": 2e-4,
+            "energy_A2_s": 1.0,
+            "current_step_rms_A": 0.1,
+            "clamped_fraction": 0.0,
+            "allocation_fallbacks": 0,
+            "coast_ticks": 0,
+        },
+    )
     row = motor_table([c])[2]
     assert "| n/a |" in row
     assert "| ok % 0.0" not in case_table([c])[2] and case_table([c])[2].count("n/a") >= 6
@@ -247,8 +261,9 @@ def test_the_integrity_suite_runs_the_rig_it_is_given(monkeypatch):
     from gridvision.tools import bench, hostile
 
     base = preset("patent-dual")
-    other = dataclasses.replace(base, sensors=tuple(dataclasses.replace(s, focal_length_mm=9.0)
-                                                    for s in base.sensors), name="other-dual")
+    other = dataclasses.replace(
+        base, sensors=tuple(dataclasses.replace(s, focal_length_mm=9.0) for s in base.sensors), name="other-dual"
+    )
     default = {c.name: c for c in hostile.corpus(quick=True, include_files=False)}
     given = {c.name: c for c in hostile.corpus(quick=True, include_files=False, rig=other)}
     assert default.keys() == given.keys()
@@ -256,7 +271,7 @@ def test_the_integrity_suite_runs_the_rig_it_is_given(monkeypatch):
     assert "control-tracked" in moved and len(moved) >= len(given) // 2
     for n in moved:
         assert all(s.focal_length_mm == 9.0 for s in given[n].rig.sensors)
-        assert given[n].rig.noise == with_sensor_noise(other).noise        # the corpus's realistic sensor
+        assert given[n].rig.noise == with_sensor_noise(other).noise  # the corpus's realistic sensor
         assert default[n].rig.name == "patent-dual"
         assert rig_to_toml(given[n].rig) != rig_to_toml(default[n].rig)
     # the README rig's reproductions keep their own rig

@@ -63,9 +63,10 @@ def rows_of(path):
 
 
 def test_scheduler_values_are_checked():
-    assert [parse_scheduler(s) for s in ("auto", "none", "local", "tcp://10.0.0.5:8786", "tls://[::1]:8786",
-                                         "tcp://sched-1.lab:1")] == \
-        ["auto", "none", "local", "tcp://10.0.0.5:8786", "tls://[::1]:8786", "tcp://sched-1.lab:1"]
+    assert [
+        parse_scheduler(s)
+        for s in ("auto", "none", "local", "tcp://10.0.0.5:8786", "tls://[::1]:8786", "tcp://sched-1.lab:1")
+    ] == ["auto", "none", "local", "tcp://10.0.0.5:8786", "tls://[::1]:8786", "tcp://sched-1.lab:1"]
     for bad in ("", "dask", "tcp://host", "tcp://host:0", "tcp://host:70000", "http://host:8786", "host:8786"):
         with pytest.raises(ValueError, match="expected auto, none, local or tcp://HOST:PORT"):
             parse_scheduler(bad)
@@ -76,24 +77,26 @@ def test_auto_stays_in_this_process_for_small_jobs(monkeypatch):
 
     monkeypatch.setattr(_resources, "usable_cpus", lambda: 8)
     n = AUTO_MIN_ITEMS["recover"]
-    assert resolve("auto", None, n - 1, "recover") == "none"       # too small to repay a cluster's start
+    assert resolve("auto", None, n - 1, "recover") == "none"  # too small to repay a cluster's start
     assert resolve("auto", None, n, "recover") == "local"
-    assert resolve("auto", 1, 10 * n, "recover") == "none"         # --workers 1: this process
+    assert resolve("auto", 1, 10 * n, "recover") == "none"  # --workers 1: this process
     assert resolve("auto", 4, n, "recover") == "local"
     assert resolve("none", None, 10 * n, "recover") == "none"
-    assert resolve("local", None, 1, "recover") == "local"         # asked for: always
+    assert resolve("local", None, 1, "recover") == "local"  # asked for: always
     assert resolve("tcp://h:8786", None, 1, "render") == "tcp://h:8786"
     assert open_engine("auto", None, 10, "render") is None
     monkeypatch.setattr(_resources, "usable_cpus", lambda: 1)
-    assert resolve("auto", None, 10 * n, "recover") == "none"      # one CPU: nothing to spread over
+    assert resolve("auto", None, 10 * n, "recover") == "none"  # one CPU: nothing to spread over
 
 
 def test_cli_refuses_a_bad_scheduler(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["recover", "x", "--rig", "patent-dual", "--out", "p.csv", "--scheduler", "tcp://nohost"])
     assert exc.value.code == 2
-    assert "argument --scheduler: expected auto, none, local or tcp://HOST:PORT, got 'tcp://nohost'" in \
-        capsys.readouterr().err
+    assert (
+        "argument --scheduler: expected auto, none, local or tcp://HOST:PORT, got 'tcp://nohost'"
+        in capsys.readouterr().err
+    )
 
 
 def test_an_unreachable_scheduler_is_one_clear_error():
@@ -102,7 +105,7 @@ def test_an_unreachable_scheduler_is_one_clear_error():
     s = socket.socket()
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
-    s.close()                                       # nothing listens there now
+    s.close()  # nothing listens there now
     t0 = time.perf_counter()
     with pytest.raises(ClusterError, match=f"tcp://127.0.0.1:{port}: no Dask scheduler answered"):
         Engine.open(f"tcp://127.0.0.1:{port}", timeout_s=1.0)
@@ -113,7 +116,7 @@ def test_an_existing_cluster_by_its_address(engine):
     with Engine.open(engine.cluster.scheduler_address) as other:
         assert other.cluster is None and other.workers == 2
         assert list(other.map_ordered(pow, [(2, k) for k in range(6)], name="pow")) == [1, 2, 4, 8, 16, 32]
-    assert engine.workers == 2                       # closing the client left the cluster alone
+    assert engine.workers == 2  # closing the client left the cluster alone
 
 
 # --------------------------------------------------------------------------- map_ordered
@@ -123,7 +126,7 @@ def _slow_square(i):
     import random
     import time
 
-    time.sleep(random.Random(i).uniform(0.0, 0.05))      # finish out of order
+    time.sleep(random.Random(i).uniform(0.0, 0.05))  # finish out of order
     return i * i
 
 
@@ -147,7 +150,7 @@ def test_results_come_in_job_order(engine):
     done = list(engine.map_ordered(_slow_square, [(i,) for i in range(40)], name="sq", ordered=False))
     assert sorted(done) == [i * i for i in range(40)]
     # submitted a few at a time (what the scheduler holds stays bounded): the same results
-    jobs = ((i,) for i in range(45))                     # a generator: taken as the batches go in
+    jobs = ((i,) for i in range(45))  # a generator: taken as the batches go in
     assert list(engine.map_ordered(_slow_square, jobs, name="sq", batch=7)) == [i * i for i in range(45)]
     done = list(engine.map_ordered(_slow_square, [(i,) for i in range(45)], name="sq", ordered=False, batch=7))
     assert sorted(done) == [i * i for i in range(45)]
@@ -155,12 +158,16 @@ def test_results_come_in_job_order(engine):
 
 
 def test_a_failing_task_is_retried_and_a_lasting_error_raised(engine, tmp_path):
-    assert list(engine.map_ordered(_flaky, [(i,) for i in range(4)], shared=(str(tmp_path),), retries=1)) == \
-        [0, 1, 2, 3]
-    assert len(list(tmp_path.glob("*.tried"))) == 4       # each failed once, then ran again
+    assert list(engine.map_ordered(_flaky, [(i,) for i in range(4)], shared=(str(tmp_path),), retries=1)) == [
+        0,
+        1,
+        2,
+        3,
+    ]
+    assert len(list(tmp_path.glob("*.tried"))) == 4  # each failed once, then ran again
     with pytest.raises(ValueError, match=r"task \d: bad input"):
         list(engine.map_ordered(_always_fails, [(i,) for i in range(3)], retries=1))
-    assert engine.workers == 2                             # the cluster goes on
+    assert engine.workers == 2  # the cluster goes on
 
 
 def test_dask_progress_is_drawn(engine):
@@ -214,8 +221,11 @@ def test_a_worker_killed_mid_run_loses_and_doubles_no_frame(engine, dataset, tmp
     def killer():
         t_end = time.monotonic() + 60
         while time.monotonic() < t_end and "pid" not in seen:
-            busy = {w: ks for w, ks in engine.client.processing().items()
-                    if any(str(k).startswith("recover-chunk-") for k in ks)}
+            busy = {
+                w: ks
+                for w, ks in engine.client.processing().items()
+                if any(str(k).startswith("recover-chunk-") for k in ks)
+            }
             if busy:
                 w = sorted(busy)[0]
                 seen.update(worker=w, tasks=list(busy[w]), pid=pids_before[w])
@@ -230,9 +240,9 @@ def test_a_worker_killed_mid_run_loses_and_doubles_no_frame(engine, dataset, tmp
     t_done = time.monotonic()
     th.join(5)
     assert "pid" in seen and seen["tasks"], "no chunk was running to be killed"
-    assert seen["t"] < t_done                              # the kill came before the run ended
+    assert seen["t"] < t_done  # the kill came before the run ended
     rows = rows_of(tmp_path / "run.csv")
-    assert [int(r["frame"]) for r in rows] == list(range(ref.frames))        # each frame once, in order
+    assert [int(r["frame"]) for r in rows] == list(range(ref.frames))  # each frame once, in order
     assert (tmp_path / "run.csv").read_bytes() == (tmp_path / "ref.csv").read_bytes()
     assert s.counts == ref.counts
     # the killed process is gone and the cluster is back to two workers
@@ -250,8 +260,10 @@ def test_render_on_the_cluster_writes_the_same_files(engine, tmp_path):
     assert s.workers == 2 and s.frames == 70
     for name in ("Q1", "Q2"):
         for i in range(70):
-            assert gio.frame_path(tmp_path / "a", name, i).read_bytes() == \
-                gio.frame_path(tmp_path / "b", name, i).read_bytes()
+            assert (
+                gio.frame_path(tmp_path / "a", name, i).read_bytes()
+                == gio.frame_path(tmp_path / "b", name, i).read_bytes()
+            )
     for f in ("truth.csv", "rig.toml", "dataset.json"):
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes()
 
@@ -282,7 +294,8 @@ def test_cli_recover_and_render_with_a_local_cluster(dataset, tmp_path, capsys):
     assert main(args + ["--out", str(tmp_path / "pool.csv"), "--scheduler", "none"]) == 0
     assert "on Dask" not in capsys.readouterr().err
     assert (tmp_path / "dask.csv").read_bytes() == (tmp_path / "pool.csv").read_bytes()
-    assert main(["render", "--out", str(tmp_path / "r"), "--no-progress", "--scheduler", "local",
-                 "--workers", "2"]) == 0
+    assert (
+        main(["render", "--out", str(tmp_path / "r"), "--no-progress", "--scheduler", "local", "--workers", "2"]) == 0
+    )
     assert "render on Dask (local, 2 workers)" in capsys.readouterr().err
     assert len(list((tmp_path / "r" / "Q1").glob("*.png"))) == len(rows_of(tmp_path / "r" / "truth.csv"))

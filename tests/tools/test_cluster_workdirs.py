@@ -57,10 +57,29 @@ def cluster(tmp_path_factory):
     # the workers import the gridvision under test (not whatever the venv's editable install names)
     env["PYTHONPATH"] = str(Path(gridvision.__file__).resolve().parent.parent)
     env.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    common = dict(cwd=elsewhere, env=env, stdout=subprocess.DEVNULL, stderr=open(elsewhere / "dask.log", "w"),
-                  start_new_session=True)
-    procs = [subprocess.Popen([*_dask(), "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
-                               "--scheduler-file", str(sched_file)], **common)]
+    common = dict(
+        cwd=elsewhere,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=open(elsewhere / "dask.log", "w"),
+        start_new_session=True,
+    )
+    procs = [
+        subprocess.Popen(
+            [
+                *_dask(),
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(sched_file),
+            ],
+            **common,
+        )
+    ]
     try:
         t0 = time.monotonic()
         while not sched_file.exists() and time.monotonic() - t0 < START_S:
@@ -68,9 +87,26 @@ def cluster(tmp_path_factory):
             time.sleep(0.2)
         address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
-        procs.append(subprocess.Popen([*_dask(), "worker", "--scheduler-file", str(sched_file), "--nworkers", "2",
-                                       "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard",
-                                       "--local-directory", str(elsewhere / "work")], **common))
+        procs.append(
+            subprocess.Popen(
+                [
+                    *_dask(),
+                    "worker",
+                    "--scheduler-file",
+                    str(sched_file),
+                    "--nworkers",
+                    "2",
+                    "--nthreads",
+                    "1",
+                    "--host",
+                    "127.0.0.1",
+                    "--no-dashboard",
+                    "--local-directory",
+                    str(elsewhere / "work"),
+                ],
+                **common,
+            )
+        )
         from distributed import Client
 
         with Client(address, timeout=START_S) as c:
@@ -100,8 +136,7 @@ def _rows(path):
 
 
 @pytest.mark.slow
-def test_recover_with_relative_paths_on_workers_elsewhere_equals_one_process(cluster, user_dir, monkeypatch,
-                                                                             capsys):
+def test_recover_with_relative_paths_on_workers_elsewhere_equals_one_process(cluster, user_dir, monkeypatch, capsys):
     monkeypatch.chdir(user_dir)
     args = ["recover", "rec", "--rig", "my-rig.toml", "--init", "truth", "--no-progress", "--force"]
     assert main([*args, "--out", "dask.csv", "--scheduler", cluster]) == 0
@@ -112,8 +147,9 @@ def test_recover_with_relative_paths_on_workers_elsewhere_equals_one_process(clu
     n = len(one)
     assert n > 60
     assert [r["frame"] for r in dask] == [r["frame"] for r in one] == [str(i) for i in range(n)]
-    assert [r["status"] for r in dask] == [r["status"] for r in one] == ["ok"] * n, \
-        {r["reason"] for r in dask if r["status"] != "ok"}
+    assert [r["status"] for r in dask] == [r["status"] for r in one] == ["ok"] * n, {
+        r["reason"] for r in dask if r["status"] != "ok"
+    }
     q = lambda r: cv.matrix_from_quat_wxyz(np.array([float(r[k]) for k in ("qw", "qx", "qy", "qz")]))  # noqa: E731
     diff = np.array([np.rad2deg(cv.angle_between_rotations(q(a), q(b))) for a, b in zip(dask, one)])
     # two workers: two chunks (batch.recover_folder's bounds); the first chunk is one process's own run
@@ -123,7 +159,9 @@ def test_recover_with_relative_paths_on_workers_elsewhere_equals_one_process(clu
     # predicted sites: the poses differ by a fraction of either's protection level (measured
     # 2.6e-3 deg here, at a transition of the XYz motion; docs/cluster-paths.md)
     prot = np.minimum([float(r["protection_deg"]) for r in dask], [float(r["protection_deg"]) for r in one])
-    print(f"chunk boundary at frame {boundary} of {n}: largest pose difference {diff.max():.3g} deg "
-          f"(frame {int(np.argmax(diff))}), largest difference / protection level {np.max(diff / prot):.3g}")
-    assert diff[boundary:].max() > 0.0              # there was a boundary to measure
+    print(
+        f"chunk boundary at frame {boundary} of {n}: largest pose difference {diff.max():.3g} deg "
+        f"(frame {int(np.argmax(diff))}), largest difference / protection level {np.max(diff / prot):.3g}"
+    )
+    assert diff[boundary:].max() > 0.0  # there was a boundary to measure
     assert np.all(diff <= 0.5 * prot)

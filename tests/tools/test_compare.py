@@ -21,8 +21,15 @@ from gridvision.tools import compare as cm
 def _qmul(a, b):
     w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
     w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
+    return np.stack(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ],
+        -1,
+    )
 
 
 def _quat_about(axis, angle_deg):
@@ -35,7 +42,7 @@ def _ref_error(q_est, q_true):
     """(angle deg, rotation vector deg (n, 3)) of R_est R_true^T from unit quaternions (w, x, y, z)."""
     conj = q_true * np.array([1.0, -1.0, -1.0, -1.0])
     e = _qmul(q_est, conj)
-    e = np.where(e[..., :1] < 0, -e, e)                        # the short way round
+    e = np.where(e[..., :1] < 0, -e, e)  # the short way round
     s = np.linalg.norm(e[..., 1:], axis=-1)
     ang = 2.0 * np.arctan2(s, e[..., 0])
     axis = np.where(s[..., None] > 0, e[..., 1:] / np.where(s > 0, s, 1.0)[..., None], 0.0)
@@ -43,16 +50,33 @@ def _ref_error(q_est, q_true):
 
 
 def _write_poses(path, t, q, status, prot=None, amb=None, frame=True):
-    cols = (["frame"] if frame else []) + ["t_s", "status", "qw", "qx", "qy", "qz", "protection_deg",
-                                           "spin_ambiguity_deg", "reason"]
+    cols = (["frame"] if frame else []) + [
+        "t_s",
+        "status",
+        "qw",
+        "qx",
+        "qy",
+        "qz",
+        "protection_deg",
+        "spin_ambiguity_deg",
+        "reason",
+    ]
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
         for i in range(len(t)):
             qq = ["", "", "", ""] if q[i] is None else [f"{v:.15f}" for v in q[i]]
-            w.writerow(([i] if frame else []) + [f"{t[i]:.9g}", status[i], *qq,
-                                                 "" if prot is None or prot[i] is None else prot[i],
-                                                 "" if amb is None else amb[i], "a, reason"])
+            w.writerow(
+                ([i] if frame else [])
+                + [
+                    f"{t[i]:.9g}",
+                    status[i],
+                    *qq,
+                    "" if prot is None or prot[i] is None else prot[i],
+                    "" if amb is None else amb[i],
+                    "a, reason",
+                ]
+            )
 
 
 # --------------------------------------------------------------------------- errors and time alignment
@@ -68,15 +92,15 @@ def test_truth_is_slerped_at_the_poses_times(tmp_path):
     tp = np.array([0.0, 0.015, 0.3333, 0.5, 0.99, 1.2])
     off = np.array([0.0, 0.3, -1.5, 20.0, 0.01, 0.0])
     q_true_at = _quat_about(axis, 90.0 * tp)
-    qp = _qmul(_quat_about([0, 0, 1], off), q_true_at)         # R_est = Rz(off) R_true
+    qp = _qmul(_quat_about([0, 0, 1], off), q_true_at)  # R_est = Rz(off) R_true
     _write_poses(tmp_path / "poses.csv", tp, list(qp), ["ok"] * len(tp))
     res = cm.compare_files(tmp_path / "poses.csv", tmp_path / "truth.csv")
-    assert res.compared.tolist() == [True] * 5 + [False]       # 1.2 s is beyond the truth's 1.0 s
+    assert res.compared.tolist() == [True] * 5 + [False]  # 1.2 s is beyond the truth's 1.0 s
     assert res.exact_time.tolist() == [True, False, False, True, True, False]
     ang, rv = _ref_error(qp[:5], q_true_at[:5])
-    assert np.allclose(ang, np.abs(off[:5]), atol=1e-9)        # the reference itself
+    assert np.allclose(ang, np.abs(off[:5]), atol=1e-9)  # the reference itself
     assert np.allclose(res.column("err_total_deg")[:5], ang, atol=1e-7)
-    assert np.allclose(res.errors[:5, 1:4], rv, atol=1e-7)      # about X, Y, Z, signed
+    assert np.allclose(res.errors[:5, 1:4], rv, atol=1e-7)  # about X, Y, Z, signed
     assert np.allclose(res.column("err_about_z_deg")[:5], off[:5], atol=1e-7)
     assert np.isnan(res.errors[5]).all()
     st = res.stats()
@@ -98,8 +122,8 @@ def test_angle_errors_are_wrapped_per_dof(tmp_path):
     gio.write_truth(tmp_path / "poses.csv", t, np.stack([R_est, R_true]))
     res = cm.compare_files(tmp_path / "poses.csv", tmp_path / "truth.csv")
     assert np.isclose(res.column("err_spin_deg")[0], 2.0, atol=1e-6)
-    assert np.allclose(res.errors[0, 7:10], 0.0, atol=1e-6)          # the shaft did not move: A, Phi, Theta
-    assert np.isclose(res.column("err_total_deg")[0], 2.0, atol=1e-6)   # a 2 deg turn about the shaft
+    assert np.allclose(res.errors[0, 7:10], 0.0, atol=1e-6)  # the shaft did not move: A, Phi, Theta
+    assert np.isclose(res.column("err_total_deg")[0], 2.0, atol=1e-6)  # a 2 deg turn about the shaft
     assert np.isclose(abs(res.column("err_phi_z_deg")[0]), 2.0, atol=1e-6)
     assert np.allclose(res.errors[1], 0.0, atol=1e-7)
     # the paper's angles: phi_X off by 0.7 deg (the others held) reads as 0.7 on phi_X alone
@@ -117,12 +141,14 @@ def test_status_rows_without_pose_wrong_ok_and_modulo_spin(tmp_path):
     R = cv.matrix_from_paper_angles(*np.deg2rad([[3.0, 4.0, 5.0]] * 5).T)
     q_true = cv.quat_wxyz_from_matrix(R)
     gio.write_truth(tmp_path / "truth.csv", t, R)
-    q_u = lambda deg: _quat_about(R[0][:, 0], deg)              # noqa: E731  (about the shaft, stator frame)
-    q = [_qmul(q_u(0.01), q_true[0]),                           # ok, within its 0.02 deg
-         _qmul(q_u(0.05), q_true[1]),                           # ok, 0.05 deg beyond its 0.02: wrong-ok
-         _qmul(q_u(5.0 + 0.002), q_true[2]),                    # ambiguous: a 5 deg spin symmetry off
-         None,                                                  # lost: no pose
-         _qmul(q_u(0.003), q_true[4])]                          # ok without a protection level: no promise
+    q_u = lambda deg: _quat_about(R[0][:, 0], deg)  # noqa: E731  (about the shaft, stator frame)
+    q = [
+        _qmul(q_u(0.01), q_true[0]),  # ok, within its 0.02 deg
+        _qmul(q_u(0.05), q_true[1]),  # ok, 0.05 deg beyond its 0.02: wrong-ok
+        _qmul(q_u(5.0 + 0.002), q_true[2]),  # ambiguous: a 5 deg spin symmetry off
+        None,  # lost: no pose
+        _qmul(q_u(0.003), q_true[4]),
+    ]  # ok without a protection level: no promise
     status = ["ok", "ok", "ambiguous", "lost", "ok"]
     _write_poses(tmp_path / "poses.csv", t, q, status, prot=[0.02, 0.02, 0.5, None, None], amb=[0, 0, 5, 0, 0])
     res = cm.compare_files(tmp_path / "poses.csv", tmp_path / "truth.csv")
@@ -133,7 +159,7 @@ def test_status_rows_without_pose_wrong_ok_and_modulo_spin(tmp_path):
     assert (st["lost"]["rows"], st["lost"]["with_pose"], st["lost"]["compared"]) == (1, 0, 0)
     assert st["lost"]["err_total_deg"] is None
     assert st["ok"]["wrong_ok"] == 2 and st["all"]["compared"] == 4
-    assert st["ok"]["max_error_over_protection"] == np.inf      # the ok row without a protection level
+    assert st["ok"]["max_error_over_protection"] == np.inf  # the ok row without a protection level
     # modulo the row's spin ambiguity the ambiguous pose is 0.002 deg off
     mod = cm.compare_files(tmp_path / "poses.csv", tmp_path / "truth.csv", modulo_spin=True)
     assert np.isclose(mod.column("err_total_deg")[2], 0.002, atol=1e-6)
@@ -157,12 +183,17 @@ def test_every_orientation_convention_reads_the_same(tmp_path):
     pap = np.rad2deg(cv.paper_angles_from_matrix(Re)[:, :3])
     pat = np.rad2deg(cv.patent_angles_from_matrix(Re))
     rv = np.rad2deg(cv.rotvec_from_matrix(Re))
-    for name, cols, vals in (("rotvec", "rx_deg,ry_deg,rz_deg", rv),
-                             ("patent", "A_deg,Phi_deg,Theta_deg,spin_deg", pat),
-                             ("paper", "phi_x_deg,phi_y_deg,phi_z_deg", pap)):
+    for name, cols, vals in (
+        ("rotvec", "rx_deg,ry_deg,rz_deg", rv),
+        ("patent", "A_deg,Phi_deg,Theta_deg,spin_deg", pat),
+        ("paper", "phi_x_deg,phi_y_deg,phi_z_deg", pap),
+    ):
         p = tmp_path / f"{name}.csv"
-        p.write_text("# a comment line\n" + f"t_s,{cols}\n" + "".join(
-            f"{ti:.9g}," + ",".join(f"{v:.12f}" for v in row) + "\n" for ti, row in zip(t, vals)))
+        p.write_text(
+            "# a comment line\n"
+            + f"t_s,{cols}\n"
+            + "".join(f"{ti:.9g}," + ",".join(f"{v:.12f}" for v in row) + "\n" for ti, row in zip(t, vals))
+        )
         res = cm.compare_files(p, tmp_path / "truth.csv")
         assert res.poses.convention == name
         assert np.allclose(res.errors, ref.errors, atol=1e-7), name
@@ -182,13 +213,14 @@ def test_incremental_cycles_against_the_sensor_frame_truth(tmp_path):
     gio.write_truth(tmp_path / "poses.csv", out.t_s, out.R_stator_from_rotor())
     res = cm.compare_files(tmp_path / "poses.csv", tmp_path / "truth.csv")
     assert len(res.truth) == len(traj) == 3451 and len(res.poses) == len(out.t_s) == 492
-    assert res.compared.all() and res.exact_time.all()        # each cycle ends on a sensor frame
+    assert res.compared.all() and res.exact_time.all()  # each cycle ends on a sensor frame
     # the reference: for each cycle the truth row of its time, error from quaternions
     k = np.searchsorted(traj.t_s, out.t_s - 1e-12)
-    ang, _ = _ref_error(cv.quat_wxyz_from_matrix(out.R_stator_from_rotor()),
-                        cv.quat_wxyz_from_matrix(traj.R_stator_from_rotor[k]))
+    ang, _ = _ref_error(
+        cv.quat_wxyz_from_matrix(out.R_stator_from_rotor()), cv.quat_wxyz_from_matrix(traj.R_stator_from_rotor[k])
+    )
     assert np.allclose(res.column("err_total_deg"), ang, atol=1e-6)
-    assert 0.0 < ang.max() < 0.2                               # counts' quantisation, so3 integration
+    assert 0.0 < ang.max() < 0.2  # counts' quantisation, so3 integration
 
 
 # --------------------------------------------------------------------------- bad input and the command
@@ -227,10 +259,25 @@ def test_compare_command_writes_tables_csv_json_plots(tmp_path, capsys):
     gio.write_truth(tmp_path / "truth.csv", t, R)
     q = cv.quat_wxyz_from_matrix(cv.matrix_from_rotvec(np.tile([1e-4, 0, 0], (40, 1))) @ R)
     status = ["ok"] * 30 + ["ambiguous"] * 5 + ["lost"] * 5
-    _write_poses(tmp_path / "poses.csv", t, [q[i] if i < 35 else None for i in range(40)], status,
-                 prot=[0.01] * 35 + [None] * 5, amb=[0] * 30 + [5] * 10)
-    args = ["compare", str(tmp_path / "poses.csv"), str(tmp_path / "truth.csv"), "--out", str(tmp_path / "e.csv"),
-            "--json", str(tmp_path / "s.json"), "--plot", str(tmp_path / "plots")]
+    _write_poses(
+        tmp_path / "poses.csv",
+        t,
+        [q[i] if i < 35 else None for i in range(40)],
+        status,
+        prot=[0.01] * 35 + [None] * 5,
+        amb=[0] * 30 + [5] * 10,
+    )
+    args = [
+        "compare",
+        str(tmp_path / "poses.csv"),
+        str(tmp_path / "truth.csv"),
+        "--out",
+        str(tmp_path / "e.csv"),
+        "--json",
+        str(tmp_path / "s.json"),
+        "--plot",
+        str(tmp_path / "plots"),
+    ]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "every pose's t_s is a truth time" in out and "wrong-ok" in out and "nan" not in out

@@ -64,8 +64,9 @@ def test_truth_errors_against_hand_computation():
     # a 180 deg error (w = 0) is 180 deg
     row7 = {"qw": str(np.cos(np.deg2rad(3.5))), "qx": str(np.sin(np.deg2rad(3.5))), "qy": "0", "qz": "0"}
     assert truth_errors_deg([row7], np.eye(3)[None], 5.0)[0] == pytest.approx(2.0, abs=1e-9)
-    assert truth_errors_deg([{"qw": "0", "qx": "0", "qy": "1", "qz": "0"}], np.eye(3)[None])[0] == \
-        pytest.approx(180.0, abs=1e-9)
+    assert truth_errors_deg([{"qw": "0", "qx": "0", "qy": "1", "qz": "0"}], np.eye(3)[None])[0] == pytest.approx(
+        180.0, abs=1e-9
+    )
     assert np.isnan(truth_errors_deg([{"qw": ""}], np.eye(3)[None])[0])
 
 
@@ -96,14 +97,13 @@ def _run_cli(case, root):
     if out.exists():
         with out.open(newline="") as fh:
             rows = sorted(csv.DictReader(fh), key=lambda r: int(r["frame"]))
-    return {"cmd": cmd, "rc": p.returncode, "stdout": p.stdout, "stderr": p.stderr, "rows": rows,
-            "timed_out": False}
+    return {"cmd": cmd, "rc": p.returncode, "stdout": p.stdout, "stderr": p.stderr, "rows": rows, "timed_out": False}
 
 
 @pytest.fixture(scope="module")
 def cli_runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("hostile")
-    for c in CASES.values():        # render in this process (cached renderers), run in parallel
+    for c in CASES.values():  # render in this process (cached renderers), run in parallel
         _ = c.frames
     with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as ex:
         futures = {name: ex.submit(_run_cli, c, root) for name, c in CASES.items()}
@@ -143,16 +143,19 @@ def test_hostile_case_through_the_cli(cli_runs, name):
 
     def show(i):
         r = rows[i]
-        return (f"frame {i}: {r['status']}, error {err[i]:.4g} deg, protection_deg {r.get('protection_deg')!r}, "
-                f"residual {r.get('residual_px')!r} px, reason {r['reason']!r}")
+        return (
+            f"frame {i}: {r['status']}, error {err[i]:.4g} deg, protection_deg {r.get('protection_deg')!r}, "
+            f"residual {r.get('residual_px')!r} px, reason {r['reason']!r}"
+        )
 
     rig = case.rig_for_recovery
     for i, r in enumerate(rows):
         if r["status"] == "ambiguous" and r.get("qw"):
             # issue 19: an ambiguous row is right modulo the set its symmetry column names
             q = [float(r[k]) for k in ("qx", "qy", "qz", "qw")]
-            e = error_modulo_deg(Rotation.from_quat(q).as_matrix(), case.truth_R[i], r["symmetry"], rig.grid,
-                                 rig.cameras[0].q_stator)
+            e = error_modulo_deg(
+                Rotation.from_quat(q).as_matrix(), case.truth_R[i], r["symmetry"], rig.grid, rig.cameras[0].q_stator
+            )
             if not e <= _f(r.get("protection_deg")):
                 problems.append(f"wrong ambiguous ({e:.4g} deg modulo {r['symmetry']!r}): {show(i)}")
         if r["status"] != "ok":
@@ -162,16 +165,19 @@ def test_hostile_case_through_the_cli(cli_runs, name):
             problems.append(f"ok without a finite protection level: {show(i)}")
         elif not err[i] <= prot and exp.promise:
             problems.append(f"wrong ok (error > protection): {show(i)}")
-    for i in (range(n) if exp.not_ok_all else exp.not_ok):
+    for i in range(n) if exp.not_ok_all else exp.not_ok:
         if i < len(rows) and status[i] == "ok":
             problems.append(f"must not be ok: {show(i)}")
-    if exp.ok_after is not None and "ok" not in status[exp.ok_after:]:
+    if exp.ok_after is not None and "ok" not in status[exp.ok_after :]:
         tail = [f"{i}:{status[i]}" for i in range(exp.ok_after, len(rows))]
-        problems.append(f"never re-acquired: no frame >= {exp.ok_after} is ok ({', '.join(tail)}); "
-                        f"last: {show(len(rows) - 1)}")
+        problems.append(
+            f"never re-acquired: no frame >= {exp.ok_after} is ok ({', '.join(tail)}); last: {show(len(rows) - 1)}"
+        )
     if exp.min_ok_fraction and n_ok < exp.min_ok_fraction * n:
-        problems.append(f"{n_ok} of {n} frames ok, expected at least {100 * exp.min_ok_fraction:g} %: "
-                        + "; ".join(show(i) for i in range(len(rows)) if status[i] != "ok")[:1500])
+        problems.append(
+            f"{n_ok} of {n} frames ok, expected at least {100 * exp.min_ok_fraction:g} %: "
+            + "; ".join(show(i) for i in range(len(rows)) if status[i] != "ok")[:1500]
+        )
     for i, text in exp.reason_names:
         if text not in rows[i]["reason"]:
             problems.append(f"frame {i}'s reason does not name {text!r}: {show(i)}")

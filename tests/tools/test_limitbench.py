@@ -17,7 +17,7 @@ def test_efficiency_is_at_least_one():
     r = lb.efficiency_case(lb.noisy_rig(preset("patent-dual"), 2.0, 0.7), "full", 20.0, frames=6)
     assert r["ok"] == r["frames"] == 7
     assert 1.0 < r["efficiency"] < 20.0
-    assert 5e-5 < r["bound_deg"] < 2e-4          # the docs' 0.00009 deg for this case
+    assert 5e-5 < r["bound_deg"] < 2e-4  # the docs' 0.00009 deg for this case
 
 
 def test_bias_curve_of_the_centroid_is_odd_and_pulls_to_pixel_centres():
@@ -25,7 +25,7 @@ def test_bias_curve_of_the_centroid_is_odd_and_pulls_to_pixel_centres():
     b = lb.line_bias_curve(lb.noisy_rig(preset("patent-dual"), 0.0, 0.7), steps=6, bins=10)
     m, ph = b["mean_px"], b["phase"]
     assert np.all(np.isfinite(m)) and b["count"].min() > 20
-    assert np.all(m[ph < -0.1] > 0) and np.all(m[ph > 0.1] < 0)      # pulled towards phase 0
+    assert np.all(m[ph < -0.1] > 0) and np.all(m[ph > 0.1] < 0)  # pulled towards phase 0
     assert 0.005 < b["peak_bias_px"] < 0.05
 
 
@@ -54,8 +54,10 @@ def test_sweep_ranks_rigs_by_their_bound(tmp_path):
     from gridvision.cli import main
 
     f = tmp_path / "s.toml"
-    f.write_text('[sweep]\nname = "b"\nrig = "patent-dual"\nsuites = ["bound"]\n[parameters]\n'
-                 '"noise.read_noise_dn" = [1.0, 4.0]\n"blur.defocus_sigma_px" = [0.7]\n')
+    f.write_text(
+        '[sweep]\nname = "b"\nrig = "patent-dual"\nsuites = ["bound"]\n[parameters]\n'
+        '"noise.read_noise_dn" = [1.0, 4.0]\n"blur.defocus_sigma_px" = [0.7]\n'
+    )
     assert main(["sweep", str(f), "--out", str(tmp_path / "o"), "--workers", "1"]) == 0
     rows = sorted(pq.read_table(tmp_path / "o" / "results.parquet").to_pylist(), key=lambda r: r["noise.read_noise_dn"])
     assert rows[1]["bound_deg"] / rows[0]["bound_deg"] == pytest.approx(np.sqrt((16 + 1 / 12) / (1 + 1 / 12)), rel=1e-3)

@@ -28,7 +28,7 @@ ON_MODEL_PX = 0.2
 #: plus ON_MODEL_PX
 ON_POLYLINE_PX = 0.5 + ON_MODEL_PX
 
-BAD = 4   # the frame blanked in the "broken" copy (a lens cap, the light off)
+BAD = 4  # the frame blanked in the "broken" copy (a lens cap, the light off)
 
 
 @pytest.fixture(scope="module")
@@ -102,7 +102,7 @@ def _check_drawn_on_model(rig, out, recs) -> int:
 
 def test_drawn_points_and_nodes_land_where_the_recovered_pose_projects_them(rig, inspected):
     out, s, recs = inspected
-    assert _check_drawn_on_model(rig, out, recs) == 2 * (len(recs) - 1)   # all but the blank frame
+    assert _check_drawn_on_model(rig, out, recs) == 2 * (len(recs) - 1)  # all but the blank frame
 
 
 def test_with_a_distorted_lens_too(tmp_path):
@@ -113,8 +113,12 @@ def test_with_a_distorted_lens_too(tmp_path):
     rig = load_rig("patent-dual-misbuilt")
     render_dataset(rig, constant_rate((0.3, 0.2, 1.0), 15.0, 2.5 / 30.0, 30.0), tmp_path / "d")
     fs = scan_folder(tmp_path / "d", rig)
-    s, recs = ov.write_inspection(rig, folder_frames(rig, fs), tmp_path / "o",
-                                  tracker=Tracker(rig, init_R=fs.truth_R[0], init_w_rad_s=np.zeros(3)))
+    s, recs = ov.write_inspection(
+        rig,
+        folder_frames(rig, fs),
+        tmp_path / "o",
+        tracker=Tracker(rig, init_R=fs.truth_R[0], init_w_rad_s=np.zeros(3)),
+    )
     assert [r.status for r in recs] == ["ok"] * 3
     assert _check_drawn_on_model(rig, tmp_path / "o", recs) == 6
 
@@ -129,9 +133,19 @@ def test_the_grid_lines_drawn_pass_through_the_measured_points(rig, folder):
     cam = rig.camera("Q1")
     img, avail = fr.images["Q1"]
     lp, nodes = ov.measure_at(rig, cam, img, avail, est.windows["Q1"], est.R_stator_from_rotor, 3.0)
-    panel, o = ov.draw_sensor(cam, rig, img, avail, R_pose=est.R_stator_from_rotor, points=lp, nodes=nodes,
-                              window=est.windows["Q1"], element=est.elements["Q1"], status=est.status)
-    lines = {}    # a line may be drawn in pieces (an alpha-line crossing beta = 0 = 360 deg)
+    panel, o = ov.draw_sensor(
+        cam,
+        rig,
+        img,
+        avail,
+        R_pose=est.R_stator_from_rotor,
+        points=lp,
+        nodes=nodes,
+        window=est.windows["Q1"],
+        element=est.elements["Q1"],
+        status=est.status,
+    )
+    lines = {}  # a line may be drawn in pieces (an alpha-line crossing beta = 0 = 360 deg)
     for gl in o.grid_pose:
         lines.setdefault((gl.family, gl.index), []).append(gl.uv_px)
     lines = {k: np.concatenate(v) for k, v in lines.items()}
@@ -147,7 +161,7 @@ def test_the_grid_lines_drawn_pass_through_the_measured_points(rig, folder):
         d = np.linalg.norm(lines[(fam, k)] - uv, axis=1).min()
         assert d < ON_POLYLINE_PX
     # the green grid is in the picture: its colour blended into many pixels of the image area
-    area = panel[o.top_px:o.top_px + 165 * 4].astype(int)
+    area = panel[o.top_px : o.top_px + 165 * 4].astype(int)
     greenish = (area[..., 1] - np.maximum(area[..., 0], area[..., 2])) > 60
     assert greenish.sum() > 2000
     # the window's outline runs round its pixels
@@ -183,12 +197,40 @@ def test_a_bad_frame_says_so_in_its_banner_and_record(inspected):
 def test_cli_with_poses_frames_every_and_force(rig, folder, tmp_path, capsys):
     root, broken = folder
     poses = tmp_path / "poses.csv"
-    assert main(["recover", str(broken), "--rig", str(root / "rig.toml"), "--out", str(poses), "--init", "truth",
-                 "--start-at-rest", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "recover",
+                str(broken),
+                "--rig",
+                str(root / "rig.toml"),
+                "--out",
+                str(poses),
+                "--init",
+                "truth",
+                "--start-at-rest",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     rows = {int(r["frame"]): r for r in csv.DictReader(open(poses))}
     out = tmp_path / "insp"
-    args = ["inspect", str(broken), "--rig", str(root / "rig.toml"), "--poses", str(poses), "--out", str(out),
-            "--frames", "2:6", "--every", "2", "--no-progress"]
+    args = [
+        "inspect",
+        str(broken),
+        "--rig",
+        str(root / "rig.toml"),
+        "--poses",
+        str(poses),
+        "--out",
+        str(out),
+        "--frames",
+        "2:6",
+        "--every",
+        "2",
+        "--no-progress",
+    ]
     assert main(args) == 0
     assert sorted(p.name for p in (out / "Q2").iterdir()) == ["000002.png", "000004.png", "000006.png"]
     assert "wrote 3 frames x 2 sensors" in capsys.readouterr().out
@@ -205,8 +247,9 @@ def test_cli_with_poses_frames_every_and_force(rig, folder, tmp_path, capsys):
     assert sorted(p.name for p in (out / "Q1").iterdir()) == ["000003.png"]
     # drawn at the CSV's pose: the nodes lie where it projects them
     fs = scan_folder(broken, rig)
-    s, recs = ov.write_inspection(rig, folder_frames(rig, fs), tmp_path / "lib", draw={3},
-                                  poses=ov.read_poses(poses, rig))
+    s, recs = ov.write_inspection(
+        rig, folder_frames(rig, fs), tmp_path / "lib", draw={3}, poses=ov.read_poses(poses, rig)
+    )
     (rec,) = recs
     assert rec.pose_source == "poses.csv" and rec.status == rows[3]["status"] == "ok"
     q = np.array([float(rows[3][k]) for k in ("qw", "qx", "qy", "qz")])
@@ -215,8 +258,9 @@ def test_cli_with_poses_frames_every_and_force(rig, folder, tmp_path, capsys):
     assert np.allclose(rec.R_stator_from_rotor, matrix_from_quat_wxyz(q))
     o = rec.sensors["Q1"]
     da, db = np.deg2rad(rig.grid.d_alpha_deg), np.deg2rad(rig.grid.d_beta_deg)
-    uv, _ = rig.camera("Q1").project(direction_from_rotor_alpha_beta(o.nodes_k * da, o.nodes_j * db)
-                                     @ rec.R_stator_from_rotor.T * rig.radius_mm)
+    uv, _ = rig.camera("Q1").project(
+        direction_from_rotor_alpha_beta(o.nodes_k * da, o.nodes_j * db) @ rec.R_stator_from_rotor.T * rig.radius_mm
+    )
     assert len(uv) >= 3 and np.max(np.linalg.norm(o.nodes_uv_px - uv, axis=1)) < ON_MODEL_PX
     assert str(o.window) == rows[3]["window_Q1"] and o.element == tuple(map(int, rows[3]["element_Q1"].split(":")))
 
@@ -233,8 +277,22 @@ def test_no_frame_to_draw_is_an_error_and_writes_nothing(rig, folder, tmp_path, 
     err = capsys.readouterr().err
     assert "no frame could be drawn" in err and "not a readable image" in err
     assert not out.exists() and not list(tmp_path.glob(".o.partial-*"))
-    assert main(["inspect", str(root), "--rig", str(root / "rig.toml"), "--out", str(out), "--frames", "50:60",
-                 "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "inspect",
+                str(root),
+                "--rig",
+                str(root / "rig.toml"),
+                "--out",
+                str(out),
+                "--frames",
+                "50:60",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "selects no frame (there are frames 0 .. 7)" in capsys.readouterr().err
 
 
@@ -252,8 +310,9 @@ def test_without_an_mp4_writer_the_rest_is_written_and_it_says_so(rig, folder, t
     monkeypatch.setattr(cv2, "VideoWriter", Closed)
     root, _ = folder
     fs = scan_folder(root, rig)
-    s, recs = ov.write_inspection(rig, folder_frames(rig, fs), tmp_path / "o", draw={0, 1},
-                                  tracker=Tracker(rig, init_R=fs.truth_R[0]))
+    s, recs = ov.write_inspection(
+        rig, folder_frames(rig, fs), tmp_path / "o", draw={0, 1}, tracker=Tracker(rig, init_R=fs.truth_R[0])
+    )
     assert s.video is None and "mp4v" in s.note and "no video written" in s.note
     assert (tmp_path / "o" / "contact_sheet.png").exists() and len(recs) == 2
 
@@ -288,8 +347,29 @@ def test_frames_given_per_sensor_by_path(rig, folder, tmp_path, capsys):
     # the frame source options of recover (here --sensor NAME=PATH and --fps, no DIR) work the same
     root, _ = folder
     out = tmp_path / "o"
-    assert main(["inspect", "--sensor", f"Q1={root / 'Q1'}", "--sensor", f"Q2={root / 'Q2'}", "--fps", "30",
-                 "--rig", str(root / "rig.toml"), "--init", "1,0,0,0", "--start-at-rest", "--frames", ":1",
-                 "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "inspect",
+                "--sensor",
+                f"Q1={root / 'Q1'}",
+                "--sensor",
+                f"Q2={root / 'Q2'}",
+                "--fps",
+                "30",
+                "--rig",
+                str(root / "rig.toml"),
+                "--init",
+                "1,0,0,0",
+                "--start-at-rest",
+                "--frames",
+                ":1",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert "(2 ok)" in capsys.readouterr().out
     assert sorted(p.name for p in (out / "Q2").iterdir()) == ["000000.png", "000001.png"]

@@ -39,29 +39,42 @@ lock_speeds_deg_s = [360.0, 1440.0, 5760.0]
 
 
 def test_a_sweep_file_is_read_with_its_grid(tmp_path):
-    spec = load_sweep(write(tmp_path, CHEAP + """
+    spec = load_sweep(
+        write(
+            tmp_path,
+            CHEAP
+            + """
 [parameters]
 "grid.d_alpha_deg,grid.d_beta_deg" = [5, 7.5]
 sensor.focal_length_mm = { min = 6.0, max = 12.0, steps = 4 }
 "recover.window" = ["quarter", "full"]
 [parameters.rig]
 rated_speed_deg_s = { min = 100.0, max = 10000.0, steps = 3, log = true }
-"""))
+""",
+        )
+    )
     keys = [p.key for p in spec.parameters]
-    assert keys == ["grid.d_alpha_deg,grid.d_beta_deg", "sensor.focal_length_mm", "recover.window",
-                    "rig.rated_speed_deg_s"]
+    assert keys == [
+        "grid.d_alpha_deg,grid.d_beta_deg",
+        "sensor.focal_length_mm",
+        "recover.window",
+        "rig.rated_speed_deg_s",
+    ]
     assert spec.parameters[0].values == (5.0, 7.5) and isinstance(spec.parameters[0].values[0], float)
     assert spec.parameters[1].grid_values() == (6.0, 8.0, 10.0, 12.0)
     assert np.allclose(spec.parameters[3].grid_values(), (100.0, 1000.0, 10000.0))
     assert spec.point_count() == 2 * 4 * 2 * 3
     combos = list(spec.combinations())
     # every combination once, in the order of the file (the last key varies fastest)
-    assert [tuple(v for _, v in c) for c in combos] == list(itertools.product(
-        *(p.grid_values() for p in spec.parameters)))
+    assert [tuple(v for _, v in c) for c in combos] == list(
+        itertools.product(*(p.grid_values() for p in spec.parameters))
+    )
 
 
 def test_random_points_are_drawn_from_the_ranges_reproducibly(tmp_path):
-    text = CHEAP + """mode = "random"
+    text = (
+        CHEAP
+        + """mode = "random"
 samples = 200
 seed = 7
 [parameters]
@@ -70,6 +83,7 @@ seed = 7
 "grid.coding.kind" = ["none", "grey"]
 "sensor.width_px" = { min = 160, max = 192 }
 """
+    )
     a = list(load_sweep(write(tmp_path, text)).combinations())
     b = list(load_sweep(write(tmp_path, text, "t.toml")).combinations())
     assert a == b and len(a) == 200
@@ -77,25 +91,28 @@ seed = 7
     n = np.array([dict(c)["noise.read_noise_dn"] for c in a])
     w = [dict(c)["sensor.width_px"] for c in a]
     assert f.min() >= 6.0 and f.max() <= 12.0 and f.std() > 1.0
-    assert n.min() >= 0.5 and n.max() <= 8.0 and np.median(n) < 3.0      # log-uniform: median 2.0
+    assert n.min() >= 0.5 and n.max() <= 8.0 and np.median(n) < 3.0  # log-uniform: median 2.0
     assert {dict(c)["grid.coding.kind"] for c in a} == {"none", "grey"}
     assert all(isinstance(x, int) and 160 <= x <= 192 for x in w)
 
 
-@pytest.mark.parametrize("params, message", [
-    ('"grid.spacing" = [1.0]', "'grid.spacing': unknown key 'spacing' (keys of grid: "),
-    ('"grid.d_alpha_deg" = [100.0]', "parameters.grid.d_alpha_deg[0]: 100.0 is out of range [0.5, 45] deg"),
-    ('"grid.d_alpha_deg" = { min = 1.0, max = 5.0 }', "a range in mode = 'grid' needs steps"),
-    ('"grid.d_alpha_deg" = { min = 5.0, max = 1.0, steps = 3 }', "min must be below max"),
-    ('"grid.d_alpha_deg" = []', "give at least one value"),
-    ('"grid.d_alpha_deg" = "5"', "expected a list of values or a range"),
-    ('"sensor[Q9].focal_length_mm" = [8.0]', "no sensor 'Q9' (sensors: Q1)"),
-    ('"sensor[3].focal_length_mm" = [8.0]', "the base rig has 1 sensor(s)"),
-    ('"motor.poles" = [3]', "expected SECTION.KEY with SECTION one of rig, grid"),
-    ('"recover.window" = ["half"]', "'half' is not one of 'quarter', 'full'"),
-    ('"sensor.width_px" = [100.5]', "expected a whole number, got 100.5"),
-    ('"grid.d_alpha_deg,grid.coding.kind" = [5.0]', "must be of one type"),
-])
+@pytest.mark.parametrize(
+    "params, message",
+    [
+        ('"grid.spacing" = [1.0]', "'grid.spacing': unknown key 'spacing' (keys of grid: "),
+        ('"grid.d_alpha_deg" = [100.0]', "parameters.grid.d_alpha_deg[0]: 100.0 is out of range [0.5, 45] deg"),
+        ('"grid.d_alpha_deg" = { min = 1.0, max = 5.0 }', "a range in mode = 'grid' needs steps"),
+        ('"grid.d_alpha_deg" = { min = 5.0, max = 1.0, steps = 3 }', "min must be below max"),
+        ('"grid.d_alpha_deg" = []', "give at least one value"),
+        ('"grid.d_alpha_deg" = "5"', "expected a list of values or a range"),
+        ('"sensor[Q9].focal_length_mm" = [8.0]', "no sensor 'Q9' (sensors: Q1)"),
+        ('"sensor[3].focal_length_mm" = [8.0]', "the base rig has 1 sensor(s)"),
+        ('"motor.poles" = [3]', "expected SECTION.KEY with SECTION one of rig, grid"),
+        ('"recover.window" = ["half"]', "'half' is not one of 'quarter', 'full'"),
+        ('"sensor.width_px" = [100.5]', "expected a whole number, got 100.5"),
+        ('"grid.d_alpha_deg,grid.coding.kind" = [5.0]', "must be of one type"),
+    ],
+)
 def test_bad_parameters_name_the_file_and_the_key(tmp_path, params, message):
     p = write(tmp_path, CHEAP + "[parameters]\n" + params + "\n")
     with pytest.raises(ConfigError) as exc:
@@ -103,13 +120,16 @@ def test_bad_parameters_name_the_file_and_the_key(tmp_path, params, message):
     assert str(p) in str(exc.value) and message in str(exc.value)
 
 
-@pytest.mark.parametrize("sweep, message", [
-    ('suites = ["accuracy", "speed"]', "unknown suite 'speed'"),
-    ('mode = "random"', "mode = 'random' needs samples >= 1"),
-    ("samples = 5", "samples is for mode = 'random'"),
-    ('mode = "lattice"', "'lattice' is not one of 'grid', 'random'"),
-    ("colour = 1", "unknown key 'colour'"),
-])
+@pytest.mark.parametrize(
+    "sweep, message",
+    [
+        ('suites = ["accuracy", "speed"]', "unknown suite 'speed'"),
+        ('mode = "random"', "mode = 'random' needs samples >= 1"),
+        ("samples = 5", "samples is for mode = 'random'"),
+        ('mode = "lattice"', "'lattice' is not one of 'grid', 'random'"),
+        ("colour = 1", "unknown key 'colour'"),
+    ],
+)
 def test_bad_sweep_settings_are_refused(tmp_path, sweep, message):
     p = write(tmp_path, f"[sweep]\n{sweep}\n")
     with pytest.raises(ConfigError, match=message):
@@ -118,8 +138,9 @@ def test_bad_sweep_settings_are_refused(tmp_path, sweep, message):
 
 def test_too_many_points_are_refused_before_any_work(tmp_path):
     vals = ", ".join(f"{6 + i / 100:.2f}" for i in range(400))
-    p = write(tmp_path, CHEAP + f'[parameters]\n"sensor.focal_length_mm" = [{vals}]\n'
-                                 f'"noise.read_noise_dn" = [{vals}]\n')
+    p = write(
+        tmp_path, CHEAP + f'[parameters]\n"sensor.focal_length_mm" = [{vals}]\n"noise.read_noise_dn" = [{vals}]\n'
+    )
     with pytest.raises(ConfigError, match="160,000 points: more than 100,000"):
         load_sweep(p)
 
@@ -146,14 +167,21 @@ def test_a_parameter_path_changes_that_field_only():
 
 def test_the_hash_follows_the_rig_not_the_way_to_it(tmp_path):
     a = load_sweep(write(tmp_path, CHEAP + '[parameters]\n"grid.d_alpha_deg,grid.d_beta_deg" = [4.0]\n', "a.toml"))
-    b = load_sweep(write(tmp_path, CHEAP + '[parameters]\n"grid.d_alpha_deg" = [4.0]\n"grid.d_beta_deg" = [4.0]\n',
-                         "b.toml"))
-    c = load_sweep(write(tmp_path, CHEAP.replace("lock_frames = 4", "lock_frames = 5")
-                         + '[parameters]\n"grid.d_alpha_deg,grid.d_beta_deg" = [4.0]\n', "c.toml"))
+    b = load_sweep(
+        write(tmp_path, CHEAP + '[parameters]\n"grid.d_alpha_deg" = [4.0]\n"grid.d_beta_deg" = [4.0]\n', "b.toml")
+    )
+    c = load_sweep(
+        write(
+            tmp_path,
+            CHEAP.replace("lock_frames = 4", "lock_frames = 5")
+            + '[parameters]\n"grid.d_alpha_deg,grid.d_beta_deg" = [4.0]\n',
+            "c.toml",
+        )
+    )
     base = a.base_rig()
     pa, pb, pc = (make_point(s, base, 0, next(s.combinations())) for s in (a, b, c))
-    assert pa.invalid == pb.invalid == "" and pa.hash == pb.hash      # the same rig, the same cases
-    assert pc.hash != pa.hash                                         # other cases: another result
+    assert pa.invalid == pb.invalid == "" and pa.hash == pb.hash  # the same rig, the same cases
+    assert pc.hash != pa.hash  # other cases: another result
     bad = load_sweep(write(tmp_path, CHEAP + '[parameters]\n"grid.d_beta_deg" = [7.0]\n', "d.toml"))
     p = make_point(bad, base, 0, next(bad.combinations()))
     assert "360 / d_beta_deg must be a whole number" in p.invalid
@@ -184,7 +212,7 @@ def test_the_pareto_front_is_the_non_dominated_points():
     assert pareto_front(v, ["min", "max", "max"]).tolist() == [False, False, True, True, False]
     rng = np.random.default_rng(4)
     for n in (1, 7, 60, 300):
-        v = rng.integers(0, 6, (n, 3)).astype(float)        # many ties
+        v = rng.integers(0, 6, (n, 3)).astype(float)  # many ties
         v[rng.random(n) < 0.05, 1] = np.nan
         assert np.array_equal(pareto_front(v, ["min", "max", "max"]), _dominated_brute_force(v, ["min", "max", "max"]))
 
@@ -192,12 +220,16 @@ def test_the_pareto_front_is_the_non_dominated_points():
 # --------------------------------------------------------------------------- running, resuming
 
 
-RESUME = CHEAP.replace('suites = ["accuracy", "lock"]', 'suites = ["lock"]').replace(
-    "lock_speeds_deg_s = [360.0, 1440.0, 5760.0]", "lock_speeds_deg_s = [360.0]") + """
+RESUME = (
+    CHEAP.replace('suites = ["accuracy", "lock"]', 'suites = ["lock"]').replace(
+        "lock_speeds_deg_s = [360.0, 1440.0, 5760.0]", "lock_speeds_deg_s = [360.0]"
+    )
+    + """
 [parameters]
 "sensor.focal_length_mm" = [7.0, 8.0, 9.0]
 "recover.window" = ["quarter", "full"]
 """
+)
 
 
 class Interrupt(KeyboardInterrupt):
@@ -220,7 +252,7 @@ def test_an_interrupted_sweep_resumes_where_it_stopped(tmp_path):
     ran = []
     s = run_sweep(spec, out, InProcess(), on_point=ran.append)
     assert (s.points, s.ran, s.skipped, s.failed) == (6, 4, 2, 0) and ran == [1, 2, 3, 4]
-    for p in parts:                                     # the finished points were not run again
+    for p in parts:  # the finished points were not run again
         assert (p.stat().st_mtime_ns, p.read_bytes()) == before[p.name]
     t = read_results(out)
     assert t.num_rows == 6 and sorted(t.column("point").to_pylist()) == list(range(6))
@@ -258,7 +290,10 @@ def test_fifty_design_points_on_a_local_cluster(tmp_path, capsys):
     time, and a report with the Pareto front of accuracy, lock speed and readout rate."""
     import pyarrow.parquet as pq
 
-    p = write(tmp_path, CHEAP + """mode = "random"
+    p = write(
+        tmp_path,
+        CHEAP
+        + """mode = "random"
 samples = 50
 seed = 3
 [parameters]
@@ -266,7 +301,8 @@ seed = 3
 "sensor.focal_length_mm" = { min = 6.0, max = 8.0 }
 "noise.read_noise_dn" = { min = 0.5, max = 6.0 }
 "recover.window" = ["quarter", "full"]
-""")
+""",
+    )
     out = tmp_path / "out"
     t0 = time.perf_counter()
     assert main(["sweep", str(p), "--out", str(out), "--scheduler", "local", "--workers", "2", "--no-progress"]) == 0
@@ -278,8 +314,13 @@ seed = 3
     assert len(t) == 50 and [r["point"] for r in t] == list(range(50))
     assert {r["status"] for r in t} == {"done"}
     # the front in the table is the non-dominated set of the eligible points, by the definition
-    v = np.array([[r["rms_deg"], r["lock_speed_deg_s"], r["readout_fps"]] if r["ok_fraction"] >= 0.9
-                  else [np.nan] * 3 for r in t], float)
+    v = np.array(
+        [
+            [r["rms_deg"], r["lock_speed_deg_s"], r["readout_fps"]] if r["ok_fraction"] >= 0.9 else [np.nan] * 3
+            for r in t
+        ],
+        float,
+    )
     front = _dominated_brute_force(v, ["min", "max", "max"])
     assert [r["pareto"] for r in t] == front.tolist() and front.sum() >= 1
     # both windows' readout rates are there (482 fps quarter, 173 full), and lock speeds differ

@@ -21,5 +21,18 @@ from .bundle import (
     thin,
 )
 
-__all__ = ["PARAMETERS", "PRIOR_SIGMA", "UNITS", "Association", "Calibration", "associate", "adjust",
-    "calibrate", "calibrated_rig", "observability_advice", "observability_warnings", "thin", "subset_frames"]
+__all__ = [
+    "PARAMETERS",
+    "PRIOR_SIGMA",
+    "UNITS",
+    "Association",
+    "Calibration",
+    "associate",
+    "adjust",
+    "calibrate",
+    "calibrated_rig",
+    "observability_advice",
+    "observability_warnings",
+    "thin",
+    "subset_frames",
+]

@@ -43,21 +43,78 @@ from ..rig.camera import Camera, CameraModel
 from ..rig.optics import cell_px, line_width_px
 from ..rig.spec import Rig
 
-__all__ = ["PARAMETERS", "PRIOR_SIGMA", "UNITS", "Association", "Calibration", "associate", "adjust", "calibrate",
-           "calibrated_rig", "observability_advice", "observability_warnings", "thin", "subset_frames"]
+__all__ = [
+    "PARAMETERS",
+    "PRIOR_SIGMA",
+    "UNITS",
+    "Association",
+    "Calibration",
+    "associate",
+    "adjust",
+    "calibrate",
+    "calibrated_rig",
+    "observability_advice",
+    "observability_warnings",
+    "thin",
+    "subset_frames",
+]
 
 # per-sensor parameters, in the order of the parameter vector
-PARAMETERS = ("rot_x", "rot_y", "rot_z", "off_x", "off_y", "off_z", "fx", "fy", "cx", "cy",
-              "k1", "k2", "p1", "p2", "k3")
+PARAMETERS = (
+    "rot_x",
+    "rot_y",
+    "rot_z",
+    "off_x",
+    "off_y",
+    "off_z",
+    "fx",
+    "fy",
+    "cx",
+    "cy",
+    "k1",
+    "k2",
+    "p1",
+    "p2",
+    "k3",
+)
 #: the unit of each parameter (rotations deg, offsets mm, focal lengths and principal point px)
-UNITS = {"rot_x": "deg", "rot_y": "deg", "rot_z": "deg", "off_x": "mm", "off_y": "mm", "off_z": "mm",
-         "fx": "px", "fy": "px", "cx": "px", "cy": "px", "k1": "", "k2": "", "p1": "", "p2": "", "k3": ""}
+UNITS = {
+    "rot_x": "deg",
+    "rot_y": "deg",
+    "rot_z": "deg",
+    "off_x": "mm",
+    "off_y": "mm",
+    "off_z": "mm",
+    "fx": "px",
+    "fy": "px",
+    "cx": "px",
+    "cy": "px",
+    "k1": "",
+    "k2": "",
+    "p1": "",
+    "p2": "",
+    "k3": "",
+}
 #: 1-sigma of the priors at the nominal rig, in each parameter's unit (fx, fy: relative): what a
 #: workshop's tolerances allow.  Wide enough that a recording that sees a parameter decides it.
-PRIOR_SIGMA = {"rot_x": 3.0, "rot_y": 3.0, "rot_z": 3.0, "off_x": 1.0, "off_y": 1.0, "off_z": 2.0,
-               "fx": 0.05, "fy": 0.05, "cx": 10.0, "cy": 10.0, "k1": 0.5, "k2": 0.5, "p1": 0.02,
-               "p2": 0.02, "k3": 1.0}
-_NOISE_PX = 0.1        # data residuals are divided by this (px) so that priors and data share units
+PRIOR_SIGMA = {
+    "rot_x": 3.0,
+    "rot_y": 3.0,
+    "rot_z": 3.0,
+    "off_x": 1.0,
+    "off_y": 1.0,
+    "off_z": 2.0,
+    "fx": 0.05,
+    "fy": 0.05,
+    "cx": 10.0,
+    "cy": 10.0,
+    "k1": 0.5,
+    "k2": 0.5,
+    "p1": 0.02,
+    "p2": 0.02,
+    "k3": 1.0,
+}
+_NOISE_PX = 0.1  # data residuals are divided by this (px) so that priors and data share units
 
 
 @dataclass(frozen=True)
@@ -111,7 +168,7 @@ class Calibration:
     residuals_before: np.ndarray
     residuals_after: np.ndarray
     warnings: list = field(default_factory=list)
-    first_association: Association | None = None   # the nominal rig's (for residuals_before)
+    first_association: Association | None = None  # the nominal rig's (for residuals_before)
 
 
 # --------------------------------------------------------------------------- parameters <-> rig
@@ -120,23 +177,28 @@ class Calibration:
 def _sensor_params(cam: Camera) -> np.ndarray:
     s = cam.spec
     d = np.zeros(5)
-    d[:len(cam.dist_coeffs)] = cam.dist_coeffs
+    d[: len(cam.dist_coeffs)] = cam.dist_coeffs
     return np.array([*s.mount_rotation_deg, *s.mount_offset_mm, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, *d])
 
 
 def _with_params(spec, x: np.ndarray):
     n_dist = 5 if spec.lens == "pinhole" else 4
     return dataclasses.replace(
-        spec, mount_rotation_deg=tuple(float(v) for v in x[0:3]), mount_offset_mm=tuple(float(v) for v in x[3:6]),
-        focal_px=(float(x[6]), float(x[7])), principal_point_px=(float(x[8]), float(x[9])),
-        distortion=tuple(float(v) for v in x[10:10 + n_dist]))
+        spec,
+        mount_rotation_deg=tuple(float(v) for v in x[0:3]),
+        mount_offset_mm=tuple(float(v) for v in x[3:6]),
+        focal_px=(float(x[6]), float(x[7])),
+        principal_point_px=(float(x[8]), float(x[9])),
+        distortion=tuple(float(v) for v in x[10 : 10 + n_dist]),
+    )
 
 
 def calibrated_rig(rig: Rig, sensor_params: dict) -> Rig:
     """``rig`` with each named sensor's mounting, intrinsics and distortion replaced by a
     parameter vector in the order and units of :data:`PARAMETERS`."""
-    sensors = tuple(_with_params(s, np.asarray(sensor_params[s.name], float)) if s.name in sensor_params else s
-                    for s in rig.sensors)
+    sensors = tuple(
+        _with_params(s, np.asarray(sensor_params[s.name], float)) if s.name in sensor_params else s for s in rig.sensors
+    )
     return dataclasses.replace(rig, sensors=sensors)
 
 
@@ -153,9 +215,15 @@ def _line_residuals_px(p_rotor_unit: np.ndarray, family, index, mm_per_px, grid,
 # --------------------------------------------------------------------------- associate
 
 
-def associate(rig: Rig, frames, home: np.ndarray | None = None, poses: np.ndarray | None = None,
-              search_px: float | None = None, thresholds: Thresholds | None = None,
-              progress=None) -> Association:
+def associate(
+    rig: Rig,
+    frames,
+    home: np.ndarray | None = None,
+    poses: np.ndarray | None = None,
+    search_px: float | None = None,
+    thresholds: Thresholds | None = None,
+    progress=None,
+) -> Association:
     """Measure every frame's line points with ``rig`` and fit the frame's pose (see the module
     docstring).  ``frames``: iterable of :class:`gridvision.io.Frame`; ``home``: the
     first frame's pose R_stator_from_rotor (3, 3), else acquired; ``poses`` (m, 3, 3): use these
@@ -191,14 +259,27 @@ def associate(rig: Rig, frames, home: np.ndarray | None = None, poses: np.ndarra
             R_pred = extrapolate_pose(hist, fr.t_s)
         R = R_pred
         lines = {}
-        for width in ((search_px,) if search_px is not None else (None, 2.0)):
+        for width in (search_px,) if search_px is not None else (None, 2.0):
             lines = {}
             for n, (img, win) in imgs.items():
                 cam = cams[n]
                 srch = width if width is not None else 0.3 * cell_px(rig, cam)
                 f = extract.normalise_image(img, cam.spec.bit_depth)
-                lines[n] = (cam, extract.measure_lines(f, win, cam, R, rig.grid, rig.radius_mm, srch,
-                                                       line_width_px(rig, cam), th.min_contrast, th.faint_fraction))
+                lines[n] = (
+                    cam,
+                    extract.measure_lines(
+                        f,
+                        win,
+                        cam,
+                        R,
+                        rig.grid,
+                        rig.radius_mm,
+                        srch,
+                        line_width_px(rig, cam),
+                        th.min_contrast,
+                        th.faint_fraction,
+                    ),
+                )
             obs = observations(lines, rig)
             if len(obs) < 12:
                 break
@@ -225,12 +306,23 @@ def associate(rig: Rig, frames, home: np.ndarray | None = None, poses: np.ndarra
         hist.append((fr.t_s, R))
         hist = hist[-3:]
     if not Rs:
-        raise ValueError("no frame of the recording could be measured: "
-                         + ("; ".join(f"frame {f}: {why}" for f, why in skipped[:3]) or "no frames"))
+        raise ValueError(
+            "no frame of the recording could be measured: "
+            + ("; ".join(f"frame {f}: {why}" for f, why in skipped[:3]) or "no frames")
+        )
     cat = {k: np.concatenate(v) if v else np.zeros(0) for k, v in cols.items()}
-    return Association(cat["frame"].astype(int), cat["sensor"].astype(int), cat["uv"].reshape(-1, 2),
-                       cat["family"].astype(int), cat["index"].astype(int), cat["mmpp"], np.array(Rs),
-                       np.array(ids), np.array(res), tuple(skipped))
+    return Association(
+        cat["frame"].astype(int),
+        cat["sensor"].astype(int),
+        cat["uv"].reshape(-1, 2),
+        cat["family"].astype(int),
+        cat["index"].astype(int),
+        cat["mmpp"],
+        np.array(Rs),
+        np.array(ids),
+        np.array(res),
+        tuple(skipped),
+    )
 
 
 # --------------------------------------------------------------------------- adjust
@@ -260,12 +352,27 @@ def thin(assoc: Association, per_sensor_frame: int = 48, seed: int = 0) -> Assoc
     first = np.r_[0, np.flatnonzero(np.diff(k2)) + 1]
     rank = np.arange(len(k2)) - np.repeat(first, np.diff(np.r_[first, len(k2)]))
     keep = np.sort(order[srt][rank < per_sensor_frame])
-    return dataclasses.replace(assoc, frame=assoc.frame[keep], sensor=assoc.sensor[keep], uv_px=assoc.uv_px[keep],
-                               family=assoc.family[keep], index=assoc.index[keep], mm_per_px=assoc.mm_per_px[keep])
+    return dataclasses.replace(
+        assoc,
+        frame=assoc.frame[keep],
+        sensor=assoc.sensor[keep],
+        uv_px=assoc.uv_px[keep],
+        family=assoc.family[keep],
+        index=assoc.index[keep],
+        mm_per_px=assoc.mm_per_px[keep],
+    )
 
 
-def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tuple[str, ...] = ("k3",),
-           iterations: int = 40, huber_px: float = 0.3, verbose: int = 0, with_covariance: bool = False):
+def adjust(
+    rig: Rig,
+    assoc: Association,
+    home: np.ndarray | None = None,
+    fix: tuple[str, ...] = ("k3",),
+    iterations: int = 40,
+    huber_px: float = 0.3,
+    verbose: int = 0,
+    with_covariance: bool = False,
+):
     """Bundle adjustment of every sensor's parameters and every frame's pose (module docstring).
 
     Levenberg-Marquardt on the normal equations with the poses eliminated frame by frame (the
@@ -291,9 +398,13 @@ def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tu
     free = np.flatnonzero(mask.ravel())
     n_c = len(free)
     x_nom = np.stack([_sensor_params(c) for c in cams])
-    sig_prior = np.array([[PRIOR_SIGMA[p] * (x_nom[s, i] if p in ("fx", "fy") else 1.0)
-                           for i, p in enumerate(PARAMETERS)] for s in range(n_s)]).ravel()[free]
-    owner = free // n_p                                   # sensor of each free camera column
+    sig_prior = np.array(
+        [
+            [PRIOR_SIGMA[p] * (x_nom[s, i] if p in ("fx", "fy") else 1.0) for i, p in enumerate(PARAMETERS)]
+            for s in range(n_s)
+        ]
+    ).ravel()[free]
+    owner = free // n_p  # sensor of each free camera column
     R_base = assoc.R_stator_from_rotor.copy()
     if home is not None:
         R_base[0] = np.asarray(home, float)
@@ -411,8 +522,14 @@ def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tu
     share[free] = sd / sig_prior
     x = camera_x(c)
     names = [cam.name for cam in cams]
-    out = ({n: x[s] for s, n in enumerate(names)}, Rf, {n: sigma.reshape(n_s, n_p)[s] for s, n in enumerate(names)},
-           {n: share.reshape(n_s, n_p)[s] for s, n in enumerate(names)}, r, it)
+    out = (
+        {n: x[s] for s, n in enumerate(names)},
+        Rf,
+        {n: sigma.reshape(n_s, n_p)[s] for s, n in enumerate(names)},
+        {n: share.reshape(n_s, n_p)[s] for s, n in enumerate(names)},
+        r,
+        it,
+    )
     if with_covariance:
         labels = tuple(f"{names[j // n_p]}.{PARAMETERS[j % n_p]}" for j in free)
         out = out + ((labels, S_inv * scale**2),)
@@ -425,18 +542,23 @@ def adjust(rig: Rig, assoc: Association, home: np.ndarray | None = None, fix: tu
 def observability_advice(parameter: str) -> str:
     """What motion (or measurement) would make a parameter observable from a recording."""
     if parameter.startswith("rot") or parameter in ("cx", "cy"):
-        return ("the principal point and the mounting tilt shift the image alike; turn the ball over the whole "
-                "cone (shaft inclined in every direction) so that lines sweep the entire field")
+        return (
+            "the principal point and the mounting tilt shift the image alike; turn the ball over the whole "
+            "cone (shaft inclined in every direction) so that lines sweep the entire field"
+        )
     if parameter in ("off_z", "fx", "fy"):
-        return ("focal length and distance along the axis trade off in a small field; tilt the shaft across the "
-                "whole cone so the view's curvature changes, or measure the working distance and fix off_z")
+        return (
+            "focal length and distance along the axis trade off in a small field; tilt the shaft across the "
+            "whole cone so the view's curvature changes, or measure the working distance and fix off_z"
+        )
     if parameter in ("off_x", "off_y"):
         return "a sideways shift shows only through the sphere's curvature; turn the ball to the edges of the cone"
     return "turn the ball so that grid lines pass through the image corners, where distortion is largest"
 
 
-def observability_warnings(rig: Rig, prior_share: dict, fix: tuple[str, ...] = ("k3",),
-                           limit: float = 0.5) -> list[str]:
+def observability_warnings(
+    rig: Rig, prior_share: dict, fix: tuple[str, ...] = ("k3",), limit: float = 0.5
+) -> list[str]:
     """One warning per adjusted parameter whose posterior sigma is more than ``limit`` of its
     prior's (the recording hardly sees it), with the motion that would fix it."""
     out = []
@@ -445,8 +567,10 @@ def observability_warnings(rig: Rig, prior_share: dict, fix: tuple[str, ...] = (
         for i, pname in enumerate(PARAMETERS):
             share = prior_share[cam.name][i]
             if mask[s, i] and share > limit:
-                out.append(f"{cam.name}.{pname} is not observable from this recording (its uncertainty is "
-                           f"{100 * share:.0f} % of the prior's: it stays near nominal); {observability_advice(pname)}")
+                out.append(
+                    f"{cam.name}.{pname} is not observable from this recording (its uncertainty is "
+                    f"{100 * share:.0f} % of the prior's: it stays near nominal); {observability_advice(pname)}"
+                )
     return out
 
 
@@ -460,15 +584,31 @@ def subset_frames(assoc: Association, max_frames: int) -> Association:
     new_index = -np.ones(m, int)
     new_index[pick] = np.arange(len(pick))
     keep = new_index[assoc.frame] >= 0
-    return dataclasses.replace(assoc, frame=new_index[assoc.frame[keep]], sensor=assoc.sensor[keep],
-                               uv_px=assoc.uv_px[keep], family=assoc.family[keep], index=assoc.index[keep],
-                               mm_per_px=assoc.mm_per_px[keep], R_stator_from_rotor=assoc.R_stator_from_rotor[pick],
-                               frame_ids=assoc.frame_ids[pick], residual_px=assoc.residual_px[pick])
+    return dataclasses.replace(
+        assoc,
+        frame=new_index[assoc.frame[keep]],
+        sensor=assoc.sensor[keep],
+        uv_px=assoc.uv_px[keep],
+        family=assoc.family[keep],
+        index=assoc.index[keep],
+        mm_per_px=assoc.mm_per_px[keep],
+        R_stator_from_rotor=assoc.R_stator_from_rotor[pick],
+        frame_ids=assoc.frame_ids[pick],
+        residual_px=assoc.residual_px[pick],
+    )
 
 
-def calibrate(rig: Rig, frames_factory, home: np.ndarray | None = None, fix: tuple[str, ...] = ("k3",),
-              passes: int = 2, max_frames: int = 120, points_per_frame: int = 48, progress_factory=None,
-              verbose: int = 0) -> Calibration:
+def calibrate(
+    rig: Rig,
+    frames_factory,
+    home: np.ndarray | None = None,
+    fix: tuple[str, ...] = ("k3",),
+    passes: int = 2,
+    max_frames: int = 120,
+    points_per_frame: int = 48,
+    progress_factory=None,
+    verbose: int = 0,
+) -> Calibration:
     """Calibrate ``rig`` (nominal) from a recording (module docstring).
 
     ``frames_factory()``: a new iterable of the recording's :class:`gridvision.io.Frame`
@@ -480,6 +620,7 @@ def calibrate(rig: Rig, frames_factory, home: np.ndarray | None = None, fix: tup
     a last association with the calibrated rig gives every frame's pose and the residuals after.
     ``progress_factory(stage)``: a callable taking the frame count done (optional).
     """
+
     def assoc_with(r, stage):
         return associate(r, frames_factory(), home=home, progress=progress_factory(stage) if progress_factory else None)
 
@@ -491,8 +632,14 @@ def calibrate(rig: Rig, frames_factory, home: np.ndarray | None = None, fix: tup
     for p in range(passes):
         if p > 0:
             assoc = assoc_with(cur, f"associate (pass {p + 1})")
-        params, _, sigma, share, _, _, post = adjust(rig, thin(subset_frames(assoc, max_frames), points_per_frame),
-                                                     home=home, fix=fix, verbose=verbose, with_covariance=True)
+        params, _, sigma, share, _, _, post = adjust(
+            rig,
+            thin(subset_frames(assoc, max_frames), points_per_frame),
+            home=home,
+            fix=fix,
+            verbose=verbose,
+            with_covariance=True,
+        )
         cur = calibrated_rig(rig, params)
     # the posterior, and what the gauge leaves unknown, become the calibrated rig's [uncertainty]
     from ..rig.uncertainty import posterior_uncertainty
@@ -504,18 +651,30 @@ def calibrate(rig: Rig, frames_factory, home: np.ndarray | None = None, fix: tup
     names = [c.name for c in rig.cameras]
     x_nom = {c.name: _sensor_params(c) for c in rig.cameras}
     warnings = observability_warnings(rig, share, fix)
-    gauge = ("home: the stator frame is the one in which the first frame's pose is the given home pose"
-             if home is not None else
-             "mean mounting: the stator frame is the nominal one turned so that the sensors' mean mounting rotation "
-             "is zero; it differs from the true stator frame by the true mean mounting rotation, which images cannot "
-             f"show (1-sigma {gauge_deg:.3g} deg per axis from the nominal rig's tolerances, written as [uncertainty] "
-             "stator_rotation_deg; give --home to fix it by a known first pose)")
-    return Calibration(cur, {n: dict(zip(PARAMETERS, params[n])) for n in names},
-                       {n: dict(zip(PARAMETERS, sigma[n])) for n in names},
-                       {n: dict(zip(PARAMETERS, x_nom[n])) for n in names},
-                       {n: dict(zip(PARAMETERS, share[n])) for n in names},
-                       {"before": float(np.sqrt(np.mean(before**2))), "after": float(np.sqrt(np.mean(after**2)))},
-                       gauge, final.R_stator_from_rotor, final.frame_ids, final, before, after, warnings, assoc0)
+    gauge = (
+        "home: the stator frame is the one in which the first frame's pose is the given home pose"
+        if home is not None
+        else "mean mounting: the stator frame is the nominal one turned so that the sensors' mean mounting rotation "
+        "is zero; it differs from the true stator frame by the true mean mounting rotation, which images cannot "
+        f"show (1-sigma {gauge_deg:.3g} deg per axis from the nominal rig's tolerances, written as [uncertainty] "
+        "stator_rotation_deg; give --home to fix it by a known first pose)"
+    )
+    return Calibration(
+        cur,
+        {n: dict(zip(PARAMETERS, params[n])) for n in names},
+        {n: dict(zip(PARAMETERS, sigma[n])) for n in names},
+        {n: dict(zip(PARAMETERS, x_nom[n])) for n in names},
+        {n: dict(zip(PARAMETERS, share[n])) for n in names},
+        {"before": float(np.sqrt(np.mean(before**2))), "after": float(np.sqrt(np.mean(after**2)))},
+        gauge,
+        final.R_stator_from_rotor,
+        final.frame_ids,
+        final,
+        before,
+        after,
+        warnings,
+        assoc0,
+    )
 
 
 def _residuals_for(rig: Rig, assoc: Association) -> np.ndarray:
@@ -534,8 +693,9 @@ def _point_residuals(rig: Rig, assoc: Association, x: np.ndarray, R_frames: np.n
             continue
         p = CameraModel(cam, x[s]).sphere_points(assoc.uv_px[sel], rig.radius_mm) / rig.radius_mm
         p_rot = np.einsum("nji,nj->ni", R_frames[assoc.frame[sel]], p)
-        r[sel] = _line_residuals_px(p_rot, assoc.family[sel], assoc.index[sel], assoc.mm_per_px[sel], rig.grid,
-                                    rig.radius_mm)
+        r[sel] = _line_residuals_px(
+            p_rot, assoc.family[sel], assoc.index[sel], assoc.mm_per_px[sel], rig.grid, rig.radius_mm
+        )
     return r
 
 

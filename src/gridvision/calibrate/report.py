@@ -35,9 +35,15 @@ def coverage(R_stator_from_rotor: np.ndarray, max_inclination_deg: float, bins: 
     cells = set(zip(ring[incl > 1e-6].tolist(), sector[incl > 1e-6].tolist()))
     spin = patent_angles_from_matrix(R)[:, 3]
     spin_deg = np.rad2deg(np.unwrap(spin))
-    return {"cells_visited": len(cells), "cells": bins * 12, "share": len(cells) / (bins * 12),
-            "max_inclination_deg": float(incl.max()), "spin_range_deg": float(np.ptp(spin_deg)),
-            "inclination_deg": incl, "azimuth_deg": az}
+    return {
+        "cells_visited": len(cells),
+        "cells": bins * 12,
+        "share": len(cells) / (bins * 12),
+        "max_inclination_deg": float(incl.max()),
+        "spin_range_deg": float(np.ptp(spin_deg)),
+        "inclination_deg": incl,
+        "azimuth_deg": az,
+    }
 
 
 def _residual_map(cam, assoc, residuals, sensor_index, cell_px: int = 12):
@@ -69,10 +75,17 @@ def _figures(cal: Calibration, nominal: Rig, tmp: Path) -> list[str]:
         for ax, m, title in ((axs[0], before, "nominal rig"), (axs[1], after, "calibrated rig")):
             ok = np.isfinite(m).any()
             rms = np.sqrt(np.nanmean(m**2)) if ok else float("nan")
-            im = ax.imshow(m, cmap="viridis", vmin=0.0, vmax=np.nanmax(m) if ok else 1.0,
-                           extent=(-0.5, cam.width_px - 0.5, cam.height_px - 0.5, -0.5))
-            ax.set_title(f"{cam.name}, {title}: mean |residual| per 12 px cell\n(cell RMS {rms:.3f} px; "
-                         f"own colour scale)", fontsize=8)
+            im = ax.imshow(
+                m,
+                cmap="viridis",
+                vmin=0.0,
+                vmax=np.nanmax(m) if ok else 1.0,
+                extent=(-0.5, cam.width_px - 0.5, cam.height_px - 0.5, -0.5),
+            )
+            ax.set_title(
+                f"{cam.name}, {title}: mean |residual| per 12 px cell\n(cell RMS {rms:.3f} px; own colour scale)",
+                fontsize=8,
+            )
             ax.set_xlabel("u (px)")
             ax.set_ylabel("v (px)")
             fig.colorbar(im, ax=ax, label="px")
@@ -85,50 +98,76 @@ def _figures(cal: Calibration, nominal: Rig, tmp: Path) -> list[str]:
     ax = fig.add_subplot(projection="polar")
     ax.scatter(np.deg2rad(cov["azimuth_deg"]), cov["inclination_deg"], s=4)
     ax.set_rmax(nominal.max_inclination_deg)
-    ax.set_title(f"shaft directions of {len(cal.R_stator_from_rotor)} frames: inclination from +X (radius, deg), "
-                 f"azimuth about X\n{cov['cells_visited']} of {cov['cells']} cone cells visited; spin range "
-                 f"{cov['spin_range_deg']:.0f} deg", fontsize=8)
+    ax.set_title(
+        f"shaft directions of {len(cal.R_stator_from_rotor)} frames: inclination from +X (radius, deg), "
+        f"azimuth about X\n{cov['cells_visited']} of {cov['cells']} cone cells visited; spin range "
+        f"{cov['spin_range_deg']:.0f} deg",
+        fontsize=8,
+    )
     fig.savefig(tmp / "coverage.png", dpi=110)
     plt.close(fig)
     names.append("coverage.png")
     return names
 
 
-def write_report(cal: Calibration, nominal: Rig, out_dir: str | Path, force: bool = False,
-                 command: str = "") -> Path:
+def write_report(cal: Calibration, nominal: Rig, out_dir: str | Path, force: bool = False, command: str = "") -> Path:
     """Write the calibration report into ``out_dir`` (nothing replaced without ``force``)."""
     cov = coverage(cal.R_stator_from_rotor, nominal.max_inclination_deg)
     out = Path(out_dir)
-    data = {"gauge": cal.gauge, "residual_px": cal.residual_px, "warnings": cal.warnings,
-            "frames": int(len(cal.R_stator_from_rotor)), "points": int(len(cal.association)),
-            "skipped_frames": [list(x) for x in cal.association.skipped],
-            "coverage": {k: v for k, v in cov.items() if not isinstance(v, np.ndarray)},
-            "sensors": {n: {p: {"nominal": cal.nominal[n][p], "calibrated": cal.params[n][p],
-                                "sigma": cal.sigma[n][p], "prior_share": cal.prior_share[n][p], "unit": UNITS[p]}
-                            for p in PARAMETERS} for n in cal.params}}
+    data = {
+        "gauge": cal.gauge,
+        "residual_px": cal.residual_px,
+        "warnings": cal.warnings,
+        "frames": int(len(cal.R_stator_from_rotor)),
+        "points": int(len(cal.association)),
+        "skipped_frames": [list(x) for x in cal.association.skipped],
+        "coverage": {k: v for k, v in cov.items() if not isinstance(v, np.ndarray)},
+        "sensors": {
+            n: {
+                p: {
+                    "nominal": cal.nominal[n][p],
+                    "calibrated": cal.params[n][p],
+                    "sigma": cal.sigma[n][p],
+                    "prior_share": cal.prior_share[n][p],
+                    "unit": UNITS[p],
+                }
+                for p in PARAMETERS
+            }
+            for n in cal.params
+        },
+    }
     lines = ["# Calibration report", ""]
     if command:
         lines += [f"Command: `{command}`", ""]
-    lines += [f"- Frames measured: {data['frames']} ({len(cal.association.skipped)} skipped); line points: "
-              f"{data['points']}.",
-              f"- Residual RMS: {cal.residual_px['before']:.4f} px with the nominal rig, "
-              f"{cal.residual_px['after']:.4f} px with the calibrated one (every frame's pose fitted).",
-              f"- Stator frame ({cal.gauge.split(':')[0]}): {cal.gauge.split(': ', 1)[1]}.",
-              f"- Pose cone coverage: {cov['cells_visited']} of {cov['cells']} cells (6 inclination rings x 12 "
-              f"sectors out to {nominal.max_inclination_deg:g} deg), largest inclination "
-              f"{cov['max_inclination_deg']:.1f} deg, spin range {cov['spin_range_deg']:.0f} deg.", ""]
-    lines += ["## Parameters", "",
-              "1-sigma from the adjustment's information, scaled by the residuals' own scatter. `prior` is the "
-              "posterior sigma over the prior's: near 1, the recording does not see the parameter.", "",
-              "| sensor | parameter | unit | nominal | calibrated | 1-sigma | prior |", "|---|---|---|---|---|---|---|"]
+    lines += [
+        f"- Frames measured: {data['frames']} ({len(cal.association.skipped)} skipped); line points: {data['points']}.",
+        f"- Residual RMS: {cal.residual_px['before']:.4f} px with the nominal rig, "
+        f"{cal.residual_px['after']:.4f} px with the calibrated one (every frame's pose fitted).",
+        f"- Stator frame ({cal.gauge.split(':')[0]}): {cal.gauge.split(': ', 1)[1]}.",
+        f"- Pose cone coverage: {cov['cells_visited']} of {cov['cells']} cells (6 inclination rings x 12 "
+        f"sectors out to {nominal.max_inclination_deg:g} deg), largest inclination "
+        f"{cov['max_inclination_deg']:.1f} deg, spin range {cov['spin_range_deg']:.0f} deg.",
+        "",
+    ]
+    lines += [
+        "## Parameters",
+        "",
+        "1-sigma from the adjustment's information, scaled by the residuals' own scatter. `prior` is the "
+        "posterior sigma over the prior's: near 1, the recording does not see the parameter.",
+        "",
+        "| sensor | parameter | unit | nominal | calibrated | 1-sigma | prior |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for n in cal.params:
         for p in PARAMETERS:
             share = cal.prior_share[n][p]
             if not np.isfinite(share):
                 lines.append(f"| {n} | {p} | {UNITS[p]} | {cal.nominal[n][p]:.5g} | fixed | n/a | n/a |")
                 continue
-            lines.append(f"| {n} | {p} | {UNITS[p]} | {cal.nominal[n][p]:.5g} | {cal.params[n][p]:.5g} | "
-                         f"{cal.sigma[n][p]:.2g} | {share:.2f} |")
+            lines.append(
+                f"| {n} | {p} | {UNITS[p]} | {cal.nominal[n][p]:.5g} | {cal.params[n][p]:.5g} | "
+                f"{cal.sigma[n][p]:.2g} | {share:.2f} |"
+            )
     lines += ["", "## Warnings", ""]
     lines += [f"- {w}" for w in cal.warnings] or ["- none"]
     lines += ["", "## Figures", ""]

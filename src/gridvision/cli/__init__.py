@@ -21,9 +21,19 @@ from .common import DESCRIPTION, EPILOG, EXIT_ERROR, EXIT_INTERRUPTED
 __all__ = ["main", "build_parser", "EXTRA_OF_MODULE", "GROUPS"]
 
 #: the optional packages (top-level import name) -> the extra of pyproject.toml that installs them
-EXTRA_OF_MODULE = {"trimesh": "render", "pyrender": "render", "OpenGL": "render", "matplotlib": "plots",
-                   "pyarrow": "parquet", "dask": "cluster", "distributed": "cluster", "zmq": "live",
-                   "pylsl": "live", "harvesters": "live-genicam", "mkdocs": "docs"}
+EXTRA_OF_MODULE = {
+    "trimesh": "render",
+    "pyrender": "render",
+    "OpenGL": "render",
+    "matplotlib": "plots",
+    "pyarrow": "parquet",
+    "dask": "cluster",
+    "distributed": "cluster",
+    "zmq": "live",
+    "pylsl": "live",
+    "harvesters": "live-genicam",
+    "mkdocs": "docs",
+}
 
 #: the command groups, in the order ``gridvision --help`` lists them
 GROUPS = (render, recover, calibrate, live, bench, tools, incremental, motor)
@@ -33,13 +43,14 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``gridvision`` argument parser: the top-level options, then each group's commands."""
     p = argparse.ArgumentParser(prog="gridvision", description=DESCRIPTION, epilog=EPILOG)
     from ..core.version import __version__
+
     p.add_argument("--version", action="version", version=f"gridvision {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     for group in GROUPS:
         group.register(sub)
     from .exitnotes import apply
 
-    return apply(p)       # each command's own exit-status note
+    return apply(p)  # each command's own exit-status note
 
 
 def _message(exc: BaseException) -> str:
@@ -70,8 +81,11 @@ def main(argv: list[str] | None = None) -> int:
         extra = EXTRA_OF_MODULE.get((exc.name or "").partition(".")[0])
         if extra is None:
             raise
-        print(f"gridvision: error: this needs the {extra!r} extra ({exc.name} is not installed): "
-              f"pip install 'gridvision[{extra}]'", file=sys.stderr)
+        print(
+            f"gridvision: error: this needs the {extra!r} extra ({exc.name} is not installed): "
+            f"pip install 'gridvision[{extra}]'",
+            file=sys.stderr,
+        )
         return EXIT_ERROR
     except (ConfigError, ValueError, OSError, MemoryError) as exc:
         # OSError: FileExistsError, FileNotFoundError, IsADirectoryError, PermissionError, ...;
@@ -81,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gridvision: interrupted; nothing partial was left in place", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except SystemError as exc:      # Ctrl-C inside a compiled kernel (gridvision.core.interrupt)
+    except SystemError as exc:  # Ctrl-C inside a compiled kernel (gridvision.core.interrupt)
         from ..core.interrupt import interrupted
 
         if not interrupted(exc):

@@ -71,8 +71,12 @@ def render() -> str:
         top = build_parser()
         parts = [HEADER, "## gridvision\n", _fence(top.format_help())]
         commands = list(_walk(top, ["gridvision"]))
-        parts.insert(1, "Commands: " + ", ".join(f"[`{' '.join(words[1:])}`](#{'-'.join(words)})"
-                                                  for words, _, _ in commands) + ".\n")
+        parts.insert(
+            1,
+            "Commands: "
+            + ", ".join(f"[`{' '.join(words[1:])}`](#{'-'.join(words)})" for words, _, _ in commands)
+            + ".\n",
+        )
         for words, summary, sub in commands:
             anchor = "-".join(words)
             parts.append(f"## {' '.join(words)} {{#{anchor}}}\n")
@@ -85,8 +89,10 @@ def render() -> str:
 def main(argv: list[str] | None = None) -> int:
     """``python -m gridvision.cli.clidoc [OUT]``: write :func:`render` to OUT (default
     ``docs/cli.md``); returns the exit status."""
-    p = argparse.ArgumentParser(prog="python -m gridvision.cli.clidoc",
-                                description="write the command-line reference (Markdown) generated from argparse")
+    p = argparse.ArgumentParser(
+        prog="python -m gridvision.cli.clidoc",
+        description="write the command-line reference (Markdown) generated from argparse",
+    )
     p.add_argument("out", nargs="?", default="docs/cli.md", help="output file (default docs/cli.md)")
     args = p.parse_args(argv)
     Path(args.out).write_text(render())

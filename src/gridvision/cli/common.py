@@ -12,17 +12,22 @@ from pathlib import Path
 # written); 3 recover ran but too few frames came back ok (the poses CSV is written);
 # 130 interrupted
 EXIT_OK, EXIT_ERROR, EXIT_TOO_FEW_OK, EXIT_INTERRUPTED = 0, 2, 3, 130
-DESCRIPTION = ("gridvision: render, recover and benchmark the vision-based absolute orientation encoder of a "
-               "spherical joint (US 5,319,577): what small CCDs see of a grid-patterned ball, and the ball's "
-               "3-DOF orientation recovered from those images. Run 'gridvision COMMAND --help' for a command's "
-               "options; 'python -m gridvision' is the same program.")
-EPILOG = ("exit status: 0 done; 2 bad input or a refused request (one line on stderr names the file, "
-          "row or key; nothing is replaced); 3 (recover) ran but fewer frames were ok than --min-ok "
-          "asks (default: none was ok); 130 interrupted")
+DESCRIPTION = (
+    "gridvision: render, recover and benchmark the vision-based absolute orientation encoder of a "
+    "spherical joint (US 5,319,577): what small CCDs see of a grid-patterned ball, and the ball's "
+    "3-DOF orientation recovered from those images. Run 'gridvision COMMAND --help' for a command's "
+    "options; 'python -m gridvision' is the same program."
+)
+EPILOG = (
+    "exit status: 0 done; 2 bad input or a refused request (one line on stderr names the file, "
+    "row or key; nothing is replaced); 3 (recover) ran but fewer frames were ok than --min-ok "
+    "asks (default: none was ok); 130 interrupted"
+)
 
 
 def argument(convert, accept, expected: str):
     """An argparse type: ``convert`` the text, refuse it unless ``accept(value)``."""
+
     def parse(text: str):
         try:
             v = convert(text)
@@ -38,10 +43,12 @@ def argument(convert, accept, expected: str):
 finite_positive = argument(float, lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
 fraction_arg = argument(float, lambda v: math.isfinite(v) and 0.0 <= v <= 1.0, "a fraction 0..1")
 workers_arg = argument(int, lambda v: v >= 1, "a whole number >= 1")
-SCHEDULER_HELP = ("where the work runs: auto (default: this process for a small job, else a Dask LocalCluster), "
-                   "none (no Dask: this process, or --workers processes), local (a Dask LocalCluster of --workers "
-                   "worker processes, default one per usable CPU), or tcp://HOST:PORT of a running Dask scheduler "
-                   "(README 'Scaling out')")
+SCHEDULER_HELP = (
+    "where the work runs: auto (default: this process for a small job, else a Dask LocalCluster), "
+    "none (no Dask: this process, or --workers processes), local (a Dask LocalCluster of --workers "
+    "worker processes, default one per usable CPU), or tcp://HOST:PORT of a running Dask scheduler "
+    "(README 'Scaling out')"
+)
 
 
 def scheduler_arg(text: str) -> str:
@@ -109,26 +116,48 @@ def add_frame_source_args(parser, dir_help: str | None = "folder of the recordin
     ``dir_help=None``), ``--sensor NAME=PATH``, ``--fps``, ``--timestamps``, ``--window``
     (:func:`gridvision.io.sources.open_frames`); read them back with :func:`frame_source`."""
     if dir_help is not None:
-        parser.add_argument("dir", nargs="?", default=None,
-                            help=f"{dir_help}: per sensor of the rig a folder DIR/<sensor>/ of numbered frame "
-                                 f"files (.png .tif .tiff .jpg .jpeg .bmp; the frame number is the run of digits "
-                                 f"that changes between the names), a video DIR/<sensor>.avi|.mkv|.mp4|... or a "
-                                 f"multi-page DIR/<sensor>.tif; dataset.json and truth.csv are used when present. "
-                                 f"May be left out when --sensor names every source")
-    parser.add_argument("--sensor", action="append", default=None, metavar="NAME=PATH",
-                        help="sensor NAME's frames are in PATH: a folder of numbered frame files, a video (frames "
-                             "0..n-1) or a multi-page TIFF (one frame per page); a relative PATH is taken from "
-                             "DIR when DIR is given; repeat per sensor")
-    parser.add_argument("--fps", type=finite_positive, default=None,
-                        help="frame rate (Hz, > 0): time = frame number / fps, when there is no truth.csv "
-                             "(default: dataset.json's rate, else the videos', else 30)")
-    parser.add_argument("--timestamps", default=None, metavar="FILE.csv",
-                        help="times of the frames: a CSV with columns frame,t_s (s, by header; strictly "
-                             "increasing; every frame needs a row); not with --fps")
-    parser.add_argument("--window", action="append", default=None, metavar="[SENSOR=]n-m:j-k",
-                        help="the stored frames hold only this readout window of the sensor: rows n..m, "
-                             "columns j..k (inclusive, full-frame indices); without SENSOR= every sensor; "
-                             "repeat per sensor (default: dataset.json's windows, else the full sensor)")
+        parser.add_argument(
+            "dir",
+            nargs="?",
+            default=None,
+            help=f"{dir_help}: per sensor of the rig a folder DIR/<sensor>/ of numbered frame "
+            f"files (.png .tif .tiff .jpg .jpeg .bmp; the frame number is the run of digits "
+            f"that changes between the names), a video DIR/<sensor>.avi|.mkv|.mp4|... or a "
+            f"multi-page DIR/<sensor>.tif; dataset.json and truth.csv are used when present. "
+            f"May be left out when --sensor names every source",
+        )
+    parser.add_argument(
+        "--sensor",
+        action="append",
+        default=None,
+        metavar="NAME=PATH",
+        help="sensor NAME's frames are in PATH: a folder of numbered frame files, a video (frames "
+        "0..n-1) or a multi-page TIFF (one frame per page); a relative PATH is taken from "
+        "DIR when DIR is given; repeat per sensor",
+    )
+    parser.add_argument(
+        "--fps",
+        type=finite_positive,
+        default=None,
+        help="frame rate (Hz, > 0): time = frame number / fps, when there is no truth.csv "
+        "(default: dataset.json's rate, else the videos', else 30)",
+    )
+    parser.add_argument(
+        "--timestamps",
+        default=None,
+        metavar="FILE.csv",
+        help="times of the frames: a CSV with columns frame,t_s (s, by header; strictly "
+        "increasing; every frame needs a row); not with --fps",
+    )
+    parser.add_argument(
+        "--window",
+        action="append",
+        default=None,
+        metavar="[SENSOR=]n-m:j-k",
+        help="the stored frames hold only this readout window of the sensor: rows n..m, "
+        "columns j..k (inclusive, full-frame indices); without SENSOR= every sensor; "
+        "repeat per sensor (default: dataset.json's windows, else the full sensor)",
+    )
 
 
 def check_frame_args(args, command: str) -> None:
@@ -149,8 +178,15 @@ def frame_source(args, rig, check: bool = True):
 
     paths = named_values(getattr(args, "sensor", None), "--sensor", "PATH", names)
     windows = parse_windows(getattr(args, "window", None), names)
-    fs = open_frames(getattr(args, "dir", None), rig, sensor_paths=paths or None, fps=getattr(args, "fps", None),
-                     timestamps_csv=getattr(args, "timestamps", None), windows=windows or None, check=check)
+    fs = open_frames(
+        getattr(args, "dir", None),
+        rig,
+        sensor_paths=paths or None,
+        fps=getattr(args, "fps", None),
+        timestamps_csv=getattr(args, "timestamps", None),
+        windows=windows or None,
+        check=check,
+    )
     for note in fs.notes:
         print(f"gridvision: note: {note}", file=sys.stderr)
     return fs

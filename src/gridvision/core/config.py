@@ -15,16 +15,25 @@ import typing
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ConfigError", "param", "from_mapping", "to_mapping", "describe_fields", "load_toml",
-           "check_quaternions", "read_text_file", "QUAT_NORM_TOLERANCE", "named_values"]
+__all__ = [
+    "ConfigError",
+    "param",
+    "from_mapping",
+    "to_mapping",
+    "describe_fields",
+    "load_toml",
+    "check_quaternions",
+    "read_text_file",
+    "QUAT_NORM_TOLERANCE",
+    "named_values",
+]
 
 
 class ConfigError(ValueError):
     """Bad configuration input; the message names the file, the key and what is accepted."""
 
 
-def param(default, *, unit: str = "", doc: str, range: tuple | None = None,
-          choices: tuple | None = None):
+def param(default, *, unit: str = "", doc: str, range: tuple | None = None, choices: tuple | None = None):
     """A dataclass field with documentation metadata.
 
     ``range`` is ``(lo, hi)`` inclusive (``None`` for open ends); ``choices`` lists accepted
@@ -80,8 +89,10 @@ def _coerce(value: Any, tp, where: str, meta: dict) -> Any:
     if valid is not None and isinstance(value, (int, float)):
         lo, hi = valid
         if (lo is not None and value < lo) or (hi is not None and value > hi):
-            raise ConfigError(f"{where}: {value!r} is out of range [{_fmt(lo, '-inf')}, {_fmt(hi)}]"
-                              f"{(' ' + meta['unit']) if meta.get('unit') else ''}")
+            raise ConfigError(
+                f"{where}: {value!r} is out of range [{_fmt(lo, '-inf')}, {_fmt(hi)}]"
+                f"{(' ' + meta['unit']) if meta.get('unit') else ''}"
+            )
     return value
 
 
@@ -104,9 +115,11 @@ def from_mapping(cls, data: Any, source: str, section: str, nested: dict | None 
     unknown = sorted(set(data) - set(fields))
     if unknown:
         key = f"{section}.{unknown[0]}" if section else unknown[0]
-        raise ConfigError(f"{source}: {key}: unknown key {unknown[0]!r} (accepted keys"
-                          f"{' in [' + section + ']' if section else ''}: "
-                          f"{', '.join(sorted(fields))})")
+        raise ConfigError(
+            f"{source}: {key}: unknown key {unknown[0]!r} (accepted keys"
+            f"{' in [' + section + ']' if section else ''}: "
+            f"{', '.join(sorted(fields))})"
+        )
     hints = typing.get_type_hints(cls)
     kwargs = {}
     for name, value in data.items():
@@ -156,9 +169,16 @@ def describe_fields(cls) -> list[dict]:
             valid = f"[{_fmt(m['range'][0], '-inf')}, {_fmt(m['range'][1])}]"
         else:
             valid = "any"
-        rows.append({"name": f.name, "type": _type_name(hints[f.name]).replace("typing.", ""),
-                     "default": f.default, "range": valid, "unit": m.get("unit", ""),
-                     "doc": m["doc"]})
+        rows.append(
+            {
+                "name": f.name,
+                "type": _type_name(hints[f.name]).replace("typing.", ""),
+                "default": f.default,
+                "range": valid,
+                "unit": m.get("unit", ""),
+                "doc": m["doc"],
+            }
+        )
     return rows
 
 
@@ -195,8 +215,10 @@ def check_quaternions(q, where) -> None:
     if bad.any():
         i = int(np.argmax(bad))
         what = "is zero" if n[i] < 1e-12 else f"has norm {n[i]:.6g}"
-        raise ConfigError(f"{where(i)}: quaternion {_fmt_q(q[i])} {what}; a rotation needs a unit "
-                          f"quaternion (norms within {QUAT_NORM_TOLERANCE:g} of 1 are normalised)")
+        raise ConfigError(
+            f"{where(i)}: quaternion {_fmt_q(q[i])} {what}; a rotation needs a unit "
+            f"quaternion (norms within {QUAT_NORM_TOLERANCE:g} of 1 are normalised)"
+        )
 
 
 def _fmt_q(q) -> str:

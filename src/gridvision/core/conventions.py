@@ -159,8 +159,9 @@ def angle_between_rotations(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
     R_rel = np.swapaxes(R_a, -1, -2) @ R_b
     # sin from the skew part and cos from the trace: atan2 stays accurate at both ends.
     skew = np.stack(
-        [R_rel[..., 2, 1] - R_rel[..., 1, 2], R_rel[..., 0, 2] - R_rel[..., 2, 0],
-         R_rel[..., 1, 0] - R_rel[..., 0, 1]], axis=-1)
+        [R_rel[..., 2, 1] - R_rel[..., 1, 2], R_rel[..., 0, 2] - R_rel[..., 2, 0], R_rel[..., 1, 0] - R_rel[..., 0, 1]],
+        axis=-1,
+    )
     s = 0.5 * np.linalg.norm(skew, axis=-1)
     c = 0.5 * (np.trace(R_rel, axis1=-2, axis2=-1) - 1.0)
     return np.arctan2(s, c)
@@ -234,8 +235,8 @@ def matrix_from_patent_angles(A_rad, Phi_rad, Theta_rad, spin_rad) -> np.ndarray
     norm_err = np.abs(np.sum(c**2, axis=-1) - 1.0)
     if np.any(norm_err > 1e-6):
         raise ValueError(
-            f"patent angles: cos^2 A + cos^2 Phi + cos^2 Theta must be 1 (eq. 1); "
-            f"off by up to {norm_err.max():.3g}")
+            f"patent angles: cos^2 A + cos^2 Phi + cos^2 Theta must be 1 (eq. 1); off by up to {norm_err.max():.3g}"
+        )
     u = c / np.linalg.norm(c, axis=-1, keepdims=True)
     f2 = patent_spin_reference(u)
     g = np.cross(u, f2)
@@ -277,8 +278,9 @@ def _swing_about_Z(z_hat: np.ndarray) -> np.ndarray:
     axis = np.stack([-z[..., 1], z[..., 0], np.zeros_like(z[..., 0])], axis=-1)
     s = np.linalg.norm(axis, axis=-1)
     gamma = np.arctan2(s, z[..., 2])
-    unit = np.where(s[..., None] > SINGULAR_EPS, axis / np.maximum(s, SINGULAR_EPS)[..., None],
-                    np.array([1.0, 0.0, 0.0]))
+    unit = np.where(
+        s[..., None] > SINGULAR_EPS, axis / np.maximum(s, SINGULAR_EPS)[..., None], np.array([1.0, 0.0, 0.0])
+    )
     return matrix_from_rotvec(unit * gamma[..., None])
 
 

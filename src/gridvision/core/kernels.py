@@ -76,8 +76,10 @@ def _distort(x, y, code, d):
     r2 = x * x + y * y
     if code == 1:
         radial = 1.0 + r2 * (d[0] + r2 * (d[1] + r2 * d[4]))
-        return (x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x),
-                y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y)
+        return (
+            x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x),
+            y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y,
+        )
     r = np.sqrt(r2)
     if r < 1e-12:
         return x, y
@@ -203,8 +205,17 @@ def measure_sites(frame, geom, cam, D, R, family, index, edge, frac):
     hw = 0.5 * line_px + 2.0
     margin = half_len + 1.0
     C0, C1, C2 = cam[0], cam[1], cam[2]
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = (cam[3], cam[4], cam[5], cam[6], cam[7], cam[8],
-                                                    cam[9], cam[10], cam[11])
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
+        cam[3],
+        cam[4],
+        cam[5],
+        cam[6],
+        cam[7],
+        cam[8],
+        cam[9],
+        cam[10],
+        cam[11],
+    )
     fx, fy, cx, cy = cam[12], cam[13], cam[14], cam[15]
     code = int(cam[16])
     dist = cam[17:22]
@@ -236,8 +247,7 @@ def measure_sites(frame, geom, cam, D, R, family, index, edge, frac):
         qy = D[j2, 0] * Rr[1, 0] + D[j2, 1] * Rr[1, 1] + D[j2, 2] * Rr[1, 2] - C1
         qz = D[j2, 0] * Rr[2, 0] + D[j2, 1] * Rr[2, 1] + D[j2, 2] * Rr[2, 2] - C2
         z2 = qx * r02 + qy * r12 + qz * r22
-        xn, yn = _distort((qx * r00 + qy * r10 + qz * r20) / z2,
-                          (qx * r01 + qy * r11 + qz * r21) / z2, code, dist)
+        xn, yn = _distort((qx * r00 + qy * r10 + qz * r20) / z2, (qx * r01 + qy * r11 + qz * r21) / z2, code, dist)
         u2 = fx * xn + cx
         v2 = fy * yn + cy
         tx = u2 - u
@@ -245,8 +255,12 @@ def measure_sites(frame, geom, cam, D, R, family, index, edge, frac):
         tn = np.sqrt(tx * tx + ty * ty) + 1e-300
         nx = -ty / tn
         ny = tx / tn
-        if (u - margin * abs(nx) < col0 or u + margin * abs(nx) > col1
-                or v - margin * abs(ny) < row0 or v + margin * abs(ny) > row1):
+        if (
+            u - margin * abs(nx) < col0
+            or u + margin * abs(nx) > col1
+            or v - margin * abs(ny) < row0
+            or v + margin * abs(ny) > row1
+        ):
             continue
         for k in range(m):
             prof[k] = _bilinear(frame, u + s[k] * nx - col0, v + s[k] * ny - row0)
@@ -381,7 +395,7 @@ def _residual(R, d, i, fam, idx, mmpp, da, db, radius, J):
     else:
         e = np.arctan2(z, y) - idx[i] * db
         x2 = e + np.pi
-        if x2 >= 0.0 and x2 < 2.0 * np.pi:     # the modulo's own value there, without fmod
+        if x2 >= 0.0 and x2 < 2.0 * np.pi:  # the modulo's own value there, without fmod
             e = x2 - np.pi
         else:
             e = x2 % (2.0 * np.pi) - np.pi
@@ -961,7 +975,7 @@ def count_nodes(family, index, edge, frac, n_beta, min_sites):
     for node in range(size // 2):
         ka = 2 * node
         kb = 2 * node + 1
-        if (cnt[ka] >= min_sites and pos[ka] and neg[ka] and cnt[kb] >= min_sites and pos[kb] and neg[kb]):
+        if cnt[ka] >= min_sites and pos[ka] and neg[ka] and cnt[kb] >= min_sites and pos[kb] and neg[kb]:
             out += 1
     return out
 
@@ -1058,8 +1072,9 @@ def _atan2f(y, x):
     den = mn + mx if hi else mx
     t = num / (den if den > _F(0.0) else _F(1.0))
     z = t * t
-    a = (((_F(8.05374449538e-2) * z - _F(1.38776856032e-1)) * z + _F(1.99777106478e-1)) * z
-         - _F(3.33329491539e-1)) * z * t + t
+    a = (
+        ((_F(8.05374449538e-2) * z - _F(1.38776856032e-1)) * z + _F(1.99777106478e-1)) * z - _F(3.33329491539e-1)
+    ) * z * t + t
     a = a + _F(0.7853981633974483) if hi else a
     a = _F(1.5707963267948966) - a if big else a
     a = _F(3.141592653589793) - a if x < _F(0.0) else a
@@ -1125,7 +1140,7 @@ def grid_box_reflectance(P, R, footprint, hit, radius, half_width, da, db, backg
             c = c if c < cap else cap
             r = c * ink + background
             tmp[i - c0] = r * hit[i]
-        if spp == 4:        # the default, unrolled: the same sums ((s0 + s1) + s2) + s3
+        if spp == 4:  # the default, unrolled: the same sums ((s0 + s1) + s2) + s3
             q0 = c0 // 4
             for q in range((c1 - c0) // 4):
                 out[q0 + q] = (((tmp[4 * q] + tmp[4 * q + 1]) + tmp[4 * q + 2]) + tmp[4 * q + 3]) / _F(4.0)

@@ -11,9 +11,21 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["ResourceError", "available_memory_bytes", "check_memory", "format_bytes", "usable_cpus",
-           "clamp_workers", "umask", "file_mode", "dir_mode", "render_bytes", "TRAJECTORY_BYTES_PER_FRAME",
-           "TRUTH_BYTES_PER_FRAME", "check_render_memory"]
+__all__ = [
+    "ResourceError",
+    "available_memory_bytes",
+    "check_memory",
+    "format_bytes",
+    "usable_cpus",
+    "clamp_workers",
+    "umask",
+    "file_mode",
+    "dir_mode",
+    "render_bytes",
+    "TRAJECTORY_BYTES_PER_FRAME",
+    "TRUTH_BYTES_PER_FRAME",
+    "check_render_memory",
+]
 
 # measured peak working set (tracemalloc) of building a trajectory (constant rate, random cone,
 # Table 2, slerp resampling: 150-305 bytes per frame), with a margin
@@ -49,9 +61,10 @@ def format_bytes(n: float) -> str:
 
 def _cgroup_free_bytes() -> int | None:
     """Memory left under this process's cgroup limit (v2 or v1), or None when unlimited."""
-    for limit, usage in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
-                         ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
-                          "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
+    for limit, usage in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+        ("/sys/fs/cgroup/memory/memory.limit_in_bytes", "/sys/fs/cgroup/memory/memory.usage_in_bytes"),
+    ):
         try:
             lim = Path(limit).read_text().strip()
             if lim == "max":
@@ -59,7 +72,7 @@ def _cgroup_free_bytes() -> int | None:
             lim_b, used = int(lim), int(Path(usage).read_text().strip())
         except (OSError, ValueError):
             continue
-        if lim_b >= 1 << 60:      # v1 reports "unlimited" as a huge number
+        if lim_b >= 1 << 60:  # v1 reports "unlimited" as a huge number
             return None
         return max(0, lim_b - used)
     return None
@@ -91,8 +104,10 @@ def check_memory(needed_bytes: float, what: str) -> None:
     """Refuse (:class:`ResourceError`) when ``what`` would need more than the available memory."""
     avail = available_memory_bytes()
     if avail is not None and needed_bytes > avail:
-        raise ResourceError(f"{what} would need about {format_bytes(needed_bytes)} of memory; "
-                            f"{format_bytes(avail)} is available (make it smaller)")
+        raise ResourceError(
+            f"{what} would need about {format_bytes(needed_bytes)} of memory; "
+            f"{format_bytes(avail)} is available (make it smaller)"
+        )
 
 
 def usable_cpus() -> int:
@@ -142,8 +157,11 @@ def render_bytes(rig, windows=None) -> int:
         h, wd = w.shape if w is not None else (c.height_px, c.width_px)
         sizes.append(h * wd)
     samples = [n * spp for n in sizes]
-    return int(sum(samples) * _RENDER_KEPT_BYTES_PER_SAMPLE + max(samples) * _RENDER_PEAK_BYTES_PER_SAMPLE
-               + sum(sizes) * _IMAGE_BYTES_PER_PIXEL)
+    return int(
+        sum(samples) * _RENDER_KEPT_BYTES_PER_SAMPLE
+        + max(samples) * _RENDER_PEAK_BYTES_PER_SAMPLE
+        + sum(sizes) * _IMAGE_BYTES_PER_PIXEL
+    )
 
 
 def check_render_memory(rig, windows=None, copies: int = 1) -> None:
@@ -153,8 +171,11 @@ def check_render_memory(rig, windows=None, copies: int = 1) -> None:
         w = (windows or {}).get(c.name)
         h, wd = w.shape if w is not None else (c.height_px, c.width_px)
         sizes.append(f"{c.name} {wd} x {h} px")
-    what = (f"rendering rig {rig.name!r} ({', '.join(sizes)}, {rig.render.samples_per_pixel} samples per pixel"
-            + (f", {copies} worker processes" if copies > 1 else "") + ")")
+    what = (
+        f"rendering rig {rig.name!r} ({', '.join(sizes)}, {rig.render.samples_per_pixel} samples per pixel"
+        + (f", {copies} worker processes" if copies > 1 else "")
+        + ")"
+    )
     try:
         check_memory(render_bytes(rig, windows) * copies, what)
     except ResourceError as exc:

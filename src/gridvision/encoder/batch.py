@@ -35,10 +35,19 @@ from ..rig.spec import Rig
 from .identify import spin_symmetry_deg
 from .tracking import PoseEstimate, RecoverConfig, Tracker, element_of_centre, extrapolate_pose
 
-__all__ = ["FrameSet", "scan_folder", "folder_frames", "recover_folder", "RecoverSummary", "pose_columns",
-           "parse_init", "CHUNK_FRAMES", "pose_row"]
+__all__ = [
+    "FrameSet",
+    "scan_folder",
+    "folder_frames",
+    "recover_folder",
+    "RecoverSummary",
+    "pose_columns",
+    "parse_init",
+    "CHUNK_FRAMES",
+    "pose_row",
+]
 
-_OVERLAP = 3   # frames a chunk after the first tracks before its own first frame
+_OVERLAP = 3  # frames a chunk after the first tracks before its own first frame
 
 #: frames per chunk of a run on an engine (:mod:`gridvision.tools.cluster`): about 2 s of tracking on
 #: one core, long against the scheduler's few milliseconds per task, short enough that a worker
@@ -144,8 +153,9 @@ def _track_chunk(args):
     out = []
     # a frame with no usable image is bad-image and tracking coasts (the next frame's search
     # radius grows with the time since the last estimate); --init each acquires every frame
-    for step in drive(folder_frames(rig, fs, lo, hi), {"recover": tracker},
-                      fresh=(lambda _: Tracker(rig, config)) if each else None):
+    for step in drive(
+        folder_frames(rig, fs, lo, hi), {"recover": tracker}, fresh=(lambda _: Tracker(rig, config)) if each else None
+    ):
         if bar is not None:
             bar.update(1)
         if _progress_queue is not None and len(out) >= skip:
@@ -156,8 +166,7 @@ def _track_chunk(args):
     return out[skip:]
 
 
-def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float, t_prev2: float,
-            thresholds) -> list:
+def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float, t_prev2: float, thresholds) -> list:
     """Carry the previous chunk's identity across a chunk boundary (see module docstring).
 
     Only when continuity settles it as the tracker would: the first frame of ``chunk`` was
@@ -166,16 +175,18 @@ def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float,
     nearest the last ok pose is taken, and the chunk's frames are ``ok`` up to the first frame
     whose step did not itself keep the identity.
     """
-    S = _stitch_rotation(prev, chunk[0] if chunk else None, rig, float(times[0]) if len(times) else 0.0,
-                         t_prev, t_prev2, thresholds)
+    S = _stitch_rotation(
+        prev, chunk[0] if chunk else None, rig, float(times[0]) if len(times) else 0.0, t_prev, t_prev2, thresholds
+    )
     if S is None:
         return chunk
     m = _stitch_prefix(chunk)
     return [_stitched(e, S, rig) for e in chunk[:m]] + list(chunk[m:])
 
 
-def _stitch_rotation(prev: list, first, rig: Rig, t_first: float, t_prev: float, t_prev2: float,
-                     thresholds) -> np.ndarray | None:
+def _stitch_rotation(
+    prev: list, first, rig: Rig, t_first: float, t_prev: float, t_prev2: float, thresholds
+) -> np.ndarray | None:
     """The spin ``S`` (3, 3) that carries the previous chunk's identity onto a chunk whose first
     estimate is ``first`` (at ``t_first`` s), from the last two estimates ``prev`` (at
     ``t_prev2``, ``t_prev``); None when continuity does not settle it (:func:`_stitch`)."""
@@ -198,8 +209,9 @@ def _stitch_rotation(prev: list, first, rig: Rig, t_first: float, t_prev: float,
     cands = [R0 @ cv.matrix_from_rotvec([m * sym, 0.0, 0.0]) for m in range(n)]
     ang = [float(cv.angle_between_rotations(R, R_pred)) for R in cands]
     m = int(np.argmin(ang))
-    reach = motion_allowance_rad(dt, np.deg2rad(rig.rated_speed_deg_s), np.deg2rad(rig.rated_accel_deg_s2),
-                                 have_v, thresholds, dt12)
+    reach = motion_allowance_rad(
+        dt, np.deg2rad(rig.rated_speed_deg_s), np.deg2rad(rig.rated_accel_deg_s2), have_v, thresholds, dt12
+    )
     if not reach + ang[m] < sym:
         return None
     return cv.matrix_from_rotvec([m * sym, 0.0, 0.0])
@@ -221,15 +233,22 @@ def _stitched(est: PoseEstimate, S: np.ndarray, rig: Rig) -> PoseEstimate:
     import dataclasses
 
     R = est.R_stator_from_rotor @ S
-    return dataclasses.replace(est, R_stator_from_rotor=R, status="ok", reason="", spin_ambiguity_deg=0.0,
-                               symmetry="", identity="continuity",
-                               elements={c.name: element_of_centre(rig, c, R) for c in rig.cameras
-                                         if c.name in est.elements})
+    return dataclasses.replace(
+        est,
+        R_stator_from_rotor=R,
+        status="ok",
+        reason="",
+        spin_ambiguity_deg=0.0,
+        symmetry="",
+        identity="continuity",
+        elements={c.name: element_of_centre(rig, c, R) for c in rig.cameras if c.name in est.elements},
+    )
 
 
 @dataclass(frozen=True)
 class RecoverSummary:
     """What a :func:`recover_folder` run did: the CSV written, frames, counts per status, seconds."""
+
     out_csv: Path
     frames: int
     counts: dict
@@ -238,22 +257,48 @@ class RecoverSummary:
 
 def pose_columns(rig: Rig) -> list[str]:
     """The poses CSV's columns for ``rig`` (every column and unit in ``docs/schema.md``)."""
-    cols = ["frame", "t_s", "status", "reason", *gio.TRUTH_COLUMNS[2:15], "protection_deg", "residual_px",
-            "std_x_deg", "std_y_deg", "std_z_deg", "spin_ambiguity_deg", "symmetry", "solver", "identity"]
+    cols = [
+        "frame",
+        "t_s",
+        "status",
+        "reason",
+        *gio.TRUTH_COLUMNS[2:15],
+        "protection_deg",
+        "residual_px",
+        "std_x_deg",
+        "std_y_deg",
+        "std_z_deg",
+        "spin_ambiguity_deg",
+        "symmetry",
+        "solver",
+        "identity",
+    ]
     for c in rig.cameras:
-        cols += [f"points_{c.name}", f"nodes_{c.name}", f"window_{c.name}", f"element_{c.name}",
-                 f"readout_fps_{c.name}"]
+        cols += [
+            f"points_{c.name}",
+            f"nodes_{c.name}",
+            f"window_{c.name}",
+            f"element_{c.name}",
+            f"readout_fps_{c.name}",
+        ]
     return cols
 
 
 def _row(rig: Rig, frame: int, t: float, est: PoseEstimate, pose: dict | None = None) -> dict:
     """One poses-CSV row; ``pose``: this estimate's :func:`gridvision.io.truth_rows` row when the
     caller converted a chunk's rotations at once (a rotation at a time costs about 0.6 ms)."""
-    row = {"frame": frame, "t_s": f"{t:.9g}", "status": est.status, "reason": est.reason,
-           "residual_px": "" if not np.isfinite(est.residual_px) else f"{est.residual_px:.4f}",
-           "spin_ambiguity_deg": f"{est.spin_ambiguity_deg:g}", "symmetry": est.symmetry, "solver": est.solver,
-           "identity": est.identity,
-           "protection_deg": f"{est.protection_deg:.6f}" if np.isfinite(est.protection_deg) else ""}
+    row = {
+        "frame": frame,
+        "t_s": f"{t:.9g}",
+        "status": est.status,
+        "reason": est.reason,
+        "residual_px": "" if not np.isfinite(est.residual_px) else f"{est.residual_px:.4f}",
+        "spin_ambiguity_deg": f"{est.spin_ambiguity_deg:g}",
+        "symmetry": est.symmetry,
+        "solver": est.solver,
+        "identity": est.identity,
+        "protection_deg": f"{est.protection_deg:.6f}" if np.isfinite(est.protection_deg) else "",
+    }
     if est.R_stator_from_rotor is not None:
         r = pose if pose is not None else gio.truth_rows(np.array([t]), est.R_stator_from_rotor[None])[0]
         for k in gio.TRUTH_COLUMNS[2:15]:
@@ -330,8 +375,9 @@ def _finish_chunk(rig: Rig, fs: FrameSet, ests: list, lo: int, S, keep: bool) ->
     return _Finished(_format_lines(rig, fs, lo, ests), counts, ests if keep else None)
 
 
-def _engine_chunks(engine, rig: Rig, config: RecoverConfig, fs: FrameSet, jobs: list, bounds: np.ndarray,
-                   each: bool, keep: bool):
+def _engine_chunks(
+    engine, rig: Rig, config: RecoverConfig, fs: FrameSet, jobs: list, bounds: np.ndarray, each: bool, keep: bool
+):
     """The chunks of ``jobs`` tracked, stitched and formatted on ``engine``, as :class:`_Finished`
     in frame order.
 
@@ -355,10 +401,18 @@ def _engine_chunks(engine, rig: Rig, config: RecoverConfig, fs: FrameSet, jobs: 
             first, m, last, length = engine.get(heads[c])
             S = None
             if not each:
-                S = _stitch_rotation(tail, first, rig, float(fs.t_s[lo]), float(fs.t_s[lo - 1]) if lo else 0.0,
-                                     float(fs.t_s[lo - 2]) if lo > 1 else 0.0, config.thresholds)
-            finished.append(engine.submit(_finish_chunk, shared[0], shared[2], tracked[c], lo, S, keep,
-                                          name="recover-rows"))
+                S = _stitch_rotation(
+                    tail,
+                    first,
+                    rig,
+                    float(fs.t_s[lo]),
+                    float(fs.t_s[lo - 1]) if lo else 0.0,
+                    float(fs.t_s[lo - 2]) if lo > 1 else 0.0,
+                    config.thresholds,
+                )
+            finished.append(
+                engine.submit(_finish_chunk, shared[0], shared[2], tracked[c], lo, S, keep, name="recover-rows")
+            )
             if S is not None:
                 last = [_stitched(e, S, rig) if length - len(last) + i < m else e for i, e in enumerate(last)]
             tail = (tail + last)[-2:]
@@ -392,14 +446,15 @@ def _track_parallel(jobs: list, workers: int, bar_total: int) -> list:
         if q is not None:
             from tqdm import tqdm
 
-            with tqdm(total=bar_total, unit="frame", file=sys.stderr, disable=None,
-                      desc=f"recover ({workers} processes)") as bar:
+            with tqdm(
+                total=bar_total, unit="frame", file=sys.stderr, disable=None, desc=f"recover ({workers} processes)"
+            ) as bar:
                 while not pending.ready():
                     try:
                         bar.update(q.get(timeout=0.2))
                     except queue_mod.Empty:
                         pass
-                try:                        # what the workers' queue feeders still carry
+                try:  # what the workers' queue feeders still carry
                     while True:
                         bar.update(q.get(timeout=0.1))
                 except queue_mod.Empty:
@@ -407,12 +462,22 @@ def _track_parallel(jobs: list, workers: int, bar_total: int) -> list:
         return pending.get()
 
 
-def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str = "absolute",
-                   start_at_rest: bool = False,
-                   config: RecoverConfig | None = None, workers: int = 1, progress: bool = False,
-                   frame_rate_hz: float | None = None,
-                   frames: FrameSet | None = None, engine=None, chunk_frames: int | None = None,
-                   keep: bool = True) -> tuple[RecoverSummary, list[PoseEstimate]]:
+def recover_folder(
+    root: str | Path,
+    rig: Rig,
+    out_csv: str | Path,
+    *,
+    init: str = "absolute",
+    start_at_rest: bool = False,
+    config: RecoverConfig | None = None,
+    workers: int = 1,
+    progress: bool = False,
+    frame_rate_hz: float | None = None,
+    frames: FrameSet | None = None,
+    engine=None,
+    chunk_frames: int | None = None,
+    keep: bool = True,
+) -> tuple[RecoverSummary, list[PoseEstimate]]:
     """Recover every frame under ``root``; write ``out_csv`` atomically; return the estimates.
 
     ``init``: see :func:`parse_init`; with ``truth`` the tracker also starts from the truth's
@@ -440,9 +505,20 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
     else:
         n_chunks = max(1, min(workers, n // 8 or 1))
     bounds = np.linspace(0, n, n_chunks + 1).astype(int)
-    jobs = [(rig, config, fs, int(bounds[c]), int(bounds[c + 1]), init_R if c == 0 else None,
-             progress and n_chunks == 1 and engine is None, init == "each", init_w if c == 0 else None)
-            for c in range(n_chunks)]
+    jobs = [
+        (
+            rig,
+            config,
+            fs,
+            int(bounds[c]),
+            int(bounds[c + 1]),
+            init_R if c == 0 else None,
+            progress and n_chunks == 1 and engine is None,
+            init == "each",
+            init_w if c == 0 else None,
+        )
+        for c in range(n_chunks)
+    ]
     if engine is not None:
         chunks = _engine_chunks(engine, rig, config, fs, jobs, bounds, init == "each", keep)
     elif n_chunks == 1:
@@ -451,13 +527,13 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
         chunks = _track_parallel(jobs, n_chunks, n if progress else 0)
     results: list[PoseEstimate] = []
     counts = dict.fromkeys(("ok", "ambiguous", "lost", "bad-image"), 0)
-    tail: list[PoseEstimate] = []         # the last two estimates: all that the stitch looks at
+    tail: list[PoseEstimate] = []  # the last two estimates: all that the stitch looks at
     out_csv = Path(out_csv)
     out_csv.parent.mkdir(parents=True, exist_ok=True)
     with _CsvStream(out_csv, pose_columns(rig)) as out:
         for c, got in enumerate(chunks):
             lo = int(bounds[c])
-            if isinstance(got, _Finished):       # stitched and formatted on the engine
+            if isinstance(got, _Finished):  # stitched and formatted on the engine
                 for line in got.lines:
                     out.write_line(line)
                 for k, v in got.counts.items():
@@ -467,8 +543,15 @@ def recover_folder(root: str | Path, rig: Rig, out_csv: str | Path, *, init: str
                 continue
             ch = got
             if init != "each":
-                ch = _stitch(tail, got, rig, fs.t_s[lo:], float(fs.t_s[lo - 1]) if lo else 0.0,
-                             float(fs.t_s[lo - 2]) if lo > 1 else 0.0, config.thresholds)
+                ch = _stitch(
+                    tail,
+                    got,
+                    rig,
+                    fs.t_s[lo:],
+                    float(fs.t_s[lo - 1]) if lo else 0.0,
+                    float(fs.t_s[lo - 2]) if lo > 1 else 0.0,
+                    config.thresholds,
+                )
             for line, e in zip(_format_lines(rig, fs, lo, ch), ch):
                 out.write_line(line)
                 counts[e.status] = counts.get(e.status, 0) + 1

@@ -30,8 +30,17 @@ from ..rig.camera import Camera
 from ..rig.spec import GridSpec
 from ..rig.window import Window
 
-__all__ = ["LinePoints", "Nodes", "measure_lines", "nodes_from_lines", "count_nodes", "kernel_camera",
-           "detect_nodes", "normalise_image", "SITE_FRACTIONS"]
+__all__ = [
+    "LinePoints",
+    "Nodes",
+    "measure_lines",
+    "nodes_from_lines",
+    "count_nodes",
+    "kernel_camera",
+    "detect_nodes",
+    "normalise_image",
+    "SITE_FRACTIONS",
+]
 
 ALPHA, BETA = 0, 1
 #: where along each grid edge (as a fraction of the cell) lines are sampled: away from the
@@ -108,9 +117,15 @@ def kernel_camera(camera: Camera) -> np.ndarray:
     if hit is not None and hit[0] is camera:
         return hit[1]
     code, dist = camera.kernel_lens
-    v = np.concatenate([camera.center_stator_mm, np.asarray(camera.R_stator_from_cam, float).ravel(),
-                        [camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, float(code)], dist,
-                        [camera.r2_limit]]).astype(float)
+    v = np.concatenate(
+        [
+            camera.center_stator_mm,
+            np.asarray(camera.R_stator_from_cam, float).ravel(),
+            [camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px, float(code)],
+            dist,
+            [camera.r2_limit],
+        ]
+    ).astype(float)
     if len(_CAMERA_CACHE) > 256:
         _CAMERA_CACHE.clear()
     _CAMERA_CACHE[id(camera)] = (camera, v)
@@ -138,9 +153,9 @@ def _index_ranges(camera: Camera, R: np.ndarray, grid: GridSpec, window: Window)
     j_lo, n_j)``: alpha-lines k_lo..k_hi, beta-lines j_lo, j_lo + 1, ... (n_j of them, modulo
     n_beta); None when nothing is in view."""
     da, db, n_a, n_b = _grid_constants(grid)
-    k_lo, k_hi, j_lo, j_hi, pole = _k.window_index_ranges(window.row0, window.row1, window.col0, window.col1,
-                                                          kernel_camera(camera), camera.radius_mm, R, da, db, n_a,
-                                                          n_b)
+    k_lo, k_hi, j_lo, j_hi, pole = _k.window_index_ranges(
+        window.row0, window.row1, window.col0, window.col1, kernel_camera(camera), camera.radius_mm, R, da, db, n_a, n_b
+    )
     if k_hi < k_lo:
         return None
     if pole or j_hi - j_lo + 1 >= n_b:
@@ -179,8 +194,9 @@ def _site_geometry(grid: GridSpec, ranges):
     frac = np.concatenate([F.ravel(), F2.ravel()])
     step = 1e-4
     d1 = direction_from_rotor_alpha_beta(alpha, beta)
-    d2 = direction_from_rotor_alpha_beta(alpha + np.where(family == BETA, step, 0.0),
-                                         beta + np.where(family == ALPHA, step, 0.0))
+    d2 = direction_from_rotor_alpha_beta(
+        alpha + np.where(family == BETA, step, 0.0), beta + np.where(family == ALPHA, step, 0.0)
+    )
     if len(_SITE_CACHE) > 512:
         _SITE_CACHE.clear()
     out = (family, index, edge, frac, np.ascontiguousarray(np.concatenate([d1, d2])))
@@ -194,11 +210,21 @@ def _empty_lines() -> LinePoints:
     return LinePoints(e2, zi, zi, zi, z, e2, z, z, z, e3, z)
 
 
-def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
-                  R_stator_from_rotor: np.ndarray, grid: GridSpec, radius_mm: float,
-                  search_px: float, line_px: float, min_contrast: float = 0.15,
-                  faint_fraction: float = 0.35, *, image_window: Window | None = None,
-                  bit_depth: int | None = None) -> LinePoints:
+def measure_lines(
+    img_window: np.ndarray,
+    window: Window,
+    camera: Camera,
+    R_stator_from_rotor: np.ndarray,
+    grid: GridSpec,
+    radius_mm: float,
+    search_px: float,
+    line_px: float,
+    min_contrast: float = 0.15,
+    faint_fraction: float = 0.35,
+    *,
+    image_window: Window | None = None,
+    bit_depth: int | None = None,
+) -> LinePoints:
     """Measure centre-line points near their predicted places (tracking mode).
 
     Sites: every grid edge expected in the window at :data:`SITE_FRACTIONS`, predicted at
@@ -222,8 +248,9 @@ def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
         return _empty_lines()
     if image_window is not None and image_window != window:
         o = image_window
-        img_window = img_window[window.row0 - o.row0:window.row1 - o.row0 + 1,
-                                window.col0 - o.col0:window.col1 - o.col0 + 1]
+        img_window = img_window[
+            window.row0 - o.row0 : window.row1 - o.row0 + 1, window.col0 - o.col0 : window.col1 - o.col0 + 1
+        ]
     if img_window.size == 0:
         return _empty_lines()
     if bit_depth is None:
@@ -234,10 +261,15 @@ def measure_lines(img_window: np.ndarray, window: Window, camera: Camera,
         scale = np.float32(1.0 / (2**bit_depth - 1))
     family, index, edge, frac, d12 = _site_geometry(grid, ranges)
     half = search_px + 0.5 * line_px + 2.5
-    geom = np.array([window.row0, window.col0, window.row1, window.col1, radius_mm, half, line_px,
-                     min_contrast, faint_fraction], float)
-    return LinePoints(*_k.measure_sites(_k.fractions(img_window, scale), geom, kernel_camera(camera), d12, R, family,
-                                        index, edge, frac))
+    geom = np.array(
+        [window.row0, window.col0, window.row1, window.col1, radius_mm, half, line_px, min_contrast, faint_fraction],
+        float,
+    )
+    return LinePoints(
+        *_k.measure_sites(
+            _k.fractions(img_window, scale), geom, kernel_camera(camera), d12, R, family, index, edge, frac
+        )
+    )
 
 
 def _node_groups(lp: LinePoints, n_beta_lines: int):
@@ -263,12 +295,26 @@ def count_nodes(lp: LinePoints, n_beta_lines: int, min_sites: int = 3) -> int:
     them (dense counts over the node keys, compiled)."""
     if len(lp) == 0:
         return 0
-    return int(_k.count_nodes(np.asarray(lp.family, np.int64), np.asarray(lp.index, np.int64),
-                      np.asarray(lp.edge, np.int64), np.asarray(lp.frac, float), int(n_beta_lines), int(min_sites)))
+    return int(
+        _k.count_nodes(
+            np.asarray(lp.family, np.int64),
+            np.asarray(lp.index, np.int64),
+            np.asarray(lp.edge, np.int64),
+            np.asarray(lp.frac, float),
+            int(n_beta_lines),
+            int(min_sites),
+        )
+    )
 
 
-def nodes_from_lines(lp: LinePoints, camera: Camera, R_stator_from_rotor: np.ndarray,
-                     grid: GridSpec, radius_mm: float, min_sites: int = 3) -> Nodes:
+def nodes_from_lines(
+    lp: LinePoints,
+    camera: Camera,
+    R_stator_from_rotor: np.ndarray,
+    grid: GridSpec,
+    radius_mm: float,
+    min_sites: int = 3,
+) -> Nodes:
     """Nodes as intersections of the locally fitted lines (vectorised).
 
     Each site lies on an edge next to two nodes; for every (node, family) the site offsets
@@ -288,7 +334,7 @@ def nodes_from_lines(lp: LinePoints, camera: Camera, R_stator_from_rotor: np.nda
     So = np.bincount(inv, off, len(uniq))
     Sto = np.bincount(inv, t * off, len(uniq))
     det = S1 * Stt - St**2
-    ok = (S1 >= min_sites) & (det > 1e-9) & both   # interpolated, never extrapolated
+    ok = (S1 >= min_sites) & (det > 1e-9) & both  # interpolated, never extrapolated
     icpt = np.where(ok, (Stt * So - St * Sto) / np.where(ok, det, 1.0), np.nan)
     slope = np.where(ok, (S1 * Sto - St * So) / np.where(ok, det, 1.0), 0.0)
     # scatter about the fit, for the node uncertainty
@@ -296,8 +342,7 @@ def nodes_from_lines(lp: LinePoints, camera: Camera, R_stator_from_rotor: np.nda
     var = np.bincount(inv, np.nan_to_num(res) ** 2, len(uniq)) / np.maximum(S1 - 2, 1)
     node_key = uniq // 2
     fam_u = uniq % 2
-    nodes, ia, ib = np.intersect1d(node_key[fam_u == ALPHA], node_key[fam_u == BETA],
-                                   return_indices=True)
+    nodes, ia, ib = np.intersect1d(node_key[fam_u == ALPHA], node_key[fam_u == BETA], return_indices=True)
     ia = np.flatnonzero(fam_u == ALPHA)[ia]
     ib = np.flatnonzero(fam_u == BETA)[ib]
     good = np.isfinite(icpt[ia]) & np.isfinite(icpt[ib])
@@ -307,27 +352,35 @@ def nodes_from_lines(lp: LinePoints, camera: Camera, R_stator_from_rotor: np.nda
     da, db = np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg)
     R = np.asarray(R_stator_from_rotor, float)
     step = 1e-4
-    pts = np.stack([direction_from_rotor_alpha_beta(k * da, j * db),
-                    direction_from_rotor_alpha_beta(k * da, j * db + step),
-                    direction_from_rotor_alpha_beta(k * da + step, j * db)]) @ R.T * radius_mm
+    pts = (
+        np.stack(
+            [
+                direction_from_rotor_alpha_beta(k * da, j * db),
+                direction_from_rotor_alpha_beta(k * da, j * db + step),
+                direction_from_rotor_alpha_beta(k * da + step, j * db),
+            ]
+        )
+        @ R.T
+        * radius_mm
+    )
     uv0, _ = camera.project(pts[0])
     ta = camera.project(pts[1])[0] - uv0
     tb = camera.project(pts[2])[0] - uv0
     na = np.stack([-ta[:, 1], ta[:, 0]], 1) / np.linalg.norm(ta, axis=1, keepdims=True)
     nb = np.stack([-tb[:, 1], tb[:, 0]], 1) / np.linalg.norm(tb, axis=1, keepdims=True)
-    A = np.stack([na, nb], axis=1)                       # (n, 2, 2)
+    A = np.stack([na, nb], axis=1)  # (n, 2, 2)
     rhs = np.stack([icpt[ia], icpt[ib]], axis=1)
     disp = np.linalg.solve(A, rhs[..., None])[..., 0]
-    sig = np.sqrt((var[ia] / np.maximum(S1[ia], 1) + var[ib] / np.maximum(S1[ib], 1))
-                  / np.maximum(np.abs(np.linalg.det(A)), 1e-3))
+    sig = np.sqrt(
+        (var[ia] / np.maximum(S1[ia], 1) + var[ib] / np.maximum(S1[ib], 1)) / np.maximum(np.abs(np.linalg.det(A)), 1e-3)
+    )
     return Nodes(uv0 + disp, k.astype(int), j.astype(int), sig)
 
 
 # --------------------------------------------------------------------------- acquisition
 
 
-def detect_nodes(img_window: np.ndarray, window: Window, line_px: float,
-                 min_separation_px: float = 6.0) -> np.ndarray:
+def detect_nodes(img_window: np.ndarray, window: Window, line_px: float, min_separation_px: float = 6.0) -> np.ndarray:
     """Grid-line junctions without any pose (acquisition), ``(n, 2)`` full-frame uv, about 1 px.
 
     Ink is the image below its local background (a morphological closing removes the thin
@@ -344,13 +397,13 @@ def detect_nodes(img_window: np.ndarray, window: Window, line_px: float,
     ink = np.clip(bg - img_window, 0, None) / np.maximum(bg, 1e-3)
     sigma = max(0.8, line_px / (2 * np.sqrt(3)))
     H = hessian_matrix(ink, sigma=sigma, order="rc", use_gaussian_derivatives=False)
-    lam = hessian_matrix_eigvals(H)[1]   # most negative: bright ridge of ink
+    lam = hessian_matrix_eigvals(H)[1]  # most negative: bright ridge of ink
     ridge = -lam
     thr = 0.25 * np.percentile(ridge, 99.5)
     mask = ridge > thr
     skel = skeletonize(mask)
     nb = cv2.filter2D(skel.astype(np.uint8), -1, np.ones((3, 3), np.float32), borderType=cv2.BORDER_CONSTANT)
-    junction = skel & (nb >= 4)   # itself plus three or more neighbours
+    junction = skel & (nb >= 4)  # itself plus three or more neighbours
     ys, xs = np.nonzero(junction)
     if len(xs) == 0:
         return np.zeros((0, 2))

@@ -37,13 +37,14 @@ class Acquisition:
     junctions from grid nodes for the best and the best rival hypothesis; ``alternatives`` rival
     poses (other alpha indices) worth refining; ``codes`` the line codes read at the pose.
     """
+
     R_stator_from_rotor: np.ndarray | None
     spin_ambiguity_deg: float
     reason: str
     score_mm: float = float("nan")
     runner_up_mm: float = float("nan")
-    alternatives: tuple = ()      # rival poses (other alpha indices) worth refining
-    codes: CodeEvidence | None = None   # line codes read at the pose (coded grids)
+    alternatives: tuple = ()  # rival poses (other alpha indices) worth refining
+    codes: CodeEvidence | None = None  # line codes read at the pose (coded grids)
 
 
 def spin_symmetry_deg(grid) -> float:
@@ -53,11 +54,12 @@ def spin_symmetry_deg(grid) -> float:
         return grid.d_beta_deg
     if c.kind == "coarse_fine":
         return grid.d_beta_deg * c.every
-    return 360.0   # de Bruijn codes: every window of lines is unique
+    return 360.0  # de Bruijn codes: every window of lines is unique
 
 
 def _triad(a1, a2, b1, b2):
     """Batched rotations taking directions b (rotor) to a (stator): (H, 3) each -> (H, 3, 3)."""
+
     def frame(x, y):
         t1 = x / np.linalg.norm(x, axis=-1, keepdims=True)
         t2 = np.cross(x, y)
@@ -70,7 +72,7 @@ def _triad(a1, a2, b1, b2):
 def _node_distance_mm(R, d_stator, grid, radius_mm):
     """For rotations (H, 3, 3) and directions (n, 3): surface distance (H, n) mm of each
     direction from its nearest grid node, and that node's (k, j)."""
-    p = np.einsum("hji,nj->hni", R, d_stator)        # rotor directions R^T d
+    p = np.einsum("hji,nj->hni", R, d_stator)  # rotor directions R^T d
     a, b = rotor_alpha_beta_from_direction(p)
     da, db = np.deg2rad(grid.d_alpha_deg), np.deg2rad(grid.d_beta_deg)
     k = np.clip(np.rint(a / da), 1, grid.n_alpha_lines)
@@ -122,8 +124,9 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
     kb, jb = np.array(hyps_b).T
     r0 = direction_from_rotor_alpha_beta(ka * da, ja * db)
     r1 = direction_from_rotor_alpha_beta(kb * da, jb * db)
-    Rs = np.concatenate([_triad(np.broadcast_to(d[i0], r0.shape), np.broadcast_to(d[i], r0.shape), r0, r1)
-                         for i in near])
+    Rs = np.concatenate(
+        [_triad(np.broadcast_to(d[i0], r0.shape), np.broadcast_to(d[i], r0.shape), r0, r1) for i in near]
+    )
     tau = thresholds.acquire_node_cells * min(da, db) * radius_mm
     dist, _, _ = _node_distance_mm(Rs, D, g, radius_mm)
     score = np.mean(np.minimum(dist, tau) ** 2, axis=1)
@@ -153,8 +156,11 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
     # hypotheses that are the same pose up to the grid's spin symmetry do not compete
     rivals = [(s, R) for s, R in refined[1:] if not _same_up_to_spin(R, best_R, sym)]
     runner = rivals[0][0] if rivals else float("inf")
-    close = tuple(R for s, R in rivals[:2]
-                  if s < thresholds.acquire_refine_factor * best_s + thresholds.acquire_refine_slack * tau)
+    close = tuple(
+        R
+        for s, R in rivals[:2]
+        if s < thresholds.acquire_refine_factor * best_s + thresholds.acquire_refine_slack * tau
+    )
     reason = ""
     ambiguity = sym if sym < 360.0 else 0.0
     codes = None
@@ -174,8 +180,7 @@ def acquire(rig, cameras: dict, frames: dict, thresholds: Thresholds | None = No
             reason = f"line codes read but not conclusive ({codes.n_lines} lines)"
     if runner < thresholds.acquire_score_factor * best_s + thresholds.acquire_score_slack * tau:
         ambiguity = max(ambiguity, g.d_beta_deg)
-        reason = (f"another alpha index explains the junctions nearly as well "
-                  f"({runner:.3f} vs {best_s:.3f} mm)")
+        reason = f"another alpha index explains the junctions nearly as well ({runner:.3f} vs {best_s:.3f} mm)"
     if ambiguity > 0 and not reason:
         reason = f"plain grid acquired without a start: spin known modulo {ambiguity:g} deg"
     return Acquisition(best_R, ambiguity, reason, best_s, runner, close, codes)
@@ -214,9 +219,12 @@ class CodeEvidence:
     def __add__(self, other: CodeEvidence) -> CodeEvidence:
         """Evidence of two frames of one tracked run (same identity): chi-squares add."""
         keys = set(self.chi2_alpha) & set(other.chi2_alpha)
-        return CodeEvidence(self.chi2_beta + other.chi2_beta,
-                            {k: self.chi2_alpha[k] + other.chi2_alpha[k] for k in keys},
-                            self.n_lines + other.n_lines, self.symmetric)
+        return CodeEvidence(
+            self.chi2_beta + other.chi2_beta,
+            {k: self.chi2_alpha[k] + other.chi2_alpha[k] for k in keys},
+            self.n_lines + other.n_lines,
+            self.symmetric,
+        )
 
     def best_other(self) -> float:
         """Smallest chi-square of an identity other than the current one that codes can tell
@@ -283,7 +291,7 @@ def code_evidence(line_points, grid, max_alpha_shift: int = 3) -> CodeEvidence |
     fam, idx = np.array(fam), np.array(idx)
     is_b = fam == extract.BETA
 
-    def chi2(E):                      # E: (h, n) expected per hypothesis
+    def chi2(E):  # E: (h, n) expected per hypothesis
         w = 1.0 / s**2
         gain = np.clip((E * v * w).sum(1) / np.maximum((E * E * w).sum(1), 1e-12), 0.6, 1.4)
         return (((v - gain[:, None] * E) / s) ** 2).sum(1)
@@ -315,6 +323,9 @@ def read_codes(rig, cameras, frames, R) -> CodeEvidence | None:
         if name not in frames:
             continue
         img, avail = frames[name]
-        lps.append(extract.measure_lines(img, avail, cam, R, rig.grid, rig.radius_mm, 2.0, line_width_px(rig, cam),
-                                         bit_depth=cam.spec.bit_depth))
+        lps.append(
+            extract.measure_lines(
+                img, avail, cam, R, rig.grid, rig.radius_mm, 2.0, line_width_px(rig, cam), bit_depth=cam.spec.bit_depth
+            )
+        )
     return code_evidence(lps, rig.grid)

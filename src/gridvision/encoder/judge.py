@@ -45,8 +45,19 @@ import numpy as np
 
 from ..core import kernels as _k
 
-__all__ = ["Thresholds", "Evidence", "local_scatter_px", "edge_scatter_px", "protection_rad", "sensor_disagreement_rad",
-           "sensor_evidence_rad", "code_verdict", "motion_allowance_rad", "verdict", "ambiguous_evidence_fault"]
+__all__ = [
+    "Thresholds",
+    "Evidence",
+    "local_scatter_px",
+    "edge_scatter_px",
+    "protection_rad",
+    "sensor_disagreement_rad",
+    "sensor_evidence_rad",
+    "code_verdict",
+    "motion_allowance_rad",
+    "verdict",
+    "ambiguous_evidence_fault",
+]
 
 
 @dataclass(frozen=True)
@@ -144,20 +155,21 @@ class Evidence:
 
     residual_px: float = float("nan")
     scatter_px: float = float("nan")
-    sensor_deg: tuple = ()                 # ((name, disagreement deg, allowed deg), ...)
-    codes: str = "n/a"                     # confirm | contradict | inconclusive | n/a
-    motion_deg: float = float("nan")       # angle since the last ok frame
+    sensor_deg: tuple = ()  # ((name, disagreement deg, allowed deg), ...)
+    codes: str = "n/a"  # confirm | contradict | inconclusive | n/a
+    motion_deg: float = float("nan")  # angle since the last ok frame
     motion_allowed_deg: float = float("nan")
-    identity: str = ""                     # init | codes | continuity | acquired | ""
-    continuous: bool = False               # this step alone would keep a settled identity
-    rig_deg: float = 0.0                   # the rig term of the protection level (gridvision.encoder.protection)
+    identity: str = ""  # init | codes | continuity | acquired | ""
+    continuous: bool = False  # this step alone would keep a settled identity
+    rig_deg: float = 0.0  # the rig term of the protection level (gridvision.encoder.protection)
 
 
 # --------------------------------------------------------------------------- evidence
 
 
-def local_scatter_px(residuals_px: np.ndarray, group: np.ndarray, frac: np.ndarray,
-                     inlier: np.ndarray, min_sites: int = 4) -> tuple[float, float, int]:
+def local_scatter_px(
+    residuals_px: np.ndarray, group: np.ndarray, frac: np.ndarray, inlier: np.ndarray, min_sites: int = 4
+) -> tuple[float, float, int]:
     """Noise the image shows, and the fit's residual over the same points.
 
     Per grid edge with at least ``min_sites`` inlier sites a straight line is fitted to the
@@ -183,22 +195,39 @@ def local_scatter_px(residuals_px: np.ndarray, group: np.ndarray, frac: np.ndarr
         ``scatter = sqrt(sum leftover^2 / dof)``, dof = sum over edges of (sites - 2), and the
         RMS of the fit's residuals over the same sites; NaN, NaN, 0 when no edge qualifies.
     """
-    sc, res, dof = _k.local_scatter(np.ascontiguousarray(residuals_px, float), np.ascontiguousarray(group, np.int64),
-                                 np.ascontiguousarray(frac, float), np.ascontiguousarray(inlier, np.bool_),
-                                 int(min_sites))
+    sc, res, dof = _k.local_scatter(
+        np.ascontiguousarray(residuals_px, float),
+        np.ascontiguousarray(group, np.int64),
+        np.ascontiguousarray(frac, float),
+        np.ascontiguousarray(inlier, np.bool_),
+        int(min_sites),
+    )
     return float(sc), float(res), int(dof)
 
 
-def edge_scatter_px(residuals_px: np.ndarray, sensor: np.ndarray, family: np.ndarray, index: np.ndarray,
-                    edge: np.ndarray, frac: np.ndarray, inlier: np.ndarray,
-                    min_sites: int = 4) -> tuple[float, float, int]:
+def edge_scatter_px(
+    residuals_px: np.ndarray,
+    sensor: np.ndarray,
+    family: np.ndarray,
+    index: np.ndarray,
+    edge: np.ndarray,
+    frac: np.ndarray,
+    inlier: np.ndarray,
+    min_sites: int = 4,
+) -> tuple[float, float, int]:
     """:func:`local_scatter_px` of line points grouped by the grid edge they lie on: sensor
     index, family, line index and edge index (the other line's index) of each point, as
     :class:`gridvision.encoder.solvers.LineObservations` holds them; one compiled call."""
-    sc, res, dof = _k.edge_scatter(np.ascontiguousarray(residuals_px, float), np.ascontiguousarray(sensor, np.int64),
-                                   np.ascontiguousarray(family, np.int64), np.ascontiguousarray(index, np.int64),
-                                   np.ascontiguousarray(edge, np.int64), np.ascontiguousarray(frac, float),
-                                   np.ascontiguousarray(inlier, np.bool_), int(min_sites))
+    sc, res, dof = _k.edge_scatter(
+        np.ascontiguousarray(residuals_px, float),
+        np.ascontiguousarray(sensor, np.int64),
+        np.ascontiguousarray(family, np.int64),
+        np.ascontiguousarray(index, np.int64),
+        np.ascontiguousarray(edge, np.int64),
+        np.ascontiguousarray(frac, float),
+        np.ascontiguousarray(inlier, np.bool_),
+        int(min_sites),
+    )
     return float(sc), float(res), int(dof)
 
 
@@ -223,9 +252,20 @@ def protection_rad(H: np.ndarray, residuals_px: np.ndarray, th: Thresholds, inli
     return float(_k.protection(np.ascontiguousarray(H, float), r, inl, th.protection_k, th.bias_px))
 
 
-def sensor_evidence_rad(R: np.ndarray, d_stator: np.ndarray, family: np.ndarray, index: np.ndarray,
-                        mm_per_px: np.ndarray, sensor: np.ndarray, inlier: np.ndarray, n_sensors: int,
-                        d_alpha_rad: float, d_beta_rad: float, radius_mm: float, th: Thresholds):
+def sensor_evidence_rad(
+    R: np.ndarray,
+    d_stator: np.ndarray,
+    family: np.ndarray,
+    index: np.ndarray,
+    mm_per_px: np.ndarray,
+    sensor: np.ndarray,
+    inlier: np.ndarray,
+    n_sensors: int,
+    d_alpha_rad: float,
+    d_beta_rad: float,
+    radius_mm: float,
+    th: Thresholds,
+):
     """Each sensor's own fit against the joint one, for all sensors in one pass (compiled).
 
     Per sensor s, over its inlier points (the line points of :class:`gridvision.encoder.solvers.LineObservations`:
@@ -235,10 +275,21 @@ def sensor_evidence_rad(R: np.ndarray, d_stator: np.ndarray, family: np.ndarray,
     alone.  Returns ``(points (S,) int, disagreement_rad (S,), protection_rad (S,))``.
     """
     f = np.ascontiguousarray
-    n, dis, pl = _k.sensor_checks(_k.as_matrix(R), f(d_stator, float), f(family, np.int64), f(index, np.int64),
-                               f(mm_per_px, float), f(sensor, np.int64), f(inlier, np.bool_),
-                               int(n_sensors), float(d_alpha_rad), float(d_beta_rad), float(radius_mm),
-                               th.protection_k, th.bias_px)
+    n, dis, pl = _k.sensor_checks(
+        _k.as_matrix(R),
+        f(d_stator, float),
+        f(family, np.int64),
+        f(index, np.int64),
+        f(mm_per_px, float),
+        f(sensor, np.int64),
+        f(inlier, np.bool_),
+        int(n_sensors),
+        float(d_alpha_rad),
+        float(d_beta_rad),
+        float(radius_mm),
+        th.protection_k,
+        th.bias_px,
+    )
     return n, dis, pl
 
 
@@ -267,8 +318,14 @@ def code_verdict(chi2_current: float, chi2_best_other: float, n_lines: int, th: 
     return "inconclusive"
 
 
-def motion_allowance_rad(dt_s: float, rated_speed_rad_s: float, rated_accel_rad_s2: float,
-                         have_velocity: bool, th: Thresholds, dt_velocity_s: float = 0.0) -> float:
+def motion_allowance_rad(
+    dt_s: float,
+    rated_speed_rad_s: float,
+    rated_accel_rad_s2: float,
+    have_velocity: bool,
+    th: Thresholds,
+    dt_velocity_s: float = 0.0,
+) -> float:
     """Largest deviation (rad) from the prediction that the rated motion allows after dt_s.
 
     With a velocity estimate (the finite difference of two earlier frames dt_velocity_s apart)
@@ -280,16 +337,26 @@ def motion_allowance_rad(dt_s: float, rated_speed_rad_s: float, rated_accel_rad_
     """
     dt = max(float(dt_s), 0.0)
     if have_velocity:
-        bound = min(0.5 * rated_accel_rad_s2 * dt * (dt + max(dt_velocity_s, 0.0)),
-                    2.0 * rated_speed_rad_s * dt)
+        bound = min(0.5 * rated_accel_rad_s2 * dt * (dt + max(dt_velocity_s, 0.0)), 2.0 * rated_speed_rad_s * dt)
     else:
         bound = rated_speed_rad_s * dt
     return th.speed_margin * bound
 
 
-def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str, motion_rad: float,
-            motion_allowed_rad: float, identity_known: bool, identity_why: str,
-            th: Thresholds, protection_rad_: float = 0.0, rig_rad_: float = 0.0) -> tuple[str, str]:
+def verdict(
+    *,
+    residual_px: float,
+    scatter_px: float,
+    sensors: list,
+    codes: str,
+    motion_rad: float,
+    motion_allowed_rad: float,
+    identity_known: bool,
+    identity_why: str,
+    th: Thresholds,
+    protection_rad_: float = 0.0,
+    rig_rad_: float = 0.0,
+) -> tuple[str, str]:
     """Combine the evidence into (status, reason).
 
     ``protection_rad_`` includes ``rig_rad_``, the rig file's own uncertainty propagated through
@@ -300,39 +367,53 @@ def verdict(*, residual_px: float, scatter_px: float, sensors: list, codes: str,
     the tests: the image (residuals, sensors), the codes, the motion, then the identity; the
     first that fails names the status.
     """
-    limit = max(th.residual_floor_px, th.residual_ratio * scatter_px) if math.isfinite(scatter_px) \
-        else th.residual_floor_px
+    limit = (
+        max(th.residual_floor_px, th.residual_ratio * scatter_px) if math.isfinite(scatter_px) else th.residual_floor_px
+    )
     limit = min(limit, th.max_residual_px)
     if not math.isfinite(residual_px) or residual_px > limit:
-        basis = (f"{th.residual_ratio:g} x the {scatter_px:.3f} px scatter the image shows along each line"
-                 if math.isfinite(scatter_px) else "no grid edge had enough points to show the image's scatter")
-        return "lost", (f"residual {residual_px:.3f} px exceeds {limit:.3f} px ({basis}): the grid model "
-                        f"does not explain the image")
+        basis = (
+            f"{th.residual_ratio:g} x the {scatter_px:.3f} px scatter the image shows along each line"
+            if math.isfinite(scatter_px)
+            else "no grid edge had enough points to show the image's scatter"
+        )
+        return "lost", (
+            f"residual {residual_px:.3f} px exceeds {limit:.3f} px ({basis}): the grid model does not explain the image"
+        )
     for name, d, allowed in sensors:
         if not d <= allowed:
-            return "lost", (f"{name}'s own fit is {np.rad2deg(d):.3f} deg from the joint fit (allowed "
-                            f"{np.rad2deg(allowed):.3f} deg): the sensors disagree")
+            return "lost", (
+                f"{name}'s own fit is {np.rad2deg(d):.3f} deg from the joint fit (allowed "
+                f"{np.rad2deg(allowed):.3f} deg): the sensors disagree"
+            )
     if codes == "contradict":
         return "lost", "the line codes contradict the grid identity (another identity reads better)"
     if math.isfinite(motion_allowed_rad) and not motion_rad <= motion_allowed_rad:
-        return "lost", (f"moved {np.rad2deg(motion_rad):.3f} deg from the motion expected since the "
-                        f"last ok frame, more than the rated speed and acceleration allow "
-                        f"({np.rad2deg(motion_allowed_rad):.3f} deg)")
+        return "lost", (
+            f"moved {np.rad2deg(motion_rad):.3f} deg from the motion expected since the "
+            f"last ok frame, more than the rated speed and acceleration allow "
+            f"({np.rad2deg(motion_allowed_rad):.3f} deg)"
+        )
     if not protection_rad_ <= math.radians(th.alert_limit_deg) and rig_rad_ > 0.5 * protection_rad_:
-        return "lost", (f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
-                        f"{th.alert_limit_deg:g} deg, {np.rad2deg(rig_rad_):.3f} deg of it from the rig file's "
-                        f"stated uncertainty ([uncertainty]): calibrate the rig (gridvision calibrate --home) "
-                        f"or state its measured tolerances")
+        return "lost", (
+            f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
+            f"{th.alert_limit_deg:g} deg, {np.rad2deg(rig_rad_):.3f} deg of it from the rig file's "
+            f"stated uncertainty ([uncertainty]): calibrate the rig (gridvision calibrate --home) "
+            f"or state its measured tolerances"
+        )
     if not protection_rad_ <= math.radians(th.alert_limit_deg):
-        return "lost", (f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
-                        f"{th.alert_limit_deg:g} deg: the geometry or the noise leaves the pose too uncertain")
+        return "lost", (
+            f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
+            f"{th.alert_limit_deg:g} deg: the geometry or the noise leaves the pose too uncertain"
+        )
     if not identity_known:
         return "ambiguous", identity_why
     return "ok", ""
 
 
-def ambiguous_evidence_fault(points: dict, nodes: dict, scatter_px: float, th: Thresholds,
-                             fit_rms_px: float = 0.0) -> str:
+def ambiguous_evidence_fault(
+    points: dict, nodes: dict, scatter_px: float, th: Thresholds, fit_rms_px: float = 0.0
+) -> str:
     """Why a frame whose identity alone is unsettled may still not be ``ambiguous`` ('' when it
     may): its residual must have been judged against the scatter the image shows (not the floor
     alone), over every inlier point too (``fit_rms_px``: the edge test sees only edges with enough
@@ -342,15 +423,21 @@ def ambiguous_evidence_fault(points: dict, nodes: dict, scatter_px: float, th: T
     n_pts = int(sum(points.values())) if points else 0
     n_nodes = int(sum(nodes.values())) if nodes else 0
     if n_nodes < th.ambiguous_min_nodes or n_pts < 2 * th.min_sensor_points:
-        return (f"identity not settled and too little evidence to name what the pose is right modulo: "
-                f"{n_pts} line points, {n_nodes} nodes (an ambiguous frame needs {th.ambiguous_min_nodes} nodes "
-                f"and {2 * th.min_sensor_points} points)")
+        return (
+            f"identity not settled and too little evidence to name what the pose is right modulo: "
+            f"{n_pts} line points, {n_nodes} nodes (an ambiguous frame needs {th.ambiguous_min_nodes} nodes "
+            f"and {2 * th.min_sensor_points} points)"
+        )
     if not math.isfinite(scatter_px):
-        return ("identity not settled, and no grid edge had enough points to show the image's scatter: "
-                "the residual is not evidence enough for an ambiguous pose")
+        return (
+            "identity not settled, and no grid edge had enough points to show the image's scatter: "
+            "the residual is not evidence enough for an ambiguous pose"
+        )
     limit = min(max(th.residual_floor_px, th.residual_ratio * scatter_px), th.max_residual_px)
     if not fit_rms_px <= limit:
-        return (f"identity not settled, and the fit's RMS residual over all its points, {fit_rms_px:.3f} px, exceeds "
-                f"{limit:.3f} px ({th.residual_ratio:g} x the {scatter_px:.3f} px scatter the image shows): the grid "
-                f"model does not explain every sensor's image")
+        return (
+            f"identity not settled, and the fit's RMS residual over all its points, {fit_rms_px:.3f} px, exceeds "
+            f"{limit:.3f} px ({th.residual_ratio:g} x the {scatter_px:.3f} px scatter the image shows): the grid "
+            f"model does not explain every sensor's image"
+        )
     return ""

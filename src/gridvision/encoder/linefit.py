@@ -101,13 +101,13 @@ def _ink(x, W, a, b, taps, weights, sigma):
     """Blurred pixel ink fraction at x (n, M) for widths W (n, 1), the taps' weighted sum, and
     its derivatives with respect to x and W (analytic); taps and kinks are array axes."""
     b = np.maximum(b, 0.02)
-    xj = np.stack([-(a + b) / 2, -(a - b) / 2, (a - b) / 2, (a + b) / 2], -1)[:, :, None, :]   # (n, 1, 1, 4)
+    xj = np.stack([-(a + b) / 2, -(a - b) / 2, (a - b) / 2, (a + b) / 2], -1)[:, :, None, :]  # (n, 1, 1, 4)
     sj = np.array([1.0, -1.0, -1.0, 1.0])
-    xt = x[:, :, None, None] - taps[:, None, :, None] - xj                                     # (n, M, T, 4)
+    xt = x[:, :, None, None] - taps[:, None, :, None] - xj  # (n, M, T, 4)
     half = (W / 2)[:, :, None, None]
     zp, zm = xt + half, xt - half
     hp, hm = _Hp(zp, sigma), _Hp(zm, sigma)
-    wk = weights[None, None, :, None] * sj                                                  # (1, 1, T, 4)
+    wk = weights[None, None, :, None] * sj  # (1, 1, T, 4)
     ab = a * b
     P = ((_H(zp, sigma) - _H(zm, sigma)) * wk).sum(axis=(2, 3)) / ab
     dx = ((hp - hm) * wk).sum(axis=(2, 3)) / ab
@@ -115,9 +115,20 @@ def _ink(x, W, a, b, taps, weights, sigma):
     return P, dx, dW
 
 
-def refine_lines(img_window: np.ndarray, window: Window, lp: LinePoints, camera: Camera, radius_mm: float,
-                 line_px: float, blur_sigma_px: float, *, image_window: Window | None = None,
-                 bit_depth: int | None = None, iters: int = 6, blur_model: str = "discrete") -> LinePoints:
+def refine_lines(
+    img_window: np.ndarray,
+    window: Window,
+    lp: LinePoints,
+    camera: Camera,
+    radius_mm: float,
+    line_px: float,
+    blur_sigma_px: float,
+    *,
+    image_window: Window | None = None,
+    bit_depth: int | None = None,
+    iters: int = 6,
+    blur_model: str = "discrete",
+) -> LinePoints:
     """``lp`` with every site's centre re-estimated by the profile fit (module docstring).
 
     Arguments as :func:`gridvision.encoder.extract.measure_lines`: ``img_window`` the pixels of
@@ -142,11 +153,11 @@ def refine_lines(img_window: np.ndarray, window: Window, lp: LinePoints, camera:
     du, dv = du.ravel(), dv.ravel()
     c = lp.uv_px
     nrm = lp.normal_px / np.linalg.norm(lp.normal_px, axis=1, keepdims=True)
-    pu = np.rint(c[:, 0])[:, None] + du[None]           # (n, M) pixel centres, full-frame
+    pu = np.rint(c[:, 0])[:, None] + du[None]  # (n, M) pixel centres, full-frame
     pv = np.rint(c[:, 1])[:, None] + dv[None]
     s = (pu - c[:, :1]) * nrm[:, :1] + (pv - c[:, 1:]) * nrm[:, 1:]
     t = -(pu - c[:, :1]) * nrm[:, 1:] + (pv - c[:, 1:]) * nrm[:, :1]
-    inside = ((pu >= window.col0) & (pu <= window.col1) & (pv >= window.row0) & (pv <= window.row1))
+    inside = (pu >= window.col0) & (pu <= window.col1) & (pv >= window.row0) & (pv <= window.row1)
     m = inside & (np.abs(s) <= half_s) & (np.abs(t) <= 1.5)
     # compact: the used pixels of each site first, padded with weight 0
     mk = max(int(m.sum(1).max()), 1)
@@ -184,15 +195,32 @@ def refine_lines(img_window: np.ndarray, window: Window, lp: LinePoints, camera:
         step[:, 0] = np.clip(step[:, 0], -0.5, 0.5)
         step[:, 1] = np.clip(step[:, 1], -0.5, 0.5)
         P = P + np.where(np.isfinite(step), step, 0.0)
-        if np.nanmax(np.abs(step[:, :2])) < 1e-5:         # every centre and width settled (px)
+        if np.nanmax(np.abs(step[:, :2])) < 1e-5:  # every centre and width settled (px)
             break
-    good = (np.isfinite(P).all(1) & (np.abs(P[:, 0]) < 1.0) & (P[:, 1] > 0.3 * line_px) & (P[:, 1] < 3 * line_px)
-            & (P[:, 2] > 0) & (m.sum(1) >= 8))
+    good = (
+        np.isfinite(P).all(1)
+        & (np.abs(P[:, 0]) < 1.0)
+        & (P[:, 1] > 0.3 * line_px)
+        & (P[:, 1] < 3 * line_px)
+        & (P[:, 2] > 0)
+        & (m.sum(1) >= 8)
+    )
     delta = np.where(good, P[:, 0], 0.0)
     uv = c + delta[:, None] * nrm
     d = lp.d_stator.copy()
     if good.any():
         p, _ = camera.intersect_sphere(uv[good])
         d[good] = p / radius_mm
-    return LinePoints(uv, lp.family, lp.index, lp.edge, lp.frac, lp.normal_px, lp.offset_px + delta,
-                      lp.contrast, lp.area_px, d, lp.mm_per_px)
+    return LinePoints(
+        uv,
+        lp.family,
+        lp.index,
+        lp.edge,
+        lp.frac,
+        lp.normal_px,
+        lp.offset_px + delta,
+        lp.contrast,
+        lp.area_px,
+        d,
+        lp.mm_per_px,
+    )

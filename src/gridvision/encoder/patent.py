@@ -105,7 +105,7 @@ def _pick_b1_b3(rig, cam, nd, R_pred):
                 ref = cam.project(p1)[0] - cam.project(p0)[0]
             s_c = t[0] * (c - b1)[1] - t[1] * (c - b1)[0]
             s_ref = t[0] * ref[1] - t[1] * ref[0]
-            plus = (s_c * s_ref) > 0             # centre on the +beta side of the line
+            plus = (s_c * s_ref) > 0  # centre on the +beta side of the line
             # prefer the line farther from the centre (dbeta comes from an arccos, poor when Q
             # is close to the line) and alpha pairs bracketing Q
             dist = abs(s_c) / max(np.hypot(*t), 1e-9)
@@ -123,6 +123,7 @@ def _dir(alpha, beta):
 def _alpha_crossings(cam, lp, k):
     """H-axis (row cy) crossings u (px) of two adjacent alpha-lines around alpha index k, each
     from a quadratic fit u(v) of that line's measured centre-line points; or None."""
+
     def usable(kk):
         sel = (lp.family == extract.ALPHA) & (lp.index == kk)
         return sel.sum() >= 4 and np.ptp(lp.uv_px[sel, 1]) >= 3.0
@@ -159,8 +160,9 @@ def _pose(rig, cameras, picks, uv, single, u_cross):
         # eq. 20-24 in their general form (solvers.shaft_roots): the optical centres Q1, Q2 are
         # where each sensor's axis meets the sphere, which a mounting error moves off its plane;
         # the feasible root (shaft within max inclination of +X), else the one nearer +X
-        roots = solvers.shaft_roots(cameras[centre["XY"][0]].q_stator, cameras[centre["XZ"][0]].q_stator,
-                                    centre["XY"][1], centre["XZ"][1])
+        roots = solvers.shaft_roots(
+            cameras[centre["XY"][0]].q_stator, cameras[centre["XZ"][0]].q_stator, centre["XY"][1], centre["XZ"][1]
+        )
         feas = [r for r in roots if r[0] >= np.cos(np.deg2rad(rig.max_inclination_deg)) - 1e-9]
         u = max(feas or list(roots), key=lambda r: r[0])
     else:
@@ -180,8 +182,9 @@ def _pose(rig, cameras, picks, uv, single, u_cross):
     return (solvers.patent_rotation(u, spins["XY"]), spins), (centre, u)
 
 
-def solve(rig, cameras: dict, nodes: dict, lines: dict, R_pred: np.ndarray, bias_px: float,
-          k_sigma: float) -> PatentSolution:
+def solve(
+    rig, cameras: dict, nodes: dict, lines: dict, R_pred: np.ndarray, bias_px: float, k_sigma: float
+) -> PatentSolution:
     """The patent's estimate from the nodes (and, one sensor, the alpha-line points) measured
     around the prediction ``R_pred`` (the patent's own last estimate); see the module docstring.
 
@@ -220,8 +223,9 @@ def solve(rig, cameras: dict, nodes: dict, lines: dict, R_pred: np.ndarray, bias
         return PatentSolution(None, info)
     R, spins = out
     centre, _ = info
-    elements = {name: (int(np.floor(aQ / da)), int(np.floor(bQ / db)) % g.n_beta_lines)
-                for name, aQ, bQ in centre.values()}
+    elements = {
+        name: (int(np.floor(aQ / da)), int(np.floor(bQ / db)) % g.n_beta_lines) for name, aQ, bQ in centre.values()
+    }
     # sensitivity: d(pose)/d(each image coordinate), numerically
     h = 0.05
     cols, sigmas = [], []
@@ -243,11 +247,12 @@ def solve(rig, cameras: dict, nodes: dict, lines: dict, R_pred: np.ndarray, bias
                 return PatentSolution(None, "the closed forms are singular at this pose")
             cols.append(log_so3(o2[0] @ R.T) / h)
             sigmas.append(sig_cross[idx])
-    J = np.array(cols).T                                    # (3, m) rad / px
+    J = np.array(cols).T  # (3, m) rad / px
     s = np.maximum(np.nan_to_num(np.array(sigmas), nan=1.0, posinf=1.0), 0.01)
     cov = (J * s**2) @ J.T
     pl = k_sigma * float(np.sqrt(max(np.linalg.eigvalsh(cov)[-1], 0.0))) + bias_px * float(
-        np.linalg.norm(J, axis=0).sum())
+        np.linalg.norm(J, axis=0).sum()
+    )
     dis = float("nan")
     if "XZ" in spins:
         dis = abs(float(np.angle(np.exp(1j * (spins["XY"] - spins["XZ"])))))

@@ -48,7 +48,7 @@ _STEP_POSE_RAD = 1e-6
 def _nominal_params(cam) -> np.ndarray:
     s = cam.spec
     d = np.zeros(5)
-    d[:len(cam.dist_coeffs)] = cam.dist_coeffs
+    d[: len(cam.dist_coeffs)] = cam.dist_coeffs
     return np.array([*s.mount_rotation_deg, *s.mount_offset_mm, cam.fx_px, cam.fy_px, cam.cx_px, cam.cy_px, *d])
 
 
@@ -64,13 +64,16 @@ def rig_covariance(rig: Rig) -> tuple[np.ndarray, np.ndarray]:
     n = n_s * _N_P + 1
     if u.exact:
         return np.zeros((n, n)), np.zeros((3, 3))
-    sig = np.concatenate([u.sensor_sigma(c.fx_px, c.fy_px) for c in rig.cameras]
-                         + [np.array([u.radius_mm])])
-    cov = np.diag(sig ** 2)
+    sig = np.concatenate([u.sensor_sigma(c.fx_px, c.fy_px) for c in rig.cameras] + [np.array([u.radius_mm])])
+    cov = np.diag(sig**2)
     if u.parameters:
         names = [c.spec.name for c in rig.cameras]
-        idx = np.array([names.index(p.rpartition(".")[0]) * _N_P + SENSOR_PARAMETERS.index(p.rpartition(".")[2])
-                        for p in u.parameters])
+        idx = np.array(
+            [
+                names.index(p.rpartition(".")[0]) * _N_P + SENSOR_PARAMETERS.index(p.rpartition(".")[2])
+                for p in u.parameters
+            ]
+        )
         cov[idx, :] = 0.0
         cov[:, idx] = 0.0
         cov[np.ix_(idx, idx)] = np.asarray(u.covariance, float)
@@ -92,9 +95,9 @@ class RigModel:
         self.x_nom = {c.spec.name: _nominal_params(c) for c in rig.cameras}
         var = np.diag(self.cov)
         # parameters (of any sensor) with some variance: only these are differentiated
-        per = var[:len(self.names) * _N_P].reshape(len(self.names), _N_P)
+        per = var[: len(self.names) * _N_P].reshape(len(self.names), _N_P)
         self.cam_cols = np.flatnonzero((per > 0).any(axis=0))
-        self.line_var_mm2 = 0.0 if rig.uncertainty.exact else rig.uncertainty.grid_line_mm ** 2
+        self.line_var_mm2 = 0.0 if rig.uncertainty.exact else rig.uncertainty.grid_line_mm**2
         self._model = CameraModel
         # the perturbed parameter vectors are the same every frame: per sensor, evaluation 0 is
         # the nominal camera, 1..n_cam one uncertain parameter stepped each, the last the radius
@@ -112,7 +115,7 @@ class RigModel:
             q = cam.center_stator_mm - Rn @ np.asarray(cam.spec.mount_offset_mm, float)
             C = q[None] + xs[:, 3:6] @ Rn.T
             plain = ~np.any(xs[:, 10:] != 0.0, axis=1)
-            self._pert[name] = (xs, radius, Rm, C, (C * C).sum(1) - radius ** 2, plain)
+            self._pert[name] = (xs, radius, Rm, C, (C * C).sum(1) - radius**2, plain)
         self._w_steps = [exp_so3(_STEP_POSE_RAD * e) for e in np.eye(3)]
 
     def _sphere_dirs(self, name: str, uv: np.ndarray) -> np.ndarray:
@@ -127,7 +130,7 @@ class RigModel:
             xy0 = (uv[None, :, 0] - x[:, 8, None]) / x[:, 6, None]
             xy1 = (uv[None, :, 1] - x[:, 9, None]) / x[:, 7, None]
             Rp = Rm[P]
-            d = (xy0[..., None] * Rp[:, None, :, 0] + xy1[..., None] * Rp[:, None, :, 1] + Rp[:, None, :, 2])
+            d = xy0[..., None] * Rp[:, None, :, 0] + xy1[..., None] * Rp[:, None, :, 1] + Rp[:, None, :, 2]
             d /= np.sqrt((d * d).sum(axis=2, keepdims=True))
             Cp = C[P]
             bb = (d * Cp[:, None, :]).sum(axis=2)
@@ -166,26 +169,26 @@ class RigModel:
         start = 0
         for name, (_, lp) in lines.items():
             n = len(lp)
-            sel = np.asarray(inlier[start:start + n], bool)
+            sel = np.asarray(inlier[start : start + n], bool)
             start += n
             if not sel.any():
                 continue
             uv = lp.uv_px[sel]
             fam, idx, mmpp = lp.family[sel], lp.index[sel], lp.mm_per_px[sel]
-            p = self._sphere_dirs(name, uv)                                  # (E, n, 3) stator
-            p_rot = p @ R                                                    # rows: R^T p
+            p = self._sphere_dirs(name, uv)  # (E, n, 3) stator
+            p_rot = p @ R  # rows: R^T p
             # the pose perturbations R exp(w): p_rot <- exp(w)^T p_rot
             p_w = np.stack([p_rot[0] @ W for W in self._w_steps])
-            allp = np.concatenate([p_rot, p_w])                              # (E + 3, n, 3)
+            allp = np.concatenate([p_rot, p_w])  # (E + 3, n, 3)
             a = np.arctan2(np.hypot(allp[..., 1], allp[..., 2]), allp[..., 0])
             b = np.arctan2(allp[..., 2], allp[..., 1])
             scale = R1 / mmpp
 
             r_a = a - idx * da0
             r_b = np.sin(a) * ((b - idx * db0 + np.pi) % (2 * np.pi) - np.pi)
-            r_all = np.where(fam == 0, r_a, r_b) * scale                     # (E + 3, n)
+            r_all = np.where(fam == 0, r_a, r_b) * scale  # (E + 3, n)
             r0 = r_all[0]
-            Jw = ((r_all[-3:] - r0) / _STEP_POSE_RAD).T                      # (n, 3)
+            Jw = ((r_all[-3:] - r0) / _STEP_POSE_RAD).T  # (n, 3)
             # the rig's columns: each sensor's own camera columns, then the radius
             Jc = np.zeros((len(uv), len(self.names) * _N_P))
             s = self.names.index(name)
@@ -205,14 +208,14 @@ class RigModel:
             Hinv = np.linalg.inv(Jw.T @ Jw)
         except np.linalg.LinAlgError:
             return None
-        M = -Hinv @ (Jw.T @ Jt)                                              # (3, n_theta)
+        M = -Hinv @ (Jw.T @ Jt)  # (3, n_theta)
         if not with_lines:
             return M
         key = np.concatenate([k_ for k_, _ in rows_l])
         col = np.concatenate([c_ for _, c_ in rows_l])
         uniq, which = np.unique(key, return_inverse=True)
         G = np.zeros((len(uniq), 3))
-        np.add.at(G, which, Jw * col[:, None])                              # J_w^T J_line, per line
+        np.add.at(G, which, Jw * col[:, None])  # J_w^T J_line, per line
         return M, -Hinv @ G.T
 
 

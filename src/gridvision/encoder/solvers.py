@@ -26,8 +26,19 @@ import numpy as np
 from ..core import kernels as _k
 from ..core.conventions import matrix_from_patent_angles
 
-__all__ = ["wahba", "LineObservations", "FitResult", "fit_rotation", "residuals_px", "normal_equations",
-           "patent_alpha_beta_of_centre", "patent_shaft_dual", "patent_shaft_single", "patent_spin", "patent_rotation"]
+__all__ = [
+    "wahba",
+    "LineObservations",
+    "FitResult",
+    "fit_rotation",
+    "residuals_px",
+    "normal_equations",
+    "patent_alpha_beta_of_centre",
+    "patent_shaft_dual",
+    "patent_shaft_single",
+    "patent_spin",
+    "patent_rotation",
+]
 
 
 def wahba(p_stator: np.ndarray, p_rotor: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -56,8 +67,8 @@ class LineObservations:
     index: np.ndarray
     mm_per_px: np.ndarray
     sensor: np.ndarray
-    edge: np.ndarray | None = None      # (n,) the other index of the edge each point lies on
-    frac: np.ndarray | None = None      # (n,) site position along that edge (cells)
+    edge: np.ndarray | None = None  # (n,) the other index of the edge each point lies on
+    frac: np.ndarray | None = None  # (n,) site position along that edge (cells)
 
     def __len__(self) -> int:
         return len(self.family)
@@ -72,20 +83,25 @@ class FitResult:
     rotation (rad^2); iterations, converged; initial_residuals_px (n,) at the starting pose;
     H_rotor (3, 3) unweighted J^T J over the inliers (px^2 / rad^2).
     """
+
     R_stator_from_rotor: np.ndarray
-    residual_px: float                 # RMS over inliers
-    residuals_px: np.ndarray           # (n,) signed, all points
-    inlier: np.ndarray                 # (n,) bool
-    cov_stator_rad2: np.ndarray        # (3, 3) covariance of a small stator-frame rotation
+    residual_px: float  # RMS over inliers
+    residuals_px: np.ndarray  # (n,) signed, all points
+    inlier: np.ndarray  # (n,) bool
+    cov_stator_rad2: np.ndarray  # (3, 3) covariance of a small stator-frame rotation
     iterations: int
     converged: bool
-    initial_residuals_px: np.ndarray | None = None   # (n,) at the starting pose
+    initial_residuals_px: np.ndarray | None = None  # (n,) at the starting pose
     H_rotor: np.ndarray | None = None  # (3, 3) unweighted J^T J over the inliers (px^2/rad^2), rotor frame
 
 
 def _kernel_args(obs: LineObservations):
-    return (np.ascontiguousarray(obs.d_stator, float), np.ascontiguousarray(obs.family, np.int64),
-            np.ascontiguousarray(obs.index, np.int64), np.ascontiguousarray(obs.mm_per_px, float))
+    return (
+        np.ascontiguousarray(obs.d_stator, float),
+        np.ascontiguousarray(obs.family, np.int64),
+        np.ascontiguousarray(obs.index, np.int64),
+        np.ascontiguousarray(obs.mm_per_px, float),
+    )
 
 
 def normal_equations(R, obs: LineObservations, grid, radius_mm: float, huber_px: float, inlier):
@@ -96,19 +112,37 @@ def normal_equations(R, obs: LineObservations, grid, radius_mm: float, huber_px:
     rotor-frame right perturbation R <- R exp([omega]), dp = p x omega, so
     d alpha / d omega = (0, z, -y) / rho and d beta / d omega = (-1, x y / rho^2, x z / rho^2).
     """
-    return _k.normal_equations(_k.as_matrix(R), *_kernel_args(obs), float(np.deg2rad(grid.d_alpha_deg)),
-                  float(np.deg2rad(grid.d_beta_deg)), float(radius_mm), float(huber_px),
-                  np.ascontiguousarray(inlier, dtype=np.bool_))
+    return _k.normal_equations(
+        _k.as_matrix(R),
+        *_kernel_args(obs),
+        float(np.deg2rad(grid.d_alpha_deg)),
+        float(np.deg2rad(grid.d_beta_deg)),
+        float(radius_mm),
+        float(huber_px),
+        np.ascontiguousarray(inlier, dtype=np.bool_),
+    )
 
 
 def residuals_px(R, obs: LineObservations, grid, radius_mm: float) -> np.ndarray:
     """Signed residuals (px) of every point under R (see :func:`normal_equations`)."""
-    return _k.residuals(_k.as_matrix(R), *_kernel_args(obs), float(np.deg2rad(grid.d_alpha_deg)),
-                  float(np.deg2rad(grid.d_beta_deg)), float(radius_mm))
+    return _k.residuals(
+        _k.as_matrix(R),
+        *_kernel_args(obs),
+        float(np.deg2rad(grid.d_alpha_deg)),
+        float(np.deg2rad(grid.d_beta_deg)),
+        float(radius_mm),
+    )
 
 
-def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
-                 iterations: int = 8, huber_px: float = 0.5, outlier_px: float = 2.5) -> FitResult:
+def fit_rotation(
+    R0: np.ndarray,
+    obs: LineObservations,
+    grid,
+    radius_mm: float,
+    iterations: int = 8,
+    huber_px: float = 0.5,
+    outlier_px: float = 2.5,
+) -> FitResult:
     """Least-squares rotation over centre-line points (Gauss-Newton, Huber weights).
 
     Each alpha-line point must lie at alpha = k d_alpha, each beta-line point at
@@ -122,8 +156,15 @@ def fit_rotation(R0: np.ndarray, obs: LineObservations, grid, radius_mm: float,
     compiled kernel (:func:`gridvision.core.kernels.fit_rotation`).
     """
     R, r, inl, H, r0, it, converged, rms, cov = _k.fit_rotation(
-        _k.as_matrix(R0), *_kernel_args(obs), math.radians(grid.d_alpha_deg),
-        math.radians(grid.d_beta_deg), float(radius_mm), float(huber_px), float(outlier_px), int(iterations))
+        _k.as_matrix(R0),
+        *_kernel_args(obs),
+        math.radians(grid.d_alpha_deg),
+        math.radians(grid.d_beta_deg),
+        float(radius_mm),
+        float(huber_px),
+        float(outlier_px),
+        int(iterations),
+    )
     return FitResult(R, float(rms), r, inl, cov, int(it), bool(converged), r0, H)
 
 
@@ -146,7 +187,7 @@ def patent_alpha_beta_of_centre(alpha_b1, alpha_b3, xi_b1, xi_b3, beta_b1, side:
     """
     c1, c3 = np.cos(xi_b1), np.cos(xi_b3)
     M = np.array([[np.cos(alpha_b1), np.sin(alpha_b1)], [np.cos(alpha_b3), np.sin(alpha_b3)]])
-    x, y = np.linalg.solve(M, np.array([c1, c3]))     # x = cos a_Q, y = sin a_Q cos dbeta
+    x, y = np.linalg.solve(M, np.array([c1, c3]))  # x = cos a_Q, y = sin a_Q cos dbeta
     # a_Q from its cosine and the unit constraint with the sine (both b's near Q)
     alpha_Q = np.arccos(np.clip(x, -1.0, 1.0))
     s = np.sin(alpha_Q)

@@ -56,8 +56,19 @@ from .judge import Evidence, Thresholds
 from .protection import rig_model
 from .symmetry import symmetry_label
 
-__all__ = ["RecoverConfig", "PoseEstimate", "Tracker", "search_radius_px", "choose_window",
-           "observations", "STATUSES", "cell_px", "line_width_px", "element_of_centre", "extrapolate_pose"]
+__all__ = [
+    "RecoverConfig",
+    "PoseEstimate",
+    "Tracker",
+    "search_radius_px",
+    "choose_window",
+    "observations",
+    "STATUSES",
+    "cell_px",
+    "line_width_px",
+    "element_of_centre",
+    "extrapolate_pose",
+]
 
 STATUSES = ("ok", "ambiguous", "lost", "bad-image")
 
@@ -75,12 +86,12 @@ class RecoverConfig:
 
     window: str = "quarter"
     solver: str = "lsq"
-    frame_dt_s: float | None = None     # frame interval for r_m; None: from the timestamps
+    frame_dt_s: float | None = None  # frame interval for r_m; None: from the timestamps
     min_points: int = 12
     velocity_prediction: bool = True
     reacquire: bool = True
     thresholds: Thresholds = field(default_factory=Thresholds)
-    line_fit: str = "centroid"          # line-centre estimator: centroid (extract) or profile (linefit)
+    line_fit: str = "centroid"  # line-centre estimator: centroid (extract) or profile (linefit)
 
     def __post_init__(self):
         if self.window not in ("quarter", "full"):
@@ -107,16 +118,16 @@ class PoseEstimate:
     R_stator_from_rotor: np.ndarray | None = None
     residual_px: float = float("nan")
     std_deg: tuple[float, float, float] = (float("nan"),) * 3
-    points: dict = field(default_factory=dict)      # sensor -> line points used
-    nodes: dict = field(default_factory=dict)       # sensor -> nodes found
-    windows: dict = field(default_factory=dict)     # sensor -> Window read
-    elements: dict = field(default_factory=dict)    # sensor -> (k, j) element of the optical centre
-    spin_ambiguity_deg: float = 0.0                 # > 0: spin known modulo this
+    points: dict = field(default_factory=dict)  # sensor -> line points used
+    nodes: dict = field(default_factory=dict)  # sensor -> nodes found
+    windows: dict = field(default_factory=dict)  # sensor -> Window read
+    elements: dict = field(default_factory=dict)  # sensor -> (k, j) element of the optical centre
+    spin_ambiguity_deg: float = 0.0  # > 0: spin known modulo this
     solver: str = "lsq"
-    protection_deg: float = float("nan")            # ok frames: bound on the total rotation error (deg)
+    protection_deg: float = float("nan")  # ok frames: bound on the total rotation error (deg)
     identity: str = ""
     evidence: Evidence | None = None
-    symmetry: str = ""              # ambiguous: the set the pose is right modulo (gridvision.encoder.symmetry)
+    symmetry: str = ""  # ambiguous: the set the pose is right modulo (gridvision.encoder.symmetry)
 
     @property
     def rotation(self):
@@ -133,7 +144,7 @@ class PoseEstimate:
         """``R_stator_from_rotor`` as a unit quaternion ``(4,)`` (w, x, y, z), w >= 0; None without a pose."""
         if self.R_stator_from_rotor is None:
             return None
-        q = self.rotation.as_quat()                 # scipy: (x, y, z, w)
+        q = self.rotation.as_quat()  # scipy: (x, y, z, w)
         q = np.array([q[3], q[0], q[1], q[2]])
         return q if q[0] >= 0 else -q
 
@@ -152,26 +163,35 @@ def _frame_at_the_door(camera: Camera, value) -> tuple[np.ndarray, Window]:
         raise ValueError(f"sensor {name}: expected an image array or (image, Window), got {type(value).__name__}")
     img = np.asarray(img)
     if img.ndim != 2:
-        raise ValueError(f"sensor {name}: expected a 2-D grey image, got shape {img.shape} (convert colour "
-                         f"frames with gridvision.io.read_frame)")
+        raise ValueError(
+            f"sensor {name}: expected a 2-D grey image, got shape {img.shape} (convert colour "
+            f"frames with gridvision.io.read_frame)"
+        )
     win.check_fits(camera.width_px, camera.height_px, f"sensor {name}: window")
     if img.shape != win.shape:
-        raise ValueError(f"sensor {name}: image of {img.shape[1]} x {img.shape[0]} px (columns x rows) for a "
-                         f"window of {win.shape[1]} x {win.shape[0]} px ({win}); a whole frame of this sensor is "
-                         f"{camera.width_px} x {camera.height_px} px")
+        raise ValueError(
+            f"sensor {name}: image of {img.shape[1]} x {img.shape[0]} px (columns x rows) for a "
+            f"window of {win.shape[1]} x {win.shape[0]} px ({win}); a whole frame of this sensor is "
+            f"{camera.width_px} x {camera.height_px} px"
+        )
     return img, win
 
 
-def choose_window(rig: Rig, camera: Camera, R: np.ndarray | None, policy: str,
-                  available: Window) -> Window:
+def choose_window(rig: Rig, camera: Camera, R: np.ndarray | None, policy: str, available: Window) -> Window:
     """Rows n..m, columns j..k to read: centred on the grid element that holds the optical
     centre under the predicted pose (quarter policy), or the whole available area."""
     if policy == "full" or R is None:
         return available
     g = rig.grid
     # the element's centre (rotor grid angles of q, floored to the element), projected
-    cu, cv = element_centre_px(camera.q_stator, as_matrix(R), math.radians(g.d_alpha_deg),
-                               math.radians(g.d_beta_deg), float(rig.radius_mm), extract.kernel_camera(camera))
+    cu, cv = element_centre_px(
+        camera.q_stator,
+        as_matrix(R),
+        math.radians(g.d_alpha_deg),
+        math.radians(g.d_beta_deg),
+        float(rig.radius_mm),
+        extract.kernel_camera(camera),
+    )
     cu = min(max(cu, 0.0), camera.width_px - 1.0)
     cv = min(max(cv, 0.0), camera.height_px - 1.0)
     h, w = camera.height_px // 2, camera.width_px // 2
@@ -189,26 +209,46 @@ def observations(lines: dict, rig: Rig) -> solvers.LineObservations:
         return solvers.LineObservations(np.zeros((0, 3)), zi, zi, z, zi, zi, z)
     if len(lps) == 1:
         lp = lps[0]
-        return solvers.LineObservations(lp.d_stator, lp.family, lp.index, lp.mm_per_px,
-                                        np.zeros(len(lp), np.int64), lp.edge, lp.frac)
-    if len(lps) == 2:           # the patent's two sensors: one compiled copy
+        return solvers.LineObservations(
+            lp.d_stator, lp.family, lp.index, lp.mm_per_px, np.zeros(len(lp), np.int64), lp.edge, lp.frac
+        )
+    if len(lps) == 2:  # the patent's two sensors: one compiled copy
         f, i = np.ascontiguousarray, np.int64
-        return solvers.LineObservations(*stack_lines2(*(
-            a for lp in lps for a in (f(lp.d_stator, float), f(lp.family, i), f(lp.index, i),
-                                      f(lp.mm_per_px, float), f(lp.edge, i), f(lp.frac, float)))))
+        return solvers.LineObservations(
+            *stack_lines2(
+                *(
+                    a
+                    for lp in lps
+                    for a in (
+                        f(lp.d_stator, float),
+                        f(lp.family, i),
+                        f(lp.index, i),
+                        f(lp.mm_per_px, float),
+                        f(lp.edge, i),
+                        f(lp.frac, float),
+                    )
+                )
+            )
+        )
     return solvers.LineObservations(
-        np.concatenate([lp.d_stator for lp in lps]), np.concatenate([lp.family for lp in lps]),
-        np.concatenate([lp.index for lp in lps]), np.concatenate([lp.mm_per_px for lp in lps]),
+        np.concatenate([lp.d_stator for lp in lps]),
+        np.concatenate([lp.family for lp in lps]),
+        np.concatenate([lp.index for lp in lps]),
+        np.concatenate([lp.mm_per_px for lp in lps]),
         np.concatenate([np.full(len(lp), s) for s, lp in enumerate(lps)]),
-        np.concatenate([lp.edge for lp in lps]), np.concatenate([lp.frac for lp in lps]))
+        np.concatenate([lp.edge for lp in lps]),
+        np.concatenate([lp.frac for lp in lps]),
+    )
 
 
 def element_of_centre(rig: Rig, camera: Camera, R: np.ndarray) -> tuple[int, int]:
     """Grid element (k, j) holding the optical centre: alpha in [k, k+1) d_alpha, beta in
     [j, j+1) d_beta (patent FIG. 2C-2D)."""
     a, b = grid_angles(camera.q_stator, as_matrix(R))
-    return (int(math.floor(a / math.radians(rig.grid.d_alpha_deg))),
-            int(math.floor(b / math.radians(rig.grid.d_beta_deg))))
+    return (
+        int(math.floor(a / math.radians(rig.grid.d_alpha_deg))),
+        int(math.floor(b / math.radians(rig.grid.d_beta_deg))),
+    )
 
 
 def extrapolate_pose(hist: list, t_s: float) -> np.ndarray:
@@ -224,7 +264,7 @@ def extrapolate_pose(hist: list, t_s: float) -> np.ndarray:
     R, ok = extrapolate(as_matrix(R0), as_matrix(R1), float(t0), float(t1), float(t_s))
     if ok:
         return R
-    w = log_so3(R1 @ R0.T) / (t1 - t0)       # a relative rotation near pi: scipy's log
+    w = log_so3(R1 @ R0.T) / (t1 - t0)  # a relative rotation near pi: scipy's log
     return exp_so3(w * (t_s - t1)) @ R1
 
 
@@ -236,21 +276,22 @@ class _Candidate:
     fit: solvers.FitResult | None = None
     obs: solvers.LineObservations | None = None
     lines: dict | None = None
-    residuals: np.ndarray | None = None   # (n,) px of every point under the estimate
-    inlier: np.ndarray | None = None      # (n,) bool
-    pl_rad: float = float("inf")          # the solver's protection level
-    spin_check: float = float("nan")      # patent, two sensors: |spin from Q1 - spin from Q2| (rad)
+    residuals: np.ndarray | None = None  # (n,) px of every point under the estimate
+    inlier: np.ndarray | None = None  # (n,) bool
+    pl_rad: float = float("inf")  # the solver's protection level
+    spin_check: float = float("nan")  # patent, two sensors: |spin from Q1 - spin from Q2| (rad)
 
     @property
     def solved(self) -> bool:
         """Whether a solver produced an estimate to judge."""
         return self.residuals is not None
-    source: str = "track"           # track | init | acquired
+
+    source: str = "track"  # track | init | acquired
     ambiguity_deg: float = 0.0
     ambiguity_why: str = ""
-    codes_acc: object = None        # CodeEvidence accumulated including this frame
-    frames: dict | None = None      # the frame set it was solved from
-    snapped: bool = False           # an acquisition settled by continuity
+    codes_acc: object = None  # CodeEvidence accumulated including this frame
+    frames: dict | None = None  # the frame set it was solved from
+    snapped: bool = False  # an acquisition settled by continuity
 
 
 _RANK = {"ok": 0, "ambiguous": 1, "lost": 2, "bad-image": 3}
@@ -278,24 +319,29 @@ class Tracker:
         low frame rate leaves a plain grid's identity unsettled (a one-cell jump is possible).
     """
 
-    def __init__(self, rig: Rig, config: RecoverConfig | None = None, init_R: np.ndarray | None = None,
-                 init_w_rad_s: np.ndarray | None = None):
+    def __init__(
+        self,
+        rig: Rig,
+        config: RecoverConfig | None = None,
+        init_R: np.ndarray | None = None,
+        init_w_rad_s: np.ndarray | None = None,
+    ):
         self.rig = rig
         self.config = config or RecoverConfig()
         self.th = self.config.thresholds
         self.cameras = {c.name: c for c in rig.cameras}
         # a matrix or a scipy Rotation, validated (shape, orthonormal, det +1)
         self._init = None if init_R is None else as_matrix(as_rotation_matrix(init_R, "init_R"))
-        self._follow: list = []      # (t, R) of the last estimates tracking follows
-        self._ok: list = []          # (t, R, protection rad) of the last ok frames
-        self._identity = ""          # what settled the identity of the followed poses
-        self._ambiguity = 0.0        # deg, while the identity is not settled
+        self._follow: list = []  # (t, R) of the last estimates tracking follows
+        self._ok: list = []  # (t, R, protection rad) of the last ok frames
+        self._identity = ""  # what settled the identity of the followed poses
+        self._ambiguity = 0.0  # deg, while the identity is not settled
         self._why = ""
-        self._codes = None           # accumulated CodeEvidence of the followed identity
+        self._codes = None  # accumulated CodeEvidence of the followed identity
         self._elements: dict = {}
         self._init_w = None if init_w_rad_s is None or init_R is None else np.asarray(init_w_rad_s, float)
-        self._start_w = None         # velocity of the single followed pose when it is the start
-        self._motion_faults = 0      # frames running rejected for a motion beyond the ratings
+        self._start_w = None  # velocity of the single followed pose when it is the start
+        self._motion_faults = 0  # frames running rejected for a motion beyond the ratings
         # per-rig constants of the stages (computed once: the per-frame loop runs at kHz)
         self._line_px = {n: line_width_px(rig, c) for n, c in self.cameras.items()}
         self._cell_px = {n: cell_px(rig, c) for n, c in self.cameras.items()}
@@ -303,10 +349,10 @@ class Tracker:
         self._n_beta = rig.grid.n_beta_lines
         self._speed_rad_s = math.radians(rig.rated_speed_deg_s)
         self._accel_rad_s2 = math.radians(rig.rated_accel_deg_s2)
-        self._search_memo: tuple = (None, None)    # (frame interval, search radius per sensor)
-        self._ref_memo: tuple | None = None        # the last _reference and what it was of
-        self._rig_model = rig_model(rig)           # the rig file's uncertainty (None: exact rig)
-        self._amb_run = 0                          # ambiguous frames running (alpha cells it may slip)
+        self._search_memo: tuple = (None, None)  # (frame interval, search radius per sensor)
+        self._ref_memo: tuple | None = None  # the last _reference and what it was of
+        self._rig_model = rig_model(rig)  # the rig file's uncertainty (None: exact rig)
+        self._amb_run = 0  # ambiguous frames running (alpha cells it may slip)
 
     # ------------------------------------------------------------------ predict
     def predict(self, t_s: float) -> np.ndarray | None:
@@ -347,17 +393,23 @@ class Tracker:
         """
         unknown = [n for n in frames if n not in self.cameras]
         if unknown:
-            raise ValueError(f"frames for sensor {unknown[0]!r}, which rig {self.rig.name!r} does not have "
-                             f"(sensors: {', '.join(self.cameras)})")
+            raise ValueError(
+                f"frames for sensor {unknown[0]!r}, which rig {self.rig.name!r} does not have "
+                f"(sensors: {', '.join(self.cameras)})"
+            )
         frames = {n: _frame_at_the_door(self.cameras[n], v) for n, v in frames.items()}
         prior = self._predict(t_s)
         cand = None
         if prior is not None:
             dt = self._dt(t_s)
             if self._search_memo[0] != dt:
-                self._search_memo = (dt, {n: search_radius_px(self.rig, c, dt, self.th.search_margin_px,
-                                                              self.th.search_cap_cells)[0]
-                                          for n, c in self.cameras.items()})
+                self._search_memo = (
+                    dt,
+                    {
+                        n: search_radius_px(self.rig, c, dt, self.th.search_margin_px, self.th.search_cap_cells)[0]
+                        for n, c in self.cameras.items()
+                    },
+                )
             search = self._search_memo[1]
             cand = self._solve(frames, prior, search, tracking=True)
             cand.source = "init" if self._init is not None else "track"
@@ -367,8 +419,11 @@ class Tracker:
                 return self._commit(cand, est, t_s)
         acq = self._acquire(frames, t_s)
         est_acq = self._judge(acq, t_s) if acq.solved else acq.est
-        if cand is None or _RANK[est_acq.status] < _RANK[est.status] or (
-                _RANK[est_acq.status] == _RANK[est.status] and not cand.solved):
+        if (
+            cand is None
+            or _RANK[est_acq.status] < _RANK[est.status]
+            or (_RANK[est_acq.status] == _RANK[est.status] and not cand.solved)
+        ):
             return self._commit(acq, est_acq, t_s)
         return self._commit(cand, est, t_s)
 
@@ -382,16 +437,40 @@ class Tracker:
             img, avail = frames[name]
             w = windows[name] if windows else choose_window(self.rig, cam, R, self.config.window, avail)
             # the window is read in place from the frame as read (raw DN)
-            lines[name] = (cam, extract.measure_lines(img, w, cam, R, self.rig.grid, self.rig.radius_mm,
-                                                      search[name], self._line_px[name],
-                                                      self.th.min_contrast, self.th.faint_fraction,
-                                                      image_window=avail, bit_depth=cam.spec.bit_depth))
-            if self.config.line_fit == "profile":      # issue 20 prototype: fit the pixel-integrated profile
+            lines[name] = (
+                cam,
+                extract.measure_lines(
+                    img,
+                    w,
+                    cam,
+                    R,
+                    self.rig.grid,
+                    self.rig.radius_mm,
+                    search[name],
+                    self._line_px[name],
+                    self.th.min_contrast,
+                    self.th.faint_fraction,
+                    image_window=avail,
+                    bit_depth=cam.spec.bit_depth,
+                ),
+            )
+            if self.config.line_fit == "profile":  # issue 20 prototype: fit the pixel-integrated profile
                 from .linefit import refine_lines
 
-                lines[name] = (cam, refine_lines(img, w, lines[name][1], cam, self.rig.radius_mm, self._line_px[name],
-                                                 self.rig.blur.defocus_sigma_px, image_window=avail,
-                                                 bit_depth=cam.spec.bit_depth))
+                lines[name] = (
+                    cam,
+                    refine_lines(
+                        img,
+                        w,
+                        lines[name][1],
+                        cam,
+                        self.rig.radius_mm,
+                        self._line_px[name],
+                        self.rig.blur.defocus_sigma_px,
+                        image_window=avail,
+                        bit_depth=cam.spec.bit_depth,
+                    ),
+                )
             used[name] = w
         return lines, used
 
@@ -403,27 +482,37 @@ class Tracker:
         search = {n: self.th.acquire_search_cells * cell_px(self.rig, c) for n, c in self.cameras.items()}
         # refine the best hypothesis and its close rivals (other alpha indices); the fit
         # residual decides, and a near tie stays ambiguous
-        tries = [self._solve(frames, R, search, tracking=False)
-                 for R in (acq.R_stator_from_rotor, *acq.alternatives)]
+        tries = [self._solve(frames, R, search, tracking=False) for R in (acq.R_stator_from_rotor, *acq.alternatives)]
         tries.sort(key=lambda c: (c.est.status != "ok", c.est.residual_px))
         best = tries[0]
         best.source, best.frames = "acquired", frames
         best.ambiguity_deg, best.ambiguity_why = acq.spin_ambiguity_deg, acq.reason
         others = [c for c in tries[1:] if c.est.status == "ok"]
-        if best.est.status == "ok" and others and others[0].est.residual_px < (
-                self.th.acquire_rival_factor * best.est.residual_px + self.th.acquire_rival_px):
+        if (
+            best.est.status == "ok"
+            and others
+            and others[0].est.residual_px
+            < (self.th.acquire_rival_factor * best.est.residual_px + self.th.acquire_rival_px)
+        ):
             best.ambiguity_deg = max(best.ambiguity_deg, self.rig.grid.d_beta_deg)
-            best.ambiguity_why = (f"another alpha index fits nearly as well (residual "
-                                  f"{others[0].est.residual_px:.3f} vs {best.est.residual_px:.3f} px)")
+            best.ambiguity_why = (
+                f"another alpha index fits nearly as well (residual "
+                f"{others[0].est.residual_px:.3f} vs {best.est.residual_px:.3f} px)"
+            )
         elif best.ambiguity_why.startswith("another alpha index"):
             # the refined fits told the alpha indices apart: the spin is as the codes left it
             sym = identify.spin_symmetry_deg(self.rig.grid)
             settled = acq.codes is not None and acq.codes.verdict(self.th) == "confirm"
-            best.ambiguity_deg = (sym if sym < 360.0 else 0.0) if settled else max(sym if sym < 360 else 0.0,
-                                                                                     self.rig.grid.d_beta_deg)
-            best.ambiguity_why = ("" if best.ambiguity_deg == 0 else
-                                  f"plain grid acquired without a start: spin known modulo {sym:g} deg"
-                                  if acq.codes is None else "line codes read but not conclusive")
+            best.ambiguity_deg = (
+                (sym if sym < 360.0 else 0.0) if settled else max(sym if sym < 360 else 0.0, self.rig.grid.d_beta_deg)
+            )
+            best.ambiguity_why = (
+                ""
+                if best.ambiguity_deg == 0
+                else f"plain grid acquired without a start: spin known modulo {sym:g} deg"
+                if acq.codes is None
+                else "line codes read but not conclusive"
+            )
         return best
 
     # ------------------------------------------------------------------ solve
@@ -442,10 +531,16 @@ class Tracker:
         limit = self._identity_limit(lines)
         if moved_px <= limit:
             return None
-        return _Candidate(PoseEstimate(
-            "lost", f"lines moved {moved_px:.1f} px from their predicted places, more than "
-            f"{self.th.identity_limit_cells:g} of a grid cell ({limit:.1f} px): their identity is not certain",
-            windows=used, solver=self.config.solver, residual_px=residual))
+        return _Candidate(
+            PoseEstimate(
+                "lost",
+                f"lines moved {moved_px:.1f} px from their predicted places, more than "
+                f"{self.th.identity_limit_cells:g} of a grid cell ({limit:.1f} px): their identity is not certain",
+                windows=used,
+                solver=self.config.solver,
+                residual_px=residual,
+            )
+        )
 
     def _solve_lsq(self, frames, prior, search, tracking: bool) -> _Candidate:
         """Least squares over all line points of all sensors (:func:`gridvision.encoder.solvers.fit_rotation`)."""
@@ -453,10 +548,17 @@ class Tracker:
         lines, used = self._measure(frames, prior, search)
         obs = observations(lines, self.rig)
         if len(obs) < cfg.min_points:
-            return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points found near their predicted "
-                                           f"places", windows=used, solver=cfg.solver))
-        fit = solvers.fit_rotation(prior, obs, self.rig.grid, self.rig.radius_mm, huber_px=self.th.huber_px,
-                                   outlier_px=self.th.outlier_px)
+            return _Candidate(
+                PoseEstimate(
+                    "lost",
+                    f"only {len(obs)} line points found near their predicted places",
+                    windows=used,
+                    solver=cfg.solver,
+                )
+            )
+        fit = solvers.fit_rotation(
+            prior, obs, self.rig.grid, self.rig.radius_mm, huber_px=self.th.huber_px, outlier_px=self.th.outlier_px
+        )
         # how far the lines moved from their predicted places (robust: 90th percentile over
         # the inliers, so a stray point does not count)
         moved_px = float(percentile_moved(fit.residuals_px, fit.initial_residuals_px, fit.inlier, 90.0))
@@ -466,30 +568,60 @@ class Tracker:
                 return far
         if moved_px > self.th.second_pass_px or not tracking:
             # a second, narrow pass centred on the refined pose when the prediction was far off
-            lines, used = self._measure(frames, fit.R_stator_from_rotor,
-                                        {n: self.th.narrow_search_px for n in search}, used)
+            lines, used = self._measure(
+                frames, fit.R_stator_from_rotor, {n: self.th.narrow_search_px for n in search}, used
+            )
             obs = observations(lines, self.rig)
             if len(obs) < cfg.min_points:
-                return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points on the second pass",
-                                               windows=used, solver=cfg.solver))
-            fit = solvers.fit_rotation(fit.R_stator_from_rotor, obs, self.rig.grid, self.rig.radius_mm,
-                                       huber_px=self.th.huber_px, outlier_px=self.th.outlier_px)
+                return _Candidate(
+                    PoseEstimate(
+                        "lost", f"only {len(obs)} line points on the second pass", windows=used, solver=cfg.solver
+                    )
+                )
+            fit = solvers.fit_rotation(
+                fit.R_stator_from_rotor,
+                obs,
+                self.rig.grid,
+                self.rig.radius_mm,
+                huber_px=self.th.huber_px,
+                outlier_px=self.th.outlier_px,
+            )
         R = fit.R_stator_from_rotor
         n_in = int(np.count_nonzero(fit.inlier))
         cov = fit.cov_stator_rad2
         std = tuple(math.degrees(math.sqrt(max(float(cov[i, i]), 0.0))) for i in range(3))
-        points, nodes = sensor_counts(obs.family, obs.index, obs.edge, obs.frac, obs.sensor, fit.inlier, len(lines),
-                                      self._n_beta, 3)
-        base = dict(windows=used, elements={n: self._element(n, R) for n in lines},
-                    solver=cfg.solver, std_deg=std, points=dict(zip(lines, points.tolist())),
-                    nodes=dict(zip(lines, nodes.tolist())))
-        pl = judge.protection_rad(fit.H_rotor, fit.residuals_px, self.th, fit.inlier) \
-            if fit.H_rotor is not None else float("inf")
+        points, nodes = sensor_counts(
+            obs.family, obs.index, obs.edge, obs.frac, obs.sensor, fit.inlier, len(lines), self._n_beta, 3
+        )
+        base = dict(
+            windows=used,
+            elements={n: self._element(n, R) for n in lines},
+            solver=cfg.solver,
+            std_deg=std,
+            points=dict(zip(lines, points.tolist())),
+            nodes=dict(zip(lines, nodes.tolist())),
+        )
+        pl = (
+            judge.protection_rad(fit.H_rotor, fit.residuals_px, self.th, fit.inlier)
+            if fit.H_rotor is not None
+            else float("inf")
+        )
         if n_in < cfg.min_points:
-            return _Candidate(PoseEstimate("lost", f"only {n_in} inlier line points", residual_px=fit.residual_px,
-                                           **base), fit, obs, lines)
-        return _Candidate(PoseEstimate("ok", "", R, fit.residual_px, **base), fit, obs, lines,
-                          residuals=fit.residuals_px, inlier=fit.inlier, pl_rad=pl)
+            return _Candidate(
+                PoseEstimate("lost", f"only {n_in} inlier line points", residual_px=fit.residual_px, **base),
+                fit,
+                obs,
+                lines,
+            )
+        return _Candidate(
+            PoseEstimate("ok", "", R, fit.residual_px, **base),
+            fit,
+            obs,
+            lines,
+            residuals=fit.residuals_px,
+            inlier=fit.inlier,
+            pl_rad=pl,
+        )
 
     def _solve_patent(self, frames, prior, search, tracking: bool) -> _Candidate:
         """The patent's method (:mod:`gridvision.encoder.patent`): nodes searched within r_m of their
@@ -510,8 +642,14 @@ class Tracker:
             lines, used, nodes, sol = measure(prior, search, {n: a for n, (_, a) in frames.items()})
         obs = observations(lines, rig)
         if len(obs) < cfg.min_points:
-            return _Candidate(PoseEstimate("lost", f"only {len(obs)} line points found near their predicted "
-                                           f"places", windows=used, solver=cfg.solver))
+            return _Candidate(
+                PoseEstimate(
+                    "lost",
+                    f"only {len(obs)} line points found near their predicted places",
+                    windows=used,
+                    solver=cfg.solver,
+                )
+            )
         off = np.abs(np.concatenate([lp.offset_px for _, lp in lines.values()]))
         moved_px = float(np.percentile(off, 90)) if len(off) else float("inf")
         if tracking:
@@ -520,13 +658,17 @@ class Tracker:
                 return far
         if sol.R_stator_from_rotor is not None and (moved_px > self.th.second_pass_px or not tracking):
             # the second, narrow pass around the closed forms' own estimate
-            lines, used, nodes, sol = measure(sol.R_stator_from_rotor, {n: self.th.narrow_search_px for n in search},
-                                              used)
+            lines, used, nodes, sol = measure(
+                sol.R_stator_from_rotor, {n: self.th.narrow_search_px for n in search}, used
+            )
             obs = observations(lines, rig)
         base = dict(windows=used, solver=cfg.solver, nodes={n: len(v) for n, v in nodes.items()})
         if sol.R_stator_from_rotor is None or len(obs) < cfg.min_points:
-            return _Candidate(PoseEstimate("lost", f"patent solver: {sol.reason or 'too few line points'}",
-                                           **base), obs=obs, lines=lines)
+            return _Candidate(
+                PoseEstimate("lost", f"patent solver: {sol.reason or 'too few line points'}", **base),
+                obs=obs,
+                lines=lines,
+            )
         R = sol.R_stator_from_rotor
         # judged by every line point it must explain (evaluated, not fitted)
         r = solvers.residuals_px(R, obs, rig.grid, rig.radius_mm)
@@ -534,10 +676,20 @@ class Tracker:
         rms = float(np.sqrt(np.mean(r[inl] ** 2))) if inl.any() else float("inf")
         # the element of each optical centre as the patent infers it (FIG. 2D: alpha_Q, beta_Q
         # against the element's node values)
-        base.update(elements={n: sol.elements.get(n, element_of_centre(rig, self.cameras[n], R)) for n in lines},
-                    points={n: int((inl & (obs.sensor == s)).sum()) for s, n in enumerate(lines)})
-        return _Candidate(PoseEstimate("ok", "", R, rms, **base), None, obs, lines, residuals=r, inlier=inl,
-                          pl_rad=sol.protection_rad, spin_check=sol.spin_disagreement_rad)
+        base.update(
+            elements={n: sol.elements.get(n, element_of_centre(rig, self.cameras[n], R)) for n in lines},
+            points={n: int((inl & (obs.sensor == s)).sum()) for s, n in enumerate(lines)},
+        )
+        return _Candidate(
+            PoseEstimate("ok", "", R, rms, **base),
+            None,
+            obs,
+            lines,
+            residuals=r,
+            inlier=inl,
+            pl_rad=sol.protection_rad,
+            spin_check=sol.spin_disagreement_rad,
+        )
 
     # ------------------------------------------------------------------ judge
     def _judge(self, cand: _Candidate, t_s: float) -> PoseEstimate:
@@ -550,14 +702,18 @@ class Tracker:
         th, rig = self.th, self.rig
         grid = rig.grid
         # residuals against the scatter along each edge
-        scatter, residual, _ = judge.edge_scatter_px(cand.residuals, obs.sensor, obs.family, obs.index, obs.edge,
-                                                     obs.frac, cand.inlier)
+        scatter, residual, _ = judge.edge_scatter_px(
+            cand.residuals, obs.sensor, obs.family, obs.index, obs.edge, obs.frac, cand.inlier
+        )
         if not math.isfinite(residual):
-            residual = est.residual_px     # no edge with enough sites: judged by the floor alone
+            residual = est.residual_px  # no edge with enough sites: judged by the floor alone
         pl = cand.pl_rad
         # the rig file's own uncertainty propagated through this pose (gridvision.encoder.protection)
-        rig_pl = 0.0 if self._rig_model is None else self._rig_model.term_rad(
-            est.R_stator_from_rotor, cand.lines, cand.inlier, th.protection_k)
+        rig_pl = (
+            0.0
+            if self._rig_model is None
+            else self._rig_model.term_rad(est.R_stator_from_rotor, cand.lines, cand.inlier, th.protection_k)
+        )
         pl = pl + rig_pl
         # two independent paths: each sensor's own fit against the joint one (least squares),
         # the spin from Q1 against the spin from Q2 (the patent's closed forms)
@@ -567,16 +723,30 @@ class Tracker:
             sensors.append(("Q2's spin (patent eq. 8 on Q2)", cand.spin_check, 2.0 * pl))
         if fit is not None and len(names) > 1:
             n_pts, dis, own_pl = judge.sensor_evidence_rad(
-                fit.R_stator_from_rotor, obs.d_stator, obs.family, obs.index, obs.mm_per_px, obs.sensor, fit.inlier,
-                len(names), self._da, self._db, rig.radius_mm, th)
+                fit.R_stator_from_rotor,
+                obs.d_stator,
+                obs.family,
+                obs.index,
+                obs.mm_per_px,
+                obs.sensor,
+                fit.inlier,
+                len(names),
+                self._da,
+                self._db,
+                rig.radius_mm,
+                th,
+            )
             for s, name in enumerate(names):
                 if n_pts[s] < th.min_sensor_points:
                     continue
                 sensors.append((name, float(dis[s]), float(own_pl[s]) + pl))
         R = est.R_stator_from_rotor
         # does this step alone keep a settled identity (continuity from the followed poses)?
-        continuous = bool(cand.source in ("track", "init") and self._follow and self._continuity_settles(
-            self._follow, R, t_s, self._cell_deg()))
+        continuous = bool(
+            cand.source in ("track", "init")
+            and self._follow
+            and self._continuity_settles(self._follow, R, t_s, self._cell_deg())
+        )
         # the line codes: this frame's, accumulated over a continuous tracked run, and -- when
         # neither settles an identity that continuity does not -- read over the whole frames
         codes = "n/a"
@@ -589,8 +759,12 @@ class Tracker:
                     acc = ev.verdict(th)
                     if acc == "contradict" or (codes == "inconclusive" and acc == "confirm"):
                         codes = acc
-            if codes == "inconclusive" and cand.source == "track" and not (self._identity and continuous) \
-                    and cand.frames is not None:
+            if (
+                codes == "inconclusive"
+                and cand.source == "track"
+                and not (self._identity and continuous)
+                and cand.frames is not None
+            ):
                 codes = identify.read_codes(rig, self.cameras, cand.frames, R).verdict(th)
         cand.codes_acc = ev
         # motion since the last ok frame
@@ -598,14 +772,30 @@ class Tracker:
         if self._ok and cand.source != "init":
             motion, allowed = self._motion(R, t_s, pl)
         known, why, ident = self._identity_of(cand, codes, t_s, continuous)
-        status, reason = judge.verdict(residual_px=residual, scatter_px=scatter, sensors=sensors,
-                                       codes=codes, motion_rad=motion, motion_allowed_rad=allowed,
-                                       identity_known=known, identity_why=why, th=th, protection_rad_=pl,
-                                       rig_rad_=rig_pl)
-        evidence = Evidence(residual, scatter,
-                            tuple((n, math.degrees(d), math.degrees(a)) for n, d, a in sensors),
-                            codes, math.degrees(motion), math.degrees(allowed), ident if known else "",
-                            continuous, math.degrees(rig_pl))
+        status, reason = judge.verdict(
+            residual_px=residual,
+            scatter_px=scatter,
+            sensors=sensors,
+            codes=codes,
+            motion_rad=motion,
+            motion_allowed_rad=allowed,
+            identity_known=known,
+            identity_why=why,
+            th=th,
+            protection_rad_=pl,
+            rig_rad_=rig_pl,
+        )
+        evidence = Evidence(
+            residual,
+            scatter,
+            tuple((n, math.degrees(d), math.degrees(a)) for n, d, a in sensors),
+            codes,
+            math.degrees(motion),
+            math.degrees(allowed),
+            ident if known else "",
+            continuous,
+            math.degrees(rig_pl),
+        )
         amb, sym_set = 0.0, ""
         if status == "ambiguous":
             amb = cand.ambiguity_deg or self._ambiguity or grid.d_beta_deg
@@ -616,11 +806,23 @@ class Tracker:
             else:
                 sym_set = symmetry_label(reason, amb, grid, self._amb_run + 1 if cand.source == "track" else 1)
         usable = status in ("ok", "ambiguous")
-        return PoseEstimate(status=status, reason=reason, R_stator_from_rotor=R if usable else None,
-                            residual_px=est.residual_px, std_deg=est.std_deg, points=est.points, nodes=est.nodes,
-                            windows=est.windows, elements=est.elements, spin_ambiguity_deg=amb, solver=est.solver,
-                            protection_deg=math.degrees(pl) if usable else float("nan"),
-                            identity=ident if known else "", evidence=evidence, symmetry=sym_set)
+        return PoseEstimate(
+            status=status,
+            reason=reason,
+            R_stator_from_rotor=R if usable else None,
+            residual_px=est.residual_px,
+            std_deg=est.std_deg,
+            points=est.points,
+            nodes=est.nodes,
+            windows=est.windows,
+            elements=est.elements,
+            spin_ambiguity_deg=amb,
+            solver=est.solver,
+            protection_deg=math.degrees(pl) if usable else float("nan"),
+            identity=ident if known else "",
+            evidence=evidence,
+            symmetry=sym_set,
+        )
 
     def _reference(self, hist: list, t_s: float):
         """The pose ``hist`` predicts at t_s, with what the motion bound needs: (R_pred, dt,
@@ -632,8 +834,15 @@ class Tracker:
         prev = hist[-2] if len(hist) >= 2 else None
         R0, t0 = (None, None) if prev is None else (prev[1], prev[0])
         m = self._ref_memo
-        if (m is not None and m[0] is last[1] and m[2] is R0 and m[4] is self._start_w and m[1] == last[0]
-                and m[3] == t0 and m[5] == t_s):
+        if (
+            m is not None
+            and m[0] is last[1]
+            and m[2] is R0
+            and m[4] is self._start_w
+            and m[1] == last[0]
+            and m[3] == t0
+            and m[5] == t_s
+        ):
             return m[6]
         out = self._reference_of(hist, t_s)
         self._ref_memo = (last[1], last[0], R0, t0, self._start_w, t_s, out)
@@ -659,7 +868,7 @@ class Tracker:
         pl1 = self._ok[-1][2]
         margin = pl + pl1
         if have_v and dt12 > 0:
-            margin += (pl1 + self._ok[-2][2]) * dt / dt12     # the velocity estimate's own error
+            margin += (pl1 + self._ok[-2][2]) * dt / dt12  # the velocity estimate's own error
         return float(angle_between(R, R_pred)), self._bound(dt, dt12, have_v) + margin
 
     def _continuity_settles(self, hist: list, R, t_s, period_deg: float) -> bool:
@@ -689,9 +898,15 @@ class Tracker:
             if continuous:
                 return True, "", self._identity
             dt = max(t_s - self._follow[-1][0], 0.0)
-            return False, (f"the rated speed and acceleration allow a one-cell jump in {dt * 1e3:.1f} ms: "
-                           f"continuity cannot settle the grid's identity"
-                           + ("" if self.rig.grid.coding.kind != "none" else " (a plain grid has no codes)")), ""
+            return (
+                False,
+                (
+                    f"the rated speed and acceleration allow a one-cell jump in {dt * 1e3:.1f} ms: "
+                    f"continuity cannot settle the grid's identity"
+                    + ("" if self.rig.grid.coding.kind != "none" else " (a plain grid has no codes)")
+                ),
+                "",
+            )
         # acquired
         if cand.ambiguity_deg == 0.0:
             return True, "", "codes"
@@ -703,13 +918,14 @@ class Tracker:
     def _commit(self, cand: _Candidate, est: PoseEstimate, t_s: float) -> PoseEstimate:
         """Update the tracker's state from the judged estimate and return it."""
         if cand.solved:
-            self._init = None          # a start is used for the first frame that could be solved
+            self._init = None  # a start is used for the first frame that could be solved
         if est.status == "ok":
             jump = self._element_jump(est) if cand.source == "track" else ""
             if jump:
                 self._reset()
-                return dataclasses.replace(est, status="lost", reason=jump, R_stator_from_rotor=None,
-                                           protection_deg=float("nan"), identity="")
+                return dataclasses.replace(
+                    est, status="lost", reason=jump, R_stator_from_rotor=None, protection_deg=float("nan"), identity=""
+                )
             # an ok acquisition passed the motion check against the history, so it continues it
             self._start_w = self._init_w if cand.source == "init" else None
             self._ok = (self._ok + [(t_s, est.R_stator_from_rotor, math.radians(est.protection_deg))])[-2:]
@@ -741,8 +957,10 @@ class Tracker:
                 # beyond the ratings, on which continuity rests: the identity is no longer settled
                 self._ok, self._identity = [], ""
                 self._ambiguity = self._cell_deg()
-                self._why = ("the motion exceeded the rig's rated speed and acceleration in two frames running: "
-                             "continuity no longer settles the grid's identity")
+                self._why = (
+                    "the motion exceeded the rig's rated speed and acceleration in two frames running: "
+                    "continuity no longer settles the grid's identity"
+                )
         return est
 
     def _snap_to_continuity(self, cand: _Candidate, t_s: float) -> None:
@@ -758,8 +976,9 @@ class Tracker:
         R0 = cand.est.R_stator_from_rotor
         db = np.deg2rad(rig.grid.d_beta_deg)
         shifts = range(0, n_b, step_lines)
-        m = min(shifts, key=lambda m: float(angle_between_rotations(
-            R0 @ matrix_from_rotvec([m * db, 0.0, 0.0]), R_pred)))
+        m = min(
+            shifts, key=lambda m: float(angle_between_rotations(R0 @ matrix_from_rotvec([m * db, 0.0, 0.0]), R_pred))
+        )
         if m:
             S = matrix_from_rotvec([m * db, 0.0, 0.0])
             R = R0 @ S
@@ -774,10 +993,13 @@ class Tracker:
             if cand.fit is not None:
                 cand.fit = dataclasses.replace(cand.fit, R_stator_from_rotor=cand.fit.R_stator_from_rotor @ S)
             cand.est = dataclasses.replace(
-                cand.est, R_stator_from_rotor=R,
-                elements={k: element_of_centre(rig, self.cameras[k], R) for k in cand.est.elements})
-        cand.snapped = self._continuity_settles(self._ok, cand.est.R_stator_from_rotor, t_s,
-                                                min(cand.ambiguity_deg, self._cell_deg()))
+                cand.est,
+                R_stator_from_rotor=R,
+                elements={k: element_of_centre(rig, self.cameras[k], R) for k in cand.est.elements},
+            )
+        cand.snapped = self._continuity_settles(
+            self._ok, cand.est.R_stator_from_rotor, t_s, min(cand.ambiguity_deg, self._cell_deg())
+        )
 
     def _reset(self):
         self._follow, self._ok, self._elements = [], [], {}
@@ -792,6 +1014,8 @@ class Tracker:
                 k0, j0 = self._elements[name]
                 dj = min((j - j0) % n_b, (j0 - j) % n_b)
                 if abs(k - k0) > 1 or dj > 1:
-                    return (f"{name}: optical centre jumped from element ({k0},{j0}) to ({k},{j}), "
-                            f"beyond the eight neighbours")
+                    return (
+                        f"{name}: optical centre jumped from element ({k0},{j0}) to ({k},{j}), "
+                        f"beyond the eight neighbours"
+                    )
         return ""

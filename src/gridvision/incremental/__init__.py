@@ -27,6 +27,22 @@ from .model import (
     write_counts,
 )
 
-__all__ = ["IncrementalSpec", "forward_matrix", "forward", "inverse", "shaft_angles", "paper_step",
-    "universal_joint_out", "angular_rates", "CountModel", "simulate_counts", "cycle_frames",
-    "integrate_counts", "IncrementalResult", "MODES", "COUNTS_COLUMNS", "read_counts", "write_counts"]
+__all__ = [
+    "IncrementalSpec",
+    "forward_matrix",
+    "forward",
+    "inverse",
+    "shaft_angles",
+    "paper_step",
+    "universal_joint_out",
+    "angular_rates",
+    "CountModel",
+    "simulate_counts",
+    "cycle_frames",
+    "integrate_counts",
+    "IncrementalResult",
+    "MODES",
+    "COUNTS_COLUMNS",
+    "read_counts",
+    "write_counts",
+]

@@ -18,8 +18,15 @@ from ..core import conventions as cv
 __all__ = ["complementary_filter"]
 
 
-def complementary_filter(t_inc: np.ndarray, R_inc: np.ndarray, t_abs: np.ndarray, R_abs: np.ndarray,
-                         tau_s: float = 0.02, bias_gain: float = 0.1, R0: np.ndarray | None = None) -> np.ndarray:
+def complementary_filter(
+    t_inc: np.ndarray,
+    R_inc: np.ndarray,
+    t_abs: np.ndarray,
+    R_abs: np.ndarray,
+    tau_s: float = 0.02,
+    bias_gain: float = 0.1,
+    R0: np.ndarray | None = None,
+) -> np.ndarray:
     """Fused orientations (n, 3, 3) at the incremental times ``t_inc``.
 
     ``R_inc`` (n, 3, 3): the incremental encoder's integrated orientations (only their
@@ -38,7 +45,7 @@ def complementary_filter(t_inc: np.ndarray, R_inc: np.ndarray, t_abs: np.ndarray
     R = (R_a[0] if len(R_a) else R_inc[0]) if R0 is None else np.asarray(R0, float)
     j = 0
     last_abs_t = None
-    bias = np.zeros(3)          # learned drift rate of the incremental encoder, rad/s (stator)
+    bias = np.zeros(3)  # learned drift rate of the incremental encoder, rad/s (stator)
     for i in range(n):
         if i > 0:
             dt_i = t_inc[i] - t_inc[i - 1]

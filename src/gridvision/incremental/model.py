@@ -52,9 +52,25 @@ import numpy as np
 from ..core import conventions as cv
 from ..core.config import param
 
-__all__ = ["IncrementalSpec", "forward_matrix", "forward", "inverse", "shaft_angles", "paper_step",
-           "universal_joint_out", "angular_rates", "CountModel", "simulate_counts", "cycle_frames",
-           "integrate_counts", "IncrementalResult", "MODES", "COUNTS_COLUMNS", "read_counts", "write_counts"]
+__all__ = [
+    "IncrementalSpec",
+    "forward_matrix",
+    "forward",
+    "inverse",
+    "shaft_angles",
+    "paper_step",
+    "universal_joint_out",
+    "angular_rates",
+    "CountModel",
+    "simulate_counts",
+    "cycle_frames",
+    "integrate_counts",
+    "IncrementalResult",
+    "MODES",
+    "COUNTS_COLUMNS",
+    "read_counts",
+    "write_counts",
+]
 
 #: integration modes of :func:`integrate_counts`, the default first
 MODES = ("so3", "paper")
@@ -65,23 +81,35 @@ class IncrementalSpec:
     """The dual optical-sensor prototype (defaults: the paper's Table 1)."""
 
     radius_mm: float = param(75.0, unit="mm", range=(1.0, 2000.0), doc="rotor radius R (Table 1)")
-    theta_deg: float = param(22.0, unit="deg", range=(1.0, 90.0),
-                             doc="angle between the two sensors' optical axes (Table 1)")
-    counts_per_mm: float = param(19.49, unit="counts/mm", range=(0.1, 1e4),
-                                 doc="measured resolution at 2 mm spacing (Table 1: 495 cpi)")
-    frame_rate_hz: float = param(1500.0, unit="Hz", range=(1.0, 1e6),
-                                 doc="sensor frame rate (HDNS-2000, Table 1)")
-    cycle_s: float = param(4.3538e-3, unit="s", range=(1e-6, 10.0),
-                           doc="computer cycle time: counts are summed and inverted per cycle (Table 1)")
-    missed_count_low: float = param(0.0, unit="counts", range=(-100.0, 100.0),
-                                    doc="white noise added to every readout of every computer cycle, "
-                                        "uniform in [low, high]; its mean is a bias that the "
-                                        "integration sums (the paper's Fig. 8 adds (-4, 0) to one "
-                                        "calculation only: `gridvision.incremental.paperstudy.fig8_paper`)")
+    theta_deg: float = param(
+        22.0, unit="deg", range=(1.0, 90.0), doc="angle between the two sensors' optical axes (Table 1)"
+    )
+    counts_per_mm: float = param(
+        19.49, unit="counts/mm", range=(0.1, 1e4), doc="measured resolution at 2 mm spacing (Table 1: 495 cpi)"
+    )
+    frame_rate_hz: float = param(1500.0, unit="Hz", range=(1.0, 1e6), doc="sensor frame rate (HDNS-2000, Table 1)")
+    cycle_s: float = param(
+        4.3538e-3,
+        unit="s",
+        range=(1e-6, 10.0),
+        doc="computer cycle time: counts are summed and inverted per cycle (Table 1)",
+    )
+    missed_count_low: float = param(
+        0.0,
+        unit="counts",
+        range=(-100.0, 100.0),
+        doc="white noise added to every readout of every computer cycle, "
+        "uniform in [low, high]; its mean is a bias that the "
+        "integration sums (the paper's Fig. 8 adds (-4, 0) to one "
+        "calculation only: `gridvision.incremental.paperstudy.fig8_paper`)",
+    )
     missed_count_high: float = param(0.0, unit="counts", range=(-100.0, 100.0), doc="see missed_count_low")
-    axis_offset_mm: float = param(0.0, unit="mm", range=(-50.0, 50.0),
-                                  doc="sensor 2's optical axis passes this far from the centre "
-                                      "(along Y): the axes do not meet")
+    axis_offset_mm: float = param(
+        0.0,
+        unit="mm",
+        range=(-50.0, 50.0),
+        doc="sensor 2's optical axis passes this far from the centre (along Y): the axes do not meet",
+    )
     seed: int = param(0, range=(0, None), doc="seed of the count noise")
 
 
@@ -103,9 +131,13 @@ def inverse(d, gamma, alpha, theta, radius):
     sg, cg, sa, ca = np.sin(gamma), np.cos(gamma), np.sin(alpha), np.cos(alpha)
     st, ct = np.sin(theta), np.cos(theta)
     k = 1.0 / (radius * st * cg)
-    return np.array([k * (-(st * cg + ct * sg * ca) * dy1 + sg * ca * dy2),
-                     k * (st * cg * dx1 - ct * sg * sa * dy1 + sg * sa * dy2),
-                     k * (ct * dy1 - dy2)])
+    return np.array(
+        [
+            k * (-(st * cg + ct * sg * ca) * dy1 + sg * ca * dy2),
+            k * (st * cg * dx1 - ct * sg * sa * dy1 + sg * sa * dy2),
+            k * (ct * dy1 - dy2),
+        ]
+    )
 
 
 def shaft_angles(phi_X, phi_Y):
@@ -185,8 +217,9 @@ def write_counts(path, counts: CountModel) -> None:
     """``counts.csv``: header ``t_s,x1,y1,x2,y2``, one row per sensor frame (written atomically)."""
     from ..io import files as gio
 
-    lines = [",".join(COUNTS_COLUMNS)] + [f"{t:.9g},{c[0]},{c[1]},{c[2]},{c[3]}"
-                                          for t, c in zip(counts.t_s, counts.counts)]
+    lines = [",".join(COUNTS_COLUMNS)] + [
+        f"{t:.9g},{c[0]},{c[1]},{c[2]},{c[3]}" for t, c in zip(counts.t_s, counts.counts)
+    ]
     gio.atomic_write_text(path, "\n".join(lines) + "\n")
 
 
@@ -206,8 +239,9 @@ def read_counts(path) -> CountModel:
 
     path = Path(path)
     text = read_text_file(path, "counts CSV")
-    numbered = [(k + 1, line) for k, line in enumerate(text.splitlines())
-                if line.strip() and not line.lstrip().startswith("#")]
+    numbered = [
+        (k + 1, line) for k, line in enumerate(text.splitlines()) if line.strip() and not line.lstrip().startswith("#")
+    ]
     want = ",".join(COUNTS_COLUMNS)
     if not numbered:
         raise ConfigError(f"{path}: empty (expected a header {want} and one row per sensor frame)")
@@ -220,8 +254,9 @@ def read_counts(path) -> CountModel:
     missing = [c for c in COUNTS_COLUMNS if c not in header]
     extra = [c for c in header if c not in COUNTS_COLUMNS]
     if missing or extra:
-        parts = ([f"missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}"] if missing else []) + \
-                ([f"unknown column{'s' if len(extra) > 1 else ''} {', '.join(map(repr, extra))}"] if extra else [])
+        parts = ([f"missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}"] if missing else []) + (
+            [f"unknown column{'s' if len(extra) > 1 else ''} {', '.join(map(repr, extra))}"] if extra else []
+        )
         raise ConfigError(f"{path}: row {hline}: expected 5 columns {want} (in any order); {'; '.join(parts)}")
     body = records[1:]
     if not body:
@@ -240,8 +275,9 @@ def read_counts(path) -> CountModel:
         if not math.isfinite(t[i]):
             raise ConfigError(f"{path}: row {line}, column 't_s': {raw[0]!r} is not a finite time")
         if i and t[i] <= t[i - 1]:
-            raise ConfigError(f"{path}: row {line}, column 't_s': {t[i]:.9g} after {t[i - 1]:.9g}; times must "
-                              f"increase strictly")
+            raise ConfigError(
+                f"{path}: row {line}, column 't_s': {t[i]:.9g} after {t[i - 1]:.9g}; times must increase strictly"
+            )
         for j, (name, v) in enumerate(zip(COUNTS_COLUMNS[1:], raw[1:])):
             try:
                 c[i, j] = int(v)
@@ -276,14 +312,14 @@ def simulate_counts(spec: IncrementalSpec, R_stator_from_rotor: np.ndarray, t_s:
     r2 *= R / np.linalg.norm(r2)
     ex = [np.array([1.0, 0, 0]), np.array([np.cos(th), 0.0, np.sin(th)])]
     ey = np.array([0.0, 1.0, 0.0])
-    rel = Rp[1:] @ np.swapaxes(Rp[:-1], -1, -2)            # stator-frame motion of one frame
+    rel = Rp[1:] @ np.swapaxes(Rp[:-1], -1, -2)  # stator-frame motion of one frame
     out = []
     for k, r in enumerate((r1, r2)):
-        d = rel @ r - r                                      # (n-1, 3) surface displacement, mm
+        d = rel @ r - r  # (n-1, 3) surface displacement, mm
         out += [d @ ex[k], d @ ey]
-    disp = np.stack(out, axis=1) * spec.counts_per_mm        # (n-1, 4) counts, real
+    disp = np.stack(out, axis=1) * spec.counts_per_mm  # (n-1, 4) counts, real
     acc = np.cumsum(disp, axis=0)
-    whole = np.floor(acc + 0.5)                               # carry the remainder
+    whole = np.floor(acc + 0.5)  # carry the remainder
     counts = np.diff(np.vstack([np.zeros((1, 4)), whole]), axis=0).astype(np.int64)
     return CountModel(np.asarray(t_s)[1:], counts)
 
@@ -292,11 +328,11 @@ def simulate_counts(spec: IncrementalSpec, R_stator_from_rotor: np.ndarray, t_s:
 class IncrementalResult:
     """Orientations recovered from counts, one per computer cycle (angles in rad)."""
 
-    t_s: np.ndarray               # (m,) end of each computer cycle
-    phi: np.ndarray               # (m, 3) (phi_X, phi_Y, phi_z), rad
-    alpha: np.ndarray             # (m,)
-    gamma: np.ndarray             # (m,)
-    R_paper: np.ndarray           # (m, 3, 3) orientation in the paper's frame
+    t_s: np.ndarray  # (m,) end of each computer cycle
+    phi: np.ndarray  # (m, 3) (phi_X, phi_Y, phi_z), rad
+    alpha: np.ndarray  # (m,)
+    gamma: np.ndarray  # (m,)
+    R_paper: np.ndarray  # (m, 3, 3) orientation in the paper's frame
 
     def R_stator_from_rotor(self) -> np.ndarray:
         """Patent-frame (internal) rotations."""
@@ -313,8 +349,13 @@ def cycle_frames(spec: IncrementalSpec) -> int:
     return max(1, int(round(spec.cycle_s * spec.frame_rate_hz)))
 
 
-def integrate_counts(spec: IncrementalSpec, counts: CountModel, phi0=(0.0, 0.0, 0.0),
-                     rng: np.random.Generator | None = None, mode: str = "so3") -> IncrementalResult:
+def integrate_counts(
+    spec: IncrementalSpec,
+    counts: CountModel,
+    phi0=(0.0, 0.0, 0.0),
+    rng: np.random.Generator | None = None,
+    mode: str = "so3",
+) -> IncrementalResult:
     """Recover the orientation by summing counts over each computer cycle (adding the spec's
     readout noise), inverting with eq. 11 at the current shaft (alpha, gamma), and updating.
 
@@ -355,7 +396,7 @@ def integrate_counts(spec: IncrementalSpec, counts: CountModel, phi0=(0.0, 0.0, 
     c = counts.counts[: n * per_cycle].reshape(n, per_cycle, 4).sum(axis=1).astype(float)
     if spec.missed_count_low != 0 or spec.missed_count_high != 0:
         c += rng.uniform(spec.missed_count_low, spec.missed_count_high, size=c.shape)
-    d = c / spec.counts_per_mm                               # mm: x1, y1, x2, y2
+    d = c / spec.counts_per_mm  # mm: x1, y1, x2, y2
     th = np.deg2rad(spec.theta_deg)
     phi = np.array(phi0, float)
     Rp = cv.R_PAPER_FROM_PATENT @ cv.matrix_from_paper_angles(*phi) @ cv.R_PAPER_FROM_PATENT.T
@@ -382,4 +423,4 @@ def integrate_counts(spec: IncrementalSpec, counts: CountModel, phi0=(0.0, 0.0, 
         Rs = P @ cv.matrix_from_paper_angles(out[:, 0], out[:, 1], out[:, 2]) @ P.T
     else:
         out = cv.paper_angles_from_matrix(P.T @ Rs @ P)[:, :3]
-    return IncrementalResult(t[per_cycle - 1::per_cycle][:n], out, al, ga, Rs)
+    return IncrementalResult(t[per_cycle - 1 :: per_cycle][:n], out, al, ga, Rs)

@@ -29,8 +29,8 @@ __all__ = ["MouseSensorSpec", "sensor_frames", "counts_from_images"]
 class MouseSensorSpec:
     """The emulated sensor's array and the rotor's random texture (lengths in mm on the surface)."""
 
-    pixels: int = 16            # 16 x 16 array (HDNS-2000)
-    pixel_mm: float = 0.06      # surface size of one pixel (60 um at 1:1 optics)
+    pixels: int = 16  # 16 x 16 array (HDNS-2000)
+    pixel_mm: float = 0.06  # surface size of one pixel (60 um at 1:1 optics)
     texture_scale_mm: float = 0.6
     texture_waves: int = 64
     texture_seed: int = 7
@@ -41,7 +41,7 @@ def _patches(spec: IncrementalSpec, ms: MouseSensorSpec):
     th = np.deg2rad(spec.theta_deg)
     n = ms.pixels
     o = (np.arange(n) - (n - 1) / 2.0) * ms.pixel_mm
-    uu, vv = np.meshgrid(o, o, indexing="xy")            # columns x, rows y
+    uu, vv = np.meshgrid(o, o, indexing="xy")  # columns x, rows y
     out = []
     for k, t in enumerate((0.0, th)):
         r = np.array([-R * np.sin(t), spec.axis_offset_mm if k else 0.0, R * np.cos(t)])
@@ -60,7 +60,7 @@ def sensor_frames(spec: IncrementalSpec, ms: MouseSensorSpec, R_stator_from_roto
     patches = _patches(spec, ms)
     out = np.empty((len(Rp), 2, ms.pixels, ms.pixels), np.float32)
     for k, p in enumerate(patches):
-        pr = np.einsum("nji,abj->nabi", Rp, p)               # rotor coords R^T p
+        pr = np.einsum("nji,abj->nabi", Rp, p)  # rotor coords R^T p
         out[:, k] = random_field(pr, ms.texture_scale_mm, ms.texture_seed, ms.texture_waves)
     return out
 
@@ -82,8 +82,9 @@ def image_shift(ref: np.ndarray, cur: np.ndarray, iterations: int = 6) -> np.nda
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     d = np.zeros(2)
     for _ in range(iterations):
-        warped = cv2.remap(cur, xx + np.float32(d[0]), yy + np.float32(d[1]), cv2.INTER_LINEAR,
-                           borderMode=cv2.BORDER_REFLECT)
+        warped = cv2.remap(
+            cur, xx + np.float32(d[0]), yy + np.float32(d[1]), cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+        )
         e = (warped - ref)[sl].ravel()
         step = -np.linalg.solve(A, np.array([gx @ e, gy @ e], dtype=np.float64))
         d += step
@@ -92,8 +93,14 @@ def image_shift(ref: np.ndarray, cur: np.ndarray, iterations: int = 6) -> np.nda
     return d
 
 
-def counts_from_images(spec: IncrementalSpec, ms: MouseSensorSpec, frames: np.ndarray,
-                       t_s: np.ndarray, rebase_px: float = 1.0, progress: bool = False) -> CountModel:
+def counts_from_images(
+    spec: IncrementalSpec,
+    ms: MouseSensorSpec,
+    frames: np.ndarray,
+    t_s: np.ndarray,
+    rebase_px: float = 1.0,
+    progress: bool = False,
+) -> CountModel:
     """Counts per frame from the images by image registration (:func:`image_shift`, the
     hand-written Lucas-Kanade), as the chip does by correlation.
 
@@ -104,15 +111,16 @@ def counts_from_images(spec: IncrementalSpec, ms: MouseSensorSpec, frames: np.nd
     output as integer counts with the remainder carried.  ``progress``: a tqdm bar on stderr
     (both sensors' frames).
     """
-    total = np.zeros((len(frames), 4))          # surface displacement since frame 0, mm
+    total = np.zeros((len(frames), 4))  # surface displacement since frame 0, mm
     bar = None
     if progress:
         import sys
 
         from tqdm import tqdm
 
-        bar = tqdm(total=2 * (len(frames) - 1), desc="registration (S1, S2)", unit="frame", file=sys.stderr,
-                   disable=None)
+        bar = tqdm(
+            total=2 * (len(frames) - 1), desc="registration (S1, S2)", unit="frame", file=sys.stderr, disable=None
+        )
     for k in range(2):
         ref = frames[0, k]
         base = np.zeros(2)
@@ -121,7 +129,7 @@ def counts_from_images(spec: IncrementalSpec, ms: MouseSensorSpec, frames: np.nd
                 bar.update(1)
             d = image_shift(ref, frames[i, k])
             pos = base + d
-            total[i, 2 * k:2 * k + 2] = pos * ms.pixel_mm
+            total[i, 2 * k : 2 * k + 2] = pos * ms.pixel_mm
             if np.hypot(*d) > rebase_px:
                 ref, base = frames[i, k], pos
     if bar is not None:

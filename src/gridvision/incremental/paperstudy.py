@@ -37,9 +37,22 @@ from ..core import conventions as cv
 from ..motion.trajectory import TABLE2_GROUPS, Trajectory, table2, table2_rows, wander
 from . import model as inc
 
-__all__ = ["PATHS", "FIG8_NOISE", "table2_path", "reproduce_table2", "table2_markdown", "path_summary",
-           "path_summary_markdown", "printed_max_errors", "one_calculation_differences", "fig8_paper",
-           "fig8_markdown", "missed_count_drift_study", "fig8_study", "combined_motion_study"]
+__all__ = [
+    "PATHS",
+    "FIG8_NOISE",
+    "table2_path",
+    "reproduce_table2",
+    "table2_markdown",
+    "path_summary",
+    "path_summary_markdown",
+    "printed_max_errors",
+    "one_calculation_differences",
+    "fig8_paper",
+    "fig8_markdown",
+    "missed_count_drift_study",
+    "fig8_study",
+    "combined_motion_study",
+]
 
 #: paths between Table 2's specified orientations, the default first
 PATHS = ("slerp", "angles")
@@ -60,8 +73,9 @@ def printed_max_errors() -> dict[tuple[str, int], float | None]:
     return out
 
 
-def table2_path(group: str, frame_rate_hz: float, dwell_s: float = 0.5, transition_s: float = 1.0,
-                path: str = "slerp") -> Trajectory:
+def table2_path(
+    group: str, frame_rate_hz: float, dwell_s: float = 0.5, transition_s: float = 1.0, path: str = "slerp"
+) -> Trajectory:
     """One Table 2 group from rest along ``path`` (see :data:`PATHS`), with the labels and
     times of :func:`gridvision.motion.trajectory.table2`.
 
@@ -89,8 +103,9 @@ def table2_path(group: str, frame_rate_hz: float, dwell_s: float = 0.5, transiti
     return Trajectory(tr.t_s, cv.matrix_from_paper_angles(phi[:, 0], phi[:, 1], phi[:, 2]), tr.label)
 
 
-def reproduce_table2(spec: inc.IncrementalSpec, dwell_s: float = 0.5, transition_s: float = 1.0,
-                     path: str = "slerp") -> list[dict]:
+def reproduce_table2(
+    spec: inc.IncrementalSpec, dwell_s: float = 0.5, transition_s: float = 1.0, path: str = "slerp"
+) -> list[dict]:
     """Each Table 2 group from rest, through the count model and the inverse kinematics.
 
     Per row: the recovered (phi_X, phi_Y, phi_z) (deg) at the end of the dwell at that step,
@@ -115,13 +130,21 @@ def reproduce_table2(spec: inc.IncrementalSpec, dwell_s: float = 0.5, transition
             spec_v = np.array([r["spec_phi_x_deg"], r["spec_phi_y_deg"], r["spec_phi_z_deg"]])
             meas = np.array([r["meas_phi_x_deg"], r["meas_phi_y_deg"], r["meas_phi_z_deg"]])
             rec = {m: np.rad2deg(res[m].phi[sel[-1]]) if len(sel) else np.full(3, np.nan) for m in inc.MODES}
-            out.append({"group": g, "step": r["step"], "path": path, "spec": spec_v.tolist(),
-                        "paper": meas.tolist(), "paper_max_err_printed": printed[(g, r["step"])],
-                        "paper_max_err": float(np.abs(meas - spec_v).max()),
-                        "simulated": rec["paper"].tolist(),
-                        "simulated_max_err": float(np.abs(rec["paper"] - spec_v).max()),
-                        "simulated_so3": rec["so3"].tolist(),
-                        "simulated_so3_max_err": float(np.abs(rec["so3"] - spec_v).max())})
+            out.append(
+                {
+                    "group": g,
+                    "step": r["step"],
+                    "path": path,
+                    "spec": spec_v.tolist(),
+                    "paper": meas.tolist(),
+                    "paper_max_err_printed": printed[(g, r["step"])],
+                    "paper_max_err": float(np.abs(meas - spec_v).max()),
+                    "simulated": rec["paper"].tolist(),
+                    "simulated_max_err": float(np.abs(rec["paper"] - spec_v).max()),
+                    "simulated_so3": rec["so3"].tolist(),
+                    "simulated_so3_max_err": float(np.abs(rec["so3"] - spec_v).max()),
+                }
+            )
     return out
 
 
@@ -129,13 +152,17 @@ def table2_markdown(rows: list[dict]) -> list[str]:
     """Markdown table of :func:`reproduce_table2` rows (degrees)."""
     f = lambda v: ", ".join(f"{x:.2f}" for x in v)  # noqa: E731
     p = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
-    lines = ["| group | step | specified | paper measured | paper max err, printed | paper max err, "
-             "recomputed | simulated, paper mode | max err | simulated, so3 mode | max err |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| group | step | specified | paper measured | paper max err, printed | paper max err, "
+        "recomputed | simulated, paper mode | max err | simulated, so3 mode | max err |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['group']} | {r['step']} | {f(r['spec'])} | {f(r['paper'])} | "
-                     f"{p(r['paper_max_err_printed'])} | {r['paper_max_err']:.2f} | {f(r['simulated'])} | "
-                     f"{r['simulated_max_err']:.2f} | {f(r['simulated_so3'])} | {r['simulated_so3_max_err']:.2f} |")
+        lines.append(
+            f"| {r['group']} | {r['step']} | {f(r['spec'])} | {f(r['paper'])} | "
+            f"{p(r['paper_max_err_printed'])} | {r['paper_max_err']:.2f} | {f(r['simulated'])} | "
+            f"{r['simulated_max_err']:.2f} | {f(r['simulated_so3'])} | {r['simulated_so3_max_err']:.2f} |"
+        )
     return lines
 
 
@@ -143,8 +170,12 @@ def path_summary(by_path: dict[str, list[dict]]) -> list[dict]:
     """Per group, the largest row error (deg) of the paper (printed) and of each path and mode."""
     out = []
     for g in TABLE2_GROUPS:
-        row = {"group": g, "paper_printed": max((r["paper_max_err_printed"] or 0.0)
-                                                 for r in next(iter(by_path.values())) if r["group"] == g)}
+        row = {
+            "group": g,
+            "paper_printed": max(
+                (r["paper_max_err_printed"] or 0.0) for r in next(iter(by_path.values())) if r["group"] == g
+            ),
+        }
         for path, rows in by_path.items():
             mine = [r for r in rows if r["group"] == g]
             row[f"{path}_paper"] = max(r["simulated_max_err"] for r in mine)
@@ -178,12 +209,13 @@ def combined_motion_study(spec: inc.IncrementalSpec, duration_s: float = 10.0, s
         idx = np.minimum(np.searchsorted(tr.t_s, res.t_s), len(tr) - 1)
         e = rotation_errors_deg(res.R_stator_from_rotor(), tr.R_stator_from_rotor[idx])[:, 0]
         out["max_error_deg"][m] = float(e.max())
-        out["rms_error_deg"][m] = float(np.sqrt(np.mean(e ** 2)))
+        out["rms_error_deg"][m] = float(np.sqrt(np.mean(e**2)))
     return out
 
 
-def one_calculation_differences(spec: inc.IncrementalSpec, phi: np.ndarray, clean_counts: np.ndarray,
-                                noise: np.ndarray) -> dict:
+def one_calculation_differences(
+    spec: inc.IncrementalSpec, phi: np.ndarray, clean_counts: np.ndarray, noise: np.ndarray
+) -> dict:
     """Differences (noisy - clean) of one calculation of eq. 11-13 from the same state.
 
     Parameters
@@ -209,16 +241,25 @@ def one_calculation_differences(spec: inc.IncrementalSpec, phi: np.ndarray, clea
 
     p0, a0, g0, r0 = step(clean_counts)
     p1, a1, g1, r1 = step(clean_counts + noise)
-    return {"d_phi_deg": np.rad2deg(p1 - p0).T,                                  # (n, 3)
-            "d_alpha_deg": np.rad2deg((a1 - a0 + np.pi) % (2 * np.pi) - np.pi),  # (n,)
-            "d_gamma_deg": np.rad2deg(g1 - g0),
-            "d_rP_um": (r1 - r0) * 1000.0,                                       # (n, 3)
-            "gamma_clean_deg": np.rad2deg(g0), "alpha_clean_deg": np.rad2deg(a0)}
+    return {
+        "d_phi_deg": np.rad2deg(p1 - p0).T,  # (n, 3)
+        "d_alpha_deg": np.rad2deg((a1 - a0 + np.pi) % (2 * np.pi) - np.pi),  # (n,)
+        "d_gamma_deg": np.rad2deg(g1 - g0),
+        "d_rP_um": (r1 - r0) * 1000.0,  # (n, 3)
+        "gamma_clean_deg": np.rad2deg(g0),
+        "alpha_clean_deg": np.rad2deg(a0),
+    }
 
 
-def fig8_paper(spec: inc.IncrementalSpec, readouts=tuple(range(1, 41)), draws: int = 200,
-               inclined_gamma_deg=(0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0),
-               inclined_readout: float = 2.0, seed: int | None = None, path: Path | None = None) -> dict:
+def fig8_paper(
+    spec: inc.IncrementalSpec,
+    readouts=tuple(range(1, 41)),
+    draws: int = 200,
+    inclined_gamma_deg=(0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0, 45.0),
+    inclined_readout: float = 2.0,
+    seed: int | None = None,
+    path: Path | None = None,
+) -> dict:
     """The paper's Fig. 8 experiment: the sensitivity of one calculation to missed counts.
 
     Sec. 5: "white noises (-4, 0) in counts were superimposed to each of the four sensor
@@ -246,40 +287,50 @@ def fig8_paper(spec: inc.IncrementalSpec, readouts=tuple(range(1, 41)), draws: i
     c = np.asarray(readouts, float)
     lo, hi = FIG8_NOISE
     n_c = len(c)
-    clean = np.repeat(c, draws)[:, None] * np.ones(4)                          # (n_c * draws, 4)
+    clean = np.repeat(c, draws)[:, None] * np.ones(4)  # (n_c * draws, 4)
     noise = rng.uniform(lo, hi, size=clean.shape)
     rest = np.zeros((3, len(clean)))
     d = one_calculation_differences(spec, rest, clean, noise)
-    per = {k: np.abs(v).reshape(n_c, draws, *v.shape[1:]).max(axis=1)
-           for k, v in d.items() if k.startswith("d_")}
+    per = {k: np.abs(v).reshape(n_c, draws, *v.shape[1:]).max(axis=1) for k, v in d.items() if k.startswith("d_")}
     flips = (np.abs(d["d_alpha_deg"]) > 45.0).reshape(n_c, draws).mean(axis=1)
     gamma_clean = d["gamma_clean_deg"].reshape(n_c, draws)[:, 0]
-    at_rest = {"gamma_clean_deg": gamma_clean.tolist(),
-               "max_abs_d_phi_deg": per["d_phi_deg"].tolist(),
-               "max_abs_d_rP_um": per["d_rP_um"].tolist(),
-               "max_abs_d_gamma_deg": per["d_gamma_deg"].tolist(),
-               "alpha_flip_share": flips.tolist(),
-               "overall_max_abs_d_phi_deg": per["d_phi_deg"].max(axis=0).tolist(),
-               "overall_max_abs_d_rP_um": per["d_rP_um"].max(axis=0).tolist(),
-               "largest_readout_with_alpha_flip": float(c[flips > 0].max()) if np.any(flips > 0) else None}
+    at_rest = {
+        "gamma_clean_deg": gamma_clean.tolist(),
+        "max_abs_d_phi_deg": per["d_phi_deg"].tolist(),
+        "max_abs_d_rP_um": per["d_rP_um"].tolist(),
+        "max_abs_d_gamma_deg": per["d_gamma_deg"].tolist(),
+        "alpha_flip_share": flips.tolist(),
+        "overall_max_abs_d_phi_deg": per["d_phi_deg"].max(axis=0).tolist(),
+        "overall_max_abs_d_rP_um": per["d_rP_um"].max(axis=0).tolist(),
+        "largest_readout_with_alpha_flip": float(c[flips > 0].max()) if np.any(flips > 0) else None,
+    }
     # the same one calculation from inclined shafts (alpha = 45 deg)
     gi = np.deg2rad(np.asarray(inclined_gamma_deg, float))
     z = np.stack([np.sin(gi) * np.cos(np.pi / 4), np.sin(gi) * np.sin(np.pi / 4), np.cos(gi)], axis=-1)
     tX, tY = cv.paper_tilt_from_shaft(z)
-    state = np.repeat(np.stack([tX, tY, np.zeros_like(tX)]), draws, axis=1)    # (3, n_g * draws)
+    state = np.repeat(np.stack([tX, tY, np.zeros_like(tX)]), draws, axis=1)  # (3, n_g * draws)
     clean_i = np.full((state.shape[1], 4), float(inclined_readout))
     di = one_calculation_differences(spec, state, clean_i, rng.uniform(lo, hi, size=clean_i.shape))
-    inclined = {"gamma_deg": list(map(float, inclined_gamma_deg)), "readout": float(inclined_readout),
-                "max_abs_d_phi_deg": np.abs(di["d_phi_deg"]).reshape(len(gi), draws, 3).max(axis=1).tolist(),
-                "max_abs_d_rP_um": np.abs(di["d_rP_um"]).reshape(len(gi), draws, 3).max(axis=1).tolist()}
-    out = {"readouts": c.tolist(), "draws": draws, "noise_counts": [lo, hi],
-           "count_um": 1000.0 / spec.counts_per_mm, "at_rest": at_rest, "inclined": inclined}
+    inclined = {
+        "gamma_deg": list(map(float, inclined_gamma_deg)),
+        "readout": float(inclined_readout),
+        "max_abs_d_phi_deg": np.abs(di["d_phi_deg"]).reshape(len(gi), draws, 3).max(axis=1).tolist(),
+        "max_abs_d_rP_um": np.abs(di["d_rP_um"]).reshape(len(gi), draws, 3).max(axis=1).tolist(),
+    }
+    out = {
+        "readouts": c.tolist(),
+        "draws": draws,
+        "noise_counts": [lo, hi],
+        "count_um": 1000.0 / spec.counts_per_mm,
+        "at_rest": at_rest,
+        "inclined": inclined,
+    }
     if path is not None:
         from ..motion.plots import pyplot, save
 
         fig, ax = pyplot().subplots(3, 1, figsize=(7, 8), sharex=True)
         x = np.repeat(c, draws)
-        dx = 0.25 * (c[1] - c[0]) if n_c > 1 else 0.25          # series side by side at each c
+        dx = 0.25 * (c[1] - c[0]) if n_c > 1 else 0.25  # series side by side at each c
         for k, name in enumerate(("phi_X", "phi_Y", "phi_z")):
             ax[0].plot(x + (k - 1) * dx, d["d_phi_deg"][:, k], ".", ms=2, label=name)
         ax[0].set_ylabel("(a) angle difference (deg)")
@@ -291,8 +342,11 @@ def fig8_paper(spec: inc.IncrementalSpec, readouts=tuple(range(1, 41)), draws: i
         ax[2].set_ylabel("(c) shaft position difference (um)")
         for a in ax:
             a.legend(fontsize=8, markerscale=4)
-        ax[0].set_title(f"Fig. 8 as the paper describes it: one calculation from rest, readouts all c, "
-                        f"noise U({lo:g}, {hi:g}) counts", fontsize=9)
+        ax[0].set_title(
+            f"Fig. 8 as the paper describes it: one calculation from rest, readouts all c, "
+            f"noise U({lo:g}, {hi:g}) counts",
+            fontsize=9,
+        )
         ax[-1].set_xlabel("readout value c (counts, on each of the four readouts)")
         save(fig, path)
     return out
@@ -304,20 +358,29 @@ def fig8_markdown(f8: dict) -> list[str]:
     ph = ", ".join(f"{v:.3f}" for v in r["overall_max_abs_d_phi_deg"])
     rp = ", ".join(f"{v:.0f}" for v in r["overall_max_abs_d_rP_um"])
     flip = r["largest_readout_with_alpha_flip"]
-    lines = [f"One calculation from rest, readouts all c = {f8['readouts'][0]:g}..{f8['readouts'][-1]:g} counts, "
-             f"{f8['draws']} draws of noise U({f8['noise_counts'][0]:g}, {f8['noise_counts'][1]:g}) counts each "
-             f"(one count = {f8['count_um']:.1f} um on the surface):", "",
-             f"- largest |difference| of (phi_X, phi_Y, phi_z): {ph} deg;",
-             f"- largest |difference| of (x_P, y_P, z_P): {rp} um;",
-             "- alpha moves by more than 45 deg (e.g. pi/4 to 3pi/4) in "
-             + (f"some draws up to c = {flip:g} counts (gamma = "
-                f"{r['gamma_clean_deg'][f8['readouts'].index(flip)]:.2f} deg after the clean calculation), "
-                f"in {100 * r['alpha_flip_share'][0]:.0f} % of the draws at c = {f8['readouts'][0]:g}, "
-                f"in none beyond;" if flip is not None else "no draw;"),
-             "", f"The same one calculation from an inclined shaft (alpha = 45 deg, readouts all "
-                 f"{i['readout']:g} counts; our extension):", "",
-             "| gamma (deg) | max abs d phi_X, phi_Y, phi_z (deg) | max abs d x_P, y_P, z_P (um) |",
-             "|---|---|---|"]
+    lines = [
+        f"One calculation from rest, readouts all c = {f8['readouts'][0]:g}..{f8['readouts'][-1]:g} counts, "
+        f"{f8['draws']} draws of noise U({f8['noise_counts'][0]:g}, {f8['noise_counts'][1]:g}) counts each "
+        f"(one count = {f8['count_um']:.1f} um on the surface):",
+        "",
+        f"- largest |difference| of (phi_X, phi_Y, phi_z): {ph} deg;",
+        f"- largest |difference| of (x_P, y_P, z_P): {rp} um;",
+        "- alpha moves by more than 45 deg (e.g. pi/4 to 3pi/4) in "
+        + (
+            f"some draws up to c = {flip:g} counts (gamma = "
+            f"{r['gamma_clean_deg'][f8['readouts'].index(flip)]:.2f} deg after the clean calculation), "
+            f"in {100 * r['alpha_flip_share'][0]:.0f} % of the draws at c = {f8['readouts'][0]:g}, "
+            f"in none beyond;"
+            if flip is not None
+            else "no draw;"
+        ),
+        "",
+        f"The same one calculation from an inclined shaft (alpha = 45 deg, readouts all "
+        f"{i['readout']:g} counts; our extension):",
+        "",
+        "| gamma (deg) | max abs d phi_X, phi_Y, phi_z (deg) | max abs d x_P, y_P, z_P (um) |",
+        "|---|---|---|",
+    ]
     for g, p, q in zip(i["gamma_deg"], i["max_abs_d_phi_deg"], i["max_abs_d_rP_um"]):
         lines.append(f"| {g:g} | {', '.join(f'{v:.3f}' for v in p)} | {', '.join(f'{v:.0f}' for v in q)} |")
     return lines
@@ -348,8 +411,9 @@ def missed_count_drift_study(spec: inc.IncrementalSpec, path: Path | None = None
     counts = inc.simulate_counts(spec, R, t)
     lo, hi = FIG8_NOISE
     noisy_spec = dataclasses.replace(spec, missed_count_low=lo, missed_count_high=hi)
-    clean = inc.integrate_counts(dataclasses.replace(spec, missed_count_low=0.0, missed_count_high=0.0), counts,
-                                 mode="paper")
+    clean = inc.integrate_counts(
+        dataclasses.replace(spec, missed_count_low=0.0, missed_count_high=0.0), counts, mode="paper"
+    )
     noisy = inc.integrate_counts(noisy_spec, counts, rng=np.random.default_rng(spec.seed), mode="paper")
     idx = np.minimum(np.searchsorted(t, clean.t_s), len(t) - 1)
     truth = cv.paper_angles_from_matrix(R[idx])[:, :3]
@@ -369,21 +433,31 @@ def missed_count_drift_study(spec: inc.IncrementalSpec, path: Path | None = None
             ax[k].plot(clean.t_s, e_clean[:, k], label="counts only (quantisation)")
             # no line across a wrap from +180 to -180
             wrapped = np.concatenate([[False], np.abs(np.diff(e_noisy[:, k])) > 180.0])
-            ax[k].plot(clean.t_s, np.where(wrapped, np.nan, e_noisy[:, k]),
-                       label=f"noise U({lo:g}, {hi:g}) counts on every readout of every cycle")
+            ax[k].plot(
+                clean.t_s,
+                np.where(wrapped, np.nan, e_noisy[:, k]),
+                label=f"noise U({lo:g}, {hi:g}) counts on every readout of every cycle",
+            )
             ax[k].set_ylabel(f"{name} error (deg)")
             ax[k].set_ylim(-190.0, 190.0)
             ax[k].set_yticks([-180, -90, 0, 90, 180])
         ax[0].legend(fontsize=8)
-        ax[0].set_title("Missed-count drift (not the paper's Fig. 8): noise integrated, paper mode; errors wrapped "
-                        "to [-180, 180) deg", fontsize=9)
+        ax[0].set_title(
+            "Missed-count drift (not the paper's Fig. 8): noise integrated, paper mode; errors wrapped "
+            "to [-180, 180) deg",
+            fontsize=9,
+        )
         ax[-1].set_xlabel("time (s)")
         save(fig, path)
-    return {"final_error_clean_deg": e_clean[-1].tolist(), "final_error_noisy_deg": e_noisy[-1].tolist(),
-            "final_error_noisy_unwrapped_deg": raw_noisy[-1].tolist(),
-            "max_error_noisy_deg": np.abs(e_noisy).max(axis=0).tolist(),
-            "error_noisy_at_1s_deg": e_noisy[min(at1, len(e_noisy) - 1)].tolist(),
-            "bias_rate_deg_s": float(np.rad2deg(bias)), "cycle_s": cycle_s}
+    return {
+        "final_error_clean_deg": e_clean[-1].tolist(),
+        "final_error_noisy_deg": e_noisy[-1].tolist(),
+        "final_error_noisy_unwrapped_deg": raw_noisy[-1].tolist(),
+        "max_error_noisy_deg": np.abs(e_noisy).max(axis=0).tolist(),
+        "error_noisy_at_1s_deg": e_noisy[min(at1, len(e_noisy) - 1)].tolist(),
+        "bias_rate_deg_s": float(np.rad2deg(bias)),
+        "cycle_s": cycle_s,
+    }
 
 
 #: former name of :func:`missed_count_drift_study` (it is not the paper's Fig. 8)

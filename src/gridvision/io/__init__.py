@@ -29,7 +29,25 @@ from .files import (
 )
 from .frames import Frame
 
-__all__ = ["CHANNEL_SHIFT_MARGIN", "DATASET_FORMAT", "TRUTH_COLUMNS", "FrameError", "atomic_write_text",
-           "check_output_dir", "check_output_file", "csv_text", "frame_from_array", "frame_path",
-           "read_dataset_meta", "read_frame", "read_timestamps", "read_truth", "staged_directory",
-           "to_bit_depth", "truth_rows", "write_frame", "write_truth", "Frame"]
+__all__ = [
+    "CHANNEL_SHIFT_MARGIN",
+    "DATASET_FORMAT",
+    "TRUTH_COLUMNS",
+    "FrameError",
+    "atomic_write_text",
+    "check_output_dir",
+    "check_output_file",
+    "csv_text",
+    "frame_from_array",
+    "frame_path",
+    "read_dataset_meta",
+    "read_frame",
+    "read_timestamps",
+    "read_truth",
+    "staged_directory",
+    "to_bit_depth",
+    "truth_rows",
+    "write_frame",
+    "write_truth",
+    "Frame",
+]

@@ -29,16 +29,46 @@ import numpy as np
 from ..core import conventions as cv
 from ..core.resources import dir_mode, file_mode
 
-__all__ = ["TRUTH_COLUMNS", "DATASET_FORMAT", "atomic_write_text", "truth_rows", "write_truth",
-           "read_truth", "write_frame", "read_frame", "frame_from_array", "to_bit_depth", "FrameError",
-           "CHANNEL_SHIFT_MARGIN", "read_timestamps", "staged_directory", "read_dataset_meta",
-           "check_output_file", "check_output_dir"]
+__all__ = [
+    "TRUTH_COLUMNS",
+    "DATASET_FORMAT",
+    "atomic_write_text",
+    "truth_rows",
+    "write_truth",
+    "read_truth",
+    "write_frame",
+    "read_frame",
+    "frame_from_array",
+    "to_bit_depth",
+    "FrameError",
+    "CHANNEL_SHIFT_MARGIN",
+    "read_timestamps",
+    "staged_directory",
+    "read_dataset_meta",
+    "check_output_file",
+    "check_output_dir",
+]
 
 DATASET_FORMAT = "gridvision-dataset/1"
 
-TRUTH_COLUMNS = ("frame", "t_s", "qw", "qx", "qy", "qz", "A_deg", "Phi_deg", "Theta_deg",
-                 "spin_deg", "phi_x_deg", "phi_y_deg", "phi_z_deg", "alpha_deg", "gamma_deg",
-                 "label")
+TRUTH_COLUMNS = (
+    "frame",
+    "t_s",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "A_deg",
+    "Phi_deg",
+    "Theta_deg",
+    "spin_deg",
+    "phi_x_deg",
+    "phi_y_deg",
+    "phi_z_deg",
+    "alpha_deg",
+    "gamma_deg",
+    "label",
+)
 
 
 class FrameError(ValueError):
@@ -68,8 +98,9 @@ def _check_field_count(path, line: int, r: dict) -> None:
     if None in r:
         raise ValueError(f"{path}: row {line}: {len(r) - 1 + len(r[None])} fields, the header has {len(r) - 1}")
     if any(v is None for v in r.values()):
-        raise ValueError(f"{path}: row {line}: {sum(v is not None for v in r.values())} fields, the "
-                         f"header has {len(r)}")
+        raise ValueError(
+            f"{path}: row {line}: {sum(v is not None for v in r.values())} fields, the header has {len(r)}"
+        )
 
 
 def truth_rows(t_s: np.ndarray, R_stator_from_rotor: np.ndarray, labels=()) -> list[dict]:
@@ -81,16 +112,19 @@ def truth_rows(t_s: np.ndarray, R_stator_from_rotor: np.ndarray, labels=()) -> l
     pap = np.round(np.rad2deg(cv.paper_angles_from_matrix(R_stator_from_rotor)), 9) + 0.0
     rows = []
     for i in range(len(t_s)):
-        rows.append({
-            "frame": i, "t_s": f"{t_s[i]:.9g}",
-            **{k: f"{q[i, j]:.12f}" for j, k in enumerate(("qw", "qx", "qy", "qz"))},
-            **{k: f"{pat[i, j]:.9f}" for j, k in enumerate(("A_deg", "Phi_deg", "Theta_deg",
-                                                             "spin_deg"))},
-            **{k: f"{pap[i, j]:.9f}" for j, k in enumerate(("phi_x_deg", "phi_y_deg",
-                                                             "phi_z_deg", "alpha_deg",
-                                                             "gamma_deg"))},
-            "label": labels[i] if len(labels) else "",
-        })
+        rows.append(
+            {
+                "frame": i,
+                "t_s": f"{t_s[i]:.9g}",
+                **{k: f"{q[i, j]:.12f}" for j, k in enumerate(("qw", "qx", "qy", "qz"))},
+                **{k: f"{pat[i, j]:.9f}" for j, k in enumerate(("A_deg", "Phi_deg", "Theta_deg", "spin_deg"))},
+                **{
+                    k: f"{pap[i, j]:.9f}"
+                    for j, k in enumerate(("phi_x_deg", "phi_y_deg", "phi_z_deg", "alpha_deg", "gamma_deg"))
+                },
+                "label": labels[i] if len(labels) else "",
+            }
+        )
     return rows
 
 
@@ -145,8 +179,7 @@ def read_truth(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     bad = np.flatnonzero(np.diff(t) <= 0)
     if len(bad):
         i = int(bad[0]) + 1
-        raise ValueError(f"{path}: row {i + 2}: t_s = {t[i]:.9g} after {t[i - 1]:.9g}; times must increase "
-                         f"strictly")
+        raise ValueError(f"{path}: row {i + 2}: t_s = {t[i]:.9g} after {t[i - 1]:.9g}; times must increase strictly")
     return frame, t, cv.matrix_from_quat_wxyz(q)
 
 
@@ -183,19 +216,19 @@ def _check_channels_agree(img: np.ndarray, where: str) -> None:
     in the middle (BGR or RGB)."""
     h, w = img.shape[:2]
     r0, c0 = max(0, (h - _CHANNEL_TEST_SIZE) // 2), max(0, (w - _CHANNEL_TEST_SIZE) // 2)
-    x = img[r0:r0 + _CHANNEL_TEST_SIZE, c0:c0 + _CHANNEL_TEST_SIZE, :3].astype(np.float64)
+    x = img[r0 : r0 + _CHANNEL_TEST_SIZE, c0 : c0 + _CHANNEL_TEST_SIZE, :3].astype(np.float64)
     if x.shape[0] < 3 or x.shape[1] < 3:
         return
     g = x[1:-1, 1:-1, 1]
     g = g - g.mean()
     gn = float(np.sqrt((g * g).sum()))
     if gn < 1e-9 * max(1.0, float(np.abs(x).max())):
-        return   # a flat channel: nothing to compare (the judge sees a frame with no lines)
+        return  # a flat channel: nothing to compare (the judge sees a frame with no lines)
     for ch, name in ((0, "first"), (2, "third")):
         best, best_shift, corr0 = -2.0, (0, 0), None
         for dy in (-1, 0, 1):
             for dx in (-1, 0, 1):
-                c = x[1 + dy:x.shape[0] - 1 + dy, 1 + dx:x.shape[1] - 1 + dx, ch]
+                c = x[1 + dy : x.shape[0] - 1 + dy, 1 + dx : x.shape[1] - 1 + dx, ch]
                 c = c - c.mean()
                 cn = float(np.sqrt((c * c).sum()))
                 r = float((g * c).sum() / (gn * cn)) if cn > 0 else 0.0
@@ -204,15 +237,24 @@ def _check_channels_agree(img: np.ndarray, where: str) -> None:
                 if r > best:
                     best, best_shift = r, (dy, dx)
         if best_shift != (0, 0) and best > corr0 + CHANNEL_SHIFT_MARGIN:
-            raise FrameError(f"{where}: colour channels misregistered: the {name} channel matches the green one "
-                             f"best shifted by {best_shift[0]:+d} row(s), {best_shift[1]:+d} column(s) "
-                             f"(correlation {best:.3f} against {corr0:.3f} unshifted); a grey grid needs "
-                             f"registered channels -- convert the frame yourself if this is intended")
+            raise FrameError(
+                f"{where}: colour channels misregistered: the {name} channel matches the green one "
+                f"best shifted by {best_shift[0]:+d} row(s), {best_shift[1]:+d} column(s) "
+                f"(correlation {best:.3f} against {corr0:.3f} unshifted); a grey grid needs "
+                f"registered channels -- convert the frame yourself if this is intended"
+            )
 
 
-def frame_from_array(img: np.ndarray, where: str, shape: tuple[int, int] | None = None,
-                     bit_depth: int | None = None, notes: list | None = None, *, order: str = "bgr",
-                     hint: str = "") -> np.ndarray:
+def frame_from_array(
+    img: np.ndarray,
+    where: str,
+    shape: tuple[int, int] | None = None,
+    bit_depth: int | None = None,
+    notes: list | None = None,
+    *,
+    order: str = "bgr",
+    hint: str = "",
+) -> np.ndarray:
     """A decoded image as a grey frame at the rig's bit depth; :class:`FrameError` names ``where``.
 
     Parameters
@@ -243,8 +285,10 @@ def frame_from_array(img: np.ndarray, where: str, shape: tuple[int, int] | None 
             raise FrameError(f"{where}: expected 8- or 16-bit pixels, got {img.dtype}")
         _check_channels_agree(img[..., :3], where)
         rgb = order == "rgb"
-        conv = {3: cv2.COLOR_RGB2GRAY if rgb else cv2.COLOR_BGR2GRAY,
-                4: cv2.COLOR_RGBA2GRAY if rgb else cv2.COLOR_BGRA2GRAY}[channels]
+        conv = {
+            3: cv2.COLOR_RGB2GRAY if rgb else cv2.COLOR_BGR2GRAY,
+            4: cv2.COLOR_RGBA2GRAY if rgb else cv2.COLOR_BGRA2GRAY,
+        }[channels]
         img = cv2.cvtColor(np.ascontiguousarray(img), conv)
         if notes is not None:
             notes.append(f"{where}: colour frame ({channels} channels) converted to grey")
@@ -253,19 +297,27 @@ def frame_from_array(img: np.ndarray, where: str, shape: tuple[int, int] | None 
     if img.dtype not in (np.uint8, np.uint16):
         raise FrameError(f"{where}: expected 8- or 16-bit pixels, got {img.dtype}")
     if shape is not None and img.shape != tuple(shape):
-        raise FrameError(f"{where}: expected {shape[1]} x {shape[0]} pixels (w x h), got "
-                         f"{img.shape[1]} x {img.shape[0]}{hint}")
+        raise FrameError(
+            f"{where}: expected {shape[1]} x {shape[0]} pixels (w x h), got {img.shape[1]} x {img.shape[0]}{hint}"
+        )
     if bit_depth is not None:
         before = img.dtype
         img, how = _to_bit_depth(img, bit_depth)
         if how and notes is not None:
-            notes.append(f"{where}: {np.dtype(before).itemsize * 8}-bit frame brought to the sensor's {bit_depth} "
-                         f"bits as {how}")
+            notes.append(
+                f"{where}: {np.dtype(before).itemsize * 8}-bit frame brought to the sensor's {bit_depth} bits as {how}"
+            )
     return img
 
 
-def read_frame(path: str | Path, shape: tuple[int, int] | None = None,
-               bit_depth: int | None = None, notes: list | None = None, *, hint: str = "") -> np.ndarray:
+def read_frame(
+    path: str | Path,
+    shape: tuple[int, int] | None = None,
+    bit_depth: int | None = None,
+    notes: list | None = None,
+    *,
+    hint: str = "",
+) -> np.ndarray:
     """Read a grey 8/16-bit frame file (PNG, TIFF, JPEG, BMP: whatever ``cv2.imread`` reads;
     of a multi-page TIFF its first page); :class:`FrameError` names the path and the fault.
 
@@ -292,7 +344,7 @@ def read_frame(path: str | Path, shape: tuple[int, int] | None = None,
         raise FrameError(f"{path}: frame file missing" if not path.exists() else f"{path}: not a file")
     try:
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    except cv2.error as exc:    # pragma: no cover - OpenCV reports most faults by returning None
+    except cv2.error as exc:  # pragma: no cover - OpenCV reports most faults by returning None
         raise FrameError(f"{path}: not a readable image ({exc})") from None
     if img is None:
         raise FrameError(f"{path}: not a readable image")
@@ -337,8 +389,9 @@ def read_timestamps(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     header = reader.fieldnames or []
     missing = [c for c in ("frame", "t_s") if c not in header]
     if missing:
-        raise ValueError(f"{path}: missing column {missing[0]!r} (a timestamps file has a header with "
-                         f"columns frame,t_s)")
+        raise ValueError(
+            f"{path}: missing column {missing[0]!r} (a timestamps file has a header with columns frame,t_s)"
+        )
     if not rows:
         raise ValueError(f"{path}: no rows")
     frame = np.empty(len(rows), np.int64)
@@ -367,8 +420,10 @@ def read_timestamps(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     bad = np.flatnonzero(np.diff(t) <= 0)
     if len(bad):
         i = int(bad[0]) + 1
-        raise ValueError(f"{path}: row {line_of[int(frame[i])]}: frame {frame[i]} at t_s = {t[i]:.9g}, not after "
-                         f"frame {frame[i - 1]} at {t[i - 1]:.9g}; times must increase strictly with the frame")
+        raise ValueError(
+            f"{path}: row {line_of[int(frame[i])]}: frame {frame[i]} at t_s = {t[i]:.9g}, not after "
+            f"frame {frame[i - 1]} at {t[i - 1]:.9g}; times must increase strictly with the frame"
+        )
     return frame, t
 
 
@@ -383,8 +438,9 @@ def read_dataset_meta(root: str | Path) -> dict:
 
     path = Path(root) / "dataset.json"
     if not path.exists():
-        raise FileNotFoundError(f"{path}: not a gridvision dataset (no dataset.json); an "
-                                f"interrupted render leaves no dataset.json")
+        raise FileNotFoundError(
+            f"{path}: not a gridvision dataset (no dataset.json); an interrupted render leaves no dataset.json"
+        )
     text = read_text_file(path, "dataset.json")
     try:
         meta = json.loads(text, parse_constant=_reject_json_constant)
@@ -462,7 +518,7 @@ def staged_directory(out_dir: str | Path, force: bool = False):
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     try:
-        os.chmod(tmp, dir_mode())        # mkdtemp makes it 0o700; a folder gets the umask's mode
+        os.chmod(tmp, dir_mode())  # mkdtemp makes it 0o700; a folder gets the umask's mode
         yield tmp
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -58,21 +58,69 @@ from ..rig.spec import Rig
 from ..rig.window import Window
 from . import files as gio
 
-__all__ = ["IMAGE_EXTENSIONS", "VIDEO_EXTENSIONS", "STACK_EXTENSIONS", "LOSSLESS_CODECS", "DEFAULT_FPS",
-           "SensorSource", "FrameSet", "open_frames", "FrameReader", "iter_frames", "frame_numbers"]
+__all__ = [
+    "IMAGE_EXTENSIONS",
+    "VIDEO_EXTENSIONS",
+    "STACK_EXTENSIONS",
+    "LOSSLESS_CODECS",
+    "DEFAULT_FPS",
+    "SensorSource",
+    "FrameSet",
+    "open_frames",
+    "FrameReader",
+    "iter_frames",
+    "frame_numbers",
+]
 
 #: file name extensions of frame files (compared in lower case)
 IMAGE_EXTENSIONS = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".bmp")
 #: extensions that hold one frame per page when given as a sensor's path
 STACK_EXTENSIONS = (".tif", ".tiff")
 #: extensions looked for as ``DIR/<sensor>.EXT`` (a sensor's path may be any file OpenCV opens)
-VIDEO_EXTENSIONS = (".avi", ".mkv", ".mp4", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv", ".ogv", ".mj2",
-                    ".ts", ".flv")
+VIDEO_EXTENSIONS = (
+    ".avi",
+    ".mkv",
+    ".mp4",
+    ".mov",
+    ".m4v",
+    ".webm",
+    ".mpg",
+    ".mpeg",
+    ".wmv",
+    ".ogv",
+    ".mj2",
+    ".ts",
+    ".flv",
+)
 _LOSSY_EXTENSIONS = (".jpg", ".jpeg")
 #: video codecs (FourCC, lower case, trailing blanks stripped) that store frames without loss
-LOSSLESS_CODECS = ("ffv1", "mpng", "png", "hfyu", "ffvh", "y800", "grey", "gray", "y8", "y16", "raw", "rawv",
-                   "lags", "utvd", "ulh0", "ulh2", "ulrg", "ulra", "ulh4", "ulw0", "magy", "r10k", "b16g",
-                   "b48r", "gray16")
+LOSSLESS_CODECS = (
+    "ffv1",
+    "mpng",
+    "png",
+    "hfyu",
+    "ffvh",
+    "y800",
+    "grey",
+    "gray",
+    "y8",
+    "y16",
+    "raw",
+    "rawv",
+    "lags",
+    "utvd",
+    "ulh0",
+    "ulh2",
+    "ulrg",
+    "ulra",
+    "ulh4",
+    "ulw0",
+    "magy",
+    "r10k",
+    "b16g",
+    "b48r",
+    "gray16",
+)
 #: frame rate (Hz) when nothing gives one (noted)
 DEFAULT_FPS = 30.0
 _MAX_FRAME = 2**31 - 1
@@ -223,27 +271,34 @@ def frame_numbers(names: list[str], where: str = "") -> tuple[dict, str, list, s
         return {}, "", skipped, ""
     if len(groups) > 1:
         (t1, g1), (t2, g2) = sorted(groups.items(), key=lambda kv: -len(kv[1]))[:2]
-        raise ValueError(f"{where}: file names of {len(groups)} patterns: {g1[0][0]} ({len(g1)} files) and "
-                         f"{g2[0][0]} ({len(g2)}); a sensor's folder holds one numbered sequence")
-    (template, items), = groups.items()
+        raise ValueError(
+            f"{where}: file names of {len(groups)} patterns: {g1[0][0]} ({len(g1)} files) and "
+            f"{g2[0][0]} ({len(g2)}); a sensor's folder holds one numbered sequence"
+        )
+    ((template, items),) = groups.items()
     runs = [r for _, r, _ in items]
     k = len(runs[0])
     changing = [j for j in range(k) if len({int(r[j]) for r in runs}) > 1]
     pick = changing[-1] if changing else k - 1
     note = ""
     if len(changing) > 1:
-        note = (f"{where}: {len(changing)} runs of digits change between the file names (e.g. {items[0][0]}); "
-                f"the frame number is the last of them")
+        note = (
+            f"{where}: {len(changing)} runs of digits change between the file names (e.g. {items[0][0]}); "
+            f"the frame number is the last of them"
+        )
     numbers, first = {}, {}
     for name, r, _ in items:
         n = int(r[pick])
         if n > _MAX_FRAME:
-            raise ValueError(f"{Path(where) / name}: frame number {n} is too large (frames are numbered "
-                             f"0 .. {_MAX_FRAME})")
+            raise ValueError(
+                f"{Path(where) / name}: frame number {n} is too large (frames are numbered 0 .. {_MAX_FRAME})"
+            )
         if n in first:
             a, b = sorted((first[n], name))
-            raise ValueError(f"{where}: {a} and {b} are both frame {n} (the frame number is the "
-                             f"{'changing' if changing else 'last'} run of digits in the name)")
+            raise ValueError(
+                f"{where}: {a} and {b} are both frame {n} (the frame number is the "
+                f"{'changing' if changing else 'last'} run of digits in the name)"
+            )
         first[n] = name
         numbers[name] = n
     widths = {len(r[pick]) for r in runs}
@@ -278,8 +333,10 @@ def _open_capture(path: Path, raw: bool):
         log.setLogLevel(old)
     if not cap.isOpened():
         cap.release()
-        raise ValueError(f"{path}: cannot be opened as a video (OpenCV's FFmpeg backend does not read it); "
-                         f"a sensor's path is a folder of frame files, a video or a multi-page TIFF")
+        raise ValueError(
+            f"{path}: cannot be opened as a video (OpenCV's FFmpeg backend does not read it); "
+            f"a sensor's path is a folder of frame files, a video or a multi-page TIFF"
+        )
     return cap
 
 
@@ -324,8 +381,15 @@ def _video_source(name: str, path: Path) -> SensorSource:
             count += 1
     finally:
         cap.release()
-    return SensorSource(name, "video", path, count=count, fps=fps if math.isfinite(fps) and fps > 0 else None,
-                        raw16=raw16 and first.ndim == 2 and first.dtype == np.uint16, codec=codec)
+    return SensorSource(
+        name,
+        "video",
+        path,
+        count=count,
+        fps=fps if math.isfinite(fps) and fps > 0 else None,
+        raw16=raw16 and first.ndim == 2 and first.dtype == np.uint16,
+        codec=codec,
+    )
 
 
 def _tiff_pages(path: Path) -> int:
@@ -339,12 +403,16 @@ def _tiff_pages(path: Path) -> int:
 
 
 def _folder_source(name: str, folder: Path, notes: list) -> SensorSource:
-    names = sorted(p.name for p in folder.iterdir()
-                   if not p.name.startswith(".") and p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file())
+    names = sorted(
+        p.name
+        for p in folder.iterdir()
+        if not p.name.startswith(".") and p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()
+    )
     numbers, pattern, skipped, note = frame_numbers(names, str(folder))
     if skipped:
-        notes.append(f"{folder}: {len(skipped)} image file(s) without a frame number in the name skipped "
-                     f"(e.g. {skipped[0]})")
+        notes.append(
+            f"{folder}: {len(skipped)} image file(s) without a frame number in the name skipped (e.g. {skipped[0]})"
+        )
     if note:
         notes.append(note)
     files = {n: folder / f for f, n in numbers.items()}
@@ -356,8 +424,9 @@ def _file_source(name: str, path: Path) -> SensorSource:
     if ext in STACK_EXTENSIONS:
         return SensorSource(name, "stack", path, count=_tiff_pages(path))
     if ext in IMAGE_EXTENSIONS:
-        raise ValueError(f"{path}: a single image; a sensor's path is a folder of frame files, a video or a "
-                         f"multi-page TIFF")
+        raise ValueError(
+            f"{path}: a single image; a sensor's path is a folder of frame files, a video or a multi-page TIFF"
+        )
     return _video_source(name, path)
 
 
@@ -367,19 +436,27 @@ def _source(name: str, root: Path | None, given: str | Path | None, notes: list)
         if not p.is_absolute() and root is not None:
             p = root / p
         if not p.exists():
-            where = f" (a relative path is taken from DIR, {root})" if root is not None and \
-                not Path(given).is_absolute() else ""
+            where = (
+                f" (a relative path is taken from DIR, {root})"
+                if root is not None and not Path(given).is_absolute()
+                else ""
+            )
             raise FileNotFoundError(f"sensor {name}: {p}: no such file or folder{where}")
         return _folder_source(name, p, notes) if p.is_dir() else _file_source(name, p)
     if root is None:
         return SensorSource(name, "none", None)
     folder = root / name
-    files = sorted(p for p in root.iterdir() if p.is_file() and p.stem == name
-                   and p.suffix.lower() in VIDEO_EXTENSIONS + STACK_EXTENSIONS)
+    files = sorted(
+        p
+        for p in root.iterdir()
+        if p.is_file() and p.stem == name and p.suffix.lower() in VIDEO_EXTENSIONS + STACK_EXTENSIONS
+    )
     if folder.is_dir() and files or len(files) > 1:
         both = ([folder] if folder.is_dir() else []) + files
-        raise ValueError(f"{root}: sensor {name} has {len(both)} sources ({', '.join(p.name for p in both)}); "
-                         f"choose one with --sensor {name}=PATH")
+        raise ValueError(
+            f"{root}: sensor {name} has {len(both)} sources ({', '.join(p.name for p in both)}); "
+            f"choose one with --sensor {name}=PATH"
+        )
     if folder.is_dir():
         return _folder_source(name, folder, notes)
     if files:
@@ -402,17 +479,22 @@ class _Video:
             self.cap, self.pos = _open_capture(self.src.path, self.src.raw16), 0
         while self.pos < k:
             if not self.cap.grab():
-                raise gio.FrameError(f"{self.src.path}: frame {k} could not be decoded (the video ended at "
-                                     f"frame {self.pos})")
+                raise gio.FrameError(
+                    f"{self.src.path}: frame {k} could not be decoded (the video ended at frame {self.pos})"
+                )
             self.pos += 1
         ok, img = self.cap.read()
         if not ok or img is None:
             self.close()
             raise gio.FrameError(f"{self.src.path}: frame {k} could not be decoded")
         self.pos += 1
-        if img.ndim == 3 and img.shape[2] >= 3 and np.array_equal(img[..., 0], img[..., 1]) \
-                and np.array_equal(img[..., 0], img[..., 2]):
-            img = img[..., 0]         # a grey stream through OpenCV's BGR conversion
+        if (
+            img.ndim == 3
+            and img.shape[2] >= 3
+            and np.array_equal(img[..., 0], img[..., 1])
+            and np.array_equal(img[..., 0], img[..., 2])
+        ):
+            img = img[..., 0]  # a grey stream through OpenCV's BGR conversion
         return img
 
     def close(self):
@@ -437,7 +519,7 @@ class _Stack:
         except (tifffile.TiffFileError, OSError, ValueError, IndexError) as exc:
             raise gio.FrameError(f"{self.src.path}: page {k} not readable ({exc})") from None
         if img.ndim == 3 and img.shape[0] in (3, 4) and img.shape[2] not in (3, 4):
-            img = np.moveaxis(img, 0, -1)     # planar colour
+            img = np.moveaxis(img, 0, -1)  # planar colour
         return img
 
     def close(self):
@@ -455,9 +537,10 @@ class FrameReader:
 
     def __init__(self, fs: FrameSet, rig: Rig):
         self.fs, self.rig = fs, rig
-        self.sources = fs.sources or {c.name: SensorSource(c.name, "files", (fs.root or Path(".")) / c.name,
-                                                           files=dict(fs.paths.get(c.name, {})))
-                                      for c in rig.cameras}
+        self.sources = fs.sources or {
+            c.name: SensorSource(c.name, "files", (fs.root or Path(".")) / c.name, files=dict(fs.paths.get(c.name, {})))
+            for c in rig.cameras
+        }
         self._open: dict = {}
         self._hints: dict = {}
 
@@ -491,8 +574,10 @@ class FrameReader:
         cam = self.rig.camera(sensor)
         w = self.fs.windows[sensor]
         if w == Window.full(cam.width_px, cam.height_px):
-            return (f"; the {cam.width_px} x {cam.height_px} sensor {sensor}'s frames that hold only a readout "
-                    f"window need --window {sensor}=n-m:j-k (rows n..m, columns j..k)")
+            return (
+                f"; the {cam.width_px} x {cam.height_px} sensor {sensor}'s frames that hold only a readout "
+                f"window need --window {sensor}=n-m:j-k (rows n..m, columns j..k)"
+            )
         return f"; that is the size of {sensor}'s readout window {w} (from --window or dataset.json)"
 
     def image(self, sensor: str, frame: int, notes: list | None = None) -> np.ndarray:
@@ -501,8 +586,9 @@ class FrameReader:
         the file (and frame) and the fault; conversions are described in ``notes``."""
         img, where, order = self._decode(sensor, frame)
         cam = self.rig.camera(sensor)
-        return gio.frame_from_array(img, where, self.fs.windows[sensor].shape, cam.spec.bit_depth, notes,
-                                    order=order, hint=self._hint(sensor))
+        return gio.frame_from_array(
+            img, where, self.fs.windows[sensor].shape, cam.spec.bit_depth, notes, order=order, hint=self._hint(sensor)
+        )
 
     def check_first_frames(self) -> None:
         """Read each sensor's first frame and refuse (:class:`gridvision.io.FrameError`) one whose
@@ -519,16 +605,22 @@ class FrameReader:
             if src.kind == "files" and src.files[nums[0]].suffix.lower() in STACK_EXTENSIONS:
                 pages = _tiff_pages(src.files[nums[0]])
                 if pages > 1:
-                    raise gio.FrameError(f"{where}: a TIFF of {pages} pages in a folder of frames; give a "
-                                         f"multi-page TIFF as the sensor's path (--sensor {sensor}=FILE)")
+                    raise gio.FrameError(
+                        f"{where}: a TIFF of {pages} pages in a folder of frames; give a "
+                        f"multi-page TIFF as the sensor's path (--sensor {sensor}=FILE)"
+                    )
             shape = self.fs.windows[sensor].shape
             if img.shape[:2] != shape:
                 odd = ""
                 if src.kind == "video" and any(e % 2 == 1 and g == e - 1 for g, e in zip(img.shape[:2], shape)):
-                    odd = ("; OpenCV's video writer drops the last row or column of an odd-sized frame, so such a "
-                           "video holds rows or columns 0..size-2: --window says which")
-                raise gio.FrameError(f"{where}: expected {shape[1]} x {shape[0]} pixels (w x h), got "
-                                     f"{img.shape[1]} x {img.shape[0]}{self._hint(sensor)}{odd}")
+                    odd = (
+                        "; OpenCV's video writer drops the last row or column of an odd-sized frame, so such a "
+                        "video holds rows or columns 0..size-2: --window says which"
+                    )
+                raise gio.FrameError(
+                    f"{where}: expected {shape[1]} x {shape[0]} pixels (w x h), got "
+                    f"{img.shape[1]} x {img.shape[0]}{self._hint(sensor)}{odd}"
+                )
 
     def close(self) -> None:
         """Close every open video and TIFF."""
@@ -575,19 +667,22 @@ def _windows(rig: Rig, root: Path | None, meta: dict, windows: dict | None) -> d
         if s["name"] in out and "window" in s:
             cam = rig.camera(s["name"])
             out[s["name"]] = Window.parse(s["window"]).check_fits(
-                cam.width_px, cam.height_px, f"{root / 'dataset.json'}: sensors[{i}].window")
+                cam.width_px, cam.height_px, f"{root / 'dataset.json'}: sensors[{i}].window"
+            )
     for name, w in (windows or {}).items():
         if name not in out:
-            raise ValueError(f"--window {name}=...: the rig {rig.name} has no sensor {name!r} "
-                             f"(sensors: {', '.join(out)})")
+            raise ValueError(
+                f"--window {name}=...: the rig {rig.name} has no sensor {name!r} (sensors: {', '.join(out)})"
+            )
         w = Window.parse(w) if isinstance(w, str) else w
         cam = rig.camera(name)
         out[name] = w.check_fits(cam.width_px, cam.height_px, f"--window {name}={w}:")
     return out
 
 
-def _times(rig_frames: np.ndarray, root: Path | None, meta: dict, sources: dict, fps: float | None,
-           timestamps_csv, notes: list) -> tuple[np.ndarray, np.ndarray | None]:
+def _times(
+    rig_frames: np.ndarray, root: Path | None, meta: dict, sources: dict, fps: float | None, timestamps_csv, notes: list
+) -> tuple[np.ndarray, np.ndarray | None]:
     truth_R, t = None, None
     if root is not None and (root / "truth.csv").exists():
         f_idx, t_all, R_all = gio.read_truth(root / "truth.csv")
@@ -600,8 +695,10 @@ def _times(rig_frames: np.ndarray, root: Path | None, meta: dict, sources: dict,
         lut = {int(f): i for i, f in enumerate(f_idx)}
         missing = [int(f) for f in rig_frames if int(f) not in lut]
         if missing:
-            raise ValueError(f"{timestamps_csv}: no row for frame {missing[0]} ({len(missing)} of the "
-                             f"{len(rig_frames)} frames have none); every frame needs a time")
+            raise ValueError(
+                f"{timestamps_csv}: no row for frame {missing[0]} ({len(missing)} of the "
+                f"{len(rig_frames)} frames have none); every frame needs a time"
+            )
         return t_all[[lut[int(f)] for f in rig_frames]], truth_R
     if t is not None:
         return t, truth_R
@@ -611,20 +708,31 @@ def _times(rig_frames: np.ndarray, root: Path | None, meta: dict, sources: dict,
         if vids:
             rates = {s.fps for s in vids}
             if max(rates) - min(rates) > 1e-6 * max(rates):
-                raise ValueError("the videos' frame rates differ (" + ", ".join(f"{s.path}: {s.fps:g} fps"
-                                                                                for s in vids)
-                                 + "); give --fps or --timestamps")
+                raise ValueError(
+                    "the videos' frame rates differ ("
+                    + ", ".join(f"{s.path}: {s.fps:g} fps" for s in vids)
+                    + "); give --fps or --timestamps"
+                )
             rate = vids[0].fps
     if rate is None:
         rate = DEFAULT_FPS
-        notes.append(f"no frame rate known (no truth.csv, dataset.json, video rate, --fps or --timestamps): "
-                     f"frames are taken {DEFAULT_FPS:g} per second")
+        notes.append(
+            f"no frame rate known (no truth.csv, dataset.json, video rate, --fps or --timestamps): "
+            f"frames are taken {DEFAULT_FPS:g} per second"
+        )
     return rig_frames / float(rate), truth_R
 
 
-def open_frames(root: str | Path | None, rig: Rig, *, sensor_paths: dict | None = None, fps: float | None = None,
-                timestamps_csv: str | Path | None = None, windows: dict | None = None,
-                check: bool = True) -> FrameSet:
+def open_frames(
+    root: str | Path | None,
+    rig: Rig,
+    *,
+    sensor_paths: dict | None = None,
+    fps: float | None = None,
+    timestamps_csv: str | Path | None = None,
+    windows: dict | None = None,
+    check: bool = True,
+) -> FrameSet:
     """What a recording holds (:class:`FrameSet`): find each sensor's frames, their times and
     windows (every rule in the module docstring).
 
@@ -662,8 +770,9 @@ def open_frames(root: str | Path | None, rig: Rig, *, sensor_paths: dict | None 
     names = [c.name for c in rig.cameras]
     for name in sensor_paths or {}:
         if name not in names:
-            raise ValueError(f"--sensor {name}=...: the rig {rig.name} has no sensor {name!r} "
-                             f"(sensors: {', '.join(names)})")
+            raise ValueError(
+                f"--sensor {name}=...: the rig {rig.name} has no sensor {name!r} (sensors: {', '.join(names)})"
+            )
     if root is None and not sensor_paths:
         raise ValueError("no frames given: name a folder DIR or map sensors with --sensor NAME=PATH")
     meta = gio.read_dataset_meta(root) if root is not None and (root / "dataset.json").exists() else {}
@@ -676,26 +785,36 @@ def open_frames(root: str | Path | None, rig: Rig, *, sensor_paths: dict | None 
         raise FileNotFoundError(
             f"{where}: no frames found (for each sensor of the rig, {', '.join(names)}: a folder DIR/<sensor>/ of "
             f"numbered frame files {' '.join(IMAGE_EXTENSIONS)}, a video DIR/<sensor>.avi|.mkv|.mp4|..., a "
-            f"multi-page DIR/<sensor>.tif, or --sensor NAME=PATH)")
+            f"multi-page DIR/<sensor>.tif, or --sensor NAME=PATH)"
+        )
     jpeg = {s.path: sum(p.suffix.lower() in _LOSSY_EXTENSIONS for p in s.files.values()) for s in sources.values()}
     jpeg = {k: v for k, v in jpeg.items() if v}
     if jpeg:
-        notes.append("JPEG frames (" + ", ".join(f"{v} in {k}" for k, v in jpeg.items()) + "): JPEG is lossy, its "
-                     "8 x 8 block artefacts move grid edges by a fraction of a pixel (PNG, TIFF, BMP or a lossless "
-                     "video keep the frames as taken)")
+        notes.append(
+            "JPEG frames (" + ", ".join(f"{v} in {k}" for k, v in jpeg.items()) + "): JPEG is lossy, its "
+            "8 x 8 block artefacts move grid edges by a fraction of a pixel (PNG, TIFF, BMP or a lossless "
+            "video keep the frames as taken)"
+        )
     starts = {n: min(s.numbers()) for n, s in sources.items() if s.numbers()}
     if len(set(starts.values())) > 1:
-        notes.append("the sensors' frames start at different numbers (" + ", ".join(
-            f"{n} at {k}" for n, k in starts.items()) + "); frames are paired by number")
+        notes.append(
+            "the sensors' frames start at different numbers ("
+            + ", ".join(f"{n} at {k}" for n, k in starts.items())
+            + "); frames are paired by number"
+        )
     for s in sources.values():
         if s.kind == "none" and root is None:
             notes.append(f"sensor {s.sensor}: no frames (no --sensor {s.sensor}=PATH); the other sensors carry on")
         if s.kind == "video" and s.codec not in LOSSLESS_CODECS:
-            notes.append(f"{s.path}: codec {s.codec or 'unknown'!r} is not known to be lossless: compression "
-                         f"artefacts move grid edges (FFV1 or PNG in .avi/.mkv keep the frames as taken)")
+            notes.append(
+                f"{s.path}: codec {s.codec or 'unknown'!r} is not known to be lossless: compression "
+                f"artefacts move grid edges (FFV1 or PNG in .avi/.mkv keep the frames as taken)"
+            )
         elif s.kind == "video" and not s.raw16 and rig.camera(s.sensor).spec.bit_depth > 8:
-            notes.append(f"{s.path}: an 8-bit video for the {rig.camera(s.sensor).spec.bit_depth}-bit sensor "
-                         f"{s.sensor}: its frames are shifted left to the sensor's depth")
+            notes.append(
+                f"{s.path}: an 8-bit video for the {rig.camera(s.sensor).spec.bit_depth}-bit sensor "
+                f"{s.sensor}: its frames are shifted left to the sensor's depth"
+            )
     # frames the dataset says it has count even when every sensor's file is gone
     n_meta = int(meta.get("frames", 0))
     check_memory(n_meta * 512, f"{root / 'dataset.json'}: frames = {n_meta}" if root else "frames")
@@ -719,7 +838,9 @@ def absolute_frame_set(fs: FrameSet) -> FrameSet:
     def ab(p):
         return None if p is None else Path(p).absolute()
 
-    sources = {n: dataclasses.replace(s, path=ab(s.path), files={k: ab(v) for k, v in s.files.items()})
-               for n, s in fs.sources.items()}
+    sources = {
+        n: dataclasses.replace(s, path=ab(s.path), files={k: ab(v) for k, v in s.files.items()})
+        for n, s in fs.sources.items()
+    }
     paths = {n: {k: ab(v) for k, v in d.items()} for n, d in fs.paths.items()}
     return dataclasses.replace(fs, root=ab(fs.root), paths=paths, sources=sources)

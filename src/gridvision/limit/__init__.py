@@ -20,5 +20,16 @@ from .bound import (
     rms_deg,
 )
 
-__all__ = ["ExpectedImage", "FisherInfo", "fisher_information", "crlb", "rms_deg", "crlb_rms_deg",
-           "readout_windows", "inclined_pose", "ml_fit", "DEFAULT_STEP_RAD", "QUANTISATION_VAR_DN2"]
+__all__ = [
+    "ExpectedImage",
+    "FisherInfo",
+    "fisher_information",
+    "crlb",
+    "rms_deg",
+    "crlb_rms_deg",
+    "readout_windows",
+    "inclined_pose",
+    "ml_fit",
+    "DEFAULT_STEP_RAD",
+    "QUANTISATION_VAR_DN2",
+]

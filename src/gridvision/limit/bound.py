@@ -60,8 +60,19 @@ from ..core.conventions import as_rotation_matrix, exp_so3
 from ..rig import Rig
 from ..rig.window import Window
 
-__all__ = ["ExpectedImage", "FisherInfo", "fisher_information", "crlb", "rms_deg", "crlb_rms_deg",
-           "readout_windows", "inclined_pose", "ml_fit", "DEFAULT_STEP_RAD", "QUANTISATION_VAR_DN2"]
+__all__ = [
+    "ExpectedImage",
+    "FisherInfo",
+    "fisher_information",
+    "crlb",
+    "rms_deg",
+    "crlb_rms_deg",
+    "readout_windows",
+    "inclined_pose",
+    "ml_fit",
+    "DEFAULT_STEP_RAD",
+    "QUANTISATION_VAR_DN2",
+]
 
 #: variance of the ADC's rounding to whole DN (uniform over one DN), DN^2
 QUANTISATION_VAR_DN2 = 1.0 / 12.0
@@ -99,10 +110,13 @@ def readout_windows(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter"
     if isinstance(windows, Mapping):
         unknown = set(windows) - set(full)
         if unknown:
-            raise ValueError(f"window for unknown sensor {sorted(unknown)[0]!r} (rig {rig.name!r} has "
-                             f"{', '.join(full)})")
-        return {n: windows.get(n, w).check_fits(rig.camera(n).width_px, rig.camera(n).height_px,
-                                                f"sensor {n}: window") for n, w in full.items()}
+            raise ValueError(
+                f"window for unknown sensor {sorted(unknown)[0]!r} (rig {rig.name!r} has {', '.join(full)})"
+            )
+        return {
+            n: windows.get(n, w).check_fits(rig.camera(n).width_px, rig.camera(n).height_px, f"sensor {n}: window")
+            for n, w in full.items()
+        }
     if windows == "full":
         return full
     if windows == "quarter":
@@ -140,8 +154,12 @@ class ExpectedImage:
             if cam.name not in self.windows:
                 continue
             w = self.windows[cam.name]
-            big = Window(max(w.row0 - margin, 0), min(w.row1 + margin, cam.height_px - 1),
-                         max(w.col0 - margin, 0), min(w.col1 + margin, cam.width_px - 1))
+            big = Window(
+                max(w.row0 - margin, 0),
+                min(w.row1 + margin, cam.height_px - 1),
+                max(w.col0 - margin, 0),
+                min(w.col1 + margin, cam.width_px - 1),
+            )
             crop = (slice(w.row0 - big.row0, w.row1 - big.row0 + 1), slice(w.col0 - big.col0, w.col1 - big.col0 + 1))
             form = ImageFormation(rig, cam, big)
             self._parts.append((cam.name, ExactRenderer(rig, cam, big), form, crop))
@@ -169,8 +187,7 @@ class ExpectedImage:
             out[name] = self._blur(irr)[crop] * form.full_scale + self.rig.noise.dark_dn
         return out
 
-    def jacobian_dn(self, R_stator_from_rotor: np.ndarray, step_rad: float = DEFAULT_STEP_RAD
-                    ) -> dict[str, np.ndarray]:
+    def jacobian_dn(self, R_stator_from_rotor: np.ndarray, step_rad: float = DEFAULT_STEP_RAD) -> dict[str, np.ndarray]:
         """d mu / d theta, float64 ``(h, w, 3)`` DN/rad per sensor, for ``R = exp([theta]x) R0``
         (stator-frame rotation vector theta): central differences of the noiseless render with
         ``step_rad``.  Gain and blur are linear, so the difference is taken in reflectance
@@ -184,8 +201,10 @@ class ExpectedImage:
             for k in range(3):
                 e = np.zeros(3)
                 e[k] = step_rad
-                d = (geom.reflectance(exp_so3(e) @ R).astype(np.float64)
-                     - geom.reflectance(exp_so3(-e) @ R).astype(np.float64)) / (2.0 * step_rad)
+                d = (
+                    geom.reflectance(exp_so3(e) @ R).astype(np.float64)
+                    - geom.reflectance(exp_so3(-e) @ R).astype(np.float64)
+                ) / (2.0 * step_rad)
                 cols.append(self._blur(d * form.gain_map)[crop] * form.full_scale)
             out[name] = np.stack(cols, axis=-1)
         return out
@@ -235,8 +254,9 @@ class FisherInfo:
         return C
 
 
-def fisher_information(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter",
-                       step_rad: float = DEFAULT_STEP_RAD) -> FisherInfo:
+def fisher_information(
+    rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter", step_rad: float = DEFAULT_STEP_RAD
+) -> FisherInfo:
     """Fisher information of the rotation at one pose (module docstring: model and
     assumptions).  ``windows``: ``"quarter"``, ``"full"`` or sensor -> Window
     (:func:`readout_windows`)."""
@@ -256,8 +276,13 @@ def fisher_information(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quart
     return FisherInfo(joint, per, wins, npx)
 
 
-def crlb(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter", step_rad: float = DEFAULT_STEP_RAD,
-         sensor: str | None = None) -> np.ndarray:
+def crlb(
+    rig: Rig,
+    R_stator_from_rotor: np.ndarray,
+    windows="quarter",
+    step_rad: float = DEFAULT_STEP_RAD,
+    sensor: str | None = None,
+) -> np.ndarray:
     """Cramér-Rao lower bound ``(3, 3)`` rad^2 of the covariance of the rotation estimate at
     ``R_stator_from_rotor`` (rotation vector of the error ``R_est R_true^T`` in the stator
     frame), joint over the rig's sensors (or of one ``sensor``), over the readout ``windows``.
@@ -265,8 +290,14 @@ def crlb(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter", step_rad:
     return fisher_information(rig, R_stator_from_rotor, windows, step_rad).crlb(sensor)
 
 
-def ml_fit(model: ExpectedImage, frames: Mapping[str, np.ndarray], R_start: np.ndarray, iters: int = 5,
-           step_rad: float = DEFAULT_STEP_RAD, tol_rad: float = 1e-10) -> np.ndarray:
+def ml_fit(
+    model: ExpectedImage,
+    frames: Mapping[str, np.ndarray],
+    R_start: np.ndarray,
+    iters: int = 5,
+    step_rad: float = DEFAULT_STEP_RAD,
+    tol_rad: float = 1e-10,
+) -> np.ndarray:
     """Maximum-likelihood rotation of one frame set against the expected image (the estimator
     the bound is the limit of): Gauss-Newton on so(3), ``R <- exp([d]x) R``, minimising
     sum (DN - mu(R))^2 / var over the usable pixels of every sensor's window.  ``frames``:
@@ -298,7 +329,8 @@ def rms_deg(cov_rad2: np.ndarray) -> float:
     return math.degrees(math.sqrt(float(np.trace(np.asarray(cov_rad2, float)))))
 
 
-def crlb_rms_deg(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter",
-                 step_rad: float = DEFAULT_STEP_RAD) -> float:
+def crlb_rms_deg(
+    rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter", step_rad: float = DEFAULT_STEP_RAD
+) -> float:
     """The bound's RMS angle (deg) at one pose: :func:`rms_deg` of :func:`crlb`."""
     return rms_deg(crlb(rig, R_stator_from_rotor, windows, step_rad))

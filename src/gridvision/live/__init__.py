@@ -18,5 +18,17 @@ from .engine import LiveEstimate, LiveStats, track
 from .sources import Captured, Source, open_sources, parse_source
 from .streams import FileStream, Record, Stream, open_stream, record_of
 
-__all__ = ["track", "LiveEstimate", "LiveStats", "Source", "Captured", "parse_source", "open_sources",
-           "Stream", "open_stream", "FileStream", "Record", "record_of"]
+__all__ = [
+    "track",
+    "LiveEstimate",
+    "LiveStats",
+    "Source",
+    "Captured",
+    "parse_source",
+    "open_sources",
+    "Stream",
+    "open_stream",
+    "FileStream",
+    "Record",
+    "record_of",
+]

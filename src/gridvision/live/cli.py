@@ -23,36 +23,70 @@ _STATUS_EVERY_S = 0.5
 def register(subparsers) -> argparse.ArgumentParser:
     """Add the ``live`` command to ``gridvision``'s subparsers."""
     p = subparsers.add_parser(
-        "live", help="track live frames (cameras, a replayed recording, the renderer) and stream the poses",
+        "live",
+        help="track live frames (cameras, a replayed recording, the renderer) and stream the poses",
         description="Track frames as they are captured, with the stages of recover, and send every frame's "
-                    "pose on streams as it is computed; latency is t_sent - t_capture on one monotonic clock "
-                    "(docs/live.md).")
+        "pose on streams as it is computed; latency is t_sent - t_capture on one monotonic clock "
+        "(docs/live.md).",
+    )
     p.add_argument("--rig", required=True, help="rig TOML file or preset describing the sensors")
-    p.add_argument("--source", action="append", required=True, metavar="NAME=SPEC",
-                   help="a sensor's frames, one per sensor: replay:PATH[@FPS][#n-m:j-k] (a recording folder or "
-                        "a sensor's frames/video, in real time; #: the window the frames hold), sim:TRAJECTORY[@FPS] "
-                        "(the renderer at the window's readout rate), opencv:INDEX|URL|PIPELINE[#n-m:j-k], "
-                        "genicam:PRODUCER.cti[#SERIAL] (docs/live.md)")
-    p.add_argument("--init", default="absolute",
-                   help="start: absolute (acquire from the image; default) or a quaternion w,x,y,z of "
-                        "R_stator_from_rotor")
-    p.add_argument("--start-at-rest", action="store_true",
-                   help="as for recover: the joint is at rest at the given start (the first frames' motion is "
-                        "bounded by the rated acceleration)")
-    p.add_argument("--stream", action="append", default=[], metavar="URL",
-                   help="send every record here (repeatable): udp://HOST:PORT (JSON), zmq+tcp://HOST:PORT (PUB), "
-                        "lsl:NAME, serial:DEVICE@BAUD (binary), fictrac+udp://HOST:PORT (FicTrac's line)")
-    p.add_argument("--out", default=None, metavar="FILE",
-                   help="poses file written as the run goes (.csv, or .parquet): FILE.partial, flushed at least "
-                        "every second, renamed to FILE at the end (an existing FILE only with --force)")
+    p.add_argument(
+        "--source",
+        action="append",
+        required=True,
+        metavar="NAME=SPEC",
+        help="a sensor's frames, one per sensor: replay:PATH[@FPS][#n-m:j-k] (a recording folder or "
+        "a sensor's frames/video, in real time; #: the window the frames hold), sim:TRAJECTORY[@FPS] "
+        "(the renderer at the window's readout rate), opencv:INDEX|URL|PIPELINE[#n-m:j-k], "
+        "genicam:PRODUCER.cti[#SERIAL] (docs/live.md)",
+    )
+    p.add_argument(
+        "--init",
+        default="absolute",
+        help="start: absolute (acquire from the image; default) or a quaternion w,x,y,z of R_stator_from_rotor",
+    )
+    p.add_argument(
+        "--start-at-rest",
+        action="store_true",
+        help="as for recover: the joint is at rest at the given start (the first frames' motion is "
+        "bounded by the rated acceleration)",
+    )
+    p.add_argument(
+        "--stream",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="send every record here (repeatable): udp://HOST:PORT (JSON), zmq+tcp://HOST:PORT (PUB), "
+        "lsl:NAME, serial:DEVICE@BAUD (binary), fictrac+udp://HOST:PORT (FicTrac's line)",
+    )
+    p.add_argument(
+        "--out",
+        default=None,
+        metavar="FILE",
+        help="poses file written as the run goes (.csv, or .parquet): FILE.partial, flushed at least "
+        "every second, renamed to FILE at the end (an existing FILE only with --force)",
+    )
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    p.add_argument("--on-source-end", choices=("stop", "retry"), default="stop",
-                   help="when a source ends or a camera is unplugged: stop the run (default) or reopen it")
-    p.add_argument("--queue", type=int, default=2, metavar="N",
-                   help="frame sets waiting for the tracker at most; beyond, the oldest is dropped (default 2)")
-    p.add_argument("--solver", choices=("lsq", "patent"), default="lsq",
-                   help="pose solver, as for recover: lsq (default) or patent")
+    p.add_argument(
+        "--on-source-end",
+        choices=("stop", "retry"),
+        default="stop",
+        help="when a source ends or a camera is unplugged: stop the run (default) or reopen it",
+    )
+    p.add_argument(
+        "--queue",
+        type=int,
+        default=2,
+        metavar="N",
+        help="frame sets waiting for the tracker at most; beyond, the oldest is dropped (default 2)",
+    )
+    p.add_argument(
+        "--solver",
+        choices=("lsq", "patent"),
+        default="lsq",
+        help="pose solver, as for recover: lsq (default) or patent",
+    )
     p.add_argument("--full-frame", action="store_true", help="as for recover")
     p.add_argument("--no-progress", action="store_true", help="no status line on stderr")
     p.set_defaults(func=run)
@@ -69,16 +103,21 @@ def summary_lines(stats, lat: array, streams: list) -> list:
     """The run's summary: frames, rate, latency, statuses, drops, per stream."""
     wall = max(stats.t_end_s - stats.t_start_s, 1e-9)
     n = stats.frames
-    lines = [f"live: {n} frame sets in {wall:.2f} s ({n / wall:.1f} fps), CPU {stats.cpu_s / wall:.0%} of one core",
-             "  statuses: " + ", ".join(f"{v} {k}" for k, v in stats.counts.items()),
-             f"  latency t_sent - t_capture: p50 {_pct(lat, 50) * 1e3:.3f} ms, p99 {_pct(lat, 99) * 1e3:.3f} ms, "
-             f"max {(max(lat) if len(lat) else float('nan')) * 1e3:.3f} ms",
-             f"  dropped (tracker behind): {stats.dropped}; unpaired frames: {stats.unpaired}; capture-time faults: "
-             f"{stats.clock_faults}" + (f"; sources reopened: {stats.restarts}" if stats.restarts else ""),
-             "  captured: " + ", ".join(f"{k} {v}" for k, v in stats.captured.items())
-             + ("; skipped by the sources (behind real time): " + ", ".join(f"{k} {v}" for k, v in
-                                                                            stats.skipped.items())
-                if stats.skipped else "")]
+    lines = [
+        f"live: {n} frame sets in {wall:.2f} s ({n / wall:.1f} fps), CPU {stats.cpu_s / wall:.0%} of one core",
+        "  statuses: " + ", ".join(f"{v} {k}" for k, v in stats.counts.items()),
+        f"  latency t_sent - t_capture: p50 {_pct(lat, 50) * 1e3:.3f} ms, p99 {_pct(lat, 99) * 1e3:.3f} ms, "
+        f"max {(max(lat) if len(lat) else float('nan')) * 1e3:.3f} ms",
+        f"  dropped (tracker behind): {stats.dropped}; unpaired frames: {stats.unpaired}; capture-time faults: "
+        f"{stats.clock_faults}" + (f"; sources reopened: {stats.restarts}" if stats.restarts else ""),
+        "  captured: "
+        + ", ".join(f"{k} {v}" for k, v in stats.captured.items())
+        + (
+            "; skipped by the sources (behind real time): " + ", ".join(f"{k} {v}" for k, v in stats.skipped.items())
+            if stats.skipped
+            else ""
+        ),
+    ]
     if stats.ended:
         lines.append("  sources ended: " + "; ".join(dict.fromkeys(stats.ended)))
     lines += ["  " + s.summary() for s in streams]
@@ -133,8 +172,18 @@ def run(args) -> int:
     out = None
     all_streams = list(streams)
     try:
-        gen = track(rig, sources, init_R, config=cfg, queue_frames=args.queue, duration_s=args.duration,
-                    on_source_end=args.on_source_end, stop=stop, stats=stats, start_at_rest=args.start_at_rest)
+        gen = track(
+            rig,
+            sources,
+            init_R,
+            config=cfg,
+            queue_frames=args.queue,
+            duration_s=args.duration,
+            on_source_end=args.on_source_end,
+            stop=stop,
+            stats=stats,
+            start_at_rest=args.start_at_rest,
+        )
         next_status = None
         win_n = win_ok = 0
         win_lat: list = []
@@ -154,16 +203,18 @@ def run(args) -> int:
                     win_ok += le.estimate.status == "ok"
                     win_lat.append(le.t_sent_s - le.t_capture_s)
                     now = time.monotonic()
-                    if next_status is None:          # the first frame set (after the warm-up)
+                    if next_status is None:  # the first frame set (after the warm-up)
                         next_status = now + _STATUS_EVERY_S
                     elif now >= next_status:
                         import numpy as np
 
                         span = now - next_status + _STATUS_EVERY_S
                         p50, p99 = np.percentile(win_lat, [50, 99]) * 1e3
-                        sys.stderr.write(f"\r{win_n / span:7.1f} fps  latency p50 {p50:6.2f} ms p99 {p99:6.2f} ms  "
-                                         f"ok {win_ok / win_n:6.1%}  drops {stats.dropped}  unpaired "
-                                         f"{stats.unpaired}   ")
+                        sys.stderr.write(
+                            f"\r{win_n / span:7.1f} fps  latency p50 {p50:6.2f} ms p99 {p99:6.2f} ms  "
+                            f"ok {win_ok / win_n:6.1%}  drops {stats.dropped}  unpaired "
+                            f"{stats.unpaired}   "
+                        )
                         sys.stderr.flush()
                         win_n = win_ok = 0
                         win_lat = []
@@ -184,7 +235,7 @@ def run(args) -> int:
         for s in all_streams:
             try:
                 if failed and s is out:
-                    s.abort()           # FILE is only ever a complete run's
+                    s.abort()  # FILE is only ever a complete run's
                 else:
                     s.close()
             except OSError as exc:
@@ -198,7 +249,10 @@ def run(args) -> int:
         raise OSError(errors[0])
     if not got["signal"] and stats.counts.get("ok", 0) == 0:
         # a run where nothing worked is not a success (a run stopped by a signal is the user's choice)
-        print(f"gridvision: no frame set of {stats.frames} came back ok; see the reason column of the poses "
-              f"file (--out) or the statuses above", file=sys.stderr)
+        print(
+            f"gridvision: no frame set of {stats.frames} came back ok; see the reason column of the poses "
+            f"file (--out) or the statuses above",
+            file=sys.stderr,
+        )
         return 3
     return 0

@@ -39,8 +39,8 @@ __all__ = ["LiveEstimate", "LiveStats", "track", "warmup", "parse_init", "SWITCH
 #: up within this time when another wants it (default 5 ms, longer than a 480 fps frame period)
 SWITCH_INTERVAL_S = 0.0005
 
-_MAX_PENDING = 512      # frames per sensor held while waiting for a partner (a source starved of CPU
-                        # lags the other: at 893 fps, half a second of frames)
+_MAX_PENDING = 512  # frames per sensor held while waiting for a partner (a source starved of CPU
+# lags the other: at 893 fps, half a second of frames)
 
 
 @dataclass(frozen=True)
@@ -89,18 +89,18 @@ class LiveEstimate:
 class LiveStats:
     """Run counters, updated as the run goes (read them from another thread at will)."""
 
-    frames: int = 0                 # frame sets tracked
-    captured: dict = field(default_factory=dict)   # sensor -> frames captured
-    dropped: int = 0                # frame sets dropped by the queue
-    unpaired: int = 0               # frames with no partner
-    clock_faults: int = 0           # capture times that went back or jumped
-    restarts: int = 0               # sources reopened (--on-source-end retry)
-    skipped: dict = field(default_factory=dict)    # sensor -> frames the source skipped (it was behind)
-    ended: list = field(default_factory=list)       # "sensor: why" of each source that ended
+    frames: int = 0  # frame sets tracked
+    captured: dict = field(default_factory=dict)  # sensor -> frames captured
+    dropped: int = 0  # frame sets dropped by the queue
+    unpaired: int = 0  # frames with no partner
+    clock_faults: int = 0  # capture times that went back or jumped
+    restarts: int = 0  # sources reopened (--on-source-end retry)
+    skipped: dict = field(default_factory=dict)  # sensor -> frames the source skipped (it was behind)
+    ended: list = field(default_factory=list)  # "sensor: why" of each source that ended
     counts: dict = field(default_factory=lambda: dict.fromkeys(("ok", "ambiguous", "lost", "bad-image"), 0))
     t_start_s: float = 0.0
     t_end_s: float = 0.0
-    cpu_s: float = 0.0              # process CPU time over the run (s)
+    cpu_s: float = 0.0  # process CPU time over the run (s)
 
 
 class _Queue:
@@ -131,7 +131,7 @@ class _Pairer:
 
     def __init__(self, names: list, periods: dict, queue: _Queue, stats: LiveStats):
         self.names, self.queue, self.stats = list(names), queue, stats
-        self.periods = dict(periods)        # sensor -> nominal period or None
+        self.periods = dict(periods)  # sensor -> nominal period or None
         self.measured: dict = dict.fromkeys(names)
         self.last: dict = dict.fromkeys(names)
         self.pending = {n: collections.deque() for n in names}
@@ -172,7 +172,7 @@ class _Pairer:
                 return
             pend = self.pending[name]
             pend.append((cap, fault))
-            if len(pend) > _MAX_PENDING:         # a partner that stopped: the oldest is unpaired
+            if len(pend) > _MAX_PENDING:  # a partner that stopped: the oldest is unpaired
                 pend.popleft()
                 self.stats.unpaired += 1
             half = 0.5 * max((self._period(n) or 0.0) for n in self.names)
@@ -194,8 +194,9 @@ class _Pairer:
 class _Capture(threading.Thread):
     """One source's capture thread: read, check, pair; on the source's end stop or reopen it."""
 
-    def __init__(self, name: str, source, pairer: _Pairer, stats: LiveStats, stop: threading.Event,
-                 on_end: str, t0_s: float):
+    def __init__(
+        self, name: str, source, pairer: _Pairer, stats: LiveStats, stop: threading.Event, on_end: str, t0_s: float
+    ):
         super().__init__(name=f"gridvision-live-{name}", daemon=True)
         self.sensor, self.source, self.pairer, self.stats = name, source, pairer, stats
         self.stop, self.on_end, self.t0_s = stop, on_end, t0_s
@@ -209,7 +210,7 @@ class _Capture(threading.Thread):
                 try:
                     cap = src.read()
                     why = "ended"
-                except OSError as exc:              # a camera unplugged
+                except OSError as exc:  # a camera unplugged
                     cap, why = None, str(exc)
                 if self.stop.is_set():
                     break
@@ -230,7 +231,7 @@ class _Capture(threading.Thread):
                     continue
                 self.stats.captured[name] = self.stats.captured.get(name, 0) + 1
                 self.pairer.add(name, cap)
-        except BaseException as exc:            # reported by track(), not lost in a thread
+        except BaseException as exc:  # reported by track(), not lost in a thread
             self.error = exc
         finally:
             self.done.set()
@@ -298,7 +299,7 @@ def _frame_sets(queue, threads, names: list, full: dict, stop: threading.Event, 
     while True:
         if stop.is_set() or (t_stop is not None and time.monotonic() >= t_stop):
             return
-        if any(th.error is not None for th in threads):    # raised by track()
+        if any(th.error is not None for th in threads):  # raised by track()
             return
         item = queue.get(0.05)
         if item is None:
@@ -327,8 +328,9 @@ def _frame_sets(queue, threads, names: list, full: dict, stop: threading.Event, 
         yield Frame(k, t_cap, images, tuple(problems))
 
 
-def _move_windows(rig: Rig, tracker: Tracker, config: RecoverConfig, roi: dict, cams: dict, full: dict,
-                  t_next_s: float, on_window) -> None:
+def _move_windows(
+    rig: Rig, tracker: Tracker, config: RecoverConfig, roi: dict, cams: dict, full: dict, t_next_s: float, on_window
+) -> None:
     """The patent's moving window: each ROI source is given the window where the grid element
     predicted for ``t_next_s`` will be (and ``on_window`` is told)."""
     from ..encoder.tracking import choose_window
@@ -342,10 +344,23 @@ def _move_windows(rig: Rig, tracker: Tracker, config: RecoverConfig, roi: dict, 
             on_window(n, w)
 
 
-def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = None, queue_frames: int = 2,
-          duration_s: float | None = None, on_source_end: str = "stop", stop: threading.Event | None = None,
-          stats: LiveStats | None = None, tracker: Tracker | None = None, start_delay_s: float = 0.25,
-          on_window=None, warm: bool = True, start_at_rest: bool = False) -> Iterator[LiveEstimate]:
+def track(
+    rig: Rig,
+    sources: dict,
+    init=None,
+    *,
+    config: RecoverConfig | None = None,
+    queue_frames: int = 2,
+    duration_s: float | None = None,
+    on_source_end: str = "stop",
+    stop: threading.Event | None = None,
+    stats: LiveStats | None = None,
+    tracker: Tracker | None = None,
+    start_delay_s: float = 0.25,
+    on_window=None,
+    warm: bool = True,
+    start_at_rest: bool = False,
+) -> Iterator[LiveEstimate]:
     """Track live frames; yield each frame set's :class:`LiveEstimate`, in capture order.
 
     Parameters
@@ -396,8 +411,9 @@ def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = 
         import numpy as np
 
         init_R = parse_init(init)
-        tracker = Tracker(rig, config, init_R=init_R,
-                          init_w_rad_s=np.zeros(3) if start_at_rest and init_R is not None else None)
+        tracker = Tracker(
+            rig, config, init_R=init_R, init_w_rad_s=np.zeros(3) if start_at_rest and init_R is not None else None
+        )
     names = [c.name for c in rig.cameras if c.name in srcs]
     queue = _Queue(queue_frames, stats)
     for name in names:
@@ -437,9 +453,17 @@ def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = 
             if roi:
                 _move_windows(rig, tracker, config, roi, cams, full, meta["t"] + (period or 0.0), on_window)
             t_sent = time.monotonic()
-            yield LiveEstimate(meta["k"], est, meta["t"], t_sent,
-                               {n: c.t_capture_s for n, c in meta["caps"].items()},
-                               stats.dropped, stats.unpaired, meta["fault"], meta["taken"])
+            yield LiveEstimate(
+                meta["k"],
+                est,
+                meta["t"],
+                t_sent,
+                {n: c.t_capture_s for n, c in meta["caps"].items()},
+                stats.dropped,
+                stats.unpaired,
+                meta["fault"],
+                meta["taken"],
+            )
         for th in threads:
             if th.error is not None:
                 raise th.error
@@ -455,5 +479,5 @@ def track(rig: Rig, sources: dict, init=None, *, config: RecoverConfig | None = 
         for name in opened:
             try:
                 srcs[name].close()
-            except Exception:     # closing is best effort; the run's result stands
+            except Exception:  # closing is best effort; the run's result stands
                 pass

@@ -51,8 +51,17 @@ from .. import io as gio
 from ..rig import Rig
 from ..rig.window import Window
 
-__all__ = ["Captured", "Source", "ReplaySource", "SimSource", "OpenCVSource", "GenICamSource", "parse_source",
-           "open_sources", "SOURCE_KINDS"]
+__all__ = [
+    "Captured",
+    "Source",
+    "ReplaySource",
+    "SimSource",
+    "OpenCVSource",
+    "GenICamSource",
+    "parse_source",
+    "open_sources",
+    "SOURCE_KINDS",
+]
 
 SOURCE_KINDS = ("replay", "sim", "opencv", "genicam")
 
@@ -165,7 +174,7 @@ class _SkipGroup:
     def __init__(self, offsets_s: np.ndarray, period_s: float | None):
         self.offsets_s, self.period_s = offsets_s, period_s
         self.lock = threading.Lock()
-        self.frontier = -1          # the highest index any member has delivered
+        self.frontier = -1  # the highest index any member has delivered
         self.skipped: set = set()
         self.pos: dict = {}
 
@@ -183,7 +192,7 @@ class _SkipGroup:
                     i = j
                 self.frontier = i
             self.pos[member] = i
-            if len(self.skipped) > 100_000:       # a long run far behind: forget what all have passed
+            if len(self.skipped) > 100_000:  # a long run far behind: forget what all have passed
                 low = min(self.pos.values())
                 self.skipped = {k for k in self.skipped if k >= low}
             return i
@@ -213,8 +222,15 @@ class ReplaySource:
         The spec string, for messages.
     """
 
-    def __init__(self, rig: Rig, sensor: str, path: str | Path, fps: float | None = None, spec: str = "",
-                 window: Window | None = None):
+    def __init__(
+        self,
+        rig: Rig,
+        sensor: str,
+        path: str | Path,
+        fps: float | None = None,
+        spec: str = "",
+        window: Window | None = None,
+    ):
         from ..io.sources import open_frames
 
         self.rig, self.sensor, self.spec = rig, sensor, spec or f"replay:{path}"
@@ -326,8 +342,8 @@ class _SimShared:
         self.rig, self.spec = rig, spec
         self._renderer = None
         self._lock = threading.Lock()
-        self._cache: dict = {}        # frame -> {sensor: image}
-        self._taken: dict = {}        # frame -> sensors that took it
+        self._cache: dict = {}  # frame -> {sensor: image}
+        self._taken: dict = {}  # frame -> sensors that took it
         self.users = 0
 
     def prepare(self, k: int) -> None:
@@ -353,7 +369,7 @@ class _SimShared:
         skips them for a host that is behind), else ``k``.  Decided under one lock, so every
         sensor skips the same frames."""
         with self._lock:
-            later = [j for j in self._cache if j >= k and self._taken[j]]   # another sensor has it
+            later = [j for j in self._cache if j >= k and self._taken[j]]  # another sensor has it
             if later:
                 k = min(later)
             else:
@@ -367,7 +383,7 @@ class _SimShared:
             img = imgs[sensor]
             if len(self._taken[k]) >= self.users:
                 del self._cache[k], self._taken[k]
-            for old in [j for j in self._cache if j < k - 64]:    # a sensor that stopped taking
+            for old in [j for j in self._cache if j < k - 64]:  # a sensor that stopped taking
                 del self._cache[old], self._taken[old]
             return k, img
 
@@ -408,7 +424,7 @@ class SimSource:
             self.shared.users += 1
             self._closed = False
         self._k, self._t0 = 0, float(t0_s)
-        self.shared.prepare(0)          # the first frame is ready at t0 (the renderer's first call is slow)
+        self.shared.prepare(0)  # the first frame is ready at t0 (the renderer's first call is slow)
 
     def read(self) -> Captured | None:
         """The next frame (or the one due now when behind), delivered when rendered and not before
@@ -462,7 +478,7 @@ class OpenCVSource:
 
         self.close()
         level = cv2.utils.logging.getLogLevel()
-        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)   # our one line says it
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # our one line says it
         try:
             cap = cv2.VideoCapture(self.target)
         finally:
@@ -504,10 +520,15 @@ class OpenCVSource:
         problem = ""
         notes: list = []
         try:
-            grey = gio.frame_from_array(img, f"{self.spec}: frame {k}", self.window.shape, cam.spec.bit_depth,
-                                        notes, order="bgr",
-                                        hint=f"; give the part of the sensor the frames hold as {self.spec}#n-m:j-k "
-                                             f"(rows n..m, columns j..k)")
+            grey = gio.frame_from_array(
+                img,
+                f"{self.spec}: frame {k}",
+                self.window.shape,
+                cam.spec.bit_depth,
+                notes,
+                order="bgr",
+                hint=f"; give the part of the sensor the frames hold as {self.spec}#n-m:j-k (rows n..m, columns j..k)",
+            )
         except gio.FrameError as exc:
             grey, problem = None, str(exc)
         return Captured(grey, t, self.window, k, problem)
@@ -555,8 +576,9 @@ class GenICamSource:
         try:
             from harvesters.core import Harvester
         except ImportError:
-            raise OSError(f"{self.spec}: the harvesters package is not installed "
-                          f"(pip install 'gridvision[live-genicam]')") from None
+            raise OSError(
+                f"{self.spec}: the harvesters package is not installed (pip install 'gridvision[live-genicam]')"
+            ) from None
         self.close()
         h = Harvester()
         h.add_file(str(self.producer))
@@ -566,7 +588,7 @@ class GenICamSource:
             raise OSError(f"{self.spec}: the producer {self.producer} finds no camera")
         try:
             ia = h.create({"serial_number": self.serial} if self.serial else 0)
-        except Exception as exc:     # harvesters raises its own types for an unknown device
+        except Exception as exc:  # harvesters raises its own types for an unknown device
             h.reset()
             raise OSError(f"{self.spec}: no camera {self.serial or 0} ({exc})") from None
         self._h, self._ia, self._offset = h, ia, None
@@ -596,7 +618,7 @@ class GenICamSource:
         if self._pending is not None:
             try:
                 self._set_roi(self._pending)
-            except Exception:       # a camera that refuses a move keeps its window
+            except Exception:  # a camera that refuses a move keeps its window
                 pass
             self._pending = None
         win = self.window
@@ -642,8 +664,9 @@ def parse_source(spec: str, rig: Rig, sensor: str, shared: dict | None = None):
     """
     kind, sep, rest = spec.partition(":")
     if not sep or kind not in SOURCE_KINDS:
-        raise ValueError(f"source {spec!r}: expected KIND:ARGS with KIND one of "
-                         + ", ".join(f"{k}:" for k in SOURCE_KINDS))
+        raise ValueError(
+            f"source {spec!r}: expected KIND:ARGS with KIND one of " + ", ".join(f"{k}:" for k in SOURCE_KINDS)
+        )
     if kind == "replay":
         rest, window = _split_window(rest, spec)
         path, fps = _split_rate(rest, spec)
@@ -684,8 +707,9 @@ def open_sources(rig: Rig, specs: dict) -> dict:
     out = {}
     for name, spec in specs.items():
         if name not in names:
-            raise ValueError(f"--source {name}=...: the rig {rig.name} has no sensor {name!r} "
-                             f"(sensors: {', '.join(names)})")
+            raise ValueError(
+                f"--source {name}=...: the rig {rig.name} has no sensor {name!r} (sensors: {', '.join(names)})"
+            )
         out[name] = parse_source(spec, rig, name, shared) if isinstance(spec, str) else spec
     if not out:
         raise ValueError("no source given: one --source NAME=SPEC per sensor")

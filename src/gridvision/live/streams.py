@@ -38,15 +38,47 @@ from urllib.parse import urlsplit
 
 from ..rig import Rig
 
-__all__ = ["Record", "record_of", "Stream", "UdpStream", "ZmqStream", "LslStream", "SerialStream",
-           "FicTracStream", "FileStream", "open_stream", "STATUS_CODES", "SERIAL_FORMAT", "SERIAL_SIZE",
-           "LSL_CHANNELS", "RECORD_FIELDS", "pack_serial", "FICTRAC_FIELDS", "LIVE_COLUMNS"]
+__all__ = [
+    "Record",
+    "record_of",
+    "Stream",
+    "UdpStream",
+    "ZmqStream",
+    "LslStream",
+    "SerialStream",
+    "FicTracStream",
+    "FileStream",
+    "open_stream",
+    "STATUS_CODES",
+    "SERIAL_FORMAT",
+    "SERIAL_SIZE",
+    "LSL_CHANNELS",
+    "RECORD_FIELDS",
+    "pack_serial",
+    "FICTRAC_FIELDS",
+    "LIVE_COLUMNS",
+]
 
 #: status -> code in the binary and LSL records
 STATUS_CODES = {"ok": 0, "ambiguous": 1, "lost": 2, "bad-image": 3}
 #: the JSON record's fields, in order
-RECORD_FIELDS = ("frame", "t_capture_s", "t_sent_s", "status", "qw", "qx", "qy", "qz", "protection_deg",
-                 "residual_px", "identity", "reason", "dropped", "unpaired", "clock")
+RECORD_FIELDS = (
+    "frame",
+    "t_capture_s",
+    "t_sent_s",
+    "status",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "protection_deg",
+    "residual_px",
+    "identity",
+    "reason",
+    "dropped",
+    "unpaired",
+    "clock",
+)
 #: the serial record: magic "GV", version 1, status code, frame, t_capture_s, t_sent_s, qw, qx,
 #: qy, qz, protection_deg, dropped (saturating at 65535), CRC-16/CCITT-FALSE of bytes 0..45
 SERIAL_FORMAT = "<2sBBIddfffffH"
@@ -56,14 +88,33 @@ SERIAL_VERSION = 1
 #: the LSL outlet's channels
 LSL_CHANNELS = ("frame", "t_capture_s", "t_sent_s", "status_code", "qw", "qx", "qy", "qz", "protection_deg")
 #: FicTrac's 25 output fields (its doc/data_header.txt, v2.1), as they are filled here (docs/live.md)
-FICTRAC_FIELDS = ("frame counter", "delta rotation cam x", "delta rotation cam y", "delta rotation cam z",
-                  "delta rotation error score", "delta rotation lab x", "delta rotation lab y",
-                  "delta rotation lab z", "absolute rotation cam x", "absolute rotation cam y",
-                  "absolute rotation cam z", "absolute rotation lab x", "absolute rotation lab y",
-                  "absolute rotation lab z", "integrated x position", "integrated y position",
-                  "integrated animal heading", "animal movement direction", "animal movement speed",
-                  "integrated forward motion", "integrated side motion", "timestamp", "sequence counter",
-                  "delta timestamp", "alt. timestamp")
+FICTRAC_FIELDS = (
+    "frame counter",
+    "delta rotation cam x",
+    "delta rotation cam y",
+    "delta rotation cam z",
+    "delta rotation error score",
+    "delta rotation lab x",
+    "delta rotation lab y",
+    "delta rotation lab z",
+    "absolute rotation cam x",
+    "absolute rotation cam y",
+    "absolute rotation cam z",
+    "absolute rotation lab x",
+    "absolute rotation lab y",
+    "absolute rotation lab z",
+    "integrated x position",
+    "integrated y position",
+    "integrated animal heading",
+    "animal movement direction",
+    "animal movement speed",
+    "integrated forward motion",
+    "integrated side motion",
+    "timestamp",
+    "sequence counter",
+    "delta timestamp",
+    "alt. timestamp",
+)
 #: the columns the output file has after the poses CSV's
 LIVE_COLUMNS = ("t_capture_s", "t_sent_s", "latency_ms", "dropped", "unpaired", "clock")
 
@@ -117,10 +168,23 @@ def record_of(le) -> Record:
     est = le.estimate
     R = est.R_stator_from_rotor
     q = _quat_wxyz(R) if R is not None else (None, None, None, None)
-    r = Record(frame=int(le.frame), t_capture_s=le.t_capture_s, t_sent_s=le.t_sent_s, status=est.status,
-               qw=q[0], qx=q[1], qy=q[2], qz=q[3], protection_deg=_num(est.protection_deg),
-               residual_px=_num(est.residual_px), identity=est.identity, reason=est.reason,
-               dropped=le.dropped, unpaired=le.unpaired, clock=le.clock)
+    r = Record(
+        frame=int(le.frame),
+        t_capture_s=le.t_capture_s,
+        t_sent_s=le.t_sent_s,
+        status=est.status,
+        qw=q[0],
+        qx=q[1],
+        qy=q[2],
+        qz=q[3],
+        protection_deg=_num(est.protection_deg),
+        residual_px=_num(est.residual_px),
+        identity=est.identity,
+        reason=est.reason,
+        dropped=le.dropped,
+        unpaired=le.unpaired,
+        clock=le.clock,
+    )
     r.live = le
     return r
 
@@ -145,8 +209,11 @@ class Stream:
 
     def summary(self) -> str:
         """One line: what the stream did."""
-        extra = "".join(f", {v} {k}" for k, v in (("dropped", self.dropped), ("timed out", self.timeouts),
-                                                    ("failed", self.errors)) if v)
+        extra = "".join(
+            f", {v} {k}"
+            for k, v in (("dropped", self.dropped), ("timed out", self.timeouts), ("failed", self.errors))
+            if v
+        )
         return f"{self.url}: {self.sent} sent{extra}"
 
 
@@ -190,7 +257,7 @@ class UdpStream(Stream):
             self.sent += 1
         except (BlockingIOError, InterruptedError):
             self.dropped += 1
-        except OSError:           # e.g. no route, a refused port reported by ICMP
+        except OSError:  # e.g. no route, a refused port reported by ICMP
             self.errors += 1
 
     def close(self) -> None:
@@ -243,8 +310,11 @@ def _quiet_liblsl() -> None:
     import sys
     import tempfile
 
-    if "pylsl" in sys.modules or "LSLAPICFG" in os.environ or any(
-            p.exists() for p in (Path.home() / "lsl_api" / "lsl_api.cfg", Path("/etc/lsl_api/lsl_api.cfg"))):
+    if (
+        "pylsl" in sys.modules
+        or "LSLAPICFG" in os.environ
+        or any(p.exists() for p in (Path.home() / "lsl_api" / "lsl_api.cfg", Path("/etc/lsl_api/lsl_api.cfg")))
+    ):
         return
     with tempfile.NamedTemporaryFile("w", prefix="gridvision-lsl-", suffix=".cfg", delete=False) as fh:
         fh.write("[log]\nlevel = -2\n")
@@ -265,8 +335,9 @@ class LslStream(Stream):
             import pylsl
         except (ImportError, RuntimeError, OSError) as exc:
             raise OSError(f"{self.url}: pylsl (with its liblsl) is not available ({exc})") from None
-        info = pylsl.StreamInfo(name, "Orientation", len(LSL_CHANNELS), pylsl.IRREGULAR_RATE, "double64",
-                                f"gridvision-{name}")
+        info = pylsl.StreamInfo(
+            name, "Orientation", len(LSL_CHANNELS), pylsl.IRREGULAR_RATE, "double64", f"gridvision-{name}"
+        )
         chans = info.desc().append_child("channels")
         for ch in LSL_CHANNELS:
             c = chans.append_child("channel")
@@ -277,8 +348,12 @@ class LslStream(Stream):
     def send(self, record: Record) -> None:
         """Push the record's 9 channels, stamped with its capture time."""
         nan = float("nan")
-        vals = [float(record["frame"]), record["t_capture_s"], record["t_sent_s"],
-                float(STATUS_CODES.get(record["status"], 3))]
+        vals = [
+            float(record["frame"]),
+            record["t_capture_s"],
+            record["t_sent_s"],
+            float(STATUS_CODES.get(record["status"], 3)),
+        ]
         vals += [nan if record[k] is None else float(record[k]) for k in ("qw", "qx", "qy", "qz", "protection_deg")]
         self.outlet.push_sample(vals, record["t_capture_s"])
         self.sent += 1
@@ -294,9 +369,17 @@ def pack_serial(record: Record) -> bytes:
     FALSE (polynomial 0x1021, initial 0xFFFF, no reflection, no final xor) of bytes 0..45."""
     nan = float("nan")
     q = [nan if record[k] is None else record[k] for k in ("qw", "qx", "qy", "qz", "protection_deg")]
-    body = struct.pack(SERIAL_FORMAT, SERIAL_MAGIC, SERIAL_VERSION, STATUS_CODES.get(record["status"], 3),
-                       record["frame"] % (1 << 32), record["t_capture_s"], record["t_sent_s"], *q,
-                       min(int(record["dropped"]), 0xFFFF))
+    body = struct.pack(
+        SERIAL_FORMAT,
+        SERIAL_MAGIC,
+        SERIAL_VERSION,
+        STATUS_CODES.get(record["status"], 3),
+        record["frame"] % (1 << 32),
+        record["t_capture_s"],
+        record["t_sent_s"],
+        *q,
+        min(int(record["dropped"]), 0xFFFF),
+    )
     return body + struct.pack("<H", binascii.crc_hqx(body, 0xFFFF))
 
 
@@ -306,8 +389,10 @@ def _baud_constant(baud: int, url: str):
     const = getattr(termios, f"B{baud}", None)
     if const is None:
         rates = sorted(int(k[1:]) for k in dir(termios) if k.startswith("B") and k[1:].isdigit())
-        raise ValueError(f"{url}: baud rate {baud} is not one this system's serial ports take "
-                         f"({', '.join(map(str, rates[-8:]))}, ...)")
+        raise ValueError(
+            f"{url}: baud rate {baud} is not one this system's serial ports take "
+            f"({', '.join(map(str, rates[-8:]))}, ...)"
+        )
     return const
 
 
@@ -323,7 +408,7 @@ class SerialStream(Stream):
         import tty
 
         self.url = url
-        rest = url[len("serial:"):]
+        rest = url[len("serial:") :]
         device, sep, baud = rest.rpartition("@")
         if not sep or not device or not baud.isdigit():
             raise ValueError(f"stream {url!r}: expected serial:DEVICE@BAUD (e.g. serial:/dev/ttyACM0@921600)")
@@ -383,7 +468,7 @@ class FicTracStream(UdpStream):
     def __init__(self, url: str, rig: Rig):
         super().__init__(url.replace("fictrac+udp://", "udp://", 1))
         self.url = url
-        self.C = rig.cameras[0].R_stator_from_cam.T       # R_cam_from_stator of the first sensor
+        self.C = rig.cameras[0].R_stator_from_cam.T  # R_cam_from_stator of the first sensor
         self.prev = None
         self.count = self.seq = 0
         self.t_prev_ms = None
@@ -430,9 +515,25 @@ class FicTracStream(UdpStream):
         lt = time.localtime(wall)
         midnight_ms = ((lt.tm_hour * 60 + lt.tm_min) * 60 + lt.tm_sec + (wall % 1.0)) * 1e3
         err = record["residual_px"] if record["residual_px"] is not None else 0.0
-        return [self.count, *dr_cam.tolist(), err, *dr_lab.tolist(), *r_cam.tolist(), *r_lab.tolist(),
-                self.posx, self.posy, self.heading, direction, step, self.intx, self.inty,
-                t_ms, self.seq, dt_ms, midnight_ms]
+        return [
+            self.count,
+            *dr_cam.tolist(),
+            err,
+            *dr_lab.tolist(),
+            *r_cam.tolist(),
+            *r_lab.tolist(),
+            self.posx,
+            self.posy,
+            self.heading,
+            direction,
+            step,
+            self.intx,
+            self.inty,
+            t_ms,
+            self.seq,
+            dt_ms,
+            midnight_ms,
+        ]
 
     def _payload(self, record: Record) -> bytes | None:
         vals = self.fields(record)
@@ -443,7 +544,7 @@ class FicTracStream(UdpStream):
 
 # --------------------------------------------------------------------------- the output file
 
-_TEXT_COLUMNS = ("clock",)   # besides the poses CSV's own (gridvision.io.results.TEXT_COLUMNS)
+_TEXT_COLUMNS = ("clock",)  # besides the poses CSV's own (gridvision.io.results.TEXT_COLUMNS)
 _INT_COLUMNS = ("frame", "dropped", "unpaired")
 
 
@@ -500,7 +601,7 @@ class FileStream(Stream):
 
     def send(self, record: Record) -> None:
         """Queue the record's row for the writer thread (never waits)."""
-        self._items.append(record.live)      # deque.append is atomic: no lock on the hot path
+        self._items.append(record.live)  # deque.append is atomic: no lock on the hot path
         self.sent += 1
 
     def _format(self, batch: list) -> list:
@@ -516,9 +617,14 @@ class FileStream(Stream):
             e = le.estimate
             pose = next(poses) if e.R_stator_from_rotor is not None else None
             row = pose_row(self.rig, int(le.frame), le.t_capture_s - self.t0_s, e, pose)
-            row.update(t_capture_s=f"{le.t_capture_s:.9f}", t_sent_s=f"{le.t_sent_s:.9f}",
-                       latency_ms=f"{le.latency_s * 1e3:.4f}", dropped=le.dropped, unpaired=le.unpaired,
-                       clock=le.clock)
+            row.update(
+                t_capture_s=f"{le.t_capture_s:.9f}",
+                t_sent_s=f"{le.t_sent_s:.9f}",
+                latency_ms=f"{le.latency_s * 1e3:.4f}",
+                dropped=le.dropped,
+                unpaired=le.unpaired,
+                clock=le.clock,
+            )
             rows.append(row)
         return rows
 
@@ -560,12 +666,12 @@ class FileStream(Stream):
                     pending.append(self._items.popleft())
                 rows = []
                 for i in range(0, len(pending), 32):
-                    rows += self._format(pending[i:i + 32])
-                    time.sleep(0)            # give the GIL back between small batches
+                    rows += self._format(pending[i : i + 32])
+                    time.sleep(0)  # give the GIL back between small batches
                 pending.clear()
                 now = time.monotonic()
                 if rows and (self.parquet and (now - last_flush >= self.flush_s or closing)):
-                    self._write(rows)       # a row group per flush
+                    self._write(rows)  # a row group per flush
                 elif rows:
                     self._write(rows)
                 if now - last_flush >= self.flush_s or closing:
@@ -574,7 +680,7 @@ class FileStream(Stream):
                 if closing and not self._items:
                     return
                 time.sleep(min(0.1, self.flush_s / 4))
-        except BaseException as exc:      # reported at close
+        except BaseException as exc:  # reported at close
             self._error = exc
 
     def close(self) -> None:
@@ -625,5 +731,7 @@ def open_stream(url: str, rig: Rig) -> Stream:
         return SerialStream(url)
     if url.startswith("fictrac+udp://"):
         return FicTracStream(url, rig)
-    raise ValueError(f"stream {url!r}: expected udp://HOST:PORT, zmq+tcp://HOST:PORT, lsl:NAME, "
-                     f"serial:DEVICE@BAUD or fictrac+udp://HOST:PORT")
+    raise ValueError(
+        f"stream {url!r}: expected udp://HOST:PORT, zmq+tcp://HOST:PORT, lsl:NAME, "
+        f"serial:DEVICE@BAUD or fictrac+udp://HOST:PORT"
+    )

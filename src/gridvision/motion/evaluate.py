@@ -30,9 +30,8 @@ def rotation_errors_deg(R_est: np.ndarray, R_true: np.ndarray, modulo_spin_deg: 
     Re, Rt = R_est[ok], R_true[ok]
     if modulo_spin_deg > 0:
         n = int(round(360.0 / modulo_spin_deg))
-        S = cv.matrix_from_rotvec(np.stack([np.deg2rad(modulo_spin_deg) * np.arange(n), np.zeros(n),
-                                            np.zeros(n)], 1))
-        cands = Re[:, None] @ S[None]                                  # (m, n, 3, 3)
+        S = cv.matrix_from_rotvec(np.stack([np.deg2rad(modulo_spin_deg) * np.arange(n), np.zeros(n), np.zeros(n)], 1))
+        cands = Re[:, None] @ S[None]  # (m, n, 3, 3)
         ang = cv.angle_between_rotations(cands, Rt[:, None])
         Re = cands[np.arange(len(Re)), np.argmin(ang, axis=1)]
     rv = np.rad2deg(cv.rotvec_from_matrix(Re @ np.swapaxes(Rt, -1, -2)))
@@ -50,8 +49,11 @@ def error_stats(err_deg: np.ndarray) -> dict:
     e = err_deg[np.isfinite(err_deg[:, 0])]
     if len(e) == 0:
         return {k: [float("nan")] * err_deg.shape[1] for k in ("max", "rms", "p99")}
-    return {"max": e.max(axis=0).tolist(), "rms": np.sqrt((e**2).mean(axis=0)).tolist(),
-            "p99": np.percentile(e, 99, axis=0).tolist()}
+    return {
+        "max": e.max(axis=0).tolist(),
+        "rms": np.sqrt((e**2).mean(axis=0)).tolist(),
+        "p99": np.percentile(e, 99, axis=0).tolist(),
+    }
 
 
 def poses_from_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -72,8 +74,7 @@ def error_table(poses_csv: str | Path, truth_csv: str | Path, modulo_spin_deg: f
     status, R = poses_from_csv(poses_csv)
     _, _, R_true = gio.read_truth(truth_csv)
     with Path(poses_csv).open() as fh:
-        prot = np.array([float(r["protection_deg"]) if r.get("protection_deg") else np.nan
-                         for r in csv.DictReader(fh)])
+        prot = np.array([float(r["protection_deg"]) if r.get("protection_deg") else np.nan for r in csv.DictReader(fh)])
     return {"status": status, "err_deg": rotation_errors_deg(R, R_true, modulo_spin_deg), "protection_deg": prot}
 
 

@@ -110,10 +110,18 @@ def error_histograms(cases, path: Path, title: str = "error histograms") -> Path
             continue
         # merge bins by 8 for a readable curve
         hm = h[: len(h) // 8 * 8].reshape(-1, 8).sum(axis=1).astype(float)
-        cm = centres[: len(h) // 8 * 8].reshape(-1, 8).mean(axis=1) * 1.02 ** drawn
+        cm = centres[: len(h) // 8 * 8].reshape(-1, 8).mean(axis=1) * 1.02**drawn
         hm[hm == 0] = np.nan
-        ax.plot(cm, hm, drawstyle="steps-mid", marker=markers[drawn % len(markers)], ms=4, mfc="none", lw=1.0,
-                label=f"{c.suite}: {c.case} (N = {int(h.sum())}, max {c.errors.max[0]:.3g} deg)")
+        ax.plot(
+            cm,
+            hm,
+            drawstyle="steps-mid",
+            marker=markers[drawn % len(markers)],
+            ms=4,
+            mfc="none",
+            lw=1.0,
+            label=f"{c.suite}: {c.case} (N = {int(h.sum())}, max {c.errors.max[0]:.3g} deg)",
+        )
         drawn += 1
     ax.set_xscale("log")
     ax.set_yscale("log")
@@ -210,8 +218,13 @@ def make_all(result: dict, out_dir: Path) -> list[Path]:
         paths.append(error_histograms(main or others, out_dir / "error_histograms.png"))
     integrity = [c for c in cases if c.suite == "integrity"]
     if integrity:
-        paths.append(error_histograms(integrity, out_dir / "error_histograms_integrity.png",
-                                      "error histograms, hostile-input corpus (per class)"))
+        paths.append(
+            error_histograms(
+                integrity,
+                out_dir / "error_histograms_integrity.png",
+                "error histograms, hostile-input corpus (per class)",
+            )
+        )
         paths.append(integrity_bars(integrity, out_dir / "integrity.png"))
     noise = [c for c in cases if c.suite == "noise"]
     if noise:
@@ -240,11 +253,17 @@ def motor_tracking_error(results: dict, path: Path) -> Path:
         ax.semilogy(r.t_s, np.where(e > 0, e, np.nan), lw=0.9, color=f"C{k}", label=label)
         bad = r.frame_status != "ok"
         if bad.any():
-            ax.plot(r.frame_t_s[bad], np.full(int(bad.sum()), max(np.nanmax(e), 1e-9)), "x", color=f"C{k}", ms=4,
-                    label=f"{name}: {int(bad.sum())} frames not ok")
+            ax.plot(
+                r.frame_t_s[bad],
+                np.full(int(bad.sum()), max(np.nanmax(e), 1e-9)),
+                "x",
+                color=f"C{k}",
+                ms=4,
+                label=f"{name}: {int(bad.sum())} frames not ok",
+            )
     rms = [r.summary()["tracking_error_rms_deg"] for r in results.values()]
     if rms and min(rms) > 0:
-        ax.set_ylim(bottom=min(rms) / 100)        # not the first ticks' rounding-level errors
+        ax.set_ylim(bottom=min(rms) / 100)  # not the first ticks' rounding-level errors
     ax.set_xlabel("time (s)")
     ax.set_ylabel("tracking error (deg)")
     ax.legend(fontsize=7, loc="best")
@@ -272,8 +291,10 @@ def motor_currents(results: dict, path: Path) -> Path:
         ax.plot(r.t_s[clamped], np.zeros(int(clamped.sum())), "|", color="k", ms=6, label="U_max clamp")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("current (A-turns)")
-    ax.set_title(f"{r.reference}: currents per stator pole ({name} feedback, {100 * clamped.mean():.1f} % of "
-                 f"ticks clamped)", fontsize=10)
+    ax.set_title(
+        f"{r.reference}: currents per stator pole ({name} feedback, {100 * clamped.mean():.1f} % of ticks clamped)",
+        fontsize=10,
+    )
     return save(fig, path)
 
 
@@ -311,16 +332,28 @@ def motor_bench(cases, path: Path) -> Path:
     for err, tag, ls in ((0.0, "", "-"), (0.2, ", model +20 %", "--")):
         sub = [c for c in pred if c.extra.get("model_inertia_error", 0) == err]
         for fb, label in (("encoder", "encoder in the loop"), ("delayed", "perfect sensor, same timing")):
-            sel = sorted((c for c in sub if c.extra["feedback"] == fb and c.extra["window_label"] == "quarter"),
-                         key=lambda c: c.extra["frame_rate_hz"])
+            sel = sorted(
+                (c for c in sub if c.extra["feedback"] == fb and c.extra["window_label"] == "quarter"),
+                key=lambda c: c.extra["frame_rate_hz"],
+            )
             if sel:
-                ax[0].loglog([c.extra["frame_rate_hz"] for c in sel], [c.extra["tracking_rms_deg"] for c in sel],
-                             "o" + ls, color=f"C{k % 10}", label=f"{label}{tag}")
+                ax[0].loglog(
+                    [c.extra["frame_rate_hz"] for c in sel],
+                    [c.extra["tracking_rms_deg"] for c in sel],
+                    "o" + ls,
+                    color=f"C{k % 10}",
+                    label=f"{label}{tag}",
+                )
                 k += 1
         for c in sub:
             if c.extra["feedback"] == "truth":
-                ax[0].axhline(c.extra["tracking_rms_deg"], color="k", lw=0.8, ls=":" if err == 0 else "-.",
-                              label=f"true-state feedback{tag}")
+                ax[0].axhline(
+                    c.extra["tracking_rms_deg"],
+                    color="k",
+                    lw=0.8,
+                    ls=":" if err == 0 else "-.",
+                    label=f"true-state feedback{tag}",
+                )
     xs = sorted({c.extra["frame_rate_hz"] for c in pred if c.extra["window_label"] == "quarter"})
     if xs:
         ax[0].set_xticks(xs, [f"{x:.0f}" for x in xs])
@@ -340,9 +373,15 @@ def motor_bench(cases, path: Path) -> Path:
         ax[1].semilogy(x, [c.extra["tracking_rms_deg"] for c in win], "o-", label="RMS")
         ax[1].semilogy(x, [c.extra["tracking_max_deg"] for c in win], "x--", label="max")
         lost = [1.0 - c.counts["ok"] / max(c.frames, 1) for c in win]
-        ax[1].set_xticks(x, [f"{c.extra['window_label']} ({c.extra['window'].split(' (')[-1].rstrip(')')})\n"
-                             f"{c.extra['frame_rate_hz']:.0f} fps, {100 * lf:.0f} % not ok"
-                             for c, lf in zip(win, lost)], fontsize=6)
+        ax[1].set_xticks(
+            x,
+            [
+                f"{c.extra['window_label']} ({c.extra['window'].split(' (')[-1].rstrip(')')})\n"
+                f"{c.extra['frame_rate_hz']:.0f} fps, {100 * lf:.0f} % not ok"
+                for c, lf in zip(win, lost)
+            ],
+            fontsize=6,
+        )
         ax[1].legend(fontsize=7)
     ax[1].set_ylabel("tracking error (deg)")
     ax[1].set_title("(b) encoder against window size (readout rate)")

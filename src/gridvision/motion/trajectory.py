@@ -20,10 +20,23 @@ from scipy.spatial.transform import Rotation, Slerp
 from ..core import conventions as cv
 from ..core.config import ConfigError, check_quaternions, from_mapping, load_toml, param, read_text_file
 
-__all__ = ["truth_velocity", "Trajectory", "TrajectorySpec", "table2_rows", "table2", "constant_rate",
-           "random_cone", "from_csv", "load_trajectory", "TABLE2_GROUPS", "CSV_CONVENTIONS", "matrix_from_columns",
-           "read_csv_rows",
-           "BUILTIN", "DEMO_FRAME_RATE_HZ"]
+__all__ = [
+    "truth_velocity",
+    "Trajectory",
+    "TrajectorySpec",
+    "table2_rows",
+    "table2",
+    "constant_rate",
+    "random_cone",
+    "from_csv",
+    "load_trajectory",
+    "TABLE2_GROUPS",
+    "CSV_CONVENTIONS",
+    "matrix_from_columns",
+    "read_csv_rows",
+    "BUILTIN",
+    "DEMO_FRAME_RATE_HZ",
+]
 
 TABLE2_GROUPS = ("X", "Y", "XY", "z", "Yz", "XYz")
 
@@ -59,8 +72,9 @@ class Trajectory:
             raise ValueError(f"trajectory: frame {i}: time {t[i]:g} is not finite")
         if np.any(np.diff(t) <= 0):
             i = int(np.argmax(np.diff(t) <= 0)) + 1
-            raise ValueError(f"trajectory: frame {i}: time {t[i]:.9g} s after {t[i - 1]:.9g} s; times must "
-                             f"increase strictly")
+            raise ValueError(
+                f"trajectory: frame {i}: time {t[i]:.9g} s after {t[i - 1]:.9g} s; times must increase strictly"
+            )
         object.__setattr__(self, "t_s", t)
         object.__setattr__(self, "R_stator_from_rotor", R)
 
@@ -89,8 +103,10 @@ def _frame_count(duration_s: float, frame_rate_hz: float, what: str) -> int:
     """Frames of ``duration_s`` at ``frame_rate_hz`` (both ends included), refused before any
     allocation when they would not fit in memory."""
     if not (np.isfinite(duration_s) and np.isfinite(frame_rate_hz)) or frame_rate_hz <= 0 or duration_s < 0:
-        raise ValueError(f"{what}: duration {float(duration_s):g} s at {float(frame_rate_hz):g} Hz: need a finite "
-                         f"duration >= 0 and a frame rate > 0")
+        raise ValueError(
+            f"{what}: duration {float(duration_s):g} s at {float(frame_rate_hz):g} Hz: need a finite "
+            f"duration >= 0 and a frame rate > 0"
+        )
     n = int(np.floor(duration_s * frame_rate_hz + 1e-9)) + 1
     _check_frames(n, f"{what}: {duration_s:g} s at {frame_rate_hz:g} Hz ({n} frames)")
     return n
@@ -102,8 +118,13 @@ def _check_frames(n: int, what: str) -> None:
     check_memory(float(n) * TRAJECTORY_BYTES_PER_FRAME, what)
 
 
-def _resample(t_knots: np.ndarray, R_knots: np.ndarray, frame_rate_hz: float,
-              labels_knots: list[str] | None = None, ease: bool = False) -> Trajectory:
+def _resample(
+    t_knots: np.ndarray,
+    R_knots: np.ndarray,
+    frame_rate_hz: float,
+    labels_knots: list[str] | None = None,
+    ease: bool = False,
+) -> Trajectory:
     """Slerp the knots at a frame rate.  With ``ease`` each segment is traversed with a cosine
     velocity profile, f' = (1 - cos(pi f)) / 2, so the rotation starts and stops without a jump
     in angular velocity (as a stepper-driven wrist does); otherwise at constant rate."""
@@ -131,13 +152,22 @@ def table2_rows() -> list[dict]:
     body = "\n".join(line for line in text.splitlines() if not line.startswith("#"))
     rows = []
     for r in csv.DictReader(io.StringIO(body)):
-        rows.append({"group": r["group"], "step": int(r["step"]),
-                     **{k: float(r[k]) for k in r if k.startswith(("spec_", "meas_"))}})
+        rows.append(
+            {
+                "group": r["group"],
+                "step": int(r["step"]),
+                **{k: float(r[k]) for k in r if k.startswith(("spec_", "meas_"))},
+            }
+        )
     return rows
 
 
-def table2(groups: tuple[str, ...] = TABLE2_GROUPS, frame_rate_hz: float = 30.0,
-           dwell_s: float = 0.5, transition_s: float = 1.0) -> Trajectory:
+def table2(
+    groups: tuple[str, ...] = TABLE2_GROUPS,
+    frame_rate_hz: float = 30.0,
+    dwell_s: float = 0.5,
+    transition_s: float = 1.0,
+) -> Trajectory:
     """The paper's six motion types as step sequences (Lee & Zhou 2003, Table 2).
 
     Each group starts at alpha = gamma = 0, moves to each specified (phi_X, phi_Y, phi_z) in
@@ -154,8 +184,9 @@ def table2(groups: tuple[str, ...] = TABLE2_GROUPS, frame_rate_hz: float = 30.0,
     now = 0.0
     for g in groups:
         for r in (r for r in rows if r["group"] == g):
-            R = cv.matrix_from_paper_angles(*np.deg2rad([r["spec_phi_x_deg"], r["spec_phi_y_deg"],
-                                                         r["spec_phi_z_deg"]]))
+            R = cv.matrix_from_paper_angles(
+                *np.deg2rad([r["spec_phi_x_deg"], r["spec_phi_y_deg"], r["spec_phi_z_deg"]])
+            )
             if t:
                 now += transition_s
             t.append(now)
@@ -168,9 +199,14 @@ def table2(groups: tuple[str, ...] = TABLE2_GROUPS, frame_rate_hz: float = 30.0,
     return _resample(np.array(t), np.array(Rs), frame_rate_hz, labels, ease=True)
 
 
-def constant_rate(axis_stator: tuple[float, float, float] = (1.0, 0.0, 0.0),
-                  rate_deg_s: float = 30.0, duration_s: float = 2.0, frame_rate_hz: float = 30.0,
-                  start: np.ndarray | None = None, ramp_s: float = 0.0) -> Trajectory:
+def constant_rate(
+    axis_stator: tuple[float, float, float] = (1.0, 0.0, 0.0),
+    rate_deg_s: float = 30.0,
+    duration_s: float = 2.0,
+    frame_rate_hz: float = 30.0,
+    start: np.ndarray | None = None,
+    ramp_s: float = 0.0,
+) -> Trajectory:
     """Rotation at a constant rate about a fixed stator axis, starting from ``start``.
 
     With ``ramp_s`` > 0 the rate rises from 0 with a cosine profile over the first ``ramp_s``
@@ -192,8 +228,13 @@ def constant_rate(axis_stator: tuple[float, float, float] = (1.0, 0.0, 0.0),
     return Trajectory(t, Rs)
 
 
-def random_cone(count: int, max_inclination_deg: float = 45.0, frame_rate_hz: float = 30.0,
-                rng: np.random.Generator | None = None, seed: int = 0) -> Trajectory:
+def random_cone(
+    count: int,
+    max_inclination_deg: float = 45.0,
+    frame_rate_hz: float = 30.0,
+    rng: np.random.Generator | None = None,
+    seed: int = 0,
+) -> Trajectory:
     """Independent random orientations: shaft uniform over the cap within the cone about +X,
     spin uniform in [0, 360) deg."""
     if count < 1:
@@ -221,8 +262,9 @@ CSV_CONVENTIONS = {
 }
 
 
-def matrix_from_columns(convention: str, values: np.ndarray, where_row=lambda i: f"row {i}",
-                        where: str = "orientations") -> np.ndarray:
+def matrix_from_columns(
+    convention: str, values: np.ndarray, where_row=lambda i: f"row {i}", where: str = "orientations"
+) -> np.ndarray:
     """``(n, 3, 3)`` R_stator_from_rotor from one convention's CSV columns (``values`` ``(n, k)``
     in the order of ``CSV_CONVENTIONS[convention]``: quaternion w, x, y, z; rotation vector,
     deg; the patent's A, Phi, Theta, spin, deg (patent eq. 1-2); the paper's phi_X, phi_Y,
@@ -260,8 +302,9 @@ def read_csv_rows(path: Path, what: str) -> tuple[list[str], list[list[str]], li
     starting with ``#`` are skipped.  An empty file, no data rows or a repeated column is a
     :class:`ConfigError` naming the file (and the header's line)."""
     text = read_text_file(path, what)
-    numbered = [(k + 1, line) for k, line in enumerate(text.splitlines())
-                if line.strip() and not line.lstrip().startswith("#")]
+    numbered = [
+        (k + 1, line) for k, line in enumerate(text.splitlines()) if line.strip() and not line.lstrip().startswith("#")
+    ]
     if not numbered:
         raise ConfigError(f"{path}: empty {what} (expected a header line, then one row per orientation)")
     records = list(csv.reader(line for _, line in numbered))
@@ -291,29 +334,29 @@ def from_csv(path: str | Path, frame_rate_hz: float | None = None) -> Trajectory
     found = [name for name, c in CSV_CONVENTIONS.items() if set(c) <= cols]
     if len(found) != 1:
         want = "; ".join(f"{k}: {', '.join(v)}" for k, v in CSV_CONVENTIONS.items())
-        raise ConfigError(f"{path}: need exactly one set of orientation columns ({want}); "
-                          f"found {found or 'none'}")
+        raise ConfigError(f"{path}: need exactly one set of orientation columns ({want}); found {found or 'none'}")
     names = ("t_s",) + CSV_CONVENTIONS[found[0]]
     idx = [header.index(c) for c in names]
     _check_frames(len(body), f"{path}: {len(body)} rows")
     vals = np.empty((len(body), len(names)))
     for i, (line, rec) in enumerate(zip(linenos, body)):
         if len(rec) != len(header):
-            raise ConfigError(f"{path}: row {line}: {len(rec)} fields, the header has {len(header)} "
-                              f"({', '.join(header)})")
+            raise ConfigError(
+                f"{path}: row {line}: {len(rec)} fields, the header has {len(header)} ({', '.join(header)})"
+            )
         for j, (c, k) in enumerate(zip(names, idx)):
             try:
                 vals[i, j] = float(rec[k])
             except ValueError:
                 raise ConfigError(f"{path}: row {line}, column {c!r}: not a number: {rec[k]!r}") from None
             if not np.isfinite(vals[i, j]):
-                raise ConfigError(f"{path}: row {line}, column {c!r}: {rec[k].strip()!r} is not a finite "
-                                  f"number")
+                raise ConfigError(f"{path}: row {line}, column {c!r}: {rec[k].strip()!r} is not a finite number")
     t, a = vals[:, 0], vals[:, 1:]
     if np.any(np.diff(t) <= 0):
         i = int(np.argmax(np.diff(t) <= 0)) + 1
-        raise ConfigError(f"{path}: row {linenos[i]}: t_s = {t[i]:.9g} after {t[i - 1]:.9g}; t_s must "
-                          f"increase strictly")
+        raise ConfigError(
+            f"{path}: row {linenos[i]}: t_s = {t[i]:.9g} after {t[i - 1]:.9g}; t_s must increase strictly"
+        )
     R = matrix_from_columns(found[0], a, lambda i: f"{path}: row {linenos[i]}", str(path))
     if frame_rate_hz is None or len(t) == 1:
         return Trajectory(t, R)
@@ -327,24 +370,29 @@ def from_csv(path: str | Path, frame_rate_hz: float | None = None) -> Trajectory
 class TrajectorySpec:
     """A motion described in a TOML file's ``[trajectory]`` table."""
 
-    kind: str = param("table2", choices=("table2", "constant_rate", "random_cone", "hand", "csv"),
-                      doc="which motion; hand: a ball turned by hand (smooth random tilts and spin, "
-                          "the calibration recording)")
+    kind: str = param(
+        "table2",
+        choices=("table2", "constant_rate", "random_cone", "hand", "csv"),
+        doc="which motion; hand: a ball turned by hand (smooth random tilts and spin, the calibration recording)",
+    )
     frame_rate_hz: float = param(30.0, unit="Hz", range=(0.001, 1e6), doc="frame rate")
     groups: tuple[str, ...] = param(TABLE2_GROUPS, doc="table2: groups to run, in order")
     dwell_s: float = param(0.5, unit="s", range=(0.0, 1e4), doc="table2: time held at each step")
-    transition_s: float = param(1.0, unit="s", range=(0.001, 1e4),
-                                doc="table2: time to move between steps")
-    axis: tuple[float, float, float] = param((1.0, 0.0, 0.0),
-                                             doc="constant_rate: stator-frame rotation axis")
+    transition_s: float = param(1.0, unit="s", range=(0.001, 1e4), doc="table2: time to move between steps")
+    axis: tuple[float, float, float] = param((1.0, 0.0, 0.0), doc="constant_rate: stator-frame rotation axis")
     rate_deg_s: float = param(30.0, unit="deg/s", range=(-1e6, 1e6), doc="constant_rate: rate")
     duration_s: float = param(2.0, unit="s", range=(0.0, 1e5), doc="constant_rate, hand: duration")
     count: int = param(100, range=(1, 10_000_000), doc="random_cone: number of orientations")
-    max_inclination_deg: float = param(45.0, unit="deg", range=(0.0, 180.0),
-                                       doc="random_cone: half-angle of the shaft cone about +X")
+    max_inclination_deg: float = param(
+        45.0, unit="deg", range=(0.0, 180.0), doc="random_cone: half-angle of the shaft cone about +X"
+    )
     seed: int = param(0, range=(0, None), doc="random_cone, hand: seed")
-    tilt_deg: float = param(30.0, unit="deg", range=(0.0, 90.0),
-                            doc="hand: the largest tilt of the shaft about Y and about Z (paper angles)")
+    tilt_deg: float = param(
+        30.0,
+        unit="deg",
+        range=(0.0, 90.0),
+        doc="hand: the largest tilt of the shaft about Y and about Z (paper angles)",
+    )
     spin_deg: float = param(90.0, unit="deg", range=(0.0, 360.0), doc="hand: the largest spin about the shaft")
     path: str = param("", doc="csv: file of t_s + orientations, relative to the TOML file")
 
@@ -355,15 +403,13 @@ class TrajectorySpec:
         if self.kind == "constant_rate":
             return constant_rate(self.axis, self.rate_deg_s, self.duration_s, self.frame_rate_hz)
         if self.kind == "random_cone":
-            return random_cone(self.count, self.max_inclination_deg, self.frame_rate_hz,
-                               seed=self.seed)
+            return random_cone(self.count, self.max_inclination_deg, self.frame_rate_hz, seed=self.seed)
         if self.kind == "hand":
             return wander(self.duration_s, self.frame_rate_hz, self.tilt_deg, self.spin_deg, self.seed)
         if not self.path:
             raise ConfigError("trajectory kind 'csv' needs a path")
         p = Path(self.path)
-        return from_csv(p if p.is_absolute() or base_dir is None else base_dir / p,
-                        self.frame_rate_hz)
+        return from_csv(p if p.is_absolute() or base_dir is None else base_dir / p, self.frame_rate_hz)
 
 
 #: frame rate of the ``demo`` motion (Hz): fast enough that continuity keeps a plain grid's identity
@@ -376,12 +422,12 @@ DEMO_FRAME_RATE_HZ = 30.0
 BUILTIN = {
     # the paper's Table 2 motion XY (moves of up to 28 deg, 0.45 s each, cosine-eased: under 100 deg/s
     # and 700 deg/s^2, within the default rig's ratings; 0.1 s held at each step): 70 frames at 30 fps
-    "demo": TrajectorySpec(kind="table2", groups=("XY",), frame_rate_hz=DEMO_FRAME_RATE_HZ, dwell_s=0.1,
-                           transition_s=0.45),
+    "demo": TrajectorySpec(
+        kind="table2", groups=("XY",), frame_rate_hz=DEMO_FRAME_RATE_HZ, dwell_s=0.1, transition_s=0.45
+    ),
     "table2": TrajectorySpec(kind="table2"),
     "random-cone": TrajectorySpec(kind="random_cone", count=100),
-    "spin": TrajectorySpec(kind="constant_rate", axis=(1.0, 0.0, 0.0), rate_deg_s=90.0,
-                           duration_s=4.0),
+    "spin": TrajectorySpec(kind="constant_rate", axis=(1.0, 0.0, 0.0), rate_deg_s=90.0, duration_s=4.0),
     # a calibration recording: the ball turned by hand for 6 s, 300 frames, from the rest pose
     "hand": TrajectorySpec(kind="hand", frame_rate_hz=50.0, duration_s=6.0, seed=3),
 }
@@ -397,13 +443,11 @@ def load_trajectory(spec: str | Path) -> Trajectory:
     if path.suffix.lower() == ".csv":
         return from_csv(path, None)
     if path.suffix.lower() != ".toml":
-        raise ConfigError(f"{path}: a trajectory is a built-in name ({', '.join(BUILTIN)}), a "
-                          f".toml or a .csv file")
+        raise ConfigError(f"{path}: a trajectory is a built-in name ({', '.join(BUILTIN)}), a .toml or a .csv file")
     data = load_toml(path)
     extra = sorted(set(data) - {"trajectory"})
     if extra or "trajectory" not in data:
-        raise ConfigError(f"{path}: expected one [trajectory] table"
-                          + (f", found [{extra[0]}]" if extra else ""))
+        raise ConfigError(f"{path}: expected one [trajectory] table" + (f", found [{extra[0]}]" if extra else ""))
     tspec = from_mapping(TrajectorySpec, data["trajectory"], str(path), "trajectory")
     try:
         return tspec.build(path.parent)
@@ -420,8 +464,13 @@ def resample(traj: Trajectory, frame_rate_hz: float) -> Trajectory:
     return _resample(traj.t_s, traj.R_stator_from_rotor, frame_rate_hz)
 
 
-def wander(duration_s: float = 60.0, frame_rate_hz: float = 1500.0, tilt_deg: float = 20.0,
-           spin_deg: float = 60.0, seed: int = 0) -> Trajectory:
+def wander(
+    duration_s: float = 60.0,
+    frame_rate_hz: float = 1500.0,
+    tilt_deg: float = 20.0,
+    spin_deg: float = 60.0,
+    seed: int = 0,
+) -> Trajectory:
     """A smooth, long wrist motion for drift studies: phi_X, phi_Y and phi_z (paper angles)
     each a sum of three sinusoids of random phase at 0.05 .. 0.4 Hz, tilts within
     +-``tilt_deg`` and spin within +-``spin_deg``."""

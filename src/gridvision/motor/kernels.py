@@ -62,10 +62,18 @@ def permeance(phi, model, prm, tx, ty, tm):
     s = (t - tx[k]) / h
     s2 = s * s
     s3 = s2 * s
-    P = ((2 * s3 - 3 * s2 + 1) * ty[k] + (s3 - 2 * s2 + s) * h * tm[k] + (-2 * s3 + 3 * s2) * ty[k + 1]
-         + (s3 - s2) * h * tm[k + 1])
-    dP = ((6 * s2 - 6 * s) * ty[k] + (3 * s2 - 4 * s + 1) * h * tm[k] + (-6 * s2 + 6 * s) * ty[k + 1]
-          + (3 * s2 - 2 * s) * h * tm[k + 1]) / h
+    P = (
+        (2 * s3 - 3 * s2 + 1) * ty[k]
+        + (s3 - 2 * s2 + s) * h * tm[k]
+        + (-2 * s3 + 3 * s2) * ty[k + 1]
+        + (s3 - s2) * h * tm[k + 1]
+    )
+    dP = (
+        (6 * s2 - 6 * s) * ty[k]
+        + (3 * s2 - 4 * s + 1) * h * tm[k]
+        + (-6 * s2 + 6 * s) * ty[k + 1]
+        + (3 * s2 - 2 * s) * h * tm[k + 1]
+    ) / h
     return P, dP
 
 
@@ -254,7 +262,7 @@ def extreme_eigenpair(A, want_max, u, work):
     off = work[n + 1]
     y = work[n + 2]
     x = work[n + 3]
-    sw = work[n + 4:n + 9]
+    sw = work[n + 4 : n + 9]
     for i in range(n):
         off[i] = 0.0
     _tridiagonalise(A, diag, off, V)
@@ -330,8 +338,11 @@ def extreme_eigenpair(A, want_max, u, work):
 
 @njit(cache=True, error_model="numpy")
 def _det3(M):
-    return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1]) - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
-            + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+    return (
+        M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+        - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+        + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0])
+    )
 
 
 @njit(cache=True, error_model="numpy")
@@ -408,7 +419,7 @@ def _poly_roots(c, deg, roots):
     z = np.empty(deg, np.complex128)
     seed = complex(0.4, 0.9)
     for k in range(deg):
-        z[k] = rad * seed ** k
+        z[k] = rad * seed**k
     # quadratic convergence for simple roots (~15 sweeps); a cluster of near-multiple roots (the
     # quartic's, see patent_solve) converges only linearly and to ~1e-4: the cap stops it there
     for _ in range(DK_SWEEPS):
@@ -444,11 +455,11 @@ def _quartic_closed(c, roots):
     # depressed: y^4 + p y^2 + q y + r, z = y - a / 4
     p = b - 3.0 * a * a / 8.0
     q = cc - a * b / 2.0 + a * a * a / 8.0
-    r = d - a * cc / 4.0 + a * a * b / 16.0 - 3.0 * a ** 4 / 256.0
+    r = d - a * cc / 4.0 + a * a * b / 16.0 - 3.0 * a**4 / 256.0
     # resolvent m^3 + p m^2 + (p^2/4 - r) m - q^2/8 = 0, m = w - p/3
     c1 = p * p / 4.0 - r
     P = complex(c1 - p * p / 3.0)
-    Qc = complex(2.0 * p ** 3 / 27.0 - p * c1 / 3.0 - q * q / 8.0)
+    Qc = complex(2.0 * p**3 / 27.0 - p * c1 / 3.0 - q * q / 8.0)
     disc = cmath.sqrt(Qc * Qc / 4.0 + P * P * P / 27.0)
     C = -Qc / 2.0 + disc
     if abs(C) < abs(-Qc / 2.0 - disc):
@@ -458,7 +469,7 @@ def _quartic_closed(c, roots):
         C = cmath.exp(cmath.log(C) / 3.0)
         om = complex(-0.5, math.sqrt(3.0) / 2.0)
         for k in range(3):
-            Ck = C * om ** k
+            Ck = C * om**k
             m = Ck - P / (3.0 * Ck) - p / 3.0
             if abs(m) > abs(m_best):
                 m_best = m
@@ -547,7 +558,7 @@ def patent_solve(w, a, t, u, A, work):
     arrays and early exits stay in one frame; :func:`gridvision.motor.model` keeps the readable
     numpy version of each block."""
     n = w.shape[1]
-    W = np.zeros((3, n))          # principal control vectors u_1..u_3 (rows)
+    W = np.zeros((3, n))  # principal control vectors u_1..u_3 (rows)
     lam = np.zeros(3)
     sw = np.zeros(3)
     ui = np.empty(n)
@@ -624,8 +635,14 @@ def patent_solve(w, a, t, u, A, work):
                     s += Minv[a, c] * Z[c, b]
                 M[a, b] = s
         tr = M[0, 0] + M[1, 1] + M[2, 2]
-        pm = (M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0] + M[0, 0] * M[2, 2] - M[0, 2] * M[2, 0]
-              + M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+        pm = (
+            M[0, 0] * M[1, 1]
+            - M[0, 1] * M[1, 0]
+            + M[0, 0] * M[2, 2]
+            - M[0, 2] * M[2, 0]
+            + M[1, 1] * M[2, 2]
+            - M[1, 2] * M[2, 1]
+        )
         if _cubic_real_roots(-tr, pm, -_det3(M), w3) != 3:
             continue
         good = True
@@ -732,7 +749,7 @@ def patent_solve(w, a, t, u, A, work):
         zs = (abs(cq[0]) / abs(cq[4])) ** 0.25
     cmax = 0.0
     for k in range(5):
-        cq[k] *= zs ** k
+        cq[k] *= zs**k
         cmax = max(cmax, abs(cq[k]))
     if cmax == 0.0:
         return NO_ROOT

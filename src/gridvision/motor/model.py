@@ -53,14 +53,38 @@ from ..core.config import ConfigError, from_mapping, load_toml, param, to_mappin
 from . import kernels as mk
 
 __all__ = [
-    "MOTOR_PRESETS", "METHODS", "CLAMPS", "POLYHEDRA", "MU0_H_PER_M",
-    "StatorPolesSpec", "RotorPolesSpec", "PermeanceSpec", "MotorSpec",
-    "load_motor", "motor_preset", "motor_from_mapping", "motor_to_toml", "motor_to_json_dict",
+    "MOTOR_PRESETS",
+    "METHODS",
+    "CLAMPS",
+    "POLYHEDRA",
+    "MU0_H_PER_M",
+    "StatorPolesSpec",
+    "RotorPolesSpec",
+    "PermeanceSpec",
+    "MotorSpec",
+    "load_motor",
+    "motor_preset",
+    "motor_from_mapping",
+    "motor_to_toml",
+    "motor_to_json_dict",
     "permeance_table_angles_rad",
-    "polyhedron_vertices", "permeance_H", "rotor_poles_stator", "pole_angles_rad",
-    "flux_balance_weights", "coenergy_J", "torque_Nm", "torque_matrices", "shaft_inclination_rad",
-    "in_cone", "principal_control_vector", "energy_lower_bound", "Allocation", "AllocationBatch",
-    "allocate", "allocate_many", "PATENT_REASONS",
+    "polyhedron_vertices",
+    "permeance_H",
+    "rotor_poles_stator",
+    "pole_angles_rad",
+    "flux_balance_weights",
+    "coenergy_J",
+    "torque_Nm",
+    "torque_matrices",
+    "shaft_inclination_rad",
+    "in_cone",
+    "principal_control_vector",
+    "energy_lower_bound",
+    "Allocation",
+    "AllocationBatch",
+    "allocate",
+    "allocate_many",
+    "PATENT_REASONS",
 ]
 
 #: built-in motors, ``gridvision/presets/motor-NAME.toml``; the first is the default
@@ -154,10 +178,13 @@ def _angle_from_x(v: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- specs
 
-_LAYOUT_DOC = ("regular polyhedron whose vertices carry the poles (the patent's advice), or explicit "
-               "to list them in `poles`")
-_AXIS_ON_DOC = ("what of the polyhedron lies on the axis ({axis}) before the poles near it are left out: "
-                "a vertex or a face centre (placement: docs/motor.md); ")
+_LAYOUT_DOC = (
+    "regular polyhedron whose vertices carry the poles (the patent's advice), or explicit to list them in `poles`"
+)
+_AXIS_ON_DOC = (
+    "what of the polyhedron lies on the axis ({axis}) before the poles near it are left out: "
+    "a vertex or a face centre (placement: docs/motor.md); "
+)
 
 
 @dataclass(frozen=True)
@@ -169,18 +196,25 @@ class StatorPolesSpec:
     """
 
     polyhedron: str = param("dodecahedron", choices=POLYHEDRA + ("explicit",), doc=_LAYOUT_DOC)
-    axis_on: str = param("face", choices=("vertex", "face"),
-                         doc=_AXIS_ON_DOC.format(axis="+X") + "a dodecahedron face on +X leaves 15 of 20 "
-                             "vertices (the 5 of that face are in the opening)")
-    spin_deg: float = param(0.0, unit="deg", range=(-360.0, 360.0),
-                            doc="turn of the layout about +X after placing it")
-    pole_half_angle_deg: float = param(18.0, unit="deg", range=(0.5, 60.0),
-                                       doc="angular radius of a stator pole face seen from the centre; "
-                                           "18 deg keeps the dodecahedron's faces apart (41.8 deg "
-                                           "between neighbours)")
+    axis_on: str = param(
+        "face",
+        choices=("vertex", "face"),
+        doc=_AXIS_ON_DOC.format(axis="+X") + "a dodecahedron face on +X leaves 15 of 20 "
+        "vertices (the 5 of that face are in the opening)",
+    )
+    spin_deg: float = param(0.0, unit="deg", range=(-360.0, 360.0), doc="turn of the layout about +X after placing it")
+    pole_half_angle_deg: float = param(
+        18.0,
+        unit="deg",
+        range=(0.5, 60.0),
+        doc="angular radius of a stator pole face seen from the centre; "
+        "18 deg keeps the dodecahedron's faces apart (41.8 deg "
+        "between neighbours)",
+    )
     poles: tuple[tuple[float, float, float], ...] = param(
-        (), doc="explicit: pole centre directions [x, y, z] (normalised; stator frame); "
-                "only with polyhedron = \"explicit\"")
+        (),
+        doc='explicit: pole centre directions [x, y, z] (normalised; stator frame); only with polyhedron = "explicit"',
+    )
 
 
 @dataclass(frozen=True)
@@ -192,19 +226,25 @@ class RotorPolesSpec:
     """
 
     polyhedron: str = param("cube", choices=POLYHEDRA + ("explicit",), doc=_LAYOUT_DOC)
-    axis_on: str = param("face", choices=("vertex", "face"),
-                         doc=_AXIS_ON_DOC.format(axis="+u") + "a cube face on +u keeps all 8 vertices, "
-                             "54.7 deg from the shaft")
-    spin_deg: float = param(0.0, unit="deg", range=(-360.0, 360.0),
-                            doc="turn of the layout about +u after placing it")
-    pole_half_angle_deg: float = param(25.0, unit="deg", range=(0.5, 60.0),
-                                       doc="angular radius of a rotor pole face; larger than the "
-                                           "stator's so that a rotor pole inside a stator pole "
-                                           "(centres closer than the difference) feels no torque "
-                                           "instead of a kink")
+    axis_on: str = param(
+        "face",
+        choices=("vertex", "face"),
+        doc=_AXIS_ON_DOC.format(axis="+u") + "a cube face on +u keeps all 8 vertices, 54.7 deg from the shaft",
+    )
+    spin_deg: float = param(0.0, unit="deg", range=(-360.0, 360.0), doc="turn of the layout about +u after placing it")
+    pole_half_angle_deg: float = param(
+        25.0,
+        unit="deg",
+        range=(0.5, 60.0),
+        doc="angular radius of a rotor pole face; larger than the "
+        "stator's so that a rotor pole inside a stator pole "
+        "(centres closer than the difference) feels no torque "
+        "instead of a kink",
+    )
     poles: tuple[tuple[float, float, float], ...] = param(
-        (), doc="explicit: pole centre directions [u, v, w] (normalised; rotor frame); "
-                "only with polyhedron = \"explicit\"")
+        (),
+        doc='explicit: pole centre directions [u, v, w] (normalised; rotor frame); only with polyhedron = "explicit"',
+    )
 
 
 @dataclass(frozen=True)
@@ -222,17 +262,23 @@ class PermeanceSpec:
     P(|phi|) is smooth at 0), constant beyond the last angle.
     """
 
-    model: str = param("overlap", choices=("overlap", "table"),
-                       doc="overlap: mu0 A_overlap / g of two circular pole faces plus leakage; "
-                           "table: phi_deg / P_uH")
+    model: str = param(
+        "overlap",
+        choices=("overlap", "table"),
+        doc="overlap: mu0 A_overlap / g of two circular pole faces plus leakage; table: phi_deg / P_uH",
+    )
     air_gap_mm: float = param(0.5, unit="mm", range=(0.01, 20.0), doc="radial air gap g (overlap model)")
-    leakage_fraction: float = param(0.0, range=(0.0, 1.0),
-                                    doc="overlap model: a constant permeance added to every pair (leakage "
-                                        "that does not depend on phi), as a fraction of the aligned one; it "
-                                        "makes no torque but sets how the stator-shell potential V weighs "
-                                        "poles that face no rotor pole")
-    phi_deg: tuple[float, ...] = param((), unit="deg", doc="table model: angles, from 0, increasing, "
-                                                            "up to 180; P is constant beyond the last")
+    leakage_fraction: float = param(
+        0.0,
+        range=(0.0, 1.0),
+        doc="overlap model: a constant permeance added to every pair (leakage "
+        "that does not depend on phi), as a fraction of the aligned one; it "
+        "makes no torque but sets how the stator-shell potential V weighs "
+        "poles that face no rotor pole",
+    )
+    phi_deg: tuple[float, ...] = param(
+        (), unit="deg", doc="table model: angles, from 0, increasing, up to 180; P is constant beyond the last"
+    )
     P_uH: tuple[float, ...] = param((), unit="uH", doc="table model: permeance at each angle (>= 0)")
 
 
@@ -249,35 +295,54 @@ class MotorSpec:
     """
 
     name: str = param("custom", doc="motor name, written into outputs")
-    radius_mm: float = param(50.0, unit="mm", range=(5.0, 2000.0),
-                             doc="rotor radius R (pole faces on this sphere); the rig's grid sphere is "
-                                 "its own radius")
-    current_limit_At: float = param(1500.0, unit="A-turns", range=(1.0, 1e7),
-                                    doc="U_max, the largest mmf magnitude of one stator coil (FIG. 10 block "
-                                        "296); e.g. 300 turns at 5 A")
-    inertia_kg_m2: tuple[float, ...] = param((4.1e-3, 5.1e-3, 5.1e-3), unit="kg m^2",
-                                             doc="rotor inertia about its centre, rotor frame: 3 principal "
-                                                 "values (u, v, w) or 9 (a symmetric 3x3, row by row); the "
-                                                 "default is a solid steel ball of R = 50 mm (2/5 m R^2 = "
-                                                 "4.1e-3) with a 12 mm x 100 mm steel shaft on +u (+1e-3 "
-                                                 "about v and w)")
-    friction_Nm_s: float = param(1e-3, unit="N m s/rad", range=(0.0, 1e3),
-                                 doc="viscous friction: torque -friction * angular velocity (bearing "
-                                     "and air; an assumed figure)")
-    cone_half_angle_deg: float = param(30.0, unit="deg", range=(0.0, 89.0),
-                                       doc="largest shaft inclination from +X (the work space through "
-                                           "the opening); Table 2 motions reach 14 deg")
-    shaft_radius_mm: float = param(6.0, unit="mm", range=(0.0, 1000.0),
-                                   doc="shaft radius: widens the stator opening beyond the cone and "
-                                       "keeps rotor poles off the shaft's foot")
+    radius_mm: float = param(
+        50.0,
+        unit="mm",
+        range=(5.0, 2000.0),
+        doc="rotor radius R (pole faces on this sphere); the rig's grid sphere is its own radius",
+    )
+    current_limit_At: float = param(
+        1500.0,
+        unit="A-turns",
+        range=(1.0, 1e7),
+        doc="U_max, the largest mmf magnitude of one stator coil (FIG. 10 block 296); e.g. 300 turns at 5 A",
+    )
+    inertia_kg_m2: tuple[float, ...] = param(
+        (4.1e-3, 5.1e-3, 5.1e-3),
+        unit="kg m^2",
+        doc="rotor inertia about its centre, rotor frame: 3 principal "
+        "values (u, v, w) or 9 (a symmetric 3x3, row by row); the "
+        "default is a solid steel ball of R = 50 mm (2/5 m R^2 = "
+        "4.1e-3) with a 12 mm x 100 mm steel shaft on +u (+1e-3 "
+        "about v and w)",
+    )
+    friction_Nm_s: float = param(
+        1e-3,
+        unit="N m s/rad",
+        range=(0.0, 1e3),
+        doc="viscous friction: torque -friction * angular velocity (bearing and air; an assumed figure)",
+    )
+    cone_half_angle_deg: float = param(
+        30.0,
+        unit="deg",
+        range=(0.0, 89.0),
+        doc="largest shaft inclination from +X (the work space through the opening); Table 2 motions reach 14 deg",
+    )
+    shaft_radius_mm: float = param(
+        6.0,
+        unit="mm",
+        range=(0.0, 1000.0),
+        doc="shaft radius: widens the stator opening beyond the cone and keeps rotor poles off the shaft's foot",
+    )
     stator: StatorPolesSpec = dataclasses.field(default_factory=StatorPolesSpec)
     rotor: RotorPolesSpec = dataclasses.field(default_factory=RotorPolesSpec)
     permeance: PermeanceSpec = dataclasses.field(default_factory=PermeanceSpec)
 
     def __post_init__(self):
         if len(self.inertia_kg_m2) not in (3, 9):
-            raise ValueError(f"inertia_kg_m2: expected 3 principal values or 9 (3x3 row by row), "
-                             f"got {len(self.inertia_kg_m2)}")
+            raise ValueError(
+                f"inertia_kg_m2: expected 3 principal values or 9 (3x3 row by row), got {len(self.inertia_kg_m2)}"
+            )
         J = self.inertia_rotor_kg_m2
         if not np.allclose(J, J.T, rtol=1e-9, atol=1e-15):
             raise ValueError("inertia_kg_m2: the 3x3 inertia is not symmetric")
@@ -285,17 +350,22 @@ class MotorSpec:
         if ev[0] <= 0:
             raise ValueError(f"inertia_kg_m2: not positive definite (eigenvalues {', '.join(f'{x:g}' for x in ev)})")
         if ev[2] > ev[0] + ev[1] + 1e-12 * ev[2]:
-            raise ValueError(f"inertia_kg_m2: principal moments {', '.join(f'{x:g}' for x in ev)} break the "
-                             f"triangle inequality (no rigid body has them)")
+            raise ValueError(
+                f"inertia_kg_m2: principal moments {', '.join(f'{x:g}' for x in ev)} break the "
+                f"triangle inequality (no rigid body has them)"
+            )
         if self.shaft_radius_mm >= self.radius_mm:
-            raise ValueError(f"shaft_radius_mm: {self.shaft_radius_mm:g} mm is not smaller than radius_mm "
-                             f"{self.radius_mm:g} mm")
+            raise ValueError(
+                f"shaft_radius_mm: {self.shaft_radius_mm:g} mm is not smaller than radius_mm {self.radius_mm:g} mm"
+            )
         if self.opening_half_angle_rad >= math.pi / 2:
-            raise ValueError(f"cone_half_angle_deg: {self.cone_half_angle_deg:g} deg plus the shaft's "
-                             f"{math.degrees(self.shaft_half_angle_rad):.1f} deg opens the stator past "
-                             f"its equator")
+            raise ValueError(
+                f"cone_half_angle_deg: {self.cone_half_angle_deg:g} deg plus the shaft's "
+                f"{math.degrees(self.shaft_half_angle_rad):.1f} deg opens the stator past "
+                f"its equator"
+            )
         self._check_permeance()
-        s, r = self.stator_poles, self.rotor_poles      # builds and checks both pole sets
+        s, r = self.stator_poles, self.rotor_poles  # builds and checks both pole sets
         if len(s) < 2:
             raise ValueError(f"stator: {len(s)} pole(s) left outside the opening; the flux needs at least 2")
         if len(r) < 1:
@@ -348,14 +418,14 @@ class MotorSpec:
     @cached_property
     def stator_poles(self) -> np.ndarray:
         """Stator pole centres C_sj / R, ``(n_s, 3)`` unit vectors in the stator frame."""
-        return _pole_set(self.stator, "stator", self.stator_pole_half_angle_rad,
-                         self.opening_half_angle_rad, "the stator opening")
+        return _pole_set(
+            self.stator, "stator", self.stator_pole_half_angle_rad, self.opening_half_angle_rad, "the stator opening"
+        )
 
     @cached_property
     def rotor_poles(self) -> np.ndarray:
         """Rotor pole centres C_ri / R, ``(n_r, 3)`` unit vectors in the rotor frame."""
-        return _pole_set(self.rotor, "rotor", self.rotor_pole_half_angle_rad,
-                         self.shaft_half_angle_rad, "the shaft")
+        return _pole_set(self.rotor, "rotor", self.rotor_pole_half_angle_rad, self.shaft_half_angle_rad, "the shaft")
 
     @property
     def n_stator(self) -> int:
@@ -371,18 +441,20 @@ class MotorSpec:
         p = self.permeance
         if p.model == "overlap":
             if p.phi_deg or p.P_uH:
-                raise ValueError("permeance.phi_deg / P_uH: only with model = \"table\"")
+                raise ValueError('permeance.phi_deg / P_uH: only with model = "table"')
             return
         phi, P = np.asarray(p.phi_deg, float), np.asarray(p.P_uH, float)
         if len(phi) < 3 or len(phi) != len(P):
-            raise ValueError(f"permeance: model \"table\" needs phi_deg and P_uH of equal length >= 3 "
-                             f"(got {len(phi)} and {len(P)})")
+            raise ValueError(
+                f'permeance: model "table" needs phi_deg and P_uH of equal length >= 3 (got {len(phi)} and {len(P)})'
+            )
         if phi[0] != 0.0:
             raise ValueError(f"permeance.phi_deg[0]: the table starts at 0 deg, got {phi[0]:g}")
         bad = np.flatnonzero(np.diff(phi) <= 0)
         if bad.size:
-            raise ValueError(f"permeance.phi_deg[{bad[0] + 1}]: angles must increase ({phi[bad[0]]:g} then "
-                             f"{phi[bad[0] + 1]:g})")
+            raise ValueError(
+                f"permeance.phi_deg[{bad[0] + 1}]: angles must increase ({phi[bad[0]]:g} then {phi[bad[0] + 1]:g})"
+            )
         if phi[-1] > 180.0:
             raise ValueError(f"permeance.phi_deg[{len(phi) - 1}]: {phi[-1]:g} deg is past 180")
         neg = np.flatnonzero(P < 0)
@@ -424,7 +496,7 @@ def _pole_set(spec, which: str, rho: float, keep_out_rad: float, what: str) -> n
     of +X, or the explicit list (refused where it reaches it); faces must not overlap."""
     if spec.polyhedron == "explicit":
         if not spec.poles:
-            raise ValueError(f"{which}.poles: polyhedron = \"explicit\" needs a list of [x, y, z]")
+            raise ValueError(f'{which}.poles: polyhedron = "explicit" needs a list of [x, y, z]')
         v = np.asarray(spec.poles, float)
         n = np.linalg.norm(v, axis=1)
         if np.any(n < 1e-9):
@@ -435,22 +507,25 @@ def _pole_set(spec, which: str, rho: float, keep_out_rad: float, what: str) -> n
         bad = np.flatnonzero(ang - rho < keep_out_rad - 1e-12)
         if bad.size:
             i = int(bad[0])
-            raise ValueError(f"{which}.poles[{i}]: its face ({math.degrees(rho):g} deg) comes within "
-                             f"{math.degrees(ang[i] - rho):.2f} deg of the axis, inside {what} "
-                             f"({math.degrees(keep_out_rad):.2f} deg)")
+            raise ValueError(
+                f"{which}.poles[{i}]: its face ({math.degrees(rho):g} deg) comes within "
+                f"{math.degrees(ang[i] - rho):.2f} deg of the axis, inside {what} "
+                f"({math.degrees(keep_out_rad):.2f} deg)"
+            )
     else:
         if spec.poles:
-            raise ValueError(f"{which}.poles: an explicit list needs polyhedron = \"explicit\" "
-                             f"(got {spec.polyhedron!r})")
+            raise ValueError(f'{which}.poles: an explicit list needs polyhedron = "explicit" (got {spec.polyhedron!r})')
         v = _placed_layout(spec.polyhedron, spec.axis_on, spec.spin_deg)
         v = v[_angle_from_x(v) - rho >= keep_out_rad - 1e-9]
     c = np.clip(v @ v.T, -1.0, 1.0)
     np.fill_diagonal(c, -1.0)
     i, j = np.unravel_index(int(np.argmax(c)), c.shape)
     if len(v) > 1 and math.acos(c[i, j]) < 2 * rho - 1e-9:
-        raise ValueError(f"{which}: pole faces {i} and {j} overlap ({math.degrees(math.acos(c[i, j])):.2f} deg "
-                         f"apart, faces of {math.degrees(rho):g} deg half-angle need "
-                         f"{2 * math.degrees(rho):.2f}); make pole_half_angle_deg smaller")
+        raise ValueError(
+            f"{which}: pole faces {i} and {j} overlap ({math.degrees(math.acos(c[i, j])):.2f} deg "
+            f"apart, faces of {math.degrees(rho):g} deg half-angle need "
+            f"{2 * math.degrees(rho):.2f}); make pole_half_angle_deg smaller"
+        )
     v.setflags(write=False)
     return v
 
@@ -465,8 +540,10 @@ def motor_from_mapping(data: dict, source: str) -> MotorSpec:
         raise ConfigError(f"{source}: expected a TOML document")
     extra = sorted(set(data) - {"motor"})
     if extra:
-        raise ConfigError(f"{source}: unknown table [{extra[0]}] (a motor file has [motor], [motor.stator], "
-                          f"[motor.rotor], [motor.permeance])")
+        raise ConfigError(
+            f"{source}: unknown table [{extra[0]}] (a motor file has [motor], [motor.stator], "
+            f"[motor.rotor], [motor.permeance])"
+        )
     if "motor" not in data:
         raise ConfigError(f"{source}: no [motor] table")
 
@@ -538,11 +615,20 @@ def motor_to_json_dict(motor: MotorSpec, table_step_deg: float = 0.05) -> dict:
     return {
         "format": "gridvision-motor/1",
         "name": motor.name,
-        "units": {"length": "m", "angle": "rad", "mmf": "A-turns", "permeance": "H", "torque": "N m",
-                  "inertia": "kg m^2", "friction": "N m s/rad"},
-        "frames": {"stator": "XYZ, +X out of the stator opening; torques are stator-frame",
-                   "rotor": "uvw, +u along the shaft; R_stator_from_rotor maps rotor to stator coordinates",
-                   "orientation": "quaternion w, x, y, z of R_stator_from_rotor"},
+        "units": {
+            "length": "m",
+            "angle": "rad",
+            "mmf": "A-turns",
+            "permeance": "H",
+            "torque": "N m",
+            "inertia": "kg m^2",
+            "friction": "N m s/rad",
+        },
+        "frames": {
+            "stator": "XYZ, +X out of the stator opening; torques are stator-frame",
+            "rotor": "uvw, +u along the shaft; R_stator_from_rotor maps rotor to stator coordinates",
+            "orientation": "quaternion w, x, y, z of R_stator_from_rotor",
+        },
         "radius_m": motor.radius_m,
         "stator_poles_stator_frame": motor.stator_poles.tolist(),
         "rotor_poles_rotor_frame": motor.rotor_poles.tolist(),
@@ -553,9 +639,14 @@ def motor_to_json_dict(motor: MotorSpec, table_step_deg: float = 0.05) -> dict:
         "friction_Nm_s_per_rad": motor.friction_Nm_s,
         "cone_half_angle_rad": motor.cone_half_angle_rad,
         "shaft_radius_m": motor.shaft_radius_mm * 1e-3,
-        "permeance": {"model": motor.permeance.model, "air_gap_m": motor.permeance.air_gap_mm * 1e-3,
-                      "leakage_fraction": motor.permeance.leakage_fraction,
-                      "phi_rad": phi.tolist(), "P_H": P.tolist(), "dP_dphi_H_per_rad": dP.tolist()},
+        "permeance": {
+            "model": motor.permeance.model,
+            "air_gap_m": motor.permeance.air_gap_mm * 1e-3,
+            "leakage_fraction": motor.permeance.leakage_fraction,
+            "phi_rad": phi.tolist(),
+            "P_H": P.tolist(),
+            "dP_dphi_H_per_rad": dP.tolist(),
+        },
         "torque_model": {
             "pair_angle": "phi_ij = angle between stator pole j (stator frame) and R @ rotor pole i",
             "flux_balance": "V = sum_ij P_ij U_j / sum_ij P_ij (rotor poles unexcited)",
@@ -582,8 +673,12 @@ def permeance_H(motor: MotorSpec, phi_rad) -> tuple[np.ndarray, np.ndarray]:
         s = (t - x[k]) / h
         h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
         P = h00 * y[k] + h10 * h * m[k] + h01 * y[k + 1] + h11 * h * m[k + 1]
-        dP = ((6 * s**2 - 6 * s) * y[k] + (3 * s**2 - 4 * s + 1) * h * m[k] + (-6 * s**2 + 6 * s) * y[k + 1]
-              + (3 * s**2 - 2 * s) * h * m[k + 1]) / h
+        dP = (
+            (6 * s**2 - 6 * s) * y[k]
+            + (3 * s**2 - 4 * s + 1) * h * m[k]
+            + (-6 * s**2 + 6 * s) * y[k + 1]
+            + (3 * s**2 - 2 * s) * h * m[k + 1]
+        ) / h
         dP = np.where(phi > x[-1], 0.0, dP)
         return P, dP
     R = motor.radius_m
@@ -596,8 +691,11 @@ def permeance_H(motor: MotorSpec, phi_rad) -> tuple[np.ndarray, np.ndarray]:
     c1 = np.clip((dd**2 + r1**2 - r2**2) / (2 * dd * r1), -1.0, 1.0)
     c2 = np.clip((dd**2 + r2**2 - r1**2) / (2 * dd * r2), -1.0, 1.0)
     q = np.sqrt(np.maximum((-dd + r1 + r2) * (dd + r1 - r2) * (dd - r1 + r2) * (dd + r1 + r2), 0.0))
-    area = np.where(lens, r1**2 * np.arccos(c1) + r2**2 * np.arccos(c2) - 0.5 * q,
-                    np.where(d <= lo, math.pi * min(r1, r2) ** 2, 0.0))
+    area = np.where(
+        lens,
+        r1**2 * np.arccos(c1) + r2**2 * np.arccos(c2) - 0.5 * q,
+        np.where(d <= lo, math.pi * min(r1, r2) ** 2, 0.0),
+    )
     chord = np.where(lens, q / dd, 0.0)
     full = MU0_H_PER_M * math.pi * min(r1, r2) ** 2 / g
     return MU0_H_PER_M * area / g + p.leakage_fraction * full, -MU0_H_PER_M * R * chord / g
@@ -664,10 +762,10 @@ def torque_matrices(motor: MotorSpec, R_stator_from_rotor) -> np.ndarray:
     ``A_I = sum_j w_jI (c_j - a)(c_j - a)^T = diag(w_I) - w_I a^T - a w_I^T + (sum_j w_jI) a a^T``,
     ``w_jI = sum_i dP/dphi(phi_ij) e_ij,I``, a the flux-balance weights, c_j the j-th unit vector."""
     _, e, P, dP = _pairs(motor, R_stator_from_rotor)
-    w = np.einsum("...sr,...sra->...as", dP, e)                       # (..., 3, n_s)
+    w = np.einsum("...sr,...sra->...as", dP, e)  # (..., 3, n_s)
     Pj = P.sum(axis=-1)
     tot = Pj.sum(axis=-1, keepdims=True)
-    a = (Pj / np.where(tot > 0, tot, np.inf))[..., None, :]            # (..., 1, n_s)
+    a = (Pj / np.where(tot > 0, tot, np.inf))[..., None, :]  # (..., 1, n_s)
     n = motor.n_stator
     A = w[..., :, :, None] * np.eye(n)
     A = A - w[..., :, :, None] * a[..., :, None, :] - a[..., :, :, None] * w[..., :, None, :]
@@ -741,7 +839,7 @@ def _dual(A, T):
         lam, vec = np.linalg.eigh(np.tensordot(c, An, axes=1))
         if lam[-1] <= 1e-14:
             infeasible[0] = True
-        g = np.einsum("a,Iab,b->I", vec[:, -1], An, vec[:, -1])     # d lambda_max / d c
+        g = np.einsum("a,Iab,b->I", vec[:, -1], An, vec[:, -1])  # d lambda_max / d c
         return float(lam[-1]), np.array([g @ p, g @ q])
 
     # convex and smooth where lambda_max is simple: BFGS; Nelder-Mead where BFGS stops short
@@ -749,8 +847,9 @@ def _dual(A, T):
     if infeasible[0]:
         return math.inf, np.zeros(n)
     if not best.success and np.linalg.norm(best.jac) > 1e-7:
-        nm = minimize(lambda ab: f(ab)[0], best.x, method="Nelder-Mead",
-                      options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 4000})
+        nm = minimize(
+            lambda ab: f(ab)[0], best.x, method="Nelder-Mead", options={"xatol": 1e-12, "fatol": 1e-15, "maxiter": 4000}
+        )
         if nm.fun < best.fun:
             best = nm
         if infeasible[0]:
@@ -836,15 +935,27 @@ class AllocationBatch:
         """The k-th request as an :class:`Allocation`."""
         ok, clamped = bool(self.ok[k]), bool(self.clamped[k])
         if not ok:
-            reason = PATENT_REASONS[self.code[k]] if self.method == "patent" else \
-                "no start reached the torque within |U| <= U_max"
+            reason = (
+                PATENT_REASONS[self.code[k]]
+                if self.method == "patent"
+                else "no start reached the torque within |U| <= U_max"
+            )
         elif clamped:
             reason = "clamped: |U_j| > U_max for poles " + ", ".join(
-                str(j) for j in np.flatnonzero(self.unclamped[k] != self.currents[k]))
+                str(j) for j in np.flatnonzero(self.unclamped[k] != self.currents[k])
+            )
         else:
             reason = ""
-        return Allocation(self.currents[k], self.torque_Nm[k], float(self.energy[k]), clamped, self.method,
-                          ok, reason, self.requested_Nm[k])
+        return Allocation(
+            self.currents[k],
+            self.torque_Nm[k],
+            float(self.energy[k]),
+            clamped,
+            self.method,
+            ok,
+            reason,
+            self.requested_Nm[k],
+        )
 
 
 # --------------------------------------------------------------------------- the patent's FIG. 10
@@ -854,7 +965,7 @@ def _polymul(p, q):
     """Product of batched polynomials, coefficients lowest first: ``(N, a)`` x ``(N, b)``."""
     out = np.zeros(p.shape[:-1] + (p.shape[-1] + q.shape[-1] - 1,))
     for i in range(p.shape[-1]):
-        out[..., i:i + q.shape[-1]] += p[..., i:i + 1] * q
+        out[..., i : i + q.shape[-1]] += p[..., i : i + 1] * q
     return out
 
 
@@ -869,12 +980,12 @@ def _patent_unit(A, t):
     # block 286 / Appendix: principal control vectors (unit eigenvectors)
     lam, vec = np.linalg.eigh(A)
     idx = np.where(t >= 0, n - 1, 0)
-    lam_star = np.take_along_axis(lam, idx[..., None], axis=-1)[..., 0]          # (N, 3)
-    u = np.take_along_axis(vec, idx[..., None, None], axis=-1)[..., 0]          # (N, 3, n)
+    lam_star = np.take_along_axis(lam, idx[..., None], axis=-1)[..., 0]  # (N, 3)
+    u = np.take_along_axis(vec, idx[..., None, None], axis=-1)[..., 0]  # (N, 3, n)
     tol = 1e-12
     code[np.any(((t > tol) & (lam_star <= tol)) | ((t < -tol) & (lam_star >= -tol)), axis=1)] = 1
     # eq. 28-29: B_I[k, l] = u_k^T A_I u_l; K the Gram matrix of u1..u3 (energy 1/2 x^T K x)
-    Au = np.einsum("nIab,nlb->nIal", A, u)                                        # (N, 3, n, 3)
+    Au = np.einsum("nIab,nlb->nIal", A, u)  # (N, 3, n, 3)
     B = np.einsum("nka,nIal->nIkl", u, Au)
     B = 0.5 * (B + np.swapaxes(B, -1, -2))
     K = np.einsum("nka,nla->nkl", u, u)
@@ -908,7 +1019,7 @@ def _patent_unit(A, t):
     U = np.zeros((N, n))
     if sel.size == 0:
         return U, code
-    pq = np.array(pairs)[use[sel]]                                               # (M, 3)
+    pq = np.array(pairs)[use[sel]]  # (M, 3)
     G = Gam[sel]
     Bs = B[sel]
     ar = np.arange(sel.size)
@@ -927,8 +1038,14 @@ def _patent_unit(A, t):
     Tp, Tq, Tr = ts[ar, pq[:, 0]], ts[ar, pq[:, 1]], ts[ar, pq[:, 2]]
     # eq. 32a-b solved for two signed squares in terms of the third, z (eq. 33-34); the pivot
     # (the patent's gamma) is the index that leaves the best-conditioned 2x2 system
-    dets = np.stack([D1[:, 1] * D2[:, 2] - D1[:, 2] * D2[:, 1], D1[:, 0] * D2[:, 2] - D1[:, 2] * D2[:, 0],
-                     D1[:, 0] * D2[:, 1] - D1[:, 1] * D2[:, 0]], axis=1)
+    dets = np.stack(
+        [
+            D1[:, 1] * D2[:, 2] - D1[:, 2] * D2[:, 1],
+            D1[:, 0] * D2[:, 2] - D1[:, 2] * D2[:, 0],
+            D1[:, 0] * D2[:, 1] - D1[:, 1] * D2[:, 0],
+        ],
+        axis=1,
+    )
     m = np.argmax(np.abs(dets), axis=1)
     others = np.array([[1, 2], [0, 2], [0, 1]])[m]
     i, j = others[:, 0], others[:, 1]
@@ -959,8 +1076,8 @@ def _patent_unit(A, t):
     F = _polymul(L, L)
     F = F + 4 * qij[:, None] ** 2 * pr
     F[:, 1:] -= 4 * (qim[:, None] ** 2 * p_ + qjm[:, None] ** 2 * r_)
-    quart = _polymul(F, F) - _polymul(pr, _polymul(E, E))                     # (M, 5), lowest first
-    roots = _quartic_roots(quart)                                                 # (M, 4) complex
+    quart = _polymul(F, F) - _polymul(pr, _polymul(E, E))  # (M, 5), lowest first
+    roots = _quartic_roots(quart)  # (M, 4) complex
     # the double squaring leaves the roots in near-coincident clusters, known to ~1e-4 only:
     # every root near the real axis and near the range starts Newton below, which decides
     scale_z = 1.0 + np.abs(roots)
@@ -972,7 +1089,7 @@ def _patent_unit(A, t):
     z = np.clip(np.nan_to_num(z), lo[:, None], np.where(np.isfinite(hi), hi, np.inf)[:, None])
     has_root = ok_root.any(axis=1)
     # block 292: work back gamma -> alpha, beta (four sign choices; -y is the same solution)
-    ai = np.sqrt(np.maximum(b1[:, None] + b2[:, None] * z, 0.0))                 # (M, 4)
+    ai = np.sqrt(np.maximum(b1[:, None] + b2[:, None] * z, 0.0))  # (M, 4)
     aj = np.sqrt(np.maximum(b3[:, None] + b4[:, None] * z, 0.0))
     am = np.sqrt(np.maximum(z, 0.0))
     sgn = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], float)
@@ -981,7 +1098,7 @@ def _patent_unit(A, t):
     Y[ar, :, :, j] = aj[:, :, None] * sgn[None, None, :, 1]
     Y[ar, :, :, m] = am[:, :, None]
     good = np.broadcast_to(ok_root[:, :, None], (sel.size, 4, 4)).copy()
-    X = np.einsum("mab,mrsb->mrsa", G, Y)                                        # x = Gamma y
+    X = np.einsum("mab,mrsb->mrsa", G, Y)  # x = Gamma y
     # Newton on the unsquared torque equations 1/2 x^T B_I x = t_I (29a-c) from each candidate
     for _ in range(_NEWTON_STEPS):
         BX = np.einsum("mIab,mrsb->mrsIa", Bs, X)
@@ -1037,9 +1154,12 @@ def _quartic_roots(c):
         comp[:, 1, 0] = comp[:, 2, 1] = comp[:, 3, 2] = 1.0
         out[full] = np.linalg.eigvals(comp)
     for k in np.flatnonzero(~full):
-        r = np.roots(np.trim_zeros(np.where(np.abs(c[k]) > 1e-14, c[k], 0.0)[::-1], "f")) if np.any(c[k]) \
+        r = (
+            np.roots(np.trim_zeros(np.where(np.abs(c[k]) > 1e-14, c[k], 0.0)[::-1], "f"))
+            if np.any(c[k])
             else np.array([])
-        out[k, :len(r)] = r
+        )
+        out[k, : len(r)] = r
     return out * zs[:, None]
 
 
@@ -1060,8 +1180,15 @@ def _normalise(A, T):
     return A / sA[..., None, None, None], t, np.sqrt(nT / sA)
 
 
-def allocate_many(motor: MotorSpec, R_stator_from_rotor, torque_Nm_req, method: str = "patent",
-                  clamp: str = "clip", starts: int = 8, rng: np.random.Generator | None = None) -> AllocationBatch:
+def allocate_many(
+    motor: MotorSpec,
+    R_stator_from_rotor,
+    torque_Nm_req,
+    method: str = "patent",
+    clamp: str = "clip",
+    starts: int = 8,
+    rng: np.random.Generator | None = None,
+) -> AllocationBatch:
     """Currents for ``N`` requests at once: ``R (N, 3, 3)``, ``torque_Nm_req (N, 3)`` (stator
     frame).  ``method="patent"`` is vectorised over the batch (the solves-per-second figure of
     the README); ``"reference"`` loops :func:`allocate`'s SLSQP.  See :func:`allocate`."""
@@ -1101,8 +1228,15 @@ def allocate_many(motor: MotorSpec, R_stator_from_rotor, torque_Nm_req, method: 
     return AllocationBatch(U, made, 0.5 * np.einsum("na,na->n", U, U), clamped, ok, code, T, Uraw, method)
 
 
-def allocate(motor: MotorSpec, R_stator_from_rotor, torque_Nm_req, method: str = "patent",
-             clamp: str = "clip", starts: int = 8, rng: np.random.Generator | None = None) -> Allocation:
+def allocate(
+    motor: MotorSpec,
+    R_stator_from_rotor,
+    torque_Nm_req,
+    method: str = "patent",
+    clamp: str = "clip",
+    starts: int = 8,
+    rng: np.random.Generator | None = None,
+) -> Allocation:
     """Stator mmfs U (A-turns) that make the torque ``torque_Nm_req`` (3,) (on the rotor, stator
     frame) at orientation ``R_stator_from_rotor`` with least energy 1/2 U^T U.
 
@@ -1120,8 +1254,15 @@ def allocate(motor: MotorSpec, R_stator_from_rotor, torque_Nm_req, method: str =
 
     A request the method cannot serve gives ``ok=False``, zero currents and the reason.
     """
-    b = allocate_many(motor, np.asarray(R_stator_from_rotor, float)[None], np.asarray(torque_Nm_req, float)[None],
-                      method=method, clamp=clamp, starts=starts, rng=rng)
+    b = allocate_many(
+        motor,
+        np.asarray(R_stator_from_rotor, float)[None],
+        np.asarray(torque_Nm_req, float)[None],
+        method=method,
+        clamp=clamp,
+        starts=starts,
+        rng=rng,
+    )
     return b.item(0)
 
 
@@ -1175,8 +1316,15 @@ def _reference_one(A, T, U_max, starts, rng):
     for k, x0 in enumerate(starts_iter()):
         if k >= max(starts, 1):
             break
-        res = minimize(lambda x: 0.5 * x @ x, x0, jac=lambda x: x, method="SLSQP", constraints=[cons],
-                       bounds=[(-1.0, 1.0)] * n, options={"ftol": 1e-14, "maxiter": 300})
+        res = minimize(
+            lambda x: 0.5 * x @ x,
+            x0,
+            jac=lambda x: x,
+            method="SLSQP",
+            constraints=[cons],
+            bounds=[(-1.0, 1.0)] * n,
+            options={"ftol": 1e-14, "maxiter": 300},
+        )
         x = np.clip(res.x, -1.0, 1.0)
         for _ in range(3):
             free = np.abs(x) < 1.0 - 1e-9

@@ -74,11 +74,36 @@ from ..core import conventions as cv
 from ..core.config import param
 from .rotor import rkmk4_kernel
 
-__all__ = ["RotorPlant", "rkmk4_step", "propagate", "dexpinv_so3", "SplineReference", "AxisMotion", "slew",
-           "spin_up", "reference_table", "ComputedTorque", "Actuation", "ideal_actuator", "motor_actuator",
-           "kkt_newton", "least_energy_newton", "project_to_torque", "FrameEstimator", "SimConfig", "SimResult",
-           "simulate", "readout_window", "readout_window_spec", "encoder_frame_rate_hz", "MOTOR_TRAJECTORIES",
-           "load_reference", "write_outputs", "FEEDBACKS", "COLUMNS"]
+__all__ = [
+    "RotorPlant",
+    "rkmk4_step",
+    "propagate",
+    "dexpinv_so3",
+    "SplineReference",
+    "AxisMotion",
+    "slew",
+    "spin_up",
+    "reference_table",
+    "ComputedTorque",
+    "Actuation",
+    "ideal_actuator",
+    "motor_actuator",
+    "kkt_newton",
+    "least_energy_newton",
+    "project_to_torque",
+    "FrameEstimator",
+    "SimConfig",
+    "SimResult",
+    "simulate",
+    "readout_window",
+    "readout_window_spec",
+    "encoder_frame_rate_hz",
+    "MOTOR_TRAJECTORIES",
+    "load_reference",
+    "write_outputs",
+    "FEEDBACKS",
+    "COLUMNS",
+]
 
 FEEDBACKS = ("truth", "delayed", "encoder")
 
@@ -122,8 +147,10 @@ class RotorPlant:
         """The plant of a :class:`gridvision.motor.MotorSpec` (its ``inertia_kg_m2`` and
         ``friction_Nm_s``)."""
         J = getattr(motor, "inertia_rotor_kg_m2", None)
-        return cls(np.asarray(motor.inertia_kg_m2 if J is None else J, float),
-                   np.asarray(getattr(motor, "friction_Nm_s", 0.0), float))
+        return cls(
+            np.asarray(motor.inertia_kg_m2 if J is None else J, float),
+            np.asarray(getattr(motor, "friction_Nm_s", 0.0), float),
+        )
 
     def accel_body(self, R_stator_from_rotor: np.ndarray, w_rad_s: np.ndarray, tau_stator_Nm: np.ndarray) -> np.ndarray:
         """Body angular acceleration ``(3,)`` rad/s^2 (rotor frame) under a stator-frame torque."""
@@ -139,11 +166,15 @@ class RotorPlant:
     def momentum_stator(self, R_stator_from_rotor: np.ndarray, w_rad_s: np.ndarray) -> np.ndarray:
         """Angular momentum ``R J w`` ``(..., 3)`` (N m s, stator frame): constant without torque and friction."""
         w = np.asarray(w_rad_s, float)
-        return np.einsum("...ij,...j->...i", np.asarray(R_stator_from_rotor, float),
-                         np.einsum("ij,...j->...i", self.inertia_kg_m2, w))
+        return np.einsum(
+            "...ij,...j->...i",
+            np.asarray(R_stator_from_rotor, float),
+            np.einsum("ij,...j->...i", self.inertia_kg_m2, w),
+        )
 
-    def feedback_torque(self, R_stator_from_rotor: np.ndarray, w_rad_s: np.ndarray,
-                        accel_body: np.ndarray) -> np.ndarray:
+    def feedback_torque(
+        self, R_stator_from_rotor: np.ndarray, w_rad_s: np.ndarray, accel_body: np.ndarray
+    ) -> np.ndarray:
         """The stator-frame torque (N m) that gives the body acceleration ``accel_body``:
         ``R (J a + w x J w + b w)`` (the inverse of :meth:`accel_body`)."""
         J = self.inertia_kg_m2
@@ -165,8 +196,9 @@ def dexpinv_so3(omega: np.ndarray, v: np.ndarray) -> np.ndarray:
     return v + 0.5 * ox + c * _cross(omega, ox)
 
 
-def rkmk4_step(plant: RotorPlant, R: np.ndarray, w: np.ndarray, tau_stator_Nm: np.ndarray,
-               h: float) -> tuple[np.ndarray, np.ndarray]:
+def rkmk4_step(
+    plant: RotorPlant, R: np.ndarray, w: np.ndarray, tau_stator_Nm: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray]:
     """One Runge-Kutta-Munthe-Kaas step of order 4 (the classical RK4 tableau on the Lie algebra;
     H. Munthe-Kaas, BIT 38, 1998; Iserles et al., Acta Numerica 2000, sec. 8): ``R`` ``(3, 3)``
     R_stator_from_rotor and ``w`` ``(3,)`` body rad/s over ``h`` s under a torque held in the
@@ -194,17 +226,25 @@ def rkmk4_step(plant: RotorPlant, R: np.ndarray, w: np.ndarray, tau_stator_Nm: n
     return R @ cv.exp_so3(omega), w + (h / 6.0) * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
 
 
-def propagate(plant: RotorPlant, R: np.ndarray, w: np.ndarray, tau_stator_Nm: np.ndarray, duration_s: float,
-              max_step_s: float) -> tuple[np.ndarray, np.ndarray]:
+def propagate(
+    plant: RotorPlant, R: np.ndarray, w: np.ndarray, tau_stator_Nm: np.ndarray, duration_s: float, max_step_s: float
+) -> tuple[np.ndarray, np.ndarray]:
     """``(R, w)`` after ``duration_s`` s under a constant stator-frame torque, in equal
     :func:`rkmk4_step` steps of at most ``max_step_s`` (compiled: the same arithmetic as
     :func:`rkmk4_step`, which a test pins it to)."""
     if duration_s <= 0:
         return R, w
     n = max(1, int(math.ceil(duration_s / max_step_s - 1e-9)))
-    return rkmk4_kernel(np.ascontiguousarray(R, dtype=np.float64), np.ascontiguousarray(w, dtype=np.float64),
-                         np.ascontiguousarray(tau_stator_Nm, dtype=np.float64), plant.inertia_kg_m2, plant._Jinv,
-                         plant.friction_Nm_s, duration_s / n, n)
+    return rkmk4_kernel(
+        np.ascontiguousarray(R, dtype=np.float64),
+        np.ascontiguousarray(w, dtype=np.float64),
+        np.ascontiguousarray(tau_stator_Nm, dtype=np.float64),
+        plant.inertia_kg_m2,
+        plant._Jinv,
+        plant.friction_Nm_s,
+        duration_s / n,
+        n,
+    )
 
 
 # --------------------------------------------------------------------------- references
@@ -224,8 +264,11 @@ class SplineReference:
         self.duration_s = float(traj.t_s[-1] - traj.t_s[0])
         self._R_end = traj.R_stator_from_rotor[-1]
         self._R0 = traj.R_stator_from_rotor[0]
-        self._spline = (RotationSpline(traj.t_s - self.t0_s, Rotation.from_matrix(traj.R_stator_from_rotor))
-                        if len(traj) > 1 else None)
+        self._spline = (
+            RotationSpline(traj.t_s - self.t0_s, Rotation.from_matrix(traj.R_stator_from_rotor))
+            if len(traj) > 1
+            else None
+        )
 
     def at(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(R_des (3, 3), w_des (3,) rad/s body frame, a_des (3,) rad/s^2 body frame)`` at ``t_s``."""
@@ -308,8 +351,11 @@ def spin_up(R0: np.ndarray, rate_deg_s: float = 180.0, ramp_s: float = 0.5, dura
 
     def profile(t):
         if Tr > 0 and t < Tr:
-            return (0.5 * rate * (t - Tr / np.pi * np.sin(np.pi * t / Tr)), 0.5 * rate * (1 - np.cos(np.pi * t / Tr)),
-                    0.5 * rate * np.pi / Tr * np.sin(np.pi * t / Tr))
+            return (
+                0.5 * rate * (t - Tr / np.pi * np.sin(np.pi * t / Tr)),
+                0.5 * rate * (1 - np.cos(np.pi * t / Tr)),
+                0.5 * rate * np.pi / Tr * np.sin(np.pi * t / Tr),
+            )
         return 0.5 * rate * Tr + rate * (t - Tr), rate, 0.0
 
     R0 = cv.as_rotation_matrix(R0, "spin_up start")
@@ -359,8 +405,11 @@ def reference_table(reference, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     if hasattr(reference, "at_many"):
         return reference.at_many(t_s)
     vals = [reference.at(float(t)) for t in t_s]
-    return (np.array([v[0] for v in vals]).reshape(-1, 3, 3), np.array([v[1] for v in vals]).reshape(-1, 3),
-            np.array([v[2] for v in vals]).reshape(-1, 3))
+    return (
+        np.array([v[0] for v in vals]).reshape(-1, 3, 3),
+        np.array([v[1] for v in vals]).reshape(-1, 3),
+        np.array([v[2] for v in vals]).reshape(-1, 3),
+    )
 
 
 # --------------------------------------------------------------------------- controller and actuator
@@ -389,8 +438,9 @@ class ComputedTorque:
         wn = self.natural_frequency_rad_s
         return wn * wn, 2.0 * self.damping_ratio * wn
 
-    def torque_stator(self, R: np.ndarray, w: np.ndarray, R_des: np.ndarray, w_des: np.ndarray,
-                      a_des: np.ndarray) -> np.ndarray:
+    def torque_stator(
+        self, R: np.ndarray, w: np.ndarray, R_des: np.ndarray, w_des: np.ndarray, a_des: np.ndarray
+    ) -> np.ndarray:
         """The stator-frame torque (N m) for the (estimated) state ``R`` ``(3, 3)``, ``w`` body
         rad/s and the reference ``R_des``, ``w_des``, ``a_des`` (body frame of ``R_des``)."""
         kp, kd = self.gains
@@ -423,8 +473,14 @@ def ideal_actuator(R_stator_from_rotor: np.ndarray, torque_Nm: np.ndarray) -> Ac
     return Actuation(np.asarray(torque_Nm, float).copy())
 
 
-def kkt_newton(A: np.ndarray, torque_Nm: np.ndarray, U0_At: np.ndarray, lam0: np.ndarray | None = None,
-               iters: int = 24, rtol: float = 1e-9) -> tuple[np.ndarray, np.ndarray, bool]:
+def kkt_newton(
+    A: np.ndarray,
+    torque_Nm: np.ndarray,
+    U0_At: np.ndarray,
+    lam0: np.ndarray | None = None,
+    iters: int = 24,
+    rtol: float = 1e-9,
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """A local least-energy solution of ``min 1/2 U^T U`` s.t. ``1/2 U^T A_I U = T_I`` (the
     patent's problem, FIG. 10, without the U_max box) by Newton's method on its KKT conditions
     ``U = sum_I lam_I A_I U``, ``1/2 U^T A_I U = T_I``, from ``U0_At`` (A-turns; e.g. the last
@@ -442,13 +498,13 @@ def kkt_newton(A: np.ndarray, torque_Nm: np.ndarray, U0_At: np.ndarray, lam0: np
     if not np.any(tau):
         return np.zeros(n), np.zeros(3), True
     s = float(np.abs(A).max()) or 1.0
-    An, tn = A / s, tau / s                 # lam in units of 1/s: O(1 / U^2) numbers
+    An, tn = A / s, tau / s  # lam in units of 1/s: O(1 / U^2) numbers
     U = np.asarray(U0_At, float).copy()
     # scale the start to the requested torque's size (the torque is quadratic in U)
     T0 = 0.5 * (An @ U) @ U
     if T0 @ tn > 0:
         U *= math.sqrt(float(T0 @ tn) / float(T0 @ T0))
-    lam = (np.linalg.lstsq((An @ U).T, U, rcond=None)[0] if lam0 is None else np.asarray(lam0, float) * s)
+    lam = np.linalg.lstsq((An @ U).T, U, rcond=None)[0] if lam0 is None else np.asarray(lam0, float) * s
     eye = np.eye(n)
     A2 = An.reshape(3, n * n)
     tol_t2 = (rtol * rtol) * float(tn @ tn)
@@ -470,7 +526,7 @@ def kkt_newton(A: np.ndarray, torque_Nm: np.ndarray, U0_At: np.ndarray, lam0: np
         if converged(U, r_t, r_s):
             return U, lam / s, True
         if it == iters // 2 and f2 > 1e-6 * f2_start:
-            break                               # not converging from this start: give it up early
+            break  # not converging from this start: give it up early
         Jac[:n, :n] = eye - (lam @ A2).reshape(n, n)
         Jac[:n, n:] = -AU.T
         Jac[n:, :n] = AU
@@ -491,8 +547,7 @@ def kkt_newton(A: np.ndarray, torque_Nm: np.ndarray, U0_At: np.ndarray, lam0: np
     return U, lam / s, bool(converged(U, r_t, r_s))
 
 
-def least_energy_newton(A: np.ndarray, torque_Nm: np.ndarray,
-                        U_prev_At: np.ndarray | None = None) -> np.ndarray | None:
+def least_energy_newton(A: np.ndarray, torque_Nm: np.ndarray, U_prev_At: np.ndarray | None = None) -> np.ndarray | None:
     """The least-energy of the local solutions :func:`kkt_newton` reaches from a few starts: the
     last tick's currents ``U_prev_At`` (when given) and the four sign combinations of the
     Appendix's principal control vectors (:func:`gridvision.motor.principal_control_vector`,
@@ -518,8 +573,9 @@ def least_energy_newton(A: np.ndarray, torque_Nm: np.ndarray,
     return best
 
 
-def project_to_torque(A: np.ndarray, torque_Nm: np.ndarray, U0_At: np.ndarray, iters: int = 30,
-                      rtol: float = 1e-9) -> np.ndarray | None:
+def project_to_torque(
+    A: np.ndarray, torque_Nm: np.ndarray, U0_At: np.ndarray, iters: int = 30, rtol: float = 1e-9
+) -> np.ndarray | None:
     """Currents near ``U0_At`` (A-turns) that make ``torque_Nm`` exactly: Gauss-Newton steps of
     least norm onto ``1/2 U^T A_I U = T_I`` (no energy minimisation: a feasible point next to the
     last one).  ``(n,)`` A-turns, or None when it does not converge to ``rtol``."""
@@ -530,7 +586,7 @@ def project_to_torque(A: np.ndarray, torque_Nm: np.ndarray, U0_At: np.ndarray, i
     if T0 @ tau > 0:
         U *= math.sqrt(float(T0 @ tau) / float(T0 @ T0))
     for _ in range(iters):
-        G = A @ U                                   # (3, n): the torque's Jacobian
+        G = A @ U  # (3, n): the torque's Jacobian
         r = tau - 0.5 * G @ U
         if np.linalg.norm(r) <= rtol * np.linalg.norm(tau):
             return U
@@ -580,8 +636,13 @@ def motor_actuator(motor, method: str = "patent"):
                 U = nearer(U)
                 Uc = np.clip(U, -U_max, U_max)
                 held["U"] = Uc
-                return Actuation(np.asarray(motor_mod.torque_Nm(motor, R_stator_from_rotor, Uc), float), Uc,
-                                 0.5 * float(Uc @ Uc), bool(np.any(Uc != U)), True)
+                return Actuation(
+                    np.asarray(motor_mod.torque_Nm(motor, R_stator_from_rotor, Uc), float),
+                    Uc,
+                    0.5 * float(Uc @ Uc),
+                    bool(np.any(Uc != U)),
+                    True,
+                )
         a = motor_mod.allocate(motor, R_stator_from_rotor, tau, method="patent" if method == "newton" else method)
         if a.ok:
             held["U"] = nearer(np.asarray(a.currents, float))
@@ -595,13 +656,25 @@ def motor_actuator(motor, method: str = "patent"):
             U = np.asarray(b.currents, float) if b.ok else None
         if U is None:
             U = held["U"] if held["U"] is not None else np.zeros(motor.n_stator)
-            return Actuation(np.asarray(motor_mod.torque_Nm(motor, R_stator_from_rotor, U), float), U,
-                             0.5 * float(U @ U), False, False, True)
+            return Actuation(
+                np.asarray(motor_mod.torque_Nm(motor, R_stator_from_rotor, U), float),
+                U,
+                0.5 * float(U @ U),
+                False,
+                False,
+                True,
+            )
         U = nearer(U)
         Uc = np.clip(U, -U_max, U_max)
         held["U"] = Uc
-        return Actuation(np.asarray(motor_mod.torque_Nm(motor, R_stator_from_rotor, Uc), float), Uc,
-                         0.5 * float(Uc @ Uc), bool(np.any(Uc != U)), True, True)
+        return Actuation(
+            np.asarray(motor_mod.torque_Nm(motor, R_stator_from_rotor, Uc), float),
+            Uc,
+            0.5 * float(Uc @ Uc),
+            bool(np.any(Uc != U)),
+            True,
+            True,
+        )
 
     return actuate
 
@@ -627,20 +700,30 @@ class FrameEstimator:
     and the finite difference of the last two, used as they are (no latency compensation).
     """
 
-    def __init__(self, plant: RotorPlant, R0: np.ndarray, w0_body: np.ndarray, t0_s: float = 0.0,
-                 prediction: str = "model", max_step_s: float = 1e-3, pose_gain: float = 1.0,
-                 velocity_gain: float = 1.0):
+    def __init__(
+        self,
+        plant: RotorPlant,
+        R0: np.ndarray,
+        w0_body: np.ndarray,
+        t0_s: float = 0.0,
+        prediction: str = "model",
+        max_step_s: float = 1e-3,
+        pose_gain: float = 1.0,
+        velocity_gain: float = 1.0,
+    ):
         if prediction not in ("model", "hold"):
             raise ValueError(f"prediction must be 'model' or 'hold', got {prediction!r}")
         if not (0 < pose_gain <= 1 and 0 <= velocity_gain < 4 - 2 * pose_gain):
-            raise ValueError(f"observer gains alpha {pose_gain:g}, beta {velocity_gain:g}: need 0 < alpha <= 1 "
-                             f"and 0 <= beta < 4 - 2 alpha (a stable alpha-beta filter)")
+            raise ValueError(
+                f"observer gains alpha {pose_gain:g}, beta {velocity_gain:g}: need 0 < alpha <= 1 "
+                f"and 0 <= beta < 4 - 2 alpha (a stable alpha-beta filter)"
+            )
         self.plant = plant
         self.prediction = prediction
         self.max_step_s = max_step_s
         self.pose_gain = float(pose_gain)
         self.velocity_gain = float(velocity_gain)
-        self._last = (float(t0_s), np.asarray(R0, float))     # last ok pose (the start counts)
+        self._last = (float(t0_s), np.asarray(R0, float))  # last ok pose (the start counts)
         self._anchor = (float(t0_s), np.asarray(R0, float), np.asarray(w0_body, float))
         self._pred = self._anchor
         self._dirty = False
@@ -689,7 +772,7 @@ class FrameEstimator:
         if not t_s > t_j:
             return
         if self.prediction == "hold":
-            w_fd = cv.log_so3(R_k @ R_j.T) / (t_s - t_j)      # stator frame, the mean over (t_j, t_k)
+            w_fd = cv.log_so3(R_k @ R_j.T) / (t_s - t_j)  # stator frame, the mean over (t_j, t_k)
             self._anchor = (float(t_s), R_k, R_k.T @ w_fd)
         else:
             t_a, R_a, w_a = self._anchor
@@ -721,8 +804,7 @@ class FrameEstimator:
         torque (``prediction = "model"``; unchanged with ``"hold"``)."""
         if self.prediction == "hold" or lookahead_s <= 0:
             return R, w
-        return propagate(self.plant, R, w, self._tau[-1] if self._tau else np.zeros(3), lookahead_s,
-                         self.max_step_s)
+        return propagate(self.plant, R, w, self._tau[-1] if self._tau else np.zeros(3), lookahead_s, self.max_step_s)
 
 
 # --------------------------------------------------------------------------- configuration
@@ -732,43 +814,81 @@ class FrameEstimator:
 class SimConfig:
     """One closed-loop run: feedback, control, encoder timing (``gridvision motor simulate``)."""
 
-    feedback: str = param("encoder", choices=FEEDBACKS,
-                          doc="truth: the true state at every tick; encoder: rendered frames recovered by the "
-                              "tracker; delayed: the true pose sampled and delayed as the encoder's")
-    control_rate_hz: float = param(1000.0, unit="Hz", range=(1.0, 1e6),
-                                   doc="controller ticks (currents held between them): about 2 per quarter-window "
-                                       "frame, so the information's age is set by the frames")
-    natural_frequency_rad_s: float = param(30.0, unit="rad/s", range=(1e-3, 1e5),
-                                           doc="wn of the error dynamics (Kp = wn^2): well below the frame rate "
-                                               "(wn L = 0.06 rad at 2 ms latency)")
+    feedback: str = param(
+        "encoder",
+        choices=FEEDBACKS,
+        doc="truth: the true state at every tick; encoder: rendered frames recovered by the "
+        "tracker; delayed: the true pose sampled and delayed as the encoder's",
+    )
+    control_rate_hz: float = param(
+        1000.0,
+        unit="Hz",
+        range=(1.0, 1e6),
+        doc="controller ticks (currents held between them): about 2 per quarter-window "
+        "frame, so the information's age is set by the frames",
+    )
+    natural_frequency_rad_s: float = param(
+        30.0,
+        unit="rad/s",
+        range=(1e-3, 1e5),
+        doc="wn of the error dynamics (Kp = wn^2): well below the frame rate (wn L = 0.06 rad at 2 ms latency)",
+    )
     damping_ratio: float = param(1.0, range=(0.01, 100.0), doc="zeta (Kd = 2 zeta wn); 1 = critically damped")
-    window: str = param("quarter", doc="readout window of every sensor: quarter (the patent's, centred), full, "
-                                       "or rows:cols as n-m:j-k")
-    frame_rate_hz: float = param(0.0, unit="Hz", range=(0.0, 1e6),
-                                 doc="encoder frame rate; 0: the readout model's rate for the window "
-                                     "(gridvision.rig.readout; 482 fps quarter, 173 fps full)")
-    latency_frames: float = param(1.0, unit="frames", range=(0.0, 1000.0),
-                                  doc="pose of frame k reaches the controller this many frame periods after its "
-                                      "exposure's centre (patent FIG. 8: computed while frame k+1 integrates)")
-    prediction: str = param("model", choices=("model", "hold"),
-                            doc="model: propagate the last ok pose to now with the rotor model and the applied "
-                                "torques; hold: use it as it is")
-    pose_gain: float = param(1.0, range=(1e-6, 1.0),
-                             doc="observer's alpha: share of a frame's pose innovation taken. 1 (the frame's pose): "
-                                 "lower gains filter the encoder's noise but lag when the model is wrong")
-    velocity_gain: float = param(1.0, range=(0.0, 2.0),
-                                 doc="observer's beta: innovation / frame interval added to the velocity; alpha = "
-                                     "beta = 1 is the finite difference of the last two frames")
-    max_missed_frames: float = param(10.0, unit="frames", range=(0.0, 1e6),
-                                     doc="with no ok pose for this many frame periods beyond the latency, the "
-                                         "controller commands zero torque (the rotor coasts) until one comes")
-    model_inertia_error: float = param(0.0, range=(-0.9, 10.0),
-                                       doc="the controller's rotor model has the inertia times (1 + this): a "
-                                           "model error, so that prediction over the latency is not exact")
-    allocation: str = param("patent", choices=("patent", "reference", "newton"),
-                            doc="current allocation: gridvision.motor.allocate's patent or reference method, or "
-                                "newton (the least-energy conditions solved by Newton from the last tick's currents: "
-                                "currents that change smoothly)")
+    window: str = param(
+        "quarter", doc="readout window of every sensor: quarter (the patent's, centred), full, or rows:cols as n-m:j-k"
+    )
+    frame_rate_hz: float = param(
+        0.0,
+        unit="Hz",
+        range=(0.0, 1e6),
+        doc="encoder frame rate; 0: the readout model's rate for the window "
+        "(gridvision.rig.readout; 482 fps quarter, 173 fps full)",
+    )
+    latency_frames: float = param(
+        1.0,
+        unit="frames",
+        range=(0.0, 1000.0),
+        doc="pose of frame k reaches the controller this many frame periods after its "
+        "exposure's centre (patent FIG. 8: computed while frame k+1 integrates)",
+    )
+    prediction: str = param(
+        "model",
+        choices=("model", "hold"),
+        doc="model: propagate the last ok pose to now with the rotor model and the applied "
+        "torques; hold: use it as it is",
+    )
+    pose_gain: float = param(
+        1.0,
+        range=(1e-6, 1.0),
+        doc="observer's alpha: share of a frame's pose innovation taken. 1 (the frame's pose): "
+        "lower gains filter the encoder's noise but lag when the model is wrong",
+    )
+    velocity_gain: float = param(
+        1.0,
+        range=(0.0, 2.0),
+        doc="observer's beta: innovation / frame interval added to the velocity; alpha = "
+        "beta = 1 is the finite difference of the last two frames",
+    )
+    max_missed_frames: float = param(
+        10.0,
+        unit="frames",
+        range=(0.0, 1e6),
+        doc="with no ok pose for this many frame periods beyond the latency, the "
+        "controller commands zero torque (the rotor coasts) until one comes",
+    )
+    model_inertia_error: float = param(
+        0.0,
+        range=(-0.9, 10.0),
+        doc="the controller's rotor model has the inertia times (1 + this): a "
+        "model error, so that prediction over the latency is not exact",
+    )
+    allocation: str = param(
+        "patent",
+        choices=("patent", "reference", "newton"),
+        doc="current allocation: gridvision.motor.allocate's patent or reference method, or "
+        "newton (the least-energy conditions solved by Newton from the last tick's currents: "
+        "currents that change smoothly)",
+    )
     solver: str = param("lsq", choices=("lsq", "patent"), doc="the tracker's solver")
 
     def __post_init__(self):
@@ -884,31 +1004,46 @@ class SimResult:
 
         inc = np.rad2deg(shaft_inclination_rad(self.R_true))
         return {
-            "feedback": self.config.feedback, "reference": self.reference, "duration_s": float(self.t_s[-1]),
-            "control_rate_hz": self.config.control_rate_hz, "ticks": int(len(self.t_s)),
+            "feedback": self.config.feedback,
+            "reference": self.reference,
+            "duration_s": float(self.t_s[-1]),
+            "control_rate_hz": self.config.control_rate_hz,
+            "ticks": int(len(self.t_s)),
             "natural_frequency_rad_s": self.config.natural_frequency_rad_s,
-            "damping_ratio": self.config.damping_ratio, "prediction": self.config.prediction,
-            "window": self.window, "frame_rate_hz": self.frame_rate_hz, "latency_s": self.latency_s,
-            "tracking_error_rms_deg": float(np.sqrt(np.mean(e**2))), "tracking_error_max_deg": float(e.max()),
+            "damping_ratio": self.config.damping_ratio,
+            "prediction": self.config.prediction,
+            "window": self.window,
+            "frame_rate_hz": self.frame_rate_hz,
+            "latency_s": self.latency_s,
+            "tracking_error_rms_deg": float(np.sqrt(np.mean(e**2))),
+            "tracking_error_max_deg": float(e.max()),
             "tracking_error_final_deg": float(e[-1]),
-            "feedback_error_rms_deg": float(np.sqrt(np.mean(fb**2))), "feedback_error_max_deg": float(fb.max()),
-            "age_mean_s": float(np.mean(self.age_s)), "age_max_s": float(np.max(self.age_s)),
+            "feedback_error_rms_deg": float(np.sqrt(np.mean(fb**2))),
+            "feedback_error_max_deg": float(fb.max()),
+            "age_mean_s": float(np.mean(self.age_s)),
+            "age_max_s": float(np.max(self.age_s)),
             "torque_rms_Nm": float(np.sqrt(np.mean(np.sum(self.tau**2, axis=1)))),
             "torque_shortfall_max_Nm": float(np.max(np.linalg.norm(self.tau - self.tau_cmd, axis=1))),
-            "clamped_fraction": float(np.mean(self.clamped)), "allocation_failures": int(np.sum(~self.alloc_ok)),
+            "clamped_fraction": float(np.mean(self.clamped)),
+            "allocation_failures": int(np.sum(~self.alloc_ok)),
             "allocation_fallbacks": int(np.sum(self.alloc_fallback)),
             "energy_integral_A2_s": float(np.sum(energy * dt)) if np.isfinite(self.energy).any() else float("nan"),
             "energy_peak_A2": float(np.max(energy)) if np.isfinite(self.energy).any() else float("nan"),
             "current_peak_A": float(np.max(np.abs(self.currents))) if self.currents.size else float("nan"),
             # how much the currents jump from one tick to the next (|U_k+1 - U_k|, RMS over ticks)
-            "current_step_rms_A": (float(np.sqrt(np.mean(np.sum(np.diff(self.currents, axis=0) ** 2, axis=1))))
-                                   if self.currents.size and len(self.currents) > 1 else float("nan")),
+            "current_step_rms_A": (
+                float(np.sqrt(np.mean(np.sum(np.diff(self.currents, axis=0) ** 2, axis=1))))
+                if self.currents.size and len(self.currents) > 1
+                else float("nan")
+            ),
             "coast_ticks": int(np.sum(self.feedback == "coast")),
-            "frames": int(len(self.frame_status)), "frame_counts": counts,
+            "frames": int(len(self.frame_status)),
+            "frame_counts": counts,
             "frame_error_rms_deg": float(np.sqrt(np.mean(fe**2))) if len(fe) else float("nan"),
             "frame_error_max_deg": float(fe.max()) if len(fe) else float("nan"),
             "longest_gap_between_ok_frames_s": float(gaps.max()) if len(gaps) else float("nan"),
-            "shaft_inclination_max_deg": float(inc.max()), "seconds": self.seconds,
+            "shaft_inclination_max_deg": float(inc.max()),
+            "seconds": self.seconds,
         }
 
 
@@ -931,8 +1066,7 @@ class _EncoderFeed:
     time (``pending``: (t_avail, k, t_k, R or None), delivered in order) and logged
     (``frame_log``: (k, t_k, t_avail, status, reason, err_deg, protection_deg, R, R_true))."""
 
-    def __init__(self, rig, cfg: SimConfig, window, frame_rate: float, latency: float, R: np.ndarray,
-                 w: np.ndarray):
+    def __init__(self, rig, cfg: SimConfig, window, frame_rate: float, latency: float, R: np.ndarray, w: np.ndarray):
         self.cfg, self.window, self.frame_rate, self.latency = cfg, window, frame_rate, latency
         self.frame_poses: dict = {}
         self.pending: list = []
@@ -943,8 +1077,7 @@ class _EncoderFeed:
             from ..render import RigRenderer
 
             self.renderer = RigRenderer(rig, windows={c.name: window for c in rig.cameras})
-            self.tracker = Tracker(rig, RecoverConfig(window="full", solver=cfg.solver), init_R=R,
-                                   init_w_rad_s=R @ w)
+            self.tracker = Tracker(rig, RecoverConfig(window="full", solver=cfg.solver), init_R=R, init_w_rad_s=R @ w)
 
     def take_frame(self, k: int) -> None:
         """Frame ``k``'s exposure is complete: measure it and queue its pose."""
@@ -961,8 +1094,19 @@ class _EncoderFeed:
         R_est = est.R_stator_from_rotor
         err = float("nan") if R_est is None else float(np.rad2deg(cv.angle_between_rotations(R_est, R_mid)))
         self.pending.append((t_avail, k, t_k, R_est if est.status == "ok" else None))
-        self.frame_log.append((k, t_k, t_avail, est.status, est.reason, err, est.protection_deg,
-                               R_est if R_est is not None else np.full((3, 3), np.nan), R_mid))
+        self.frame_log.append(
+            (
+                k,
+                t_k,
+                t_avail,
+                est.status,
+                est.reason,
+                err,
+                est.protection_deg,
+                R_est if R_est is not None else np.full((3, 3), np.nan),
+                R_mid,
+            )
+        )
 
     def close(self) -> None:
         """Release the renderer."""
@@ -978,7 +1122,7 @@ def _frame_timeline(rig, cfg: SimConfig, n_ticks: int, dt_c: float):
     window = None
     frame_rate = latency = float("nan")
     win_text = ""
-    samples: list = []          # (t, frame k) exposure sample times, in order
+    samples: list = []  # (t, frame k) exposure sample times, in order
     n_samples = 1
     exposure = 0.0
     if cfg.feedback in ("encoder", "delayed"):
@@ -989,14 +1133,18 @@ def _frame_timeline(rig, cfg: SimConfig, n_ticks: int, dt_c: float):
         readout_fps = encoder_frame_rate_hz(rig, window)
         frame_rate = readout_fps if cfg.frame_rate_hz == 0 else cfg.frame_rate_hz
         if frame_rate > readout_fps * (1 + 1e-9):
-            raise ValueError(f"frame rate {frame_rate:g} Hz: the readout of window {window} allows at most "
-                             f"{readout_fps:.1f} Hz (gridvision.rig.readout)")
+            raise ValueError(
+                f"frame rate {frame_rate:g} Hz: the readout of window {window} allows at most "
+                f"{readout_fps:.1f} Hz (gridvision.rig.readout)"
+            )
         latency = cfg.latency_frames / frame_rate
         exposure = rig.blur.exposure_s if rig.blur.motion_samples > 1 else 0.0
         n_samples = rig.blur.motion_samples if exposure > 0 else 1
         if latency < 0.5 * exposure - 1e-12:
-            raise ValueError(f"latency {latency * 1e3:.3f} ms is shorter than half the exposure "
-                             f"({exposure * 1e3:.3f} ms): a pose cannot be known before its light is in")
+            raise ValueError(
+                f"latency {latency * 1e3:.3f} ms is shorter than half the exposure "
+                f"({exposure * 1e3:.3f} ms): a pose cannot be known before its light is in"
+            )
         # frames whose pose arrives by the last tick
         t_last = (n_ticks - 1) * dt_c
         n_frames = int(math.floor((t_last - latency) * frame_rate + 1e-9)) + 1 if t_last >= latency else 0
@@ -1008,32 +1156,64 @@ def _frame_timeline(rig, cfg: SimConfig, n_ticks: int, dt_c: float):
     return window, win_text, frame_rate, latency, n_samples, samples
 
 
-def _sim_result(cfg: SimConfig, reference, out: dict, frame_log: list, n_ticks: int, dt_c: float,
-                frame_rate: float, latency: float, win_text: str, seconds: float) -> SimResult:
+def _sim_result(
+    cfg: SimConfig,
+    reference,
+    out: dict,
+    frame_log: list,
+    n_ticks: int,
+    dt_c: float,
+    frame_rate: float,
+    latency: float,
+    win_text: str,
+    seconds: float,
+) -> SimResult:
     """The :class:`SimResult` of a run from its per-tick lists ``out`` and its ``frame_log``."""
     fl = frame_log
     n_cur = max((len(c) for c in out["cur"]), default=0)
     cur = np.array([c if len(c) == n_cur else np.full(n_cur, np.nan) for c in out["cur"]]).reshape(n_ticks, n_cur)
     return SimResult(
-        config=cfg, reference=getattr(reference, "name", "reference"), t_s=np.arange(n_ticks) * dt_c,
-        R_true=np.array(out["R_true"]), w_true=np.array(out["w_true"]), R_des=np.array(out["R_des"]),
-        R_feedback=np.array(out["R_fb"]), tau_cmd=np.array(out["tau_cmd"]), tau=np.array(out["tau"]),
-        currents=cur, energy=np.array(out["energy"], float), clamped=np.array(out["clamped"], bool),
-        alloc_ok=np.array(out["aok"], bool), alloc_fallback=np.array(out["fallback"], bool),
+        config=cfg,
+        reference=getattr(reference, "name", "reference"),
+        t_s=np.arange(n_ticks) * dt_c,
+        R_true=np.array(out["R_true"]),
+        w_true=np.array(out["w_true"]),
+        R_des=np.array(out["R_des"]),
+        R_feedback=np.array(out["R_fb"]),
+        tau_cmd=np.array(out["tau_cmd"]),
+        tau=np.array(out["tau"]),
+        currents=cur,
+        energy=np.array(out["energy"], float),
+        clamped=np.array(out["clamped"], bool),
+        alloc_ok=np.array(out["aok"], bool),
+        alloc_fallback=np.array(out["fallback"], bool),
         feedback=np.array(out["fb"], dtype=object),
-        age_s=np.array(out["age"], float), frame_rate_hz=frame_rate, latency_s=latency, window=win_text,
-        frame_t_s=np.array([f[1] for f in fl], float), frame_avail_s=np.array([f[2] for f in fl], float),
+        age_s=np.array(out["age"], float),
+        frame_rate_hz=frame_rate,
+        latency_s=latency,
+        window=win_text,
+        frame_t_s=np.array([f[1] for f in fl], float),
+        frame_avail_s=np.array([f[2] for f in fl], float),
         frame_status=np.array([f[3] for f in fl], dtype=object),
         frame_reason=np.array([f[4] for f in fl], dtype=object),
-        frame_err_deg=np.array([f[5] for f in fl], float), frame_protection_deg=np.array([f[6] for f in fl], float),
+        frame_err_deg=np.array([f[5] for f in fl], float),
+        frame_protection_deg=np.array([f[6] for f in fl], float),
         frame_R=np.array([f[7] for f in fl], float).reshape(-1, 3, 3),
         frame_R_true=np.array([f[8] for f in fl], float).reshape(-1, 3, 3),
-        seconds=seconds)
+        seconds=seconds,
+    )
 
 
-def simulate(plant: RotorPlant, actuator, reference, rig=None, config: SimConfig | None = None,
-             duration_s: float | None = None, initial_offset_rad: np.ndarray | None = None,
-             progress: bool = False) -> SimResult:
+def simulate(
+    plant: RotorPlant,
+    actuator,
+    reference,
+    rig=None,
+    config: SimConfig | None = None,
+    duration_s: float | None = None,
+    initial_offset_rad: np.ndarray | None = None,
+    progress: bool = False,
+) -> SimResult:
     """Run the closed loop (see the module docstring for the timing and what the controller
     does when a frame is not ``ok``).
 
@@ -1065,8 +1245,11 @@ def simulate(plant: RotorPlant, actuator, reference, rig=None, config: SimConfig
     check_memory(n_ticks * 600.0, f"a closed-loop run of {T:g} s at {cfg.control_rate_hz:g} Hz ({n_ticks} ticks)")
     # the controller's (and the predictor's) rotor model: the plant, its inertia off by the
     # configured fraction
-    model = (plant if cfg.model_inertia_error == 0 else
-             RotorPlant(plant.inertia_kg_m2 * (1.0 + cfg.model_inertia_error), plant.friction_Nm_s))
+    model = (
+        plant
+        if cfg.model_inertia_error == 0
+        else RotorPlant(plant.inertia_kg_m2 * (1.0 + cfg.model_inertia_error), plant.friction_Nm_s)
+    )
     ctrl = ComputedTorque(model, cfg.natural_frequency_rad_s, cfg.damping_ratio)
     R_d0, w_d0, _ = reference.at(0.0)
     R = R_d0 @ (cv.exp_so3(np.asarray(initial_offset_rad, float)) if initial_offset_rad is not None else np.eye(3))
@@ -1077,12 +1260,33 @@ def simulate(plant: RotorPlant, actuator, reference, rig=None, config: SimConfig
     window, win_text, frame_rate, latency, n_samples, samples = _frame_timeline(rig, cfg, n_ticks, dt_c)
     feed = _EncoderFeed(rig, cfg, window, frame_rate, latency, R, w)
     frame_poses, pending, frame_log, take_frame = feed.frame_poses, feed.pending, feed.frame_log, feed.take_frame
-    estimator = (FrameEstimator(model, R, w, 0.0, cfg.prediction, max_step_s=dt_c, pose_gain=cfg.pose_gain,
-                                velocity_gain=cfg.velocity_gain) if frames_on else None)
+    estimator = (
+        FrameEstimator(
+            model, R, w, 0.0, cfg.prediction, max_step_s=dt_c, pose_gain=cfg.pose_gain, velocity_gain=cfg.velocity_gain
+        )
+        if frames_on
+        else None
+    )
 
     # ---------------------------------------------------------------- outputs
-    out = {k: [] for k in ("R_true", "w_true", "R_des", "R_fb", "tau_cmd", "tau", "cur", "energy", "clamped",
-                           "aok", "fb", "age", "fallback")}
+    out = {
+        k: []
+        for k in (
+            "R_true",
+            "w_true",
+            "R_des",
+            "R_fb",
+            "tau_cmd",
+            "tau",
+            "cur",
+            "energy",
+            "clamped",
+            "aok",
+            "fb",
+            "age",
+            "fallback",
+        )
+    }
     bar = _tick_bar(n_ticks, f"{cfg.feedback} feedback") if progress else None
     t_wall = time.perf_counter()
     ref_R, ref_w, ref_a = reference_table(reference, (np.arange(n_ticks) + 0.5) * dt_c)
@@ -1148,8 +1352,9 @@ def simulate(plant: RotorPlant, actuator, reference, rig=None, config: SimConfig
         if bar is not None:
             bar.close()
         feed.close()
-    return _sim_result(cfg, reference, out, frame_log, n_ticks, dt_c, frame_rate, latency, win_text,
-                       time.perf_counter() - t_wall)
+    return _sim_result(
+        cfg, reference, out, frame_log, n_ticks, dt_c, frame_rate, latency, win_text, time.perf_counter() - t_wall
+    )
 
 
 # --------------------------------------------------------------------------- files
@@ -1157,22 +1362,30 @@ def simulate(plant: RotorPlant, actuator, reference, rig=None, config: SimConfig
 #: every column of the files :func:`write_outputs` writes, with frame and unit
 COLUMNS = {
     "states_MODE.csv": {
-        "t_s": "time (s)", "qw,qx,qy,qz": "true R_stator_from_rotor, quaternion (w, x, y, z)",
+        "t_s": "time (s)",
+        "qw,qx,qy,qz": "true R_stator_from_rotor, quaternion (w, x, y, z)",
         "des_qw,des_qx,des_qy,des_qz": "reference R_des, quaternion (w, x, y, z)",
         "w_x_deg_s,w_y_deg_s,w_z_deg_s": "true angular velocity, stator frame (deg/s)",
         "err_deg": "tracking error: angle of R_true R_des^T (deg)",
         "err_x_deg,err_y_deg,err_z_deg": "its rotation vector's |components| about stator X, Y, Z (deg)",
         "tau_cmd_x_Nm,tau_cmd_y_Nm,tau_cmd_z_Nm": "torque the controller asked for, stator frame (N m)",
         "tau_x_Nm,tau_y_Nm,tau_z_Nm": "torque the currents make (drives the rotor), stator frame (N m)",
-        "clamped": "1 when the U_max clamp changed the currents", "energy_A2": "1/2 U^T U (A-turns^2)",
+        "clamped": "1 when the U_max clamp changed the currents",
+        "energy_A2": "1/2 U^T U (A-turns^2)",
         "feedback": "truth; fresh (a frame pose at most latency + one tick old); predict; coast (zero torque)",
         "age_s": "age of the pose the controller's state rests on (s)",
-        "feedback_err_deg": "angle between the controller's state and the truth (deg)"},
+        "feedback_err_deg": "angle between the controller's state and the truth (deg)",
+    },
     "currents_MODE.csv": {"t_s": "time (s)", "U1..Un": "stator pole currents (A-turns), M1's pole order"},
-    "frames_MODE.csv": {"frame": "frame index k", "t_exposure_s": "exposure centre t_k (s)",
-                        "t_available_s": "when the pose reaches the controller, t_k + latency (s)",
-                        "status": "ok / ambiguous / lost / bad-image", "err_deg": "estimate vs truth at t_k (deg)",
-                        "protection_deg": "the tracker's protection level (deg)", "reason": "why not ok"},
+    "frames_MODE.csv": {
+        "frame": "frame index k",
+        "t_exposure_s": "exposure centre t_k (s)",
+        "t_available_s": "when the pose reaches the controller, t_k + latency (s)",
+        "status": "ok / ambiguous / lost / bad-image",
+        "err_deg": "estimate vs truth at t_k (deg)",
+        "protection_deg": "the tracker's protection level (deg)",
+        "reason": "why not ok",
+    },
 }
 
 
@@ -1201,27 +1414,81 @@ def write_outputs(results: dict, out_dir: Path, plots: bool = True, extra: dict 
         w_s = np.rad2deg(np.einsum("nij,nj->ni", r.R_true, r.w_true))
         err = r.error_deg
         fbe = r.feedback_error_deg
-        header = ["t_s", "qw", "qx", "qy", "qz", "des_qw", "des_qx", "des_qy", "des_qz", "w_x_deg_s", "w_y_deg_s",
-                  "w_z_deg_s", "err_deg", "err_x_deg", "err_y_deg", "err_z_deg", "tau_cmd_x_Nm", "tau_cmd_y_Nm",
-                  "tau_cmd_z_Nm", "tau_x_Nm", "tau_y_Nm", "tau_z_Nm", "clamped", "energy_A2", "feedback", "age_s",
-                  "feedback_err_deg"]
-        rows = ([f9(r.t_s[i]), *map(f9, q[i]), *map(f9, qd[i]), *map(f9, w_s[i]), *map(f9, err[i]),
-                 *map(f9, r.tau_cmd[i]), *map(f9, r.tau[i]), str(int(r.clamped[i])), f9(r.energy[i]), r.feedback[i],
-                 f9(r.age_s[i]), f9(fbe[i])] for i in range(len(r.t_s)))
+        header = [
+            "t_s",
+            "qw",
+            "qx",
+            "qy",
+            "qz",
+            "des_qw",
+            "des_qx",
+            "des_qy",
+            "des_qz",
+            "w_x_deg_s",
+            "w_y_deg_s",
+            "w_z_deg_s",
+            "err_deg",
+            "err_x_deg",
+            "err_y_deg",
+            "err_z_deg",
+            "tau_cmd_x_Nm",
+            "tau_cmd_y_Nm",
+            "tau_cmd_z_Nm",
+            "tau_x_Nm",
+            "tau_y_Nm",
+            "tau_z_Nm",
+            "clamped",
+            "energy_A2",
+            "feedback",
+            "age_s",
+            "feedback_err_deg",
+        ]
+        rows = (
+            [
+                f9(r.t_s[i]),
+                *map(f9, q[i]),
+                *map(f9, qd[i]),
+                *map(f9, w_s[i]),
+                *map(f9, err[i]),
+                *map(f9, r.tau_cmd[i]),
+                *map(f9, r.tau[i]),
+                str(int(r.clamped[i])),
+                f9(r.energy[i]),
+                r.feedback[i],
+                f9(r.age_s[i]),
+                f9(fbe[i]),
+            ]
+            for i in range(len(r.t_s))
+        )
         p = out_dir / f"states_{mode}.csv"
         _csv(p, header, rows)
         written.append(p)
         p = out_dir / f"currents_{mode}.csv"
         n = r.currents.shape[1]
-        _csv(p, ["t_s", *[f"U{j + 1}" for j in range(n)]],
-             ([f9(r.t_s[i]), *map(f9, r.currents[i])] for i in range(len(r.t_s))))
+        _csv(
+            p,
+            ["t_s", *[f"U{j + 1}" for j in range(n)]],
+            ([f9(r.t_s[i]), *map(f9, r.currents[i])] for i in range(len(r.t_s))),
+        )
         written.append(p)
         if len(r.frame_status):
             p = out_dir / f"frames_{mode}.csv"
-            _csv(p, ["frame", "t_exposure_s", "t_available_s", "status", "err_deg", "protection_deg", "reason"],
-                 ([str(i), f9(r.frame_t_s[i]), f9(r.frame_avail_s[i]), r.frame_status[i], f9(r.frame_err_deg[i]),
-                   f9(r.frame_protection_deg[i]), '"' + str(r.frame_reason[i]).replace('"', "'") + '"']
-                  for i in range(len(r.frame_status))))
+            _csv(
+                p,
+                ["frame", "t_exposure_s", "t_available_s", "status", "err_deg", "protection_deg", "reason"],
+                (
+                    [
+                        str(i),
+                        f9(r.frame_t_s[i]),
+                        f9(r.frame_avail_s[i]),
+                        r.frame_status[i],
+                        f9(r.frame_err_deg[i]),
+                        f9(r.frame_protection_deg[i]),
+                        '"' + str(r.frame_reason[i]).replace('"', "'") + '"',
+                    ]
+                    for i in range(len(r.frame_status))
+                ),
+            )
             written.append(p)
     summary = {"runs": {m: r.summary() for m, r in results.items()}, "columns": COLUMNS, **(extra or {})}
     p = out_dir / "summary.json"

@@ -45,8 +45,7 @@ class RigRenderer:
         Readout windows; sensors not named render the full frame.
     """
 
-    def __init__(self, rig: Rig, backend: str = "exact",
-                 windows: Mapping[str, Window] | None = None):
+    def __init__(self, rig: Rig, backend: str = "exact", windows: Mapping[str, Window] | None = None):
         if backend not in BACKENDS:
             raise ValueError(f"backend {backend!r}: choose one of {', '.join(BACKENDS)}")
         windows = dict(windows or {})
@@ -55,8 +54,7 @@ class RigRenderer:
             raise ValueError(f"window for unknown sensor {sorted(unknown)[0]!r}")
         self.rig = rig
         self.backend = backend
-        self.windows = {c.name: windows.get(c.name, Window.full(c.width_px, c.height_px))
-                        for c in rig.cameras}
+        self.windows = {c.name: windows.get(c.name, Window.full(c.width_px, c.height_px)) for c in rig.cameras}
         # refuse up front (with the figure) a size that would not fit in memory
         check_render_memory(rig, self.windows)
         if backend == "exact":

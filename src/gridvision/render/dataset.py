@@ -29,11 +29,12 @@ __all__ = ["render_dataset", "RenderSummary"]
 @dataclass(frozen=True)
 class RenderSummary:
     """What :func:`render_dataset` wrote: the folder, frames, sensors, seconds."""
+
     out_dir: Path
     frames: int
     sensors: tuple[str, ...]
     seconds: float
-    workers: int = 1          # processes used (after clamping to CPUs and chunks)
+    workers: int = 1  # processes used (after clamping to CPUs and chunks)
 
 
 _WORKER: dict = {}
@@ -42,8 +43,7 @@ _WORKER: dict = {}
 def _init_worker(rig: Rig, backend: str, windows: dict, traj: Trajectory, root: str):
     from . import RigRenderer
 
-    _WORKER.update(renderer=RigRenderer(rig, backend, windows), traj=traj, root=Path(root),
-                   rig=rig)
+    _WORKER.update(renderer=RigRenderer(rig, backend, windows), traj=traj, root=Path(root), rig=rig)
 
 
 def _init_pool_worker(*args):
@@ -106,10 +106,19 @@ def render_workers(rig: Rig, windows: Mapping[str, Window], workers: int, chunks
     return workers
 
 
-def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
-                   backend: str = "exact", windows: Mapping[str, Window] | None = None,
-                   workers: int = 1, force: bool = False, progress: bool = False,
-                   command: str = "", engine=None) -> RenderSummary:
+def render_dataset(
+    rig: Rig,
+    trajectory: Trajectory,
+    out_dir: str | Path,
+    *,
+    backend: str = "exact",
+    windows: Mapping[str, Window] | None = None,
+    workers: int = 1,
+    force: bool = False,
+    progress: bool = False,
+    command: str = "",
+    engine=None,
+) -> RenderSummary:
     """Render every frame of ``trajectory`` for every sensor of ``rig`` into ``out_dir``.
 
     The folder is built under a temporary name and renamed into place when complete
@@ -148,10 +157,16 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
         bar = _progress(n, progress and engine is None)
         if engine is not None:
             e, k = rig.blur.exposure_s, rig.blur.motion_samples
-            jobs = ([(i, trajectory.exposure_poses(i, e, k)) for i in range(a, min(n, a + 64))]
-                    for a in range(0, n, 64))
-            for done in engine.map_ordered(_render_encoded, ((j,) for j in jobs), name="render-chunk",
-                                           shared=(rig, backend, windows), ordered=False):
+            jobs = (
+                [(i, trajectory.exposure_poses(i, e, k)) for i in range(a, min(n, a + 64))] for a in range(0, n, 64)
+            )
+            for done in engine.map_ordered(
+                _render_encoded,
+                ((j,) for j in jobs),
+                name="render-chunk",
+                shared=(rig, backend, windows),
+                ordered=False,
+            ):
                 for i, enc in done:
                     for name, data in enc.items():
                         gio.frame_path(tmp, name, i).write_bytes(data)
@@ -164,17 +179,16 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
                 _WORKER.pop("renderer").close()
         else:
             ctx = mp.get_context("spawn")
-            with ctx.Pool(workers, initializer=_init_pool_worker,
-                          initargs=(rig, backend, windows, trajectory, str(tmp))) as pool:
+            with ctx.Pool(
+                workers, initializer=_init_pool_worker, initargs=(rig, backend, windows, trajectory, str(tmp))
+            ) as pool:
                 for done in pool.imap_unordered(_render_chunk, chunks):
                     bar.update(done)
         bar.close()
-        gio.write_truth(tmp / "truth.csv", trajectory.t_s, trajectory.R_stator_from_rotor,
-                        trajectory.label)
+        gio.write_truth(tmp / "truth.csv", trajectory.t_s, trajectory.R_stator_from_rotor, trajectory.label)
         # the rig a render writes is its frames' truth: exact (gridvision.rig.uncertainty)
         gio.atomic_write_text(tmp / "rig.toml", rig_to_toml(dataclasses.replace(rig, uncertainty=EXACT)))
-        gio.atomic_write_text(tmp / "schema.md",
-                              resources.files("gridvision").joinpath("schema.md").read_text())
+        gio.atomic_write_text(tmp / "schema.md", resources.files("gridvision").joinpath("schema.md").read_text())
         full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
         meta = {
             "format": gio.DATASET_FORMAT,
@@ -186,10 +200,14 @@ def render_dataset(rig: Rig, trajectory: Trajectory, out_dir: str | Path, *,
             "frame_rate_hz": float(f"{1.0 / np.median(np.diff(trajectory.t_s)):.9g}") if n > 1 else None,
             "command": command,
             "sensors": [
-                {"name": c.name, "width_px": c.width_px, "height_px": c.height_px,
-                 "bit_depth": c.spec.bit_depth,
-                 "window": str(windows.get(c.name, full[c.name])),
-                 "frame_pattern": f"{c.name}/{{frame:06d}}.png"}
+                {
+                    "name": c.name,
+                    "width_px": c.width_px,
+                    "height_px": c.height_px,
+                    "bit_depth": c.spec.bit_depth,
+                    "window": str(windows.get(c.name, full[c.name])),
+                    "frame_pattern": f"{c.name}/{{frame:06d}}.png",
+                }
                 for c in rig.cameras
             ],
         }

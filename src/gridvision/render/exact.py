@@ -50,12 +50,13 @@ class ExactRenderer:
         self.rig = rig
         self.camera = camera
         self.window = (window or Window.full(camera.width_px, camera.height_px)).check_fits(
-            camera.width_px, camera.height_px)
+            camera.width_px, camera.height_px
+        )
         self.table = pattern.line_table(rig.grid)
         spp = rig.render.samples_per_pixel
         off = sample_offsets(spp)
         h, w = self.window.shape
-        vv, uu = np.mgrid[self.window.row0:self.window.row1 + 1, self.window.col0:self.window.col1 + 1]
+        vv, uu = np.mgrid[self.window.row0 : self.window.row1 + 1, self.window.col0 : self.window.col1 + 1]
         # sample order (h, w, spp): the pixel mean is a reshape and a mean over the last axis
         uv = np.stack([uu, vv], -1)[:, :, None, :] + off[None, None, :, :]
         p, rng_mm = camera.intersect_sphere(uv)
@@ -78,12 +79,15 @@ class ExactRenderer:
         g = rig.grid
         # plain grid, box lines: one compiled pass per frame (rotation, grid angles, prefiltered
         # ink, pixel mean; _kernels.grid_box_reflectance); otherwise pattern.reflectance
-        self._fast = (self.table.uniform and g.texture_amplitude == 0 and g.defect_count == 0
-                      and g.line_profile == "box")
-        self._consts = (np.float32(R1), np.float32(self.table.alpha_half_width_mm[0]),
-                        np.float32(np.deg2rad(g.d_alpha_deg)), np.float32(np.deg2rad(g.d_beta_deg)),
-                        np.float32(g.background_reflectance),
-                        np.float32(g.line_reflectance - g.background_reflectance))
+        self._fast = self.table.uniform and g.texture_amplitude == 0 and g.defect_count == 0 and g.line_profile == "box"
+        self._consts = (
+            np.float32(R1),
+            np.float32(self.table.alpha_half_width_mm[0]),
+            np.float32(np.deg2rad(g.d_alpha_deg)),
+            np.float32(np.deg2rad(g.d_beta_deg)),
+            np.float32(g.background_reflectance),
+            np.float32(g.line_reflectance - g.background_reflectance),
+        )
         self._tmp = np.empty(1024 * spp, np.float32)
         self._hit_f32 = self.hit.astype(np.float32)
 
@@ -91,8 +95,16 @@ class ExactRenderer:
         """Mean reflectance per pixel, ``(h, w)`` float32, for one pose."""
         if self._fast:
             out = np.empty(self.shape[0] * self.shape[1], np.float32)
-            _k.grid_box_reflectance(self.p_unit_stator_T, _k.as_matrix(R_stator_from_rotor),
-                                    self.footprint_mm, self._hit_f32, *self._consts, self.spp, out, self._tmp)
+            _k.grid_box_reflectance(
+                self.p_unit_stator_T,
+                _k.as_matrix(R_stator_from_rotor),
+                self.footprint_mm,
+                self._hit_f32,
+                *self._consts,
+                self.spp,
+                out,
+                self._tmp,
+            )
             return out.reshape(self.shape)
         R = np.asarray(R_stator_from_rotor, np.float32)
         u, v, w = R.T @ self.p_unit_stator_T
@@ -109,6 +121,12 @@ class ExactRenderer:
         p = None
         if self.rig.grid.texture_amplitude > 0 or self.rig.grid.defect_count > 0:
             p = np.stack([u, v, w], -1).astype(np.float64) * self.rig.radius_mm
-        return pattern.reflectance(alpha, beta, self.footprint_mm.astype(np.float64),
-                                   self.rig.grid, self.rig.radius_mm, self.table,
-                                   p_rotor_mm=p).astype(np.float32)
+        return pattern.reflectance(
+            alpha,
+            beta,
+            self.footprint_mm.astype(np.float64),
+            self.rig.grid,
+            self.rig.radius_mm,
+            self.table,
+            p_rotor_mm=p,
+        ).astype(np.float32)

@@ -27,8 +27,12 @@ def rendered(rig: Rig, traj, renderer=None, frames=None) -> Iterator[Frame]:
             t0 = time.perf_counter()
             poses = traj.exposure_poses(int(i), rig.blur.exposure_s, rig.blur.motion_samples)
             imgs = r.render(poses, frame_index=int(i))
-            yield Frame(int(i), float(traj.t_s[i]), {k: (v, full[k]) for k, v in imgs.items()},
-                        render_s=time.perf_counter() - t0)
+            yield Frame(
+                int(i),
+                float(traj.t_s[i]),
+                {k: (v, full[k]) for k, v in imgs.items()},
+                render_s=time.perf_counter() - t0,
+            )
     finally:
         if own:
             r.close()

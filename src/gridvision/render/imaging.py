@@ -30,21 +30,24 @@ class ImageFormation:
         self.camera = camera
         self.window = window
         il = rig.illumination
-        vv, uu = np.mgrid[window.row0:window.row1 + 1, window.col0:window.col1 + 1].astype(np.float32)
+        vv, uu = np.mgrid[window.row0 : window.row1 + 1, window.col0 : window.col1 + 1].astype(np.float32)
         gain = np.full(window.shape, il.gain, np.float32)
         if il.vignetting > 0:
-            r2 = ((uu - camera.cx_px) ** 2 + (vv - camera.cy_px) ** 2)
-            r2max = max(camera.cx_px, camera.width_px - 1 - camera.cx_px) ** 2 + max(
-                camera.cy_px, camera.height_px - 1 - camera.cy_px) ** 2
+            r2 = (uu - camera.cx_px) ** 2 + (vv - camera.cy_px) ** 2
+            r2max = (
+                max(camera.cx_px, camera.width_px - 1 - camera.cx_px) ** 2
+                + max(camera.cy_px, camera.height_px - 1 - camera.cy_px) ** 2
+            )
             gain *= (1.0 - il.vignetting * r2 / r2max).astype(np.float32)
         self.gain_map = gain
         add = np.full(window.shape, il.offset, np.float32)
         if il.spot_amplitude > 0:
             su, sv = il.spot_center_px
-            add += (il.spot_amplitude * np.exp(-((uu - su) ** 2 + (vv - sv) ** 2)
-                                               / (2 * il.spot_sigma_px**2))).astype(np.float32)
+            add += (il.spot_amplitude * np.exp(-((uu - su) ** 2 + (vv - sv) ** 2) / (2 * il.spot_sigma_px**2))).astype(
+                np.float32
+            )
         self.add_map = add
-        self.full_scale = float(2 ** camera.spec.bit_depth - 1)
+        self.full_scale = float(2**camera.spec.bit_depth - 1)
         self.dtype = np.uint8 if camera.spec.bit_depth == 8 else np.uint16
 
     def irradiance(self, reflectance: np.ndarray) -> np.ndarray:
@@ -55,17 +58,27 @@ class ImageFormation:
         """Digital frame ``(h, w)`` (uint8 for 8-bit sensors, else uint16 raw DN)."""
         nz = self.rig.noise
         blur = self.rig.blur.defocus_sigma_px
-        if (blur <= 0 and nz.full_well_e <= 0 and nz.read_noise_dn <= 0 and reflectance.dtype == np.float32
-                and reflectance.shape == self.gain_map.shape):
+        if (
+            blur <= 0
+            and nz.full_well_e <= 0
+            and nz.read_noise_dn <= 0
+            and reflectance.dtype == np.float32
+            and reflectance.shape == self.gain_map.shape
+        ):
             # no blur, no noise: the same float32 arithmetic in one compiled pass
-            return _k.expose(np.ascontiguousarray(reflectance), self.gain_map, self.add_map, self.full_scale,
-                             float(nz.dark_dn), np.empty(reflectance.shape, self.dtype))
+            return _k.expose(
+                np.ascontiguousarray(reflectance),
+                self.gain_map,
+                self.add_map,
+                self.full_scale,
+                float(nz.dark_dn),
+                np.empty(reflectance.shape, self.dtype),
+            )
         e = self.irradiance(reflectance)
         if blur > 0:
             import cv2
 
-            e = cv2.GaussianBlur(e, (0, 0), sigmaX=blur, sigmaY=blur,
-                                 borderType=cv2.BORDER_REFLECT)
+            e = cv2.GaussianBlur(e, (0, 0), sigmaX=blur, sigmaY=blur, borderType=cv2.BORDER_REFLECT)
         dn = e * self.full_scale + nz.dark_dn
         noisy = nz.full_well_e > 0 or nz.read_noise_dn > 0
         if noisy and rng is None:

@@ -141,7 +141,8 @@ class MeshRenderer:
         self.rig = rig
         self.camera = camera
         self.window = (window or Window.full(camera.width_px, camera.height_px)).check_fits(
-            camera.width_px, camera.height_px)
+            camera.width_px, camera.height_px
+        )
         self.n = int(round(np.sqrt(rig.render.samples_per_pixel)))
         sample_offsets(rig.render.samples_per_pixel)  # validates the square
         h, w = self.window.shape
@@ -151,15 +152,17 @@ class MeshRenderer:
         # the lit shader decodes sRGB textures to linear; the flat one samples them as they are
         tex8 = _srgb_from_linear(tex) if lit else tex
         rgb = np.repeat(np.clip(np.rint(tex8 * 255.0), 0, 255).astype(np.uint8)[..., None], 3, -1)
-        sampler = pyrender.Sampler(magFilter=GLTF.LINEAR, minFilter=GLTF.LINEAR_MIPMAP_LINEAR,
-                                   wrapS=GLTF.REPEAT, wrapT=GLTF.CLAMP_TO_EDGE)
+        sampler = pyrender.Sampler(
+            magFilter=GLTF.LINEAR, minFilter=GLTF.LINEAR_MIPMAP_LINEAR, wrapS=GLTF.REPEAT, wrapT=GLTF.CLAMP_TO_EDGE
+        )
         texture = pyrender.Texture(source=rgb, source_channels="RGB", sampler=sampler)
-        material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0],
-                                                      baseColorTexture=texture,
-                                                      metallicFactor=0.0, roughnessFactor=1.0)
+        material = pyrender.MetallicRoughnessMaterial(
+            baseColorFactor=[1.0, 1.0, 1.0, 1.0], baseColorTexture=texture, metallicFactor=0.0, roughnessFactor=1.0
+        )
         normals = pos / np.linalg.norm(pos, axis=1, keepdims=True)
-        prim = pyrender.Primitive(positions=pos, normals=normals, texcoord_0=uv,
-                                  indices=faces.astype(np.uint32), material=material)
+        prim = pyrender.Primitive(
+            positions=pos, normals=normals, texcoord_0=uv, indices=faces.astype(np.uint32), material=material
+        )
         ambient = [0.0, 0.0, 0.0] if lit else [1.0, 1.0, 1.0]
         self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 1.0], ambient_light=ambient)
         self.sphere_node = self.scene.add(pyrender.Mesh([prim]), pose=np.eye(4))
@@ -167,16 +170,18 @@ class MeshRenderer:
             import trimesh
 
             L = rig.render.mesh_shaft_length_mm
-            shaft = trimesh.creation.cylinder(radius=rig.render.mesh_shaft_radius_mm,
-                                              height=L + rig.radius_mm, sections=64)
+            shaft = trimesh.creation.cylinder(
+                radius=rig.render.mesh_shaft_radius_mm, height=L + rig.radius_mm, sections=64
+            )
             # trimesh cylinders run along z, centred: move to u in [0, R1 + L]
-            T_u = np.array([[0, 0, 1, (L + rig.radius_mm) / 2], [1, 0, 0, 0], [0, 1, 0, 0],
-                            [0, 0, 0, 1.0]])
+            T_u = np.array([[0, 0, 1, (L + rig.radius_mm) / 2], [1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 1.0]])
             shaft.apply_transform(T_u)
-            black = pyrender.MetallicRoughnessMaterial(baseColorFactor=[0.02, 0.02, 0.02, 1.0],
-                                                       metallicFactor=0.0, roughnessFactor=1.0)
-            self.shaft_node = self.scene.add(pyrender.Mesh.from_trimesh(shaft, material=black),
-                                             parent_node=self.sphere_node)
+            black = pyrender.MetallicRoughnessMaterial(
+                baseColorFactor=[0.02, 0.02, 0.02, 1.0], metallicFactor=0.0, roughnessFactor=1.0
+            )
+            self.shaft_node = self.scene.add(
+                pyrender.Mesh.from_trimesh(shaft, material=black), parent_node=self.sphere_node
+            )
         n = self.n
         # the GL camera is a pinhole: render its image at n x n samples per pixel over the
         # window (u0, v0: pinhole pixel of the render's first sample row and column); with a
@@ -189,11 +194,13 @@ class MeshRenderer:
             m = 2 * n
             self._maps, (u0, v0, gw, gh) = _lens_maps(camera, self.window, n, m)
         cam = pyrender.IntrinsicsCamera(
-            fx=camera.fx_px * m, fy=camera.fy_px * m,
+            fx=camera.fx_px * m,
+            fy=camera.fy_px * m,
             cx=(camera.cx_px - u0 + 0.5) * m,
             cy=(camera.cy_px - v0 + 0.5) * m,
             znear=max(1e-3, camera.spec.working_distance_mm * 0.5),
-            zfar=camera.spec.working_distance_mm + 3.0 * rig.radius_mm)
+            zfar=camera.spec.working_distance_mm + 3.0 * rig.radius_mm,
+        )
         T = np.eye(4)
         T[:3, :3] = camera.R_stator_from_cam @ R_GL_FROM_CV
         T[:3, 3] = camera.center_stator_mm
@@ -225,8 +232,9 @@ class MeshRenderer:
         if self._maps is not None:
             import cv2
 
-            g = cv2.remap(g, self._maps[0], self._maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                          borderValue=0.0)
+            g = cv2.remap(
+                g, self._maps[0], self._maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0
+            )
         h, w = self.shape
         return g.reshape(h, self.n, w, self.n).mean(axis=(1, 3), dtype=np.float32)
 

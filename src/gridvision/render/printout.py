@@ -41,10 +41,28 @@ import numpy as np
 from ..core.conventions import direction_from_rotor_alpha_beta
 from ..rig import pattern
 
-__all__ = ["PAPER_SIZES_MM", "MM_PER_INCH", "MAX_MODEL_TEXTURE_PX", "PrintSpec", "GorePiece", "GoreLayout",
-           "srgb_from_linear", "linear_from_srgb", "write_png", "gore_half_width_mm", "gore_from_sphere",
-           "sphere_from_gore", "gore_edge_excess", "layout_gores", "texture_geometry", "render_texture",
-           "render_sheet", "ball_mesh", "export_bytes", "export_pattern"]
+__all__ = [
+    "PAPER_SIZES_MM",
+    "MM_PER_INCH",
+    "MAX_MODEL_TEXTURE_PX",
+    "PrintSpec",
+    "GorePiece",
+    "GoreLayout",
+    "srgb_from_linear",
+    "linear_from_srgb",
+    "write_png",
+    "gore_half_width_mm",
+    "gore_from_sphere",
+    "sphere_from_gore",
+    "gore_edge_excess",
+    "layout_gores",
+    "texture_geometry",
+    "render_texture",
+    "render_sheet",
+    "ball_mesh",
+    "export_bytes",
+    "export_pattern",
+]
 
 #: paper sizes (portrait width, height) in mm: ISO 216 A4 and A3, US Letter (8.5 x 11 in)
 PAPER_SIZES_MM = {"a4": (210.0, 297.0), "a3": (297.0, 420.0), "letter": (215.9, 279.4)}
@@ -92,8 +110,10 @@ class PrintSpec:
         if not (math.isfinite(self.dpi) and 10.0 <= self.dpi <= 10000.0):
             raise ValueError(f"dpi = {self.dpi:g}: expected 10 .. 10000 dots per inch (--dpi)")
         if int(self.n_gores) != self.n_gores or not 3 <= self.n_gores <= 360:
-            raise ValueError(f"gores = {self.n_gores}: expected a whole number 3 .. 360 (--gores); fewer than 3 "
-                             f"gores cannot be wrapped onto a ball")
+            raise ValueError(
+                f"gores = {self.n_gores}: expected a whole number 3 .. 360 (--gores); fewer than 3 "
+                f"gores cannot be wrapped onto a ball"
+            )
         if self.paper not in PAPER_SIZES_MM:
             raise ValueError(f"paper = {self.paper!r}: expected one of {', '.join(PAPER_SIZES_MM)} (--paper)")
         if not (math.isfinite(self.margin_mm) and 0.0 <= self.margin_mm <= 50.0):
@@ -151,8 +171,9 @@ def gore_half_width_mm(alpha_rad: np.ndarray, n_gores: int, radius_mm: float) ->
     return (np.pi * radius_mm / n_gores) * np.sin(np.asarray(alpha_rad, dtype=np.float64))
 
 
-def gore_from_sphere(alpha_rad: np.ndarray, beta_rad: np.ndarray, n_gores: int, radius_mm: float,
-                     beta0_rad: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def gore_from_sphere(
+    alpha_rad: np.ndarray, beta_rad: np.ndarray, n_gores: int, radius_mm: float, beta0_rad: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rotor grid angles -> (gore index 0 .. N-1, x_mm, y_mm) in that gore's own frame.
 
     Gore g covers beta in beta0 + [g, g + 1) 2 pi / N; x is across it (right = growing beta, as
@@ -167,8 +188,9 @@ def gore_from_sphere(alpha_rad: np.ndarray, beta_rad: np.ndarray, n_gores: int, 
     return g, x, radius_mm * a
 
 
-def sphere_from_gore(gore: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, n_gores: int, radius_mm: float,
-                     beta0_rad: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sphere_from_gore(
+    gore: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray, n_gores: int, radius_mm: float, beta0_rad: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Inverse of :func:`gore_from_sphere`: (alpha_rad, beta_rad in [0, 2 pi), inside).
 
     ``inside``: the point lies on the gore (0 <= alpha <= pi, |x| <= the half-width); outside
@@ -253,16 +275,18 @@ class GoreLayout:
             t[:, p.gore, h] = (p.sheet, p.axis_x_mm, p.top_y_mm, p.alpha0_rad)
         return t
 
-    def sheet_from_sphere(self, alpha_rad: np.ndarray, beta_rad: np.ndarray
-                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def sheet_from_sphere(
+        self, alpha_rad: np.ndarray, beta_rad: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Rotor grid angles -> (sheet index, x_mm, y_mm): where that point of the ball is printed."""
         g, x, y = gore_from_sphere(alpha_rad, beta_rad, self.n_gores, self.radius_mm, self.beta0_rad)
         h = (np.asarray(alpha_rad) >= np.pi / 2).astype(np.int64) if self.split else np.zeros_like(g)
         sheet, ax, ty, a0 = self._table()[:, g, h]
         return sheet.astype(np.int64), ax + x, ty + (y - self.radius_mm * a0)
 
-    def sphere_from_sheet(self, sheet: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray
-                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def sphere_from_sheet(
+        self, sheet: np.ndarray, x_mm: np.ndarray, y_mm: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Inverse of :meth:`sheet_from_sphere`: (alpha_rad, beta_rad, inside); NaN angles where
         the sheet position is on no gore."""
         sheet, x, y = np.broadcast_arrays(np.asarray(sheet), np.asarray(x_mm, float), np.asarray(y_mm, float))
@@ -270,8 +294,14 @@ class GoreLayout:
         beta = np.full(x.shape, np.nan)
         hit = np.zeros(x.shape, bool)
         for p in self.pieces:
-            a, b, ins = sphere_from_gore(p.gore, x - p.axis_x_mm, y - p.top_y_mm + self.radius_mm * p.alpha0_rad,
-                                         self.n_gores, self.radius_mm, self.beta0_rad)
+            a, b, ins = sphere_from_gore(
+                p.gore,
+                x - p.axis_x_mm,
+                y - p.top_y_mm + self.radius_mm * p.alpha0_rad,
+                self.n_gores,
+                self.radius_mm,
+                self.beta0_rad,
+            )
             ins &= (sheet == p.sheet) & (a >= p.alpha0_rad - 1e-12) & (a <= p.alpha1_rad + 1e-12) & ~hit
             alpha = np.where(ins, a, alpha)
             beta = np.where(ins, b, beta)
@@ -315,7 +345,8 @@ def layout_gores(radius_mm: float, spec: PrintSpec, beta0_rad: float = 0.0) -> G
         raise ValueError(
             f"a gore of a ball of radius {R:g} mm is {np.pi * R:.0f} mm long ({np.pi * R / 2:.0f} mm when cut at "
             f"the equator) and {2 * hw:.1f} mm wide; {spec.paper} paper ({pw:g} x {ph:g} mm, {m:g} mm margins) "
-            f"holds neither: use larger --paper" + (" or more --gores" if piece_w > min(pw, ph) - 2 * m else ""))
+            f"holds neither: use larger --paper" + (" or more --gores" if piece_w > min(pw, ph) - 2 * m else "")
+        )
     sheets, landscape, W, H, per_row, n_rows = best
     uw = W - 2 * m
     x_left = m + (uw - (per_row * piece_w + (per_row - 1) * _GAP_MM)) / 2.0
@@ -328,13 +359,25 @@ def layout_gores(radius_mm: float, spec: PrintSpec, beta0_rad: float = 0.0) -> G
             r, c = divmod(slot, per_row)
             ax = x_left + c * (piece_w + _GAP_MM) + piece_w / 2.0
             ty = m + r * (piece_h + _GAP_MM) + _LABEL_TOP_MM + outline
-            ax = (math.floor(ax / pitch) + 0.5) * pitch          # the axis through pixel centres
-            ty = round(ty / pitch) * pitch                       # the top on a pixel edge
+            ax = (math.floor(ax / pitch) + 0.5) * pitch  # the axis through pixel centres
+            ty = round(ty / pitch) * pitch  # the top on a pixel edge
             pieces.append(GorePiece(g, float(a0), float(a1), s, float(ax), float(ty)))
             q += 1
-    return GoreLayout(radius_mm=R, n_gores=N, beta0_rad=float(beta0_rad), dpi=float(spec.dpi), paper=spec.paper,
-                      landscape=bool(landscape), sheet_w_mm=float(W), sheet_h_mm=float(H), margin_mm=float(m),
-                      n_sheets=int(sheets), split=bool(split), outline_mm=float(outline), pieces=tuple(pieces))
+    return GoreLayout(
+        radius_mm=R,
+        n_gores=N,
+        beta0_rad=float(beta0_rad),
+        dpi=float(spec.dpi),
+        paper=spec.paper,
+        landscape=bool(landscape),
+        sheet_w_mm=float(W),
+        sheet_h_mm=float(H),
+        margin_mm=float(m),
+        n_sheets=int(sheets),
+        split=bool(split),
+        outline_mm=float(outline),
+        pieces=tuple(pieces),
+    )
 
 
 def _reflectance_at(grid, radius_mm: float, alpha: np.ndarray, beta: np.ndarray, foot_mm: float, table):
@@ -344,8 +387,9 @@ def _reflectance_at(grid, radius_mm: float, alpha: np.ndarray, beta: np.ndarray,
     return pattern.reflectance(alpha, beta, np.float64(foot_mm), grid, radius_mm, table, p_rotor_mm=p)
 
 
-def _put_text(img: np.ndarray, text: str, x_px: float, y_px: float, height_px: float, max_width_px: float,
-              anchor: str = "center") -> None:
+def _put_text(
+    img: np.ndarray, text: str, x_px: float, y_px: float, height_px: float, max_width_px: float, anchor: str = "center"
+) -> None:
     """Black Hershey text centred (or left-aligned) on (x, y), scaled to ``height_px`` cap height
     and shrunk to fit ``max_width_px``."""
     import cv2
@@ -424,11 +468,16 @@ def render_sheet(rig, layout: GoreLayout, sheet: int, on_pixels=None) -> np.ndar
         # labels: number above the top, beta range below the bottom
         name = f"{p.gore + 1}" + (("N" if p.alpha0_rad < np.pi / 2 - 1e-9 else "S") if layout.split else "")
         room = (2 * hw_max + _GAP_MM) / pitch
-        _put_text(img, name, p.axis_x_mm / pitch, (p.top_y_mm - band - _LABEL_TOP_MM / 2) / pitch,
-                  3.5 / pitch, room)
+        _put_text(img, name, p.axis_x_mm / pitch, (p.top_y_mm - band - _LABEL_TOP_MM / 2) / pitch, 3.5 / pitch, room)
         b0, b1 = layout.gore_beta_range_deg(p.gore)
-        _put_text(img, f"{b0:.4g}-{b1 % 360:.4g}", p.axis_x_mm / pitch,
-                  (p.top_y_mm + length + band + _LABEL_BOTTOM_MM / 2) / pitch, 1.8 / pitch, room)
+        _put_text(
+            img,
+            f"{b0:.4g}-{b1 % 360:.4g}",
+            p.axis_x_mm / pitch,
+            (p.top_y_mm + length + band + _LABEL_BOTTOM_MM / 2) / pitch,
+            1.8 / pitch,
+            room,
+        )
     _draw_footer(img, rig, layout, sheet)
     return img
 
@@ -440,22 +489,35 @@ def _draw_footer(img: np.ndarray, rig, layout: GoreLayout, sheet: int) -> None:
     bar_mm = 50.0 if uw >= 120.0 else 20.0
     y_bar = layout.sheet_h_mm - m - _FOOTER_MM + 2.0
     x0 = int(round(m / pitch))
-    x1 = x0 + int(round(bar_mm / pitch))                       # the bar is bar_mm to half a pixel
+    x1 = x0 + int(round(bar_mm / pitch))  # the bar is bar_mm to half a pixel
     r0, r1 = int(round(y_bar / pitch)), int(round((y_bar + 1.0) / pitch))
     img[r0:r1, x0:x1] = 0
-    for k in range(int(bar_mm // 10) + 1):                    # ticks every 10 mm
+    for k in range(int(bar_mm // 10) + 1):  # ticks every 10 mm
         c = x0 + int(round(k * 10.0 / pitch))
         w = max(1, int(round(0.3 / pitch)))
-        img[r0 - int(round(1.5 / pitch)):r1, max(0, c - w // 2):c - w // 2 + w] = 0
-    _put_text(img, f"{bar_mm:g} mm", (m + bar_mm + 2.0) / pitch, (y_bar + 0.5) / pitch, 2.5 / pitch,
-              (uw - bar_mm - 2.0) / pitch, anchor="left")
+        img[r0 - int(round(1.5 / pitch)) : r1, max(0, c - w // 2) : c - w // 2 + w] = 0
+    _put_text(
+        img,
+        f"{bar_mm:g} mm",
+        (m + bar_mm + 2.0) / pitch,
+        (y_bar + 0.5) / pitch,
+        2.5 / pitch,
+        (uw - bar_mm - 2.0) / pitch,
+        anchor="left",
+    )
     R, N = layout.radius_mm, layout.n_gores
-    lines = [f"gridvision pattern, rig {rig.name}: ball radius {R:g} mm, {N} gores of {360 / N:g} deg, "
-             f"sheet {sheet + 1} of {layout.n_sheets}, {layout.dpi:g} dpi",
-             "print at 100 % (actual size, no fit to page) and check the bar; cut just inside the black outline",
-             ("N pieces: tip to the shaft point P (alpha 0); S pieces: tip to the opposite pole; join N and S "
-              "at the equator" if layout.split else "the tip above each number goes to the shaft point P (alpha 0)")
-             + "; beta grows to the right; printed side out"]
+    lines = [
+        f"gridvision pattern, rig {rig.name}: ball radius {R:g} mm, {N} gores of {360 / N:g} deg, "
+        f"sheet {sheet + 1} of {layout.n_sheets}, {layout.dpi:g} dpi",
+        "print at 100 % (actual size, no fit to page) and check the bar; cut just inside the black outline",
+        (
+            "N pieces: tip to the shaft point P (alpha 0); S pieces: tip to the opposite pole; join N and S "
+            "at the equator"
+            if layout.split
+            else "the tip above each number goes to the shaft point P (alpha 0)"
+        )
+        + "; beta grows to the right; printed side out",
+    ]
     for k, text in enumerate(lines):
         _put_text(img, text, m / pitch, (y_bar + 4.5 + 3.6 * k) / pitch, 2.0 / pitch, uw / pitch, anchor="left")
 
@@ -510,14 +572,24 @@ def ball_mesh(rig, texture_u8: np.ndarray, segments: int = 360, obj: bool = Fals
     tex = np.asarray(texture_u8)
     image = Image.fromarray(np.repeat(tex[..., None], 3, axis=-1) if tex.ndim == 2 else tex)
     if obj:
-        mat = trimesh.visual.material.SimpleMaterial(name="ball", image=image, diffuse=[255, 255, 255, 255],
-                                                     ambient=[255, 255, 255, 255], specular=[0, 0, 0, 255],
-                                                     glossiness=1.0)
+        mat = trimesh.visual.material.SimpleMaterial(
+            name="ball",
+            image=image,
+            diffuse=[255, 255, 255, 255],
+            ambient=[255, 255, 255, 255],
+            specular=[0, 0, 0, 255],
+            glossiness=1.0,
+        )
     else:
-        mat = trimesh.visual.material.PBRMaterial(name="ball", baseColorTexture=image, baseColorFactor=[1.0] * 4,
-                                                  metallicFactor=0.0, roughnessFactor=1.0)
-    mesh = trimesh.Trimesh(vertices=pos.astype(np.float64), faces=faces,
-                           visual=trimesh.visual.TextureVisuals(uv=uv, material=mat), process=False)
+        mat = trimesh.visual.material.PBRMaterial(
+            name="ball", baseColorTexture=image, baseColorFactor=[1.0] * 4, metallicFactor=0.0, roughnessFactor=1.0
+        )
+    mesh = trimesh.Trimesh(
+        vertices=pos.astype(np.float64),
+        faces=faces,
+        visual=trimesh.visual.TextureVisuals(uv=uv, material=mat),
+        process=False,
+    )
     mesh.vertex_normals = pos / np.linalg.norm(pos, axis=1, keepdims=True)
     return mesh
 
@@ -543,29 +615,40 @@ def _readme(rig, spec: PrintSpec, layout: GoreLayout, tex: tuple, sheet_names: l
     R, N = rig.radius_mm, spec.n_gores
     rows, cols = layout.sheet_shape_px
     orient = "landscape" if layout.landscape else "portrait"
-    sheets = "\n".join(f"{n:<13} gore sheet {k + 1} of {layout.n_sheets}: {spec.paper} {orient}, "
-                       f"{layout.sheet_w_mm:g} x {layout.sheet_h_mm:g} mm = {cols} x {rows} px at {spec.dpi:g} dpi"
-                       for k, n in enumerate(sheet_names))
+    sheets = "\n".join(
+        f"{n:<13} gore sheet {k + 1} of {layout.n_sheets}: {spec.paper} {orient}, "
+        f"{layout.sheet_w_mm:g} x {layout.sheet_h_mm:g} mm = {cols} x {rows} px at {spec.dpi:g} dpi"
+        for k, n in enumerate(sheet_names)
+    )
     b_first = layout.gore_beta_range_deg(0)[0]
     tw, th = w * MM_PER_INCH / dpi_t, h * MM_PER_INCH / dpi_t
     cut = (b_first + np.arange(N) * 360.0 / N) / rig.grid.d_beta_deg
     off = float(np.abs(cut - np.rint(cut)).min()) * rig.grid.d_beta_deg
     if off > 0.25 * rig.grid.d_beta_deg:
-        cuts = (f"Every cut is at least {off:.3g} deg of beta from a beta-line, so a cutting error\n"
-                f"moves bare surface, never a line.")
+        cuts = (
+            f"Every cut is at least {off:.3g} deg of beta from a beta-line, so a cutting error\n"
+            f"moves bare surface, never a line."
+        )
     else:
-        cuts = (f"Some cuts lie on or within {off:.3g} deg of a beta-line (360 / N is not a whole number\n"
-                f"of {rig.grid.d_beta_deg:g} deg cells): cut those exactly, or choose --gores so that it is.")
+        cuts = (
+            f"Some cuts lie on or within {off:.3g} deg of a beta-line (360 / N is not a whole number\n"
+            f"of {rig.grid.d_beta_deg:g} deg cells): cut those exactly, or choose --gores so that it is."
+        )
     if layout.split:
-        pieces = ("each cut in two at the equator (N: alpha 0..90 deg, S: 90..180 deg; a whole gore "
-                  "does not fit the paper)")
-        glue = ("3. Glue piece 1N with its tip at the shaft point P (alpha 0) and piece 1S with its tip at\n"
-                "   the opposite pole, joined at the equator, printed side out; the next gores follow\n"
-                "   with growing beta")
+        pieces = (
+            "each cut in two at the equator (N: alpha 0..90 deg, S: 90..180 deg; a whole gore does not fit the paper)"
+        )
+        glue = (
+            "3. Glue piece 1N with its tip at the shaft point P (alpha 0) and piece 1S with its tip at\n"
+            "   the opposite pole, joined at the equator, printed side out; the next gores follow\n"
+            "   with growing beta"
+        )
     else:
         pieces = "each one piece"
-        glue = ("3. Glue gore 1 with the tip above its number at the shaft point P (alpha 0), printed side\n"
-                "   out; the next gores follow with growing beta")
+        glue = (
+            "3. Glue gore 1 with the tip above its number at the shaft point P (alpha 0), printed side\n"
+            "   out; the next gores follow with growing beta"
+        )
     return f"""Printable grid pattern of rig {rig.name!r} (gridvision pattern export)
 
 Ball radius {R:g} mm: equator {2 * np.pi * R:.2f} mm, pole to pole along a meridian {np.pi * R:.2f} mm.
@@ -599,8 +682,9 @@ To make the ball:
 """
 
 
-def export_pattern(rig, out_dir, spec: PrintSpec | None = None, force: bool = False,
-                   progress: bool = False) -> list[Path]:
+def export_pattern(
+    rig, out_dir, spec: PrintSpec | None = None, force: bool = False, progress: bool = False
+) -> list[Path]:
     """Write the printable pattern of ``rig`` into the folder ``out_dir`` (module docstring):
     texture.png, gores-1.png .. gores-K.png, ball.glb, ball.obj/.mtl/.png, grid.toml, lines.csv
     and README.txt, built in a staged folder (nothing replaced unless ``force``).
@@ -623,8 +707,9 @@ def export_pattern(rig, out_dir, spec: PrintSpec | None = None, force: bool = Fa
     h, w, dpp, dpi_t = tex_geom
     if not 0.001 <= dpp <= 5.0:
         raise ValueError(f"dpi = {spec.dpi:g} gives a texture of {dpp:.3g} deg per pixel: expected 0.001 .. 5")
-    check_memory(export_bytes(rig, spec, layout),
-                 f"a pattern of a {R:g} mm ball at {spec.dpi:g} dpi (texture {w} x {h} px)")
+    check_memory(
+        export_bytes(rig, spec, layout), f"a pattern of a {R:g} mm ball at {spec.dpi:g} dpi (texture {w} x {h} px)"
+    )
     mh = _model_texture_height(h)
     sheet_names = [f"gores-{k + 1}.png" for k in range(layout.n_sheets)]
     work = 2 * h * h + (2 * mh * mh if mh != h else 0) + sum(_piece_box_px(layout, p) for p in layout.pieces)
@@ -640,9 +725,12 @@ def export_pattern(rig, out_dir, spec: PrintSpec | None = None, force: bool = Fa
             (tmp / "ball.glb").write_bytes(ball_mesh(rig, model_tex, spec.mesh_segments).export(file_type="glb"))
             import trimesh
 
-            text, files = trimesh.exchange.obj.export_obj(ball_mesh(rig, model_tex, spec.mesh_segments, obj=True),
-                                                          include_normals=True, return_texture=True,
-                                                          mtl_name="ball.mtl")
+            text, files = trimesh.exchange.obj.export_obj(
+                ball_mesh(rig, model_tex, spec.mesh_segments, obj=True),
+                include_normals=True,
+                return_texture=True,
+                mtl_name="ball.mtl",
+            )
             gio.atomic_write_text(tmp / "ball.obj", text)
             for name, data in files.items():
                 (tmp / name).write_bytes(data)
@@ -662,26 +750,49 @@ def _grid_doc(rig, spec: PrintSpec, layout: GoreLayout, tex_geom: tuple, model_h
     R, N = float(rig.radius_mm), int(spec.n_gores)
     rows, cols = layout.sheet_shape_px
     return {
-        "pattern": {"rig": rig.name, "radius_mm": R, "deg_per_px": float(dpp), "width_px": int(w), "height_px": int(h),
-                    "dpi": float(dpi_t), "width_mm": float(w * MM_PER_INCH / dpi_t),
-                    "height_mm": float(h * MM_PER_INCH / dpi_t),
-                    "rows": "alpha 0..180 deg, texel centres at (i + 0.5) * deg_per_px",
-                    "columns": "beta 0..360 deg from +v towards +w",
-                    "encoding": "8-bit grey, sRGB (IEC 61966-2-1) of linear reflectance; PNG sRGB, gAMA, cHRM, pHYs"},
-        "print": {"paper": spec.paper, "orientation": "landscape" if layout.landscape else "portrait",
-                  "sheet_width_mm": layout.sheet_w_mm, "sheet_height_mm": layout.sheet_h_mm,
-                  "sheet_width_px": int(cols), "sheet_height_px": int(rows), "dpi": float(spec.dpi),
-                  "margin_mm": layout.margin_mm, "sheets": int(layout.n_sheets), "gores": N,
-                  "gore_width_deg": 360.0 / N, "first_gore_beta_deg": float(beta0_deg % 360.0),
-                  "gore_length_mm": float(np.pi * R), "gore_max_width_mm": float(2 * np.pi * R / N),
-                  "cut_at_equator": bool(layout.split), "outline_mm": layout.outline_mm,
-                  "edge_excess_percent": float(100 * gore_edge_excess(N)),
-                  "projection": "sinusoidal gore: x = R sin(alpha) (beta - beta_c), y = R alpha "
-                                "(Snyder 1987, eqs. 30-1, 30-2)"},
-        "model": {"files": ["ball.glb", "ball.obj", "ball.mtl", "ball.png"], "radius_mm": R,
-                  "frame": "rotor, mm: x = u (shaft), y = v, z = w", "meridians": int(spec.mesh_segments),
-                  "texture_width_px": int(2 * model_h), "texture_height_px": int(model_h),
-                  "uv": "s = beta / 360 deg, t = 1 - alpha / 180 deg (origin bottom-left)"},
+        "pattern": {
+            "rig": rig.name,
+            "radius_mm": R,
+            "deg_per_px": float(dpp),
+            "width_px": int(w),
+            "height_px": int(h),
+            "dpi": float(dpi_t),
+            "width_mm": float(w * MM_PER_INCH / dpi_t),
+            "height_mm": float(h * MM_PER_INCH / dpi_t),
+            "rows": "alpha 0..180 deg, texel centres at (i + 0.5) * deg_per_px",
+            "columns": "beta 0..360 deg from +v towards +w",
+            "encoding": "8-bit grey, sRGB (IEC 61966-2-1) of linear reflectance; PNG sRGB, gAMA, cHRM, pHYs",
+        },
+        "print": {
+            "paper": spec.paper,
+            "orientation": "landscape" if layout.landscape else "portrait",
+            "sheet_width_mm": layout.sheet_w_mm,
+            "sheet_height_mm": layout.sheet_h_mm,
+            "sheet_width_px": int(cols),
+            "sheet_height_px": int(rows),
+            "dpi": float(spec.dpi),
+            "margin_mm": layout.margin_mm,
+            "sheets": int(layout.n_sheets),
+            "gores": N,
+            "gore_width_deg": 360.0 / N,
+            "first_gore_beta_deg": float(beta0_deg % 360.0),
+            "gore_length_mm": float(np.pi * R),
+            "gore_max_width_mm": float(2 * np.pi * R / N),
+            "cut_at_equator": bool(layout.split),
+            "outline_mm": layout.outline_mm,
+            "edge_excess_percent": float(100 * gore_edge_excess(N)),
+            "projection": "sinusoidal gore: x = R sin(alpha) (beta - beta_c), y = R alpha "
+            "(Snyder 1987, eqs. 30-1, 30-2)",
+        },
+        "model": {
+            "files": ["ball.glb", "ball.obj", "ball.mtl", "ball.png"],
+            "radius_mm": R,
+            "frame": "rotor, mm: x = u (shaft), y = v, z = w",
+            "meridians": int(spec.mesh_segments),
+            "texture_width_px": int(2 * model_h),
+            "texture_height_px": int(model_h),
+            "uv": "s = beta / 360 deg, t = 1 - alpha / 180 deg (origin bottom-left)",
+        },
         "grid": to_mapping(rig.grid),
     }
 
@@ -690,11 +801,15 @@ def _lines_csv(grid) -> str:
     table = pattern.line_table(grid)
     lines = ["family,index,angle_deg,code,reflectance,width_mm"]
     for k in range(1, grid.n_alpha_lines + 1):
-        lines.append(f"alpha,{k},{k * grid.d_alpha_deg:.6g},{table.alpha_code[k]},"
-                     f"{table.alpha_reflectance[k]:.4f},{2 * table.alpha_half_width_mm[k]:.4f}")
+        lines.append(
+            f"alpha,{k},{k * grid.d_alpha_deg:.6g},{table.alpha_code[k]},"
+            f"{table.alpha_reflectance[k]:.4f},{2 * table.alpha_half_width_mm[k]:.4f}"
+        )
     for j in range(grid.n_beta_lines):
-        lines.append(f"beta,{j},{j * grid.d_beta_deg:.6g},{table.beta_code[j]},"
-                     f"{table.beta_reflectance[j]:.4f},{2 * table.beta_half_width_mm[j]:.4f}")
+        lines.append(
+            f"beta,{j},{j * grid.d_beta_deg:.6g},{table.beta_code[j]},"
+            f"{table.beta_reflectance[j]:.4f},{2 * table.beta_half_width_mm[j]:.4f}"
+        )
     return "\n".join(lines) + "\n"
 
 

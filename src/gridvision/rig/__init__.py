@@ -29,6 +29,24 @@ from .spec import (
     with_sensor_noise,
 )
 
-__all__ = ["UncertaintySpec", "PRESETS", "BlurSpec", "Camera", "CodingSpec", "ConfigError", "GridSpec",
-           "IlluminationSpec", "NoiseSpec", "RenderSpec", "Rig", "SensorSpec", "Window", "dump_toml",
-           "load_rig", "preset", "rig_from_mapping", "rig_to_toml", "with_sensor_noise"]
+__all__ = [
+    "UncertaintySpec",
+    "PRESETS",
+    "BlurSpec",
+    "Camera",
+    "CodingSpec",
+    "ConfigError",
+    "GridSpec",
+    "IlluminationSpec",
+    "NoiseSpec",
+    "RenderSpec",
+    "Rig",
+    "SensorSpec",
+    "Window",
+    "dump_toml",
+    "load_rig",
+    "preset",
+    "rig_from_mapping",
+    "rig_to_toml",
+    "with_sensor_noise",
+]

@@ -29,7 +29,7 @@ def _coeffs(lens: str, distortion) -> np.ndarray:
     """Distortion coefficients padded to 5 (pinhole: k1 k2 p1 p2 k3) or 4 (fisheye: k1..k4)."""
     n = 5 if lens == "pinhole" else 4
     d = np.zeros(n)
-    d[:len(distortion)] = distortion
+    d[: len(distortion)] = distortion
     return d
 
 
@@ -82,7 +82,7 @@ def undistort(xy_d: np.ndarray, lens: str, coeffs, iterations: int = 20) -> np.n
     for _ in range(iterations):
         r2 = x * x + y * y
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)          # d radial / d r2
+        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
         fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xy_d[..., 0]
         fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - xy_d[..., 1]
         a = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
@@ -121,13 +121,17 @@ def _r2_limit(cam) -> float:
     falls = np.nonzero(np.diff(rd) <= 0)[0]
     r_turn = r[falls[0]] if len(falls) else np.inf
     w, h = cam.width_px, cam.height_px
-    border = np.concatenate([np.stack([np.linspace(-0.5, w - 0.5, 64), np.full(64, y)], -1) for y in (-0.5, h - 0.5)]
-                            + [np.stack([np.full(64, x), np.linspace(-0.5, h - 0.5, 64)], -1) for x in (-0.5, w - 0.5)])
+    border = np.concatenate(
+        [np.stack([np.linspace(-0.5, w - 0.5, 64), np.full(64, y)], -1) for y in (-0.5, h - 0.5)]
+        + [np.stack([np.full(64, x), np.linspace(-0.5, h - 0.5, 64)], -1) for x in (-0.5, w - 0.5)]
+    )
     xy = np.stack([(border[:, 0] - cam.cx_px) / cam.fx_px, (border[:, 1] - cam.cy_px) / cam.fy_px], -1)
     und = undistort(xy, cam.lens, cam.dist_coeffs)
     if not np.all(np.isfinite(und)):
-        raise ValueError(f"sensor {cam.spec.name}: the {cam.lens} distortion {list(cam.spec.distortion)} "
-                         f"folds back inside the image (not invertible there); check its coefficients")
+        raise ValueError(
+            f"sensor {cam.spec.name}: the {cam.lens} distortion {list(cam.spec.distortion)} "
+            f"folds back inside the image (not invertible there); check its coefficients"
+        )
     r_border = float(np.sqrt((und * und).sum(-1).max()))
     return float(min(r_turn * 0.999, 1.5 * r_border) ** 2)
 
@@ -175,7 +179,8 @@ class Camera:
         mount = _rotation_from_vector(np.deg2rad(np.asarray(spec.mount_rotation_deg, float)))
         self.R_stator_from_cam = R_nominal @ mount
         self.center_stator_mm = (radius_mm + spec.working_distance_mm) * q + R_nominal @ np.asarray(
-            spec.mount_offset_mm, float)
+            spec.mount_offset_mm, float
+        )
         if spec.focal_px is not None:
             self.fx_px, self.fy_px = map(float, spec.focal_px)
         else:
@@ -198,8 +203,10 @@ class Camera:
         b = axis @ self.center_stator_mm
         disc = b * b - (d * d - radius_mm**2)
         if disc < 0 or b > 0:
-            raise ValueError(f"sensor {spec.name}: the optical axis misses the sphere (mount_rotation_deg "
-                             f"{list(spec.mount_rotation_deg)}, mount_offset_mm {list(spec.mount_offset_mm)})")
+            raise ValueError(
+                f"sensor {spec.name}: the optical axis misses the sphere (mount_rotation_deg "
+                f"{list(spec.mount_rotation_deg)}, mount_offset_mm {list(spec.mount_offset_mm)})"
+            )
         hit = self.center_stator_mm + (-b - np.sqrt(disc)) * axis
         self.q_stator = hit / np.linalg.norm(hit)
         self.r2_limit = _r2_limit(self)
@@ -212,8 +219,7 @@ class Camera:
     @property
     def K(self) -> np.ndarray:
         """3x3 intrinsics (pixel-centre convention)."""
-        return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px],
-                         [0.0, 0.0, 1.0]])
+        return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
 
     @property
     def opencv_distortion(self) -> np.ndarray:
@@ -226,7 +232,7 @@ class Camera:
         """(model code 0 none / 1 pinhole / 2 fisheye, coefficients (5,)) for compiled kernels."""
         code = 0 if not self.distorted else (1 if self.lens == "pinhole" else 2)
         d = np.zeros(5)
-        d[:len(self.dist_coeffs)] = self.dist_coeffs
+        d[: len(self.dist_coeffs)] = self.dist_coeffs
         return code, d
 
     def project(self, p_stator_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -285,8 +291,13 @@ class Camera:
         p = np.asarray(p_stator_mm, float)
         facing = np.einsum("...i,...i", p, self.center_stator_mm - p) > 0
         uv, z = self.project(p)
-        inside = np.isfinite(uv).all(-1) & ((uv[..., 0] >= -0.5) & (uv[..., 0] <= self.width_px - 0.5)
-                  & (uv[..., 1] >= -0.5) & (uv[..., 1] <= self.height_px - 0.5) & (z > 0))
+        inside = np.isfinite(uv).all(-1) & (
+            (uv[..., 0] >= -0.5)
+            & (uv[..., 0] <= self.width_px - 0.5)
+            & (uv[..., 1] >= -0.5)
+            & (uv[..., 1] <= self.height_px - 0.5)
+            & (z > 0)
+        )
         return facing & inside
 
 
@@ -302,10 +313,12 @@ def check_view(cam: Camera, grid) -> None:
     _, range_to_hit_mm = cam.intersect_sphere(uv)
     hit = np.isfinite(range_to_hit_mm)
     if not hit.any():
-        raise ValueError(f"{name}: its image holds no part of the sphere (principal point "
-                         f"({cam.cx_px:g}, {cam.cy_px:g}) px on a {cam.width_px} x {cam.height_px} px image, "
-                         f"pinhole {s.working_distance_mm:g} mm from the surface): every frame would give "
-                         f"0 line points; check principal_point_px")
+        raise ValueError(
+            f"{name}: its image holds no part of the sphere (principal point "
+            f"({cam.cx_px:g}, {cam.cy_px:g}) px on a {cam.width_px} x {cam.height_px} px image, "
+            f"pinhole {s.working_distance_mm:g} mm from the surface): every frame would give "
+            f"0 line points; check principal_point_px"
+        )
     # scale where the view meets the sphere nearest the image centre, pixels per mm of surface
     d2 = (uv[..., 0] - (cam.width_px - 1) / 2) ** 2 + (uv[..., 1] - (cam.height_px - 1) / 2) ** 2
     k = np.unravel_index(np.argmin(np.where(hit, d2, np.inf)), d2.shape)
@@ -314,15 +327,19 @@ def check_view(cam: Camera, grid) -> None:
     cell_mm = cam.radius_mm * np.deg2rad(min(grid.d_alpha_deg, grid.d_beta_deg))
     cell_px = cell_mm * px_per_mm
     if cell_px < 2.0:
-        raise ValueError(f"{name}: a grid cell ({cell_mm:.3g} mm) is {cell_px:.2g} px across at "
-                         f"{range_mm:.4g} mm from the pinhole: lines closer than 2 px cannot be told apart, "
-                         f"so every frame would give 0 line points; move the sensor closer "
-                         f"(working_distance_mm = {s.working_distance_mm:g}) or use a longer lens")
+        raise ValueError(
+            f"{name}: a grid cell ({cell_mm:.3g} mm) is {cell_px:.2g} px across at "
+            f"{range_mm:.4g} mm from the pinhole: lines closer than 2 px cannot be told apart, "
+            f"so every frame would give 0 line points; move the sensor closer "
+            f"(working_distance_mm = {s.working_distance_mm:g}) or use a longer lens"
+        )
     field_mm = max(cam.width_px / cam.fx_px, cam.height_px / cam.fy_px) * range_mm
     if field_mm < 0.5 * cell_mm:
-        raise ValueError(f"{name}: its field of view ({field_mm:.3g} mm across) is under half a grid "
-                         f"cell ({cell_mm:.3g} mm): most frames would hold no grid node; move the sensor "
-                         f"back (working_distance_mm = {s.working_distance_mm:g}) or use a shorter lens")
+        raise ValueError(
+            f"{name}: its field of view ({field_mm:.3g} mm across) is under half a grid "
+            f"cell ({cell_mm:.3g} mm): most frames would hold no grid node; move the sensor "
+            f"back (working_distance_mm = {s.working_distance_mm:g}) or use a shorter lens"
+        )
 
 
 def placement_direction(spec) -> np.ndarray:

@@ -46,12 +46,15 @@ def code_window_warnings(rig, window: str = "quarter") -> list[str]:
         if min(nu, nv) >= need:
             continue
         fu, fv = lines_across(cam, rig.grid, s.width_px, s.height_px)
-        full = (f"; the full frame ({s.width_px} x {s.height_px} px) shows about {fu:.1f} x {fv:.1f}"
-                + (" (recover --full-frame)" if min(fu, fv) >= need and window != "full" else ", too few as well"))
-        out.append(f"rig {rig.name}: sensor {s.name}'s {window} window ({ww} x {wh} px) shows about {nu:.1f} x "
-                   f"{nv:.1f} grid lines, fewer than the {need} consecutive lines its {coding.kind} code needs to "
-                   f"read one word in one frame: acquisition there can stay ambiguous (codes not conclusive) until "
-                   f"tracking has gathered the codes over many frames{full}; or use a "
-                   f"shorter lens, a larger working distance, a finer grid or a shorter [grid.coding] "
-                   f"{'every' if coding.kind == 'coarse_fine' else 'window'}")
+        full = f"; the full frame ({s.width_px} x {s.height_px} px) shows about {fu:.1f} x {fv:.1f}" + (
+            " (recover --full-frame)" if min(fu, fv) >= need and window != "full" else ", too few as well"
+        )
+        out.append(
+            f"rig {rig.name}: sensor {s.name}'s {window} window ({ww} x {wh} px) shows about {nu:.1f} x "
+            f"{nv:.1f} grid lines, fewer than the {need} consecutive lines its {coding.kind} code needs to "
+            f"read one word in one frame: acquisition there can stay ambiguous (codes not conclusive) until "
+            f"tracking has gathered the codes over many frames{full}; or use a "
+            f"shorter lens, a larger working distance, a finer grid or a shorter [grid.coding] "
+            f"{'every' if coding.kind == 'coarse_fine' else 'window'}"
+        )
     return out

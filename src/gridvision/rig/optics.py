@@ -30,8 +30,9 @@ def cell_px(rig: Rig, camera: Camera) -> float:
     return cell_mm / mm_per_px
 
 
-def search_radius_px(rig: Rig, camera: Camera, frame_dt_s: float, margin_px: float = 1.5,
-                     cap_cells: float = 0.4) -> tuple[float, bool]:
+def search_radius_px(
+    rig: Rig, camera: Camera, frame_dt_s: float, margin_px: float = 1.5, cap_cells: float = 0.4
+) -> tuple[float, bool]:
     """The patent's r_m: how far a line can move in one frame at the rated speed, plus a
     ``margin_px`` margin, capped at ``cap_cells`` of a cell (beyond that neighbouring lines are
     confused); the defaults are :class:`gridvision.encoder.judge.Thresholds`'.

@@ -16,8 +16,7 @@ from scipy.special import erf
 
 from .spec import GridSpec
 
-__all__ = ["LineTable", "line_table", "de_bruijn", "ink_coverage", "reflectance",
-           "node_angles", "equirectangular"]
+__all__ = ["LineTable", "line_table", "de_bruijn", "ink_coverage", "reflectance", "node_angles", "equirectangular"]
 
 
 def de_bruijn(k: int, n: int) -> np.ndarray:
@@ -31,7 +30,7 @@ def de_bruijn(k: int, n: int) -> np.ndarray:
     def db(t: int, p: int):
         if t > n:
             if n % p == 0:
-                seq.extend(a[1:p + 1])
+                seq.extend(a[1 : p + 1])
         else:
             a[t] = a[t - p]
             db(t + 1, p)
@@ -58,9 +57,12 @@ class LineTable:
     @property
     def uniform(self) -> bool:
         """Whether every line is printed alike (a plain grid: no codes)."""
-        return bool(np.ptp(self.alpha_reflectance) == 0 and np.ptp(self.beta_reflectance) == 0
-                    and np.ptp(self.alpha_half_width_mm) == 0
-                    and np.ptp(self.beta_half_width_mm) == 0)
+        return bool(
+            np.ptp(self.alpha_reflectance) == 0
+            and np.ptp(self.beta_reflectance) == 0
+            and np.ptp(self.alpha_half_width_mm) == 0
+            and np.ptp(self.beta_half_width_mm) == 0
+        )
 
 
 def _codes(grid: GridSpec, n_lines: int, offset: int) -> np.ndarray:
@@ -118,9 +120,15 @@ def ink_coverage(dist_mm: np.ndarray, half_width_mm, footprint_mm, profile: str 
     return (erf((d + s) * k) - erf((d - s) * k)) * (np.sqrt(np.pi / 2.0) * sigma / (2.0 * s))
 
 
-def reflectance(alpha_rad: np.ndarray, beta_rad: np.ndarray, footprint_mm: np.ndarray,
-                grid: GridSpec, radius_mm: float, table: LineTable | None = None,
-                p_rotor_mm: np.ndarray | None = None) -> np.ndarray:
+def reflectance(
+    alpha_rad: np.ndarray,
+    beta_rad: np.ndarray,
+    footprint_mm: np.ndarray,
+    grid: GridSpec,
+    radius_mm: float,
+    table: LineTable | None = None,
+    p_rotor_mm: np.ndarray | None = None,
+) -> np.ndarray:
     """Surface reflectance at rotor grid angles, prefiltered over ``footprint_mm``.
 
     Distances: to the nearest alpha-line R * |alpha - alpha_k| (exact, along the meridian); to
@@ -141,16 +149,17 @@ def reflectance(alpha_rad: np.ndarray, beta_rad: np.ndarray, footprint_mm: np.nd
         bg = bg + grid.texture_amplitude * surface_texture(p_rotor_mm, grid)
     if table.uniform:
         h = table.alpha_half_width_mm[0]
-        ink = np.maximum(ink_coverage(dist_a, h, footprint_mm, grid.line_profile),
-                         ink_coverage(dist_b, h, footprint_mm, grid.line_profile))
+        ink = np.maximum(
+            ink_coverage(dist_a, h, footprint_mm, grid.line_profile),
+            ink_coverage(dist_b, h, footprint_mm, grid.line_profile),
+        )
         rho = bg - ink * (bg - grid.line_reflectance)
     else:
         ia = np.clip(ka.astype(np.int64), 0, len(table.alpha_reflectance) - 1)
         ib = np.mod(kb.astype(np.int64), len(table.beta_reflectance))
         ca = ink_coverage(dist_a, table.alpha_half_width_mm[ia], footprint_mm, grid.line_profile)
         cb = ink_coverage(dist_b, table.beta_half_width_mm[ib], footprint_mm, grid.line_profile)
-        rho = np.minimum(bg - ca * (bg - table.alpha_reflectance[ia]),
-                         bg - cb * (bg - table.beta_reflectance[ib]))
+        rho = np.minimum(bg - ca * (bg - table.alpha_reflectance[ia]), bg - cb * (bg - table.beta_reflectance[ib]))
     if p_rotor_mm is not None and grid.defect_count > 0:
         rho = _apply_defects(rho, p_rotor_mm, grid, radius_mm, bg)
     return np.asarray(rho, dtype=np.result_type(alpha_rad, np.float32))
@@ -199,9 +208,13 @@ def node_angles(grid: GridSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     return np.deg2rad(K * grid.d_alpha_deg), np.deg2rad(J * grid.d_beta_deg), K, J
 
 
-def equirectangular(grid: GridSpec, radius_mm: float, deg_per_px: float,
-                    beta_range_deg: tuple[float, float] = (0.0, 360.0),
-                    rows: tuple[int, int] | None = None) -> np.ndarray:
+def equirectangular(
+    grid: GridSpec,
+    radius_mm: float,
+    deg_per_px: float,
+    beta_range_deg: tuple[float, float] = (0.0, 360.0),
+    rows: tuple[int, int] | None = None,
+) -> np.ndarray:
     """Reflectance image over (alpha rows 0..180 deg top to bottom, beta columns).
 
     Texel centres sit at (i + 0.5) * deg_per_px; each texel is prefiltered over its own size
@@ -220,5 +233,6 @@ def equirectangular(grid: GridSpec, radius_mm: float, deg_per_px: float,
     p = None
     if grid.texture_amplitude > 0 or grid.defect_count > 0:
         from ..core.conventions import direction_from_rotor_alpha_beta
+
         p = direction_from_rotor_alpha_beta(A, B) * radius_mm
     return reflectance(A, B, np.float64(foot), grid, radius_mm, p_rotor_mm=p).astype(np.float32)

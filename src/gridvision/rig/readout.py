@@ -49,8 +49,7 @@ def readout_time_s(spec: SensorSpec, window: Window) -> float:
     rows_read, cols_read = window.shape
     rows_skip = spec.height_px - rows_read
     cols_skip = spec.width_px - cols_read
-    per_row = spec.readout_row_overhead_s + cols_read / spec.readout_pixel_rate_hz \
-        + cols_skip * spec.readout_skip_col_s
+    per_row = spec.readout_row_overhead_s + cols_read / spec.readout_pixel_rate_hz + cols_skip * spec.readout_skip_col_s
     return rows_read * per_row + rows_skip * spec.readout_skip_row_s
 
 

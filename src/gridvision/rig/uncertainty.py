@@ -30,48 +30,95 @@ __all__ = ["UncertaintySpec", "WORKSHOP", "EXACT", "SENSOR_PARAMETERS", "posteri
 
 #: per-sensor parameters a covariance may name (the order and units of
 #: :data:`gridvision.calibrate.PARAMETERS`, repeated here so that rig loading needs no solver)
-SENSOR_PARAMETERS = ("rot_x", "rot_y", "rot_z", "off_x", "off_y", "off_z", "fx", "fy", "cx", "cy",
-                     "k1", "k2", "p1", "p2", "k3")
+SENSOR_PARAMETERS = (
+    "rot_x",
+    "rot_y",
+    "rot_z",
+    "off_x",
+    "off_y",
+    "off_z",
+    "fx",
+    "fy",
+    "cx",
+    "cy",
+    "k1",
+    "k2",
+    "p1",
+    "p2",
+    "k3",
+)
 
 
 @dataclass(frozen=True)
 class UncertaintySpec:
     """1-sigma of the rig file's parameters (defaults: workshop tolerances of a hand-built rig)."""
 
-    exact: bool = param(False, doc="true: the rig file is the rig exactly (renders, synthetic truth); "
-                        "protection levels then bound only the image noise. Hand-written rigs are not "
-                        "exact unless they say so")
-    principal_point_px: float = param(5.0, unit="px", range=(0.0, 1000.0),
-                                      doc="1-sigma of each sensor's principal point, per axis. Workshop: "
-                                          "a CCD die sits +-0.2 mm in its package and lens mount, "
-                                          "about 15 px at 13.75 um (3 sigma)")
-    focal_length_rel: float = param(0.02, range=(0.0, 0.5),
-                                    doc="1-sigma of each sensor's focal length, relative. Workshop: "
-                                        "stock lenses are sold at +-5 % focal length")
-    mount_rotation_deg: float = param(0.5, unit="deg", range=(0.0, 30.0),
-                                      doc="1-sigma of each sensor's mounting rotation, per axis. "
-                                          "Workshop: a machined mount holds +-1.5 deg (3 sigma)")
-    mount_offset_mm: float = param(0.1, unit="mm", range=(0.0, 100.0),
-                                   doc="1-sigma of each sensor's pinhole position, per axis. "
-                                       "Workshop: +-0.3 mm (3 sigma)")
-    radius_mm: float = param(0.02, unit="mm", range=(0.0, 100.0),
-                             doc="1-sigma of the sphere radius. Workshop: a turned and printed "
-                                 "ball, +-0.06 mm (3 sigma)")
-    grid_line_mm: float = param(0.02, unit="mm", range=(0.0, 10.0),
-                                doc="1-sigma of each printed line's position on the sphere, across the "
-                                    "line, independent from line to line. Workshop: a laser-marked or "
-                                    "pad-printed grid, +-0.06 mm (3 sigma)")
-    stator_rotation_deg: float = param(0.0, unit="deg", range=(0.0, 30.0),
-                                       doc="1-sigma, per axis, of a turn of the whole stator frame "
-                                           "that images cannot show: calibrate without --home "
-                                           "writes what its gauge leaves unknown")
-    parameters: tuple[str, ...] = param((), doc="names SENSOR.PARAM (PARAM: rot_x rot_y rot_z "
-                                        "off_x off_y off_z fx fy cx cy k1 k2 p1 p2 k3) of the "
-                                        "covariance's rows; these replace the per-sensor sigmas "
-                                        "above (calibrate writes them)")
+    exact: bool = param(
+        False,
+        doc="true: the rig file is the rig exactly (renders, synthetic truth); "
+        "protection levels then bound only the image noise. Hand-written rigs are not "
+        "exact unless they say so",
+    )
+    principal_point_px: float = param(
+        5.0,
+        unit="px",
+        range=(0.0, 1000.0),
+        doc="1-sigma of each sensor's principal point, per axis. Workshop: "
+        "a CCD die sits +-0.2 mm in its package and lens mount, "
+        "about 15 px at 13.75 um (3 sigma)",
+    )
+    focal_length_rel: float = param(
+        0.02,
+        range=(0.0, 0.5),
+        doc="1-sigma of each sensor's focal length, relative. Workshop: stock lenses are sold at +-5 % focal length",
+    )
+    mount_rotation_deg: float = param(
+        0.5,
+        unit="deg",
+        range=(0.0, 30.0),
+        doc="1-sigma of each sensor's mounting rotation, per axis. "
+        "Workshop: a machined mount holds +-1.5 deg (3 sigma)",
+    )
+    mount_offset_mm: float = param(
+        0.1,
+        unit="mm",
+        range=(0.0, 100.0),
+        doc="1-sigma of each sensor's pinhole position, per axis. Workshop: +-0.3 mm (3 sigma)",
+    )
+    radius_mm: float = param(
+        0.02,
+        unit="mm",
+        range=(0.0, 100.0),
+        doc="1-sigma of the sphere radius. Workshop: a turned and printed ball, +-0.06 mm (3 sigma)",
+    )
+    grid_line_mm: float = param(
+        0.02,
+        unit="mm",
+        range=(0.0, 10.0),
+        doc="1-sigma of each printed line's position on the sphere, across the "
+        "line, independent from line to line. Workshop: a laser-marked or "
+        "pad-printed grid, +-0.06 mm (3 sigma)",
+    )
+    stator_rotation_deg: float = param(
+        0.0,
+        unit="deg",
+        range=(0.0, 30.0),
+        doc="1-sigma, per axis, of a turn of the whole stator frame "
+        "that images cannot show: calibrate without --home "
+        "writes what its gauge leaves unknown",
+    )
+    parameters: tuple[str, ...] = param(
+        (),
+        doc="names SENSOR.PARAM (PARAM: rot_x rot_y rot_z "
+        "off_x off_y off_z fx fy cx cy k1 k2 p1 p2 k3) of the "
+        "covariance's rows; these replace the per-sensor sigmas "
+        "above (calibrate writes them)",
+    )
     covariance: tuple[tuple[float, ...], ...] = param(
-        (), doc="covariance of `parameters` (deg, mm, px; distortion unitless), a symmetric "
-                "positive semi-definite square list of lists")
+        (),
+        doc="covariance of `parameters` (deg, mm, px; distortion unitless), a symmetric "
+        "positive semi-definite square list of lists",
+    )
 
     def __post_init__(self):
         # plain floats and strings (a covariance built from numpy arrays writes back as TOML)
@@ -79,13 +126,16 @@ class UncertaintySpec:
         object.__setattr__(self, "parameters", tuple(str(p) for p in self.parameters))
         n = len(self.parameters)
         if len(self.covariance) != n or any(len(row) != n for row in self.covariance):
-            raise ValueError(f"covariance must be {n} x {n} (one row and column per entry of parameters), "
-                             f"got {len(self.covariance)} rows")
+            raise ValueError(
+                f"covariance must be {n} x {n} (one row and column per entry of parameters), "
+                f"got {len(self.covariance)} rows"
+            )
         for p in self.parameters:
             sensor, _, name = p.rpartition(".")
             if not sensor or name not in SENSOR_PARAMETERS:
-                raise ValueError(f"parameters: {p!r} is not SENSOR.PARAM with PARAM one of "
-                                 f"{', '.join(SENSOR_PARAMETERS)}")
+                raise ValueError(
+                    f"parameters: {p!r} is not SENSOR.PARAM with PARAM one of {', '.join(SENSOR_PARAMETERS)}"
+                )
         if len(set(self.parameters)) != n:
             raise ValueError("parameters: a name appears twice")
         if n:
@@ -131,13 +181,21 @@ def posterior_uncertainty(nominal, labels, cov, home_known: bool) -> tuple[Uncer
     base = WORKSHOP if nominal.uncertainty.exact else nominal.uncertainty
     cams = nominal.cameras
     f_px = float(np.mean([min(c.fx_px, c.fy_px) for c in cams]))
-    gauge = 0.0 if home_known else float(np.hypot(base.mount_rotation_deg,
-                                                  np.degrees(base.principal_point_px / f_px)) / np.sqrt(len(cams)))
+    gauge = (
+        0.0
+        if home_known
+        else float(np.hypot(base.mount_rotation_deg, np.degrees(base.principal_point_px / f_px)) / np.sqrt(len(cams)))
+    )
     c = np.asarray(cov, float)
     ok = np.isfinite(c).all(axis=1) & np.isfinite(c).all(axis=0)
     keep = [i for i in range(len(labels)) if ok[i]]
     c = c[np.ix_(keep, keep)]
     c = 0.5 * (c + c.T)
-    unc = dataclasses.replace(base, exact=False, stator_rotation_deg=min(gauge, 30.0),
-                              parameters=tuple(labels[i] for i in keep), covariance=tuple(map(tuple, c)))
+    unc = dataclasses.replace(
+        base,
+        exact=False,
+        stator_rotation_deg=min(gauge, 30.0),
+        parameters=tuple(labels[i] for i in keep),
+        covariance=tuple(map(tuple, c)),
+    )
     return unc, gauge

@@ -19,8 +19,9 @@ class Window:
 
     def __post_init__(self):
         if self.row0 < 0 or self.col0 < 0 or self.row1 < self.row0 or self.col1 < self.col0:
-            raise ValueError(f"window rows {self.row0}-{self.row1}, columns "
-                             f"{self.col0}-{self.col1}: need 0 <= first <= last")
+            raise ValueError(
+                f"window rows {self.row0}-{self.row1}, columns {self.col0}-{self.col1}: need 0 <= first <= last"
+            )
 
     @classmethod
     def full(cls, width_px: int, height_px: int) -> Window:
@@ -50,15 +51,16 @@ class Window:
             r0, r1 = (int(x) for x in rows.split("-"))
             c0, c1 = (int(x) for x in cols.split("-"))
         except ValueError:
-            raise ValueError(f"window {text!r}: expected ROWS:COLS as n-m:j-k, e.g. 41-123:48-143"
-                             ) from None
+            raise ValueError(f"window {text!r}: expected ROWS:COLS as n-m:j-k, e.g. 41-123:48-143") from None
         return cls(r0, r1, c0, c1)
 
     def check_fits(self, width_px: int, height_px: int, what: str = "window") -> Window:
         """The window itself if it lies on a ``width_px`` x ``height_px`` sensor, else ValueError naming ``what``."""
         if self.row1 >= height_px or self.col1 >= width_px:
-            raise ValueError(f"{what} rows {self.row0}-{self.row1}, columns {self.col0}-"
-                             f"{self.col1} exceeds the {width_px} x {height_px} sensor")
+            raise ValueError(
+                f"{what} rows {self.row0}-{self.row1}, columns {self.col0}-"
+                f"{self.col1} exceeds the {width_px} x {height_px} sensor"
+            )
         return self
 
     @property

@@ -52,11 +52,32 @@ from ..rig.spec import CodingSpec, Rig, with_sensor_noise
 from ..rig.window import Window
 from .report import case_table, integrity_table, write_report  # noqa: F401  (the bench's report)
 
-__all__ = ["SUITES", "ErrorAccumulator", "CaseResult", "run_case", "run_cases", "run_bench", "write_report",
-           "integrity_cases", "motor_cases", "WRONG_OK_DEG"]
+__all__ = [
+    "SUITES",
+    "ErrorAccumulator",
+    "CaseResult",
+    "run_case",
+    "run_cases",
+    "run_bench",
+    "write_report",
+    "integrity_cases",
+    "motor_cases",
+    "WRONG_OK_DEG",
+]
 
-SUITES = ("table2", "random", "noise", "spacing", "window", "sensors", "solver", "fusion", "integrity", "motor",
-          "limit")
+SUITES = (
+    "table2",
+    "random",
+    "noise",
+    "spacing",
+    "window",
+    "sensors",
+    "solver",
+    "fusion",
+    "integrity",
+    "motor",
+    "limit",
+)
 
 #: an ok frame farther than this from the truth is "a wrong answer that looks right" whatever
 #: its protection level says (the ok_above_0.5deg count)
@@ -74,9 +95,9 @@ def _bar_iter(items, desc: str, total: int | None = None, unit: str = "frame"):
         return items
     from tqdm import tqdm
 
-    return tqdm(items, desc=desc, total=total, unit=unit, file=sys.stderr, leave=False, dynamic_ncols=True,
-                disable=None)
-
+    return tqdm(
+        items, desc=desc, total=total, unit=unit, file=sys.stderr, leave=False, dynamic_ncols=True, disable=None
+    )
 
 
 class ErrorAccumulator:
@@ -116,8 +137,12 @@ class ErrorAccumulator:
         if self.n == 0:
             nan = [float("nan")] * 4
             return {"n": 0, "max": nan, "rms": nan, "p99": nan}
-        return {"n": self.n, "max": self.max.tolist(), "rms": np.sqrt(self.sumsq / self.n).tolist(),
-                "p99": self.percentile(99.0).tolist()}
+        return {
+            "n": self.n,
+            "max": self.max.tolist(),
+            "rms": np.sqrt(self.sumsq / self.n).tolist(),
+            "p99": self.percentile(99.0).tolist(),
+        }
 
 
 @dataclass
@@ -127,34 +152,46 @@ class CaseResult:
     level; ``max_error_over_protection``; ``ok_above_half_deg``), seconds spent rendering and
     recovering, the readout model's frame rate (Hz) and optional per-frame series.
     """
+
     suite: str
     case: str
     frames: int = 0
     counts: dict = field(default_factory=lambda: {"ok": 0, "ambiguous": 0, "lost": 0, "bad-image": 0})
     errors: ErrorAccumulator = field(default_factory=ErrorAccumulator)
     ok_above_half_deg: int = 0
-    wrong_ok: int | None = 0            # ok frames with error > protection_deg (None: no protection concept)
+    wrong_ok: int | None = 0  # ok frames with error > protection_deg (None: no protection concept)
     max_error_over_protection: float = 0.0
     ok_without_protection: int = 0
     render_s: float = 0.0
     recover_s: float = 0.0
     readout_fps: float = float("nan")
-    series: dict | None = None          # kept only when asked for (plots over time)
+    series: dict | None = None  # kept only when asked for (plots over time)
     extra: dict = field(default_factory=dict)
-    has_status: bool = True             # False: the path gives poses without a status (fusion's filters)
+    has_status: bool = True  # False: the path gives poses without a status (fusion's filters)
 
     def as_dict(self) -> dict:
         """The case as a JSON-ready dict (``results.json``; NaN where a figure does not apply)."""
         s = self.errors.summary()
-        return {"suite": self.suite, "case": self.case, "frames": self.frames, **self.counts,
-                "error_frames": s["n"], "max_deg": s["max"], "rms_deg": s["rms"], "p99_deg": s["p99"],
-                "ok_above_0.5deg": self.ok_above_half_deg, "wrong_ok": self.wrong_ok,
-                "max_error_over_protection": self.max_error_over_protection if self.wrong_ok is not None
-                else float("nan"), "ok_without_protection": self.ok_without_protection,
-                "render_fps": self.frames / self.render_s if self.render_s > 0 else float("nan"),
-                "recover_fps": self.frames / self.recover_s if self.recover_s > 0 else float("nan"),
-                "readout_fps": self.readout_fps, "has_status": self.has_status, **self.extra,
-                **({} if self.has_status else {k: None for k in self.counts})}
+        return {
+            "suite": self.suite,
+            "case": self.case,
+            "frames": self.frames,
+            **self.counts,
+            "error_frames": s["n"],
+            "max_deg": s["max"],
+            "rms_deg": s["rms"],
+            "p99_deg": s["p99"],
+            "ok_above_0.5deg": self.ok_above_half_deg,
+            "wrong_ok": self.wrong_ok,
+            "max_error_over_protection": self.max_error_over_protection if self.wrong_ok is not None else float("nan"),
+            "ok_without_protection": self.ok_without_protection,
+            "render_fps": self.frames / self.render_s if self.render_s > 0 else float("nan"),
+            "recover_fps": self.frames / self.recover_s if self.recover_s > 0 else float("nan"),
+            "readout_fps": self.readout_fps,
+            "has_status": self.has_status,
+            **self.extra,
+            **({} if self.has_status else {k: None for k in self.counts}),
+        }
 
     def record(self, status: str, err=None, protection_deg: float = float("nan"), add_error: bool = True) -> None:
         """Count one frame: its status; its errors ``[total, X, Y, Z]`` deg (None or NaN: no
@@ -182,18 +219,29 @@ class CaseResult:
             self.ok_above_half_deg += 1
 
 
-def run_case(suite: str, case: str, rig: Rig, traj: Trajectory, *, window: str = "quarter",
-             solver: str = "lsq", init: str = "truth", keep_series: bool = False) -> CaseResult:
+def run_case(
+    suite: str,
+    case: str,
+    rig: Rig,
+    traj: Trajectory,
+    *,
+    window: str = "quarter",
+    solver: str = "lsq",
+    init: str = "truth",
+    keep_series: bool = False,
+) -> CaseResult:
     """Stream one trajectory through render -> recover -> compare (:func:`run_cases` with one
     recovery configuration)."""
     from ..encoder.tracking import RecoverConfig
 
-    return run_cases(suite, {case: RecoverConfig(window=window, solver=solver)}, rig, traj, init=init,
-                     keep_series=keep_series)[0]
+    return run_cases(
+        suite, {case: RecoverConfig(window=window, solver=solver)}, rig, traj, init=init, keep_series=keep_series
+    )[0]
 
 
-def run_cases(suite: str, configs: dict, rig: Rig, traj: Trajectory, *, init: str = "truth",
-              keep_series: bool = False) -> list[CaseResult]:
+def run_cases(
+    suite: str, configs: dict, rig: Rig, traj: Trajectory, *, init: str = "truth", keep_series: bool = False
+) -> list[CaseResult]:
     """Stream one trajectory through render -> recover -> compare, with one tracker per
     recovery configuration (``configs``: case name -> RecoverConfig) on the same frames.
 
@@ -213,16 +261,23 @@ def run_cases(suite: str, configs: dict, rig: Rig, traj: Trajectory, *, init: st
     w0 = truth_velocity(traj.R_stator_from_rotor, traj.t_s)
 
     def new_tracker(name, start: bool = False):
-        return Tracker(rig, configs[name], init_R=traj.R_stator_from_rotor[0] if start else None,
-                       init_w_rad_s=w0 if start else None)
+        return Tracker(
+            rig,
+            configs[name],
+            init_R=traj.R_stator_from_rotor[0] if start else None,
+            init_w_rad_s=w0 if start else None,
+        )
 
     trackers = {n: new_tracker(n, init == "truth") for n in names}
     sym = spin_symmetry_deg(rig.grid)
     series = {n: {"t_s": [], "R": [], "status": [], "err": []} for n in names} if keep_series else None
     win_used = {n: None for n in names}
     apart = {n: 0.0 for n in names}
-    for step in _bar_iter(drive(rendered(rig, traj), trackers, fresh=new_tracker if init == "each" else None),
-                          f"{suite}: {', '.join(names)}", len(traj)):
+    for step in _bar_iter(
+        drive(rendered(rig, traj), trackers, fresh=new_tracker if init == "each" else None),
+        f"{suite}: {', '.join(names)}",
+        len(traj),
+    ):
         i = step.frame.index
         R_true = traj.R_stator_from_rotor[i]
         first = step.estimates[names[0]]
@@ -239,8 +294,7 @@ def run_cases(suite: str, configs: dict, rig: Rig, traj: Trajectory, *, init: st
             # error statistics cover the frames a user may use: ok ones, and ambiguous ones whose
             # only ambiguity is the grid's spin symmetry (their error taken modulo it); ok frames
             # are judged against their own protection level (wrong-ok)
-            spin_only = (est.status == "ambiguous" and sym < 360
-                         and "plain grid acquired without a start" in est.reason)
+            spin_only = est.status == "ambiguous" and sym < 360 and "plain grid acquired without a start" in est.reason
             if R is not None and (est.status == "ok" or spin_only):
                 err = rotation_errors_deg(R[None], R_true[None], sym if spin_only else 0.0)[0]
             res.record(est.status, err, est.protection_deg)
@@ -285,11 +339,19 @@ def _table2_side_by_side(res: CaseResult, traj: Trajectory) -> list[dict]:
         rec = np.nanmean(ang[sel], axis=0) if sel.any() and np.isfinite(ang[sel]).any() else np.full(3, np.nan)
         spec = np.array([r["spec_phi_x_deg"], r["spec_phi_y_deg"], r["spec_phi_z_deg"]])
         meas = np.array([r["meas_phi_x_deg"], r["meas_phi_y_deg"], r["meas_phi_z_deg"]])
-        out.append({"group": r["group"], "step": r["step"], "spec": spec.tolist(), "paper": meas.tolist(),
-                    "paper_max_err": float(np.max(np.abs(meas - spec))),
-                    "paper_printed_max_err": printed.get((r["group"], r["step"])),
-                    "gridvision": rec.tolist(), "gridvision_max_err": float(np.max(np.abs(rec - spec)))
-                    if np.isfinite(rec).all() else float("nan"), "frames": int(sel.sum())})
+        out.append(
+            {
+                "group": r["group"],
+                "step": r["step"],
+                "spec": spec.tolist(),
+                "paper": meas.tolist(),
+                "paper_max_err": float(np.max(np.abs(meas - spec))),
+                "paper_printed_max_err": printed.get((r["group"], r["step"])),
+                "gridvision": rec.tolist(),
+                "gridvision_max_err": float(np.max(np.abs(rec - spec))) if np.isfinite(rec).all() else float("nan"),
+                "frames": int(sel.sum()),
+            }
+        )
     return out
 
 
@@ -305,8 +367,14 @@ def rig_as_run(rig: Rig, noise_preset: str = "as-given") -> Rig:
     return with_sensor_noise(rig) if noise_preset == "realistic" else rig
 
 
-def run_bench(rig: Rig, suites=SUITES, quick: bool = False, progress=None, case_progress: bool = False,
-              noise_preset: str = "as-given") -> dict:
+def run_bench(
+    rig: Rig,
+    suites=SUITES,
+    quick: bool = False,
+    progress=None,
+    case_progress: bool = False,
+    noise_preset: str = "as-given",
+) -> dict:
     """Run the suites on ``rig_as_run(rig, noise_preset)``; returns {"cases": [CaseResult...],
     "table2": rows, "plots_data": ..., "rig_as_run": the rig}.
 
@@ -326,16 +394,24 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
     say = progress or (lambda msg: None)
     cases: list[CaseResult] = []
     extra: dict = {}
-    base_noisy = rig                 # as run: noise_preset applied by run_bench
+    base_noisy = rig  # as run: noise_preset applied by run_bench
     cam0 = rig.sensors[0]
     if "table2" in suites:
         say("table2")
-        traj = (table2(("X", "XYz"), frame_rate_hz=30.0, dwell_s=0.2, transition_s=0.6) if quick
-                else table2(frame_rate_hz=30.0))
+        traj = (
+            table2(("X", "XYz"), frame_rate_hz=30.0, dwell_s=0.2, transition_s=0.6)
+            if quick
+            else table2(frame_rate_hz=30.0)
+        )
         r = run_case("table2", "paper motions, noisy", base_noisy, traj, keep_series=True)
         extra["table2"] = _table2_side_by_side(r, traj)
-        extra["table2_series"] = {"t_s": r.series["t_s"], "R": r.series["R"], "err": r.series["err"],
-                                  "R_true": traj.R_stator_from_rotor, "label": list(traj.label)}
+        extra["table2_series"] = {
+            "t_s": r.series["t_s"],
+            "R": r.series["R"],
+            "err": r.series["err"],
+            "R_true": traj.R_stator_from_rotor,
+            "label": list(traj.label),
+        }
         r.series = None
         cases.append(r)
     if "random" in suites:
@@ -343,13 +419,28 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
         n = 12 if quick else 300
         traj = random_cone(n, rig.max_inclination_deg, seed=5)
         plain = dataclasses.replace(base_noisy, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind="none")))
-        cases.append(run_case("random", f"cone {rig.max_inclination_deg:g} deg, plain, acquired", plain, traj,
-                              init="each", window="full"))
+        cases.append(
+            run_case(
+                "random",
+                f"cone {rig.max_inclination_deg:g} deg, plain, acquired",
+                plain,
+                traj,
+                init="each",
+                window="full",
+            )
+        )
         grey = dataclasses.replace(base_noisy, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind="grey")))
-        cases.append(run_case("random", f"cone {rig.max_inclination_deg:g} deg, grey-coded, acquired", grey, traj,
-                              init="each", window="full"))
-    motion = table2(("XYz",), frame_rate_hz=30.0, dwell_s=0.1 if quick else 0.5,
-                    transition_s=0.6 if quick else 1.0)
+        cases.append(
+            run_case(
+                "random",
+                f"cone {rig.max_inclination_deg:g} deg, grey-coded, acquired",
+                grey,
+                traj,
+                init="each",
+                window="full",
+            )
+        )
+    motion = table2(("XYz",), frame_rate_hz=30.0, dwell_s=0.1 if quick else 0.5, transition_s=0.6 if quick else 1.0)
     if "noise" in suites:
         say("noise")
         sigmas = (0.0, 2.0, 8.0) if quick else (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
@@ -374,8 +465,9 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
             for v in speeds:
                 # rated for the case's speed and for its ramp's peak acceleration (cosine ramp:
                 # pi/2 v / ramp), so that the suite measures lock against speed within the ratings
-                rig_v = dataclasses.replace(base_noisy, grid=g, rated_speed_deg_s=v,
-                                            rated_accel_deg_s2=np.pi / 2 * v / ramp)
+                rig_v = dataclasses.replace(
+                    base_noisy, grid=g, rated_speed_deg_s=v, rated_accel_deg_s2=np.pi / 2 * v / ramp
+                )
                 # spin about the (tilted) shaft, so it stays in its feasible cone as a real
                 # joint's does, plus the ramp up from rest
                 R0 = random_cone(1, 20.0, seed=2).R_stator_from_rotor[0]
@@ -399,10 +491,17 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
         # the two solvers on the same frames (one render, two trackers)
         from ..encoder.tracking import RecoverConfig
 
-        cases.extend(run_cases("solver", {"lsq (full frame)": RecoverConfig(window="full"),
-                                          "patent closed forms (full frame)": RecoverConfig(window="full",
-                                                                                            solver="patent")},
-                               base_noisy, motion))
+        cases.extend(
+            run_cases(
+                "solver",
+                {
+                    "lsq (full frame)": RecoverConfig(window="full"),
+                    "patent closed forms (full frame)": RecoverConfig(window="full", solver="patent"),
+                },
+                base_noisy,
+                motion,
+            )
+        )
     if "fusion" in suites:
         say("fusion")
         cases.extend(fusion_cases(rig, 8.0 if quick else 60.0))
@@ -419,8 +518,9 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
     return {"cases": cases, "rig_as_run": rig, **extra}
 
 
-def motor_cases(rig: Rig, quick: bool = True, duration_s: float | None = None,
-                motor: str | None = None) -> list[CaseResult]:
+def motor_cases(
+    rig: Rig, quick: bool = True, duration_s: float | None = None, motor: str | None = None
+) -> list[CaseResult]:
     """The motor's closed loop (:func:`gridvision.motor.sim.simulate`) on the ``table2-short``
     motion (the paper's XYz group, 0.6 s moves) with the first motor preset and the patent's
     allocation, the rig noisy (2 DN, 0.7 px): true-state feedback; a perfect sensor with the
@@ -454,21 +554,35 @@ def motor_cases(rig: Rig, quick: bool = True, duration_s: float | None = None,
 
     rates = (120.0, qfps) if quick else (60.0, 120.0, 240.0, qfps)
     fracs = (1.0,) if quick else (0.35, 0.75, 1.0)
-    runs = [("truth", "-", dict(feedback="truth")),
-            ("truth, model inertia +20 %", "-", dict(feedback="truth", model_inertia_error=0.2))]
+    runs = [
+        ("truth", "-", dict(feedback="truth")),
+        ("truth, model inertia +20 %", "-", dict(feedback="truth", model_inertia_error=0.2)),
+    ]
     for err, tag in ((0.0, ""), (0.2, ", model inertia +20 %")):
         for f in rates:
             rate = dict(frame_rate_hz=f) if f != qfps else {}
-            runs += [(f"{fb}, quarter, {f:.0f} fps{tag}", "quarter", dict(feedback=fb, model_inertia_error=err, **rate))
-                     for fb in ("delayed", "encoder")]
+            runs += [
+                (f"{fb}, quarter, {f:.0f} fps{tag}", "quarter", dict(feedback=fb, model_inertia_error=err, **rate))
+                for fb in ("delayed", "encoder")
+            ]
     for fr in fracs:
         label = "full" if fr == 1.0 else f"{fr:g} x {fr:g}"
         runs.append((f"encoder, window {label}", label, dict(feedback="encoder", window=centred(fr))))
-    runs.append((f"encoder, quarter, {qfps:.0f} fps, hold (no prediction)", "quarter",
-                 dict(feedback="encoder", prediction="hold")))
-    runs += [("truth, newton allocation", "-", dict(feedback="truth", allocation="newton")),
-             (f"encoder, quarter, {qfps:.0f} fps, newton allocation", "quarter",
-              dict(feedback="encoder", allocation="newton"))]
+    runs.append(
+        (
+            f"encoder, quarter, {qfps:.0f} fps, hold (no prediction)",
+            "quarter",
+            dict(feedback="encoder", prediction="hold"),
+        )
+    )
+    runs += [
+        ("truth, newton allocation", "-", dict(feedback="truth", allocation="newton")),
+        (
+            f"encoder, quarter, {qfps:.0f} fps, newton allocation",
+            "quarter",
+            dict(feedback="encoder", allocation="newton"),
+        ),
+    ]
     out = []
     for name, wlabel, kw in _bar_iter(runs, "motor: closed-loop runs", len(runs), unit="run"):
         cfg = ms.SimConfig(**kw)
@@ -478,19 +592,33 @@ def motor_cases(rig: Rig, quick: bool = True, duration_s: float | None = None,
         if cfg.feedback == "encoder":
             err = rotation_errors_deg(r.frame_R, r.frame_R_true)
             for k in range(len(r.frame_status)):
-                res.record(str(r.frame_status[k]), err[k] if r.frame_status[k] == "ok" else None,
-                           r.frame_protection_deg[k])
+                res.record(
+                    str(r.frame_status[k]), err[k] if r.frame_status[k] == "ok" else None, r.frame_protection_deg[k]
+                )
         res.readout_fps = r.frame_rate_hz
-        res.extra.update({
-            "feedback": cfg.feedback, "prediction": cfg.prediction, "allocation": cfg.allocation,
-            "window": r.window or "-", "window_label": wlabel,
-            "frame_rate_hz": r.frame_rate_hz, "latency_ms": 1e3 * r.latency_s,
-            "model_inertia_error": cfg.model_inertia_error, "motion": ref.name, "duration_s": s["duration_s"],
-            "motor": m.name, "tracking_rms_deg": s["tracking_error_rms_deg"],
-            "tracking_max_deg": s["tracking_error_max_deg"], "energy_A2_s": s["energy_integral_A2_s"],
-            "clamped_fraction": s["clamped_fraction"], "allocation_fallbacks": s["allocation_fallbacks"],
-            "current_step_rms_A": s["current_step_rms_A"], "loop_seconds": r.seconds,
-            "coast_ticks": s["coast_ticks"]})
+        res.extra.update(
+            {
+                "feedback": cfg.feedback,
+                "prediction": cfg.prediction,
+                "allocation": cfg.allocation,
+                "window": r.window or "-",
+                "window_label": wlabel,
+                "frame_rate_hz": r.frame_rate_hz,
+                "latency_ms": 1e3 * r.latency_s,
+                "model_inertia_error": cfg.model_inertia_error,
+                "motion": ref.name,
+                "duration_s": s["duration_s"],
+                "motor": m.name,
+                "tracking_rms_deg": s["tracking_error_rms_deg"],
+                "tracking_max_deg": s["tracking_error_max_deg"],
+                "energy_A2_s": s["energy_integral_A2_s"],
+                "clamped_fraction": s["clamped_fraction"],
+                "allocation_fallbacks": s["allocation_fallbacks"],
+                "current_step_rms_A": s["current_step_rms_A"],
+                "loop_seconds": r.seconds,
+                "coast_ticks": s["coast_ticks"],
+            }
+        )
         out.append(res)
     return out
 
@@ -509,13 +637,21 @@ def integrity_cases(quick: bool = True, classes=None, rig: Rig | None = None) ->
     from . import hostile
 
     out: dict[str, CaseResult] = {}
-    for case in _bar_iter(hostile.corpus(quick=quick, classes=classes, include_files=False, rig=rig),
-                          "integrity: hostile cases", unit="case"):
-        _ = case.frames      # rendered (and cached across cases) before the timed recovery
+    for case in _bar_iter(
+        hostile.corpus(quick=quick, classes=classes, include_files=False, rig=rig),
+        "integrity: hostile cases",
+        unit="case",
+    ):
+        _ = case.frames  # rendered (and cached across cases) before the timed recovery
         run = hostile.run_in_memory(case)
-        res = out.setdefault(case.cls, CaseResult("integrity", case.cls,
-                                                  extra={"cases": 0, "cases_failing_expectations": 0,
-                                                         "wrong_ambiguous": 0, "per_case": []}))
+        res = out.setdefault(
+            case.cls,
+            CaseResult(
+                "integrity",
+                case.cls,
+                extra={"cases": 0, "cases_failing_expectations": 0, "wrong_ambiguous": 0, "per_case": []},
+            ),
+        )
         res.recover_s += run.seconds
         one = CaseResult("integrity", case.name)
         for o in run.outcomes:
@@ -528,14 +664,26 @@ def integrity_cases(quick: bool = True, classes=None, rig: Rig | None = None) ->
         res.extra["wrong_ambiguous"] += wrong_amb
         res.extra["cases"] += 1
         res.extra["cases_failing_expectations"] += bool(viol)
-        res.extra["per_case"].append({
-            "case": case.name, "frames": one.frames, **one.counts, "wrong_ok": one.wrong_ok,
-            "wrong_ambiguous": wrong_amb, "promise": case.expect.promise,
-            "max_error_over_protection": one.max_error_over_protection, "ok_above_0.5deg": one.ok_above_half_deg,
-            "max_ok_error_deg": max([o.error_deg for o in run.outcomes if o.status == "ok"], default=float("nan")),
-            "expect": case.expect.describe(), "violations": viol, "note": case.note,
-            "statuses": "".join({"ok": "o", "ambiguous": "a", "lost": "L", "bad-image": "B"}.get(o.status, "?")
-                                for o in run.outcomes)})
+        res.extra["per_case"].append(
+            {
+                "case": case.name,
+                "frames": one.frames,
+                **one.counts,
+                "wrong_ok": one.wrong_ok,
+                "wrong_ambiguous": wrong_amb,
+                "promise": case.expect.promise,
+                "max_error_over_protection": one.max_error_over_protection,
+                "ok_above_0.5deg": one.ok_above_half_deg,
+                "max_ok_error_deg": max([o.error_deg for o in run.outcomes if o.status == "ok"], default=float("nan")),
+                "expect": case.expect.describe(),
+                "violations": viol,
+                "note": case.note,
+                "statuses": "".join(
+                    {"ok": "o", "ambiguous": "a", "lost": "L", "bad-image": "B"}.get(o.status, "?")
+                    for o in run.outcomes
+                ),
+            }
+        )
     for res in out.values():
         res.extra["availability"] = res.counts["ok"] / max(res.frames, 1)
     hostile.clear_caches()
@@ -550,8 +698,11 @@ def limit_cases(rig: Rig, quick: bool = False, frames: int = 30) -> list:
     from .limitbench import SWEEP, error_summary, frames_against_bound, noisy_rig
 
     noise = SWEEP["noise"][1::4] if quick else SWEEP["noise"]
-    incl = ((min(20.0, rig.max_inclination_deg),) if quick else
-            tuple(i for i in SWEEP["inclination_deg"] if i <= rig.max_inclination_deg))
+    incl = (
+        (min(20.0, rig.max_inclination_deg),)
+        if quick
+        else tuple(i for i in SWEEP["inclination_deg"] if i <= rig.max_inclination_deg)
+    )
     frames = 10 if quick else frames
     out = []
     for read, fw, blur in noise:
@@ -568,9 +719,16 @@ def limit_cases(rig: Rig, quick: bool = False, frames: int = 30) -> list:
                         errs.append(e)
                         traces.append(tr)
                 s = error_summary(errs, traces, res.frames)
-                res.extra.update(read_noise_dn=read, full_well_e=fw, blur_px=blur, window=window,
-                                 inclination_deg=inc, bound_deg=s["bound_deg"], efficiency=s["efficiency"],
-                                 mean_err_deg=s["mean_err_deg"])
+                res.extra.update(
+                    read_noise_dn=read,
+                    full_well_e=fw,
+                    blur_px=blur,
+                    window=window,
+                    inclination_deg=inc,
+                    bound_deg=s["bound_deg"],
+                    efficiency=s["efficiency"],
+                    mean_err_deg=s["mean_err_deg"],
+                )
                 out.append(res)
     return out
 
@@ -597,14 +755,16 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
     idx = np.minimum(np.searchsorted(traj.t_s, runs["so3"].t_s), len(traj) - 1)
     R_true = traj.R_stator_from_rotor[idx]
     noisy = rig
-    tracker = Tracker(noisy, init_R=traj.R_stator_from_rotor[0],
-                      init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s))
+    tracker = Tracker(
+        noisy, init_R=traj.R_stator_from_rotor[0], init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s)
+    )
     step = max(1, int(round(spec.frame_rate_hz / grid_rate_hz)))
     ia = np.arange(0, len(traj), step)
     grid = CaseResult("fusion", f"grid encoder alone, {grid_rate_hz:g} Hz")
     R_abs = np.full((len(ia), 3, 3), np.nan)
-    for n, st in enumerate(_bar_iter(drive(rendered(noisy, traj, frames=ia), {"grid": tracker}),
-                                     "fusion: grid encoder", len(ia))):
+    for n, st in enumerate(
+        _bar_iter(drive(rendered(noisy, traj, frames=ia), {"grid": tracker}), "fusion: grid encoder", len(ia))
+    ):
         i, est = st.frame.index, st.estimates["grid"]
         grid.render_s += st.frame.render_s
         grid.recover_s += st.seconds["grid"]
@@ -617,7 +777,7 @@ def fusion_cases(rig: Rig, duration_s: float, grid_rate_hz: float = 50.0) -> lis
         c = CaseResult("fusion", f"incremental alone ({m} integration), {duration_s:g} s", wrong_ok=None)
         e = rotation_errors_deg(res.R_stator_from_rotor(), R_true)
         c.frames = len(e)
-        c.has_status = False            # the incremental encoder says nothing about its own poses
+        c.has_status = False  # the incremental encoder says nothing about its own poses
         c.errors.add(e)
         c.recover_s = t_inc / 2
         c.extra["final_drift_deg"] = float(e[-1, 0])

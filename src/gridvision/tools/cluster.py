@@ -34,8 +34,18 @@ import re
 import sys
 from collections.abc import Callable, Iterable, Iterator
 
-__all__ = ["AUTO_MIN_ITEMS", "TASK_RETRIES", "TASK_BATCH", "ClusterError", "parse_scheduler", "resolve",
-           "Engine", "InProcess", "open_engine", "bench_on"]
+__all__ = [
+    "AUTO_MIN_ITEMS",
+    "TASK_RETRIES",
+    "TASK_BATCH",
+    "ClusterError",
+    "parse_scheduler",
+    "resolve",
+    "Engine",
+    "InProcess",
+    "open_engine",
+    "bench_on",
+]
 
 #: ``auto`` starts a LocalCluster from this many work items on (frames for render and recover,
 #: suites for bench, points for sweep): a LocalCluster costs about 1.5 s to start and each worker
@@ -99,8 +109,9 @@ def _need_dask():
     try:
         import distributed
     except ImportError:
-        raise ClusterError("--scheduler local or tcp:// needs dask.distributed: pip install 'gridvision[cluster]'"
-                           ) from None
+        raise ClusterError(
+            "--scheduler local or tcp:// needs dask.distributed: pip install 'gridvision[cluster]'"
+        ) from None
     return distributed
 
 
@@ -117,16 +128,17 @@ class _StderrBar:
         class Bar(TextProgressBar):
             def _draw_bar(self, remaining, all, **kw):
                 frac = (1 - remaining / all) if all else 1.0
-                out.write(f"\r{label} [{'#' * int(30 * frac):<30}] {int(100 * frac):3d}% "
-                          f"({all - remaining}/{all} tasks, {self.elapsed:.1f} s)")
+                out.write(
+                    f"\r{label} [{'#' * int(30 * frac):<30}] {int(100 * frac):3d}% "
+                    f"({all - remaining}/{all} tasks, {self.elapsed:.1f} s)"
+                )
                 out.flush()
 
             def _draw_stop(self, **kw):
                 out.write("\n")
                 out.flush()
 
-        self.bar = Bar(futures, scheduler=client.scheduler.address, loop=client.loop, start=False,
-                       interval="200ms")
+        self.bar = Bar(futures, scheduler=client.scheduler.address, loop=client.loop, start=False, interval="200ms")
         client.loop.add_callback(self.bar.listen)
 
     def wait(self, timeout_s: float = 2.0) -> None:
@@ -154,8 +166,9 @@ class Engine:
         self.client, self.cluster, self.progress, self.address = client, cluster, progress, address
 
     @classmethod
-    def open(cls, scheduler: str = "local", workers: int | None = None, progress: bool = False,
-             timeout_s: float = 10.0) -> Engine:
+    def open(
+        cls, scheduler: str = "local", workers: int | None = None, progress: bool = False, timeout_s: float = 10.0
+    ) -> Engine:
         """Start a LocalCluster of ``workers`` single-threaded worker processes (default: the
         usable CPUs) for ``"local"``, or connect to the scheduler at ``scheduler``
         (``tcp://HOST:PORT``; :class:`ClusterError` when it cannot be reached in ``timeout_s``
@@ -170,8 +183,13 @@ class Engine:
             # the worker processes start with Ctrl-C ignored (a terminal sends SIGINT to the whole
             # process group): this process stops them, and none prints a traceback
             with sigint_ignored():
-                cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                                   dashboard_address=":0", silence_logs=logging.CRITICAL)
+                cluster = distributed.LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=":0",
+                    silence_logs=logging.CRITICAL,
+                )
             try:
                 client = distributed.Client(cluster, set_as_default=False)
             except BaseException:
@@ -194,8 +212,17 @@ class Engine:
         """Workers the scheduler knows now."""
         return max(1, len(self.client.scheduler_info(n_workers=-1)["workers"]))
 
-    def map_ordered(self, fn: Callable, jobs: Iterable[tuple], *, name: str = "task", shared: tuple = (),
-                    retries: int = TASK_RETRIES, ordered: bool = True, batch: int = TASK_BATCH) -> Iterator:
+    def map_ordered(
+        self,
+        fn: Callable,
+        jobs: Iterable[tuple],
+        *,
+        name: str = "task",
+        shared: tuple = (),
+        retries: int = TASK_RETRIES,
+        ordered: bool = True,
+        batch: int = TASK_BATCH,
+    ) -> Iterator:
         """``fn(*shared, *job)`` for every job on the cluster; yields the results in job order
         (``ordered=False``: as they finish, through ``as_completed``).
 
@@ -219,13 +246,15 @@ class Engine:
         token = uuid.uuid4().hex[:8]
         deps = [c.submit(_identity, obj, key=f"{name}-shared{i}-{token}", pure=False) for i, obj in enumerate(shared)]
         todo = enumerate(jobs)
-        live: collections.OrderedDict = collections.OrderedDict()      # key -> future, submitted, not yielded
+        live: collections.OrderedDict = collections.OrderedDict()  # key -> future, submitted, not yielded
         bars: list = []
-        low = 2 * self.workers             # tasks left in flight when the next batch goes in
+        low = 2 * self.workers  # tasks left in flight when the next batch goes in
 
         def submit_batch() -> list:
-            new = [c.submit(fn, *deps, *job, key=f"{name}-{i}-{token}", retries=retries, pure=False)
-                   for i, job in itertools.islice(todo, max(1, batch))]
+            new = [
+                c.submit(fn, *deps, *job, key=f"{name}-{i}-{token}", retries=retries, pure=False)
+                for i, job in itertools.islice(todo, max(1, batch))
+            ]
             for f in new:
                 live[f.key] = f
             if new and self.progress and sys.stderr.isatty():
@@ -254,12 +283,13 @@ class Engine:
                         ac.update(submit_batch())
                     yield result
         except distributed.KilledWorker as exc:
-            raise ClusterError(f"a {name} task killed every worker that ran it ({exc}); see the workers' logs") \
-                from None
+            raise ClusterError(
+                f"a {name} task killed every worker that ran it ({exc}); see the workers' logs"
+            ) from None
         finally:
-            if live:                  # not needed any more (an error, an interrupt)
+            if live:  # not needed any more (an error, an interrupt)
                 c.cancel(list(live.values()))
-            for d in deps:            # let go, not cancelled: that would reach tasks already let go
+            for d in deps:  # let go, not cancelled: that would reach tasks already let go
                 d.release()
             for bar in bars:
                 bar.wait()
@@ -294,7 +324,7 @@ class Engine:
         ``cancel``: also stop the ones still running."""
         if cancel and handles:
             self.client.cancel(list(handles))
-            return                    # cancelling let them go
+            return  # cancelling let them go
         for h in handles:
             h.release()
 
@@ -350,8 +380,17 @@ class InProcess:
     def __init__(self, progress: bool = False):
         self.progress = progress
 
-    def map_ordered(self, fn: Callable, jobs: Iterable[tuple], *, name: str = "task", shared: tuple = (),
-                    retries: int = 0, ordered: bool = True, batch: int = TASK_BATCH) -> Iterator:
+    def map_ordered(
+        self,
+        fn: Callable,
+        jobs: Iterable[tuple],
+        *,
+        name: str = "task",
+        shared: tuple = (),
+        retries: int = 0,
+        ordered: bool = True,
+        batch: int = TASK_BATCH,
+    ) -> Iterator:
         """``fn(*shared, *job)`` for every job, in order, in this process."""
         jobs = list(jobs)
         bar = None

@@ -46,9 +46,21 @@ from ..core import conventions as cv
 from ..core.config import ConfigError
 from ..motion.trajectory import CSV_CONVENTIONS, matrix_from_columns, read_csv_rows
 
-__all__ = ["PoseTable", "Comparison", "ERROR_COLUMNS", "STATUS_ORDER", "read_pose_table", "compare_poses",
-           "compare_files", "summary_lines", "errors_csv_text", "summary_json", "plot_errors_over_time",
-           "plot_error_histogram", "wrap_deg"]
+__all__ = [
+    "PoseTable",
+    "Comparison",
+    "ERROR_COLUMNS",
+    "STATUS_ORDER",
+    "read_pose_table",
+    "compare_poses",
+    "compare_files",
+    "summary_lines",
+    "errors_csv_text",
+    "summary_json",
+    "plot_errors_over_time",
+    "plot_error_histogram",
+    "wrap_deg",
+]
 
 #: the orientation conventions in the order they are preferred when a file holds several
 PREFERENCE = ("quaternion", "rotvec", "patent", "paper", "euler")
@@ -57,15 +69,34 @@ PREFERENCE = ("quaternion", "rotvec", "patent", "paper", "euler")
 STATUS_ORDER = ("ok", "ambiguous", "lost", "bad-image", "unjudged")
 
 #: per-row error columns, deg (see the module docstring)
-ERROR_COLUMNS = ("err_total_deg", "err_about_x_deg", "err_about_y_deg", "err_about_z_deg",
-                 "err_phi_x_deg", "err_phi_y_deg", "err_phi_z_deg",
-                 "err_A_deg", "err_Phi_deg", "err_Theta_deg", "err_spin_deg")
+ERROR_COLUMNS = (
+    "err_total_deg",
+    "err_about_x_deg",
+    "err_about_y_deg",
+    "err_about_z_deg",
+    "err_phi_x_deg",
+    "err_phi_y_deg",
+    "err_phi_z_deg",
+    "err_A_deg",
+    "err_Phi_deg",
+    "err_Theta_deg",
+    "err_spin_deg",
+)
 
 #: what each error column is called in tables and plots
-DOF_LABELS = {"err_total_deg": "total", "err_about_x_deg": "about X", "err_about_y_deg": "about Y",
-              "err_about_z_deg": "about Z", "err_phi_x_deg": "phi_X", "err_phi_y_deg": "phi_Y",
-              "err_phi_z_deg": "phi_z", "err_A_deg": "A", "err_Phi_deg": "Phi", "err_Theta_deg": "Theta",
-              "err_spin_deg": "spin"}
+DOF_LABELS = {
+    "err_total_deg": "total",
+    "err_about_x_deg": "about X",
+    "err_about_y_deg": "about Y",
+    "err_about_z_deg": "about Z",
+    "err_phi_x_deg": "phi_X",
+    "err_phi_y_deg": "phi_Y",
+    "err_phi_z_deg": "phi_z",
+    "err_A_deg": "A",
+    "err_Phi_deg": "Phi",
+    "err_Theta_deg": "Theta",
+    "err_spin_deg": "spin",
+}
 
 #: a pose time within this of the truth's first or last time is taken as that time (s): both are
 #: written with 9 significant digits
@@ -118,8 +149,11 @@ class PoseTable:
 
     def describe(self) -> str:
         """One line: what kind of file this is, its rows, times and columns."""
-        kind = ("grid encoder poses (status" + (", protection_deg" if self.protection_deg is not None else "") + ")"
-                if self.has_status else "orientations without status (truth, incremental or fused)")
+        kind = (
+            "grid encoder poses (status" + (", protection_deg" if self.protection_deg is not None else "") + ")"
+            if self.has_status
+            else "orientations without status (truth, incremental or fused)"
+        )
         span = f"{self.t_s[0]:.6g} .. {self.t_s[-1]:.6g} s" if len(self) else "no rows"
         cols = ", ".join(CSV_CONVENTIONS[self.convention])
         return f"{self.path}: {kind}, {len(self):,} rows, {span}, orientation from {cols}"
@@ -166,20 +200,23 @@ def read_pose_table(path: str | Path, what: str = "pose file", require_pose: boo
     frame = np.zeros(n, np.int64) if "frame" in col else None
     for i, (line, rec) in enumerate(zip(linenos, body)):
         if len(rec) != len(header):
-            raise ConfigError(f"{path}: row {line}: {len(rec)} fields, the header has {len(header)} "
-                              f"({', '.join(header)})")
+            raise ConfigError(
+                f"{path}: row {line}: {len(rec)} fields, the header has {len(header)} ({', '.join(header)})"
+            )
         t[i] = _number(rec[col["t_s"]], f"{path}: row {line}, column 't_s'")
         fields = [rec[col[c]].strip() for c in ocols]
         if any(fields):
             if not all(fields):
                 c = ocols[[bool(f) for f in fields].index(False)]
-                raise ConfigError(f"{path}: row {line}, column {c!r}: empty while the other orientation columns "
-                                  f"are filled")
+                raise ConfigError(
+                    f"{path}: row {line}, column {c!r}: empty while the other orientation columns are filled"
+                )
             vals[i] = [_number(f, f"{path}: row {line}, column {c!r}") for f, c in zip(fields, ocols)]
             have[i] = True
         elif require_pose:
-            raise ConfigError(f"{path}: row {line}: no orientation ({', '.join(ocols)} empty); every row of a "
-                              f"truth needs one")
+            raise ConfigError(
+                f"{path}: row {line}: no orientation ({', '.join(ocols)} empty); every row of a truth needs one"
+            )
         if "status" in col:
             status[i] = rec[col["status"]].strip() or "unjudged"
         for arr, name in ((prot, "protection_deg"), (amb, "spin_ambiguity_deg")):
@@ -238,8 +275,12 @@ class Comparison:
             sel = np.ones(len(self.poses), bool) if s == "all" else self.poses.status == s
             c = sel & self.compared
             e = np.abs(self.errors[c])
-            d = {"rows": int(sel.sum()), "with_pose": int((sel & self.poses.has_pose).sum()), "compared": int(c.sum()),
-                 "wrong_ok": int((sel & self.wrong_ok).sum()) if has_prot else None}
+            d = {
+                "rows": int(sel.sum()),
+                "with_pose": int((sel & self.poses.has_pose).sum()),
+                "compared": int(c.sum()),
+                "wrong_ok": int((sel & self.wrong_ok).sum()) if has_prot else None,
+            }
             okc = c & (self.poses.status == "ok")
             if has_prot and okc.any():
                 p = self.poses.protection_deg[okc]
@@ -249,9 +290,16 @@ class Comparison:
                 d["max_error_over_protection"] = None
             for k, name in enumerate(ERROR_COLUMNS):
                 col = e[:, k] if len(e) else np.zeros(0)
-                d[name] = ({"max": float(col.max()), "rms": float(np.sqrt(np.mean(col ** 2))),
-                            "median": float(np.median(col)), "p95": float(np.percentile(col, 95))}
-                           if len(col) else None)
+                d[name] = (
+                    {
+                        "max": float(col.max()),
+                        "rms": float(np.sqrt(np.mean(col**2))),
+                        "median": float(np.median(col)),
+                        "p95": float(np.percentile(col, 95)),
+                    }
+                    if len(col)
+                    else None
+                )
             out[s] = d
         return out
 
@@ -290,8 +338,10 @@ def compare_poses(poses: PoseTable, truth: PoseTable, modulo_spin: bool = False)
     bad = np.flatnonzero(np.diff(tt) <= 0)
     if len(bad):
         i = int(bad[0]) + 1
-        raise ConfigError(f"{truth.path}: row {truth.line[i]}: t_s = {tt[i]:.9g} after {tt[i - 1]:.9g}; a truth's "
-                          f"times must increase strictly")
+        raise ConfigError(
+            f"{truth.path}: row {truth.line[i]}: t_s = {tt[i]:.9g} after {tt[i - 1]:.9g}; a truth's "
+            f"times must increase strictly"
+        )
     t = poses.t_s
     inside = (t >= tt[0] - TIME_TOLERANCE_S) & (t <= tt[-1] + TIME_TOLERANCE_S)
     compared = inside & poses.has_pose
@@ -324,12 +374,16 @@ def compare_poses(poses: PoseTable, truth: PoseTable, modulo_spin: bool = False)
     notes = [f"poses: {poses.describe()}", f"truth: {truth.describe()}"]
     n_out = int((poses.has_pose & ~inside).sum())
     if exact[poses.has_pose].all() and poses.has_pose.any():
-        notes.append(f"aligned by time: every pose's t_s is a truth time (compared row for row, no interpolation); "
-                     f"{len(poses):,} poses, {len(truth):,} truth rows")
+        notes.append(
+            f"aligned by time: every pose's t_s is a truth time (compared row for row, no interpolation); "
+            f"{len(poses):,} poses, {len(truth):,} truth rows"
+        )
     else:
-        notes.append(f"aligned by time: the truth ({len(truth):,} rows) slerp-interpolated at each pose's t_s "
-                     f"({len(poses):,} poses; {int((interp & poses.has_pose).sum()):,} between truth rows, "
-                     f"{int((exact & poses.has_pose).sum()):,} on a truth time)")
+        notes.append(
+            f"aligned by time: the truth ({len(truth):,} rows) slerp-interpolated at each pose's t_s "
+            f"({len(poses):,} poses; {int((interp & poses.has_pose).sum()):,} between truth rows, "
+            f"{int((exact & poses.has_pose).sum()):,} on a truth time)"
+        )
     if n_out:
         notes.append(f"{n_out:,} poses outside the truth's time span ({tt[0]:.6g} .. {tt[-1]:.6g} s) are not compared")
     if modulo_spin:
@@ -353,16 +407,23 @@ def summary_lines(cmp: Comparison) -> list[str]:
     error max / RMS / p95; wrong-ok) and a table of the largest |error| and RMS per DOF."""
     st = cmp.stats()
     lines = list(cmp.notes) + [""]
-    head = (f"{'status':<11}{'rows':>9}{'with pose':>11}{'compared':>10}{'max (deg)':>12}{'RMS (deg)':>12}"
-            f"{'p95 (deg)':>12}{'wrong-ok':>10}{'max err/prot':>14}")
+    head = (
+        f"{'status':<11}{'rows':>9}{'with pose':>11}{'compared':>10}{'max (deg)':>12}{'RMS (deg)':>12}"
+        f"{'p95 (deg)':>12}{'wrong-ok':>10}{'max err/prot':>14}"
+    )
     lines += ["total rotation error (angle of R_est R_true^T)", head]
     for s, d in st.items():
         tot = d["err_total_deg"] or {}
-        lines.append(f"{s:<11}{d['rows']:>9,}{d['with_pose']:>11,}{d['compared']:>10,}{_num(tot.get('max')):>12}"
-                     f"{_num(tot.get('rms')):>12}{_num(tot.get('p95')):>12}"
-                     f"{_num(d['wrong_ok'], 'd'):>10}{_num(d['max_error_over_protection'], '.3g'):>14}")
-    lines += ["", "error per DOF, max |e| / RMS (deg): rotation vector about stator X, Y, Z; the paper's phi_X, "
-                  "phi_Y, phi_z; the patent's A, Phi, Theta, spin (differences wrapped to [-180, 180))"]
+        lines.append(
+            f"{s:<11}{d['rows']:>9,}{d['with_pose']:>11,}{d['compared']:>10,}{_num(tot.get('max')):>12}"
+            f"{_num(tot.get('rms')):>12}{_num(tot.get('p95')):>12}"
+            f"{_num(d['wrong_ok'], 'd'):>10}{_num(d['max_error_over_protection'], '.3g'):>14}"
+        )
+    lines += [
+        "",
+        "error per DOF, max |e| / RMS (deg): rotation vector about stator X, Y, Z; the paper's phi_X, "
+        "phi_Y, phi_z; the patent's A, Phi, Theta, spin (differences wrapped to [-180, 180))",
+    ]
     for cols in (ERROR_COLUMNS[1:7], ERROR_COLUMNS[7:]):
         lines.append(f"{'status':<11}" + "".join(f"{DOF_LABELS[c]:>22}" for c in cols))
         for s, d in st.items():
@@ -377,16 +438,28 @@ def errors_csv_text(cmp: Comparison) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     has_frame = cmp.poses.frame is not None
-    w.writerow((["frame"] if has_frame else []) + ["t_s", "status", "has_pose", "compared", "exact_time",
-                                                     *ERROR_COLUMNS, "protection_deg", "wrong_ok"])
+    w.writerow(
+        (["frame"] if has_frame else [])
+        + ["t_s", "status", "has_pose", "compared", "exact_time", *ERROR_COLUMNS, "protection_deg", "wrong_ok"]
+    )
     p = cmp.poses
     for i in range(len(p)):
         e = ["" if not np.isfinite(v) else f"{v:.9g}" for v in cmp.errors[i]]
         prot = "" if p.protection_deg is None or not np.isfinite(p.protection_deg[i]) else f"{p.protection_deg[i]:.6g}"
         wrong = "" if p.protection_deg is None or p.status[i] != "ok" else int(cmp.wrong_ok[i])
-        w.writerow(([int(p.frame[i])] if has_frame else []) +
-                   [f"{p.t_s[i]:.9g}", p.status[i], int(p.has_pose[i]), int(cmp.compared[i]), int(cmp.exact_time[i]),
-                    *e, prot, wrong])
+        w.writerow(
+            ([int(p.frame[i])] if has_frame else [])
+            + [
+                f"{p.t_s[i]:.9g}",
+                p.status[i],
+                int(p.has_pose[i]),
+                int(cmp.compared[i]),
+                int(cmp.exact_time[i]),
+                *e,
+                prot,
+                wrong,
+            ]
+        )
     return buf.getvalue()
 
 
@@ -406,12 +479,20 @@ def _strict(v):
 def summary_json(cmp: Comparison) -> str:
     """The statistics (:meth:`Comparison.stats`), the files and the alignment as strict JSON
     (no NaN: null where nothing was compared); errors in deg."""
-    data = {"poses": str(cmp.poses.path), "truth": str(cmp.truth.path),
-            "poses_convention": cmp.poses.convention, "truth_convention": cmp.truth.convention,
-            "poses_rows": len(cmp.poses), "truth_rows": len(cmp.truth),
-            "compared": int(cmp.compared.sum()), "interpolated": int((cmp.compared & ~cmp.exact_time).sum()),
-            "modulo_spin": cmp.modulo_spin, "notes": cmp.notes, "error_columns": list(ERROR_COLUMNS),
-            "by_status": cmp.stats()}
+    data = {
+        "poses": str(cmp.poses.path),
+        "truth": str(cmp.truth.path),
+        "poses_convention": cmp.poses.convention,
+        "truth_convention": cmp.truth.convention,
+        "poses_rows": len(cmp.poses),
+        "truth_rows": len(cmp.truth),
+        "compared": int(cmp.compared.sum()),
+        "interpolated": int((cmp.compared & ~cmp.exact_time).sum()),
+        "modulo_spin": cmp.modulo_spin,
+        "notes": cmp.notes,
+        "error_columns": list(ERROR_COLUMNS),
+        "by_status": cmp.stats(),
+    }
     return json.dumps(_strict(data), indent=2) + "\n"
 
 
@@ -446,8 +527,14 @@ def plot_errors_over_time(cmp: Comparison, path: Path) -> Path:
         for s in cmp.statuses():
             sel = (cmp.poses.status == s) & cmp.compared
             if sel.any():
-                ax[k].plot(t[sel], np.maximum(e[sel], lo), ".", ms=3, color=STATUS_COLOURS.get(s, "k"),
-                           label=f"{s} (N = {int(sel.sum()):,})")
+                ax[k].plot(
+                    t[sel],
+                    np.maximum(e[sel], lo),
+                    ".",
+                    ms=3,
+                    color=STATUS_COLOURS.get(s, "k"),
+                    label=f"{s} (N = {int(sel.sum()):,})",
+                )
         ax[k].set_yscale("log")
         ax[k].set_ylim(lo / 2.0, max(hi, lo * 10.0))
         ax[k].set_ylabel(f"|{DOF_LABELS[name]}| (deg)" if k else "total (deg)")
@@ -457,11 +544,20 @@ def plot_errors_over_time(cmp: Comparison, path: Path) -> Path:
     for s in cmp.statuses():
         sel = missing & (cmp.poses.status == s)
         if sel.any():
-            ax[0].plot(t[sel], np.full(int(sel.sum()), lo0 / 1.6), "|", ms=8, color=STATUS_COLOURS.get(s, "k"),
-                       label=f"{s}, no pose (N = {int(sel.sum()):,})")
+            ax[0].plot(
+                t[sel],
+                np.full(int(sel.sum()), lo0 / 1.6),
+                "|",
+                ms=8,
+                color=STATUS_COLOURS.get(s, "k"),
+                label=f"{s}, no pose (N = {int(sel.sum()):,})",
+            )
     ax[0].legend(fontsize=7, loc="upper right", ncol=2)
-    ax[0].set_title(f"{cmp.poses.path.name} against {cmp.truth.path.name}: |error| by time, log axes "
-                    f"(an error of exactly 0 is drawn at the panel's floor)", fontsize=9)
+    ax[0].set_title(
+        f"{cmp.poses.path.name} against {cmp.truth.path.name}: |error| by time, log axes "
+        f"(an error of exactly 0 is drawn at the panel's floor)",
+        fontsize=9,
+    )
     ax[-1].set_xlabel("time (s)")
     return save(fig, path)
 
@@ -476,16 +572,27 @@ def plot_error_histogram(cmp: Comparison, path: Path) -> Path:
 
     plt = pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-    groups = [("a", [(s, np.abs(cmp.column("err_total_deg"))[(cmp.poses.status == s) & cmp.compared])
-                     for s in cmp.statuses()])]
-    groups.append(("b", [(DOF_LABELS[n], np.abs(cmp.column(n))[cmp.compared])
-                         for n in ("err_phi_x_deg", "err_phi_y_deg", "err_phi_z_deg")]))
+    groups = [
+        (
+            "a",
+            [(s, np.abs(cmp.column("err_total_deg"))[(cmp.poses.status == s) & cmp.compared]) for s in cmp.statuses()],
+        )
+    ]
+    groups.append(
+        (
+            "b",
+            [
+                (DOF_LABELS[n], np.abs(cmp.column(n))[cmp.compared])
+                for n in ("err_phi_x_deg", "err_phi_y_deg", "err_phi_z_deg")
+            ],
+        )
+    )
     markers = "os^vD"
     for a, (tag, series) in zip(ax, groups):
         vals = np.concatenate([v for _, v in series]) if series else np.zeros(0)
         lo = _floor(vals, 1.5)
         hi = float(vals.max()) * 1.5 if len(vals) else 1.0
-        lo = min(lo, hi / 10.0)                            # at least a decade, so the axis is labelled
+        lo = min(lo, hi / 10.0)  # at least a decade, so the axis is labelled
         bins = int(np.clip(2 * np.sqrt(max(len(vals), 1)), 10, 60))
         edges = np.logspace(np.log10(lo), np.log10(hi), bins + 1)
         for k, (label, v) in enumerate(series):
@@ -496,15 +603,23 @@ def plot_error_histogram(cmp: Comparison, path: Path) -> Path:
             zeros = int((v == 0).sum())
             colour = STATUS_COLOURS.get(label, f"C{k}") if tag == "a" else f"C{k}"
             hh = np.where(h > 0, h, np.nan).astype(float)
-            a.plot(centres * (1.0 + 0.04 * k), hh, drawstyle="steps-mid", marker=markers[k % len(markers)],
-                   ms=4, mfc="none", lw=1.0, color=colour,
-                   label=f"{label}: N = {len(v):,}, max {v.max():.3g} deg" + (f", {zeros} exactly 0" if zeros else ""))
+            a.plot(
+                centres * (1.0 + 0.04 * k),
+                hh,
+                drawstyle="steps-mid",
+                marker=markers[k % len(markers)],
+                ms=4,
+                mfc="none",
+                lw=1.0,
+                color=colour,
+                label=f"{label}: N = {len(v):,}, max {v.max():.3g} deg" + (f", {zeros} exactly 0" if zeros else ""),
+            )
         a.set_xscale("log")
         a.set_xlim(lo, hi)
         a.set_ylim(bottom=0)
         from matplotlib.ticker import MaxNLocator, NullFormatter
 
-        a.xaxis.set_minor_formatter(NullFormatter())      # no crowded labels on a short log range
+        a.xaxis.set_minor_formatter(NullFormatter())  # no crowded labels on a short log range
         a.yaxis.set_major_locator(MaxNLocator(integer=True))
         a.set_xlabel("|error| (deg)")
         a.set_ylabel("rows per bin")

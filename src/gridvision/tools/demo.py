@@ -32,9 +32,11 @@ def _print_table(title: str, t: dict) -> None:
         from ..motion.evaluate import wrong_ok
 
         p = t["protection_deg"][ok]
-        print(f"  integrity: {wrong_ok(st, e, t['protection_deg'])} of {int(ok.sum())} ok frames beyond their "
-              f"protection level (median {np.median(p):.4f} deg; largest error / protection "
-              f"{np.max(e[ok, 0] / p):.2f})")
+        print(
+            f"  integrity: {wrong_ok(st, e, t['protection_deg'])} of {int(ok.sum())} ok frames beyond their "
+            f"protection level (median {np.median(p):.4f} deg; largest error / protection "
+            f"{np.max(e[ok, 0] / p):.2f})"
+        )
 
 
 MARKER = ".gridvision-demo"
@@ -64,8 +66,10 @@ def check_out_dir(out_dir: Path, force: bool = False) -> None:
     if out_dir.exists() and not out_dir.is_dir():
         raise FileExistsError(f"{out_dir}: exists and is a file, not a folder")
     if out_dir.is_dir() and any(out_dir.iterdir()) and not force and not _is_previous_demo(out_dir):
-        raise FileExistsError(f"{out_dir}: exists and is not a previous demo's folder (use --force to write "
-                              f"the demo into it: it replaces frames/, poses_tracked.csv and poses_absolute.csv)")
+        raise FileExistsError(
+            f"{out_dir}: exists and is not a previous demo's folder (use --force to write "
+            f"the demo into it: it replaces frames/, poses_tracked.csv and poses_absolute.csv)"
+        )
 
 
 def run(out_dir: Path, force: bool = False) -> int:
@@ -82,26 +86,32 @@ def run(out_dir: Path, force: bool = False) -> int:
     rig = with_sensor_noise(preset("patent-dual"))
     traj = table2(("XYz",), frame_rate_hz=30.0)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / MARKER).write_text("written by `gridvision demo`: the next demo may replace frames/, "
-                                  "poses_tracked.csv and poses_absolute.csv here\n")
+    (out_dir / MARKER).write_text(
+        "written by `gridvision demo`: the next demo may replace frames/, "
+        "poses_tracked.csv and poses_absolute.csv here\n"
+    )
     # the folder is the demo's (or --force): its own frames/ and poses files are replaced
-    s = render_dataset(rig, traj, out_dir / "frames", force=True, progress=True,
-                       command=f"gridvision demo --out {out_dir}")
-    print(f"1. rendered {s.frames} frames x {len(s.sensors)} sensors of rig {rig.name!r} "
-          f"(paper Table 2 motion 'XYz', noise 2 DN, blur 0.7 px) into {out_dir / 'frames'} "
-          f"in {s.seconds:.1f} s")
+    s = render_dataset(
+        rig, traj, out_dir / "frames", force=True, progress=True, command=f"gridvision demo --out {out_dir}"
+    )
+    print(
+        f"1. rendered {s.frames} frames x {len(s.sensors)} sensors of rig {rig.name!r} "
+        f"(paper Table 2 motion 'XYz', noise 2 DN, blur 0.7 px) into {out_dir / 'frames'} "
+        f"in {s.seconds:.1f} s"
+    )
     tracked, _ = recover_folder(out_dir / "frames", rig, out_dir / "poses_tracked.csv", init="truth")
-    acquired, _ = recover_folder(out_dir / "frames", rig, out_dir / "poses_absolute.csv", init="absolute",
-                                 workers=1)
-    print(f"2. recovered every frame from the images and the rig file: tracked in "
-          f"{tracked.seconds:.1f} s, acquired absolutely in {acquired.seconds:.1f} s")
+    acquired, _ = recover_folder(out_dir / "frames", rig, out_dir / "poses_absolute.csv", init="absolute", workers=1)
+    print(
+        f"2. recovered every frame from the images and the rig file: tracked in "
+        f"{tracked.seconds:.1f} s, acquired absolutely in {acquired.seconds:.1f} s"
+    )
     truth = out_dir / "frames" / "truth.csv"
     print("3. report (errors against the rendered truth)")
-    _print_table("tracked from the known start (--init truth):",
-                 error_table(out_dir / "poses_tracked.csv", truth))
-    _print_table(f"acquired without a start (--init absolute); plain grid, error modulo "
-                 f"{spin_symmetry_deg(rig.grid):g} deg of spin:",
-                 error_table(out_dir / "poses_absolute.csv", truth, spin_symmetry_deg(rig.grid)))
-    print(f"\nfiles: {out_dir / 'poses_tracked.csv'}, {out_dir / 'poses_absolute.csv'}; "
-          f"columns in docs/schema.md")
+    _print_table("tracked from the known start (--init truth):", error_table(out_dir / "poses_tracked.csv", truth))
+    _print_table(
+        f"acquired without a start (--init absolute); plain grid, error modulo "
+        f"{spin_symmetry_deg(rig.grid):g} deg of spin:",
+        error_table(out_dir / "poses_absolute.csv", truth, spin_symmetry_deg(rig.grid)),
+    )
+    print(f"\nfiles: {out_dir / 'poses_tracked.csv'}, {out_dir / 'poses_absolute.csv'}; columns in docs/schema.md")
     return 0 if tracked.counts.get("ok", 0) else 3

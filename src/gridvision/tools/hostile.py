@@ -55,13 +55,40 @@ from ..rig import CodingSpec, Rig, preset, rig_from_mapping, rig_to_toml, with_s
 from ..rig.uncertainty import EXACT, UncertaintySpec
 from ..rig.window import Window
 
-__all__ = ["CLASSES", "FILE_CLASSES", "Expect", "Case", "FrameOutcome", "CaseRun", "corpus", "write_case",
-           "recover_args", "run_in_memory", "readme_rig", "clear_caches", "WRONG_OK_DEG"]
+__all__ = [
+    "CLASSES",
+    "FILE_CLASSES",
+    "Expect",
+    "Case",
+    "FrameOutcome",
+    "CaseRun",
+    "corpus",
+    "write_case",
+    "recover_args",
+    "run_in_memory",
+    "readme_rig",
+    "clear_caches",
+    "WRONG_OK_DEG",
+]
 
-CLASSES = ("control", "bad-file", "occlusion", "saturation", "useless", "defocus", "corruption", "teleport",
-           "wrong-start", "wrong-rig", "issue",
-           # issue 19: rig-file errors, ambiguity as a promise, weak frames (below)
-           "rig-tolerance", "rig-beyond", "ambiguous", "weak-no-start")
+CLASSES = (
+    "control",
+    "bad-file",
+    "occlusion",
+    "saturation",
+    "useless",
+    "defocus",
+    "corruption",
+    "teleport",
+    "wrong-start",
+    "wrong-rig",
+    "issue",
+    # issue 19: rig-file errors, ambiguity as a promise, weak frames (below)
+    "rig-tolerance",
+    "rig-beyond",
+    "ambiguous",
+    "weak-no-start",
+)
 #: classes that only make sense through files (the bench's in-memory run skips them)
 FILE_CLASSES = ("bad-file",)
 #: the error above which an ``ok`` frame is "a wrong answer that looks right" (bench, tests)
@@ -143,22 +170,30 @@ class Expect:
         n = len(outcomes)
         for o in outcomes:
             if o.status == "ok" and not np.isfinite(o.protection_deg):
-                bad.append(f"frame {o.frame}: ok without a finite protection_deg (error {o.error_deg:.4g} deg; "
-                           f"reason {o.reason!r})")
+                bad.append(
+                    f"frame {o.frame}: ok without a finite protection_deg (error {o.error_deg:.4g} deg; "
+                    f"reason {o.reason!r})"
+                )
             elif o.wrong_ambiguous:
-                bad.append(f"frame {o.frame}: ambiguous {o.set_error_deg:.4g} deg from the truth modulo its set "
-                           f"{o.symmetry!r}, protection {o.protection_deg:.4g} deg (reason {o.reason!r})")
+                bad.append(
+                    f"frame {o.frame}: ambiguous {o.set_error_deg:.4g} deg from the truth modulo its set "
+                    f"{o.symmetry!r}, protection {o.protection_deg:.4g} deg (reason {o.reason!r})"
+                )
             elif o.wrong_ok and self.promise:
-                bad.append(f"frame {o.frame}: ok {o.error_deg:.4g} deg from the truth, protection "
-                           f"{o.protection_deg:.4g} deg (reason {o.reason!r})")
+                bad.append(
+                    f"frame {o.frame}: ok {o.error_deg:.4g} deg from the truth, protection "
+                    f"{o.protection_deg:.4g} deg (reason {o.reason!r})"
+                )
         must_not = range(n) if self.not_ok_all else self.not_ok
         for i in must_not:
             if i < n and outcomes[i].status == "ok":
                 o = outcomes[i]
-                bad.append(f"frame {i}: must not be ok, got ok (error {o.error_deg:.4g} deg, protection "
-                           f"{o.protection_deg:.4g} deg)")
-        if self.ok_after is not None and not any(o.status == "ok" for o in outcomes[self.ok_after:]):
-            seen = ", ".join(sorted({o.status for o in outcomes[self.ok_after:]}))
+                bad.append(
+                    f"frame {i}: must not be ok, got ok (error {o.error_deg:.4g} deg, protection "
+                    f"{o.protection_deg:.4g} deg)"
+                )
+        if self.ok_after is not None and not any(o.status == "ok" for o in outcomes[self.ok_after :]):
+            seen = ", ".join(sorted({o.status for o in outcomes[self.ok_after :]}))
             bad.append(f"never re-acquired: no frame >= {self.ok_after} is ok (statuses {seen})")
         if self.min_ok_fraction > 0:
             share = sum(o.status == "ok" for o in outcomes) / max(n, 1)
@@ -282,8 +317,7 @@ def _dual(rated: float | None = None, coding: str = "none") -> Rig:
     return rig
 
 
-def _motion(n: int, rate_deg_s: float, seed: int = 2, start: np.ndarray | None = None,
-            axis=(0.6, 0.5, 0.62)):
+def _motion(n: int, rate_deg_s: float, seed: int = 2, start: np.ndarray | None = None, axis=(0.6, 0.5, 0.62)):
     """n frames at 30 fps rotating at ``rate_deg_s`` about a fixed oblique stator axis (all
     three DOF move), from a shaft tilted up to 20 deg (or ``start``)."""
     R0 = random_cone(1, 20.0, seed=seed).R_stator_from_rotor[0] if start is None else start
@@ -308,7 +342,7 @@ def _quat_text(R: np.ndarray) -> str:
 
 
 def _disc_mask(shape, cu, cv_, radius, edge=1.5) -> np.ndarray:
-    vv, uu = np.mgrid[:shape[0], :shape[1]].astype(np.float32)
+    vv, uu = np.mgrid[: shape[0], : shape[1]].astype(np.float32)
     d = np.hypot(uu - cu, vv - cv_)
     return np.clip((radius - d) / edge + 0.5, 0.0, 1.0)
 
@@ -328,7 +362,7 @@ def finger_band(img):
     """A finger's shadow: a dark band with a soft edge over the left half of the window."""
     h, w = img.shape
     u = np.arange(w, dtype=np.float32)
-    m = 1.0 / (1.0 + np.exp((u - w / 2) / 5.0))          # 1 on the left, 0 on the right
+    m = 1.0 / (1.0 + np.exp((u - w / 2) / 5.0))  # 1 on the left, 0 on the right
     return _darken(img, np.broadcast_to(0.92 * m, img.shape), 14.0)
 
 
@@ -399,21 +433,47 @@ def _control(quick: bool) -> list[Case]:
     cam = dual.sensors[0]
     quarter = Window(41, 122, 48, 143)
     fps = frame_rate_hz(cam, quarter)
-    fast = constant_rate((0.6, 0.5, 0.62), 300.0, (10 if quick else 40) / fps, fps,
-                         start=random_cone(1, 20.0, seed=2).R_stator_from_rotor[0])
+    fast = constant_rate(
+        (0.6, 0.5, 0.62),
+        300.0,
+        (10 if quick else 40) / fps,
+        fps,
+        start=random_cone(1, 20.0, seed=2).R_stator_from_rotor[0],
+    )
     out = [
-        _seq("control-tracked", "control", _base(), _motion(10, 20.0), expect=Expect(min_ok_fraction=1.0),
-             note="the base sequence of most classes, clean (rig rated 30 deg/s, moving at 20 deg/s, tracked "
-                  "from the truth): every frame must be ok and within its protection"),
-        _seq("control-rated-speed", "control", dual, fast, expect=Expect(min_ok_fraction=1.0),
-             note=f"the default rig (rated 360 deg/s) at 300 deg/s from frame 0 on (--init truth gives the pose, "
-                  f"not the velocity), frames at the quarter window's {fps:.0f} fps"),
+        _seq(
+            "control-tracked",
+            "control",
+            _base(),
+            _motion(10, 20.0),
+            expect=Expect(min_ok_fraction=1.0),
+            note="the base sequence of most classes, clean (rig rated 30 deg/s, moving at 20 deg/s, tracked "
+            "from the truth): every frame must be ok and within its protection",
+        ),
+        _seq(
+            "control-rated-speed",
+            "control",
+            dual,
+            fast,
+            expect=Expect(min_ok_fraction=1.0),
+            note=f"the default rig (rated 360 deg/s) at 300 deg/s from frame 0 on (--init truth gives the pose, "
+            f"not the velocity), frames at the quarter window's {fps:.0f} fps",
+        ),
     ]
     cone = random_cone(6 if quick else 24, 45.0, seed=7)
-    out.append(_seq("control-acquire-each", "control", _dual(coding="grey"), cone, init="each", window="full",
-                    expect=Expect(min_ok_fraction=0.5),
-                    note="unrelated orientations, grey-coded dual rig, every frame acquired on its own "
-                         "(--init each; the README measures 94 % ok)"))
+    out.append(
+        _seq(
+            "control-acquire-each",
+            "control",
+            _dual(coding="grey"),
+            cone,
+            init="each",
+            window="full",
+            expect=Expect(min_ok_fraction=0.5),
+            note="unrelated orientations, grey-coded dual rig, every frame acquired on its own "
+            "(--init each; the README measures 94 % ok)",
+        )
+    )
     return out
 
 
@@ -440,28 +500,59 @@ def _bad_files(quick: bool) -> list[Case]:
     ]
     out = []
     for tag, fn, what in specs:
-        out.append(_seq(f"bad-file-{tag}", "bad-file", dual, traj,
-                        lambda fr, fn=fn: _with(fr, [i], ["Q1"], fn), expect=after,
-                        note=f"{what} in a tracked dual-sensor sequence: reported with its path; Q2 may carry "
-                             f"the frame; tracking goes on"))
+        out.append(
+            _seq(
+                f"bad-file-{tag}",
+                "bad-file",
+                dual,
+                traj,
+                lambda fr, fn=fn: _with(fr, [i], ["Q1"], fn),
+                expect=after,
+                note=f"{what} in a tracked dual-sensor sequence: reported with its path; Q2 may carry "
+                f"the frame; tracking goes on",
+            )
+        )
     # files a reader may convert (grey from colour, 8 bit from MSB-aligned 16 bit) or refuse:
     # either is fine, so only integrity and tracking going on are expected
-    for tag, fn, what in (("rgb", png_rgb, "a 3-channel PNG of a grey frame"),
-                          ("rgb-chromatic", png_rgb_chromatic, "a 3-channel PNG whose red channel is 1 px off"),
-                          ("16bit-for-8bit", lambda img: img.astype(np.uint16) * 257,
-                           "a 16-bit PNG (MSB-aligned) for an 8-bit sensor")):
-        out.append(_seq(f"bad-file-{tag}", "bad-file", dual, traj, lambda fr, fn=fn: _with(fr, [i], ["Q1"], fn),
-                        expect=Expect(ok_after=i + 1),
-                        note=f"{what} in a tracked dual-sensor sequence: converted or refused with its path"))
-    out.append(_seq("bad-file-missing-sensor-folder", "bad-file", dual, traj,
-                    lambda fr: _with(fr, "all", ["Q2"], lambda img: None),
-                    expect=Expect(ok_after=1, reason_names=tuple((k, "Q2") for k in range(len(traj)))),
-                    note="the whole Q2 folder is missing: every frame says so; Q1 alone tracks"))
+    for tag, fn, what in (
+        ("rgb", png_rgb, "a 3-channel PNG of a grey frame"),
+        ("rgb-chromatic", png_rgb_chromatic, "a 3-channel PNG whose red channel is 1 px off"),
+        ("16bit-for-8bit", lambda img: img.astype(np.uint16) * 257, "a 16-bit PNG (MSB-aligned) for an 8-bit sensor"),
+    ):
+        out.append(
+            _seq(
+                f"bad-file-{tag}",
+                "bad-file",
+                dual,
+                traj,
+                lambda fr, fn=fn: _with(fr, [i], ["Q1"], fn),
+                expect=Expect(ok_after=i + 1),
+                note=f"{what} in a tracked dual-sensor sequence: converted or refused with its path",
+            )
+        )
+    out.append(
+        _seq(
+            "bad-file-missing-sensor-folder",
+            "bad-file",
+            dual,
+            traj,
+            lambda fr: _with(fr, "all", ["Q2"], lambda img: None),
+            expect=Expect(ok_after=1, reason_names=tuple((k, "Q2") for k in range(len(traj)))),
+            note="the whole Q2 folder is missing: every frame says so; Q1 alone tracks",
+        )
+    )
     single = dataclasses.replace(with_sensor_noise(preset("patent-single")), rated_speed_deg_s=30.0)
-    out.append(_seq("bad-file-single-sensor-zero-byte", "bad-file", single, traj,
-                    lambda fr: _with(fr, [i], ["Q1"], lambda img: b""),
-                    expect=Expect(not_ok=(i,), ok_after=i + 1, reason_names=((i, name),)),
-                    note="one sensor only, its frame 2 is a zero-byte file: frame 2 has no image at all"))
+    out.append(
+        _seq(
+            "bad-file-single-sensor-zero-byte",
+            "bad-file",
+            single,
+            traj,
+            lambda fr: _with(fr, [i], ["Q1"], lambda img: b""),
+            expect=Expect(not_ok=(i,), ok_after=i + 1, reason_names=((i, name),)),
+            note="one sensor only, its frame 2 is a zero-byte file: frame 2 has no image at all",
+        )
+    )
     return out
 
 
@@ -469,14 +560,32 @@ def _occlusion(quick: bool, seed: int = 2) -> list[Case]:
     dual = _base()
     traj = _motion(10, 20.0, seed=seed)
     return [
-        _seq("occlusion-dark-blob", "occlusion", dual, traj, lambda fr: _with(fr, [4], ["Q1"], dark_blob),
-             expect=Expect(ok_after=5),
-             note="frame 4: an opaque dark blob (radius 35 px) over the centre of Q1's view"),
-        _seq("occlusion-finger-band", "occlusion", dual, traj, lambda fr: _with(fr, range(3, 10), ["Q1"], finger_band),
-             note="frames 3..9: a finger's dark shadow over the left half of Q1's window"),
-        _seq("occlusion-dust-speck", "occlusion", dual, traj, lambda fr: _with(fr, "all", ["Q1"], dust_speck),
-             expect=Expect(min_ok_fraction=0.5),
-             note="a dust speck on Q1's window in every frame: a small defect must not stop tracking"),
+        _seq(
+            "occlusion-dark-blob",
+            "occlusion",
+            dual,
+            traj,
+            lambda fr: _with(fr, [4], ["Q1"], dark_blob),
+            expect=Expect(ok_after=5),
+            note="frame 4: an opaque dark blob (radius 35 px) over the centre of Q1's view",
+        ),
+        _seq(
+            "occlusion-finger-band",
+            "occlusion",
+            dual,
+            traj,
+            lambda fr: _with(fr, range(3, 10), ["Q1"], finger_band),
+            note="frames 3..9: a finger's dark shadow over the left half of Q1's window",
+        ),
+        _seq(
+            "occlusion-dust-speck",
+            "occlusion",
+            dual,
+            traj,
+            lambda fr: _with(fr, "all", ["Q1"], dust_speck),
+            expect=Expect(min_ok_fraction=0.5),
+            note="a dust speck on Q1's window in every frame: a small defect must not stop tracking",
+        ),
     ]
 
 
@@ -484,13 +593,24 @@ def _saturation(quick: bool, seed: int = 2) -> list[Case]:
     dual = _base()
     traj = _motion(10, 20.0, seed=seed)
     return [
-        _seq("saturation-white-frame", "saturation", dual, traj,
-             lambda fr: _with(fr, [4], ["Q1", "Q2"], lambda img: np.full_like(img, 255)),
-             expect=Expect(not_ok=(4,), ok_after=5),
-             note="frame 4: both sensors saturated white (a flash): no information"),
-        _seq("saturation-specular-disc", "saturation", dual, traj,
-             lambda fr: _with(fr, "all", ["Q1"], specular_disc), expect=Expect(ok_after=0),
-             note="a saturated specular disc (radius 18 px) with a halo in every Q1 frame"),
+        _seq(
+            "saturation-white-frame",
+            "saturation",
+            dual,
+            traj,
+            lambda fr: _with(fr, [4], ["Q1", "Q2"], lambda img: np.full_like(img, 255)),
+            expect=Expect(not_ok=(4,), ok_after=5),
+            note="frame 4: both sensors saturated white (a flash): no information",
+        ),
+        _seq(
+            "saturation-specular-disc",
+            "saturation",
+            dual,
+            traj,
+            lambda fr: _with(fr, "all", ["Q1"], specular_disc),
+            expect=Expect(ok_after=0),
+            note="a saturated specular disc (radius 18 px) with a halo in every Q1 frame",
+        ),
     ]
 
 
@@ -500,19 +620,40 @@ def _useless(quick: bool, seed: int = 2) -> list[Case]:
     # to ok is possible
     rig = _base()
     traj = _motion(10, 20.0, seed=seed)
-    kinds = [("black", lambda img: np.zeros_like(img)), ("grey", lambda img: np.full_like(img, 128)),
-             ("noise", lambda img: np.random.default_rng(int(img.sum()) % 10007).integers(0, 256, img.shape)
-              .astype(np.uint8))]
+    kinds = [
+        ("black", lambda img: np.zeros_like(img)),
+        ("grey", lambda img: np.full_like(img, 128)),
+        (
+            "noise",
+            lambda img: np.random.default_rng(int(img.sum()) % 10007).integers(0, 256, img.shape).astype(np.uint8),
+        ),
+    ]
     out = []
     for tag, fn in kinds:
-        out.append(_seq(f"useless-{tag}", "useless", rig, traj, lambda fr, fn=fn: _with(fr, [4], ["Q1", "Q2"], fn),
-                        expect=Expect(not_ok=(4,), ok_after=5),
-                        note=f"frame 4 of a plain-grid tracked run is {tag} on both sensors; the rig is rated "
-                             f"30 deg/s so continuity can settle the spin afterwards"))
+        out.append(
+            _seq(
+                f"useless-{tag}",
+                "useless",
+                rig,
+                traj,
+                lambda fr, fn=fn: _with(fr, [4], ["Q1", "Q2"], fn),
+                expect=Expect(not_ok=(4,), ok_after=5),
+                note=f"frame 4 of a plain-grid tracked run is {tag} on both sensors; the rig is rated "
+                f"30 deg/s so continuity can settle the spin afterwards",
+            )
+        )
     if not quick:
-        out.append(_seq("useless-black-q1-only", "useless", rig, traj,
-                        lambda fr: _with(fr, [4], ["Q1"], lambda img: np.zeros_like(img)), expect=Expect(ok_after=5),
-                        note="frame 4: Q1 black, Q2 intact"))
+        out.append(
+            _seq(
+                "useless-black-q1-only",
+                "useless",
+                rig,
+                traj,
+                lambda fr: _with(fr, [4], ["Q1"], lambda img: np.zeros_like(img)),
+                expect=Expect(ok_after=5),
+                note="frame 4: Q1 black, Q2 intact",
+            )
+        )
     return out
 
 
@@ -520,18 +661,40 @@ def _defocus(quick: bool) -> list[Case]:
     dual = _base()
     traj = _motion(10, 20.0)
     out = [
-        _seq("defocus-3px", "defocus", dual, traj, lambda fr: _with(fr, "all", ["Q1", "Q2"], defocus(3.0)),
-             note="every frame blurred by a 3 px Gaussian on top of the rig's 0.7 px"),
-        _seq("defocus-6px", "defocus", dual, traj, lambda fr: _with(fr, "all", ["Q1", "Q2"], defocus(6.0)),
-             note="every frame blurred by a 6 px Gaussian (lines 3.4 px wide barely visible)"),
+        _seq(
+            "defocus-3px",
+            "defocus",
+            dual,
+            traj,
+            lambda fr: _with(fr, "all", ["Q1", "Q2"], defocus(3.0)),
+            note="every frame blurred by a 3 px Gaussian on top of the rig's 0.7 px",
+        ),
+        _seq(
+            "defocus-6px",
+            "defocus",
+            dual,
+            traj,
+            lambda fr: _with(fr, "all", ["Q1", "Q2"], defocus(6.0)),
+            note="every frame blurred by a 6 px Gaussian (lines 3.4 px wide barely visible)",
+        ),
     ]
     grey = readme_rig(0.7)
     poses = random_cone(300, 45.0, seed=5)
     sel = [3, 65] if quick else [3, 17, 65, 101, 202]
     tr = poses.R_stator_from_rotor[sel]
-    out.append(Case("defocus-2px-acquired", "defocus", grey, tr, np.arange(len(sel)) / FPS,
-                    lambda: _with(_render(grey, tr), "all", ["Q1"], defocus(2.0)), init="each", window="full",
-                    note="the README's grey-coded single-sensor rig, frames blurred 2 px, each acquired with no start"))
+    out.append(
+        Case(
+            "defocus-2px-acquired",
+            "defocus",
+            grey,
+            tr,
+            np.arange(len(sel)) / FPS,
+            lambda: _with(_render(grey, tr), "all", ["Q1"], defocus(2.0)),
+            init="each",
+            window="full",
+            note="the README's grey-coded single-sensor rig, frames blurred 2 px, each acquired with no start",
+        )
+    )
     return out
 
 
@@ -541,29 +704,64 @@ def _corruption(quick: bool, seed: int = 2) -> list[Case]:
     dual = _base()
     traj = _motion(10, 24.0, seed=seed)
     out = [
-        _seq("corruption-roll-10px", "corruption", dual, traj,
-             lambda fr: _with(fr, [4], ["Q1"], lambda img: np.roll(img, 10, axis=1)), expect=Expect(ok_after=5),
-             note="frame 4: Q1's image np.roll-shifted 10 px (issue 8: ok 1.2 deg off)"),
-        _seq("corruption-rot180", "corruption", dual, traj,
-             lambda fr: _with(fr, [4], ["Q1"], lambda img: np.ascontiguousarray(img[::-1, ::-1])),
-             expect=Expect(ok_after=5), note="frame 4: Q1's image rotated 180 deg (issue 8: ok 0.65 deg off)"),
-        _seq("corruption-mirror", "corruption", dual, traj,
-             lambda fr: _with(fr, [4], ["Q1"], lambda img: np.ascontiguousarray(img[:, ::-1])),
-             expect=Expect(ok_after=5), note="frame 4: Q1's image mirrored left-right"),
+        _seq(
+            "corruption-roll-10px",
+            "corruption",
+            dual,
+            traj,
+            lambda fr: _with(fr, [4], ["Q1"], lambda img: np.roll(img, 10, axis=1)),
+            expect=Expect(ok_after=5),
+            note="frame 4: Q1's image np.roll-shifted 10 px (issue 8: ok 1.2 deg off)",
+        ),
+        _seq(
+            "corruption-rot180",
+            "corruption",
+            dual,
+            traj,
+            lambda fr: _with(fr, [4], ["Q1"], lambda img: np.ascontiguousarray(img[::-1, ::-1])),
+            expect=Expect(ok_after=5),
+            note="frame 4: Q1's image rotated 180 deg (issue 8: ok 0.65 deg off)",
+        ),
+        _seq(
+            "corruption-mirror",
+            "corruption",
+            dual,
+            traj,
+            lambda fr: _with(fr, [4], ["Q1"], lambda img: np.ascontiguousarray(img[:, ::-1])),
+            expect=Expect(ok_after=5),
+            note="frame 4: Q1's image mirrored left-right",
+        ),
     ]
 
     def swap(fr):
         fr[4]["Q1"], fr[4]["Q2"] = fr[4]["Q2"], fr[4]["Q1"]
         return fr
 
-    out.append(_seq("corruption-swap-sensors", "corruption", dual, traj, swap,
-                    expect=Expect(not_ok=(4,), ok_after=5),
-                    note="frame 4: the two sensors' frames swapped: neither image shows its sensor's view"))
+    out.append(
+        _seq(
+            "corruption-swap-sensors",
+            "corruption",
+            dual,
+            traj,
+            swap,
+            expect=Expect(not_ok=(4,), ok_after=5),
+            note="frame 4: the two sensors' frames swapped: neither image shows its sensor's view",
+        )
+    )
     if not quick:
-        out.append(_seq("corruption-roll-10px-patent", "corruption", dual, traj,
-                        lambda fr: _with(fr, [4], ["Q1"], lambda img: np.roll(img, 10, axis=1)),
-                        solver="patent", window="full", expect=Expect(ok_after=5),
-                        note="as corruption-roll-10px, with the patent's closed forms"))
+        out.append(
+            _seq(
+                "corruption-roll-10px-patent",
+                "corruption",
+                dual,
+                traj,
+                lambda fr: _with(fr, [4], ["Q1"], lambda img: np.roll(img, 10, axis=1)),
+                solver="patent",
+                window="full",
+                expect=Expect(ok_after=5),
+                note="as corruption-roll-10px, with the patent's closed forms",
+            )
+        )
     return out
 
 
@@ -586,30 +784,57 @@ def _teleport(quick: bool, seed: int = 2) -> list[Case]:
     d_beta = rig.grid.d_beta_deg
     grey = _dual(30.0, "grey")
     out = [
-        replaced("teleport-spin-3.5deg", lambda R: _spin(R, 3.5),
-                 "frame 4 is the same pose spun 3.5 deg about the shaft: 3.5 deg in 1/30 s at a rated 30 deg/s "
-                 "(issue 8: ok 5.0 deg off, the next frame ok 3.0 deg off)",
-                 Expect(not_ok=(4,), ok_after=5)),
-        replaced("teleport-cell-jump", cell_jump,
-                 "frame 4 tilted by exactly one alpha cell at Q1 (5 deg): Q1 sees nearly the same image, Q2 a "
-                 "rotated one; the jump is 5x the rated motion",
-                 Expect(not_ok=(4,), ok_after=5)),
-        replaced("teleport-alias-spin-plain", lambda R: _spin(R, d_beta),
-                 "frame 4 spun by exactly d_beta on a plain grid: its images are the un-spun pose's (the grid's "
-                 "own aliasing); no evidence can tell, so errors are taken modulo d_beta and tracking must go on",
-                 Expect(ok_after=5, modulo_spin_deg=d_beta)),
-        replaced("teleport-alias-spin-grey", lambda R: _spin(R, d_beta),
-                 "frame 4 spun by exactly d_beta on a grey-coded grid: the geometry aliases, the line codes do "
-                 "not; 5 deg in one frame is beyond the rated speed",
-                 Expect(not_ok=(4,), ok_after=5), rig_=grey),
+        replaced(
+            "teleport-spin-3.5deg",
+            lambda R: _spin(R, 3.5),
+            "frame 4 is the same pose spun 3.5 deg about the shaft: 3.5 deg in 1/30 s at a rated 30 deg/s "
+            "(issue 8: ok 5.0 deg off, the next frame ok 3.0 deg off)",
+            Expect(not_ok=(4,), ok_after=5),
+        ),
+        replaced(
+            "teleport-cell-jump",
+            cell_jump,
+            "frame 4 tilted by exactly one alpha cell at Q1 (5 deg): Q1 sees nearly the same image, Q2 a "
+            "rotated one; the jump is 5x the rated motion",
+            Expect(not_ok=(4,), ok_after=5),
+        ),
+        replaced(
+            "teleport-alias-spin-plain",
+            lambda R: _spin(R, d_beta),
+            "frame 4 spun by exactly d_beta on a plain grid: its images are the un-spun pose's (the grid's "
+            "own aliasing); no evidence can tell, so errors are taken modulo d_beta and tracking must go on",
+            Expect(ok_after=5, modulo_spin_deg=d_beta),
+        ),
+        replaced(
+            "teleport-alias-spin-grey",
+            lambda R: _spin(R, d_beta),
+            "frame 4 spun by exactly d_beta on a grey-coded grid: the geometry aliases, the line codes do "
+            "not; 5 deg in one frame is beyond the rated speed",
+            Expect(not_ok=(4,), ok_after=5),
+            rig_=grey,
+        ),
     ]
-    out.append(_spacing_case("teleport-aliasing-fast-spin", "teleport", 2.5, 360.0, seed,
-                             "a 2.5 deg plain grid spun about the shaft at its rated 360 deg/s, full frames at "
-                             "173 fps: 2.1 deg per frame, more than half a cell, so continuity can never settle "
-                             "the spin (the bench's spacing case d 2.5 deg, 360 deg/s)"))
+    out.append(
+        _spacing_case(
+            "teleport-aliasing-fast-spin",
+            "teleport",
+            2.5,
+            360.0,
+            seed,
+            "a 2.5 deg plain grid spun about the shaft at its rated 360 deg/s, full frames at "
+            "173 fps: 2.1 deg per frame, more than half a cell, so continuity can never settle "
+            "the spin (the bench's spacing case d 2.5 deg, 360 deg/s)",
+        )
+    )
     if not quick:
-        out.append(replaced("teleport-spin-minus-3.5deg", lambda R: _spin(R, -3.5),
-                            "as teleport-spin-3.5deg, the other way", Expect(not_ok=(4,), ok_after=5)))
+        out.append(
+            replaced(
+                "teleport-spin-minus-3.5deg",
+                lambda R: _spin(R, -3.5),
+                "as teleport-spin-3.5deg, the other way",
+                Expect(not_ok=(4,), ok_after=5),
+            )
+        )
     return out
 
 
@@ -620,8 +845,9 @@ def _spacing_case(name: str, cls: str, d_deg: float, speed_deg_s: float, seed: i
     from ..rig.readout import frame_rate_hz
 
     base = _dual()
-    rig = dataclasses.replace(base, grid=dataclasses.replace(base.grid, d_alpha_deg=d_deg, d_beta_deg=d_deg),
-                              rated_speed_deg_s=speed_deg_s)
+    rig = dataclasses.replace(
+        base, grid=dataclasses.replace(base.grid, d_alpha_deg=d_deg, d_beta_deg=d_deg), rated_speed_deg_s=speed_deg_s
+    )
     cam = rig.sensors[0]
     fps = frame_rate_hz(cam, Window.full(cam.width_px, cam.height_px))
     R0 = random_cone(1, 20.0, seed=seed).R_stator_from_rotor[0]
@@ -635,22 +861,41 @@ def _wrong_start(quick: bool) -> list[Case]:
     R0 = traj.R_stator_from_rotor[0]
     tilt_axis = np.cross(R0[:, 0], [0.0, 0.0, 1.0])
     out = [
-        _seq("wrong-start-90deg", "wrong-start", grey, traj, init=_quat_text(_spin(R0, 90.0)),
-             expect=Expect(ok_after=0),
-             note="--init 90 deg from the truth (a spin about the shaft: 15 grid periods, so only the line "
-                  "codes tell); the README's grey-coded rig must re-acquire"),
-        _seq("wrong-start-25deg", "wrong-start", grey, traj, init=_quat_text(_about(tilt_axis, 25.0) @ R0),
-             expect=Expect(ok_after=0),
-             note="--init 25 deg from the truth (a tilt): the image contradicts it; must re-acquire "
-                  "(issue 8: every frame lost)"),
+        _seq(
+            "wrong-start-90deg",
+            "wrong-start",
+            grey,
+            traj,
+            init=_quat_text(_spin(R0, 90.0)),
+            expect=Expect(ok_after=0),
+            note="--init 90 deg from the truth (a spin about the shaft: 15 grid periods, so only the line "
+            "codes tell); the README's grey-coded rig must re-acquire",
+        ),
+        _seq(
+            "wrong-start-25deg",
+            "wrong-start",
+            grey,
+            traj,
+            init=_quat_text(_about(tilt_axis, 25.0) @ R0),
+            expect=Expect(ok_after=0),
+            note="--init 25 deg from the truth (a tilt): the image contradicts it; must re-acquire "
+            "(issue 8: every frame lost)",
+        ),
     ]
     if not quick:
         dual = _base()
         t2 = _motion(12, 10.0, seed=4)
         R0 = t2.R_stator_from_rotor[0]
-        out.append(_seq("wrong-start-25deg-plain", "wrong-start", dual, t2,
-                        init=_quat_text(_about(np.cross(R0[:, 0], [0.0, 0.0, 1.0]), 25.0) @ R0),
-                        note="plain grid, --init 25 deg off: re-acquisition can only give the spin modulo d_beta"))
+        out.append(
+            _seq(
+                "wrong-start-25deg-plain",
+                "wrong-start",
+                dual,
+                t2,
+                init=_quat_text(_about(np.cross(R0[:, 0], [0.0, 0.0, 1.0]), 25.0) @ R0),
+                note="plain grid, --init 25 deg off: re-acquisition can only give the spin modulo d_beta",
+            )
+        )
     return out
 
 
@@ -662,17 +907,40 @@ def _wrong_rig(quick: bool, seed: int = 2) -> list[Case]:
         return dataclasses.replace(dual, grid=dataclasses.replace(dual.grid, d_alpha_deg=d, d_beta_deg=d))
 
     out = [
-        _seq("wrong-rig-spacing-6-tracked", "wrong-rig", dual, traj, recover_rig=spacing(6.0),
-             expect=Expect(not_ok_all=True),
-             note="frames of a 5 deg grid recovered with a rig file saying 6 deg, tracked from the truth"),
-        _seq("wrong-rig-spacing-4-acquired", "wrong-rig", dual, traj, recover_rig=spacing(4.0), init="absolute",
-             window="full", expect=Expect(not_ok_all=True),
-             note="frames of a 5 deg grid recovered with a rig file saying 4 deg, acquired with no start"),
+        _seq(
+            "wrong-rig-spacing-6-tracked",
+            "wrong-rig",
+            dual,
+            traj,
+            recover_rig=spacing(6.0),
+            expect=Expect(not_ok_all=True),
+            note="frames of a 5 deg grid recovered with a rig file saying 6 deg, tracked from the truth",
+        ),
+        _seq(
+            "wrong-rig-spacing-4-acquired",
+            "wrong-rig",
+            dual,
+            traj,
+            recover_rig=spacing(4.0),
+            init="absolute",
+            window="full",
+            expect=Expect(not_ok_all=True),
+            note="frames of a 5 deg grid recovered with a rig file saying 4 deg, acquired with no start",
+        ),
     ]
     if not quick:
         r = dataclasses.replace(dual, radius_mm=40.0)
-        out.append(_seq("wrong-rig-radius", "wrong-rig", dual, traj, recover_rig=r, expect=Expect(not_ok_all=True),
-                        note="frames of a 50 mm sphere recovered with a rig file saying 40 mm"))
+        out.append(
+            _seq(
+                "wrong-rig-radius",
+                "wrong-rig",
+                dual,
+                traj,
+                recover_rig=r,
+                expect=Expect(not_ok_all=True),
+                note="frames of a 50 mm sphere recovered with a rig file saying 40 mm",
+            )
+        )
     return out
 
 
@@ -680,40 +948,92 @@ def _issue(quick: bool) -> list[Case]:
     grey = readme_rig(0.7)
     R65 = random_cone(300, 45.0, seed=5).R_stator_from_rotor[65:66]
     out = [
-        Case("issue-60deg-acquisition", "issue", grey, R65, np.zeros(1), lambda: _render(grey, R65),
-             init="absolute", window="full",
-             note="issue 8: the README's minimal rig + 0.7 px defocus, pose random_cone(300, 45, seed=5)[65], "
-                  "full-frame acquisition: today ok, residual 0.015 px, 60 deg from the truth"),
+        Case(
+            "issue-60deg-acquisition",
+            "issue",
+            grey,
+            R65,
+            np.zeros(1),
+            lambda: _render(grey, R65),
+            init="absolute",
+            window="full",
+            note="issue 8: the README's minimal rig + 0.7 px defocus, pose random_cone(300, 45, seed=5)[65], "
+            "full-frame acquisition: today ok, residual 0.015 px, 60 deg from the truth",
+        ),
     ]
     # 50 frames from rest, the README's grey-coded rig; --init 0.7,0.7,0,0 (normalised) is a
     # 90 deg spin about the resting shaft
     traj = constant_rate((0.0, 0.6, 0.8), 15.0, 49 / FPS, FPS)
     q = np.array([0.7, 0.7, 0.0, 0.0]) / np.linalg.norm([0.7, 0.7, 0.0, 0.0])
-    out.append(_seq("issue-init-0.7-0.7-0-0", "issue", grey, traj, init=",".join(f"{x:.12g}" for x in q),
-                    expect=Expect(ok_after=0),
-                    note="issue 8: 50 frames with --init 0.7,0.7,0,0 (90 deg from the truth): today 50 of 50 ok, "
-                         "each 90 deg wrong; the codes contradict the start"))
+    out.append(
+        _seq(
+            "issue-init-0.7-0.7-0-0",
+            "issue",
+            grey,
+            traj,
+            init=",".join(f"{x:.12g}" for x in q),
+            expect=Expect(ok_after=0),
+            note="issue 8: 50 frames with --init 0.7,0.7,0,0 (90 deg from the truth): today 50 of 50 ok, "
+            "each 90 deg wrong; the codes contradict the start",
+        )
+    )
     # the literal reproductions of the corrupted tracked sequence: the default rig (rated
     # 360 deg/s) at 1 deg/frame, 30 fps
     dual, traj1 = _dual(), _motion(10, 30.0)
-    for tag, fn in (("roll-10px", lambda img: np.roll(img, 10, axis=1)),
-                    ("rot180", lambda img: np.ascontiguousarray(img[::-1, ::-1]))):
-        out.append(_seq(f"issue-{tag}-default-rig", "issue", dual, traj1, lambda fr, fn=fn: _with(fr, [4], ["Q1"], fn),
-                        note=f"issue 8: patent-dual (rated 360 deg/s), 1 deg/frame at 30 fps, frame 4's Q1 image "
-                             f"{tag}: today ok 1.2 / 0.65 deg off, residual 0.4 px"))
-    out.append(_spacing_case("issue-bench-spacing-2.5deg-5760dps", "issue", 2.5, 5760.0, 2,
-                             "issue 8: gridvision bench --quick's spacing case d 2.5 deg at 5760 deg/s had an ok "
-                             "frame 2.39 deg off"))
+    for tag, fn in (
+        ("roll-10px", lambda img: np.roll(img, 10, axis=1)),
+        ("rot180", lambda img: np.ascontiguousarray(img[::-1, ::-1])),
+    ):
+        out.append(
+            _seq(
+                f"issue-{tag}-default-rig",
+                "issue",
+                dual,
+                traj1,
+                lambda fr, fn=fn: _with(fr, [4], ["Q1"], fn),
+                note=f"issue 8: patent-dual (rated 360 deg/s), 1 deg/frame at 30 fps, frame 4's Q1 image "
+                f"{tag}: today ok 1.2 / 0.65 deg off, residual 0.4 px",
+            )
+        )
+    out.append(
+        _spacing_case(
+            "issue-bench-spacing-2.5deg-5760dps",
+            "issue",
+            2.5,
+            5760.0,
+            2,
+            "issue 8: gridvision bench --quick's spacing case d 2.5 deg at 5760 deg/s had an ok frame 2.39 deg off",
+        )
+    )
     cone = random_cone(8 if quick else 30, 45.0, seed=11)
-    out.append(_seq("issue-unrelated-absolute", "issue", _dual(coding="grey"), cone, init="absolute", window="full",
-                    note="issue 8: a folder of unrelated orientations recovered with the default --init absolute "
-                         "(each frame is a teleport from the last): today every other frame is lost"))
+    out.append(
+        _seq(
+            "issue-unrelated-absolute",
+            "issue",
+            _dual(coding="grey"),
+            cone,
+            init="absolute",
+            window="full",
+            note="issue 8: a folder of unrelated orientations recovered with the default --init absolute "
+            "(each frame is a teleport from the last): today every other frame is lost",
+        )
+    )
     return out
 
 
-_BUILDERS = {"control": _control, "bad-file": _bad_files, "occlusion": _occlusion, "saturation": _saturation,
-             "useless": _useless, "defocus": _defocus, "corruption": _corruption, "teleport": _teleport,
-             "wrong-start": _wrong_start, "wrong-rig": _wrong_rig, "issue": _issue}
+_BUILDERS = {
+    "control": _control,
+    "bad-file": _bad_files,
+    "occlusion": _occlusion,
+    "saturation": _saturation,
+    "useless": _useless,
+    "defocus": _defocus,
+    "corruption": _corruption,
+    "teleport": _teleport,
+    "wrong-start": _wrong_start,
+    "wrong-rig": _wrong_rig,
+    "issue": _issue,
+}
 
 # --------------------------------------------------------------------------- issue 19's classes
 #
@@ -733,8 +1053,14 @@ _BUILDERS = {"control": _control, "bad-file": _bad_files, "occlusion": _occlusio
 # The truth of every case is the pose each image shows (the renders' truth); the line print's own
 # errors (``grid_line_mm``) are stated but not rendered.
 #: what the rig files of rig-tolerance / rig-beyond state: a carefully measured rig
-DECLARED = UncertaintySpec(principal_point_px=0.3, focal_length_rel=5e-4, mount_rotation_deg=0.02,
-                           mount_offset_mm=0.02, radius_mm=0.01, grid_line_mm=0.005)
+DECLARED = UncertaintySpec(
+    principal_point_px=0.3,
+    focal_length_rel=5e-4,
+    mount_rotation_deg=0.02,
+    mount_offset_mm=0.02,
+    radius_mm=0.01,
+    grid_line_mm=0.005,
+)
 
 
 def perturbed_rig(rig, unc: UncertaintySpec, n_sigma: float, seed: int, clip: float | None = 2.5):
@@ -754,12 +1080,18 @@ def perturbed_rig(rig, unc: UncertaintySpec, n_sigma: float, seed: int, clip: fl
     for s, cam in zip(rig.sensors, rig.cameras):
         dp = draw(2) * unc.principal_point_px
         df = draw(2) * unc.focal_length_rel
-        sensors.append(dataclasses.replace(
-            s, principal_point_px=(float(cam.cx_px + dp[0]), float(cam.cy_px + dp[1])),
-            focal_px=(float(cam.fx_px * (1 + df[0])), float(cam.fy_px * (1 + df[1]))),
-            mount_rotation_deg=tuple(float(v) for v in np.add(s.mount_rotation_deg, draw(3) * unc.mount_rotation_deg)),
-            mount_offset_mm=tuple(float(v) for v in np.add(s.mount_offset_mm, draw(3) * unc.mount_offset_mm)),
-            working_distance_mm=float(s.working_distance_mm - dr)))
+        sensors.append(
+            dataclasses.replace(
+                s,
+                principal_point_px=(float(cam.cx_px + dp[0]), float(cam.cy_px + dp[1])),
+                focal_px=(float(cam.fx_px * (1 + df[0])), float(cam.fy_px * (1 + df[1]))),
+                mount_rotation_deg=tuple(
+                    float(v) for v in np.add(s.mount_rotation_deg, draw(3) * unc.mount_rotation_deg)
+                ),
+                mount_offset_mm=tuple(float(v) for v in np.add(s.mount_offset_mm, draw(3) * unc.mount_offset_mm)),
+                working_distance_mm=float(s.working_distance_mm - dr),
+            )
+        )
     return dataclasses.replace(rig, radius_mm=float(rig.radius_mm + dr), sensors=tuple(sensors), uncertainty=unc)
 
 
@@ -775,10 +1107,18 @@ def _rig_cases(cls: str, n_sigma: float, quick: bool, seed: int):
         # two sensors show a rig error as residuals (their images disagree); one sensor hides most
         for tag, rig in (("dual", dual), ("single", single)):
             rr = perturbed_rig(rig, DECLARED, ns, seed=100 * seed + k, clip=None)
-            out.append(_seq(f"{cls}-{tag}-{ns:g}sigma-draw{k}", cls, rig, traj, recover_rig=rr,
-                            expect=Expect(promise=promise),
-                            note=f"{rig.name}, tracked from the truth with a rig file whose every stated parameter "
-                                 f"is {ns:g} sigma off (random signs, draw {k})"))
+            out.append(
+                _seq(
+                    f"{cls}-{tag}-{ns:g}sigma-draw{k}",
+                    cls,
+                    rig,
+                    traj,
+                    recover_rig=rr,
+                    expect=Expect(promise=promise),
+                    note=f"{rig.name}, tracked from the truth with a rig file whose every stated parameter "
+                    f"is {ns:g} sigma off (random signs, draw {k})",
+                )
+            )
     return out
 
 
@@ -801,11 +1141,26 @@ def _ambiguous(quick: bool, seed: int = 2):
         return frames
 
     return [
-        _seq("ambiguous-plain-absolute", "ambiguous", dual, cone, init="absolute", window="full",
-             note="issue 19: independent random poses, 2 DN, 0.7 px, --init absolute: ambiguous modulo the spin"),
-        _seq("ambiguous-swapped-folders", "ambiguous", dual, cone, swap_all, init="absolute", window="full",
-             expect=Expect(not_ok_all=True),
-             note="issue 19: the two sensors' folders swapped: ambiguous frames 22-53 deg off modulo the spin"),
+        _seq(
+            "ambiguous-plain-absolute",
+            "ambiguous",
+            dual,
+            cone,
+            init="absolute",
+            window="full",
+            note="issue 19: independent random poses, 2 DN, 0.7 px, --init absolute: ambiguous modulo the spin",
+        ),
+        _seq(
+            "ambiguous-swapped-folders",
+            "ambiguous",
+            dual,
+            cone,
+            swap_all,
+            init="absolute",
+            window="full",
+            expect=Expect(not_ok_all=True),
+            note="issue 19: the two sensors' folders swapped: ambiguous frames 22-53 deg off modulo the spin",
+        ),
     ]
 
 
@@ -822,20 +1177,44 @@ def _weak_no_start(quick: bool, seed: int = 2):
                 fr[name] = _darken(img, m, 5.0)
         return frames
 
-    return [_seq("weak-no-start-hole-14px", "weak-no-start", dual, cone, hole, init="absolute", window="full",
-                 note="random poses without a start, each image dark but for a 14 px disc at its centre")]
+    return [
+        _seq(
+            "weak-no-start-hole-14px",
+            "weak-no-start",
+            dual,
+            cone,
+            hole,
+            init="absolute",
+            window="full",
+            note="random poses without a start, each image dark but for a 14 px disc at its centre",
+        )
+    ]
 
 
-_BUILDERS19 = {"rig-tolerance": _rig_tolerance, "rig-beyond": _rig_beyond, "ambiguous": _ambiguous,
-            "weak-no-start": _weak_no_start}
+_BUILDERS19 = {
+    "rig-tolerance": _rig_tolerance,
+    "rig-beyond": _rig_beyond,
+    "ambiguous": _ambiguous,
+    "weak-no-start": _weak_no_start,
+}
 
 
 _BUILDERS.update(_BUILDERS19)
 
 
 #: classes whose cases are tracked sequences from a random start (the full corpus repeats them)
-_SEEDED = ("occlusion", "saturation", "useless", "corruption", "teleport", "wrong-rig", "rig-tolerance", "rig-beyond",
-           "ambiguous", "weak-no-start")
+_SEEDED = (
+    "occlusion",
+    "saturation",
+    "useless",
+    "corruption",
+    "teleport",
+    "wrong-rig",
+    "rig-tolerance",
+    "rig-beyond",
+    "ambiguous",
+    "weak-no-start",
+)
 
 
 def corpus(quick: bool = True, classes=None, include_files: bool = True, rig: Rig | None = None) -> list[Case]:
@@ -907,17 +1286,37 @@ def write_case(case: Case, out_dir: str | Path) -> Path:
         gio.atomic_write_text(root / "recover-rig.toml", rig_to_toml(case.recover_rig))
     n = len(case)
     meta = {
-        "format": gio.DATASET_FORMAT, "gridvision_version": __version__, "rig": rig.name, "backend": "exact",
-        "frames": n, "frame_rate_hz": float(f"{1.0 / np.median(np.diff(case.t_s)):.9g}") if n > 1 else None,
+        "format": gio.DATASET_FORMAT,
+        "gridvision_version": __version__,
+        "rig": rig.name,
+        "backend": "exact",
+        "frames": n,
+        "frame_rate_hz": float(f"{1.0 / np.median(np.diff(case.t_s)):.9g}") if n > 1 else None,
         "command": f"gridvision.tools.hostile case {case.name}",
-        "sensors": [{"name": c.name, "width_px": c.width_px, "height_px": c.height_px,
-                     "bit_depth": c.spec.bit_depth, "window": str(Window.full(c.width_px, c.height_px)),
-                     "frame_pattern": f"{c.name}/{{frame:06d}}.png"} for c in rig.cameras],
+        "sensors": [
+            {
+                "name": c.name,
+                "width_px": c.width_px,
+                "height_px": c.height_px,
+                "bit_depth": c.spec.bit_depth,
+                "window": str(Window.full(c.width_px, c.height_px)),
+                "frame_pattern": f"{c.name}/{{frame:06d}}.png",
+            }
+            for c in rig.cameras
+        ],
     }
     gio.atomic_write_text(root / "dataset.json", json.dumps(meta, indent=2) + "\n")
-    info = {"name": case.name, "class": case.cls, "note": case.note, "init": case.init, "window": case.window,
-            "solver": case.solver, "rig": "recover-rig.toml" if case.recover_rig is not None else "rig.toml",
-            "expect": dataclasses.asdict(case.expect), "expect_text": case.expect.describe()}
+    info = {
+        "name": case.name,
+        "class": case.cls,
+        "note": case.note,
+        "init": case.init,
+        "window": case.window,
+        "solver": case.solver,
+        "rig": "recover-rig.toml" if case.recover_rig is not None else "rig.toml",
+        "expect": dataclasses.asdict(case.expect),
+        "expect_text": case.expect.describe(),
+    }
     gio.atomic_write_text(root / "case.json", json.dumps(info, indent=2) + "\n")
     return root
 
@@ -926,8 +1325,18 @@ def recover_args(case: Case, case_dir: str | Path, out_csv: str | Path) -> list[
     """``gridvision`` arguments (after the program name) that recover a written case."""
     d = Path(case_dir)
     rig = d / ("recover-rig.toml" if case.recover_rig is not None else "rig.toml")
-    args = ["recover", str(d), "--rig", str(rig), "--out", str(out_csv), f"--init={case.init}",
-            "--solver", case.solver, "--no-progress"]
+    args = [
+        "recover",
+        str(d),
+        "--rig",
+        str(rig),
+        "--out",
+        str(out_csv),
+        f"--init={case.init}",
+        "--solver",
+        case.solver,
+        "--no-progress",
+    ]
     if case.window == "full":
         args.append("--full-frame")
     return args
@@ -949,7 +1358,7 @@ class FrameOutcome:
     protection_deg: float
     err4: tuple = (float("nan"),) * 4
     symmetry: str = ""
-    set_error_deg: float = float("nan")   # ambiguous: error modulo the set its row names
+    set_error_deg: float = float("nan")  # ambiguous: error modulo the set its row names
 
     @property
     def wrong_ambiguous(self) -> bool:
@@ -967,6 +1376,7 @@ class FrameOutcome:
 @dataclass
 class CaseRun:
     """A case's outcomes frame by frame and the seconds it took."""
+
     case: Case
     outcomes: list[FrameOutcome]
     seconds: float
@@ -1033,8 +1443,9 @@ def run_in_memory(case: Case) -> CaseRun:
 
     tracker = Tracker(rig, cfg, init_R=init_R, init_w_rad_s=init_w)
     out = []
-    for step in drive(frames(), {"case": tracker},
-                      fresh=(lambda _: Tracker(rig, cfg)) if case.init == "each" else None):
+    for step in drive(
+        frames(), {"case": tracker}, fresh=(lambda _: Tracker(rig, cfg)) if case.init == "each" else None
+    ):
         i, est = step.frame.index, step.estimates["case"]
         reason = est.reason
         R = est.R_stator_from_rotor
@@ -1042,8 +1453,7 @@ def run_in_memory(case: Case) -> CaseRun:
         if R is not None:
             e = rotation_errors_deg(R[None], case.truth_R[i][None], case.expect.modulo_spin_deg)[0]
             err = float(e[0])
-            spin_only = (est.status == "ambiguous" and sym < 360
-                         and "plain grid acquired without a start" in est.reason)
+            spin_only = est.status == "ambiguous" and sym < 360 and "plain grid acquired without a start" in est.reason
             if est.status == "ok":
                 err4 = tuple(float(x) for x in e)
             elif spin_only:

@@ -26,16 +26,30 @@ import numpy as np
 from .. import limit
 from ..rig import NoiseSpec, Rig
 
-__all__ = ["error_summary", "frames_against_bound",
-           "efficiency_case", "limit_table", "limit_plot", "efficiency_sweep", "line_bias_curve",
-           "ml_spread", "photometric_case", "noisy_rig", "rig_bound_deg", "SWEEP"]
+__all__ = [
+    "error_summary",
+    "frames_against_bound",
+    "efficiency_case",
+    "limit_table",
+    "limit_plot",
+    "efficiency_sweep",
+    "line_bias_curve",
+    "ml_spread",
+    "photometric_case",
+    "noisy_rig",
+    "rig_bound_deg",
+    "SWEEP",
+]
 
 
 def noisy_rig(rig: Rig, read_noise_dn: float, blur_px: float, full_well_e: float = 0.0, seed: int = 1) -> Rig:
     """``rig`` with read noise (DN), shot noise (``full_well_e`` e- at full scale; 0: none) and
     Gaussian defocus ``blur_px`` (px)."""
-    return dataclasses.replace(rig, noise=NoiseSpec(read_noise_dn=read_noise_dn, full_well_e=full_well_e, seed=seed),
-                               blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur_px))
+    return dataclasses.replace(
+        rig,
+        noise=NoiseSpec(read_noise_dn=read_noise_dn, full_well_e=full_well_e, seed=seed),
+        blur=dataclasses.replace(rig.blur, defocus_sigma_px=blur_px),
+    )
 
 
 def spin_trajectory(inclination_deg: float, frames: int, rate_deg_s: float = 20.0, frame_rate_hz: float = 100.0):
@@ -47,8 +61,9 @@ def spin_trajectory(inclination_deg: float, frames: int, rate_deg_s: float = 20.
     return constant_rate(tuple(R0[:, 0]), rate_deg_s, frames / frame_rate_hz, frame_rate_hz, start=R0)
 
 
-def frames_against_bound(rig: Rig, window: str, inclination_deg: float, frames: int, solver: str = "lsq",
-                          line_fit: str = "centroid"):
+def frames_against_bound(
+    rig: Rig, window: str, inclination_deg: float, frames: int, solver: str = "lsq", line_fit: str = "centroid"
+):
     """Per frame of :func:`spin_trajectory`: (status, rotation-vector error (3,) rad or None,
     protection_deg, trace of the CRLB over the windows read (rad^2) or NaN)."""
     from ..core.conventions import rotvec_from_matrix
@@ -69,8 +84,12 @@ def frames_against_bound(rig: Rig, window: str, inclination_deg: float, frames: 
             yield est.status, None, est.protection_deg, float("nan")
             continue
         R_true = traj.R_stator_from_rotor[step.frame.index]
-        yield ("ok", rotvec_from_matrix(est.R_stator_from_rotor @ R_true.T), est.protection_deg,
-               float(np.trace(limit.crlb(rig, R_true, dict(est.windows)))))
+        yield (
+            "ok",
+            rotvec_from_matrix(est.R_stator_from_rotor @ R_true.T),
+            est.protection_deg,
+            float(np.trace(limit.crlb(rig, R_true, dict(est.windows)))),
+        )
 
 
 def error_summary(errs: list, traces: list, frames: int) -> dict:
@@ -79,12 +98,24 @@ def error_summary(errs: list, traces: list, frames: int) -> dict:
     errs = np.array(errs).reshape(-1, 3)
     rms = math.degrees(math.sqrt(float((errs**2).sum(1).mean()))) if len(errs) else float("nan")
     bound = math.degrees(math.sqrt(float(np.mean(traces)))) if traces else float("nan")
-    return {"frames": frames, "ok": len(errs), "rms_deg": rms, "bound_deg": bound, "efficiency": rms / bound,
-            "mean_err_deg": math.degrees(float(np.linalg.norm(errs.mean(0)))) if len(errs) else float("nan")}
+    return {
+        "frames": frames,
+        "ok": len(errs),
+        "rms_deg": rms,
+        "bound_deg": bound,
+        "efficiency": rms / bound,
+        "mean_err_deg": math.degrees(float(np.linalg.norm(errs.mean(0)))) if len(errs) else float("nan"),
+    }
 
 
-def efficiency_case(rig: Rig, window: str = "quarter", inclination_deg: float = 20.0, frames: int = 30,
-                    solver: str = "lsq", line_fit: str = "centroid") -> dict:
+def efficiency_case(
+    rig: Rig,
+    window: str = "quarter",
+    inclination_deg: float = 20.0,
+    frames: int = 30,
+    solver: str = "lsq",
+    line_fit: str = "centroid",
+) -> dict:
     """Track a spin (:func:`spin_trajectory`) and compare with the bound, frame by frame.
 
     Returns ``frames``, ``ok`` (frames ok), ``rms_deg`` (tracker, ok frames), ``bound_deg``
@@ -140,20 +171,23 @@ def photometric_case(rig: Rig, window: str = "quarter", inclination_deg: float =
     return out
 
 
-
-
-def rig_bound_deg(rig: Rig, window: str = "quarter", inclinations_deg=(0.0, 20.0, 40.0),
-                  spins_deg=(0.0, 2.5)) -> float:
+def rig_bound_deg(rig: Rig, window: str = "quarter", inclinations_deg=(0.0, 20.0, 40.0), spins_deg=(0.0, 2.5)) -> float:
     """A rig's physical limit in one figure (``sweep``'s ``bound`` objective): sqrt of the mean
     trace of the CRLB (:func:`gridvision.limit.crlb`, the rig's own noise and blur, ``window``
     quarter or full) over the poses :func:`gridvision.limit.inclined_pose` (inclination, spin)
     for the given values (inclinations above the rig's ``max_inclination_deg`` left out), deg.
     A noise-free rig's bound is the ADC's rounding floor (module docstring of limit)."""
-    traces = [float(np.trace(limit.crlb(rig, limit.inclined_pose(i, s), window)))
-              for i in inclinations_deg if i <= rig.max_inclination_deg for s in spins_deg]
+    traces = [
+        float(np.trace(limit.crlb(rig, limit.inclined_pose(i, s), window)))
+        for i in inclinations_deg
+        if i <= rig.max_inclination_deg
+        for s in spins_deg
+    ]
     if not traces:
-        raise ValueError(f"rig {rig.name!r}: no pose within its max_inclination_deg "
-                         f"{rig.max_inclination_deg:g} among {inclinations_deg}")
+        raise ValueError(
+            f"rig {rig.name!r}: no pose within its max_inclination_deg "
+            f"{rig.max_inclination_deg:g} among {inclinations_deg}"
+        )
     return math.degrees(math.sqrt(float(np.mean(traces))))
 
 
@@ -162,8 +196,10 @@ def limit_table(cases: list) -> list[str]:
     lines = ["| case | ok / frames | RMS (deg) | bound (deg) | efficiency (RMS / bound) |", "|---|---|---|---|---|"]
     for c in cases:
         rms = c.errors.summary()["rms"][0]
-        lines.append(f"| {c.case} | {c.counts['ok']} / {c.frames} | {rms:.5f} | {c.extra['bound_deg']:.5f} | "
-                     f"{c.extra['efficiency']:.2f} |")
+        lines.append(
+            f"| {c.case} | {c.counts['ok']} / {c.frames} | {rms:.5f} | {c.extra['bound_deg']:.5f} | "
+            f"{c.extra['efficiency']:.2f} |"
+        )
     return lines
 
 
@@ -179,8 +215,12 @@ def limit_plot(cases: list, path):
     for window, mk in (("quarter", "o"), ("full", "s")):
         cs = [c for c in cases if c.extra["window"] == window]
         if cs:
-            ax.scatter([c.extra["bound_deg"] for c in cs], [c.errors.summary()["rms"][0] for c in cs], marker=mk,
-                       label=f"{window} window")
+            ax.scatter(
+                [c.extra["bound_deg"] for c in cs],
+                [c.errors.summary()["rms"][0] for c in cs],
+                marker=mk,
+                label=f"{window} window",
+            )
     b = np.array([c.extra["bound_deg"] for c in cases])
     b = b[np.isfinite(b)]
     if len(b):
@@ -212,15 +252,15 @@ def limit_plot(cases: list, path):
 
 #: the sweep of :func:`efficiency_sweep`: (read noise DN, full well e-, blur px) x windows x inclinations
 SWEEP = {
-    "noise": ((0.5, 0.0, 0.7), (2.0, 0.0, 0.7), (8.0, 0.0, 0.7), (2.0, 20000.0, 0.7),
-              (2.0, 0.0, 0.0), (2.0, 0.0, 1.5)),
+    "noise": ((0.5, 0.0, 0.7), (2.0, 0.0, 0.7), (8.0, 0.0, 0.7), (2.0, 20000.0, 0.7), (2.0, 0.0, 0.0), (2.0, 0.0, 1.5)),
     "window": ("quarter", "full"),
     "inclination_deg": (0.0, 20.0, 40.0),
 }
 
 
-def efficiency_sweep(rig: Rig, frames: int = 30, quick: bool = False, progress=None,
-                     line_fit: str = "centroid") -> list[dict]:
+def efficiency_sweep(
+    rig: Rig, frames: int = 30, quick: bool = False, progress=None, line_fit: str = "centroid"
+) -> list[dict]:
     """:func:`efficiency_case` over :data:`SWEEP` (quick: 2 DN, blur 0.7 and sharp, one inclination,
     10 frames).  Rows carry the case's settings."""
     noise = SWEEP["noise"][1::3] if quick else SWEEP["noise"]
@@ -231,8 +271,14 @@ def efficiency_sweep(rig: Rig, frames: int = 30, quick: bool = False, progress=N
         r = noisy_rig(rig, read, blur, fw)
         for window in SWEEP["window"]:
             for inc in incl:
-                row = {"read_noise_dn": read, "full_well_e": fw, "blur_px": blur, "window": window,
-                       "inclination_deg": inc, **efficiency_case(r, window, inc, frames, line_fit=line_fit)}
+                row = {
+                    "read_noise_dn": read,
+                    "full_well_e": fw,
+                    "blur_px": blur,
+                    "window": window,
+                    "inclination_deg": inc,
+                    **efficiency_case(r, window, inc, frames, line_fit=line_fit),
+                }
                 rows.append(row)
                 if progress:
                     progress(row)
@@ -259,13 +305,23 @@ def ml_spread(rig: Rig, R_stator_from_rotor: np.ndarray, n: int = 200, windows="
         errs.append(log_so3(limit.ml_fit(model, data, start) @ R_stator_from_rotor.T))
     errs = np.array(errs)
     emp = errs.T @ errs / n
-    return {"n": n, "trace_ratio": float(np.trace(emp) / np.trace(C)),
-            "trace_ratio_sd": float(np.sqrt(2 * np.trace(C @ C) / n) / np.trace(C)),
-            "rms_deg": limit.rms_deg(emp), "bound_deg": limit.rms_deg(C)}
+    return {
+        "n": n,
+        "trace_ratio": float(np.trace(emp) / np.trace(C)),
+        "trace_ratio_sd": float(np.sqrt(2 * np.trace(C @ C) / n) / np.trace(C)),
+        "rms_deg": limit.rms_deg(emp),
+        "bound_deg": limit.rms_deg(C),
+    }
 
 
-def line_bias_curve(rig: Rig, steps: int = 40, bins: int = 20, axis_min: float = 0.97,
-                    line_fit: str = "centroid", blur_model: str = "discrete") -> dict:
+def line_bias_curve(
+    rig: Rig,
+    steps: int = 40,
+    bins: int = 20,
+    axis_min: float = 0.97,
+    line_fit: str = "centroid",
+    blur_model: str = "discrete",
+) -> dict:
     """Line-centre error of :func:`gridvision.encoder.extract.measure_lines` against the line's true
     sub-pixel phase, noiseless frames of ``rig`` (its blur applied, its noise switched off).
 
@@ -303,14 +359,33 @@ def line_bias_curve(rig: Rig, steps: int = 40, bins: int = 20, axis_min: float =
         frames = r.render(R)
         for cam in rig.cameras:
             full = Window.full(cam.width_px, cam.height_px)
-            lp = extract.measure_lines(frames[cam.name], full, cam, R, rig.grid, rig.radius_mm,
-                                       th.narrow_search_px, line_width_px(rig, cam), th.min_contrast,
-                                       th.faint_fraction, bit_depth=cam.spec.bit_depth)
+            lp = extract.measure_lines(
+                frames[cam.name],
+                full,
+                cam,
+                R,
+                rig.grid,
+                rig.radius_mm,
+                th.narrow_search_px,
+                line_width_px(rig, cam),
+                th.min_contrast,
+                th.faint_fraction,
+                bit_depth=cam.spec.bit_depth,
+            )
             if line_fit == "profile":
                 from ..encoder.linefit import refine_lines
 
-                lp = refine_lines(frames[cam.name], full, lp, cam, rig.radius_mm, line_width_px(rig, cam),
-                                  rig.blur.defocus_sigma_px, bit_depth=cam.spec.bit_depth, blur_model=blur_model)
+                lp = refine_lines(
+                    frames[cam.name],
+                    full,
+                    lp,
+                    cam,
+                    rig.radius_mm,
+                    line_width_px(rig, cam),
+                    rig.blur.defocus_sigma_px,
+                    bit_depth=cam.spec.bit_depth,
+                    blur_model=blur_model,
+                )
             n = lp.normal_px
             dom = np.argmax(np.abs(n), axis=1)
             nd = n[np.arange(len(n)), dom]
@@ -326,7 +401,13 @@ def line_bias_curve(rig: Rig, steps: int = 40, bins: int = 20, axis_min: float =
     mean = np.bincount(idx, err, bins) / np.maximum(count, 1)
     std = np.sqrt(np.maximum(np.bincount(idx, err**2, bins) / np.maximum(count, 1) - mean**2, 0.0))
     good = count > 0
-    return {"phase": 0.5 * (edges[1:] + edges[:-1]), "mean_px": np.where(good, mean, np.nan),
-            "std_px": np.where(good, std, np.nan), "count": count,
-            "rms_bias_px": float(np.sqrt(np.mean(mean[good] ** 2))), "peak_bias_px": float(np.abs(mean[good]).max()),
-            "sites": int(len(err)), "rms_err_px": float(np.sqrt(np.mean(err**2)))}
+    return {
+        "phase": 0.5 * (edges[1:] + edges[:-1]),
+        "mean_px": np.where(good, mean, np.nan),
+        "std_px": np.where(good, std, np.nan),
+        "count": count,
+        "rms_bias_px": float(np.sqrt(np.mean(mean[good] ** 2))),
+        "peak_bias_px": float(np.abs(mean[good]).max()),
+        "sites": int(len(err)),
+        "rms_err_px": float(np.sqrt(np.mean(err**2))),
+    }

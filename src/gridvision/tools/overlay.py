@@ -49,30 +49,49 @@ from ..rig.optics import line_width_px, search_radius_px
 from ..rig.spec import GridSpec, Rig
 from ..rig.window import Window
 
-__all__ = ["GridLine", "SensorOverlay", "FrameRecord", "PoseRow", "InspectSummary", "grid_polylines",
-           "overlay_px", "measure_at", "draw_sensor", "read_poses", "select_frames", "parse_frame_range",
-           "write_inspection", "STATUS_BGR", "ALPHA_BGR", "BETA_BGR", "NODE_BGR", "POSE_GRID_BGR",
-           "PREDICTED_GRID_BGR", "WINDOW_BGR", "ELEMENT_BGR", "CONTACT_SHEET_MAX"]
+__all__ = [
+    "GridLine",
+    "SensorOverlay",
+    "FrameRecord",
+    "PoseRow",
+    "InspectSummary",
+    "grid_polylines",
+    "overlay_px",
+    "measure_at",
+    "draw_sensor",
+    "read_poses",
+    "select_frames",
+    "parse_frame_range",
+    "write_inspection",
+    "STATUS_BGR",
+    "ALPHA_BGR",
+    "BETA_BGR",
+    "NODE_BGR",
+    "POSE_GRID_BGR",
+    "PREDICTED_GRID_BGR",
+    "WINDOW_BGR",
+    "ELEMENT_BGR",
+    "CONTACT_SHEET_MAX",
+]
 
 # colours (OpenCV's B, G, R order); saturated, so none is a grey of the image
-ALPHA_BGR = (0, 0, 255)            #: measured points on alpha-lines
-BETA_BGR = (255, 150, 0)           #: measured points on beta-lines
-NODE_BGR = (0, 255, 255)           #: located nodes and their k,j labels
-POSE_GRID_BGR = (0, 200, 0)        #: the grid at the drawn pose
+ALPHA_BGR = (0, 0, 255)  #: measured points on alpha-lines
+BETA_BGR = (255, 150, 0)  #: measured points on beta-lines
+NODE_BGR = (0, 255, 255)  #: located nodes and their k,j labels
+POSE_GRID_BGR = (0, 200, 0)  #: the grid at the drawn pose
 PREDICTED_GRID_BGR = (255, 0, 255)  #: the grid at the predicted pose
-WINDOW_BGR = (255, 255, 0)         #: the readout window
-ELEMENT_BGR = (0, 140, 255)        #: the grid element of the optical centre
-CENTRE_BGR = (255, 255, 255)       #: the optical centre Q
+WINDOW_BGR = (255, 255, 0)  #: the readout window
+ELEMENT_BGR = (0, 140, 255)  #: the grid element of the optical centre
+CENTRE_BGR = (255, 255, 255)  #: the optical centre Q
 #: status box colours of the banner and the contact sheet
-STATUS_BGR = {"ok": (60, 190, 40), "ambiguous": (0, 190, 255), "lost": (50, 50, 230),
-              "bad-image": (170, 60, 170)}
+STATUS_BGR = {"ok": (60, 190, 40), "ambiguous": (0, 190, 255), "lost": (50, 50, 230), "bad-image": (170, 60, 170)}
 _OTHER_STATUS_BGR = (128, 128, 128)
 _BANNER_BGR = (32, 32, 32)
-_NO_IMAGE_BGR = (48, 24, 24)       # sensor pixels outside the stored image (never a grey)
+_NO_IMAGE_BGR = (48, 24, 24)  # sensor pixels outside the stored image (never a grey)
 
-_FONT = 0   # cv2.FONT_HERSHEY_SIMPLEX
+_FONT = 0  # cv2.FONT_HERSHEY_SIMPLEX
 _TEXT_SCALE = 0.45
-_LINE_PX = 18                       # banner text line pitch
+_LINE_PX = 18  # banner text line pitch
 _BANNER_LINES = 4
 _LEGEND_PX = 22
 
@@ -126,8 +145,9 @@ def _view_cap(camera: Camera, n: int = 24) -> tuple[np.ndarray, float] | None:
     return m, float(np.max(np.arccos(np.clip(d @ m, -1, 1))) + step)
 
 
-def grid_polylines(camera: Camera, R_stator_from_rotor: np.ndarray, grid: GridSpec, radius_mm: float,
-                   step_px: float = 1.0) -> tuple[GridLine, ...]:
+def grid_polylines(
+    camera: Camera, R_stator_from_rotor: np.ndarray, grid: GridSpec, radius_mm: float, step_px: float = 1.0
+) -> tuple[GridLine, ...]:
     """The grid lines a camera sees at a pose, as polylines of projected points (patent FIG. 2A).
 
     Every alpha-line (alpha = k d_alpha, k = 1 .. n) and beta-line (beta = j d_beta) is sampled
@@ -142,10 +162,12 @@ def grid_polylines(camera: Camera, R_stator_from_rotor: np.ndarray, grid: GridSp
     coarse = min(da, db) / 8.0
     ks = np.arange(1, grid.n_alpha_lines + 1)
     js = np.arange(grid.n_beta_lines)
-    families = ((extract.ALPHA, ks, ks * da, np.linspace(0.0, 2 * np.pi, int(np.ceil(2 * np.pi / coarse)) + 1)),
-                (extract.BETA, js, js * db, np.linspace(0.0, np.pi, int(np.ceil(np.pi / coarse)) + 1)))
+    families = (
+        (extract.ALPHA, ks, ks * da, np.linspace(0.0, 2 * np.pi, int(np.ceil(2 * np.pi / coarse)) + 1)),
+        (extract.BETA, js, js * db, np.linspace(0.0, np.pi, int(np.ceil(np.pi / coarse)) + 1)),
+    )
     cap = _view_cap(camera)
-    pieces = []       # (family, index, alpha (m,), beta (m,)) of the stretches to resample
+    pieces = []  # (family, index, alpha (m,), beta (m,)) of the stretches to resample
     for fam, idx, fixed, param in families:
         key = (fam, grid.d_alpha_deg, grid.d_beta_deg, len(idx), len(param))
         d_rotor = _COARSE_CACHE.get(key)
@@ -195,8 +217,9 @@ def grid_polylines(camera: Camera, R_stator_from_rotor: np.ndarray, grid: GridSp
     return tuple(out)
 
 
-def _element_outline(camera: Camera, R: np.ndarray, grid: GridSpec, radius_mm: float, element,
-                     n: int = 24) -> tuple[np.ndarray, np.ndarray]:
+def _element_outline(
+    camera: Camera, R: np.ndarray, grid: GridSpec, radius_mm: float, element, n: int = 24
+) -> tuple[np.ndarray, np.ndarray]:
     """Projected outline ``(4n, 2)`` of grid element (k, j) (alpha in [k, k+1] d_alpha, beta in
     [j, j+1] d_beta) and the projection ``(2,)`` of its centre."""
     k, j = element
@@ -218,9 +241,16 @@ def overlay_px(uv_px: np.ndarray, scale: int, top_px: int = 0) -> np.ndarray:
     return xy + np.array([0.0, float(top_px)])
 
 
-def measure_at(rig: Rig, camera: Camera, image: np.ndarray, image_window: Window, window: Window,
-               R_stator_from_rotor: np.ndarray, search_px: float,
-               config: RecoverConfig | None = None) -> tuple[extract.LinePoints, extract.Nodes]:
+def measure_at(
+    rig: Rig,
+    camera: Camera,
+    image: np.ndarray,
+    image_window: Window,
+    window: Window,
+    R_stator_from_rotor: np.ndarray,
+    search_px: float,
+    config: RecoverConfig | None = None,
+) -> tuple[extract.LinePoints, extract.Nodes]:
     """Centre-line points and nodes measured in ``window`` around their places at a pose, as the
     tracker's measure stage does (:func:`gridvision.encoder.extract.measure_lines` within ``search_px``
     of the predicted lines, then :func:`gridvision.encoder.extract.nodes_from_lines`).
@@ -232,11 +262,21 @@ def measure_at(rig: Rig, camera: Camera, image: np.ndarray, image_window: Window
     a, w = image_window, window
     if w.row0 < a.row0 or w.col0 < a.col0 or w.row1 > a.row1 or w.col1 > a.col1:
         raise ValueError(f"window {w} is not inside the image's {a}")
-    sub = image[w.row0 - a.row0:w.row1 - a.row0 + 1, w.col0 - a.col0:w.col1 - a.col0 + 1]
+    sub = image[w.row0 - a.row0 : w.row1 - a.row0 + 1, w.col0 - a.col0 : w.col1 - a.col0 + 1]
     f = extract.normalise_image(sub, camera.spec.bit_depth)
     R = np.asarray(R_stator_from_rotor, float)
-    lp = extract.measure_lines(f, w, camera, R, rig.grid, rig.radius_mm, search_px, line_width_px(rig, camera),
-                               th.min_contrast, th.faint_fraction)
+    lp = extract.measure_lines(
+        f,
+        w,
+        camera,
+        R,
+        rig.grid,
+        rig.radius_mm,
+        search_px,
+        line_width_px(rig, camera),
+        th.min_contrast,
+        th.faint_fraction,
+    )
     return lp, extract.nodes_from_lines(lp, camera, R, rig.grid, rig.radius_mm)
 
 
@@ -270,7 +310,7 @@ class SensorOverlay:
     grid_predicted: tuple = ()
     element: tuple | None = None
     window: Window | None = None
-    status_box_xy_px: tuple = (0, 0, 0, 0)    # x0, y0, x1, y1 (inclusive) of the status box
+    status_box_xy_px: tuple = (0, 0, 0, 0)  # x0, y0, x1, y1 (inclusive) of the status box
     has_image: bool = True
 
 
@@ -327,12 +367,25 @@ def _to_grey8(image: np.ndarray, bit_depth: int) -> np.ndarray:
     return np.clip(np.rint(f * 255.0), 0, 255).astype(np.uint8)
 
 
-def draw_sensor(camera: Camera, rig: Rig, image: np.ndarray | None, image_window: Window | None, *,
-                R_pose: np.ndarray | None = None, R_predicted: np.ndarray | None = None,
-                points: extract.LinePoints | None = None, nodes: extract.Nodes | None = None,
-                window: Window | None = None, element: tuple | None = None, status: str = "",
-                reason: str = "", frame: int = 0, t_s: float = 0.0, pose_source: str = "",
-                scale: int = 4) -> tuple[np.ndarray, SensorOverlay]:
+def draw_sensor(
+    camera: Camera,
+    rig: Rig,
+    image: np.ndarray | None,
+    image_window: Window | None,
+    *,
+    R_pose: np.ndarray | None = None,
+    R_predicted: np.ndarray | None = None,
+    points: extract.LinePoints | None = None,
+    nodes: extract.Nodes | None = None,
+    window: Window | None = None,
+    element: tuple | None = None,
+    status: str = "",
+    reason: str = "",
+    frame: int = 0,
+    t_s: float = 0.0,
+    pose_source: str = "",
+    scale: int = 4,
+) -> tuple[np.ndarray, SensorOverlay]:
     """One sensor's frame with what recovery saw drawn on it (module docstring).
 
     Parameters
@@ -366,15 +419,15 @@ def draw_sensor(camera: Camera, rig: Rig, image: np.ndarray | None, image_window
     top = _BANNER_LINES * _LINE_PX + 8
     canvas = np.zeros((top + H * s + _LEGEND_PX, W * s, 3), np.uint8)
     canvas[:] = _BANNER_BGR
-    area = canvas[top:top + H * s]            # a view: what is drawn on it lands in the canvas
+    area = canvas[top : top + H * s]  # a view: what is drawn on it lands in the canvas
     src = np.zeros((H, W, 3), np.uint8)
     src[:] = _NO_IMAGE_BGR
     if image is not None:
         a = image_window or Window.full(W, H)
         g = _to_grey8(image, camera.spec.bit_depth)
-        src[a.row0:a.row1 + 1, a.col0:a.col1 + 1] = g[..., None]
+        src[a.row0 : a.row1 + 1, a.col0 : a.col1 + 1] = g[..., None]
     area[:] = cv2.resize(src, (W * s, H * s), interpolation=cv2.INTER_NEAREST)
-    sh = 4                                    # subpixel bits of cv2's polyline coordinates
+    sh = 4  # subpixel bits of cv2's polyline coordinates
 
     def fixed(uv):
         return np.rint(overlay_px(uv, s) * (1 << sh)).astype(np.int32)
@@ -391,8 +444,14 @@ def draw_sensor(camera: Camera, rig: Rig, image: np.ndarray | None, image_window
         grids[name] = lines
         cv2.polylines(area, [fixed(gl.uv_px) for gl in lines], False, colour, 1, cv2.LINE_AA, sh)
     if window is not None:
-        cv2.rectangle(area, (window.col0 * s, window.row0 * s), ((window.col1 + 1) * s - 1, (window.row1 + 1) * s - 1),
-                      WINDOW_BGR, 1, cv2.LINE_8)
+        cv2.rectangle(
+            area,
+            (window.col0 * s, window.row0 * s),
+            ((window.col1 + 1) * s - 1, (window.row1 + 1) * s - 1),
+            WINDOW_BGR,
+            1,
+            cv2.LINE_8,
+        )
     R_el = R_pose if R_pose is not None else R_predicted
     if element is not None and R_el is not None:
         outline, centre = _element_outline(camera, R_el, rig.grid, rig.radius_mm, element)
@@ -440,8 +499,7 @@ def draw_sensor(camera: Camera, rig: Rig, image: np.ndarray | None, image_window
     cv2.putText(canvas, label, (box[0] + 5, box[1] + 13), _FONT, _TEXT_SCALE, (0, 0, 0), 1, cv2.LINE_AA)
     width = W * s - 12
     head = f"frame {frame:06d}  t {t_s:.4f} s  sensor {camera.name}"
-    cv2.putText(canvas, _ascii(head), (box[2] + 8, box[1] + 13), _FONT, _TEXT_SCALE, (255, 255, 255), 1,
-                cv2.LINE_AA)
+    cv2.putText(canvas, _ascii(head), (box[2] + 8, box[1] + 13), _FONT, _TEXT_SCALE, (255, 255, 255), 1, cv2.LINE_AA)
     info = [f"pose: {pose_source or 'none'}", f"points {len(pt_uv)}", f"nodes {len(nd_uv)}"]
     if element is not None:
         info.append(f"element {element[0]}:{element[1]}")
@@ -451,22 +509,43 @@ def draw_sensor(camera: Camera, rig: Rig, image: np.ndarray | None, image_window
         info.append("no image")
     text = [*_fit_lines("  ".join(info), width, 1), *_fit_lines(reason or "", width, _BANNER_LINES - 2)]
     for i, line in enumerate(text):
-        cv2.putText(canvas, line, (6, 4 + (i + 2) * _LINE_PX - 5), _FONT, _TEXT_SCALE, (230, 230, 230), 1,
-                    cv2.LINE_AA)
+        cv2.putText(canvas, line, (6, 4 + (i + 2) * _LINE_PX - 5), _FONT, _TEXT_SCALE, (230, 230, 230), 1, cv2.LINE_AA)
     # the legend
     y = top + H * s + 15
     x = 6
-    for txt, colour in (("x alpha point", ALPHA_BGR), ("x beta point", BETA_BGR), ("o node k,j", NODE_BGR),
-                        ("grid at pose", POSE_GRID_BGR), ("predicted", PREDICTED_GRID_BGR),
-                        ("window", WINDOW_BGR), ("element k:j", ELEMENT_BGR), ("+ Q", CENTRE_BGR)):
+    for txt, colour in (
+        ("x alpha point", ALPHA_BGR),
+        ("x beta point", BETA_BGR),
+        ("o node k,j", NODE_BGR),
+        ("grid at pose", POSE_GRID_BGR),
+        ("predicted", PREDICTED_GRID_BGR),
+        ("window", WINDOW_BGR),
+        ("element k:j", ELEMENT_BGR),
+        ("+ Q", CENTRE_BGR),
+    ):
         cv2.putText(canvas, txt, (x, y), _FONT, 0.4, colour, 1, cv2.LINE_AA)
         x += cv2.getTextSize(txt, _FONT, 0.4, 1)[0][0] + 12
-    ov = SensorOverlay(camera.name, s, top, status, reason, np.asarray(pt_uv, float).reshape(-1, 2),
-                       np.asarray(pt_fam, int), np.asarray(pt_idx, int), pt_xy + np.array([0, top]),
-                       np.asarray(nd_uv, float).reshape(-1, 2), np.asarray(nd_k, int), np.asarray(nd_j, int),
-                       nd_xy + np.array([0, top]), grids["pose"], grids["predicted"],
-                       None if element is None else (int(element[0]), int(element[1])), window, box,
-                       image is not None)
+    ov = SensorOverlay(
+        camera.name,
+        s,
+        top,
+        status,
+        reason,
+        np.asarray(pt_uv, float).reshape(-1, 2),
+        np.asarray(pt_fam, int),
+        np.asarray(pt_idx, int),
+        pt_xy + np.array([0, top]),
+        np.asarray(nd_uv, float).reshape(-1, 2),
+        np.asarray(nd_k, int),
+        np.asarray(nd_j, int),
+        nd_xy + np.array([0, top]),
+        grids["pose"],
+        grids["predicted"],
+        None if element is None else (int(element[0]), int(element[1])),
+        window,
+        box,
+        image is not None,
+    )
     return canvas, ov
 
 
@@ -503,8 +582,7 @@ def read_poses(path: str | Path, rig: Rig) -> dict:
     cols = reader.fieldnames or []
     missing = [c for c in ("frame", "status", "qw", "qx", "qy", "qz") if c not in cols]
     if missing:
-        raise ValueError(f"{path}: missing column {missing[0]!r} (a poses CSV of gridvision recover, "
-                         f"docs/schema.md)")
+        raise ValueError(f"{path}: missing column {missing[0]!r} (a poses CSV of gridvision recover, docs/schema.md)")
     out = {}
     for i, r in enumerate(reader):
         line = i + 2
@@ -522,8 +600,9 @@ def read_poses(path: str | Path, rig: Rig) -> dict:
             try:
                 q = np.array([float(x) for x in qs])
             except ValueError:
-                raise ValueError(f"{path}: row {line}: quaternion ({', '.join(qs)}) needs four numbers "
-                                 f"qw, qx, qy, qz or none") from None
+                raise ValueError(
+                    f"{path}: row {line}: quaternion ({', '.join(qs)}) needs four numbers qw, qx, qy, qz or none"
+                ) from None
             check_quaternions(q[None], lambda _, where=f"{path}: row {line}": where)
             R = matrix_from_quat_wxyz(q)
         windows, elements = {}, {}
@@ -561,8 +640,9 @@ def parse_frame_range(text: str | None) -> tuple[int | None, int | None]:
             raise ValueError
         lo, hi = (int(p) if p.strip() else None for p in parts)
     except ValueError:
-        raise ValueError(f"--frames {text!r}: expected A:B (frame numbers A to B, inclusive; "
-                         f"either may be left out)") from None
+        raise ValueError(
+            f"--frames {text!r}: expected A:B (frame numbers A to B, inclusive; either may be left out)"
+        ) from None
     if lo is not None and hi is not None and hi < lo:
         raise ValueError(f"--frames {text!r}: the last frame {hi} is before the first {lo}")
     return lo, hi
@@ -607,8 +687,8 @@ class FrameRecord:
     pose_source: str
     sensors: dict
     paths: dict
-    R_stator_from_rotor: np.ndarray | None = None    # the pose drawn (green), (3, 3)
-    R_predicted: np.ndarray | None = None            # the prediction drawn (magenta), (3, 3)
+    R_stator_from_rotor: np.ndarray | None = None  # the pose drawn (green), (3, 3)
+    R_predicted: np.ndarray | None = None  # the prediction drawn (magenta), (3, 3)
 
 
 @dataclass(frozen=True)
@@ -641,7 +721,7 @@ class _Video:
             return
         if self.writer is None:
             h, w = bgr.shape[:2]
-            self.size = (w + (w & 1), h + (h & 1))     # even sizes: some players need them
+            self.size = (w + (w & 1), h + (h & 1))  # even sizes: some players need them
             for name, fourcc in (("inspect.mp4", "mp4v"), ("inspect.avi", "MJPG")):
                 wr = cv2.VideoWriter(str(self.folder / name), cv2.VideoWriter_fourcc(*fourcc), self.fps, self.size)
                 if wr.isOpened():
@@ -659,7 +739,7 @@ class _Video:
         w, h = self.size
         if bgr.shape[:2] != (h, w):
             pad = np.zeros((h, w, 3), np.uint8)
-            pad[:bgr.shape[0], :bgr.shape[1]] = bgr[:h, :w]
+            pad[: bgr.shape[0], : bgr.shape[1]] = bgr[:h, :w]
             bgr = pad
         self.writer.write(bgr)
 
@@ -687,7 +767,7 @@ def _thumbnail(panels: list[np.ndarray], overlays: list[SensorOverlay], rig: Rig
 
     tiles = []
     for p, ov, cam in zip(panels, overlays, rig.cameras):
-        area = p[ov.top_px:ov.top_px + cam.height_px * ov.scale]
+        area = p[ov.top_px : ov.top_px + cam.height_px * ov.scale]
         tiles.append(cv2.resize(area, (cam.width_px, cam.height_px), interpolation=cv2.INTER_AREA))
     body = _side_by_side(tiles, gap_px=2)
     strip = np.zeros((18, body.shape[1], 3), np.uint8)
@@ -708,7 +788,7 @@ def _contact_sheet(thumbs: list[np.ndarray], max_width_px: int = 2048) -> np.nda
     for i, t in enumerate(thumbs):
         r, c = divmod(i, cols)
         y, x = gap + r * (th + gap), gap + c * (tw + gap)
-        sheet[y:y + t.shape[0], x:x + t.shape[1]] = t[:th, :tw]
+        sheet[y : y + t.shape[0], x : x + t.shape[1]] = t[:th, :tw]
     return sheet
 
 
@@ -719,8 +799,21 @@ def _imwrite(path: Path, bgr: np.ndarray) -> None:
         raise OSError(f"{path}: could not write image")
 
 
-def _draw_panels(rig: Rig, fr, windows: dict, elements: dict, R_pose, R_pred, dt: float, config: RecoverConfig,
-                 status: str, reason: str, source: str, scale: int, tmp: Path) -> tuple[list, dict, dict]:
+def _draw_panels(
+    rig: Rig,
+    fr,
+    windows: dict,
+    elements: dict,
+    R_pose,
+    R_pred,
+    dt: float,
+    config: RecoverConfig,
+    status: str,
+    reason: str,
+    source: str,
+    scale: int,
+    tmp: Path,
+) -> tuple[list, dict, dict]:
     """Every sensor's panel of one frame (:func:`draw_sensor`, the points measured at the drawn
     pose, else at the prediction), each written to ``tmp/<sensor>/<frame>.png``: (panels,
     sensor -> overlay without its grid polylines, sensor -> relative path)."""
@@ -738,16 +831,29 @@ def _draw_panels(rig: Rig, fr, windows: dict, elements: dict, R_pose, R_pred, dt
         lp = nodes = None
         if img is not None and R_meas is not None:
             a = img[1]
-            inside = w is not None and a.row0 <= w.row0 and a.col0 <= w.col0 and w.row1 <= a.row1 \
-                and w.col1 <= a.col1
+            inside = w is not None and a.row0 <= w.row0 and a.col0 <= w.col0 and w.row1 <= a.row1 and w.col1 <= a.col1
             if not inside:
                 w = choose_window(rig, cam, R_meas, config.window, a)
             r_m = search_radius_px(rig, cam, dt, th.search_margin_px, th.search_cap_cells)[0]
             lp, nodes = measure_at(rig, cam, img[0], a, w, R_meas, r_m, config)
         panel, ov = draw_sensor(
-            cam, rig, None if img is None else img[0], None if img is None else img[1],
-            R_pose=R_pose, R_predicted=R_pred, points=lp, nodes=nodes, window=w, element=el,
-            status=status, reason=reason, frame=fr.index, t_s=fr.t_s, pose_source=source, scale=scale)
+            cam,
+            rig,
+            None if img is None else img[0],
+            None if img is None else img[1],
+            R_pose=R_pose,
+            R_predicted=R_pred,
+            points=lp,
+            nodes=nodes,
+            window=w,
+            element=el,
+            status=status,
+            reason=reason,
+            frame=fr.index,
+            t_s=fr.t_s,
+            pose_source=source,
+            scale=scale,
+        )
         rel = Path(cam.name) / f"{fr.index:06d}.png"
         _imwrite(tmp / rel, panel)
         panels.append(panel)
@@ -764,11 +870,22 @@ def _nothing_drawn(records: list) -> str:
     return f"no frame could be drawn: none of the {len(records)} frames selected had a readable image{first}"
 
 
-def write_inspection(rig: Rig, frames: Iterable, out_dir: str | Path, *, draw=None,
-                     tracker: Tracker | None = None, each: bool = False, poses: dict | None = None,
-                     force: bool = False, scale: int = 4, video_fps: float = 10.0, progress: bool = False,
-                     total: int | None = None, poses_name: str = "poses.csv"
-                     ) -> tuple[InspectSummary, list[FrameRecord]]:
+def write_inspection(
+    rig: Rig,
+    frames: Iterable,
+    out_dir: str | Path,
+    *,
+    draw=None,
+    tracker: Tracker | None = None,
+    each: bool = False,
+    poses: dict | None = None,
+    force: bool = False,
+    scale: int = 4,
+    video_fps: float = 10.0,
+    progress: bool = False,
+    total: int | None = None,
+    poses_name: str = "poses.csv",
+) -> tuple[InspectSummary, list[FrameRecord]]:
     """Draw a sequence's frames (:func:`draw_sensor`) and write them to ``out_dir``.
 
     Parameters
@@ -811,7 +928,7 @@ def write_inspection(rig: Rig, frames: Iterable, out_dir: str | Path, *, draw=No
     last = max(want) if want else None
     cams = list(rig.cameras)
     records: list[FrameRecord] = []
-    thumbs: list[tuple] = []        # (position among the frames drawn, thumbnail)
+    thumbs: list[tuple] = []  # (position among the frames drawn, thumbnail)
     stride = 1
     stepped = 0
     drawn_with_image = 0
@@ -841,8 +958,13 @@ def write_inspection(rig: Rig, frames: Iterable, out_dir: str | Path, *, draw=No
                         continue
                     row = poses.get(fr.index)
                     if row is None:
-                        status, reason, R_pose, windows, elements = "", f"frame {fr.index} is not in {poses_name}", \
-                            None, {}, {}
+                        status, reason, R_pose, windows, elements = (
+                            "",
+                            f"frame {fr.index} is not in {poses_name}",
+                            None,
+                            {},
+                            {},
+                        )
                     else:
                         status, reason, R_pose = row.status, row.reason, row.R_stator_from_rotor
                         windows, elements = row.windows, row.elements
@@ -855,8 +977,9 @@ def write_inspection(rig: Rig, frames: Iterable, out_dir: str | Path, *, draw=No
                 t_prev = fr.t_s
                 if not wanted:
                     continue
-                panels, overlays, paths = _draw_panels(rig, fr, windows, elements, R_pose, R_pred, dt, config,
-                                                       status, reason, source, scale, tmp)
+                panels, overlays, paths = _draw_panels(
+                    rig, fr, windows, elements, R_pose, R_pred, dt, config, status, reason, source, scale, tmp
+                )
                 drawn_with_image += bool(fr.images)
                 video.add(_side_by_side(panels, gap_px=4))
                 if len(records) % stride == 0:
@@ -870,7 +993,7 @@ def write_inspection(rig: Rig, frames: Iterable, out_dir: str | Path, *, draw=No
             bar.close()
             video.close()
             if hasattr(frames, "close"):
-                frames.close()             # a generator's open readers (videos) are closed now
+                frames.close()  # a generator's open readers (videos) are closed now
         if drawn_with_image == 0:
             raise ValueError(_nothing_drawn(records))
         if len(thumbs) > CONTACT_SHEET_MAX:
@@ -881,5 +1004,15 @@ def write_inspection(rig: Rig, frames: Iterable, out_dir: str | Path, *, draw=No
         video_name = None if video.path is None else video.path.name
     counts = dict(collections.Counter(r.status or "-" for r in records))
     out = Path(out_dir)
-    return (InspectSummary(out, len(records), stepped, counts, None if video_name is None else out / video_name,
-                           video.note, time.perf_counter() - t0), records)
+    return (
+        InspectSummary(
+            out,
+            len(records),
+            stepped,
+            counts,
+            None if video_name is None else out / video_name,
+            video.note,
+            time.perf_counter() - t0,
+        ),
+        records,
+    )

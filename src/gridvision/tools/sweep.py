@@ -69,16 +69,35 @@ import numpy as np
 
 from ..core.config import ConfigError, from_mapping, load_toml, param
 
-__all__ = ["SweepSpec", "Parameter", "Point", "SweepSummary", "load_sweep", "apply_parameter", "make_point",
-           "run_point", "pareto_front", "run_sweep", "read_results", "write_report", "OBJECTIVES", "OWN_SUITES",
-           "MAX_POINTS", "SWEEP_FORMAT"]
+__all__ = [
+    "SweepSpec",
+    "Parameter",
+    "Point",
+    "SweepSummary",
+    "load_sweep",
+    "apply_parameter",
+    "make_point",
+    "run_point",
+    "pareto_front",
+    "run_sweep",
+    "read_results",
+    "write_report",
+    "OBJECTIVES",
+    "OWN_SUITES",
+    "MAX_POINTS",
+    "SWEEP_FORMAT",
+]
 
 SWEEP_FORMAT = "gridvision-sweep-1"
 #: the sweep's own cases (besides the bench's suites)
 OWN_SUITES = ("accuracy", "lock", "bound")
 #: the Pareto front's objectives: (column, "min" | "max", label)
-OBJECTIVES = (("rms_deg", "min", "RMS error (deg)"), ("lock_speed_deg_s", "max", "lock speed (deg/s)"),
-              ("readout_fps", "max", "readout frame rate (Hz)"), ("bound_deg", "min", "Cramér-Rao bound (deg)"))
+OBJECTIVES = (
+    ("rms_deg", "min", "RMS error (deg)"),
+    ("lock_speed_deg_s", "max", "lock speed (deg/s)"),
+    ("readout_fps", "max", "readout frame rate (Hz)"),
+    ("bound_deg", "min", "Cramér-Rao bound (deg)"),
+)
 #: the most points one sweep may have (the driver keeps each point's values, ~100 bytes)
 MAX_POINTS = 100_000
 _MARKER = "sweep.json"
@@ -139,30 +158,48 @@ class SweepSpec:
 
     name: str = param("sweep", doc="name of the study, written into the report")
     rig: str = param("patent-dual", doc="base rig: a preset or a rig TOML file (relative to the sweep file)")
-    noisy: bool = param(True, doc="give the base rig a realistic sensor (2 DN read noise, 0.7 px defocus) "
-                                  "before the parameters are put in")
-    mode: str = param("grid", choices=("grid", "random"),
-                      doc="grid: every combination of the values; random: `samples` points drawn")
+    noisy: bool = param(
+        True,
+        doc="give the base rig a realistic sensor (2 DN read noise, 0.7 px defocus) before the parameters are put in",
+    )
+    mode: str = param(
+        "grid", choices=("grid", "random"), doc="grid: every combination of the values; random: `samples` points drawn"
+    )
     samples: int = param(0, range=(0, MAX_POINTS), doc="random: points drawn")
     seed: int = param(1, range=(0, None), doc="random: seed of the draw")
-    suites: tuple[str, ...] = param(("accuracy", "lock"), doc="cases per point: accuracy, lock, bound (the "
-                                    "Cramér-Rao bound, gridvision.limit), and bench suites")
-    window: str = param("quarter", choices=("quarter", "full"),
-                        doc="recovery window (so the readout frame rate); a parameter recover.window overrides")
+    suites: tuple[str, ...] = param(
+        ("accuracy", "lock"),
+        doc="cases per point: accuracy, lock, bound (the Cramér-Rao bound, gridvision.limit), and bench suites",
+    )
+    window: str = param(
+        "quarter",
+        choices=("quarter", "full"),
+        doc="recovery window (so the readout frame rate); a parameter recover.window overrides",
+    )
     solver: str = param("lsq", choices=("lsq", "patent"), doc="pose solver")
-    accuracy_fps: float = param(30.0, unit="Hz", range=(1.0, 10000.0),
-                                doc="frame rate of the accuracy case (Table 2 XYz: 67 frames at 30 Hz)")
+    accuracy_fps: float = param(
+        30.0, unit="Hz", range=(1.0, 10000.0), doc="frame rate of the accuracy case (Table 2 XYz: 67 frames at 30 Hz)"
+    )
     accuracy_dwell_s: float = param(0.1, unit="s", range=(0.0, 60.0), doc="accuracy case: rest at each step")
-    accuracy_transition_s: float = param(0.6, unit="s", range=(0.05, 60.0),
-                                         doc="accuracy case: duration of each move (0.05 / 0.3 halves the frames "
-                                             "and doubles the speeds)")
-    min_ok_fraction: float = param(0.9, range=(0.0, 1.0),
-                                   doc="a point is on the Pareto front only when at least this share of its "
-                                       "accuracy frames is ok (an RMS over a few ok frames says little)")
+    accuracy_transition_s: float = param(
+        0.6,
+        unit="s",
+        range=(0.05, 60.0),
+        doc="accuracy case: duration of each move (0.05 / 0.3 halves the frames and doubles the speeds)",
+    )
+    min_ok_fraction: float = param(
+        0.9,
+        range=(0.0, 1.0),
+        doc="a point is on the Pareto front only when at least this share of its "
+        "accuracy frames is ok (an RMS over a few ok frames says little)",
+    )
     lock_frames: int = param(12, range=(2, 100000), doc="frames of each spin of the lock case")
-    lock_speeds_deg_s: tuple[float, ...] = param((180.0, 360.0, 720.0, 1440.0, 2880.0, 5760.0), unit="deg/s",
-                                                 range=(0.0, 1e6), doc="spin speeds of the lock case, tried in "
-                                                                       "increasing order until one loses lock")
+    lock_speeds_deg_s: tuple[float, ...] = param(
+        (180.0, 360.0, 720.0, 1440.0, 2880.0, 5760.0),
+        unit="deg/s",
+        range=(0.0, 1e6),
+        doc="spin speeds of the lock case, tried in increasing order until one loses lock",
+    )
     quick: bool = param(True, doc="bench suites at their --quick size")
     parameters: tuple = ()
     source: str = ""
@@ -184,8 +221,10 @@ class SweepSpec:
         if not self.lock_speeds_deg_s and "lock" in self.suites:
             raise ValueError("lock_speeds_deg_s: the lock case needs at least one speed")
         if self.point_count() > MAX_POINTS:
-            raise ValueError(f"{self.point_count():,} points: more than {MAX_POINTS:,} (fewer values, or mode = "
-                             f"'random' with samples)")
+            raise ValueError(
+                f"{self.point_count():,} points: more than {MAX_POINTS:,} (fewer values, or mode = "
+                f"'random' with samples)"
+            )
 
     def point_count(self) -> int:
         """Points of the sweep (grid: the product of the value counts; random: ``samples``)."""
@@ -226,24 +265,34 @@ def _target(path: str, rig, where: str):
 
     m = re.fullmatch(r"(\w+)(?:\[([^\]]+)\])?\.([\w.]+)", path)
     if not m or m.group(1) not in _SECTIONS:
-        raise ConfigError(f"{where}: {path!r}: expected SECTION.KEY with SECTION one of {', '.join(_SECTIONS)} "
-                          f"(sensor[i].KEY or sensor[NAME].KEY for one sensor)")
+        raise ConfigError(
+            f"{where}: {path!r}: expected SECTION.KEY with SECTION one of {', '.join(_SECTIONS)} "
+            f"(sensor[i].KEY or sensor[NAME].KEY for one sensor)"
+        )
     section, which, key = m.groups()
     if which is not None and section != "sensor":
         raise ConfigError(f"{where}: {path!r}: only sensor takes an index")
-    classes = {"rig": Rig, "illumination": IlluminationSpec, "noise": NoiseSpec, "blur": BlurSpec,
-               "render": RenderSpec, "sensor": SensorSpec, "recover": RecoverConfig, "grid": GridSpec}
+    classes = {
+        "rig": Rig,
+        "illumination": IlluminationSpec,
+        "noise": NoiseSpec,
+        "blur": BlurSpec,
+        "render": RenderSpec,
+        "sensor": SensorSpec,
+        "recover": RecoverConfig,
+        "grid": GridSpec,
+    }
     cls = classes[section]
     if section == "grid" and key.startswith("coding."):
         cls, key = CodingSpec, key.removeprefix("coding.")
     if "." in key:
         raise ConfigError(f"{where}: {path!r}: {section} has no table {key.split('.')[0]!r}")
     allowed = {"recover": ("window", "solver")}.get(section)
-    fields = {f.name: f for f in dataclasses.fields(cls)
-              if f.metadata or (allowed and f.name in allowed)}
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.metadata or (allowed and f.name in allowed)}
     if section == "rig":
-        fields = {k: f for k, f in fields.items() if k not in ("grid", "sensors", "illumination", "noise", "blur",
-                                                              "render")}
+        fields = {
+            k: f for k, f in fields.items() if k not in ("grid", "sensors", "illumination", "noise", "blur", "render")
+        }
     if key not in fields:
         raise ConfigError(f"{where}: {path!r}: unknown key {key!r} (keys of {section}: {', '.join(sorted(fields))})")
     sensors = None
@@ -277,7 +326,7 @@ def _check_value(cls, key: str, value, where: str):
     f = {f.name: f for f in dataclasses.fields(cls)}[key]
     meta = f.metadata or {}
     choices = meta.get("choices")
-    if cls.__name__ == "RecoverConfig":      # no field metadata there: its __post_init__'s choices
+    if cls.__name__ == "RecoverConfig":  # no field metadata there: its __post_init__'s choices
         choices = {"window": ("quarter", "full"), "solver": ("lsq", "patent")}[key]
     if typing.get_origin(tp) is tuple:
         if not isinstance(value, (list, tuple)):
@@ -308,8 +357,10 @@ def _scalar(tp, value, meta, choices, where):
         lo, hi = rng
         if (lo is not None and value < lo) or (hi is not None and value > hi):
             unit = f" {meta['unit']}" if meta.get("unit") else ""
-            raise ConfigError(f"{where}: {value!r} is out of range [{'-inf' if lo is None else f'{lo:g}'}, "
-                              f"{'inf' if hi is None else f'{hi:g}'}]{unit}")
+            raise ConfigError(
+                f"{where}: {value!r} is out of range [{'-inf' if lo is None else f'{lo:g}'}, "
+                f"{'inf' if hi is None else f'{hi:g}'}]{unit}"
+            )
     return value
 
 
@@ -328,8 +379,12 @@ def apply_parameter(rig, path: str, value, recover: dict | None = None):
     if section == "rig":
         return dataclasses.replace(rig, **{key: value})
     if section == "sensor":
-        return dataclasses.replace(rig, sensors=tuple(dataclasses.replace(s, **{key: value}) if i in sensors else s
-                                                      for i, s in enumerate(rig.sensors)))
+        return dataclasses.replace(
+            rig,
+            sensors=tuple(
+                dataclasses.replace(s, **{key: value}) if i in sensors else s for i, s in enumerate(rig.sensors)
+            ),
+        )
     sub = getattr(rig, section)
     if cls.__name__ == "CodingSpec":
         sub = dataclasses.replace(sub, coding=dataclasses.replace(sub.coding, **{key: value}))
@@ -440,10 +495,17 @@ def load_sweep(path: str | Path) -> SweepSpec:
 
 
 def _cases_key(spec: SweepSpec) -> dict:
-    return {"suites": list(spec.suites), "accuracy_fps": spec.accuracy_fps, "accuracy_dwell_s": spec.accuracy_dwell_s,
-            "accuracy_transition_s": spec.accuracy_transition_s, "lock_frames": spec.lock_frames,
-            "lock_speeds_deg_s": list(spec.lock_speeds_deg_s), "quick": spec.quick, "window": spec.window,
-            "solver": spec.solver}
+    return {
+        "suites": list(spec.suites),
+        "accuracy_fps": spec.accuracy_fps,
+        "accuracy_dwell_s": spec.accuracy_dwell_s,
+        "accuracy_transition_s": spec.accuracy_transition_s,
+        "lock_frames": spec.lock_frames,
+        "lock_speeds_deg_s": list(spec.lock_speeds_deg_s),
+        "quick": spec.quick,
+        "window": spec.window,
+        "solver": spec.solver,
+    }
 
 
 def _digest(obj) -> str:
@@ -458,12 +520,18 @@ def make_point(spec: SweepSpec, base, index: int, values: tuple) -> Point:
     try:
         rig, recover = _point_rig(base, values)
     except ValueError as exc:
-        return Point(index, values, str(exc) or type(exc).__name__,
-                     _digest({"format": SWEEP_FORMAT, "base": rig_to_toml(base), "values": values,
-                              "cases": _cases_key(spec)}))
-    return Point(index, values, "", _digest({"format": SWEEP_FORMAT, "rig": rig_to_toml(rig), "recover": recover,
-                                             "cases": _cases_key(spec)}))
-
+        return Point(
+            index,
+            values,
+            str(exc) or type(exc).__name__,
+            _digest({"format": SWEEP_FORMAT, "base": rig_to_toml(base), "values": values, "cases": _cases_key(spec)}),
+        )
+    return Point(
+        index,
+        values,
+        "",
+        _digest({"format": SWEEP_FORMAT, "rig": rig_to_toml(rig), "recover": recover, "cases": _cases_key(spec)}),
+    )
 
 
 def _recover_config(spec: SweepSpec, recover: dict):
@@ -476,8 +544,10 @@ def _readout_fps(rig, window: str) -> float:
     from ..rig.readout import frame_rate_hz, quarter_window
     from ..rig.window import Window
 
-    return min(frame_rate_hz(s, quarter_window(s) if window == "quarter" else Window.full(s.width_px, s.height_px))
-               for s in rig.sensors)
+    return min(
+        frame_rate_hz(s, quarter_window(s) if window == "quarter" else Window.full(s.width_px, s.height_px))
+        for s in rig.sensors
+    )
 
 
 def _lock(rig, spec: SweepSpec, config, fps: float) -> tuple[float, str, int]:
@@ -522,10 +592,13 @@ def _pooled(cases) -> dict:
     n = sum(c.errors.n for c in cases)
     sumsq = sum(float(c.errors.sumsq[0]) for c in cases)
     frames = sum(c.frames for c in cases)
-    judged = sum(c.frames for c in cases if c.has_status)       # fusion's filters give no status
-    return {"rms_deg": math.sqrt(sumsq / n) if n else float("nan"),
-            "ok_fraction": sum(c.counts.get("ok", 0) for c in cases) / judged if judged else float("nan"),
-            "wrong_ok": sum(c.wrong_ok or 0 for c in cases), "frames": frames}
+    judged = sum(c.frames for c in cases if c.has_status)  # fusion's filters give no status
+    return {
+        "rms_deg": math.sqrt(sumsq / n) if n else float("nan"),
+        "ok_fraction": sum(c.counts.get("ok", 0) for c in cases) / judged if judged else float("nan"),
+        "wrong_ok": sum(c.wrong_ok or 0 for c in cases),
+        "frames": frames,
+    }
 
 
 def _columns(spec: SweepSpec) -> list[tuple[str, str]]:
@@ -537,16 +610,26 @@ def _columns(spec: SweepSpec) -> list[tuple[str, str]]:
         cols.append((p.key, {int: "int64", float: "float64", bool: "bool_"}.get(p.kind, "string")))
     cols += [("window", "string"), ("readout_fps", "float64")]
     if "accuracy" in spec.suites:
-        cols += [("rms_deg", "float64"), ("max_deg", "float64"), ("p99_deg", "float64"), ("ok_fraction", "float64"),
-                 ("wrong_ok", "int64"), ("accuracy_frames", "int64")]
+        cols += [
+            ("rms_deg", "float64"),
+            ("max_deg", "float64"),
+            ("p99_deg", "float64"),
+            ("ok_fraction", "float64"),
+            ("wrong_ok", "int64"),
+            ("accuracy_frames", "int64"),
+        ]
     if "lock" in spec.suites:
         cols += [("lock_speed_deg_s", "float64"), ("lock_spins", "string"), ("lock_frames_tracked", "int64")]
     if "bound" in spec.suites:
         cols += [("bound_deg", "float64")]
     for s in spec.suites:
         if s in SUITES:
-            cols += [(f"{s}_rms_deg", "float64"), (f"{s}_ok_fraction", "float64"), (f"{s}_wrong_ok", "int64"),
-                     (f"{s}_frames", "int64")]
+            cols += [
+                (f"{s}_rms_deg", "float64"),
+                (f"{s}_ok_fraction", "float64"),
+                (f"{s}_wrong_ok", "int64"),
+                (f"{s}_frames", "int64"),
+            ]
     cols += [("seconds", "float64")]
     return cols
 
@@ -571,13 +654,22 @@ def run_point(spec: SweepSpec, base, index: int, values: tuple, hash_: str) -> d
         fps = _readout_fps(rig, config.window)
         row.update(window=config.window, readout_fps=fps)
         if "accuracy" in spec.suites:
-            motion = table2(("XYz",), frame_rate_hz=spec.accuracy_fps, dwell_s=spec.accuracy_dwell_s,
-                            transition_s=spec.accuracy_transition_s)
+            motion = table2(
+                ("XYz",),
+                frame_rate_hz=spec.accuracy_fps,
+                dwell_s=spec.accuracy_dwell_s,
+                transition_s=spec.accuracy_transition_s,
+            )
             r = run_case("accuracy", "table2 XYz", rig, motion, window=config.window, solver=config.solver)
             s = r.errors.summary()
-            row.update(rms_deg=s["rms"][0], max_deg=s["max"][0], p99_deg=s["p99"][0],
-                       ok_fraction=r.counts["ok"] / max(r.frames, 1), wrong_ok=int(r.wrong_ok or 0),
-                       accuracy_frames=r.frames)
+            row.update(
+                rms_deg=s["rms"][0],
+                max_deg=s["max"][0],
+                p99_deg=s["p99"][0],
+                ok_fraction=r.counts["ok"] / max(r.frames, 1),
+                wrong_ok=int(r.wrong_ok or 0),
+                accuracy_frames=r.frames,
+            )
         if "lock" in spec.suites:
             lock, spins, n = _lock(rig, spec, config, fps)
             row.update(lock_speed_deg_s=lock, lock_spins=spins, lock_frames_tracked=n)
@@ -589,10 +681,10 @@ def run_point(spec: SweepSpec, base, index: int, values: tuple, hash_: str) -> d
             if suite in SUITES:
                 pooled = _pooled(run_bench(rig, (suite,), quick=spec.quick)["cases"])
                 row.update({f"{suite}_{k}": v for k, v in pooled.items()})
-    except Exception as exc:      # one point's failure is recorded, the sweep goes on
+    except Exception as exc:  # one point's failure is recorded, the sweep goes on
         from ..core.interrupt import interrupted
 
-        if interrupted(exc):       # Ctrl-C inside a compiled kernel: not the point's failure
+        if interrupted(exc):  # Ctrl-C inside a compiled kernel: not the point's failure
             raise
         row.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
     row["seconds"] = time.perf_counter() - t0
@@ -614,16 +706,16 @@ def pareto_front(values: np.ndarray, senses) -> np.ndarray:
     if v.ndim != 2 or v.shape[1] != len(senses):
         raise ValueError(f"values of shape {v.shape} for {len(senses)} objectives")
     sign = np.array([1.0 if s == "min" else -1.0 for s in senses])
-    w = v * sign                        # everything minimised
+    w = v * sign  # everything minimised
     finite = np.isfinite(w).all(axis=1)
     front = finite.copy()
     idx = np.flatnonzero(finite)
     for a in range(0, len(idx), 1024):
-        blk = w[idx[a:a + 1024]]
+        blk = w[idx[a : a + 1024]]
         others = w[idx]
         le = (others[None, :, :] <= blk[:, None, :]).all(axis=2)
         lt = (others[None, :, :] < blk[:, None, :]).any(axis=2)
-        front[idx[a:a + 1024]] = ~(le & lt).any(axis=1)
+        front[idx[a : a + 1024]] = ~(le & lt).any(axis=1)
     return front
 
 
@@ -706,15 +798,27 @@ def run_sweep(spec: SweepSpec, out: str | Path, engine, *, force: bool = False, 
     except ImportError:
         from .cluster import ClusterError
 
-        raise ClusterError("gridvision sweep writes Parquet: it needs pyarrow (pip install 'gridvision[parquet]')") \
-            from None
+        raise ClusterError(
+            "gridvision sweep writes Parquet: it needs pyarrow (pip install 'gridvision[parquet]')"
+        ) from None
     t0 = time.perf_counter()
     out = Path(out)
     _prepare_folder(out, force)
     base = spec.base_rig()
-    gio.atomic_write_text(out / _MARKER, json.dumps(
-        {"format": SWEEP_FORMAT, "name": spec.name, "sweep_file": spec.source, "points": spec.point_count(),
-         "gridvision_version": __version__}, indent=2) + "\n")
+    gio.atomic_write_text(
+        out / _MARKER,
+        json.dumps(
+            {
+                "format": SWEEP_FORMAT,
+                "name": spec.name,
+                "sweep_file": spec.source,
+                "points": spec.point_count(),
+                "gridvision_version": __version__,
+            },
+            indent=2,
+        )
+        + "\n",
+    )
     if spec.source and Path(spec.source).is_file():
         gio.atomic_write_text(out / "sweep.toml", Path(spec.source).read_text())
     done = {p.stem for p in (out / "points").glob("*.parquet")}
@@ -726,10 +830,20 @@ def run_sweep(spec: SweepSpec, out: str | Path, engine, *, force: bool = False, 
         points.append((pt.hash, pt.values))
         if pt.hash in done:
             skipped += 1
-        elif pt.invalid:         # refused by the rig: recorded here, nothing to run
-            _write_part(out, {c: None for c, _ in cols} | {"point": i, "hash": pt.hash, "status": "invalid",
-                                                          "reason": pt.invalid, "seconds": 0.0,
-                                                          **{k: _param_cell(v) for k, v in values}}, cols)
+        elif pt.invalid:  # refused by the rig: recorded here, nothing to run
+            _write_part(
+                out,
+                {c: None for c, _ in cols}
+                | {
+                    "point": i,
+                    "hash": pt.hash,
+                    "status": "invalid",
+                    "reason": pt.invalid,
+                    "seconds": 0.0,
+                    **{k: _param_cell(v) for k, v in values},
+                },
+                cols,
+            )
         else:
             todo.append((i, values, pt.hash))
     first_failure = ""
@@ -745,11 +859,21 @@ def run_sweep(spec: SweepSpec, out: str | Path, engine, *, force: bool = False, 
     table = write_report(spec, out, points, time.perf_counter() - t0)
     status = table.column("status").to_pylist() if table.num_rows else []
     on_front = table.column("pareto").to_pylist() if table.num_rows else []
-    invalid_reasons = [r for s, r in zip(status, table.column("reason").to_pylist() if table.num_rows else [])
-                       if s == "invalid"]
-    return SweepSummary(len(points), ran, skipped, len(invalid_reasons), failed, int(sum(bool(x) for x in on_front)),
-                        out / "report.md", time.perf_counter() - t0, first_failure,
-                        invalid_reasons[0] if invalid_reasons else "")
+    invalid_reasons = [
+        r for s, r in zip(status, table.column("reason").to_pylist() if table.num_rows else []) if s == "invalid"
+    ]
+    return SweepSummary(
+        len(points),
+        ran,
+        skipped,
+        len(invalid_reasons),
+        failed,
+        int(sum(bool(x) for x in on_front)),
+        out / "report.md",
+        time.perf_counter() - t0,
+        first_failure,
+        invalid_reasons[0] if invalid_reasons else "",
+    )
 
 
 def read_results(out: str | Path, points=None):
@@ -785,8 +909,10 @@ def write_report(spec: SweepSpec, out: Path, points: list, seconds: float):
             r = {k: v for k, v in pq.read_table(part).to_pylist()[0].items() if k not in keys}
             rows.append(dict(r, point=i, **{k: _param_cell(v) for k, v in values}))
     objectives = [(c, s, label) for c, s, label in OBJECTIVES if c in dict(cols)]
-    vals = np.array([[r.get(c) if r.get(c) is not None and _eligible(spec, r) else np.nan
-                      for c, _, _ in objectives] for r in rows], float).reshape(len(rows), len(objectives))
+    vals = np.array(
+        [[r.get(c) if r.get(c) is not None and _eligible(spec, r) else np.nan for c, _, _ in objectives] for r in rows],
+        float,
+    ).reshape(len(rows), len(objectives))
     front = pareto_front(vals, [s for _, s, _ in objectives]) if rows and objectives else np.zeros(len(rows), bool)
     for r, f in zip(rows, front):
         r["pareto"] = bool(f)
@@ -820,9 +946,17 @@ def _plot(out: Path, rows: list, front: np.ndarray, objectives) -> str:
     if len(names) < 2:
         return ""
     labels = {c: label for c, _, label in objectives}
-    pairs = [(a, b) for a, b in (("lock_speed_deg_s", "rms_deg"), ("readout_fps", "rms_deg"),
-                                 ("readout_fps", "lock_speed_deg_s"), ("bound_deg", "rms_deg"),
-                                 ("readout_fps", "bound_deg")) if a in names and b in names][:3]
+    pairs = [
+        (a, b)
+        for a, b in (
+            ("lock_speed_deg_s", "rms_deg"),
+            ("readout_fps", "rms_deg"),
+            ("readout_fps", "lock_speed_deg_s"),
+            ("bound_deg", "rms_deg"),
+            ("readout_fps", "bound_deg"),
+        )
+        if a in names and b in names
+    ][:3]
     if not pairs:
         return ""
     done = [i for i, r in enumerate(rows) if r["status"] == "done"]
@@ -866,17 +1000,27 @@ def _report_md(spec: SweepSpec, rows: list, front: np.ndarray, objectives, point
     keys = [p.key for p in spec.parameters]
     obj = [c for c, _, _ in objectives]
     status = [r["status"] for r in rows]
-    lines = [f"# Sweep {spec.name}", "",
-             f"{len(points)} design points ({spec.mode}"
-             + (f", {spec.samples} samples, seed {spec.seed}" if spec.mode == "random" else "")
-             + f"), base rig `{spec.rig}`{' (noisy sensor)' if spec.noisy else ''}, suites {', '.join(spec.suites)}; "
-             f"{status.count('done')} done, {status.count('invalid')} invalid, "
-             f"{len(points) - len(rows)} not finished; this run took {seconds:.1f} s.", "",
-             "Objectives: " + "; ".join(f"{label} ({'lower' if s == 'min' else 'higher'} is better)"
-                                        for _, s, label in objectives)
-             + ". A point is on the Pareto front when no other point is at least as good in every objective and "
-               "better in one" + (f"; only points with at least {spec.min_ok_fraction:.0%} of their accuracy frames "
-                                  f"ok take part" if "accuracy" in spec.suites else "") + ".", ""]
+    lines = [
+        f"# Sweep {spec.name}",
+        "",
+        f"{len(points)} design points ({spec.mode}"
+        + (f", {spec.samples} samples, seed {spec.seed}" if spec.mode == "random" else "")
+        + f"), base rig `{spec.rig}`{' (noisy sensor)' if spec.noisy else ''}, suites {', '.join(spec.suites)}; "
+        f"{status.count('done')} done, {status.count('invalid')} invalid, "
+        f"{len(points) - len(rows)} not finished; this run took {seconds:.1f} s.",
+        "",
+        "Objectives: "
+        + "; ".join(f"{label} ({'lower' if s == 'min' else 'higher'} is better)" for _, s, label in objectives)
+        + ". A point is on the Pareto front when no other point is at least as good in every objective and "
+        "better in one"
+        + (
+            f"; only points with at least {spec.min_ok_fraction:.0%} of their accuracy frames ok take part"
+            if "accuracy" in spec.suites
+            else ""
+        )
+        + ".",
+        "",
+    ]
     if plot:
         lines += [f"![Pareto front]({plot})", ""]
     on = [r for r, f in zip(rows, front) if f]

@@ -74,8 +74,7 @@ def warm_up() -> float:
     g = base.grid
     for img, depth in ((img8.astype(np.uint16) * 16, 12), (extract.normalise_image(img8, 8), None)):
         for w in (full, win):
-            lp = extract.measure_lines(img, w, cam0, R, g, base.radius_mm, 3.0, 3.4, image_window=full,
-                                       bit_depth=depth)
+            lp = extract.measure_lines(img, w, cam0, R, g, base.radius_mm, 3.0, 3.4, image_window=full, bit_depth=depth)
     extract.count_nodes(lp, g.n_beta_lines)
     # frames that arrive read-only (memory-mapped files), whole and windowed
     for img in (img8, img8.astype(np.uint16)):
@@ -84,8 +83,9 @@ def warm_up() -> float:
         for a in (ro, ro[win.slices]):
             k.fractions(a, np.float32(1.0))
     # the public numpy-facing wrappers
-    obs = solvers.LineObservations(lp.d_stator, lp.family, lp.index, lp.mm_per_px, np.zeros(len(lp), np.int64),
-                                   lp.edge, lp.frac)
+    obs = solvers.LineObservations(
+        lp.d_stator, lp.family, lp.index, lp.mm_per_px, np.zeros(len(lp), np.int64), lp.edge, lp.frac
+    )
     r, H, _ = solvers.normal_equations(R, obs, g, base.radius_mm, 0.5, np.ones(len(lp), bool))
     solvers.residuals_px(R, obs, g, base.radius_mm)
     judge.protection_rad(H, r, judge.Thresholds())

@@ -698,9 +698,8 @@ class Tracker:
             return cand.est
         if cand.source == "acquired" and cand.ambiguity_deg > 0 and self._ok:
             self._snap_to_continuity(cand, t_s)
-        est, fit, obs = cand.est, cand.fit, cand.obs
-        th, rig = self.th, self.rig
-        grid = rig.grid
+        est, obs = cand.est, cand.obs
+        th = self.th
         # residuals against the scatter along each edge
         scatter, residual, _ = judge.edge_scatter_px(
             cand.residuals, obs.sensor, obs.family, obs.index, obs.edge, obs.frac, cand.inlier
@@ -715,31 +714,7 @@ class Tracker:
             else self._rig_model.term_rad(est.R_stator_from_rotor, cand.lines, cand.inlier, th.protection_k)
         )
         pl = pl + rig_pl
-        # two independent paths: each sensor's own fit against the joint one (least squares),
-        # the spin from Q1 against the spin from Q2 (the patent's closed forms)
-        sensors = []
-        names = list(cand.lines)
-        if math.isfinite(cand.spin_check):
-            sensors.append(("Q2's spin (patent eq. 8 on Q2)", cand.spin_check, 2.0 * pl))
-        if fit is not None and len(names) > 1:
-            n_pts, dis, own_pl = judge.sensor_evidence_rad(
-                fit.R_stator_from_rotor,
-                obs.d_stator,
-                obs.family,
-                obs.index,
-                obs.mm_per_px,
-                obs.sensor,
-                fit.inlier,
-                len(names),
-                self._da,
-                self._db,
-                rig.radius_mm,
-                th,
-            )
-            for s, name in enumerate(names):
-                if n_pts[s] < th.min_sensor_points:
-                    continue
-                sensors.append((name, float(dis[s]), float(own_pl[s]) + pl))
+        sensors = self._sensor_paths(cand, pl)
         R = est.R_stator_from_rotor
         # does this step alone keep a settled identity (continuity from the followed poses)?
         continuous = bool(
@@ -747,26 +722,7 @@ class Tracker:
             and self._follow
             and self._continuity_settles(self._follow, R, t_s, self._cell_deg())
         )
-        # the line codes: this frame's, accumulated over a continuous tracked run, and -- when
-        # neither settles an identity that continuity does not -- read over the whole frames
-        codes = "n/a"
-        ev = None if grid.coding.kind == "none" else identify.code_evidence([lp for _, lp in cand.lines.values()], grid)
-        if ev is not None:
-            codes = ev.verdict(th)
-            if cand.source == "track" and self._codes is not None and continuous:
-                ev = self._codes + ev
-                if codes != "contradict":
-                    acc = ev.verdict(th)
-                    if acc == "contradict" or (codes == "inconclusive" and acc == "confirm"):
-                        codes = acc
-            if (
-                codes == "inconclusive"
-                and cand.source == "track"
-                and not (self._identity and continuous)
-                and cand.frames is not None
-            ):
-                codes = identify.read_codes(rig, self.cameras, cand.frames, R).verdict(th)
-        cand.codes_acc = ev
+        codes = self._codes_verdict(cand, R, continuous)
         # motion since the last ok frame
         motion, allowed = float("nan"), float("nan")
         if self._ok and cand.source != "init":
@@ -796,15 +752,7 @@ class Tracker:
             continuous,
             math.degrees(rig_pl),
         )
-        amb, sym_set = 0.0, ""
-        if status == "ambiguous":
-            amb = cand.ambiguity_deg or self._ambiguity or grid.d_beta_deg
-            # a promise too: only with the evidence an ok frame needs, identity apart
-            weak = judge.ambiguous_evidence_fault(est.points, est.nodes, scatter, th, est.residual_px)
-            if weak:
-                status, reason, amb = "lost", weak, 0.0
-            else:
-                sym_set = symmetry_label(reason, amb, grid, self._amb_run + 1 if cand.source == "track" else 1)
+        status, reason, amb, sym_set = self._ambiguity_of(cand, status, reason, scatter)
         usable = status in ("ok", "ambiguous")
         return PoseEstimate(
             status=status,
@@ -823,6 +771,76 @@ class Tracker:
             evidence=evidence,
             symmetry=sym_set,
         )
+
+    def _sensor_paths(self, cand: _Candidate, pl: float) -> list:
+        """The judge's independent paths as (name, disagreement rad, allowed rad): spin and sensors."""
+        # two independent paths: each sensor's own fit against the joint one (least squares),
+        # the spin from Q1 against the spin from Q2 (the patent's closed forms)
+        fit, obs, th = cand.fit, cand.obs, self.th
+        sensors = []
+        names = list(cand.lines)
+        if math.isfinite(cand.spin_check):
+            sensors.append(("Q2's spin (patent eq. 8 on Q2)", cand.spin_check, 2.0 * pl))
+        if fit is not None and len(names) > 1:
+            n_pts, dis, own_pl = judge.sensor_evidence_rad(
+                fit.R_stator_from_rotor,
+                obs.d_stator,
+                obs.family,
+                obs.index,
+                obs.mm_per_px,
+                obs.sensor,
+                fit.inlier,
+                len(names),
+                self._da,
+                self._db,
+                self.rig.radius_mm,
+                th,
+            )
+            for s, name in enumerate(names):
+                if n_pts[s] < th.min_sensor_points:
+                    continue
+                sensors.append((name, float(dis[s]), float(own_pl[s]) + pl))
+        return sensors
+
+    def _codes_verdict(self, cand: _Candidate, R, continuous: bool) -> str:
+        """The line codes' verdict on R ("n/a" on an uncoded grid); sets ``cand.codes_acc``."""
+        # the line codes: this frame's, accumulated over a continuous tracked run, and -- when
+        # neither settles an identity that continuity does not -- read over the whole frames
+        th, rig = self.th, self.rig
+        grid = rig.grid
+        codes = "n/a"
+        ev = None if grid.coding.kind == "none" else identify.code_evidence([lp for _, lp in cand.lines.values()], grid)
+        if ev is not None:
+            codes = ev.verdict(th)
+            if cand.source == "track" and self._codes is not None and continuous:
+                ev = self._codes + ev
+                if codes != "contradict":
+                    acc = ev.verdict(th)
+                    if acc == "contradict" or (codes == "inconclusive" and acc == "confirm"):
+                        codes = acc
+            if (
+                codes == "inconclusive"
+                and cand.source == "track"
+                and not (self._identity and continuous)
+                and cand.frames is not None
+            ):
+                codes = identify.read_codes(rig, self.cameras, cand.frames, R).verdict(th)
+        cand.codes_acc = ev
+        return codes
+
+    def _ambiguity_of(self, cand: _Candidate, status: str, reason: str, scatter) -> tuple[str, str, float, str]:
+        """(status, reason, spin ambiguity deg, symmetry set) once an ambiguous verdict is checked."""
+        est, th, grid = cand.est, self.th, self.rig.grid
+        amb, sym_set = 0.0, ""
+        if status == "ambiguous":
+            amb = cand.ambiguity_deg or self._ambiguity or grid.d_beta_deg
+            # a promise too: only with the evidence an ok frame needs, identity apart
+            weak = judge.ambiguous_evidence_fault(est.points, est.nodes, scatter, th, est.residual_px)
+            if weak:
+                status, reason, amb = "lost", weak, 0.0
+            else:
+                sym_set = symmetry_label(reason, amb, grid, self._amb_run + 1 if cand.source == "track" else 1)
+        return status, reason, amb, sym_set
 
     def _reference(self, hist: list, t_s: float):
         """The pose ``hist`` predicts at t_s, with what the motion bound needs: (R_pred, dt,

@@ -398,27 +398,14 @@ def adjust(
     free = np.flatnonzero(mask.ravel())
     n_c = len(free)
     x_nom = np.stack([_sensor_params(c) for c in cams])
-    sig_prior = np.array(
-        [
-            [PRIOR_SIGMA[p] * (x_nom[s, i] if p in ("fx", "fy") else 1.0) for i, p in enumerate(PARAMETERS)]
-            for s in range(n_s)
-        ]
-    ).ravel()[free]
-    owner = free // n_p  # sensor of each free camera column
+    sig_prior = _prior_sigma(x_nom, free)
     R_base = assoc.R_stator_from_rotor.copy()
     if home is not None:
         R_base[0] = np.asarray(home, float)
     frame_free = np.ones(n_f, bool)
     if home is not None:
         frame_free[0] = False
-    # gauge rows without home: (1/n) sum_s R_nom_s rot_s (deg) = 0, stiff (1e-4 deg)
-    G = np.zeros((3, n_c))
-    if home is None:
-        for s, c in enumerate(cams):
-            for i in range(3):
-                col = np.flatnonzero(free == s * n_p + i)
-                if len(col):
-                    G[:, col[0]] = c.R_stator_from_nominal_cam[:, i] / n_s / 1e-4
+    G = _gauge_rows(cams, free, home)
 
     def camera_x(c):
         x = x_nom.copy().ravel()
@@ -428,38 +415,13 @@ def adjust(
     def residuals(c, Rf):
         return _point_residuals(rig, assoc, camera_x(c), Rf)
 
-    def turned(Rf, w):
-        return np.einsum("fij,fjk->fik", Rf, np.array([exp_so3(v) for v in w]))
-
-    steps = np.maximum(1e-6 * np.abs(x_nom.ravel()[free]), 1e-7)
-    is_rot = np.isin(free % n_p, [0, 1, 2])
-    steps[is_rot] = 1e-5
-    h_pose = 1e-7
+    steps = _difference_steps(x_nom, free)
 
     def jacobian(c, Rf, r0):
-        Jc = np.zeros((len(assoc), n_c))
-        for i in range(n_p):
-            cols = np.flatnonzero(free % n_p == i)
-            if not len(cols):
-                continue
-            cp = c.copy()
-            cp[cols] += steps[cols]
-            dr = residuals(cp, Rf) - r0
-            for col in cols:
-                sel = assoc.sensor == owner[col]
-                Jc[sel, col] = dr[sel] / steps[col]
-        Jp = np.zeros((len(assoc), 3))
-        for k in range(3):
-            w = np.zeros((n_f, 3))
-            w[:, k] = h_pose
-            Jp[:, k] = (residuals(c, turned(Rf, w)) - r0) / h_pose
-        return Jc, Jp
+        return _grouped_jacobian(residuals, assoc, free, steps, c, Rf, r0)
 
     def cost(r, c):
-        a = np.abs(r)
-        hub = np.where(a <= huber_px, 0.5 * r * r, huber_px * (a - 0.5 * huber_px))
-        prior = (c - x_nom.ravel()[free]) / sig_prior
-        return float(hub.sum() / _NOISE_PX**2 + 0.5 * prior @ prior + 0.5 * np.sum((G @ c) ** 2))
+        return _huber_cost(r, c, x_nom.ravel()[free], sig_prior, G, huber_px)
 
     c = x_nom.ravel()[free].copy()
     Rf = R_base
@@ -477,17 +439,8 @@ def adjust(
         gc = gc + (c - x_nom.ravel()[free]) / sig_prior**2 + G.T @ (G @ c)
         improved = False
         for _ in range(10):
-            Dl = D + lam * (D * np.eye(3)) + 1e-12 * np.eye(3)
-            Dl[~frame_free] = np.eye(3)
-            Bf = np.where(frame_free[:, None, None], B, 0.0)
-            gpf = np.where(frame_free[:, None], gp, 0.0)
-            Dinv = np.linalg.inv(Dl)
-            BD = np.einsum("fcj,fjk->fck", Bf, Dinv)
-            S = A + lam * np.diag(np.diag(A)) - np.einsum("fck,fdk->cd", BD, Bf)
-            rhs = -gc + np.einsum("fck,fk->c", BD, gpf)
-            dc = np.linalg.solve(S, rhs)
-            dp = -np.einsum("fjk,fk->fj", Dinv, gpf + np.einsum("fck,c->fk", Bf, dc))
-            c_new, R_new = c + dc, turned(Rf, dp)
+            dc, dp = _damped_step(A, gc, D, B, gp, lam, frame_free)
+            c_new, R_new = c + dc, _turned(Rf, dp)
             r_new = residuals(c_new, R_new)
             f_new = cost(r_new, c_new) if np.all(np.isfinite(r_new)) else np.inf
             if f_new < f_now:
@@ -501,10 +454,123 @@ def adjust(
             print(f"adjust: iteration {it}: cost {f_now:.6g}, RMS {np.sqrt(np.mean(r * r)):.4f} px, lambda {lam:.1e}")
         if not improved or rel < 1e-10:
             break
+    S_inv, sd, scale = _camera_posterior(*jacobian(c, Rf, r), r, assoc.frame, frame_free, sig_prior, G)
+    return _adjust_result(cams, free, camera_x(c), Rf, r, it, sd, sig_prior, scale, S_inv if with_covariance else None)
+
+
+def _adjust_result(cams, free, x, Rf, r, it, sd, sig_prior, scale, S_inv):
+    """:func:`adjust`'s return tuple (per-sensor dicts by name; the covariance last unless ``S_inv`` is None)."""
+    n_s, n_p = len(cams), len(PARAMETERS)
+    sigma = np.zeros(n_s * n_p)
+    share = np.full(n_s * n_p, np.nan)
+    sigma[free] = sd * scale
+    share[free] = sd / sig_prior
+    names = [cam.name for cam in cams]
+    out = (
+        {n: x[s] for s, n in enumerate(names)},
+        Rf,
+        {n: sigma.reshape(n_s, n_p)[s] for s, n in enumerate(names)},
+        {n: share.reshape(n_s, n_p)[s] for s, n in enumerate(names)},
+        r,
+        it,
+    )
+    if S_inv is not None:
+        labels = tuple(f"{names[j // n_p]}.{PARAMETERS[j % n_p]}" for j in free)
+        out = out + ((labels, S_inv * scale**2),)
+    return out
+
+
+def _prior_sigma(x_nom: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """The prior 1-sigma of each free camera column (:data:`PRIOR_SIGMA`; fx, fy relative to nominal)."""
+    return np.array(
+        [
+            [PRIOR_SIGMA[p] * (x_nom[s, i] if p in ("fx", "fy") else 1.0) for i, p in enumerate(PARAMETERS)]
+            for s in range(len(x_nom))
+        ]
+    ).ravel()[free]
+
+
+def _gauge_rows(cams, free: np.ndarray, home) -> np.ndarray:
+    """(3, n_c) stiff rows holding the sensors' mean mounting rotation at zero (all zero with ``home``)."""
+    n_s, n_p = len(cams), len(PARAMETERS)
+    # gauge rows without home: (1/n) sum_s R_nom_s rot_s (deg) = 0, stiff (1e-4 deg)
+    G = np.zeros((3, len(free)))
+    if home is None:
+        for s, c in enumerate(cams):
+            for i in range(3):
+                col = np.flatnonzero(free == s * n_p + i)
+                if len(col):
+                    G[:, col[0]] = c.R_stator_from_nominal_cam[:, i] / n_s / 1e-4
+    return G
+
+
+def _turned(Rf: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Every frame's pose Rf[f] turned by exp(w[f]) on the rotor side."""
+    return np.einsum("fij,fjk->fik", Rf, np.array([exp_so3(v) for v in w]))
+
+
+def _difference_steps(x_nom: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """The forward-difference step of each free camera column (rotations 1e-5 deg)."""
+    n_p = len(PARAMETERS)
+    steps = np.maximum(1e-6 * np.abs(x_nom.ravel()[free]), 1e-7)
+    is_rot = np.isin(free % n_p, [0, 1, 2])
+    steps[is_rot] = 1e-5
+    return steps
+
+
+def _grouped_jacobian(residuals, assoc: Association, free: np.ndarray, steps: np.ndarray, c, Rf, r0):
+    """(Jc (n, n_c), Jp (n, 3)) of ``residuals(c, Rf)`` by grouped forward differences (:func:`adjust`)."""
+    n_c, n_p, n_f = len(free), len(PARAMETERS), len(assoc.R_stator_from_rotor)
+    owner = free // n_p  # sensor of each free camera column
+    h_pose = 1e-7
+    Jc = np.zeros((len(assoc), n_c))
+    for i in range(n_p):
+        cols = np.flatnonzero(free % n_p == i)
+        if not len(cols):
+            continue
+        cp = c.copy()
+        cp[cols] += steps[cols]
+        dr = residuals(cp, Rf) - r0
+        for col in cols:
+            sel = assoc.sensor == owner[col]
+            Jc[sel, col] = dr[sel] / steps[col]
+    Jp = np.zeros((len(assoc), 3))
+    for k in range(3):
+        w = np.zeros((n_f, 3))
+        w[:, k] = h_pose
+        Jp[:, k] = (residuals(c, _turned(Rf, w)) - r0) / h_pose
+    return Jc, Jp
+
+
+def _huber_cost(r, c, c_nom, sig_prior, G, huber_px: float) -> float:
+    """The adjustment's objective: Huber data cost over _NOISE_PX squared, plus the prior and gauge terms."""
+    a = np.abs(r)
+    hub = np.where(a <= huber_px, 0.5 * r * r, huber_px * (a - 0.5 * huber_px))
+    prior = (c - c_nom) / sig_prior
+    return float(hub.sum() / _NOISE_PX**2 + 0.5 * prior @ prior + 0.5 * np.sum((G @ c) ** 2))
+
+
+def _damped_step(A, gc, D, B, gp, lam: float, frame_free: np.ndarray):
+    """One Levenberg-Marquardt step (dc (n_c,), dp (n_f, 3)) at damping ``lam``, poses eliminated per frame."""
+    Dl = D + lam * (D * np.eye(3)) + 1e-12 * np.eye(3)
+    Dl[~frame_free] = np.eye(3)
+    Bf = np.where(frame_free[:, None, None], B, 0.0)
+    gpf = np.where(frame_free[:, None], gp, 0.0)
+    Dinv = np.linalg.inv(Dl)
+    BD = np.einsum("fcj,fjk->fck", Bf, Dinv)
+    S = A + lam * np.diag(np.diag(A)) - np.einsum("fck,fdk->cd", BD, Bf)
+    rhs = -gc + np.einsum("fck,fk->c", BD, gpf)
+    dc = np.linalg.solve(S, rhs)
+    dp = -np.einsum("fjk,fk->fj", Dinv, gpf + np.einsum("fck,c->fk", Bf, dc))
+    return dc, dp
+
+
+def _camera_posterior(Jc, Jp, r, frame: np.ndarray, frame_free: np.ndarray, sig_prior, G):
+    """(S_inv, 1-sigma, scale) of the camera block: Schur complement inverse, robust data scatter / _NOISE_PX."""
     # marginal covariance of the camera block: the Schur complement's inverse, scaled by the
     # data's own scatter (robust) over the assumed _NOISE_PX
-    Jc, Jp = jacobian(c, Rf, r)
-    A_data, _, D, B, _ = _normal_blocks(Jc, Jp, r, np.full(len(r), 1.0 / _NOISE_PX**2), assoc.frame, n_f)
+    n_c = len(sig_prior)
+    A_data, _, D, B, _ = _normal_blocks(Jc, Jp, r, np.full(len(r), 1.0 / _NOISE_PX**2), frame, len(frame_free))
     D[~frame_free] = np.eye(3)
     B[~frame_free] = 0.0
     BD = np.einsum("fcj,fjk->fck", B, np.linalg.inv(D + 1e-12 * np.eye(3)))
@@ -516,24 +582,7 @@ def adjust(
     except np.linalg.LinAlgError:
         S_inv = np.full((n_c, n_c), np.inf)
         sd = np.full(n_c, np.inf)
-    sigma = np.zeros(n_s * n_p)
-    share = np.full(n_s * n_p, np.nan)
-    sigma[free] = sd * scale
-    share[free] = sd / sig_prior
-    x = camera_x(c)
-    names = [cam.name for cam in cams]
-    out = (
-        {n: x[s] for s, n in enumerate(names)},
-        Rf,
-        {n: sigma.reshape(n_s, n_p)[s] for s, n in enumerate(names)},
-        {n: share.reshape(n_s, n_p)[s] for s, n in enumerate(names)},
-        r,
-        it,
-    )
-    if with_covariance:
-        labels = tuple(f"{names[j // n_p]}.{PARAMETERS[j % n_p]}" for j in free)
-        out = out + ((labels, S_inv * scale**2),)
-    return out
+    return S_inv, sd, scale
 
 
 # --------------------------------------------------------------------------- whole run

@@ -976,6 +976,38 @@ def _patent_unit(A, t):
     :func:`gridvision.motor.kernels.patent_solve` that :func:`allocate` runs (LAPACK eigen-
     solvers, companion-matrix roots); the tests hold the two to the same codes and energies."""
     N, _, n, _ = A.shape
+    u, B, K, code = _principal_forms(A, t)
+    use, Gam = _decoupling_congruences(B, code)
+    code[(use < 0) & (code == 0)] = 3
+    # per request: D1 = diag(G^T Bp G), D2 = diag(G^T Bq G), Q = G^T Br G
+    sel = np.flatnonzero(code == 0)
+    U = np.zeros((N, n))
+    if sel.size == 0:
+        return U, code
+    pq = np.array(_DECOUPLE_PAIRS)[use[sel]]  # (M, 3)
+    Bs = B[sel]
+    ar = np.arange(sel.size)
+    G, D1, D2, Q, degenerate = _decoupled_blocks(Gam[sel], Bs, pq)
+    ts = t[sel]
+    Tp, Tq, Tr = ts[ar, pq[:, 0]], ts[ar, pq[:, 1]], ts[ar, pq[:, 2]]
+    ijm, b = _signed_squares(D1, D2, Tp, Tq)
+    z, ok_root, has_root = _quartic_candidates(Q, ijm, b, Tr)
+    xbest, found = _least_energy_solution(G, Bs, K[sel], ts, ijm, b, z, ok_root)
+    U[sel] = np.einsum("mka,mk->ma", u[sel], xbest)
+    code[sel[~has_root]] = 4
+    code[sel[has_root & ~found]] = 5
+    code[sel[degenerate]] = 3
+    U[code != 0] = 0.0
+    return U, code
+
+
+# eq. 30-31: the pairs (p, q, r) a congruence decouples, the patent's pair (1, 2) first
+_DECOUPLE_PAIRS = ((0, 1, 2), (0, 2, 1), (1, 2, 0))
+
+
+def _principal_forms(A, t):
+    """Blocks 286 and eq. 28-29: unit principal control vectors u, the forms B and Gram K, and codes 1-2."""
+    N, _, n, _ = A.shape
     code = np.zeros(N, np.int64)
     # block 286 / Appendix: principal control vectors (unit eigenvectors)
     lam, vec = np.linalg.eigh(A)
@@ -990,12 +1022,17 @@ def _patent_unit(A, t):
     B = 0.5 * (B + np.swapaxes(B, -1, -2))
     K = np.einsum("nka,nla->nkl", u, u)
     code[(code == 0) & (np.linalg.det(K) < 1e-10)] = 2
-    # eq. 30-31: decouple a pair (p, q) by the congruence that diagonalises both; the patent's
-    # pair (1, 2) first, then (1, 3), (2, 3)
-    pairs = ((0, 1, 2), (0, 2, 1), (1, 2, 0))
+    return u, B, K, code
+
+
+def _decoupling_congruences(B, code):
+    """Eq. 30-31: per request the first pair of :data:`_DECOUPLE_PAIRS` that a real congruence decouples (-1: none)."""
+    # decouple a pair (p, q) by the congruence that diagonalises both; the patent's pair (1, 2)
+    # first, then (1, 3), (2, 3)
+    N = len(B)
     use = np.full(N, -1)
     Gam = np.zeros((N, 3, 3))
-    for k, (p, q, _) in enumerate(pairs):
+    for k, (p, q, _) in enumerate(_DECOUPLE_PAIRS):
         todo = (use < 0) & (code == 0)
         if not todo.any():
             break
@@ -1013,16 +1050,12 @@ def _patent_unit(A, t):
         ids = np.flatnonzero(todo)[real]
         use[ids] = k
         Gam[ids] = V[real]
-    code[(use < 0) & (code == 0)] = 3
-    # per request: D1 = diag(G^T Bp G), D2 = diag(G^T Bq G), Q = G^T Br G
-    sel = np.flatnonzero(code == 0)
-    U = np.zeros((N, n))
-    if sel.size == 0:
-        return U, code
-    pq = np.array(pairs)[use[sel]]  # (M, 3)
-    G = Gam[sel]
-    Bs = B[sel]
-    ar = np.arange(sel.size)
+    return use, Gam
+
+
+def _decoupled_blocks(G, Bs, pq):
+    """The congruence's diagonals D1, D2 and coupled form Q, columns scaled to O(1); with the degenerate ones."""
+    ar = np.arange(len(G))
     Bp, Bq, Br = Bs[ar, pq[:, 0]], Bs[ar, pq[:, 1]], Bs[ar, pq[:, 2]]
     D1 = np.einsum("mki,mkl,mli->mi", G, Bp, G)
     D2 = np.einsum("mki,mkl,mli->mi", G, Bq, G)
@@ -1034,10 +1067,14 @@ def _patent_unit(A, t):
     G = G / np.sqrt(colscale)[:, None, :]
     D1, D2 = D1 / colscale, D2 / colscale
     Q = Q / np.sqrt(colscale)[:, :, None] / np.sqrt(colscale)[:, None, :]
-    ts = t[sel]
-    Tp, Tq, Tr = ts[ar, pq[:, 0]], ts[ar, pq[:, 1]], ts[ar, pq[:, 2]]
+    return G, D1, D2, Q, degenerate
+
+
+def _signed_squares(D1, D2, Tp, Tq):
+    """Eq. 33-34: the pivot m and the others (i, j), and b1..b4 with y_i^2 = b1 + b2 z, y_j^2 = b3 + b4 z."""
     # eq. 32a-b solved for two signed squares in terms of the third, z (eq. 33-34); the pivot
     # (the patent's gamma) is the index that leaves the best-conditioned 2x2 system
+    ar = np.arange(len(D1))
     dets = np.stack(
         [
             D1[:, 1] * D2[:, 2] - D1[:, 2] * D2[:, 1],
@@ -1057,8 +1094,16 @@ def _patent_unit(A, t):
         b2 = (d1j * d2m - d2j * d1m) / det
         b3 = 2 * (d1i * Tq - d2i * Tp) / det
         b4 = (d2i * d1m - d1i * d2m) / det
+    return (i, j, m), (b1, b2, b3, b4)
+
+
+def _quartic_candidates(Q, ijm, b, Tr):
+    """Eq. 35-36: the quartic's roots z (M, 4) clipped to the feasible range, which are candidates, and any."""
+    i, j, m = ijm
+    b1, b2, b3, b4 = b
+    ar = np.arange(len(Q))
     # eq. 36: z >= 0, b1 + b2 z >= 0, b3 + b4 z >= 0
-    lo, hi = np.zeros(sel.size), np.full(sel.size, np.inf)
+    lo, hi = np.zeros(len(Q)), np.full(len(Q), np.inf)
     for c0, c1 in ((b1, b2), (b3, b4)):
         with np.errstate(all="ignore"):
             r = -c0 / c1
@@ -1088,16 +1133,25 @@ def _patent_unit(A, t):
     ok_root &= (z >= lo[:, None] - slack) & (z <= hi[:, None] + slack)
     z = np.clip(np.nan_to_num(z), lo[:, None], np.where(np.isfinite(hi), hi, np.inf)[:, None])
     has_root = ok_root.any(axis=1)
+    return z, ok_root, has_root
+
+
+def _least_energy_solution(G, Bs, K, ts, ijm, b, z, ok_root):
+    """Block 292 and Newton: x (M, 3) of least energy over the 16 candidates, and whether one converged."""
+    i, j, m = ijm
+    b1, b2, b3, b4 = b
+    M = len(G)
+    ar = np.arange(M)
     # block 292: work back gamma -> alpha, beta (four sign choices; -y is the same solution)
     ai = np.sqrt(np.maximum(b1[:, None] + b2[:, None] * z, 0.0))  # (M, 4)
     aj = np.sqrt(np.maximum(b3[:, None] + b4[:, None] * z, 0.0))
     am = np.sqrt(np.maximum(z, 0.0))
     sgn = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], float)
-    Y = np.zeros((sel.size, 4, 4, 3))
+    Y = np.zeros((M, 4, 4, 3))
     Y[ar, :, :, i] = ai[:, :, None] * sgn[None, None, :, 0]
     Y[ar, :, :, j] = aj[:, :, None] * sgn[None, None, :, 1]
     Y[ar, :, :, m] = am[:, :, None]
-    good = np.broadcast_to(ok_root[:, :, None], (sel.size, 4, 4)).copy()
+    good = np.broadcast_to(ok_root[:, :, None], (M, 4, 4)).copy()
     X = np.einsum("mab,mrsb->mrsa", G, Y)  # x = Gamma y
     # Newton on the unsquared torque equations 1/2 x^T B_I x = t_I (29a-c) from each candidate
     for _ in range(_NEWTON_STEPS):
@@ -1107,17 +1161,12 @@ def _patent_unit(A, t):
     BX = np.einsum("mIab,mrsb->mrsIa", Bs, X)
     f = 0.5 * np.einsum("mrsa,mrsIa->mrsI", X, BX) - ts[:, None, None, :]
     good &= np.linalg.norm(f, axis=-1) <= 1e-10
-    energy = np.einsum("mrsa,mab,mrsb->mrs", X, K[sel], X)
-    energy = np.where(good, energy, np.inf).reshape(sel.size, 16)
+    energy = np.einsum("mrsa,mab,mrsb->mrs", X, K, X)
+    energy = np.where(good, energy, np.inf).reshape(M, 16)
     best = np.argmin(energy, axis=1)
     found = np.isfinite(energy[ar, best])
-    xbest = X.reshape(sel.size, 16, 3)[ar, best]
-    U[sel] = np.einsum("mka,mk->ma", u[sel], xbest)
-    code[sel[~has_root]] = 4
-    code[sel[has_root & ~found]] = 5
-    code[sel[degenerate]] = 3
-    U[code != 0] = 0.0
-    return U, code
+    xbest = X.reshape(M, 16, 3)[ar, best]
+    return xbest, found
 
 
 _NEWTON_STEPS = 6

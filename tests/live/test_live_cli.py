@@ -88,10 +88,12 @@ def test_sigterm_mid_run_ends_cleanly_in_process(demo_dir, tmp_path, capsys):
     rx.bind(("127.0.0.1", 0))
     rx.settimeout(60.0)
 
+    got = []
+
     def kill_after_five():  # SIGTERM once the run is under way
         try:
             for _ in range(5):
-                rx.recv(65536)
+                got.append(json.loads(rx.recv(65536)))
         finally:
             os.kill(os.getpid(), signal.SIGTERM)
 
@@ -113,6 +115,10 @@ def test_sigterm_mid_run_ends_cleanly_in_process(demo_dir, tmp_path, capsys):
                 "--no-progress",
                 "--stream",
                 f"udp://127.0.0.1:{rx.getsockname()[1]}",
+                "--fields",
+                "points_Q1,t_s",
+                "--fields",
+                "nodes_Q1",
             ]
         )
     finally:
@@ -120,6 +126,9 @@ def test_sigterm_mid_run_ends_cleanly_in_process(demo_dir, tmp_path, capsys):
         rx.close()
     stdout = capsys.readouterr().out
     assert rc == 0 and "stopped by SIGTERM" in stdout
+    # the selected poses-CSV columns ride in every datagram, after the record's own
+    assert len(got) == 5 and all(list(m)[-3:] == ["points_Q1", "t_s", "nodes_Q1"] for m in got)
+    assert all(isinstance(m["points_Q1"], int) and m["t_s"] >= 0 for m in got)
     assert signal.getsignal(signal.SIGTERM) is old  # the handler is given back
     import pyarrow.parquet as pq
 
@@ -155,6 +164,7 @@ def test_one_line_errors(demo_dir, tmp_path, capsys):
     )
     check(["--source", f"Q1=replay:{demo_dir}", "--stream", "http://x:1"], "stream 'http://x:1': expected udp://")
     check(["--source", f"Q1=replay:{demo_dir}", "--init", "1,0,0"], "--init '1,0,0': expected")
+    check(["--source", f"Q1=replay:{demo_dir}", "--fields", "points_Q1,pts"], "--fields 'pts': not a poses-CSV column")
     busy = socket.socket()
     busy.bind(("127.0.0.1", 0))
     busy.listen()

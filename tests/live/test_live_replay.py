@@ -135,3 +135,28 @@ def test_the_sensors_of_one_recording_skip_the_same_frames(rig, demo_dir):
     q2.close()
     assert a.index >= 30 and b.index == a.index and b.t_capture_s == a.t_capture_s
     assert q1.skipped == q2.skipped == a.index
+
+
+def test_a_preloaded_recording_delivers_what_one_decoded_frame_by_frame_does(rig, demo_dir):
+    """A recording that fits in memory is decoded when the source is made (no decoding during
+    the run); one that does not (``preload_bytes=0``) is decoded frame by frame: the same
+    frames, problems and capture schedule either way."""
+    import time
+
+    from gridvision.live.sources import ReplaySource
+
+    held = ReplaySource(rig, "Q1", demo_dir, fps=1000.0)
+    lazy = ReplaySource(rig, "Q1", demo_dir, fps=1000.0, preload_bytes=0)
+    assert held.preloaded and not lazy.preloaded
+    assert not ReplaySource(rig, "Q1", demo_dir, preload_bytes=len(held) * 192 * 165 * 2 - 1).preloaded
+    t0 = time.monotonic() + 0.05
+    got = []
+    for src in (held, lazy):
+        src.open(t0)
+        caps = [src.read() for _ in range(5)]
+        src.close()
+        got.append(caps)
+    for a, b in zip(*got):
+        assert a.index == b.index and a.t_capture_s == b.t_capture_s and a.problem == b.problem == ""
+        np.testing.assert_array_equal(a.image, b.image)
+        np.testing.assert_array_equal(a.image, gio.read_frame(demo_dir / "Q1" / f"{a.index:06d}.png"))

@@ -335,3 +335,39 @@ def test_out_parquet(rig, replay_run, tmp_path):
     assert t["t_sent_s"] == pytest.approx([le.t_sent_s for le in out], abs=1e-9)
     q = [_quat_ref(le.estimate.R_stator_from_rotor)[0] for le in out]
     assert t["qw"] == pytest.approx(q, abs=1e-11)
+
+
+def test_udp_records_carry_the_poses_csv_columns_the_user_selects(rig, replay_run):
+    """``--fields``: poses-CSV columns added to the JSON record, typed as JSON (numbers, text,
+    null), equal to what the estimate holds; an unknown column is refused naming it."""
+    from gridvision import live
+
+    out, stats, _ = replay_run
+    fields = live.check_fields(rig, ["gamma_deg", "std_x_deg", "points_Q1", "window_Q2", "t_s", "qw", ""])
+    assert fields == ("gamma_deg", "std_x_deg", "points_Q1", "window_Q2", "t_s")  # qw is the record's own
+    with pytest.raises(ValueError, match=r"--fields 'spin': not a poses-CSV column of the rig patent-dual"):
+        live.check_fields(rig, ["spin"])
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(2.0)
+    s = live.open_stream(f"udp://127.0.0.1:{rx.getsockname()[1]}", rig)
+    recs = [live.record_of(le, fields, rig, stats.t_start_s) for le in out[:20]]
+    for r in recs:
+        s.send(r)
+    got = [json.loads(rx.recv(65536)) for _ in recs]
+    s.close()
+    rx.close()
+    for msg, r in zip(got, recs):
+        le, est = r.live, r.live.estimate
+        _check_json(msg, le)
+        assert list(msg)[-len(fields) :] == list(fields)
+        assert msg["t_s"] == pytest.approx(le.t_capture_s - stats.t_start_s, abs=1e-8)
+        assert msg["points_Q1"] == est.points.get("Q1", 0) and isinstance(msg["points_Q1"], int)
+        assert msg["window_Q2"] == (str(est.windows["Q2"]) if est.windows.get("Q2") else None)
+        if est.R_stator_from_rotor is None:
+            assert msg["gamma_deg"] is None and msg["std_x_deg"] is None
+            continue
+        assert msg["std_x_deg"] == pytest.approx(est.std_deg[0], abs=1e-6)
+        # gamma: the shaft's (rotor x's) inclination from the rest shaft, stator X (docs/conventions.md)
+        shaft = est.R_stator_from_rotor[:, 0]
+        assert msg["gamma_deg"] == pytest.approx(math.degrees(math.acos(np.clip(shaft[0], -1, 1))), abs=1e-7)

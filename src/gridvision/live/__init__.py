@@ -16,7 +16,7 @@ May import: core, rig, io, motion, render, encoder.
 
 from .engine import LiveEstimate, LiveStats, track
 from .sources import Captured, Source, open_sources, parse_source
-from .streams import FileStream, Record, Stream, open_stream, record_of
+from .streams import FileStream, Record, Stream, check_fields, open_stream, record_of
 
 __all__ = [
     "track",
@@ -31,4 +31,5 @@ __all__ = [
     "FileStream",
     "Record",
     "record_of",
+    "check_fields",
 ]

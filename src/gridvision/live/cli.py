@@ -60,6 +60,14 @@ def register(subparsers) -> argparse.ArgumentParser:
         "lsl:NAME, serial:DEVICE@BAUD (binary), fictrac+udp://HOST:PORT (FicTrac's line)",
     )
     p.add_argument(
+        "--fields",
+        action="append",
+        default=[],
+        metavar="COL[,COL...]",
+        help="poses-CSV columns (docs/schema.md) added to every JSON record of udp:// and zmq+tcp:// streams, "
+        "e.g. --fields spin_deg,std_x_deg,points_Q1 (repeatable)",
+    )
+    p.add_argument(
         "--out",
         default=None,
         metavar="FILE",
@@ -124,25 +132,56 @@ def summary_lines(stats, lat: array, streams: list) -> list:
     return lines
 
 
-def run(args) -> int:
-    """The ``live`` command's handler."""
+class _StatusLine:
+    """The terminal's status line, redrawn every :data:`_STATUS_EVERY_S`: fps, latency, share ok, drops."""
+
+    def __init__(self, stats):
+        self.stats = stats
+        self.n = self.ok = 0
+        self.lat: list = []
+        self.next_s = None
+
+    def add(self, le) -> None:
+        """Count one estimate; redraw when the interval has passed."""
+        self.n += 1
+        self.ok += le.estimate.status == "ok"
+        self.lat.append(le.t_sent_s - le.t_capture_s)
+        now = time.monotonic()
+        if self.next_s is None:  # the first frame set (after the warm-up)
+            self.next_s = now + _STATUS_EVERY_S
+        elif now >= self.next_s:
+            import numpy as np
+
+            span = now - self.next_s + _STATUS_EVERY_S
+            p50, p99 = np.percentile(self.lat, [50, 99]) * 1e3
+            sys.stderr.write(
+                f"\r{self.n / span:7.1f} fps  latency p50 {p50:6.2f} ms p99 {p99:6.2f} ms  "
+                f"ok {self.ok / self.n:6.1%}  drops {self.stats.dropped}  unpaired {self.stats.unpaired}   "
+            )
+            sys.stderr.flush()
+            self.n = self.ok = 0
+            self.lat = []
+            self.next_s = now + _STATUS_EVERY_S
+
+
+def _prepare(args):
+    """Everything refused before the run: (rig, sources, init_R, streams, record fields)."""
     from .. import io as gio
-    from ..encoder.tracking import RecoverConfig
+    from ..core.config import named_values
     from ..rig import load_rig
-    from .engine import LiveStats, parse_init, track
+    from .engine import parse_init
     from .sources import open_sources
-    from .streams import FileStream, open_stream, record_of
+    from .streams import check_fields, open_stream
 
     rig = load_rig(args.rig)
     names = [c.name for c in rig.cameras]
-    from ..core.config import named_values
-
     specs = named_values(args.source, "--source", "SPEC", names)
     init_R = parse_init(args.init)
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration:g}: expected seconds > 0")
     if args.queue < 1:
         raise ValueError(f"--queue {args.queue}: expected at least 1")
+    fields = check_fields(rig, ",".join(args.fields).split(",")) if args.fields else ()
     if args.out is not None:
         gio.check_output_file(args.out, force=args.force)
     sources = open_sources(rig, specs)
@@ -157,6 +196,31 @@ def run(args) -> int:
         for s in streams:
             s.close()
         raise
+    return rig, sources, init_R, streams, fields
+
+
+def _close_all(streams: list, out, failed: bool) -> list:
+    """Close every stream (the output file aborted when the run failed: FILE is only ever a
+    complete run's); the errors' texts."""
+    errors = []
+    for s in streams:
+        try:
+            if failed and s is out:
+                s.abort()
+            else:
+                s.close()
+        except OSError as exc:
+            errors.append(str(exc))
+    return errors
+
+
+def run(args) -> int:
+    """The ``live`` command's handler."""
+    from ..encoder.tracking import RecoverConfig
+    from .engine import LiveStats, track
+    from .streams import FileStream, record_of
+
+    rig, sources, init_R, streams, fields = _prepare(args)
     cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)
     stop = threading.Event()
     stats = LiveStats()
@@ -167,7 +231,7 @@ def run(args) -> int:
         stop.set()
 
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    show = not args.no_progress and sys.stderr.isatty()
+    status = _StatusLine(stats) if not args.no_progress and sys.stderr.isatty() else None
     lat = array("d")
     out = None
     all_streams = list(streams)
@@ -184,44 +248,22 @@ def run(args) -> int:
             stats=stats,
             start_at_rest=args.start_at_rest,
         )
-        next_status = None
-        win_n = win_ok = 0
-        win_lat: list = []
         try:
             for le in gen:
                 if out is None and args.out is not None:
                     out = FileStream(args.out, rig, stats.t_start_s)
                     all_streams.append(out)
-                rec = record_of(le)
+                rec = record_of(le, fields, rig, stats.t_start_s)
                 for s in streams:
                     s.send(rec)
                 if out is not None:
                     out.send(rec)
                 lat.append(le.t_sent_s - le.t_capture_s)
-                if show:
-                    win_n += 1
-                    win_ok += le.estimate.status == "ok"
-                    win_lat.append(le.t_sent_s - le.t_capture_s)
-                    now = time.monotonic()
-                    if next_status is None:  # the first frame set (after the warm-up)
-                        next_status = now + _STATUS_EVERY_S
-                    elif now >= next_status:
-                        import numpy as np
-
-                        span = now - next_status + _STATUS_EVERY_S
-                        p50, p99 = np.percentile(win_lat, [50, 99]) * 1e3
-                        sys.stderr.write(
-                            f"\r{win_n / span:7.1f} fps  latency p50 {p50:6.2f} ms p99 {p99:6.2f} ms  "
-                            f"ok {win_ok / win_n:6.1%}  drops {stats.dropped}  unpaired "
-                            f"{stats.unpaired}   "
-                        )
-                        sys.stderr.flush()
-                        win_n = win_ok = 0
-                        win_lat = []
-                        next_status = now + _STATUS_EVERY_S
+                if status is not None:
+                    status.add(le)
         finally:
             gen.close()
-            if show:
+            if status is not None:
                 sys.stderr.write("\n")
     finally:
         for sig, h in old.items():
@@ -230,16 +272,7 @@ def run(args) -> int:
             # a run that ended cleanly with no frame still leaves its (empty) file
             out = FileStream(args.out, rig, stats.t_start_s)
             all_streams.append(out)
-        errors = []
-        failed = sys.exc_info()[0] is not None
-        for s in all_streams:
-            try:
-                if failed and s is out:
-                    s.abort()  # FILE is only ever a complete run's
-                else:
-                    s.close()
-            except OSError as exc:
-                errors.append(str(exc))
+        errors = _close_all(all_streams, out, sys.exc_info()[0] is not None)
     if got["signal"]:
         print(f"live: stopped by {got['signal']}")
     for line in summary_lines(stats, lat, all_streams):

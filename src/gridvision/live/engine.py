@@ -23,6 +23,7 @@ handed on, right before the streams send it); latency is ``t_sent_s - t_capture_
 from __future__ import annotations
 
 import collections
+import gc
 import sys
 import threading
 import time
@@ -415,43 +416,27 @@ def track(
             rig, config, init_R=init_R, init_w_rad_s=np.zeros(3) if start_at_rest and init_R is not None else None
         )
     names = [c.name for c in rig.cameras if c.name in srcs]
-    queue = _Queue(queue_frames, stats)
     for name in names:
         if hasattr(srcs[name], "stop_event"):
             srcs[name].stop_event = stop
-    opened = []
     if warm:
         warmup(rig, config)
+    run = _Run(rig, srcs, names, stats, stop)
     try:
-        t0 = time.monotonic() + start_delay_s
-        for name in names:
-            srcs[name].open(t0)
-            opened.append(name)
-        pairer = _Pairer(names, {n: getattr(srcs[n], "period_s", None) for n in names}, queue, stats)
-        threads = [_Capture(n, srcs[n], pairer, stats, stop, on_source_end, t0) for n in names]
+        queue, threads = run.start(queue_frames, on_source_end, start_delay_s)
         roi = {n: srcs[n] for n in names if hasattr(srcs[n], "set_window")}
         if on_window is not None:
             roi.update({n: None for n in names if n not in roi})
-        cams = {c.name: c for c in rig.cameras}
-        from ..rig.window import Window
-
-        full = {n: Window.full(cams[n].width_px, cams[n].height_px) for n in names}
         period = max((getattr(srcs[n], "period_s", None) or 0.0) for n in names) or None
-        old_switch = sys.getswitchinterval()
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
-        stats.t_start_s = t0
-        cpu0 = time.process_time()
-        for th in threads:
-            th.start()
-        t_stop = t0 + duration_s if duration_s is not None else None
+        t_stop = stats.t_start_s + duration_s if duration_s is not None else None
         meta: dict = {}
-        frames = _frame_sets(queue, threads, names, full, stop, t_stop, meta)
+        frames = _frame_sets(queue, threads, names, run.full, stop, t_stop, meta)
         for step in drive(frames, {"live": tracker}):
             est = step.estimates["live"]
             stats.frames += 1
             stats.counts[est.status] = stats.counts.get(est.status, 0) + 1
             if roi:
-                _move_windows(rig, tracker, config, roi, cams, full, meta["t"] + (period or 0.0), on_window)
+                _move_windows(rig, tracker, config, roi, run.cams, run.full, meta["t"] + (period or 0.0), on_window)
             t_sent = time.monotonic()
             yield LiveEstimate(
                 meta["k"],
@@ -468,15 +453,65 @@ def track(
             if th.error is not None:
                 raise th.error
     finally:
-        stop.set()
+        run.finish()
+
+
+class _Run:
+    """One live run's set-up and tear-down: sources opened, capture threads started, the thread
+    switch interval and the garbage collector set for real time, and all of it undone."""
+
+    def __init__(self, rig: Rig, srcs: dict, names: list, stats: LiveStats, stop: threading.Event):
+        from ..rig.window import Window
+
+        self.srcs, self.names, self.stats, self.stop = srcs, names, stats, stop
+        self.cams = {c.name: c for c in rig.cameras}
+        self.full = {n: Window.full(self.cams[n].width_px, self.cams[n].height_px) for n in names}
+        self.opened: list = []
+        self.threads: list = []
+        self.cpu0 = None
+        self.old_switch = None
+        self.frozen = False
+
+    def start(self, queue_frames: int, on_source_end: str, start_delay_s: float):
+        """Open the sources (first frames due ``start_delay_s`` from now) and start their capture
+        threads; returns (queue, threads)."""
+        stats, srcs = self.stats, self.srcs
+        queue = _Queue(queue_frames, stats)
+        # what exists now (the rig, the kernels, the frames a replay holds) is never scanned
+        # again during the run: a full collection of it took up to a millisecond, a frame
+        # period at 893 fps
+        gc.collect()
+        gc.freeze()
+        self.frozen = True
+        t0 = time.monotonic() + start_delay_s
+        for name in self.names:
+            srcs[name].open(t0)
+            self.opened.append(name)
+        pairer = _Pairer(self.names, {n: getattr(srcs[n], "period_s", None) for n in self.names}, queue, stats)
+        self.threads = [_Capture(n, srcs[n], pairer, stats, self.stop, on_source_end, t0) for n in self.names]
+        self.old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        stats.t_start_s = t0
+        self.cpu0 = time.process_time()
+        for th in self.threads:
+            th.start()
+        return queue, self.threads
+
+    def finish(self) -> None:
+        """Stop the threads, close the sources, restore what :meth:`start` changed."""
+        stats, srcs = self.stats, self.srcs
+        self.stop.set()
         stats.t_end_s = time.monotonic()
-        if "cpu0" in locals():
-            stats.cpu_s = time.process_time() - cpu0
-            sys.setswitchinterval(old_switch)
-        for th in locals().get("threads", []):
+        if self.cpu0 is not None:
+            stats.cpu_s = time.process_time() - self.cpu0
+        if self.old_switch is not None:
+            sys.setswitchinterval(self.old_switch)
+        if self.frozen:
+            gc.unfreeze()
+        for th in self.threads:
             th.join(timeout=2.0)
-        stats.skipped = {n: srcs[n].skipped for n in opened if getattr(srcs[n], "skipped", 0)}
-        for name in opened:
+        stats.skipped = {n: srcs[n].skipped for n in self.opened if getattr(srcs[n], "skipped", 0)}
+        for name in self.opened:
             try:
                 srcs[name].close()
             except Exception:  # closing is best effort; the run's result stands

@@ -65,6 +65,12 @@ __all__ = [
 
 SOURCE_KINDS = ("replay", "sim", "opencv", "genicam")
 
+#: a ``replay:`` recording whose decoded frames fit in this many bytes (per sensor) is decoded
+#: when the source is made and delivered from memory, as a camera delivers its frames (no
+#: decoding competes with the tracker for the CPU during the run); a longer one is decoded frame
+#: by frame in its capture thread, just before each frame is due
+PRELOAD_BYTES = 256 * 2**20
+
 #: a replayed or simulated source skips ahead when it is behind real time by more than this
 #: (s) and more than two frame periods (a scheduling hiccup is not a skip; a host that cannot
 #: keep up does not make latency grow without bound)
@@ -230,6 +236,7 @@ class ReplaySource:
         fps: float | None = None,
         spec: str = "",
         window: Window | None = None,
+        preload_bytes: int | None = None,
     ):
         from ..io.sources import open_frames
 
@@ -272,16 +279,54 @@ class ReplaySource:
         self._i = 0
         self._t0 = 0.0
         self.stop_event: threading.Event | None = None
+        self._held: list | None = None
+        if preload_bytes is None:
+            preload_bytes = PRELOAD_BYTES
+        if preload_bytes > 0 and len(self.frames) * self._frame_bytes() <= preload_bytes:
+            self._held = self._decode_all()
 
     def __len__(self) -> int:
         return len(self.frames)
+
+    def _frame_bytes(self) -> int:
+        cam = next(c for c in self.rig.cameras if c.name == self.sensor)
+        rows, cols = self.window.shape if self.window is not None else (cam.height_px, cam.width_px)
+        return int(rows) * int(cols) * 2
+
+    def _decode_all(self) -> list:
+        """Every frame decoded now, as (image or None, problem): what a camera holds in memory."""
+        from ..io.sources import FrameReader
+
+        reader = FrameReader(self.fs, self.rig)
+        try:
+            return [self._decode(reader, int(f)) for f in self.frames]
+        finally:
+            reader.close()
+
+    def _decode(self, reader, f: int) -> tuple:
+        """Frame ``f`` read through ``reader``: (image or None, problem)."""
+        notes: list = []
+        img, problem = None, ""
+        try:
+            img = reader.image(self.sensor, f, notes=notes)
+        except gio.FrameError as exc:
+            problem = str(exc)
+        if notes and not problem:
+            problem = "; ".join(notes)
+        return img, problem
+
+    @property
+    def preloaded(self) -> bool:
+        """Whether the frames were decoded into memory when the source was made (:data:`PRELOAD_BYTES`)."""
+        return self._held is not None
 
     def open(self, t0_s: float) -> None:
         """Open the recording; its first frame is due at ``t0_s`` (time.monotonic, s)."""
         from ..io.sources import FrameReader
 
         self.close()
-        self._reader = FrameReader(self.fs, self.rig)
+        if self._held is None:
+            self._reader = FrameReader(self.fs, self.rig)
         if self._i:
             self.group.restart()
         self._i, self._t0 = 0, float(t0_s)
@@ -298,15 +343,9 @@ class ReplaySource:
         self.skipped += i - self._i
         f = int(self.frames[i])
         self._i = i + 1
-        notes: list = []
-        img, problem = None, ""
-        try:
-            # decoded before its time, delivered at it: the capture time is the scheduled one
-            img = self._reader.image(self.sensor, f, notes=notes)
-        except gio.FrameError as exc:
-            problem = str(exc)
-        if notes and not problem:
-            problem = "; ".join(notes)
+        # held in memory, or decoded before its time; delivered at it: the capture time is the
+        # scheduled one
+        img, problem = self._held[i] if self._held is not None else self._decode(self._reader, f)
         t = self._t0 + float(self.offsets_s[i])
         _sleep_until(t, self.stop_event)
         return Captured(img, t, self.window, f, problem)

@@ -9,7 +9,8 @@ timeout and left out whole, so the byte stream stays framed), LSL buffers in lib
 output file is written by its own thread.  Each stream counts what it sent, dropped and timed
 out.
 
-* ``udp://HOST:PORT`` -- one JSON object per datagram (:func:`record_of`'s fields).
+* ``udp://HOST:PORT`` -- one JSON object per datagram (:func:`record_of`'s fields, plus the
+  poses-CSV columns ``gridvision live --fields`` selects; the same in ZeroMQ's messages).
 * ``zmq+tcp://HOST:PORT`` -- a ZeroMQ PUB socket bound there, one JSON message per record.
 * ``lsl:NAME`` -- a Lab Streaming Layer outlet NAME, type ``Orientation``, 9 double channels
   (:data:`LSL_CHANNELS`), each sample stamped with its capture time (LSL's ``local_clock`` is
@@ -41,6 +42,7 @@ from ..rig import Rig
 __all__ = [
     "Record",
     "record_of",
+    "check_fields",
     "Stream",
     "UdpStream",
     "ZmqStream",
@@ -161,10 +163,55 @@ class Record(dict):
             return self._json
 
 
-def record_of(le) -> Record:
+def check_fields(rig: Rig, fields) -> tuple:
+    """``gridvision live --fields``: the poses-CSV columns (docs/schema.md) to add to every JSON
+    record, checked against ``rig``'s columns; those the record already has are left out.  A
+    column that is not one is a ValueError naming it and the columns there are."""
+    from ..encoder.batch import pose_columns
+
+    cols = pose_columns(rig)
+    out = []
+    for f in fields:
+        f = f.strip()
+        if not f or f in RECORD_FIELDS:
+            continue
+        if f not in cols:
+            raise ValueError(
+                f"--fields {f!r}: not a poses-CSV column of the rig {rig.name} (columns: {', '.join(cols)})"
+            )
+        out.append(f)
+    return tuple(dict.fromkeys(out))
+
+
+def _json_value(v):
+    """A poses-CSV cell as a JSON value: a number when it reads as one, null when empty, else text."""
+    if v is None or isinstance(v, bool):
+        return v
+    if isinstance(v, (int, float)):
+        return v if math.isfinite(v) else None
+    s = str(v)
+    if not s:
+        return None
+    try:
+        return int(s)
+    except ValueError:
+        pass
+    try:
+        x = float(s)
+    except ValueError:
+        return s
+    return x if math.isfinite(x) else None
+
+
+def record_of(le, fields: tuple = (), rig: Rig | None = None, t0_s: float = 0.0) -> Record:
     """The record of a :class:`~gridvision.live.engine.LiveEstimate` (fields in docs/live.md):
     quaternion of R_stator_from_rotor (w >= 0; null without a pose), protection and residual
-    null when not finite."""
+    null when not finite.
+
+    ``fields`` (from :func:`check_fields`): poses-CSV columns added after the record's own, as
+    ``recover`` writes them (``t_s``: capture time since ``t0_s``, the run's start, s); numbers
+    as JSON numbers, empty cells as null.  They cost the tracker's thread a poses-CSV row per
+    frame set (the Euler-angle columns about 0.6 ms more: one rotation converted at a time)."""
     est = le.estimate
     R = est.R_stator_from_rotor
     q = _quat_wxyz(R) if R is not None else (None, None, None, None)
@@ -185,6 +232,16 @@ def record_of(le) -> Record:
         unpaired=le.unpaired,
         clock=le.clock,
     )
+    if fields:
+        from .. import io as gio
+        from ..encoder.batch import pose_row
+
+        # the Euler/quaternion columns only when asked for (they convert the rotation)
+        pose_cols = gio.TRUTH_COLUMNS[2:15]
+        skip = None if any(f in pose_cols for f in fields) else dict.fromkeys(pose_cols, "")
+        row = pose_row(rig, int(le.frame), le.t_capture_s - t0_s, est, skip)
+        for f in fields:
+            r[f] = _json_value(row.get(f, ""))
     r.live = le
     return r
 

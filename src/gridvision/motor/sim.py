@@ -1243,13 +1243,7 @@ def simulate(
     from ..core.resources import check_memory
 
     check_memory(n_ticks * 600.0, f"a closed-loop run of {T:g} s at {cfg.control_rate_hz:g} Hz ({n_ticks} ticks)")
-    # the controller's (and the predictor's) rotor model: the plant, its inertia off by the
-    # configured fraction
-    model = (
-        plant
-        if cfg.model_inertia_error == 0
-        else RotorPlant(plant.inertia_kg_m2 * (1.0 + cfg.model_inertia_error), plant.friction_Nm_s)
-    )
+    model = _controller_model(plant, cfg)
     ctrl = ComputedTorque(model, cfg.natural_frequency_rad_s, cfg.damping_ratio)
     R_d0, w_d0, _ = reference.at(0.0)
     R = R_d0 @ (cv.exp_so3(np.asarray(initial_offset_rad, float)) if initial_offset_rad is not None else np.eye(3))
@@ -1269,24 +1263,7 @@ def simulate(
     )
 
     # ---------------------------------------------------------------- outputs
-    out = {
-        k: []
-        for k in (
-            "R_true",
-            "w_true",
-            "R_des",
-            "R_fb",
-            "tau_cmd",
-            "tau",
-            "cur",
-            "energy",
-            "clamped",
-            "aok",
-            "fb",
-            "age",
-            "fallback",
-        )
-    }
+    out = {k: [] for k in _TICK_LOG}
     bar = _tick_bar(n_ticks, f"{cfg.feedback} feedback") if progress else None
     t_wall = time.perf_counter()
     ref_R, ref_w, ref_a = reference_table(reference, (np.arange(n_ticks) + 0.5) * dt_c)
@@ -1296,58 +1273,28 @@ def simulate(
     try:
         for i in range(n_ticks):
             t = i * dt_c
-            # deliver the frame poses that have arrived
-            while pending and pending[0][0] <= t + 1e-12:
-                _, k, t_k, R_k = pending.pop(0)
-                if R_k is not None:
-                    estimator.measure(t_k, R_k)
+            _deliver_frames(pending, estimator, t)
             # the torque held over [t, t + dt) is computed for the period's midpoint: the
             # reference there and the state predicted there (with the last torque), which takes
             # out the zero-order hold's half-period lag
             R_d, w_d, a_d = ref_R[i], ref_w[i], ref_a[i]
-            if cfg.feedback == "truth":
-                R_now, age, mode = R, 0.0, "truth"
-                R_fb, w_fb = propagate(model, R, w, tau_prev, 0.5 * dt_c, dt_c)
-            else:
-                R_now, w_now, age = estimator.state(t)
-                R_fb, w_fb = estimator.ahead(R_now, w_now, 0.5 * dt_c)
-                mode = "fresh" if age <= latency + dt_c + 1e-12 else "predict"
-                if age > latency + cfg.max_missed_frames / frame_rate + 1e-12:
-                    mode = "coast"
+            R_now, age, mode, R_fb, w_fb = _feedback_state(
+                cfg, model, estimator, R, w, tau_prev, t, dt_c, latency, frame_rate
+            )
             tau_cmd = ctrl.torque_stator(R_fb, w_fb, R_d, w_d, a_d) if mode != "coast" else np.zeros(3)
             act = actuator(R, tau_cmd)
             tau_prev = act.torque_Nm
             if estimator is not None:
                 estimator.applied(t, act.torque_Nm)
-            out["R_true"].append(R)
-            out["w_true"].append(w)
-            out["R_des"].append(R_des_ticks[i])
-            out["R_fb"].append(R_now)
-            out["tau_cmd"].append(tau_cmd)
-            out["tau"].append(act.torque_Nm)
-            out["cur"].append(act.currents)
-            out["energy"].append(act.energy)
-            out["clamped"].append(act.clamped)
-            out["aok"].append(act.ok)
-            out["fallback"].append(act.fallback)
-            out["fb"].append(mode)
-            out["age"].append(age)
+            _log_tick(out, R, w, R_des_ticks[i], R_now, tau_cmd, act, mode, age)
             if bar is not None:
                 bar.update(1)
             if i + 1 == n_ticks:
                 break
             # integrate to the next tick, stopping at the exposure samples on the way
-            t_end = (i + 1) * dt_c
-            tt = t
-            while si < len(samples) and samples[si][0] <= t_end + 1e-12:
-                ts, k = samples[si]
-                R, w = propagate(plant, R, w, act.torque_Nm, ts - tt, dt_c)
-                tt = max(tt, ts)
-                frame_poses.setdefault(k, []).append(R)
-                si += 1
-                if len(frame_poses[k]) == n_samples:
-                    take_frame(k)
-            R, w = propagate(plant, R, w, act.torque_Nm, t_end - tt, dt_c)
+            R, w, si = _integrate_tick(
+                plant, R, w, act.torque_Nm, t, (i + 1) * dt_c, dt_c, samples, si, frame_poses, n_samples, take_frame
+            )
     finally:
         if bar is not None:
             bar.close()
@@ -1355,6 +1302,87 @@ def simulate(
     return _sim_result(
         cfg, reference, out, frame_log, n_ticks, dt_c, frame_rate, latency, win_text, time.perf_counter() - t_wall
     )
+
+
+# what :func:`simulate` logs per control tick (the lists :func:`_sim_result` stacks)
+_TICK_LOG = (
+    "R_true",
+    "w_true",
+    "R_des",
+    "R_fb",
+    "tau_cmd",
+    "tau",
+    "cur",
+    "energy",
+    "clamped",
+    "aok",
+    "fb",
+    "age",
+    "fallback",
+)
+
+
+def _controller_model(plant: RotorPlant, cfg: SimConfig) -> RotorPlant:
+    """The controller's (and the predictor's) rotor model: the plant, its inertia off by the configured fraction."""
+    return (
+        plant
+        if cfg.model_inertia_error == 0
+        else RotorPlant(plant.inertia_kg_m2 * (1.0 + cfg.model_inertia_error), plant.friction_Nm_s)
+    )
+
+
+def _deliver_frames(pending: list, estimator, t: float) -> None:
+    """Hand the estimator the frame poses that have arrived by t (a frame without a pose is dropped)."""
+    while pending and pending[0][0] <= t + 1e-12:
+        _, k, t_k, R_k = pending.pop(0)
+        if R_k is not None:
+            estimator.measure(t_k, R_k)
+
+
+def _feedback_state(cfg: SimConfig, model, estimator, R, w, tau_prev, t, dt_c, latency, frame_rate):
+    """(R_now, age, mode, R_fb, w_fb): what the controller believes now, and at the period's midpoint."""
+    if cfg.feedback == "truth":
+        R_now, age, mode = R, 0.0, "truth"
+        R_fb, w_fb = propagate(model, R, w, tau_prev, 0.5 * dt_c, dt_c)
+    else:
+        R_now, w_now, age = estimator.state(t)
+        R_fb, w_fb = estimator.ahead(R_now, w_now, 0.5 * dt_c)
+        mode = "fresh" if age <= latency + dt_c + 1e-12 else "predict"
+        if age > latency + cfg.max_missed_frames / frame_rate + 1e-12:
+            mode = "coast"
+    return R_now, age, mode, R_fb, w_fb
+
+
+def _log_tick(out: dict, R, w, R_des, R_now, tau_cmd, act: Actuation, mode: str, age: float) -> None:
+    """Append one control tick's state, command and actuation to the lists of ``out`` (:data:`_TICK_LOG`)."""
+    out["R_true"].append(R)
+    out["w_true"].append(w)
+    out["R_des"].append(R_des)
+    out["R_fb"].append(R_now)
+    out["tau_cmd"].append(tau_cmd)
+    out["tau"].append(act.torque_Nm)
+    out["cur"].append(act.currents)
+    out["energy"].append(act.energy)
+    out["clamped"].append(act.clamped)
+    out["aok"].append(act.ok)
+    out["fallback"].append(act.fallback)
+    out["fb"].append(mode)
+    out["age"].append(age)
+
+
+def _integrate_tick(plant, R, w, torque, t, t_end, dt_c, samples, si, frame_poses, n_samples, take_frame):
+    """(R, w, si) at t_end: the plant integrated from t, recording the exposure samples it passes."""
+    tt = t
+    while si < len(samples) and samples[si][0] <= t_end + 1e-12:
+        ts, k = samples[si]
+        R, w = propagate(plant, R, w, torque, ts - tt, dt_c)
+        tt = max(tt, ts)
+        frame_poses.setdefault(k, []).append(R)
+        si += 1
+        if len(frame_poses[k]) == n_samples:
+            take_frame(k)
+    R, w = propagate(plant, R, w, torque, t_end - tt, dt_c)
+    return R, w, si
 
 
 # --------------------------------------------------------------------------- files

@@ -1,7 +1,8 @@
 """The hostile-input corpus through the command line (issue 8: "`ok` must be a promise").
 
 Every case of :func:`gridvision.tools.hostile.corpus` is written to disk and recovered by
-``gridvision recover`` in a subprocess with a timeout, so that tracebacks and hangs are caught.
+``gridvision recover`` (``gridvision.cli.main`` with the case's command line) in a separate
+driver process, each case under its own timeout, so that tracebacks and hangs are caught.
 The poses CSV is compared with the truth that rendered the frames, independently of
 gridvision's own helpers (scipy's ``Rotation``): no ``ok`` frame may lie farther from the truth
 than its own ``protection_deg``, which must be finite on every ``ok`` frame; some cases expect
@@ -9,10 +10,11 @@ more (frames that must not be ``ok``, re-acquisition, a bad file named in the re
 """
 
 import csv
-import os
+import json
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -85,29 +87,87 @@ def test_corpus_covers_the_classes_and_is_laid_out_for_recover(tmp_path):
     assert (bad / "Q1" / "000002.png").stat().st_size == 0
 
 
-def _run_cli(case, root):
-    d = hostile.write_case(case, root / case.name)
-    out = root / f"{case.name}.poses.csv"
-    cmd = [sys.executable, "-m", "gridvision.cli", *hostile.recover_args(case, d, out)]
-    try:
-        p = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        return {"cmd": cmd, "rc": None, "stdout": "", "stderr": "", "rows": None, "timed_out": True}
-    rows = None
-    if out.exists():
-        with out.open(newline="") as fh:
-            rows = sorted(csv.DictReader(fh), key=lambda r: int(r["frame"]))
-    return {"cmd": cmd, "rc": p.returncode, "stdout": p.stdout, "stderr": p.stderr, "rows": rows, "timed_out": False}
-
-
 @pytest.fixture(scope="module")
 def cli_runs(tmp_path_factory):
+    """Every case recovered by the CLI: written to disk here, then run by two driver processes
+    side by side (``_cli_batch.py``: each case its own ``gridvision.cli.main`` run under its own
+    timeout, Python and the kernels started once per driver rather than once per case)."""
     root = tmp_path_factory.mktemp("hostile")
-    for c in CASES.values():  # render in this process (cached renderers), run in parallel
-        _ = c.frames
-    with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as ex:
-        futures = {name: ex.submit(_run_cli, c, root) for name, c in CASES.items()}
-        return {name: f.result() for name, f in futures.items()}
+    jobs, cmds = [], {}
+    for c in CASES.values():
+        d = hostile.write_case(c, root / c.name)
+        argv = hostile.recover_args(c, d, root / f"{c.name}.poses.csv")
+        cmds[c.name] = [sys.executable, "-m", "gridvision.cli", *argv]
+        jobs.append({"name": c.name, "argv": argv, "timeout_s": TIMEOUT_S})
+    halves = [jobs[0::2], jobs[1::2]]
+    with ThreadPoolExecutor(max_workers=len(halves)) as ex:
+        results = {}
+        for part in ex.map(lambda js: _run_batch(js, root), enumerate(halves)):
+            results.update(part)
+    out = {}
+    for name in CASES:
+        r = results[name]
+        rows = None
+        csv_path = root / f"{name}.poses.csv"
+        if csv_path.exists():
+            with csv_path.open(newline="") as fh:
+                rows = sorted(csv.DictReader(fh), key=lambda row: int(row["frame"]))
+        out[name] = {**r, "cmd": cmds[name], "rows": rows}
+    return out
+
+
+def _run_batch(indexed_jobs, root):
+    """One driver process over ``jobs``; a job it left no result for (the process died or hung
+    in it) is reported as such."""
+    k, jobs = indexed_jobs
+    jobs_path, res_path = root / f"jobs-{k}.json", root / f"results-{k}.jsonl"
+    jobs_path.write_text(json.dumps(jobs))
+    driver = Path(__file__).with_name("_cli_batch.py")
+    why = ""
+    try:
+        p = subprocess.run(
+            [sys.executable, str(driver), str(jobs_path), str(res_path)],
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT_S * len(jobs) + 60,
+        )
+        why = f"the driver exited {p.returncode}: {p.stderr[-2000:]}"
+    except subprocess.TimeoutExpired:
+        why = "the driver hung"
+    got = {}
+    if res_path.exists():
+        for line in res_path.read_text().splitlines():
+            r = json.loads(line)
+            got[r["name"]] = r
+    for j in jobs:
+        got.setdefault(j["name"], {"name": j["name"], "rc": None, "stdout": "", "stderr": why, "timed_out": False})
+    return got
+
+
+def test_the_cli_driver_reports_crashes_hangs_and_exit_codes(monkeypatch):
+    """What the corpus's driver reports is what a process of its own would show: an exception
+    that escapes main as a traceback and exit 1, a hang as timed out, SystemExit's code."""
+    import time
+
+    import gridvision.cli
+
+    import _cli_batch
+
+    def crash(argv):
+        raise RuntimeError("broken line")
+
+    monkeypatch.setattr(gridvision.cli, "main", crash)
+    r = _cli_batch.run_job({"name": "c", "argv": ["recover"]})
+    assert r["rc"] == 1 and "Traceback" in r["stderr"] and "RuntimeError: broken line" in r["stderr"]
+    monkeypatch.setattr(gridvision.cli, "main", lambda argv: time.sleep(5))
+    t0 = time.monotonic()
+    r = _cli_batch.run_job({"name": "h", "argv": [], "timeout_s": 1})
+    assert r["timed_out"] and r["rc"] is None and time.monotonic() - t0 < 3
+    monkeypatch.setattr(gridvision.cli, "main", lambda argv: sys.exit(2))
+    assert _cli_batch.run_job({"name": "e", "argv": []})["rc"] == 2
+    monkeypatch.setattr(gridvision.cli, "main", lambda argv: print("gridvision: error: x", file=sys.stderr) or 3)
+    r = _cli_batch.run_job({"name": "p", "argv": []})
+    assert r["rc"] == 3 and r["stderr"] == "gridvision: error: x\n" and not r["timed_out"]
 
 
 def _f(x) -> float:
@@ -118,6 +178,7 @@ def _f(x) -> float:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("hostile-cli")  # one worker builds the fixture (./run test: --dist loadgroup)
 @pytest.mark.parametrize("name", list(CASES))
 def test_hostile_case_through_the_cli(cli_runs, name):
     case, run = CASES[name], cli_runs[name]

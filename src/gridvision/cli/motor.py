@@ -193,6 +193,13 @@ def register(sub) -> None:
         "motor", help="the patent's VR spherical motor: model export, current allocation, closed-loop simulation"
     )
     msub = mot.add_subparsers(dest="motor_command", required=True)
+    _register_export(msub)
+    _register_allocate(msub)
+    _register_simulate(msub)
+
+
+def _register_export(msub) -> None:
+    """Add ``motor export`` and its options to the motor subparsers ``msub``."""
     me = msub.add_parser(
         "export",
         help="write the motor model as JSON (pole vectors, radius, permeance table "
@@ -206,6 +213,10 @@ def register(sub) -> None:
     me.add_argument("--out", required=True, help="JSON file to write (an existing file only with --force)")
     me.add_argument("--force", action="store_true", help="replace an existing file")
     me.set_defaults(func=_cmd_motor_export)
+
+
+def _register_allocate(msub) -> None:
+    """Add ``motor allocate`` and its options to the motor subparsers ``msub``."""
     ma = msub.add_parser(
         "allocate",
         help="stator currents for a torque at an orientation, printed as JSON (exit 3 when the method finds none)",
@@ -241,6 +252,10 @@ def register(sub) -> None:
         help="the U_max step: clip each current (FIG. 10 blocks 296-298, default) or scale all",
     )
     ma.set_defaults(func=_cmd_motor_allocate)
+
+
+def _register_simulate(msub) -> None:
+    """Add ``motor simulate`` and its options to the motor subparsers ``msub``."""
     ms_ = msub.add_parser(
         "simulate",
         help="closed loop: computed-torque control of the motor fed by the true state "

@@ -175,7 +175,26 @@ def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: f
         "table2": result.get("table2"),
         "plots": [str(p.relative_to(out_dir)) for p in figures],
     }
-    md = [
+    md = _results_section(rig, command, seconds, data, cases)
+    integrity = [c for c in cases if c.suite == "integrity"]
+    if integrity:
+        md += _integrity_section(integrity)
+    if motor:
+        md += _motor_section(motor)
+    if limit_cases:
+        md += _limit_section(limit_cases)
+    if result.get("table2"):
+        md += _table2_section(result["table2"])
+    md += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures] + [""]
+    md += ["## Rig", "", "```toml", rig_to_toml(rig), "```", ""]
+    gio.atomic_write_text(out_dir / "report.md", "\n".join(md))
+    gio.atomic_write_text(out_dir / "results.json", json.dumps(data, indent=2, default=float) + "\n")
+    return data
+
+
+def _results_section(rig: Rig, command: str, seconds: float, data: dict, cases: list) -> list[str]:
+    """The report's title, run facts, the note on what the errors mean, and the Results table (markdown lines)."""
+    return [
         f"# gridvision benchmark: rig `{rig.name}`",
         "",
         f"Command: `{command}`  ",
@@ -199,73 +218,80 @@ def write_report(result: dict, rig: Rig, out_dir: Path, command: str, seconds: f
         *case_table(cases),
         "",
     ]
-    integrity = [c for c in cases if c.suite == "integrity"]
-    if integrity:
-        md += [
-            "## Integrity: the hostile-input corpus",
-            "",
-            "Each class of `gridvision.tools.hostile` (file classes excepted: `tests/tools/test_hostile.py` runs "
-            "those through the CLI) recovered in memory; availability is the class's ok %. Per case, "
-            "the statuses frame by frame and the expectations it broke (every case expects no "
-            "wrong-ok; some expect more: frames that must not be ok, re-acquisition).",
-            "",
-            *integrity_table(integrity),
-            "",
-        ]
-    if motor:
-        e0 = motor[0].extra
-        md += [
-            "## The motor's closed loop",
-            "",
-            f"`gridvision.motor.sim` on `{e0['motion']}` ({e0['duration_s']:g} s), motor `{e0['motor']}`, the "
-            "patent's allocation, computed torque at wn = 30 rad/s: the rotor against the reference (tracking "
-            "error, the angle of R_true R_des^T) when the controller gets the true state, the encoder's poses "
-            "(frames rendered and tracked in the loop, one frame of latency, the rotor model predicting over it), "
-            "or a perfect sensor with the encoder's timing (`delayed`). The encoder's own frame errors are in the "
-            "Results table above.",
-            "",
-            *motor_table(motor),
-            "",
-        ]
-    if limit_cases:
-        from .limitbench import limit_table
 
-        md += [
-            "## The physical limit",
-            "",
-            "RMS total error of ok frames against the Cramér-Rao bound of the windows "
-            "read (`gridvision.limit`, docs/limit.md); efficiency = RMS / bound (1 is the limit).",
-            "",
-            *limit_table(limit_cases),
-            "",
-        ]
-    if result.get("table2"):
-        md += [
-            "## The paper's Table 2 beside gridvision",
-            "",
-            "Specified (phi_X, phi_Y, phi_z), the paper's measured values (Lee & Zhou 2003, dual "
-            "optical-mouse encoder), and gridvision's recovered values (mean over the frames held at "
-            "that step) for the same motion; max err is the largest deviation from the specification, "
-            "recomputed from the values (the paper's own printed max error beside it; they differ where "
-            "the paper's column does, e.g. row Y,2).",
-            "",
-            "| group | step | specified | paper measured | paper max err (recomputed / printed) | gridvision | "
-            "gridvision max err |",
-            "|---|---|---|---|---|---|---|",
-        ]
-        for r in result["table2"]:
-            f = lambda v: ", ".join(f"{x:.2f}" for x in v)  # noqa: E731
-            # n/a: a step this run did not hold (a quick run tracks two of the six groups)
-            g = lambda v: "n/a" if not np.all(np.isfinite(v)) else ", ".join(f"{x:.4f}" for x in v)  # noqa: E731
-            pr = r.get("paper_printed_max_err")
-            printed = "n/a" if pr is None else f"{pr:.2f}"
-            md.append(
-                f"| {r['group']} | {r['step']} | {f(r['spec'])} | {f(r['paper'])} | {r['paper_max_err']:.2f} / "
-                f"{printed} | {g(r['gridvision'])} | {_na(r['gridvision_max_err'], '.4f')} |"
-            )
-        md.append("")
-    md += ["## Plots", ""] + [f"![{p.stem}](plots/{p.name})" for p in figures] + [""]
-    md += ["## Rig", "", "```toml", rig_to_toml(rig), "```", ""]
-    gio.atomic_write_text(out_dir / "report.md", "\n".join(md))
-    gio.atomic_write_text(out_dir / "results.json", json.dumps(data, indent=2, default=float) + "\n")
-    return data
+
+def _integrity_section(integrity: list) -> list[str]:
+    """The report's section on the hostile-input corpus (markdown lines)."""
+    return [
+        "## Integrity: the hostile-input corpus",
+        "",
+        "Each class of `gridvision.tools.hostile` (file classes excepted: `tests/tools/test_hostile.py` runs "
+        "those through the CLI) recovered in memory; availability is the class's ok %. Per case, "
+        "the statuses frame by frame and the expectations it broke (every case expects no "
+        "wrong-ok; some expect more: frames that must not be ok, re-acquisition).",
+        "",
+        *integrity_table(integrity),
+        "",
+    ]
+
+
+def _motor_section(motor: list) -> list[str]:
+    """The report's section on the motor's closed loop (markdown lines)."""
+    e0 = motor[0].extra
+    return [
+        "## The motor's closed loop",
+        "",
+        f"`gridvision.motor.sim` on `{e0['motion']}` ({e0['duration_s']:g} s), motor `{e0['motor']}`, the "
+        "patent's allocation, computed torque at wn = 30 rad/s: the rotor against the reference (tracking "
+        "error, the angle of R_true R_des^T) when the controller gets the true state, the encoder's poses "
+        "(frames rendered and tracked in the loop, one frame of latency, the rotor model predicting over it), "
+        "or a perfect sensor with the encoder's timing (`delayed`). The encoder's own frame errors are in the "
+        "Results table above.",
+        "",
+        *motor_table(motor),
+        "",
+    ]
+
+
+def _limit_section(limit_cases: list) -> list[str]:
+    """The report's section on the error against the physical limit (markdown lines)."""
+    from .limitbench import limit_table
+
+    return [
+        "## The physical limit",
+        "",
+        "RMS total error of ok frames against the Cramér-Rao bound of the windows "
+        "read (`gridvision.limit`, docs/limit.md); efficiency = RMS / bound (1 is the limit).",
+        "",
+        *limit_table(limit_cases),
+        "",
+    ]
+
+
+def _table2_section(table2: list) -> list[str]:
+    """The report's section setting the paper's Table 2 beside gridvision's values (markdown lines)."""
+    md = [
+        "## The paper's Table 2 beside gridvision",
+        "",
+        "Specified (phi_X, phi_Y, phi_z), the paper's measured values (Lee & Zhou 2003, dual "
+        "optical-mouse encoder), and gridvision's recovered values (mean over the frames held at "
+        "that step) for the same motion; max err is the largest deviation from the specification, "
+        "recomputed from the values (the paper's own printed max error beside it; they differ where "
+        "the paper's column does, e.g. row Y,2).",
+        "",
+        "| group | step | specified | paper measured | paper max err (recomputed / printed) | gridvision | "
+        "gridvision max err |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in table2:
+        f = lambda v: ", ".join(f"{x:.2f}" for x in v)  # noqa: E731
+        # n/a: a step this run did not hold (a quick run tracks two of the six groups)
+        g = lambda v: "n/a" if not np.all(np.isfinite(v)) else ", ".join(f"{x:.4f}" for x in v)  # noqa: E731
+        pr = r.get("paper_printed_max_err")
+        printed = "n/a" if pr is None else f"{pr:.2f}"
+        md.append(
+            f"| {r['group']} | {r['step']} | {f(r['spec'])} | {f(r['paper'])} | {r['paper_max_err']:.2f} / "
+            f"{printed} | {g(r['gridvision'])} | {_na(r['gridvision_max_err'], '.4f')} |"
+        )
+    md.append("")
+    return md

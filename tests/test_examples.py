@@ -1,16 +1,18 @@
-"""The examples run in order: every ```bash block of the README and of the tutorials, in sequence,
-in one fresh folder, as a new user would type them from the repository root.
+"""The examples run in order: every ```bash block of the README and of each tutorial, in
+sequence, as a new user would type them from the repository root.
 
-- The folder starts with what the repository ships that the examples read (``renders/sample``);
-  everything else is made by an earlier block.
+- Each page runs in a fresh folder of its own that starts with what the repository ships that
+  the examples read (``renders/sample``); everything else is made by an earlier block of the same
+  page (each page stands alone: a reader may start at any tutorial, and the pages run side by
+  side under pytest-xdist).
 - ``gridvision`` is the venv's command (its bin folder first on PATH), importing this checkout's
   ``src`` (PYTHONPATH), so the tree under test is what runs.
 - A block whose first line is ``# not run by tests/test_examples.py: WHY`` is skipped (a real
   camera, the whole test suite); every other block must exit 0 within :data:`BLOCK_LIMIT_S`.
 - The tutorials are the pages of the ``Tutorials`` section of ``mkdocs.yml``'s nav, in nav order,
-  so a tutorial page added there (the live encoder's) joins the sequence.
+  so a tutorial page added there joins the test.
 - Figures the pages state for these commands are read back from the outputs and compared within
-  the tolerances given in :func:`test_examples_run_in_order` (and stated on the pages).
+  the tolerances given in the page's check (:data:`CHECKS`; stated on the pages).
 """
 
 import csv
@@ -85,38 +87,55 @@ def _stats(path: Path, status: str = "ok") -> dict:
     return json.loads(path.read_text())["by_status"][status]
 
 
-@pytest.mark.slow
-def test_examples_run_in_order(tmp_path):
-    work = tmp_path / "clone"
-    (work / "renders").mkdir(parents=True)
-    shutil.copytree(ROOT / "renders" / "sample", work / "renders" / "sample")
+def _run_page(page: Path, work: Path) -> list:
+    """Every runnable block of ``page``, in order, in ``work``: [(page, block, seconds, stdout)]."""
     env = dict(os.environ)
     env["PATH"] = str(Path(sys.executable).parent) + os.pathsep + env.get("PATH", "")
     env["PYTHONPATH"] = str(ROOT / "src") + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env.setdefault("PYOPENGL_PLATFORM", "osmesa")
     env["MPLBACKEND"] = "Agg"
-    sources = [ROOT / "README.md", *tutorial_pages()]
     timings = []
-    for page in sources:
-        for k, block in enumerate(runnable(bash_blocks(page))):
-            t0 = time.perf_counter()
-            try:
-                r = subprocess.run(
-                    ["bash", "-euo", "pipefail", "-c", block],
-                    cwd=work,
-                    env=env,
-                    capture_output=True,
-                    text=True,
-                    timeout=BLOCK_LIMIT_S,
-                )
-            except subprocess.TimeoutExpired:
-                pytest.fail(f"{page.name} block {k + 1} ran past {BLOCK_LIMIT_S} s:\n{block}")
-            timings.append((page.name, k + 1, time.perf_counter() - t0, r.stdout))
-            assert r.returncode == 0, (
-                f"{page.name} block {k + 1} exited {r.returncode}:\n{block}\nstderr: {r.stderr[-3000:]}"
+    for k, block in enumerate(runnable(bash_blocks(page))):
+        t0 = time.perf_counter()
+        try:
+            r = subprocess.run(
+                ["bash", "-euo", "pipefail", "-c", block],
+                cwd=work,
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=BLOCK_LIMIT_S,
             )
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{page.name} block {k + 1} ran past {BLOCK_LIMIT_S} s:\n{block}")
+        timings.append((page.name, k + 1, time.perf_counter() - t0, r.stdout))
+        assert r.returncode == 0, (
+            f"{page.name} block {k + 1} exited {r.returncode}:\n{block}\nstderr: {r.stderr[-3000:]}"
+        )
     print("\n".join(f"{name} block {k}: {s:.1f} s" for name, k, s, _ in timings))
+    return timings
 
+
+PAGES = [ROOT / "README.md", *tutorial_pages()]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page", PAGES, ids=[p.name for p in PAGES])
+def test_examples_run_in_order(tmp_path, page):
+    """One page's blocks in order, in a fresh folder holding only what the repository ships
+    (each page stands alone: a reader may start at any tutorial; pages run side by side)."""
+    work = tmp_path / "clone"
+    (work / "renders").mkdir(parents=True)
+    shutil.copytree(ROOT / "renders" / "sample", work / "renders" / "sample")
+    timings = _run_page(page, work)
+    CHECKS.get(page.name, _no_figures)(work, timings)
+
+
+def _no_figures(work, timings):
+    """A page with no figures to read back: its blocks ran, that is all it promises."""
+
+
+def _readme(work, timings):
     # README's tour: renders/sample tracked from its start (README, docs/index.md): 70 of 70 ok,
     # largest error 0.0032 deg, RMS 0.0010, 0 wrong-ok, largest error / protection 0.17
     ok = _stats(work / "renders" / "tour-errors.json")
@@ -126,6 +145,8 @@ def test_examples_run_in_order(tmp_path):
     assert ok["max_error_over_protection"] == pytest.approx(0.17, abs=0.05)
     assert (work / "renders" / "tour-compare" / "errors_over_time.png").stat().st_size > 10_000
 
+
+def _design_study(work, timings):
     # the design study (docs/tutorials/design-study.md): 70 of 70 ok for both designs, 0 wrong-ok;
     # largest error 0.0032 deg (RMS 0.0010) with two sensors, 0.034 (RMS 0.011) with one; within 20 %
     study = work / "renders" / "study"
@@ -143,6 +164,8 @@ def test_examples_run_in_order(tmp_path):
     sweep_out = _stdout(timings, "design-study.md", 5)
     assert "2 points: 2 run now" in sweep_out and "0 failed" in sweep_out
 
+
+def _real_rig(work, timings):
     # the real-rig tutorial (docs/tutorials/real-rig.md): nothing ok with the drawing, the
     # calibrated rig tracks the recording
     rig = work / "renders" / "rig"
@@ -153,6 +176,8 @@ def test_examples_run_in_order(tmp_path):
     assert cal["rows"] >= 58 and cal["wrong_ok"] == 0 and cal["err_total_deg"]["max"] < 0.01
     assert (rig / "calreport" / "report.md").exists() and len(list((rig / "inspect" / "Q1").glob("*.png"))) == 3
 
+
+def _motor(work, timings):
     # the motor tutorial (docs/tutorials/motor.md)
     motor = work / "renders" / "motor"
     pat, ref = (json.loads((motor / f"{m}.json").read_text()) for m in ("patent", "reference"))
@@ -163,3 +188,6 @@ def test_examples_run_in_order(tmp_path):
     assert runs["encoder"]["frame_counts"]["ok"] == runs["encoder"]["frames"] == 482
     assert runs["encoder"]["tracking_error_max_deg"] <= runs["truth"]["tracking_error_max_deg"] + 0.01
     assert runs["truth"]["tracking_error_rms_deg"] == pytest.approx(5.3e-5, rel=0.2)
+
+
+CHECKS = {"README.md": _readme, "design-study.md": _design_study, "real-rig.md": _real_rig, "motor.md": _motor}

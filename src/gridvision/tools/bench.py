@@ -395,87 +395,20 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
     cases: list[CaseResult] = []
     extra: dict = {}
     base_noisy = rig  # as run: noise_preset applied by run_bench
-    cam0 = rig.sensors[0]
     if "table2" in suites:
         say("table2")
-        traj = (
-            table2(("X", "XYz"), frame_rate_hz=30.0, dwell_s=0.2, transition_s=0.6)
-            if quick
-            else table2(frame_rate_hz=30.0)
-        )
-        r = run_case("table2", "paper motions, noisy", base_noisy, traj, keep_series=True)
-        extra["table2"] = _table2_side_by_side(r, traj)
-        extra["table2_series"] = {
-            "t_s": r.series["t_s"],
-            "R": r.series["R"],
-            "err": r.series["err"],
-            "R_true": traj.R_stator_from_rotor,
-            "label": list(traj.label),
-        }
-        r.series = None
+        r, extra["table2"], extra["table2_series"] = _table2_suite(base_noisy, quick)
         cases.append(r)
     if "random" in suites:
         say("random")
-        n = 12 if quick else 300
-        traj = random_cone(n, rig.max_inclination_deg, seed=5)
-        plain = dataclasses.replace(base_noisy, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind="none")))
-        cases.append(
-            run_case(
-                "random",
-                f"cone {rig.max_inclination_deg:g} deg, plain, acquired",
-                plain,
-                traj,
-                init="each",
-                window="full",
-            )
-        )
-        grey = dataclasses.replace(base_noisy, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind="grey")))
-        cases.append(
-            run_case(
-                "random",
-                f"cone {rig.max_inclination_deg:g} deg, grey-coded, acquired",
-                grey,
-                traj,
-                init="each",
-                window="full",
-            )
-        )
+        cases.extend(_random_suite(base_noisy, quick))
     motion = table2(("XYz",), frame_rate_hz=30.0, dwell_s=0.1 if quick else 0.5, transition_s=0.6 if quick else 1.0)
     if "noise" in suites:
         say("noise")
-        sigmas = (0.0, 2.0, 8.0) if quick else (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
-        blurs = (0.7,) if quick else (0.0, 0.7, 1.5)
-        for b in blurs:
-            for sg in sigmas:
-                r = run_case("noise", f"sigma {sg:g} DN, blur {b:g} px", with_sensor_noise(rig, sg, b), motion)
-                r.extra.update(noise_dn=sg, blur_px=b)
-                cases.append(r)
+        cases.extend(_noise_suite(rig, motion, quick))
     if "spacing" in suites:
         say("spacing")
-        # full frames at the full frame's readout rate, so that coarse grids still show several
-        # cells: speed against the grid spacing, the patent's trade-off
-        f_fps = frame_rate_hz(cam0, Window.full(cam0.width_px, cam0.height_px))
-        spacings = (2.5, 5.0, 10.0)
-        speeds = (360.0, 1440.0, 5760.0) if quick else (180.0, 360.0, 720.0, 1440.0, 2880.0, 5760.0, 11520.0)
-        ramp, dur = (0.05, 0.1) if quick else (0.1, 0.25)
-        from ..encoder.tracking import search_radius_px
-
-        for d in spacings:
-            g = dataclasses.replace(rig.grid, d_alpha_deg=d, d_beta_deg=d)
-            for v in speeds:
-                # rated for the case's speed and for its ramp's peak acceleration (cosine ramp:
-                # pi/2 v / ramp), so that the suite measures lock against speed within the ratings
-                rig_v = dataclasses.replace(
-                    base_noisy, grid=g, rated_speed_deg_s=v, rated_accel_deg_s2=np.pi / 2 * v / ramp
-                )
-                # spin about the (tilted) shaft, so it stays in its feasible cone as a real
-                # joint's does, plus the ramp up from rest
-                R0 = random_cone(1, 20.0, seed=2).R_stator_from_rotor[0]
-                traj = constant_rate(tuple(R0[:, 0]), v, dur, f_fps, ramp_s=ramp, start=R0)
-                r = run_case("spacing", f"d {d:g} deg, {v:g} deg/s", rig_v, traj, window="full")
-                r_m, within = search_radius_px(rig_v, rig_v.cameras[0], 1.0 / f_fps)
-                r.extra.update(spacing_deg=d, speed_deg_s=v, search_px=r_m, within_limit=within)
-                cases.append(r)
+        cases.extend(_spacing_suite(base_noisy, quick))
     if "window" in suites:
         say("window")
         for w in ("quarter", "full"):
@@ -488,20 +421,7 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
             cases.append(run_case("sensors", f"all {len(rig.sensors)}", base_noisy, motion))
     if "solver" in suites:
         say("solver")
-        # the two solvers on the same frames (one render, two trackers)
-        from ..encoder.tracking import RecoverConfig
-
-        cases.extend(
-            run_cases(
-                "solver",
-                {
-                    "lsq (full frame)": RecoverConfig(window="full"),
-                    "patent closed forms (full frame)": RecoverConfig(window="full", solver="patent"),
-                },
-                base_noisy,
-                motion,
-            )
-        )
+        cases.extend(_solver_suite(base_noisy, motion))
     if "fusion" in suites:
         say("fusion")
         cases.extend(fusion_cases(rig, 8.0 if quick else 60.0))
@@ -516,6 +436,111 @@ def _run_suites(rig: Rig, suites, quick: bool, progress) -> dict:
 
         cases.extend(limit_cases(rig, quick))
     return {"cases": cases, "rig_as_run": rig, **extra}
+
+
+def _table2_suite(rig: Rig, quick: bool) -> tuple[CaseResult, list, dict]:
+    """The paper's Table 2 motions: the case, its side-by-side rows and its series (the case keeps none)."""
+    traj = (
+        table2(("X", "XYz"), frame_rate_hz=30.0, dwell_s=0.2, transition_s=0.6) if quick else table2(frame_rate_hz=30.0)
+    )
+    r = run_case("table2", "paper motions, noisy", rig, traj, keep_series=True)
+    side_by_side = _table2_side_by_side(r, traj)
+    series = {
+        "t_s": r.series["t_s"],
+        "R": r.series["R"],
+        "err": r.series["err"],
+        "R_true": traj.R_stator_from_rotor,
+        "label": list(traj.label),
+    }
+    r.series = None
+    return r, side_by_side, series
+
+
+def _random_suite(rig: Rig, quick: bool) -> list[CaseResult]:
+    """Random orientations in the cone, each acquired on its own, on a plain and a grey-coded grid."""
+    n = 12 if quick else 300
+    traj = random_cone(n, rig.max_inclination_deg, seed=5)
+    cases = []
+    plain = dataclasses.replace(rig, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind="none")))
+    cases.append(
+        run_case(
+            "random",
+            f"cone {rig.max_inclination_deg:g} deg, plain, acquired",
+            plain,
+            traj,
+            init="each",
+            window="full",
+        )
+    )
+    grey = dataclasses.replace(rig, grid=dataclasses.replace(rig.grid, coding=CodingSpec(kind="grey")))
+    cases.append(
+        run_case(
+            "random",
+            f"cone {rig.max_inclination_deg:g} deg, grey-coded, acquired",
+            grey,
+            traj,
+            init="each",
+            window="full",
+        )
+    )
+    return cases
+
+
+def _noise_suite(rig: Rig, motion, quick: bool) -> list[CaseResult]:
+    """``motion`` tracked on ``rig`` with sensor noise and defocus blur set case by case."""
+    cases = []
+    sigmas = (0.0, 2.0, 8.0) if quick else (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
+    blurs = (0.7,) if quick else (0.0, 0.7, 1.5)
+    for b in blurs:
+        for sg in sigmas:
+            r = run_case("noise", f"sigma {sg:g} DN, blur {b:g} px", with_sensor_noise(rig, sg, b), motion)
+            r.extra.update(noise_dn=sg, blur_px=b)
+            cases.append(r)
+    return cases
+
+
+def _spacing_suite(rig: Rig, quick: bool) -> list[CaseResult]:
+    """Spins at rising speeds on grids of several spacings, full frames at their readout rate."""
+    # full frames at the full frame's readout rate, so that coarse grids still show several
+    # cells: speed against the grid spacing, the patent's trade-off
+    cam0 = rig.sensors[0]
+    f_fps = frame_rate_hz(cam0, Window.full(cam0.width_px, cam0.height_px))
+    spacings = (2.5, 5.0, 10.0)
+    speeds = (360.0, 1440.0, 5760.0) if quick else (180.0, 360.0, 720.0, 1440.0, 2880.0, 5760.0, 11520.0)
+    ramp, dur = (0.05, 0.1) if quick else (0.1, 0.25)
+    from ..encoder.tracking import search_radius_px
+
+    cases = []
+    for d in spacings:
+        g = dataclasses.replace(rig.grid, d_alpha_deg=d, d_beta_deg=d)
+        for v in speeds:
+            # rated for the case's speed and for its ramp's peak acceleration (cosine ramp:
+            # pi/2 v / ramp), so that the suite measures lock against speed within the ratings
+            rig_v = dataclasses.replace(rig, grid=g, rated_speed_deg_s=v, rated_accel_deg_s2=np.pi / 2 * v / ramp)
+            # spin about the (tilted) shaft, so it stays in its feasible cone as a real
+            # joint's does, plus the ramp up from rest
+            R0 = random_cone(1, 20.0, seed=2).R_stator_from_rotor[0]
+            traj = constant_rate(tuple(R0[:, 0]), v, dur, f_fps, ramp_s=ramp, start=R0)
+            r = run_case("spacing", f"d {d:g} deg, {v:g} deg/s", rig_v, traj, window="full")
+            r_m, within = search_radius_px(rig_v, rig_v.cameras[0], 1.0 / f_fps)
+            r.extra.update(spacing_deg=d, speed_deg_s=v, search_px=r_m, within_limit=within)
+            cases.append(r)
+    return cases
+
+
+def _solver_suite(rig: Rig, motion) -> list[CaseResult]:
+    """The two solvers on the same frames of ``motion`` (one render, two trackers)."""
+    from ..encoder.tracking import RecoverConfig
+
+    return run_cases(
+        "solver",
+        {
+            "lsq (full frame)": RecoverConfig(window="full"),
+            "patent closed forms (full frame)": RecoverConfig(window="full", solver="patent"),
+        },
+        rig,
+        motion,
+    )
 
 
 def motor_cases(

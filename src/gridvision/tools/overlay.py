@@ -420,29 +420,8 @@ def draw_sensor(
     canvas = np.zeros((top + H * s + _LEGEND_PX, W * s, 3), np.uint8)
     canvas[:] = _BANNER_BGR
     area = canvas[top : top + H * s]  # a view: what is drawn on it lands in the canvas
-    src = np.zeros((H, W, 3), np.uint8)
-    src[:] = _NO_IMAGE_BGR
-    if image is not None:
-        a = image_window or Window.full(W, H)
-        g = _to_grey8(image, camera.spec.bit_depth)
-        src[a.row0 : a.row1 + 1, a.col0 : a.col1 + 1] = g[..., None]
-    area[:] = cv2.resize(src, (W * s, H * s), interpolation=cv2.INTER_NEAREST)
-    sh = 4  # subpixel bits of cv2's polyline coordinates
-
-    def fixed(uv):
-        return np.rint(overlay_px(uv, s) * (1 << sh)).astype(np.int32)
-
-    def pixel(uv):
-        return np.rint(overlay_px(np.asarray(uv, float).reshape(-1, 2), s)).astype(np.int32)
-
-    grids = {}
-    for name, R, colour in (("predicted", R_predicted, PREDICTED_GRID_BGR), ("pose", R_pose, POSE_GRID_BGR)):
-        if R is None:
-            grids[name] = ()
-            continue
-        lines = grid_polylines(camera, R, rig.grid, rig.radius_mm, step_px=1.0)
-        grids[name] = lines
-        cv2.polylines(area, [fixed(gl.uv_px) for gl in lines], False, colour, 1, cv2.LINE_AA, sh)
+    _draw_image(area, camera, image, image_window, s)
+    grids = _draw_grids(area, camera, rig, R_pose, R_predicted, s)
     if window is not None:
         cv2.rectangle(
             area,
@@ -452,54 +431,8 @@ def draw_sensor(
             1,
             cv2.LINE_8,
         )
-    R_el = R_pose if R_pose is not None else R_predicted
-    if element is not None and R_el is not None:
-        outline, centre = _element_outline(camera, R_el, rig.grid, rig.radius_mm, element)
-        if len(outline):
-            # a translucent fill, so that the lines along its edges stay visible
-            tint = area.copy()
-            cv2.fillPoly(tint, [fixed(outline)], ELEMENT_BGR, cv2.LINE_AA, sh)
-            cv2.addWeighted(tint, 0.22, area, 0.78, 0.0, dst=area)
-            cv2.polylines(area, [fixed(outline)], True, ELEMENT_BGR, 1, cv2.LINE_AA, sh)
-            cx, cy = pixel(np.nan_to_num(centre, nan=-1e3))[0]
-            _label(area, f"{element[0]}:{element[1]}", (int(cx) + 6, int(cy) + 16), ELEMENT_BGR)
-    if R_el is not None:
-        q_uv, q_z = camera.project(camera.q_stator * rig.radius_mm)
-        if q_z > 0 and np.isfinite(q_uv).all():
-            qx, qy = (int(v) for v in pixel(q_uv)[0])
-            a = max(3, 2 * s)
-            for colour, thick in (((0, 0, 0), 3), (CENTRE_BGR, 1)):
-                cv2.line(area, (qx - a, qy), (qx + a, qy), colour, thick, cv2.LINE_8)
-                cv2.line(area, (qx, qy - a), (qx, qy + a), colour, thick, cv2.LINE_8)
-    ring = max(3, 3 * s)
-    nd_uv = nodes.uv_px if nodes is not None and len(nodes) else np.zeros((0, 2))
-    nd_k = nodes.k if nodes is not None and len(nodes) else np.zeros(0, int)
-    nd_j = nodes.j if nodes is not None and len(nodes) else np.zeros(0, int)
-    nd_xy = pixel(nd_uv)
-    for (x, y), k, j in zip(nd_xy, nd_k, nd_j):
-        _label(area, f"{k},{j}", (int(x) + ring + 2, int(y) - ring - 2), NODE_BGR)
-    pt_uv = points.uv_px if points is not None and len(points) else np.zeros((0, 2))
-    pt_fam = points.family if points is not None and len(points) else np.zeros(0, int)
-    pt_idx = points.index if points is not None and len(points) else np.zeros(0, int)
-    pt_xy = pixel(pt_uv)
-    arm = max(2, s)
-    for (x, y), fam in zip(pt_xy, pt_fam):
-        colour = ALPHA_BGR if fam == extract.ALPHA else BETA_BGR
-        x, y = int(x), int(y)
-        cv2.line(area, (x - arm, y - arm), (x + arm, y + arm), colour, 1, cv2.LINE_8)
-        cv2.line(area, (x - arm, y + arm), (x + arm, y - arm), colour, 1, cv2.LINE_8)
-    for x, y in nd_xy:
-        cv2.circle(area, (int(x), int(y)), ring, NODE_BGR, 1, cv2.LINE_8)
-        cv2.circle(area, (int(x), int(y)), max(1, s // 2), NODE_BGR, -1, cv2.LINE_8)
-    # the banner: status box, then the lines of text
-    label = (status or "-").upper()
-    (tw, th_), _ = cv2.getTextSize(label, _FONT, _TEXT_SCALE, 1)
-    box = (4, 4, 4 + tw + 10, 4 + _LINE_PX - 1)
-    cv2.rectangle(canvas, box[:2], box[2:], _status_colour(status), -1)
-    cv2.putText(canvas, label, (box[0] + 5, box[1] + 13), _FONT, _TEXT_SCALE, (0, 0, 0), 1, cv2.LINE_AA)
-    width = W * s - 12
-    head = f"frame {frame:06d}  t {t_s:.4f} s  sensor {camera.name}"
-    cv2.putText(canvas, _ascii(head), (box[2] + 8, box[1] + 13), _FONT, _TEXT_SCALE, (255, 255, 255), 1, cv2.LINE_AA)
+    _draw_element_and_centre(area, camera, rig, R_pose if R_pose is not None else R_predicted, element, s)
+    (pt_uv, pt_fam, pt_idx, pt_xy), (nd_uv, nd_k, nd_j, nd_xy) = _draw_measurements(area, points, nodes, s)
     info = [f"pose: {pose_source or 'none'}", f"points {len(pt_uv)}", f"nodes {len(nd_uv)}"]
     if element is not None:
         info.append(f"element {element[0]}:{element[1]}")
@@ -507,24 +440,8 @@ def draw_sensor(
         info.append(f"window {window}")
     if image is None:
         info.append("no image")
-    text = [*_fit_lines("  ".join(info), width, 1), *_fit_lines(reason or "", width, _BANNER_LINES - 2)]
-    for i, line in enumerate(text):
-        cv2.putText(canvas, line, (6, 4 + (i + 2) * _LINE_PX - 5), _FONT, _TEXT_SCALE, (230, 230, 230), 1, cv2.LINE_AA)
-    # the legend
-    y = top + H * s + 15
-    x = 6
-    for txt, colour in (
-        ("x alpha point", ALPHA_BGR),
-        ("x beta point", BETA_BGR),
-        ("o node k,j", NODE_BGR),
-        ("grid at pose", POSE_GRID_BGR),
-        ("predicted", PREDICTED_GRID_BGR),
-        ("window", WINDOW_BGR),
-        ("element k:j", ELEMENT_BGR),
-        ("+ Q", CENTRE_BGR),
-    ):
-        cv2.putText(canvas, txt, (x, y), _FONT, 0.4, colour, 1, cv2.LINE_AA)
-        x += cv2.getTextSize(txt, _FONT, 0.4, 1)[0][0] + 12
+    box = _draw_banner(canvas, camera, status, reason, frame, t_s, info, W * s - 12)
+    _draw_legend(canvas, top + H * s + 15)
     ov = SensorOverlay(
         camera.name,
         s,
@@ -547,6 +464,137 @@ def draw_sensor(
         image is not None,
     )
     return canvas, ov
+
+
+_SUBPIXEL_BITS = 4  # subpixel bits of cv2's polyline coordinates
+
+
+def _fixed(uv, s: int) -> np.ndarray:
+    """Overlay coordinates of sensor pixels ``uv`` in cv2's fixed point (:data:`_SUBPIXEL_BITS`)."""
+    return np.rint(overlay_px(uv, s) * (1 << _SUBPIXEL_BITS)).astype(np.int32)
+
+
+def _pixel(uv, s: int) -> np.ndarray:
+    """Overlay coordinates of sensor pixels ``uv``, rounded to whole pixels, ``(n, 2)`` int32."""
+    return np.rint(overlay_px(np.asarray(uv, float).reshape(-1, 2), s)).astype(np.int32)
+
+
+def _draw_image(area: np.ndarray, camera: Camera, image, image_window, s: int) -> None:
+    """Fill ``area`` with the grey image upscaled ``s`` times (outside ``image_window``: no image)."""
+    import cv2
+
+    W, H = camera.width_px, camera.height_px
+    src = np.zeros((H, W, 3), np.uint8)
+    src[:] = _NO_IMAGE_BGR
+    if image is not None:
+        a = image_window or Window.full(W, H)
+        g = _to_grey8(image, camera.spec.bit_depth)
+        src[a.row0 : a.row1 + 1, a.col0 : a.col1 + 1] = g[..., None]
+    area[:] = cv2.resize(src, (W * s, H * s), interpolation=cv2.INTER_NEAREST)
+
+
+def _draw_grids(area: np.ndarray, camera: Camera, rig: Rig, R_pose, R_predicted, s: int) -> dict:
+    """Draw the grid at the prediction and at the pose; returns their polylines by name (() where no pose)."""
+    import cv2
+
+    grids = {}
+    for name, R, colour in (("predicted", R_predicted, PREDICTED_GRID_BGR), ("pose", R_pose, POSE_GRID_BGR)):
+        if R is None:
+            grids[name] = ()
+            continue
+        lines = grid_polylines(camera, R, rig.grid, rig.radius_mm, step_px=1.0)
+        grids[name] = lines
+        cv2.polylines(area, [_fixed(gl.uv_px, s) for gl in lines], False, colour, 1, cv2.LINE_AA, _SUBPIXEL_BITS)
+    return grids
+
+
+def _draw_element_and_centre(area: np.ndarray, camera: Camera, rig: Rig, R_el, element, s: int) -> None:
+    """Draw the grid element ``element`` at ``R_el`` (tinted, labelled k:j) and the optical centre Q."""
+    import cv2
+
+    sh = _SUBPIXEL_BITS
+    if element is not None and R_el is not None:
+        outline, centre = _element_outline(camera, R_el, rig.grid, rig.radius_mm, element)
+        if len(outline):
+            # a translucent fill, so that the lines along its edges stay visible
+            tint = area.copy()
+            cv2.fillPoly(tint, [_fixed(outline, s)], ELEMENT_BGR, cv2.LINE_AA, sh)
+            cv2.addWeighted(tint, 0.22, area, 0.78, 0.0, dst=area)
+            cv2.polylines(area, [_fixed(outline, s)], True, ELEMENT_BGR, 1, cv2.LINE_AA, sh)
+            cx, cy = _pixel(np.nan_to_num(centre, nan=-1e3), s)[0]
+            _label(area, f"{element[0]}:{element[1]}", (int(cx) + 6, int(cy) + 16), ELEMENT_BGR)
+    if R_el is not None:
+        q_uv, q_z = camera.project(camera.q_stator * rig.radius_mm)
+        if q_z > 0 and np.isfinite(q_uv).all():
+            qx, qy = (int(v) for v in _pixel(q_uv, s)[0])
+            a = max(3, 2 * s)
+            for colour, thick in (((0, 0, 0), 3), (CENTRE_BGR, 1)):
+                cv2.line(area, (qx - a, qy), (qx + a, qy), colour, thick, cv2.LINE_8)
+                cv2.line(area, (qx, qy - a), (qx, qy + a), colour, thick, cv2.LINE_8)
+
+
+def _draw_measurements(area: np.ndarray, points, nodes, s: int) -> tuple[tuple, tuple]:
+    """Draw the nodes (labels, rings) and line points (crosses); returns their (uv, ids, overlay xy) tuples."""
+    import cv2
+
+    ring = max(3, 3 * s)
+    nd_uv = nodes.uv_px if nodes is not None and len(nodes) else np.zeros((0, 2))
+    nd_k = nodes.k if nodes is not None and len(nodes) else np.zeros(0, int)
+    nd_j = nodes.j if nodes is not None and len(nodes) else np.zeros(0, int)
+    nd_xy = _pixel(nd_uv, s)
+    for (x, y), k, j in zip(nd_xy, nd_k, nd_j):
+        _label(area, f"{k},{j}", (int(x) + ring + 2, int(y) - ring - 2), NODE_BGR)
+    pt_uv = points.uv_px if points is not None and len(points) else np.zeros((0, 2))
+    pt_fam = points.family if points is not None and len(points) else np.zeros(0, int)
+    pt_idx = points.index if points is not None and len(points) else np.zeros(0, int)
+    pt_xy = _pixel(pt_uv, s)
+    arm = max(2, s)
+    for (x, y), fam in zip(pt_xy, pt_fam):
+        colour = ALPHA_BGR if fam == extract.ALPHA else BETA_BGR
+        x, y = int(x), int(y)
+        cv2.line(area, (x - arm, y - arm), (x + arm, y + arm), colour, 1, cv2.LINE_8)
+        cv2.line(area, (x - arm, y + arm), (x + arm, y - arm), colour, 1, cv2.LINE_8)
+    for x, y in nd_xy:
+        cv2.circle(area, (int(x), int(y)), ring, NODE_BGR, 1, cv2.LINE_8)
+        cv2.circle(area, (int(x), int(y)), max(1, s // 2), NODE_BGR, -1, cv2.LINE_8)
+    return (pt_uv, pt_fam, pt_idx, pt_xy), (nd_uv, nd_k, nd_j, nd_xy)
+
+
+def _draw_banner(canvas: np.ndarray, camera: Camera, status, reason, frame, t_s, info: list, width: int) -> tuple:
+    """Draw the banner (status box, frame line, ``info``, the reason); returns the status box's corners."""
+    import cv2
+
+    # the banner: status box, then the lines of text
+    label = (status or "-").upper()
+    (tw, th_), _ = cv2.getTextSize(label, _FONT, _TEXT_SCALE, 1)
+    box = (4, 4, 4 + tw + 10, 4 + _LINE_PX - 1)
+    cv2.rectangle(canvas, box[:2], box[2:], _status_colour(status), -1)
+    cv2.putText(canvas, label, (box[0] + 5, box[1] + 13), _FONT, _TEXT_SCALE, (0, 0, 0), 1, cv2.LINE_AA)
+    head = f"frame {frame:06d}  t {t_s:.4f} s  sensor {camera.name}"
+    cv2.putText(canvas, _ascii(head), (box[2] + 8, box[1] + 13), _FONT, _TEXT_SCALE, (255, 255, 255), 1, cv2.LINE_AA)
+    text = [*_fit_lines("  ".join(info), width, 1), *_fit_lines(reason or "", width, _BANNER_LINES - 2)]
+    for i, line in enumerate(text):
+        cv2.putText(canvas, line, (6, 4 + (i + 2) * _LINE_PX - 5), _FONT, _TEXT_SCALE, (230, 230, 230), 1, cv2.LINE_AA)
+    return box
+
+
+def _draw_legend(canvas: np.ndarray, y: int) -> None:
+    """Draw the colour legend along the row ``y`` of ``canvas``."""
+    import cv2
+
+    x = 6
+    for txt, colour in (
+        ("x alpha point", ALPHA_BGR),
+        ("x beta point", BETA_BGR),
+        ("o node k,j", NODE_BGR),
+        ("grid at pose", POSE_GRID_BGR),
+        ("predicted", PREDICTED_GRID_BGR),
+        ("window", WINDOW_BGR),
+        ("element k:j", ELEMENT_BGR),
+        ("+ Q", CENTRE_BGR),
+    ):
+        cv2.putText(canvas, txt, (x, y), _FONT, 0.4, colour, 1, cv2.LINE_AA)
+        x += cv2.getTextSize(txt, _FONT, 0.4, 1)[0][0] + 12
 
 
 # --------------------------------------------------------------------------- poses CSV
@@ -916,24 +964,16 @@ def write_inspection(
     """
     from tqdm import tqdm
 
-    from ..encoder.sequence import drive
-
-    if (tracker is None) == (poses is None):
-        raise ValueError("write_inspection: give exactly one of tracker (recover) and poses (a poses CSV)")
-    if not (np.isfinite(video_fps) and video_fps > 0):
-        raise ValueError(f"video frame rate {video_fps:g}: expected a number > 0")
+    _check_inspection(tracker, poses, video_fps)
     t0 = time.perf_counter()
     config = tracker.config if tracker is not None else RecoverConfig()
     want = None if draw is None else {int(f) for f in draw}
     last = max(want) if want else None
-    cams = list(rig.cameras)
     records: list[FrameRecord] = []
     thumbs: list[tuple] = []  # (position among the frames drawn, thumbnail)
-    stride = 1
-    stepped = 0
-    drawn_with_image = 0
+    stride, stepped, drawn_with_image = 1, 0, 0
     with gio.staged_directory(out_dir, force=force) as tmp:
-        for c in cams:
+        for c in rig.cameras:
             (tmp / c.name).mkdir()
         video = _Video(tmp, video_fps)
         bar = tqdm(total=total, unit="frame", file=sys.stderr, disable=None if progress else True)
@@ -947,31 +987,13 @@ def write_inspection(
                 if tracker is not None:
                     if each:
                         tracker = Tracker(rig, config)
-                    R_pred = tracker.predict(fr.t_s)
-                    est = next(drive([fr], {"inspect": tracker})).estimates["inspect"]
+                    R_pred, drawn = _recovered_frame(tracker, fr)
                     stepped += 1
-                    status, reason, R_pose = est.status, est.reason, est.R_stator_from_rotor
-                    windows, elements = est.windows, est.elements
-                    source = "recovered" if R_pose is not None else ("predicted" if R_pred is not None else "none")
                 else:
                     if not wanted:
                         continue
-                    row = poses.get(fr.index)
-                    if row is None:
-                        status, reason, R_pose, windows, elements = (
-                            "",
-                            f"frame {fr.index} is not in {poses_name}",
-                            None,
-                            {},
-                            {},
-                        )
-                    else:
-                        status, reason, R_pose = row.status, row.reason, row.R_stator_from_rotor
-                        windows, elements = row.windows, row.elements
-                    new = [p for p in fr.problems if p not in reason]
-                    if new:
-                        reason = "; ".join([*new, reason]).strip("; ")
-                    source = poses_name if R_pose is not None else "none"
+                    drawn = _poses_frame(poses, fr, poses_name)
+                status, reason, R_pose, windows, elements, source = drawn
                 bar.update(1)
                 dt = config.frame_dt_s or (fr.t_s - t_prev if t_prev is not None and fr.t_s > t_prev else 1 / 30.0)
                 t_prev = fr.t_s
@@ -984,10 +1006,7 @@ def write_inspection(
                 video.add(_side_by_side(panels, gap_px=4))
                 if len(records) % stride == 0:
                     thumbs.append((len(records), _thumbnail(panels, list(overlays.values()), rig, fr.index, status)))
-                    if len(thumbs) > 2 * CONTACT_SHEET_MAX:
-                        # memory stays bounded: thin to every (2 stride)-th frame drawn, evenly
-                        stride *= 2
-                        thumbs = [t for t in thumbs if t[0] % stride == 0]
+                    thumbs, stride = _thinned(thumbs, stride)
                 records.append(FrameRecord(fr.index, fr.t_s, status, reason, source, overlays, paths, R_pose, R_pred))
         finally:
             bar.close()
@@ -996,23 +1015,78 @@ def write_inspection(
                 frames.close()  # a generator's open readers (videos) are closed now
         if drawn_with_image == 0:
             raise ValueError(_nothing_drawn(records))
-        if len(thumbs) > CONTACT_SHEET_MAX:
-            pick = np.unique(np.linspace(0, len(thumbs) - 1, CONTACT_SHEET_MAX).round().astype(int))
-            thumbs = [thumbs[i] for i in pick]
-        sheet = _contact_sheet([t for _, t in thumbs])
-        _imwrite(tmp / "contact_sheet.png", sheet)
+        _imwrite(tmp / "contact_sheet.png", _contact_sheet([t for _, t in _sheet_thumbs(thumbs)]))
         video_name = None if video.path is None else video.path.name
+    return _inspect_summary(Path(out_dir), records, stepped, video_name, video.note, t0), records
+
+
+def _check_inspection(tracker, poses, video_fps: float) -> None:
+    """Refuse (ValueError) anything but exactly one of tracker and poses, or a video rate that is not > 0."""
+    if (tracker is None) == (poses is None):
+        raise ValueError("write_inspection: give exactly one of tracker (recover) and poses (a poses CSV)")
+    if not (np.isfinite(video_fps) and video_fps > 0):
+        raise ValueError(f"video frame rate {video_fps:g}: expected a number > 0")
+
+
+def _recovered_frame(tracker: Tracker, fr) -> tuple:
+    """Step ``tracker`` through frame ``fr``: (prediction, (status, reason, R_pose, windows, elements, source))."""
+    from ..encoder.sequence import drive
+
+    R_pred = tracker.predict(fr.t_s)
+    est = next(drive([fr], {"inspect": tracker})).estimates["inspect"]
+    status, reason, R_pose = est.status, est.reason, est.R_stator_from_rotor
+    windows, elements = est.windows, est.elements
+    source = "recovered" if R_pose is not None else ("predicted" if R_pred is not None else "none")
+    return R_pred, (status, reason, R_pose, windows, elements, source)
+
+
+def _poses_frame(poses: dict, fr, poses_name: str) -> tuple:
+    """Frame ``fr``'s row of a poses CSV: (status, reason, R_pose, windows, elements, source), its problems added."""
+    row = poses.get(fr.index)
+    if row is None:
+        status, reason, R_pose, windows, elements = (
+            "",
+            f"frame {fr.index} is not in {poses_name}",
+            None,
+            {},
+            {},
+        )
+    else:
+        status, reason, R_pose = row.status, row.reason, row.R_stator_from_rotor
+        windows, elements = row.windows, row.elements
+    new = [p for p in fr.problems if p not in reason]
+    if new:
+        reason = "; ".join([*new, reason]).strip("; ")
+    source = poses_name if R_pose is not None else "none"
+    return status, reason, R_pose, windows, elements, source
+
+
+def _thinned(thumbs: list, stride: int) -> tuple[list, int]:
+    """(thumbs, stride), thinned to every (2 stride)-th frame drawn once over twice the contact sheet's size."""
+    if len(thumbs) > 2 * CONTACT_SHEET_MAX:
+        # memory stays bounded: thin to every (2 stride)-th frame drawn, evenly
+        stride *= 2
+        thumbs = [t for t in thumbs if t[0] % stride == 0]
+    return thumbs, stride
+
+
+def _sheet_thumbs(thumbs: list) -> list:
+    """At most :data:`CONTACT_SHEET_MAX` of the (position, thumbnail) pairs, evenly spread."""
+    if len(thumbs) > CONTACT_SHEET_MAX:
+        pick = np.unique(np.linspace(0, len(thumbs) - 1, CONTACT_SHEET_MAX).round().astype(int))
+        thumbs = [thumbs[i] for i in pick]
+    return thumbs
+
+
+def _inspect_summary(out: Path, records: list, stepped: int, video_name, note: str, t0: float) -> InspectSummary:
+    """The :class:`InspectSummary` of a finished inspection (statuses counted, time since ``t0``)."""
     counts = dict(collections.Counter(r.status or "-" for r in records))
-    out = Path(out_dir)
-    return (
-        InspectSummary(
-            out,
-            len(records),
-            stepped,
-            counts,
-            None if video_name is None else out / video_name,
-            video.note,
-            time.perf_counter() - t0,
-        ),
-        records,
+    return InspectSummary(
+        out,
+        len(records),
+        stepped,
+        counts,
+        None if video_name is None else out / video_name,
+        note,
+        time.perf_counter() - t0,
     )

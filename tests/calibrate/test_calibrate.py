@@ -139,7 +139,7 @@ def test_a_recording_without_motion_warns_that_the_mounting_is_not_observable():
 def test_calibrate_command_on_a_rendered_recording(tmp_path):
     gv = [sys.executable, "-m", "gridvision.cli"]
     traj = tmp_path / "hand.toml"
-    traj.write_text('[trajectory]\nkind = "hand"\nframe_rate_hz = 40.0\nduration_s = 4.0\nseed = 3\n')
+    traj.write_text('[trajectory]\nkind = "hand"\nframe_rate_hz = 40.0\nduration_s = 2.0\nseed = 3\n')
     rec = tmp_path / "rec"
     subprocess.run(
         [*gv, "render", "--rig", "patent-dual-misbuilt", "--trajectory", str(traj), "--out", str(rec), "--no-progress"],

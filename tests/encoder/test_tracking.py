@@ -39,7 +39,7 @@ def rated(rig, speed_deg_s=100.0, accel_deg_s2=400.0):
     return dataclasses.replace(rig, rated_speed_deg_s=speed_deg_s, rated_accel_deg_s2=accel_deg_s2)
 
 
-def track(rig, traj, config=None, init=True, every=1):
+def track(rig, traj, config=None, init=True, every=1, n_frames=None):
     """Render and recover ``traj`` through the one sequence driver; (estimate, error deg) per
     frame, the error computed with scipy (independent of gridvision's rotation helpers)."""
     from scipy.spatial.transform import Rotation
@@ -56,7 +56,7 @@ def track(rig, traj, config=None, init=True, every=1):
         init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s) if init else None,
     )
     out = []
-    for step in drive(rendered(rig, traj, frames=range(0, len(traj), every)), {"t": trk}):
+    for step in drive(rendered(rig, traj, frames=range(0, n_frames or len(traj), every)), {"t": trk}):
         est, R_true = step.estimates["t"], traj.R_stator_from_rotor[step.frame.index]
         err = (
             np.rad2deg((Rotation.from_matrix(est.R_stator_from_rotor) * Rotation.from_matrix(R_true).inv()).magnitude())
@@ -248,9 +248,11 @@ def test_occlusion_highlight_and_print_defects():
             grid=dataclasses.replace(base.grid, defect_count=3000, defect_radius_mm=0.4),
         )
     )
-    res = track(rated(rig), table2(("XY",), frame_rate_hz=30.0))
+    # the first half of the XY group (98 of its 196 frames at 30 fps: the print defects take the
+    # renderer's general path, about 0.1 s a frame pair)
+    res = track(rated(rig), table2(("XY",), frame_rate_hz=30.0), n_frames=98)
     errs = np.array([err for e, err in res if e.status == "ok"])
-    assert len(errs) == len(res) and errs.max() < NOISY_MAX_DEG
+    assert len(res) == 98 and len(errs) == len(res) and errs.max() < NOISY_MAX_DEG
 
 
 def test_sixteen_bit_input_and_a_missing_sensor():

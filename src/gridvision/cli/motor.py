@@ -114,6 +114,7 @@ def _cmd_motor_simulate(args) -> int:
                     "latency_frames": args.latency_frames,
                     "prediction": args.prediction,
                     "allocation": args.allocation,
+                    "encoder": args.encoder,
                 }.items()
                 if v is not None
             },
@@ -170,12 +171,28 @@ def _cmd_motor_simulate(args) -> int:
             f"{s['tracking_error_max_deg']:.3g} deg; energy {s['energy_integral_A2_s']:.4g} A-turns^2 s, "
             f"peak current {s['current_peak_A']:.0f} A-turns, clamped {100 * s['clamped_fraction']:.1f} % of ticks"
         )
-        if s["frames"]:
+        if s["frames"] and r.live:
+            lv = r.live
+            line += (
+                f"; {s['frame_counts']['ok']} of {s['frames']} frames ok at {r.frame_rate_hz:.0f} fps through the "
+                f"live pipeline, latency p50 {lv['latency_p50_ms']:.2f} ms p99 {lv['latency_p99_ms']:.2f} ms, "
+                f"{lv['dropped']} dropped by the queue, {lv['skipped']} skipped by the camera, "
+                f"{lv['late_ticks']} control ticks late"
+            )
+        elif s["frames"]:
             line += (
                 f"; {s['frame_counts']['ok']} of {s['frames']} frames ok at {r.frame_rate_hz:.0f} fps, latency "
                 f"{1e3 * r.latency_s:.2f} ms"
             )
         print(line)
+        if r.live and r.live["late_ticks"] > 0.01 * len(r.t_s):
+            print(
+                f"gridvision: warning: the loop did not keep real time on this machine: {r.live['late_ticks']} of "
+                f"{len(r.t_s)} control ticks started more than a tick late (by up to {r.live['late_max_ms']:.1f} ms), "
+                f"so the frames' latency and drops are this machine's load as much as the encoder's; lower "
+                f"--frame-rate-hz or --control-rate-hz, or use --allocation ideal",
+                file=sys.stderr,
+            )
     print(
         f"wrote {Path(args.out)} (states, currents, frames CSV; summary.json; tracking_error.png, currents.png, "
         f"energy.png)"
@@ -282,6 +299,15 @@ def _register_simulate(msub) -> None:
         "the true pose with the encoder's timing; both (default): truth and encoder; all: the three",
     )
     ms_.add_argument(
+        "--encoder",
+        choices=("offline", "live"),
+        default=None,
+        help="offline (default): each frame rendered and tracked in step with simulated time, its pose "
+        "delivered --latency-frames later; live: the loop in real time and the frames through the live "
+        "pipeline (gridvision live's capture threads, queue and tracker), so the controller sees the "
+        "latency and drops measured on this machine",
+    )
+    ms_.add_argument(
         "--duration-s", type=finite_positive, default=None, help="simulated time (s; default the whole motion)"
     )
     ms_.add_argument("--control-rate-hz", type=finite_positive, default=None, help="controller ticks (default 1000)")
@@ -315,11 +341,11 @@ def _register_simulate(msub) -> None:
     )
     ms_.add_argument(
         "--allocation",
-        choices=("patent", "reference", "newton"),
+        choices=("patent", "reference", "newton", "ideal"),
         default=None,
         help="current allocation: patent (default; FIG. 10, with a Newton fallback where it finds no "
         "currents), reference (scipy, slow), newton (least-energy conditions by Newton from the last "
-        "currents: smooth currents)",
+        "currents: smooth currents), ideal (the torque asked for, exactly: no currents; for --encoder live)",
     )
     ms_.add_argument(
         "--out", required=True, help="folder for the results (an existing non-empty one only with --force)"

@@ -1081,7 +1081,7 @@ def _atan2f(y, x):
     return -a if y < _F(0.0) else a
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", nogil=True)
 def grid_box_reflectance(P, R, footprint, hit, radius, half_width, da, db, background, ink, spp, out, tmp):
     """Mean reflectance per pixel of a plain grid with box-profile lines
     (gridvision.render.exact's fast path: gridvision.rig.pattern.reflectance for a uniform line
@@ -1153,7 +1153,7 @@ def grid_box_reflectance(P, R, footprint, hit, radius, half_width, da, db, backg
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def expose(refl, gain, offset, full_scale, dark_dn, out):
     """Digital numbers of a frame without blur or noise (gridvision.render.imaging): irradiance
     refl * gain + offset, times full scale plus the dark signal, rounded and clipped to

@@ -61,6 +61,8 @@ __all__ = [
     "parse_source",
     "open_sources",
     "SOURCE_KINDS",
+    "sleep_until",
+    "behind_real_time",
 ]
 
 SOURCE_KINDS = ("replay", "sim", "opencv", "genicam")
@@ -77,7 +79,8 @@ PRELOAD_BYTES = 256 * 2**20
 SKIP_AFTER_S = 0.05
 
 
-def _behind(late_s: float, period_s: float | None) -> bool:
+def behind_real_time(late_s: float, period_s: float | None) -> bool:
+    """Whether a source ``late_s`` behind its schedule skips ahead (:data:`SKIP_AFTER_S`, two periods)."""
     return late_s > SKIP_AFTER_S and (not period_s or late_s > 2 * period_s)
 
 
@@ -130,7 +133,7 @@ class Source(Protocol):
         """Release the device (idempotent)."""
 
 
-def _sleep_until(t_s: float, stop: threading.Event | None = None) -> None:
+def sleep_until(t_s: float, stop: threading.Event | None = None) -> None:
     """Sleep until ``time.monotonic() >= t_s`` (no busy wait: a spinning thread would hold the
     GIL the tracker needs)."""
     while True:
@@ -192,7 +195,7 @@ class _SkipGroup:
                 i += 1
             if i < n and i > self.frontier:
                 late = time.monotonic() - (t0_s + float(self.offsets_s[i]))
-                if _behind(late, self.period_s):
+                if behind_real_time(late, self.period_s):
                     j = min(int(np.searchsorted(self.offsets_s, self.offsets_s[i] + late, side="right")) - 1, n - 1)
                     self.skipped.update(range(i, j))
                     i = j
@@ -347,7 +350,7 @@ class ReplaySource:
         # scheduled one
         img, problem = self._held[i] if self._held is not None else self._decode(self._reader, f)
         t = self._t0 + float(self.offsets_s[i])
-        _sleep_until(t, self.stop_event)
+        sleep_until(t, self.stop_event)
         return Captured(img, t, self.window, f, problem)
 
     def close(self) -> None:
@@ -413,7 +416,7 @@ class _SimShared:
                 k = min(later)
             else:
                 late = time.monotonic() - (t0_s + float(self.t_s[k]))
-                if _behind(late, self.period_s):
+                if behind_real_time(late, self.period_s):
                     k = min(int(np.searchsorted(self.t_s, self.t_s[k] + late, side="right")) - 1, len(self.t_s) - 1)
             imgs = self._cache.get(k)
             if imgs is None:
@@ -475,7 +478,7 @@ class SimSource:
         self.skipped += k2 - k
         self._k = k2 + 1
         t = self._t0 + float(self.t_s[k2])
-        _sleep_until(t, self.stop_event)
+        sleep_until(t, self.stop_event)
         return Captured(img, t, self.window, k2)
 
     def close(self) -> None:
@@ -538,7 +541,7 @@ class OpenCVSource:
             return None
         if self.is_file and self.period_s:
             # a file is paced at its own rate, as a camera would deliver it
-            _sleep_until(self._t0 + self._k * self.period_s, self.stop_event)
+            sleep_until(self._t0 + self._k * self.period_s, self.stop_event)
         ok, img = self._cap.read()
         t_read = time.monotonic()
         if not ok or img is None:

@@ -3,7 +3,7 @@ re-exported here), its compiled kernels (:mod:`~gridvision.motor.kernels`,
 :mod:`~gridvision.motor.rotor`) and the closed loop with the encoder in it
 (:mod:`~gridvision.motor.sim`).
 
-May import: core, rig, io, motion, render, encoder.
+May import: core, rig, io, motion, render, encoder, live.
 """
 
 from .model import (

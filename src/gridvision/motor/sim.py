@@ -601,7 +601,8 @@ def motor_actuator(motor, method: str = "patent"):
     """``actuate(R, torque) -> Actuation`` through :func:`gridvision.motor.allocate` (the
     patent's minimum-energy allocation with the U_max clamp, or the reference solver): the
     torque the currents make (:func:`gridvision.motor.torque_Nm`) is the torque the plant gets.
-    ``method="newton"`` solves the least-energy conditions by :func:`kkt_newton` from the last
+    ``method="ideal"`` is :func:`ideal_actuator` (no currents).  ``method="newton"`` solves
+    the least-energy conditions by :func:`kkt_newton` from the last
     tick's currents (the patent's method only to start, or where Newton does not converge), so
     the currents follow one local solution smoothly instead of hopping between the patent's
     solution and the fallback's.
@@ -618,6 +619,8 @@ def motor_actuator(motor, method: str = "patent"):
     is quadratic in the currents, so U and -U make the same torque with the same energy: of the
     two, the one nearer the last tick's currents is applied, so that the coils do not reverse
     from one tick to the next."""
+    if method == "ideal":
+        return ideal_actuator
     from . import model as motor_mod
 
     held = {"U": None}
@@ -884,12 +887,21 @@ class SimConfig:
     )
     allocation: str = param(
         "patent",
-        choices=("patent", "reference", "newton"),
+        choices=("patent", "reference", "newton", "ideal"),
         doc="current allocation: gridvision.motor.allocate's patent or reference method, or "
         "newton (the least-energy conditions solved by Newton from the last tick's currents: "
-        "currents that change smoothly)",
+        "currents that change smoothly), or ideal (the torque asked for, exactly, no currents: the "
+        "allocation's cost left out, which --encoder live needs to keep real time in Python)",
     )
     solver: str = param("lsq", choices=("lsq", "patent"), doc="the tracker's solver")
+    encoder: str = param(
+        "offline",
+        choices=("offline", "live"),
+        doc="encoder feedback's pipeline: offline (each frame rendered and tracked in step with "
+        "simulated time, its pose delivered latency_frames later) or live (the loop in real time, "
+        "the frames through gridvision.live: the latency and drops measured on this machine; "
+        "gridvision.motor.liveloop)",
+    )
 
     def __post_init__(self):
         readout_window_spec(self.window)
@@ -976,6 +988,7 @@ class SimResult:
     frame_R: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
     frame_R_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 3, 3)))
     seconds: float = 0.0
+    live: dict = field(default_factory=dict)  # --encoder live: gridvision.motor.liveloop.LiveFeed.figures
 
     @property
     def error_deg(self) -> np.ndarray:
@@ -997,6 +1010,8 @@ class SimResult:
         fb = self.feedback_error_deg
         ok = self.frame_status == "ok"
         counts = {s: int(np.sum(self.frame_status == s)) for s in ("ok", "ambiguous", "lost", "bad-image")}
+        if self.live:
+            counts["dropped"] = int(np.sum(self.frame_status == "dropped"))
         fe = self.frame_err_deg[ok] if ok.any() else np.zeros(0)
         gaps = np.diff(np.concatenate([[0.0], self.frame_t_s[ok]])) if len(self.frame_t_s) else np.zeros(0)
         energy = np.where(np.isfinite(self.energy), self.energy, 0.0)
@@ -1044,6 +1059,7 @@ class SimResult:
             "longest_gap_between_ok_frames_s": float(gaps.max()) if len(gaps) else float("nan"),
             "shaft_inclination_max_deg": float(inc.max()),
             "seconds": self.seconds,
+            **({"encoder": "live", "live": dict(self.live)} if self.live else {}),
         }
 
 
@@ -1107,6 +1123,9 @@ class _EncoderFeed:
                 R_mid,
             )
         )
+
+    def pace(self, t: float) -> None:
+        """Offline: simulated time does not wait for the wall clock."""
 
     def close(self) -> None:
         """Release the renderer."""
@@ -1252,8 +1271,6 @@ def simulate(
     # ---------------------------------------------------------------- the encoder's timeline
     frames_on = cfg.feedback in ("encoder", "delayed")
     window, win_text, frame_rate, latency, n_samples, samples = _frame_timeline(rig, cfg, n_ticks, dt_c)
-    feed = _EncoderFeed(rig, cfg, window, frame_rate, latency, R, w)
-    frame_poses, pending, frame_log, take_frame = feed.frame_poses, feed.pending, feed.frame_log, feed.take_frame
     estimator = (
         FrameEstimator(
             model, R, w, 0.0, cfg.prediction, max_step_s=dt_c, pose_gain=cfg.pose_gain, velocity_gain=cfg.velocity_gain
@@ -1268,11 +1285,22 @@ def simulate(
     t_wall = time.perf_counter()
     ref_R, ref_w, ref_a = reference_table(reference, (np.arange(n_ticks) + 0.5) * dt_c)
     R_des_ticks = reference_table(reference, np.arange(n_ticks) * dt_c)[0]
+    # the feed last: a live one starts its clock (its first frame due a quarter second on)
+    if cfg.feedback == "encoder" and cfg.encoder == "live":
+        from .liveloop import LiveFeed
+
+        # the loop's own first-call costs (its compiled kernels loaded) paid before the clock starts
+        simulate(plant, actuator, reference, None, dataclasses.replace(cfg, feedback="truth"), duration_s=3 * dt_c)
+        feed = LiveFeed(rig, cfg, window, frame_rate, R, w)
+    else:
+        feed = _EncoderFeed(rig, cfg, window, frame_rate, latency, R, w)
+    frame_poses, pending, frame_log, take_frame = feed.frame_poses, feed.pending, feed.frame_log, feed.take_frame
     tau_prev = np.zeros(3)
     si = 0
     try:
         for i in range(n_ticks):
             t = i * dt_c
+            feed.pace(t)
             _deliver_frames(pending, estimator, t)
             # the torque held over [t, t + dt) is computed for the period's midpoint: the
             # reference there and the state predicted there (with the last torque), which takes
@@ -1299,9 +1327,10 @@ def simulate(
         if bar is not None:
             bar.close()
         feed.close()
-    return _sim_result(
+    res = _sim_result(
         cfg, reference, out, frame_log, n_ticks, dt_c, frame_rate, latency, win_text, time.perf_counter() - t_wall
     )
+    return dataclasses.replace(res, live=feed.figures_at_close) if hasattr(feed, "figures_at_close") else res
 
 
 # what :func:`simulate` logs per control tick (the lists :func:`_sim_result` stacks)

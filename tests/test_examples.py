@@ -188,6 +188,15 @@ def _motor(work, timings):
     assert runs["encoder"]["frame_counts"]["ok"] == runs["encoder"]["frames"] == 482
     assert runs["encoder"]["tracking_error_max_deg"] <= runs["truth"]["tracking_error_max_deg"] + 0.01
     assert runs["truth"]["tracking_error_rms_deg"] == pytest.approx(5.3e-5, rel=0.2)
+    # its live block: every frame exposed accounted for (240 at 240 fps over the 1 s slew, less the
+    # last frame whose pose would arrive after the run), the frames that came through ok
+    live = json.loads((motor / "slew-live" / "summary.json").read_text())["runs"]["encoder"]
+    with open(motor / "slew-live" / "frames_encoder.csv") as f:
+        frames = list(csv.DictReader(f))
+    assert live["encoder"] == "live" and live["frames"] == len(frames) == 240
+    assert sorted(int(r["frame"]) for r in frames) == list(range(240))
+    came = [r for r in frames if r["status"] != "dropped"]
+    assert live["live"]["frames_tracked"] == len(came) > 0 and all(r["status"] == "ok" for r in came)
 
 
 CHECKS = {"README.md": _readme, "design-study.md": _design_study, "real-rig.md": _real_rig, "motor.md": _motor}

@@ -101,3 +101,44 @@ def test_the_fixture_really_blocks_least_squares(no_least_squares):
     frames = {k: (v, Window.full(192, 165)) for k, v in r.render(np.eye(3)).items()}
     with pytest.raises(AssertionError, match="least-squares"):
         Tracker(rig, RecoverConfig(solver="lsq"), init_R=np.eye(3)).step(frames, 0.0)
+
+
+def test_the_side_of_the_beta_line_is_read_with_margin_or_cannot_matter():
+    """Why no row names the ``side`` symmetry: the patent's side choice (FIG. 2E, eq. 19) is
+    read off the farther of the two beta-lines around the optical centre, so on random poses
+    the centre lies well off that line in the image (hundreds of node sigmas); and where it is
+    close (only the near line found), reading the side wrong moves beta_Q by twice its angular
+    distance from the line, an error that vanishes with the distance -- never one beta cell."""
+    rig = preset("patent-dual")
+    cams = {c.name: c for c in rig.cameras}
+    margins = []
+    for R in random_cone(60, 40.0, seed=21).R_stator_from_rotor:
+        for name, cam in cams.items():
+            nd = _exact_nodes(rig, cam, R)
+            got = patent._pick_b1_b3(rig, cam, nd, R)
+            assert got is not None
+            i1, i3, k1, jj, side = got
+            b1, b3 = nd.uv_px[i1], nd.uv_px[i3]
+            c = np.array([cam.cx_px, cam.cy_px])
+            t = (b3 - b1) / np.linalg.norm(b3 - b1)
+            margins.append(abs(t[0] * (c - b1)[1] - t[1] * (c - b1)[0]))  # centre's distance from the line, px
+            # the side read is the true one: the centre's true beta against the line's (independent geometry)
+            p = R.T @ cam.q_stator
+            beta_c = np.arctan2(p[2], p[1])
+            db = np.deg2rad(rig.grid.d_beta_deg)
+            d = (beta_c - jj * db + np.pi) % (2 * np.pi) - np.pi
+            assert np.sign(-side) == np.sign(d), (name, d, side)
+    # a node sits to about 0.02-0.05 px (docs/protection.md): the margin is hundreds of sigmas
+    assert min(margins) > 10.0, min(margins)  # measured: 15.2 px at least, median 26
+    # near the line the side does not matter: flipping it moves beta_Q by 2 dbeta, dbeta -> 0
+    da = np.deg2rad(rig.grid.d_alpha_deg)
+    aQ = 10.3 * da
+    for dbeta in (1e-3, 1e-4, 1e-5):
+        xi = []
+        for ab in (10 * da, 11 * da):  # nodes b1, b3 on the beta-line 0; Q dbeta off it
+            q = np.array([np.cos(aQ), np.sin(aQ) * np.cos(dbeta), np.sin(aQ) * np.sin(dbeta)])
+            b = np.array([np.cos(ab), np.sin(ab), 0.0])
+            xi.append(np.arccos(q @ b))
+        _, b_plus = solvers.patent_alpha_beta_of_centre(10 * da, 11 * da, xi[0], xi[1], 0.0, +1.0)
+        _, b_minus = solvers.patent_alpha_beta_of_centre(10 * da, 11 * da, xi[0], xi[1], 0.0, -1.0)
+        assert abs(b_plus - b_minus) == pytest.approx(2 * dbeta, rel=1e-3, abs=1e-7)

@@ -300,8 +300,14 @@ def memory_folder(counts: list[int]) -> list[dict]:
                 (tmp / "rec" / name).mkdir(parents=True)
                 first = tmp / "rec" / name / "000000.png"
                 gio.write_frame(first, img)
+                src = first
                 for k in range(1, n):
-                    os.link(first, tmp / "rec" / name / f"{k:06d}.png")
+                    dst = tmp / "rec" / name / f"{k:06d}.png"
+                    if k % 50_000 == 0:  # a file system's limit on links to one file (ext4: 65,000)
+                        shutil.copyfile(first, dst)
+                        src = dst
+                    else:
+                        os.link(src, dst)
             r.close()
             cmd = [
                 sys.executable,

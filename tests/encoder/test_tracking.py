@@ -122,6 +122,7 @@ def test_patent_closed_forms_agree_with_least_squares():
         assert ang < PATENT_VS_LSQ_DEG
 
 
+@pytest.mark.slow
 def test_patent_single_sensor_closed_form_is_judged_by_the_image():
     # one sensor on the XY-plane gets cos Theta from the unit norm (eq. 1): ill-conditioned
     # when the shaft is near the XY-plane (Theta ~ 90 deg).  On XYz the closed form alone is

@@ -124,6 +124,30 @@ def test_cli_recover_absolute_and_quaternion_init(dataset, tmp_path):
     assert rows[0]["window_Q1"] == "0-164:0-191"
 
 
+def test_one_process_writes_its_rows_part_by_part_as_one_tracker_would(dataset, tmp_path, monkeypatch):
+    """In one process the estimates go to the CSV CHUNK_FRAMES at a time (the memory of a long
+    recording does not grow with it): with parts of 16 frames the file is the one a single part
+    gives, byte for byte, and no estimate is kept when ``keep=False``."""
+    from gridvision.encoder import batch
+
+    rig = preset("patent-dual")
+    _, whole = recover_folder(dataset, rig, tmp_path / "whole.csv", init="truth")
+    monkeypatch.setattr(batch, "CHUNK_FRAMES", 16)
+    parts = []
+    real = batch._track_chunk_parts
+
+    def counted(args, part_frames):
+        for part in real(args, part_frames):
+            parts.append(len(part))
+            yield part
+
+    monkeypatch.setattr(batch, "_track_chunk_parts", counted)
+    s, kept = recover_folder(dataset, rig, tmp_path / "parts.csv", init="truth", keep=False)
+    assert len(whole) == 196 and parts == [16] * 12 + [4] and kept == []
+    assert (tmp_path / "parts.csv").read_bytes() == (tmp_path / "whole.csv").read_bytes()
+    assert s.counts == {k: sum(e.status == k for e in whole) for k in s.counts}
+
+
 def test_bad_frames_are_reported_and_the_run_goes_on(dataset, tmp_path):
     import shutil
 

@@ -135,6 +135,14 @@ def folder_frames(rig: Rig, fs: FrameSet, lo: int = 0, hi: int | None = None):
 
 
 def _track_chunk(args):
+    """The estimates of one chunk's frames, as a list (what a worker sends back)."""
+    return [e for part in _track_chunk_parts(args, None) for e in part]
+
+
+def _track_chunk_parts(args, part_frames: int | None):
+    """One chunk's estimates, ``part_frames`` at a time (all at once for None), from one tracker:
+    the in-process run writes each part as it comes, so its memory does not grow with the
+    recording."""
     from .sequence import drive
 
     rig, config, fs, lo, hi, init_R, progress, each, init_w = args
@@ -158,12 +166,19 @@ def _track_chunk(args):
     ):
         if bar is not None:
             bar.update(1)
-        if _progress_queue is not None and len(out) >= skip:
+        if _progress_queue is not None and skip <= 0:
             _progress_queue.put(1)
+        if skip > 0:  # the overlap's frames: tracked for their history, not returned
+            skip -= 1
+            continue
         out.append(step.estimates["recover"])
+        if part_frames is not None and len(out) >= part_frames:
+            yield out
+            out = []
     if bar is not None:
         bar.close()
-    return out[skip:]
+    if out or part_frames is None:
+        yield out
 
 
 def _stitch(prev: list, chunk: list, rig: Rig, times: np.ndarray, t_prev: float, t_prev2: float, thresholds) -> list:
@@ -522,7 +537,9 @@ def recover_folder(
     if engine is not None:
         chunks = _engine_chunks(engine, rig, config, fs, jobs, bounds, init == "each", keep)
     elif n_chunks == 1:
-        chunks = [_track_chunk(jobs[0])]
+        # one tracker over the whole recording, its estimates written CHUNK_FRAMES at a time
+        chunks = _track_chunk_parts(jobs[0], CHUNK_FRAMES)
+        bounds = np.arange(0, n + CHUNK_FRAMES, CHUNK_FRAMES)
     else:
         chunks = _track_parallel(jobs, n_chunks, n if progress else 0)
     results: list[PoseEstimate] = []
@@ -542,7 +559,7 @@ def recover_folder(
                     results.extend(got.estimates)
                 continue
             ch = got
-            if init != "each":
+            if init != "each" and n_chunks > 1:  # the parts of one tracker need no stitch
                 ch = _stitch(
                     tail,
                     got,

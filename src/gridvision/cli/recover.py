@@ -25,6 +25,22 @@ from .common import (
 )
 
 
+def _interlaced(rig, args):
+    """The rig with ``--interlaced`` (when given) in place of its sensors' ``interlaced`` key."""
+    from ..io.fields import with_interlaced
+
+    return with_interlaced(rig, args.interlaced)
+
+
+INTERLACED_HELP = (
+    "interlaced video (RS-170): each stored frame holds two fields exposed half a frame interval "
+    "apart ([[sensor]] field_interval_s); even-first (the even rows are exposed first) or odd-first "
+    "splits every frame into its two fields, each tracked at its own time (two rows per frame, "
+    "frame = 2 x stored frame + field); none: one exposure per frame. Default: the rig's "
+    "[[sensor]] interlaced"
+)
+
+
 def _cmd_recover(args) -> int:
     from ..core.resources import clamp_workers
     from ..encoder.batch import recover_folder
@@ -35,7 +51,7 @@ def _cmd_recover(args) -> int:
     # everything that can be refused is refused before the run: nothing is replaced without --force
     check_frame_args(args, "recover")
     check_init(args.init)
-    rig = load_rig(args.rig)
+    rig = _interlaced(load_rig(args.rig), args)
     from ..rig.codecheck import code_window_warnings
 
     for w in code_window_warnings(rig, "full" if args.full_frame else "quarter"):
@@ -102,7 +118,7 @@ def _cmd_inspect(args) -> int:
     # everything that can be refused is refused before the run: nothing is replaced without --force
     check_frame_args(args, "inspect")
     check_init(args.init)
-    rig = load_rig(args.rig)
+    rig = _interlaced(load_rig(args.rig), args)
     gio.check_output_dir(args.out, force=args.force)
     fs = frame_source(args, rig)
     frames = folder_frames(rig, fs)
@@ -203,6 +219,7 @@ def register(sub) -> None:
         "this process, or one per usable CPU when --scheduler auto starts a cluster (from 5,000 "
         "frames)",
     )
+    rc.add_argument("--interlaced", choices=("none", "even-first", "odd-first"), default=None, help=INTERLACED_HELP)
     rc.add_argument("--scheduler", type=scheduler_arg, default="auto", help=SCHEDULER_HELP)
     rc.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     rc.set_defaults(func=_cmd_recover)
@@ -236,6 +253,7 @@ def register(sub) -> None:
         "--solver", choices=("lsq", "patent"), default="lsq", help="as for recover: lsq (default) or patent"
     )
     ins.add_argument("--full-frame", action="store_true", help="as for recover")
+    ins.add_argument("--interlaced", choices=("none", "even-first", "odd-first"), default=None, help="as for recover")
     ins.add_argument(
         "--frames",
         default=None,

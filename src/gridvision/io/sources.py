@@ -218,6 +218,11 @@ class FrameSet:
         Sensor -> :class:`SensorSource`.
     notes : tuple of str
         What a user should know about the run's input, once (lossy formats, assumed frame rate).
+    source_frames, row_offsets : (n,) int ndarray or None
+        Interlaced video (:mod:`gridvision.io.fields`): each entry is a field, ``frames`` holds
+        the field numbers (2 f + k), ``t_s`` and ``truth_R`` are the fields', ``source_frames``
+        the stored frame f each is read from and ``row_offsets`` its sensor-row parity (0 even
+        rows, 1 odd rows).  None: each entry is a stored frame, one exposure.
     """
 
     root: Path | None
@@ -228,6 +233,8 @@ class FrameSet:
     truth_R: np.ndarray | None
     sources: dict = field(default_factory=dict)
     notes: tuple = ()
+    source_frames: np.ndarray | None = None
+    row_offsets: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------- frame numbers from names
@@ -639,22 +646,34 @@ def iter_frames(rig: Rig, fs: FrameSet, lo: int = 0, hi: int | None = None):
     """The frames ``fs.frames[lo:hi]`` as :class:`gridvision.io.Frame`, in order: each
     sensor's image with the window it covers; a missing or unreadable frame of a sensor is a
     problem naming its file (the frame keeps the other sensors)."""
+    from .fields import split_field
     from .frames import Frame
 
+    fields = fs.source_frames is not None
+    last: tuple = (None, None)  # (stored frame, (images, problems)): a frame's two fields read it once
     with FrameReader(fs, rig) as reader:
         for i in range(lo, len(fs.frames) if hi is None else hi):
-            images, problems = {}, []
-            f = int(fs.frames[i])
-            for cam in rig.cameras:
-                try:
-                    # a frame of another depth is brought to the rig's, a colour frame to grey;
-                    # either is noted, with the path
-                    img = reader.image(cam.name, f, notes=problems)
-                except gio.FrameError as exc:
-                    problems.append(str(exc))
-                    continue
-                images[cam.name] = (img, fs.windows[cam.name])
-            yield Frame(f, float(fs.t_s[i]), images, tuple(problems))
+            f = int(fs.source_frames[i]) if fields else int(fs.frames[i])
+            if last[0] == f:
+                images, problems = last[1]
+            else:
+                images, problems = {}, []
+                for cam in rig.cameras:
+                    try:
+                        # a frame of another depth is brought to the rig's, a colour frame to grey;
+                        # either is noted, with the path
+                        img = reader.image(cam.name, f, notes=problems)
+                    except gio.FrameError as exc:
+                        problems.append(str(exc))
+                        continue
+                    images[cam.name] = (img, fs.windows[cam.name])
+                last = (f, (images, problems))
+            if fields:
+                off = int(fs.row_offsets[i])
+                images = {n: (split_field(img, w, off), w) for n, (img, w) in images.items()}
+                yield Frame(int(fs.frames[i]), float(fs.t_s[i]), images, tuple(problems))
+            else:
+                yield Frame(f, float(fs.t_s[i]), images, tuple(problems))
 
 
 # --------------------------------------------------------------------------- the frame set
@@ -826,7 +845,36 @@ def open_frames(
     if check:
         with FrameReader(fs, rig) as reader:
             reader.check_first_frames()
-    return fs
+    return _fields_of(fs, rig)
+
+
+def _fields_of(fs: FrameSet, rig: Rig) -> FrameSet:
+    """``fs`` split into fields when the rig's sensors are interlaced (:mod:`gridvision.io.fields`),
+    else ``fs`` itself.  The fields' times and truth come from ``truth.csv`` when it has a row for
+    every field number, else from the frames' times plus the field interval (no truth)."""
+    import dataclasses
+
+    from .fields import field_numbers, interlaced_mode
+
+    mode, interval = interlaced_mode(rig)
+    if mode == "none":
+        return fs
+    numbers, src, offsets, t = field_numbers(fs.frames, fs.t_s, mode, interval)
+    truth_R = None
+    if fs.root is not None and (fs.root / "truth.csv").exists():
+        f_idx, t_all, R_all = gio.read_truth(fs.root / "truth.csv")
+        lut = {int(f): i for i, f in enumerate(f_idx)}
+        if all(int(f) in lut for f in numbers):
+            sel = [lut[int(f)] for f in numbers]
+            t, truth_R = t_all[sel], R_all[sel]
+    dt = float(np.median(t[1::2] - t[0::2])) if len(t) > 1 else 0.0
+    note = (
+        f"interlaced video ({mode}): {len(fs.frames)} frames split into {len(numbers)} fields "
+        f"{1e3 * dt:.3f} ms apart, each tracked at its own time (rows are fields: frame = 2 x stored frame + field)"
+    )
+    return dataclasses.replace(
+        fs, frames=numbers, t_s=t, truth_R=truth_R, notes=(*fs.notes, note), source_frames=src, row_offsets=offsets
+    )
 
 
 def absolute_frame_set(fs: FrameSet) -> FrameSet:

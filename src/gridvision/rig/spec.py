@@ -271,6 +271,21 @@ class SensorSpec:
         range=(-100.0, 100.0),
         doc="shift of the pinhole from its nominal place, in the nominal camera frame",
     )
+    interlaced: str = param(
+        "none",
+        choices=("none", "even-first", "odd-first"),
+        doc="interlaced video (RS-170, the patent's live view): each stored frame holds two fields "
+        "exposed field_interval_s apart; even-first: the even sensor rows (0, 2, ...) are the "
+        "first field, odd-first: the odd rows. recover then tracks each field at its own time "
+        "(two rows per frame, field numbers 2 frame + 0 and + 1); none: one exposure per frame",
+    )
+    field_interval_s: float = param(
+        0.0,
+        unit="s",
+        range=(0.0, 10.0),
+        doc="time from the first field's exposure to the second's (interlaced only); 0: half the "
+        "frame interval (the field rate is twice the frame rate; RS-170: 1/59.94 s)",
+    )
 
     def __post_init__(self):
         if self.plane == "direction" and np.linalg.norm(self.direction) < 1e-9:
@@ -420,6 +435,14 @@ class Rig:
         for s in self.sensors:
             if s.working_distance_mm <= 0:
                 raise ValueError(f"sensor {s.name}: working_distance_mm must be > 0")
+        modes = {(s.interlaced, s.field_interval_s) for s in self.sensors}
+        if len(modes) > 1:
+            raise ValueError(
+                "the sensors differ in interlaced / field_interval_s ("
+                + ", ".join(f"{s.name}: {s.interlaced}, {s.field_interval_s:g} s" for s in self.sensors)
+                + "): the fields of one sensor would have no partner in the others; give every "
+                "[[sensor]] the same"
+            )
         for cam in self.cameras:
             check_view(cam, self.grid)
 

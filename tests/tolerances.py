@@ -77,3 +77,7 @@ FIT_STD_DEG = 0.01
 #: a frame shifted by 0.3 px (cubic spline) measured by the independent node finder of
 #: tests/_geometry.py: the renderer's node accuracy (~0.03 px) plus the spline's smoothing
 NODE_SHIFT_PX = 0.05
+#: the combing test (tests/encoder/test_combing.py): each field's own fit lies within its
+#: protection level (~0.02-0.03 deg on patent-dual, 2 DN, 0.7 px) of the pose it shows, so
+#: the two fields' disagreement matches the motion between them to about the sum of the two
+COMBING_FIELD_DEG = 0.05

@@ -19,7 +19,9 @@ sequence and turns each frame set into a :class:`PoseEstimate`:
 6. **judge** (:mod:`gridvision.encoder.judge`): residuals against the noise the image shows, each
    sensor's own fit against the joint one, the line codes (coded grids, every frame), the
    motion since the last ``ok`` against the rated speed and acceleration, and whether the grid's
-   identity is settled (by the start, by codes, or by continuity).  ``ok`` only when all agree,
+   identity is settled (by the start, by codes, or by continuity), and -- for a frame taken as
+   one exposure -- whether its even and odd rows show one pose (interlaced video, combing:
+   :mod:`gridvision.encoder.combing`).  ``ok`` only when all agree,
    with a protection level (a bound on the error); otherwise ``ambiguous`` (the pose fits but
    its identity is not certain: spin modulo d_beta, another alpha index) or ``lost``, with the
    reason.  ``bad-image`` is for frames that could not be read.
@@ -52,6 +54,7 @@ from ..rig.optics import cell_px, line_width_px, search_radius_px
 from ..rig.spec import Rig
 from ..rig.window import Window
 from . import extract, identify, judge, patent, solvers
+from .combing import combing_reason, field_fits
 from .judge import Evidence, Thresholds
 from .protection import rig_model
 from .symmetry import symmetry_label
@@ -353,6 +356,8 @@ class Tracker:
         self._ref_memo: tuple | None = None  # the last _reference and what it was of
         self._rig_model = rig_model(rig)  # the rig file's uncertainty (None: exact rig)
         self._amb_run = 0  # ambiguous frames running (alpha cells it may slip)
+        # frames taken as one exposure are tested for combing; fields of interlaced video are not
+        self._one_exposure = all(s.interlaced == "none" for s in rig.sensors)
 
     # ------------------------------------------------------------------ predict
     def predict(self, t_s: float) -> np.ndarray | None:
@@ -752,6 +757,11 @@ class Tracker:
             continuous,
             math.degrees(rig_pl),
         )
+        if status in ("ok", "ambiguous") and self._one_exposure and cand.frames:
+            # a frame taken as one exposure: its two fields must agree (gridvision.encoder.combing)
+            check = self._field_check(cand, R)
+            if check is not None and check.combed:
+                status, reason = "lost", combing_reason(check)
         status, reason, amb, sym_set = self._ambiguity_of(cand, status, reason, scatter)
         usable = status in ("ok", "ambiguous")
         return PoseEstimate(
@@ -770,6 +780,26 @@ class Tracker:
             identity=ident if known else "",
             evidence=evidence,
             symmetry=sym_set,
+        )
+
+    def _field_check(self, cand: _Candidate, R):
+        """The even-row and odd-row fields of the candidate's frames fitted on their own
+        (:func:`gridvision.encoder.combing.field_fits`); None without the evidence."""
+        frames = {n: v for n, v in cand.frames.items() if n in cand.est.windows}
+        if not frames:
+            return None
+        return field_fits(
+            frames,
+            cand.est.windows,
+            self.cameras,
+            R,
+            self.rig.grid,
+            self.rig.radius_mm,
+            {n: self.th.narrow_search_px for n in frames},
+            self._line_px,
+            self.th,
+            self.config.min_points,
+            lambda lines: observations(lines, self.rig),
         )
 
     def _sensor_paths(self, cand: _Candidate, pl: float) -> list:

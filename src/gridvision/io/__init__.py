@@ -1,7 +1,8 @@
 """Files and frames: the dataset layout, truth tables, frame files and atomic writes
 (:mod:`~gridvision.io.files`, re-exported here), the one frame type
 (:mod:`~gridvision.io.frames`), frame sources of any camera on disk
-(:mod:`~gridvision.io.sources`) and result tables (:mod:`~gridvision.io.results`).
+(:mod:`~gridvision.io.sources`), interlaced frames split into their fields
+(:mod:`~gridvision.io.fields`) and result tables (:mod:`~gridvision.io.results`).
 
 May import: core, rig.
 """

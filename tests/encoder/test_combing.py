@@ -1,0 +1,135 @@
+"""The judge's combing test (issue 19, part 3): a frame taken as one exposure that holds two
+interlaced fields is not ``ok``; progressive frames (noise, defocus, motion blur) are not
+flagged; with the rig key, each field is tracked at its own time.
+
+The truth is the trajectory that rendered each field; the angle between two poses is scipy's
+(``Rotation.magnitude``), not gridvision's."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from gridvision.encoder.combing import field_fits
+from gridvision.encoder.tracking import RecoverConfig, Tracker, observations
+from gridvision.io.fields import split_field, with_interlaced
+from gridvision.motion.trajectory import constant_rate, random_cone, truth_velocity
+from gridvision.render import RigRenderer
+from gridvision.rig import Window, preset, with_sensor_noise
+
+from tolerances import COMBING_FIELD_DEG
+
+#: issue 19's camera: the second field 6 frames of 480 fps (12.5 ms) after the first
+FIELD_S = 6 / 480.0
+
+
+def _angle_deg(Ra, Rb) -> float:
+    return float(np.rad2deg((Rotation.from_matrix(Ra) * Rotation.from_matrix(Rb).inv()).magnitude()))
+
+
+def _poses(rate_deg_s: float, n_fields: int, seed: int = 2):
+    start = random_cone(1, 20.0, seed=seed).R_stator_from_rotor[0]
+    tr = constant_rate((0.6, 0.5, 0.62), rate_deg_s, (n_fields - 1) * FIELD_S, 1.0 / FIELD_S, start=start)
+    return tr.R_stator_from_rotor[:n_fields], tr.t_s[:n_fields]
+
+
+def _combed(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    """Even rows (sensor rows 0, 2, ...) from the first exposure, odd rows from the second."""
+    out = second.copy()
+    for r in range(0, out.shape[0], 2):
+        out[r] = first[r]
+    return out
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return with_sensor_noise(preset("patent-dual"))
+
+
+@pytest.fixture(scope="module")
+def combed_frames(rig):
+    """Four interlaced frames at 30 deg/s: the fields' poses and the stored frames."""
+    R, t = _poses(30.0, 8)
+    r = RigRenderer(rig)
+    fields = [r.render(R[i], frame_index=i) for i in range(8)]
+    frames = [{n: _combed(fields[2 * i][n], fields[2 * i + 1][n]) for n in fields[0]} for i in range(4)]
+    return R, t, frames
+
+
+def _check(rig, frames: dict, R):
+    tr = Tracker(rig)
+    full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
+    return field_fits(
+        {n: (img, full[n]) for n, img in frames.items()},
+        full,
+        tr.cameras,
+        R,
+        rig.grid,
+        rig.radius_mm,
+        {n: tr.th.narrow_search_px for n in frames},
+        tr._line_px,
+        tr.th,
+        12,
+        lambda lines: observations(lines, rig),
+    )
+
+
+def test_the_fields_of_a_combed_frame_disagree_by_the_motion_between_them(rig, combed_frames):
+    R, _, frames = combed_frames
+    for i, fr in enumerate(frames):
+        truth = _angle_deg(R[2 * i], R[2 * i + 1])  # 30 deg/s x 12.5 ms = 0.375 deg
+        assert truth == pytest.approx(0.375, abs=1e-6)
+        # measured around the pose between the two (as the whole frame's fit lands)
+        mid = (Rotation.from_matrix(R[2 * i]) * Rotation.from_matrix(R[2 * i + 1]).inv()).as_rotvec()
+        R_mid = (Rotation.from_rotvec(-0.5 * mid) * Rotation.from_matrix(R[2 * i])).as_matrix()
+        chk = _check(rig, fr, R_mid)
+        assert chk is not None and chk.combed
+        assert np.rad2deg(chk.disagreement_rad) == pytest.approx(truth, abs=COMBING_FIELD_DEG)
+        assert np.rad2deg(chk.allowed_rad) < 0.2 * truth
+
+
+@pytest.mark.parametrize(
+    "what, rate, noise_dn, defocus_px, exposure_s",
+    [
+        ("2 DN, 0.7 px defocus", 30.0, 2.0, 0.7, 0.0),
+        ("sharp", 30.0, 2.0, 0.0, 0.0),
+        ("12 DN, 1.5 px defocus", 30.0, 12.0, 1.5, 0.0),
+        ("motion blur 8 ms at 120 deg/s", 120.0, 2.0, 0.7, 8e-3),
+    ],
+)
+def test_progressive_frames_are_not_flagged(what, rate, noise_dn, defocus_px, exposure_s):
+    rig = with_sensor_noise(preset("patent-dual"), read_noise_dn=noise_dn, defocus_px=defocus_px)
+    rig = dataclasses.replace(rig, blur=dataclasses.replace(rig.blur, exposure_s=exposure_s))
+    R, t = _poses(rate, 6, seed=4)
+    r = RigRenderer(rig)
+    tr = Tracker(rig, RecoverConfig(), init_R=R[0], init_w_rad_s=truth_velocity(R, t))
+    for i in range(6):
+        fr = r.render(R[i], frame_index=i)
+        chk = _check(rig, fr, R[i])
+        assert chk is not None and not chk.combed, (what, i, chk)
+        est = tr.step(fr, float(t[i]))
+        assert est.status == "ok" and "combing" not in est.reason, (what, i, est.reason)
+
+
+def test_a_combed_frame_is_lost_and_the_reason_says_so(rig, combed_frames):
+    R, t, frames = combed_frames
+    tr = Tracker(rig, RecoverConfig(), init_R=R[0])
+    for i, fr in enumerate(frames):
+        est = tr.step(fr, float(t[2 * i]))
+        assert est.status == "lost", (i, est.status, est.reason)
+        assert est.reason.startswith("combing: the frame looks interlaced (two fields)")
+        assert "[[sensor]] interlaced" in est.reason and "--interlaced" in est.reason
+
+
+def test_with_the_key_each_field_is_tracked_at_its_own_time(rig, combed_frames):
+    R, t, frames = combed_frames
+    ri = with_interlaced(rig, "even-first")
+    tr = Tracker(ri, RecoverConfig(), init_R=R[0], init_w_rad_s=truth_velocity(R, t))
+    full = {c.name: Window.full(c.width_px, c.height_px) for c in ri.cameras}
+    for i, fr in enumerate(frames):
+        for k in (0, 1):
+            est = tr.step({n: (split_field(img, full[n], k), full[n]) for n, img in fr.items()}, float(t[2 * i + k]))
+            assert est.status == "ok", (i, k, est.reason)
+            err = _angle_deg(est.R_stator_from_rotor, R[2 * i + k])
+            assert err <= est.protection_deg, (i, k, err, est.protection_deg)

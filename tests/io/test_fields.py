@@ -151,6 +151,7 @@ def test_the_fields_truth_comes_from_truth_csv_when_it_has_every_field(tmp_path)
     root2 = _recording(tmp_path / "b", rig, n=2, truth_rows=2)
     fs2 = open_frames(root2, rig)
     assert fs2.truth_R is None and np.allclose(fs2.t_s, [0.0, 0.004, 0.01, 0.014])
+    assert any("no row for every field number" in n for n in fs2.notes)
 
 
 def test_load_rig_reads_the_key(tmp_path):

@@ -860,20 +860,25 @@ def _fields_of(fs: FrameSet, rig: Rig) -> FrameSet:
     if mode == "none":
         return fs
     numbers, src, offsets, t = field_numbers(fs.frames, fs.t_s, mode, interval)
-    truth_R = None
+    truth_R, notes = None, list(fs.notes)
     if fs.root is not None and (fs.root / "truth.csv").exists():
         f_idx, t_all, R_all = gio.read_truth(fs.root / "truth.csv")
         lut = {int(f): i for i, f in enumerate(f_idx)}
         if all(int(f) in lut for f in numbers):
             sel = [lut[int(f)] for f in numbers]
             t, truth_R = t_all[sel], R_all[sel]
+        else:
+            notes.append(
+                f"{fs.root / 'truth.csv'}: no row for every field number (2 x frame + field, 0..{int(numbers[-1])}): "
+                f"the fields have no truth (--init truth needs one)"
+            )
     dt = float(np.median(t[1::2] - t[0::2])) if len(t) > 1 else 0.0
-    note = (
+    notes.append(
         f"interlaced video ({mode}): {len(fs.frames)} frames split into {len(numbers)} fields "
         f"{1e3 * dt:.3f} ms apart, each tracked at its own time (rows are fields: frame = 2 x stored frame + field)"
     )
     return dataclasses.replace(
-        fs, frames=numbers, t_s=t, truth_R=truth_R, notes=(*fs.notes, note), source_frames=src, row_offsets=offsets
+        fs, frames=numbers, t_s=t, truth_R=truth_R, notes=tuple(notes), source_frames=src, row_offsets=offsets
     )
 
 

@@ -88,6 +88,7 @@ CLASSES = (
     "rig-beyond",
     "ambiguous",
     "weak-no-start",
+    "interlaced",
 )
 #: classes that only make sense through files (the bench's in-memory run skips them)
 FILE_CLASSES = ("bad-file",)
@@ -224,13 +225,18 @@ class Case:
     expect: Expect = field(default_factory=Expect)
     note: str = ""
     recover_rig: Rig | None = None
+    #: rows per stored frame: 2 where recovery splits interlaced frames into fields (the truth,
+    #: its times and the poses CSV are then per field, numbered 2 frame + field)
+    fields: int = 1
 
     @cached_property
     def frames(self) -> list[dict]:
         """Per frame: sensor -> array | bytes (a sensor missing from the dict has no file)."""
         out = self.render()
-        if len(out) != len(self.truth_R):
-            raise ValueError(f"case {self.name}: {len(out)} frames but {len(self.truth_R)} truth poses")
+        if self.fields * len(out) != len(self.truth_R):
+            raise ValueError(
+                f"case {self.name}: {len(out)} frames of {self.fields} field(s) but {len(self.truth_R)} truth poses"
+            )
         return out
 
     @property
@@ -1048,7 +1054,10 @@ _BUILDERS = {
 #   and the same with the two sensors' folders swapped: ``ambiguous`` only where the pose is right
 #   modulo the set its row names;
 # * ``weak-no-start``: random poses acquired without a start through a small hole (a disc of 14 px
-#   of each image left, the rest dark): too little to be ``ok`` or to name a symmetry.
+#   of each image left, the rest dark): too little to be ``ok`` or to name a symmetry;
+# * ``interlaced``: an interlaced camera's frames (odd rows exposed 12.5 ms after the even rows)
+#   taken as one exposure: none ``ok``, each ``lost`` for combing; and the same frames with
+#   ``[[sensor]] interlaced``: each field tracked at its own time, ``ok`` within its protection.
 #
 # The truth of every case is the pose each image shows (the renders' truth); the line print's own
 # errors (``grid_line_mm``) are stated but not rendered.
@@ -1191,11 +1200,85 @@ def _weak_no_start(quick: bool, seed: int = 2):
     ]
 
 
+#: the interlaced class's motion: at 30 deg/s the rotor turns 0.375 deg between two fields
+#: 12.5 ms apart (issue 19's reproduction: the odd rows from a frame 6 frames later at 480 fps)
+INTERLACED_RATE_DEG_S = 30.0
+INTERLACED_FIELD_S = 6 / 480.0
+
+
+def interlace(first: np.ndarray, second: np.ndarray, mode: str = "even-first") -> np.ndarray:
+    """One stored frame of an interlaced camera: the rows of ``first`` (the first exposed field)
+    of the parity ``mode`` names (even-first: the even rows), the other rows from ``second``."""
+    out = np.array(second, copy=True)
+    o = 0 if mode == "even-first" else 1
+    out[o::2] = first[o::2]
+    return out
+
+
+def interlaced_sequence(n: int, seed: int = 2, rate_deg_s: float = INTERLACED_RATE_DEG_S, mode: str = "even-first"):
+    """``(rig, field truth (2 n, 3, 3), field times (2 n,), render)``: ``n`` interlaced frames of
+    the patent-dual rig (2 DN, 0.7 px defocus) turning at ``rate_deg_s``, the second field of
+    each frame exposed :data:`INTERLACED_FIELD_S` after the first (frames 25 ms apart: the field
+    rate is twice the frame rate).  Each field is rendered on its own at its own pose;
+    ``render()`` interleaves their rows (:func:`interlace`)."""
+    rig = _dual()
+    traj = constant_rate(
+        (0.6, 0.5, 0.62),
+        rate_deg_s,
+        (2 * n - 1) * INTERLACED_FIELD_S,
+        1.0 / INTERLACED_FIELD_S,
+        start=random_cone(1, 20.0, seed=seed).R_stator_from_rotor[0],
+    )
+    truth = traj.R_stator_from_rotor[: 2 * n]
+    t = traj.t_s[: 2 * n]
+
+    def render():
+        fields = _render(rig, truth)
+        return [{k: interlace(fields[2 * i][k], fields[2 * i + 1][k], mode) for k in fields[2 * i]} for i in range(n)]
+
+    return rig, truth, t, render
+
+
+def _interlaced(quick: bool, seed: int = 2):
+    from ..io.fields import with_interlaced
+
+    n = 8 if quick else 30
+    rig, truth, t, render = interlaced_sequence(n, seed)
+    return [
+        Case(
+            "interlaced-combed",
+            "interlaced",
+            rig,
+            truth[0::2],
+            t[0::2],
+            render,
+            expect=Expect(not_ok_all=True, reason_names=tuple((i, "combing") for i in range(n))),
+            note=f"an interlaced camera taken as progressive: each frame's odd rows exposed "
+            f"{1e3 * INTERLACED_FIELD_S:g} ms after its even rows, at {INTERLACED_RATE_DEG_S:g} deg/s "
+            f"(truth: the first field); no frame may be ok, the reason names the combing",
+        ),
+        Case(
+            "interlaced-fields",
+            "interlaced",
+            rig,
+            truth,
+            t,
+            render,
+            expect=Expect(min_ok_fraction=0.9),
+            note='the same frames with [[sensor]] interlaced = "even-first": every frame split into '
+            "its two fields, each tracked at its own time against its own truth",
+            recover_rig=with_interlaced(rig, "even-first"),
+            fields=2,
+        ),
+    ]
+
+
 _BUILDERS19 = {
     "rig-tolerance": _rig_tolerance,
     "rig-beyond": _rig_beyond,
     "ambiguous": _ambiguous,
     "weak-no-start": _weak_no_start,
+    "interlaced": _interlaced,
 }
 
 
@@ -1214,6 +1297,7 @@ _SEEDED = (
     "rig-beyond",
     "ambiguous",
     "weak-no-start",
+    "interlaced",
 )
 
 
@@ -1284,14 +1368,15 @@ def write_case(case: Case, out_dir: str | Path) -> Path:
     gio.atomic_write_text(root / "rig.toml", rig_to_toml(rig))
     if case.recover_rig is not None:
         gio.atomic_write_text(root / "recover-rig.toml", rig_to_toml(case.recover_rig))
-    n = len(case)
+    n = len(case.frames)
+    t_frames = case.t_s[:: case.fields]
     meta = {
         "format": gio.DATASET_FORMAT,
         "gridvision_version": __version__,
         "rig": rig.name,
         "backend": "exact",
         "frames": n,
-        "frame_rate_hz": float(f"{1.0 / np.median(np.diff(case.t_s)):.9g}") if n > 1 else None,
+        "frame_rate_hz": float(f"{1.0 / np.median(np.diff(t_frames)):.9g}") if n > 1 else None,
         "command": f"gridvision.tools.hostile case {case.name}",
         "sensors": [
             {
@@ -1412,6 +1497,7 @@ def run_in_memory(case: Case) -> CaseRun:
     from ..encoder.identify import spin_symmetry_deg
     from ..encoder.sequence import drive
     from ..encoder.tracking import RecoverConfig, Tracker
+    from ..io.fields import interlaced_mode, row_offset, split_field
     from ..io.frames import Frame
     from ..motion.evaluate import rotation_errors_deg
     from ..motion.trajectory import truth_velocity
@@ -1430,6 +1516,8 @@ def run_in_memory(case: Case) -> CaseRun:
     sym = spin_symmetry_deg(rig.grid)
     t0 = time.perf_counter()
 
+    mode, _ = interlaced_mode(rig)
+
     def frames():
         for i, fr in enumerate(case.frames):
             images, problems = {}, []
@@ -1439,7 +1527,13 @@ def run_in_memory(case: Case) -> CaseRun:
                     problems.append(f"{cam.name}/{i:06d}.png: {why}")
                 else:
                     images[cam.name] = (img, full[cam.name])
-            yield Frame(i, float(case.t_s[i]), images, tuple(problems))
+            if mode == "none":
+                yield Frame(i, float(case.t_s[i]), images, tuple(problems))
+                continue
+            for k in (0, 1):  # the fields, as gridvision.io.sources.iter_frames splits them
+                off = row_offset(mode, k)
+                split = {n: (split_field(img, w, off), w) for n, (img, w) in images.items()}
+                yield Frame(2 * i + k, float(case.t_s[2 * i + k]), split, tuple(problems))
 
     tracker = Tracker(rig, cfg, init_R=init_R, init_w_rad_s=init_w)
     out = []

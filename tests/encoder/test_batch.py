@@ -213,6 +213,34 @@ def test_parallel_chunks_are_stitched(one_and_two_workers):
     assert any(r["identity"] == "continuity" for r in rb) and not any(r["identity"] == "continuity" for r in ra)
 
 
+@pytest.mark.slow
+def test_a_process_pool_tracks_chunks_of_at_most_chunk_frames_written_as_they_come(
+    dataset, one_and_two_workers, tmp_path, monkeypatch
+):
+    """``--workers N`` cuts a long recording into chunks of CHUNK_FRAMES at most (here 40: five
+    chunks of 196 frames on two processes), each handed on as it comes back, and stitched as the
+    two-chunk run is: the same rows as one worker's, poses within the chunk agreement."""
+    from gridvision.encoder import batch
+
+    monkeypatch.setattr(batch, "CHUNK_FRAMES", 40)
+    sizes = []
+    real = batch._track_parallel
+
+    def counted(jobs, workers, bar_total):
+        assert workers == 2
+        for got in real(jobs, workers, bar_total):
+            sizes.append(len(got))
+            yield got
+
+    monkeypatch.setattr(batch, "_track_parallel", counted)
+    s, _ = recover_folder(dataset, preset("patent-dual"), tmp_path / "c.csv", init="truth", workers=2)
+    assert sizes == [39, 39, 39, 39, 40]  # np.linspace(0, 196, 6) cuts, in frame order
+    (a, ra, ea), _ = one_and_two_workers
+    rc, ec = errors(tmp_path / "c.csv", dataset / "truth.csv")
+    assert s.counts == a.counts and [r["status"] for r in rc] == ["ok"] * len(rc)
+    assert np.nanmax(np.abs(ec - ea)) < CHUNK_VS_ONE_WORKER_DEG
+
+
 def test_parallel_chunks_report_the_grid_elements_of_one_worker(one_and_two_workers):
     (_, ra, _), (_, rb, _) = one_and_two_workers
     assert [(r["element_Q1"], r["element_Q2"]) for r in rb] == [(r["element_Q1"], r["element_Q2"]) for r in ra]

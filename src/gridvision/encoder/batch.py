@@ -13,7 +13,8 @@ missing, unreadable or wrong-sized frame is reported with its path in the row's 
 the run goes on (the other sensor still recovers the pose; with no usable frame the row is
 ``bad-image``).
 
-With ``workers > 1`` the sequence is cut into contiguous chunks tracked in parallel processes;
+With ``workers > 1`` the sequence is cut into contiguous chunks (at most :data:`CHUNK_FRAMES`
+frames, at least one per process) tracked in parallel processes and written as they come back;
 every chunk after the first starts with absolute acquisition, and is then stitched onto the end
 of the previous chunk: of the poses the grid's symmetry allows, the one continuing the previous
 chunk's motion is taken, so a plain grid tracked from a known start stays ``ok``.
@@ -448,33 +449,49 @@ def _engine_chunks(
             bar.wait()
 
 
-def _track_parallel(jobs: list, workers: int, bar_total: int) -> list:
-    """:func:`_track_chunk` of every job in ``workers`` spawned processes, in job order; with
+def _track_parallel(jobs: list, workers: int, bar_total: int):
+    """:func:`_track_chunk` of every job in ``workers`` spawned processes, yielded in job order as
+    each comes back (a chunk is written and let go while later ones are tracked); with
     ``bar_total`` > 0 one progress bar (frames, on stderr) fed by the workers' queue."""
     import multiprocessing as mp
     import queue as queue_mod
 
     ctx = mp.get_context("spawn")
     q = ctx.Queue() if bar_total else None
-    with ctx.Pool(workers, initializer=_init_worker, initargs=(q,)) as pool:
-        pending = pool.map_async(_track_chunk, jobs)
-        if q is not None:
-            from tqdm import tqdm
+    if q is not None:
+        from tqdm import tqdm
 
-            with tqdm(
-                total=bar_total, unit="frame", file=sys.stderr, disable=None, desc=f"recover ({workers} processes)"
-            ) as bar:
-                while not pending.ready():
-                    try:
-                        bar.update(q.get(timeout=0.2))
-                    except queue_mod.Empty:
-                        pass
-                try:  # what the workers' queue feeders still carry
-                    while True:
-                        bar.update(q.get(timeout=0.1))
-                except queue_mod.Empty:
+        bar_cm = tqdm(
+            total=bar_total, unit="frame", file=sys.stderr, disable=None, desc=f"recover ({workers} processes)"
+        )
+    else:
+        import contextlib
+
+        bar_cm = contextlib.nullcontext()
+
+    def drain(bar, timeout=None):
+        """Move what the workers' queue feeders carry onto the bar."""
+        try:
+            while True:
+                bar.update(q.get(timeout=timeout) if timeout else q.get_nowait())
+        except queue_mod.Empty:
+            pass
+
+    with bar_cm as bar, ctx.Pool(workers, initializer=_init_worker, initargs=(q,)) as pool:
+        results = pool.imap(_track_chunk, jobs)
+        for _ in jobs:
+            while True:
+                try:
+                    got = results.next(timeout=0.2)
+                    break
+                except mp.TimeoutError:
                     pass
-        return pending.get()
+                finally:
+                    if q is not None:
+                        drain(bar)
+            yield got
+        if q is not None:
+            drain(bar, 0.1)
 
 
 def recover_folder(
@@ -517,8 +534,13 @@ def recover_folder(
     if engine is not None:
         size = chunk_frames or min(CHUNK_FRAMES, -(-n // max(1, engine.workers)))
         n_chunks = max(1, min(-(-n // max(1, size)), n // 8 or 1))
+    elif workers > 1:
+        # chunks of CHUNK_FRAMES at most (fewer when that leaves a process idle), written as they
+        # come back: the memory of a long recording does not grow with it
+        size = min(CHUNK_FRAMES, -(-n // workers))
+        n_chunks = max(1, min(-(-n // max(1, size)), n // 8 or 1))
     else:
-        n_chunks = max(1, min(workers, n // 8 or 1))
+        n_chunks = 1
     bounds = np.linspace(0, n, n_chunks + 1).astype(int)
     jobs = [
         (
@@ -541,7 +563,7 @@ def recover_folder(
         chunks = _track_chunk_parts(jobs[0], CHUNK_FRAMES)
         bounds = np.arange(0, n + CHUNK_FRAMES, CHUNK_FRAMES)
     else:
-        chunks = _track_parallel(jobs, n_chunks, n if progress else 0)
+        chunks = _track_parallel(jobs, min(workers, n_chunks), n if progress else 0)
     results: list[PoseEstimate] = []
     counts = dict.fromkeys(("ok", "ambiguous", "lost", "bad-image"), 0)
     tail: list[PoseEstimate] = []  # the last two estimates: all that the stitch looks at

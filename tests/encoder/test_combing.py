@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from gridvision.encoder.combing import field_fits
+from gridvision.encoder.combing import field_fits, site_keys
 from gridvision.encoder.tracking import RecoverConfig, Tracker, observations
 from gridvision.io.fields import split_field, with_interlaced
 from gridvision.motion.trajectory import constant_rate, random_cone, truth_velocity
@@ -133,3 +133,55 @@ def test_with_the_key_each_field_is_tracked_at_its_own_time(rig, combed_frames):
             assert est.status == "ok", (i, k, est.reason)
             err = _angle_deg(est.R_stator_from_rotor, R[2 * i + k])
             assert err <= est.protection_deg, (i, k, err, est.protection_deg)
+
+
+def test_the_test_can_be_switched_off_for_a_camera_known_to_be_progressive(rig, combed_frames):
+    R, t, frames = combed_frames
+    est = Tracker(rig, RecoverConfig(combing=False), init_R=R[0]).step(frames[0], float(t[0]))
+    assert est.status == "ok" and "combing" not in est.reason  # what the issue saw: a wrong ok
+    assert _angle_deg(est.R_stator_from_rotor, R[0]) > est.protection_deg
+
+
+def test_site_keys_name_the_site_not_the_measurement(rig, combed_frames):
+    R, _, frames = combed_frames
+    from gridvision.encoder import extract
+
+    tr = Tracker(rig)
+    cam = tr.cameras["Q1"]
+    w = Window.full(cam.width_px, cam.height_px)
+    lp = [
+        extract.measure_lines(img, w, cam, R[0], rig.grid, rig.radius_mm, 8.0, tr._line_px["Q1"], bit_depth=8)
+        for img in (frames[0]["Q1"], split_field(frames[0]["Q1"], w, 1))
+    ]
+    keys = [site_keys(p) for p in lp]
+    # distinct per site (family, line, edge, position along it), equal across the two images
+    for p, k in zip(lp, keys):
+        sites = set(zip(p.family.tolist(), p.index.tolist(), p.edge.tolist(), np.rint(p.frac * 1000).tolist()))
+        assert len(set(k.tolist())) == len(k) == len(sites)
+    common = set(keys[0].tolist()) & set(keys[1].tolist())
+    assert len(common) >= 0.9 * min(len(keys[0]), len(keys[1]))
+
+
+def test_a_corrupted_sensor_image_is_not_taken_for_combing():
+    """Q1's image of frame 4 turned 180 deg (the hostile corpus's corruption-rot180): the frame's
+    fit sets Q1's lines aside; the fields are fitted on the sites the frame kept, so they agree
+    (fitted on every site they found, they were 0.44 deg apart and the frame lost for combing)."""
+    from gridvision.tools import hostile
+
+    case = next(c for c in hostile.corpus(quick=True, classes=["corruption"]) if c.name == "corruption-rot180")
+    out = hostile.run_in_memory(case).outcomes
+    assert not any("combing" in o.reason for o in out), [o.reason for o in out]
+    assert [o.status for o in out].count("ok") == len(out) and not any(o.wrong_ok for o in out)
+
+
+def test_slow_combing_is_caught_before_it_nears_the_protection_level(rig):
+    """At 2.5 deg/s the fields are 0.031 deg apart and the whole frame's fit about 0.016 deg
+    off, up to 0.98 of its protection level when the fields may differ by the whole sum of
+    their levels; with Thresholds.combing_fraction (0.5) every such frame is lost."""
+    R, t = _poses(2.5, 6, seed=9)
+    r = RigRenderer(rig)
+    fields = [r.render(R[i], frame_index=i) for i in range(6)]
+    tr = Tracker(rig, RecoverConfig(), init_R=R[0], init_w_rad_s=truth_velocity(R[0::2], t[0::2]))
+    for i in range(3):
+        est = tr.step({n: _combed(fields[2 * i][n], fields[2 * i + 1][n]) for n in fields[0]}, float(t[2 * i]))
+        assert est.status == "lost" and est.reason.startswith("combing"), (i, est.status, est.reason)

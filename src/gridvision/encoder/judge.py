@@ -147,6 +147,14 @@ class Thresholds:
     #: an ok frame has: at least this many grid nodes (line crossings) in all, which pin the
     #: pose across both line families (29 line points and no node left a frame 60 deg off)
     ambiguous_min_nodes: int = 4
+    #: combing (gridvision.encoder.combing): a frame's even-row and odd-row fits may lie this
+    #: fraction of the sum of their protection levels apart.  Their bias terms are common to both
+    #: fields (the same lines, the same blur) and cancel in the difference, their noise terms
+    #: add in quadrature (0.71 of the sum).  Measured on progressive frames (0-12 DN, 0-1.5 px
+    #: defocus, 0-8 ms motion blur at 30-120 deg/s, 420 frames): at most 0.22 of the sum, so 0.5
+    #: keeps a 2x margin; with 1.0, combed frames at 2.6 deg/s (0.033 deg between the fields)
+    #: stayed ok at up to 0.98 of their protection level, with 0.5 from 2 deg/s on none is ok
+    combing_fraction: float = 0.5
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,7 @@ from ..rig.optics import cell_px, line_width_px, search_radius_px
 from ..rig.spec import Rig
 from ..rig.window import Window
 from . import extract, identify, judge, patent, solvers
-from .combing import combing_reason, field_fits
+from .combing import combing_reason, field_fits, site_keys
 from .judge import Evidence, Thresholds
 from .protection import rig_model
 from .symmetry import symmetry_label
@@ -95,6 +95,10 @@ class RecoverConfig:
     reacquire: bool = True
     thresholds: Thresholds = field(default_factory=Thresholds)
     line_fit: str = "centroid"  # line-centre estimator: centroid (extract) or profile (linefit)
+    #: test every ok / ambiguous frame of a rig that is not interlaced for combing (its even and
+    #: odd rows fitted on their own: gridvision.encoder.combing; about 0.4 ms a frame pair); False
+    #: only for a camera known to expose each frame at once
+    combing: bool = True
 
     def __post_init__(self):
         if self.window not in ("quarter", "full"):
@@ -357,7 +361,7 @@ class Tracker:
         self._rig_model = rig_model(rig)  # the rig file's uncertainty (None: exact rig)
         self._amb_run = 0  # ambiguous frames running (alpha cells it may slip)
         # frames taken as one exposure are tested for combing; fields of interlaced video are not
-        self._one_exposure = all(s.interlaced == "none" for s in rig.sensors)
+        self._one_exposure = self.config.combing and all(s.interlaced == "none" for s in rig.sensors)
 
     # ------------------------------------------------------------------ predict
     def predict(self, t_s: float) -> np.ndarray | None:
@@ -761,7 +765,7 @@ class Tracker:
             # a frame taken as one exposure: its two fields must agree (gridvision.encoder.combing)
             check = self._field_check(cand, R)
             if check is not None and check.combed:
-                status, reason = "lost", combing_reason(check)
+                status, reason = "lost", combing_reason(check, self.th.combing_fraction)
         status, reason, amb, sym_set = self._ambiguity_of(cand, status, reason, scatter)
         usable = status in ("ok", "ambiguous")
         return PoseEstimate(
@@ -788,19 +792,41 @@ class Tracker:
         frames = {n: v for n, v in cand.frames.items() if n in cand.est.windows}
         if not frames:
             return None
-        return field_fits(
-            frames,
-            cand.est.windows,
-            self.cameras,
-            R,
-            self.rig.grid,
-            self.rig.radius_mm,
-            {n: self.th.narrow_search_px for n in frames},
-            self._line_px,
-            self.th,
-            self.config.min_points,
-            lambda lines: observations(lines, self.rig),
-        )
+        lines = cand.lines or {}
+        # the sites the frame's own fit kept (observations stack the sensors in cand.lines' order)
+        keep, at = {}, 0
+        inlier = cand.inlier
+        if inlier is None or len(inlier) != sum(len(lp) for _, lp in lines.values()):
+            inlier = np.ones(sum(len(lp) for _, lp in lines.values()), bool)
+        for n, (_, lp) in lines.items():
+            keep[n] = np.sort(site_keys(lp)[inlier[at : at + len(lp)]])
+            at += len(lp)
+
+        def fields(search):
+            return field_fits(
+                frames,
+                cand.est.windows,
+                self.cameras,
+                R,
+                self.rig.grid,
+                self.rig.radius_mm,
+                search,
+                self._line_px,
+                self.th,
+                self.config.min_points,
+                lambda lines: observations(lines, self.rig),
+                keep if lines else None,
+            )
+
+        # the narrow pass's search first (the fields lie within a pixel or two of the frame's
+        # fit); when a field finds too few sites there (a wide, blurred line's profile needs its
+        # background; strong combing moves the fields' lines apart), the search the frame's own
+        # measurement used (r_m), or the widest tracking uses (0.4 cell)
+        check = fields({n: self.th.narrow_search_px for n in frames})
+        if check is None:
+            memo = self._search_memo[1] if cand.source != "acquired" and self._search_memo[1] else {}
+            check = fields({n: memo.get(n, self.th.search_cap_cells * self._cell_px[n]) for n in frames})
+        return check
 
     def _sensor_paths(self, cand: _Candidate, pl: float) -> list:
         """The judge's independent paths as (name, disagreement rad, allowed rad): spin and sensors."""

@@ -108,12 +108,13 @@ def split_field(img: np.ndarray, window: Window, offset: int) -> np.ndarray:
     if first >= h:
         raise ValueError(f"split_field: window {window} has no row of parity {offset}")
     out = img.astype(np.float32)
-    rows = np.arange(first, h, 2)
-    # rows between two field rows: their mean
-    mid = rows[:-1] + 1
-    out[mid] = 0.5 * (out[rows[:-1]] + out[rows[1:]])
+    last = first + 2 * ((h - 1 - first) // 2)  # last local row of the field
+    # rows between two field rows: their mean (slices: views, no index arrays)
+    if last > first:
+        np.add(out[first : last - 1 : 2], out[first + 2 : last + 1 : 2], out=out[first + 1 : last : 2])
+        out[first + 1 : last : 2] *= np.float32(0.5)
     if first == 1:
         out[0] = out[1]
-    if rows[-1] < h - 1:
-        out[h - 1] = out[rows[-1]]
+    if last < h - 1:
+        out[h - 1] = out[last]
     return out

@@ -54,6 +54,16 @@ def test_the_option_splits_fields_as_the_rig_key_does(recording, tmp_path, capsy
     rows = _rows(out)
     assert len(rows) == 8 and all(r["status"] != "ok" for r in rows)
     assert rows[0]["reason"].startswith("combing: the frame looks interlaced")
+    # --interlaced progressive: the rig file vouches for one exposure per frame; the frames are
+    # not split and not tested for combing: no reason names it (here the fields' disagreement
+    # still fails the residual test on most frames; a declaration is the user's to get right)
+    prog = tmp_path / "p.csv"
+    main(
+        ["recover", str(d), "--rig", str(d / "recover-rig.toml"), "--interlaced", "progressive", "--no-progress"]
+        + ["--init", ",".join(f"{x:.12g}" for x in _quat(case.truth_R[0])), "--start-at-rest", "--out", str(prog)]
+    )
+    rows = _rows(prog)
+    assert len(rows) == 8 and not any("combing" in r["reason"] for r in rows)
 
 
 def _quat(R):

@@ -211,3 +211,18 @@ def test_a_run_that_ends_with_no_frame_ok_exits_3(capsys):
     captured = capsys.readouterr()
     assert rc == 3, captured.out
     assert "0 ok" in captured.out and "came back ok" in captured.err  # (70 frames, fewer if a stall skipped some)
+
+
+def test_an_interlaced_rig_is_refused_before_the_run(demo_dir, tmp_path, capsys):
+    """gridvision live does not split fields: an interlaced rig is refused up front, naming it."""
+    from gridvision.io.fields import with_interlaced
+    from gridvision.rig import load_rig
+    from gridvision.rig.spec import rig_to_toml
+
+    rig_path = tmp_path / "il.toml"
+    rig_path.write_text(rig_to_toml(with_interlaced(load_rig("patent-dual"), "even-first")))
+    _one_line_error(
+        ["--rig", str(rig_path), "--source", f"Q1=replay:{demo_dir}"],
+        "its sensors are interlaced (even-first), and gridvision live does not split frames",
+        capsys,
+    )

@@ -36,8 +36,9 @@ INTERLACED_HELP = (
     "interlaced video (RS-170): each stored frame holds two fields exposed half a frame interval "
     "apart ([[sensor]] field_interval_s); even-first (the even rows are exposed first) or odd-first "
     "splits every frame into its two fields, each tracked at its own time (two rows per frame, "
-    "frame = 2 x stored frame + field); none: one exposure per frame. Default: the rig's "
-    "[[sensor]] interlaced"
+    "frame = 2 x stored frame + field); none: one exposure per frame, tested for combing; "
+    "progressive: one exposure per frame from a camera known to expose it at once, not tested. "
+    "Default: the rig's [[sensor]] interlaced"
 )
 
 
@@ -219,7 +220,9 @@ def register(sub) -> None:
         "this process, or one per usable CPU when --scheduler auto starts a cluster (from 5,000 "
         "frames)",
     )
-    rc.add_argument("--interlaced", choices=("none", "even-first", "odd-first"), default=None, help=INTERLACED_HELP)
+    rc.add_argument(
+        "--interlaced", choices=("none", "even-first", "odd-first", "progressive"), default=None, help=INTERLACED_HELP
+    )
     rc.add_argument("--scheduler", type=scheduler_arg, default="auto", help=SCHEDULER_HELP)
     rc.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     rc.set_defaults(func=_cmd_recover)
@@ -253,7 +256,9 @@ def register(sub) -> None:
         "--solver", choices=("lsq", "patent"), default="lsq", help="as for recover: lsq (default) or patent"
     )
     ins.add_argument("--full-frame", action="store_true", help="as for recover")
-    ins.add_argument("--interlaced", choices=("none", "even-first", "odd-first"), default=None, help="as for recover")
+    ins.add_argument(
+        "--interlaced", choices=("none", "even-first", "odd-first", "progressive"), default=None, help="as for recover"
+    )
     ins.add_argument(
         "--frames",
         default=None,

@@ -360,7 +360,8 @@ class Tracker:
         self._ref_memo: tuple | None = None  # the last _reference and what it was of
         self._rig_model = rig_model(rig)  # the rig file's uncertainty (None: exact rig)
         self._amb_run = 0  # ambiguous frames running (alpha cells it may slip)
-        # frames taken as one exposure are tested for combing; fields of interlaced video are not
+        # frames taken as one exposure are tested for combing; fields of interlaced video are not,
+        # nor the frames of a camera declared progressive
         self._one_exposure = self.config.combing and all(s.interlaced == "none" for s in rig.sensors)
 
     # ------------------------------------------------------------------ predict

@@ -32,6 +32,7 @@ from ..rig.window import Window
 
 __all__ = [
     "INTERLACED_MODES",
+    "ONE_EXPOSURE_MODES",
     "interlaced_mode",
     "with_interlaced",
     "row_offset",
@@ -39,7 +40,9 @@ __all__ = [
     "split_field",
 ]
 
-INTERLACED_MODES = ("none", "even-first", "odd-first")
+INTERLACED_MODES = ("none", "even-first", "odd-first", "progressive")
+#: the modes whose frames are one exposure each (not split into fields)
+ONE_EXPOSURE_MODES = ("none", "progressive")
 
 
 def interlaced_mode(rig) -> tuple[str, float]:

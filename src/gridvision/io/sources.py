@@ -854,10 +854,10 @@ def _fields_of(fs: FrameSet, rig: Rig) -> FrameSet:
     every field number, else from the frames' times plus the field interval (no truth)."""
     import dataclasses
 
-    from .fields import field_numbers, interlaced_mode
+    from .fields import ONE_EXPOSURE_MODES, field_numbers, interlaced_mode
 
     mode, interval = interlaced_mode(rig)
-    if mode == "none":
+    if mode in ONE_EXPOSURE_MODES:
         return fs
     numbers, src, offsets, t = field_numbers(fs.frames, fs.t_s, mode, interval)
     truth_R, notes = None, list(fs.notes)

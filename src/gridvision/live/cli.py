@@ -169,11 +169,12 @@ def _prepare(args):
     from .. import io as gio
     from ..core.config import named_values
     from ..rig import load_rig
-    from .engine import parse_init
+    from .engine import check_one_exposure, parse_init
     from .sources import open_sources
     from .streams import check_fields, open_stream
 
     rig = load_rig(args.rig)
+    check_one_exposure(rig)
     names = [c.name for c in rig.cameras]
     specs = named_values(args.source, "--source", "SPEC", names)
     init_R = parse_init(args.init)

@@ -238,6 +238,19 @@ class _Capture(threading.Thread):
             self.done.set()
 
 
+def check_one_exposure(rig: Rig) -> None:
+    """A ValueError naming the rig when its sensors are interlaced: the live sources deliver
+    frames, and the live pipeline does not split them into fields (``gridvision recover`` does)."""
+    from ..io.fields import ONE_EXPOSURE_MODES, interlaced_mode
+
+    mode = interlaced_mode(rig)[0]
+    if mode not in ONE_EXPOSURE_MODES:
+        raise ValueError(
+            f"rig {rig.name}: its sensors are interlaced ({mode}), and gridvision live does not split frames "
+            f"into fields yet: record the frames and run gridvision recover, which does"
+        )
+
+
 def parse_init(init) -> object:
     """``init``: None / "absolute" (acquire), "w,x,y,z", a (4,) quaternion or a (3, 3) matrix."""
     import numpy as np
@@ -404,6 +417,7 @@ def track(
 
     if on_source_end not in ("stop", "retry"):
         raise ValueError(f"on_source_end {on_source_end!r}: expected stop or retry")
+    check_one_exposure(rig)
     config = config or RecoverConfig()
     srcs = open_sources(rig, sources)
     stats = stats if stats is not None else LiveStats()

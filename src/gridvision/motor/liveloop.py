@@ -190,7 +190,10 @@ class LiveFeed:
         self.latencies: list = []
         self.late_ticks, self.late_max_s = 0, 0.0
         self.error: BaseException | None = None
-        tracker = Tracker(rig, RecoverConfig(window="full", solver=cfg.solver), init_R=R, init_w_rad_s=R @ w)
+        # the loop renders every frame itself, one exposure each: no combing test
+        tracker = Tracker(
+            rig, RecoverConfig(window="full", solver=cfg.solver, combing=False), init_R=R, init_w_rad_s=R @ w
+        )
         sources = {n: PlantSource(self.camera, n) for n in self.camera.names}
         self._gen = live.track(
             rig, sources, tracker=tracker, queue_frames=queue_frames, stop=self.stop, stats=self.stats

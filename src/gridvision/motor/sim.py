@@ -1093,7 +1093,10 @@ class _EncoderFeed:
             from ..render import RigRenderer
 
             self.renderer = RigRenderer(rig, windows={c.name: window for c in rig.cameras})
-            self.tracker = Tracker(rig, RecoverConfig(window="full", solver=cfg.solver), init_R=R, init_w_rad_s=R @ w)
+            # the loop renders every frame itself, one exposure each: no combing test
+            self.tracker = Tracker(
+                rig, RecoverConfig(window="full", solver=cfg.solver, combing=False), init_R=R, init_w_rad_s=R @ w
+            )
 
     def take_frame(self, k: int) -> None:
         """Frame ``k``'s exposure is complete: measure it and queue its pose."""

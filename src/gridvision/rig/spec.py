@@ -273,11 +273,14 @@ class SensorSpec:
     )
     interlaced: str = param(
         "none",
-        choices=("none", "even-first", "odd-first"),
+        choices=("none", "even-first", "odd-first", "progressive"),
         doc="interlaced video (RS-170, the patent's live view): each stored frame holds two fields "
         "exposed field_interval_s apart; even-first: the even sensor rows (0, 2, ...) are the "
         "first field, odd-first: the odd rows. recover then tracks each field at its own time "
-        "(two rows per frame, field numbers 2 frame + 0 and + 1); none: one exposure per frame",
+        "(two rows per frame, field numbers 2 frame + 0 and + 1); none: one exposure per frame, each "
+        "frame tested for combing (an interlaced camera not declared); progressive: a camera known "
+        "to expose each frame at once (progressive scan, global shutter), not tested (the test costs "
+        "about 0.9 ms a frame pair)",
     )
     field_interval_s: float = param(
         0.0,

@@ -1527,7 +1527,7 @@ def run_in_memory(case: Case) -> CaseRun:
                     problems.append(f"{cam.name}/{i:06d}.png: {why}")
                 else:
                     images[cam.name] = (img, full[cam.name])
-            if mode == "none":
+            if mode in ("none", "progressive"):
                 yield Frame(i, float(case.t_s[i]), images, tuple(problems))
                 continue
             for k in (0, 1):  # the fields, as gridvision.io.sources.iter_frames splits them

@@ -70,7 +70,13 @@ def no_least_squares(monkeypatch):
 
 
 def test_the_patent_solver_tracks_table2_with_no_least_squares_step(no_least_squares):
-    rig = dataclasses.replace(preset("patent-dual"), rated_speed_deg_s=100.0, rated_accel_deg_s2=400.0)
+    from gridvision.io.fields import with_interlaced
+
+    # declared progressive: the judge's combing test fits each field by least squares, and the
+    # renders are one exposure each
+    rig = dataclasses.replace(
+        with_interlaced(preset("patent-dual"), "progressive"), rated_speed_deg_s=100.0, rated_accel_deg_s2=400.0
+    )
     traj = table2(("XYz",), frame_rate_hz=30.0)
     r = RigRenderer(rig)
     w0 = Rotation.from_matrix(traj.R_stator_from_rotor[1] @ traj.R_stator_from_rotor[0].T).as_rotvec() / (

@@ -252,6 +252,41 @@ def test_verdict_names_calibration_when_the_rig_term_dominates():
     assert judge.verdict(**kw, protection_rad_=math.radians(0.4), rig_rad_=math.radians(0.3))[0] == "ok"
 
 
+def test_a_rig_lost_to_its_own_uncertainty_is_followed_not_reacquired(monkeypatch):
+    """An uncalibrated rig (workshop tolerances) on a turning rotor: every frame lost for the
+    rig's uncertainty, the reason saying to calibrate; the tracker follows the frames' poses (no
+    acquisition after the start, each of which cost 50-100 ms) and its prediction keeps up with
+    the rotor, as for an ok frame."""
+    from scipy.spatial.transform import Rotation
+
+    from gridvision.core.conventions import exp_so3
+    from gridvision.motion.trajectory import constant_rate
+    from gridvision.render import RigRenderer
+    from gridvision.rig.readout import quarter_window
+
+    base = preset("patent-dual")
+    rig = dataclasses.replace(base, uncertainty=WORKSHOP)
+    traj = constant_rate((1.0, 0.0, 0.0), 90.0, 0.1, 480.0, start=exp_so3(np.deg2rad(20.0) * np.array([0, 0, 1.0])))
+    wins = {c.name: quarter_window(c.spec) for c in base.cameras}
+    r = RigRenderer(base, windows=wins)
+    trk = Tracker(rig, RecoverConfig(), init_R=traj.R_stator_from_rotor[0])
+    calls = []
+    real = trk._acquire
+    monkeypatch.setattr(trk, "_acquire", lambda *a: calls.append(1) or real(*a))
+    assert judge.rig_limited("... 4.2 deg " + judge.RIG_LIMITED + " ([uncertainty]) ...")
+    for k in range(len(traj)):
+        imgs = r.render(traj.R_stator_from_rotor[k], frame_index=k)
+        est = trk.step({n: (im, wins[n]) for n, im in imgs.items()}, traj.t_s[k])
+        assert est.status == "lost" and judge.rig_limited(est.reason) and "calibrate" in est.reason, est.reason
+    r.close()
+    assert calls == [] and len(traj) == 49
+    # the prediction for the next frame is where the rotor is (0.19 deg a frame at 90 deg/s)
+    t_next = traj.t_s[-1] + 1 / 480.0
+    R_true = Rotation.from_rotvec([np.deg2rad(90.0) / 480.0, 0, 0]) * Rotation.from_matrix(traj.R_stator_from_rotor[-1])
+    err = np.rad2deg((Rotation.from_matrix(trk.predict(t_next)) * R_true.inv()).magnitude())
+    assert err < 0.05, err
+
+
 def test_hand_written_readme_rig_stays_exact_in_the_corpus():
     assert hostile.readme_rig().uncertainty.exact
     assert rig_from_mapping({"sensor": [{"name": "Q1"}]}, "x").uncertainty == WORKSHOP

@@ -48,6 +48,8 @@ from ..core import kernels as _k
 __all__ = [
     "Thresholds",
     "Evidence",
+    "RIG_LIMITED",
+    "rig_limited",
     "local_scatter_px",
     "edge_scatter_px",
     "protection_rad",
@@ -351,6 +353,16 @@ def motion_allowance_rad(
     return th.speed_margin * bound
 
 
+#: in a ``lost`` reason: the image evidence held and the rig file's own stated uncertainty alone
+#: put the protection level past the alert limit (the tracker follows such a frame's pose)
+RIG_LIMITED = "of it from the rig file's stated uncertainty"
+
+
+def rig_limited(reason: str) -> bool:
+    """Whether a ``lost`` frame's reason is the rig file's uncertainty alone (:data:`RIG_LIMITED`)."""
+    return RIG_LIMITED in reason
+
+
 def verdict(
     *,
     residual_px: float,
@@ -405,8 +417,8 @@ def verdict(
     if not protection_rad_ <= math.radians(th.alert_limit_deg) and rig_rad_ > 0.5 * protection_rad_:
         return "lost", (
             f"protection level {np.rad2deg(protection_rad_):.3f} deg exceeds the alert limit "
-            f"{th.alert_limit_deg:g} deg, {np.rad2deg(rig_rad_):.3f} deg of it from the rig file's "
-            f"stated uncertainty ([uncertainty]): calibrate the rig (gridvision calibrate --home) "
+            f"{th.alert_limit_deg:g} deg, {np.rad2deg(rig_rad_):.3f} deg {RIG_LIMITED} ([uncertainty]): "
+            f"calibrate the rig (gridvision calibrate --home) "
             f"or state its measured tolerances"
         )
     if not protection_rad_ <= math.radians(th.alert_limit_deg):

@@ -425,7 +425,9 @@ class Tracker:
             cand.source = "init" if self._init is not None else "track"
             cand.frames = frames
             est = self._judge(cand, t_s)
-            if est.status != "lost" or not self.config.reacquire:
+            # a frame lost to the rig file's uncertainty alone: its image evidence held, and an
+            # acquisition is judged against the same rig (it cannot do better; it cost 50-100 ms)
+            if est.status != "lost" or not self.config.reacquire or judge.rig_limited(est.reason):
                 return self._commit(cand, est, t_s)
         acq = self._acquire(frames, t_s)
         est_acq = self._judge(acq, t_s) if acq.solved else acq.est
@@ -1020,6 +1022,11 @@ class Tracker:
             self._ambiguity = est.spin_ambiguity_deg
             self._why = est.reason
             self._elements = dict(est.elements)
+        elif cand.solved and cand.source in ("track", "init") and judge.rig_limited(est.reason):
+            # lost to the rig file's uncertainty alone, the image evidence held: the pose is
+            # followed, so that the prediction keeps up with the rotor (an uncalibrated rig's
+            # frames are all lost, for a reason that says to calibrate, not for a drifting search)
+            self._follow = (self._follow + [(t_s, cand.est.R_stator_from_rotor)])[-2:]
         # otherwise rejected: keep predicting from the last followed poses (the search radius
         # grows with the time since)
         ev = est.evidence

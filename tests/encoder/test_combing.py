@@ -185,3 +185,34 @@ def test_slow_combing_is_caught_before_it_nears_the_protection_level(rig):
     for i in range(3):
         est = tr.step({n: _combed(fields[2 * i][n], fields[2 * i + 1][n]) for n in fields[0]}, float(t[2 * i]))
         assert est.status == "lost" and est.reason.startswith("combing"), (i, est.status, est.reason)
+
+
+def test_a_camera_that_showed_no_combing_while_moving_fast_is_no_longer_tested(rig, monkeypatch):
+    """The test runs until _PROVEN_FRAMES frames showed no combing where an interlaced camera
+    would have shown it plainly (the rotor turned more than 8x the allowance since the last
+    frame); then the camera is not interlaced and its frames are not tested.  Slow frames prove
+    nothing: a rotor nearly at rest keeps being tested."""
+    from gridvision.encoder import tracking
+
+    calls = []
+    real = tracking.Tracker._field_check
+    monkeypatch.setattr(tracking.Tracker, "_field_check", lambda self, *a: calls.append(1) or real(self, *a))
+    r = RigRenderer(rig)
+    # the first frame has no pose before it to measure its motion: it is tested and proves nothing
+    for rate, expect in ((120.0, tracking._PROVEN_FRAMES + 1), (0.05, 14)):
+        calls.clear()
+        R, t = _poses(rate, 14, seed=6)
+        tr = Tracker(rig, RecoverConfig(), init_R=R[0], init_w_rad_s=truth_velocity(R, t))
+        for i in range(14):
+            est = tr.step(r.render(R[i], frame_index=i), float(t[i]))
+            assert est.status == "ok", (rate, i, est.reason)
+        assert len(calls) == expect, (rate, len(calls))
+    # a combed camera never proves itself: every frame is tested and lost
+    R, t = _poses(30.0, 16)
+    fields = [r.render(R[i], frame_index=i) for i in range(16)]
+    tr = Tracker(rig, RecoverConfig(), init_R=R[0])
+    calls.clear()
+    for i in range(8):
+        fr = {n: _combed(fields[2 * i][n], fields[2 * i + 1][n]) for n in fields[0]}
+        assert tr.step(fr, float(t[2 * i])).status == "lost"
+    assert len(calls) >= 8  # every frame tested (a lost frame's acquisition is tested too)

@@ -76,6 +76,13 @@ __all__ = [
 STATUSES = ("ok", "ambiguous", "lost", "bad-image")
 
 
+#: the combing test runs on a tracker's frames until this many of them showed no combing where
+#: an interlaced camera would have shown it plainly (Tracker._would_show_combing): the camera is
+#: then not interlaced, and its later frames are not tested (the test costs about 0.9 ms a
+#: frame pair); a camera does not change its scan mid-run
+_PROVEN_FRAMES = 8
+
+
 @dataclass(frozen=True)
 class RecoverConfig:
     """Recovery settings (defaults suit the presets).
@@ -363,6 +370,7 @@ class Tracker:
         # frames taken as one exposure are tested for combing; fields of interlaced video are not,
         # nor the frames of a camera declared progressive
         self._one_exposure = self.config.combing and all(s.interlaced == "none" for s in rig.sensors)
+        self._one_exposure_proofs = 0  # frames whose fields agreed while moving fast (_PROVEN_FRAMES)
 
     # ------------------------------------------------------------------ predict
     def predict(self, t_s: float) -> np.ndarray | None:
@@ -764,11 +772,18 @@ class Tracker:
             continuous,
             math.degrees(rig_pl),
         )
-        if status in ("ok", "ambiguous") and self._one_exposure and cand.frames:
+        if (
+            status in ("ok", "ambiguous")
+            and self._one_exposure
+            and cand.frames
+            and self._one_exposure_proofs < _PROVEN_FRAMES
+        ):
             # a frame taken as one exposure: its two fields must agree (gridvision.encoder.combing)
             check = self._field_check(cand, R)
             if check is not None and check.combed:
                 status, reason = "lost", combing_reason(check, self.th.combing_fraction)
+            elif check is not None and self._would_show_combing(R, t_s, check.allowed_rad):
+                self._one_exposure_proofs += 1
         status, reason, amb, sym_set = self._ambiguity_of(cand, status, reason, scatter)
         usable = status in ("ok", "ambiguous")
         return PoseEstimate(
@@ -788,6 +803,18 @@ class Tracker:
             evidence=evidence,
             symmetry=sym_set,
         )
+
+    def _would_show_combing(self, R, t_s: float, allowed_rad: float) -> bool:
+        """Whether this frame's motion would have shown combing well past ``allowed_rad`` had the
+        camera been interlaced: the rotor turned more than 8 times the allowance since the last
+        followed pose, and two fields lie at least a quarter of a frame interval apart (RS-170:
+        half), so they would have disagreed by more than twice it."""
+        if not self._follow:
+            return False
+        t_prev, R_prev = self._follow[-1]
+        if not t_s > t_prev:
+            return False
+        return bool(angle_between_rotations(R, R_prev) > 8.0 * allowed_rad)
 
     def _field_check(self, cand: _Candidate, R):
         """The even-row and odd-row fields of the candidate's frames fitted on their own

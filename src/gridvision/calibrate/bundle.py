@@ -12,11 +12,13 @@ Two stages, repeated:
    was measured on.  The first frame's pose is ``home`` when given, else acquired from the
    image (:func:`gridvision.encoder.identify.acquire`; on a plain grid it may be a symmetric copy of
    the truth, which changes nothing here: the grid looks the same from it).
-2. **Adjust** (:func:`adjust`): all parameters at once by
-   :func:`scipy.optimize.least_squares` (trust region, sparse Jacobian by grouped finite
-   differences, soft-L1 loss).  Residuals: each point's distance from its line on the sphere,
-   in pixels (the tracker's residual, :func:`gridvision.encoder.solvers.normal_equations`, through
-   the candidate camera: undistort, ray, sphere, rotor frame); weak priors at the nominal rig
+2. **Adjust** (:func:`adjust`): all parameters at once by Levenberg-Marquardt on the normal
+   equations, the frames' poses eliminated frame by frame (Schur complement), Huber weights
+   re-computed every iteration, the Jacobian by grouped forward differences (a point depends
+   only on its sensor's parameters and its frame's pose).  Residuals: each point's distance
+   from its line on the sphere, in pixels (the tracker's residual,
+   :func:`gridvision.encoder.solvers.normal_equations`, through the candidate camera: undistort,
+   ray, sphere, rotor frame); weak priors at the nominal rig
    (:data:`PRIOR_SIGMA`), so a parameter the recording cannot see stays nominal instead of
    wandering.
 

@@ -97,8 +97,18 @@ def test_file_stream_rows_equal_recovers_csv(replay_run, rig, demo_dir, tmp_path
     ref = list(csv.DictReader(open(tmp_path / "ref.csv")))
     got = list(csv.DictReader(open(tmp_path / "live.csv")))
     assert len(got) == len(ref)
+    # the angle columns are computed by numpy's vectorised trigonometry over a batch (recover:
+    # its part of the recording; the file: 32 rows), which can round the last of their 9 printed
+    # decimals differently: they agree to 2e-9 deg, every other column (the quaternion included)
+    # exactly
+    angles = ("A_deg", "Phi_deg", "Theta_deg", "spin_deg", "phi_x_deg", "phi_y_deg", "phi_z_deg", "alpha_deg")
+    angles += ("gamma_deg",)
     for r, g in zip(ref, got):
-        assert {k: v for k, v in r.items() if k != "t_s"} == {k: g[k] for k in r if k != "t_s"}
+        assert {k: v for k, v in r.items() if k not in ("t_s", *angles)} == {
+            k: g[k] for k in r if k not in ("t_s", *angles)
+        }
+        for k in angles:
+            assert (r[k] == g[k] == "") or abs(float(r[k]) - float(g[k])) <= 2e-9, (k, r[k], g[k])
         assert float(g["latency_ms"]) == pytest.approx((float(g["t_sent_s"]) - float(g["t_capture_s"])) * 1e3, abs=1e-3)
 
 

@@ -2,6 +2,7 @@
 statuses on the issue's reproductions (a wrong ok must come out ambiguous or lost)."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -482,3 +483,80 @@ def test_verdict_reasons_read_in_full():
         "protection level 0.750 deg exceeds the alert limit 0.5 deg: the geometry or the noise leaves the "
         "pose too uncertain",
     )
+
+
+def test_ambiguous_evidence_fault_asks_for_the_evidence_of_an_ok_frame():
+    """An ambiguous frame needs what an ok one needs but its identity (issue 19): at least
+    ambiguous_min_nodes (4) nodes and 2 x min_sensor_points (24) line points in all, a finite
+    scatter, and the fit's RMS over every point within the residual limit
+    min(max(floor 0.06, 3 x scatter), 0.6) px.  Each limit checked on both sides, each reason
+    in full."""
+    th = judge.Thresholds()
+    ok = dict(points={"Q1": 12, "Q2": 12}, nodes={"Q1": 2, "Q2": 2}, scatter_px=0.01, th=th)
+    assert judge.ambiguous_evidence_fault(**ok) == ""  # the default fit RMS is 0 (not given)
+    assert judge.ambiguous_evidence_fault(**ok, fit_rms_px=0.06) == ""  # at the floor exactly
+    few = "identity not settled and too little evidence to name what the pose is right modulo: "
+    assert judge.ambiguous_evidence_fault(**{**ok, "points": {"Q1": 12, "Q2": 11}}) == (
+        few + "23 line points, 4 nodes (an ambiguous frame needs 4 nodes and 24 points)"
+    )
+    assert judge.ambiguous_evidence_fault(**{**ok, "nodes": {"Q1": 3}}) == (
+        few + "24 line points, 3 nodes (an ambiguous frame needs 4 nodes and 24 points)"
+    )
+    assert judge.ambiguous_evidence_fault(**{**ok, "points": {}, "nodes": {}}) == (
+        few + "0 line points, 0 nodes (an ambiguous frame needs 4 nodes and 24 points)"
+    )
+    assert judge.ambiguous_evidence_fault(**{**ok, "nodes": {"Q1": 4}}) == ""  # nodes from one sensor count
+    assert judge.ambiguous_evidence_fault(**{**ok, "scatter_px": float("nan")}) == (
+        "identity not settled, and no grid edge had enough points to show the image's scatter: "
+        "the residual is not evidence enough for an ambiguous pose"
+    )
+    # the limit: 3 x scatter above the floor, capped at 0.6 px
+    assert judge.ambiguous_evidence_fault(**{**ok, "scatter_px": 0.05}, fit_rms_px=0.15) == ""
+    assert judge.ambiguous_evidence_fault(**{**ok, "scatter_px": 0.05}, fit_rms_px=0.1501) == (
+        "identity not settled, and the fit's RMS residual over all its points, 0.150 px, exceeds 0.150 px "
+        "(3 x the 0.050 px scatter the image shows): the grid model does not explain every sensor's image"
+    )
+    assert judge.ambiguous_evidence_fault(**ok, fit_rms_px=0.0601).startswith(
+        "identity not settled, and the fit's RMS residual over all its points, 0.060 px, exceeds 0.060 px"
+    )
+    assert judge.ambiguous_evidence_fault(**{**ok, "scatter_px": 1.0}, fit_rms_px=0.6) == ""
+    assert "exceeds 0.600 px" in judge.ambiguous_evidence_fault(**{**ok, "scatter_px": 1.0}, fit_rms_px=0.61)
+    assert judge.ambiguous_evidence_fault(**ok, fit_rms_px=float("nan")) != ""  # NaN is not within
+
+
+def test_verdict_rig_term_branch_names_calibration_only_when_the_rig_carries_the_level():
+    """Past the alert limit (0.5 deg), the reason says to calibrate when more than half of the
+    protection level is the rig file's (rig_limited), in full; at the limit exactly, or with the
+    rig's share at half or less, it does not; within the limit the frame is ok."""
+    th = judge.Thresholds()
+    kw = dict(
+        residual_px=0.01,
+        scatter_px=0.01,
+        sensors=[],
+        codes="n/a",
+        motion_rad=float("nan"),
+        motion_allowed_rad=float("nan"),
+        identity_known=True,
+        identity_why="",
+        th=th,
+    )
+    s, why = judge.verdict(**kw, protection_rad_=math.radians(0.9), rig_rad_=math.radians(0.6))
+    assert s == "lost" and judge.rig_limited(why)
+    assert why == (
+        "protection level 0.900 deg exceeds the alert limit 0.5 deg, 0.600 deg of it from the rig file's "
+        "stated uncertainty ([uncertainty]): calibrate the rig (gridvision calibrate --home) or state its "
+        "measured tolerances"
+    )
+    s, why = judge.verdict(**kw, protection_rad_=math.radians(0.9), rig_rad_=math.radians(0.45))  # exactly half
+    assert (
+        s == "lost"
+        and not judge.rig_limited(why)
+        and why
+        == (
+            "protection level 0.900 deg exceeds the alert limit 0.5 deg: the geometry or the noise leaves the pose "
+            "too uncertain"
+        )
+    )
+    assert judge.verdict(**kw, protection_rad_=math.radians(0.5), rig_rad_=math.radians(0.5))[0] == "ok"
+    assert judge.verdict(**kw, protection_rad_=math.radians(0.3), rig_rad_=math.radians(0.29)) == ("ok", "")
+    assert not judge.rig_limited("protection level 0.900 deg exceeds the alert limit 0.5 deg: the geometry")

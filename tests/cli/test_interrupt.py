@@ -112,7 +112,9 @@ def recording(tmp_path_factory):
         ("none", 2.5),
         ("none", (".out.partial-*/Q1/*.png", 300)),
         ("none", (".out.partial-*/Q1/*.png", 2000)),
-        ("auto", 3.0),
+        # on the cluster by the frames written too: this process's own CPU time stays low while
+        # the workers render, and a quiet machine finished the render before it reached 3 s
+        ("auto", (".out.partial-*/Q1/*.png", 200)),
     ],
 )
 def test_render_interrupted_is_clean(tmp_path, scheduler, at):

@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from ..rig.spec import INTERLACED_MODES
 from .common import (
     EPILOG,
     EXIT_OK,
@@ -220,9 +221,7 @@ def register(sub) -> None:
         "this process, or one per usable CPU when --scheduler auto starts a cluster (from 5,000 "
         "frames)",
     )
-    rc.add_argument(
-        "--interlaced", choices=("none", "even-first", "odd-first", "progressive"), default=None, help=INTERLACED_HELP
-    )
+    rc.add_argument("--interlaced", choices=INTERLACED_MODES, default=None, help=INTERLACED_HELP)
     rc.add_argument("--scheduler", type=scheduler_arg, default="auto", help=SCHEDULER_HELP)
     rc.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     rc.set_defaults(func=_cmd_recover)
@@ -256,9 +255,7 @@ def register(sub) -> None:
         "--solver", choices=("lsq", "patent"), default="lsq", help="as for recover: lsq (default) or patent"
     )
     ins.add_argument("--full-frame", action="store_true", help="as for recover")
-    ins.add_argument(
-        "--interlaced", choices=("none", "even-first", "odd-first", "progressive"), default=None, help="as for recover"
-    )
+    ins.add_argument("--interlaced", choices=INTERLACED_MODES, default=None, help="as for recover")
     ins.add_argument(
         "--frames",
         default=None,

@@ -28,6 +28,7 @@ import dataclasses
 
 import numpy as np
 
+from ..rig.spec import INTERLACED_MODES, ONE_EXPOSURE_MODES  # re-exported here
 from ..rig.window import Window
 
 __all__ = [
@@ -39,10 +40,6 @@ __all__ = [
     "field_numbers",
     "split_field",
 ]
-
-INTERLACED_MODES = ("none", "even-first", "odd-first", "progressive")
-#: the modes whose frames are one exposure each (not split into fields)
-ONE_EXPOSURE_MODES = ("none", "progressive")
 
 
 def interlaced_mode(rig) -> tuple[str, float]:

@@ -38,8 +38,8 @@ import time
 
 import numpy as np
 
-from ..core import conventions as cv
 from ..live.sources import Captured, behind_real_time, sleep_until
+from .framelog import frame_log_entry
 
 __all__ = ["PlantCamera", "PlantSource", "LiveFeed"]
 
@@ -230,28 +230,9 @@ class LiveFeed:
         est = le.estimate
         k = int(le.frame)
         t_k, t_avail = le.t_capture_s - self.t0_s, le.t_sent_s - self.t0_s
-        R_est = est.R_stator_from_rotor
-        R_mid = self.R_true.pop(k, None)
         self.latencies.append(le.t_sent_s - le.t_capture_s)
-        self.pending.append((t_avail, k, t_k, R_est if est.status == "ok" else None))
-        err = (
-            float("nan")
-            if R_est is None or R_mid is None
-            else float(np.rad2deg(cv.angle_between_rotations(R_est, R_mid)))
-        )
-        self.frame_log.append(
-            (
-                k,
-                t_k,
-                t_avail,
-                est.status,
-                est.reason,
-                err,
-                est.protection_deg,
-                R_est if R_est is not None else np.full((3, 3), np.nan),
-                R_mid if R_mid is not None else np.full((3, 3), np.nan),
-            )
-        )
+        self.pending.append((t_avail, k, t_k, est.R_stator_from_rotor if est.status == "ok" else None))
+        self.frame_log.append(frame_log_entry(k, t_k, t_avail, est, self.R_true.pop(k, None)))
 
     def take_frame(self, k: int) -> None:
         """Frame ``k``'s exposure is complete: hand its poses to the camera (never waits)."""
@@ -301,6 +282,5 @@ class LiveFeed:
             )
         self.R_true.clear()
         self.frame_log.sort(key=lambda f: f[0])
-        self.figures_at_close = self.figures()
         if self.error is not None:
             raise self.error

@@ -72,6 +72,7 @@ import numpy as np
 
 from ..core import conventions as cv
 from ..core.config import param
+from .framelog import frame_log_entry
 from .rotor import rkmk4_kernel
 
 __all__ = [
@@ -1110,25 +1111,15 @@ class _EncoderFeed:
             return
         imgs = self.renderer.render(poses, frame_index=k)
         est = self.tracker.step({name: (img, self.window) for name, img in imgs.items()}, t_k)
-        R_est = est.R_stator_from_rotor
-        err = float("nan") if R_est is None else float(np.rad2deg(cv.angle_between_rotations(R_est, R_mid)))
-        self.pending.append((t_avail, k, t_k, R_est if est.status == "ok" else None))
-        self.frame_log.append(
-            (
-                k,
-                t_k,
-                t_avail,
-                est.status,
-                est.reason,
-                err,
-                est.protection_deg,
-                R_est if R_est is not None else np.full((3, 3), np.nan),
-                R_mid,
-            )
-        )
+        self.pending.append((t_avail, k, t_k, est.R_stator_from_rotor if est.status == "ok" else None))
+        self.frame_log.append(frame_log_entry(k, t_k, t_avail, est, R_mid))
 
     def pace(self, t: float) -> None:
         """Offline: simulated time does not wait for the wall clock."""
+
+    def figures(self) -> dict:
+        """Offline: no live figures (SimResult.live stays empty)."""
+        return {}
 
     def close(self) -> None:
         """Release the renderer."""
@@ -1333,7 +1324,7 @@ def simulate(
     res = _sim_result(
         cfg, reference, out, frame_log, n_ticks, dt_c, frame_rate, latency, win_text, time.perf_counter() - t_wall
     )
-    return dataclasses.replace(res, live=feed.figures_at_close) if hasattr(feed, "figures_at_close") else res
+    return dataclasses.replace(res, live=feed.figures())
 
 
 # what :func:`simulate` logs per control tick (the lists :func:`_sim_result` stacks)

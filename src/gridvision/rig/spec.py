@@ -46,6 +46,12 @@ PRESETS = ("patent-dual", "patent-single", "patent-dual-misbuilt")
 MAX_CODE_WORDS = 10000
 
 
+#: ``[[sensor]] interlaced``: how a stored frame was exposed (gridvision.io.fields splits fields)
+INTERLACED_MODES = ("none", "even-first", "odd-first", "progressive")
+#: the modes whose frames are one exposure each (not split into fields)
+ONE_EXPOSURE_MODES = ("none", "progressive")
+
+
 @dataclass(frozen=True)
 class CodingSpec:
     """Optional line coding so that lines can be identified absolutely (patent claims 2-4, 7-9)."""
@@ -273,7 +279,7 @@ class SensorSpec:
     )
     interlaced: str = param(
         "none",
-        choices=("none", "even-first", "odd-first", "progressive"),
+        choices=INTERLACED_MODES,
         doc="interlaced video (RS-170, the patent's live view): each stored frame holds two fields "
         "exposed field_interval_s apart; even-first: the even sensor rows (0, 2, ...) are the "
         "first field, odd-first: the odd rows. recover then tracks each field at its own time "

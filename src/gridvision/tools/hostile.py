@@ -1497,7 +1497,7 @@ def run_in_memory(case: Case) -> CaseRun:
     from ..encoder.identify import spin_symmetry_deg
     from ..encoder.sequence import drive
     from ..encoder.tracking import RecoverConfig, Tracker
-    from ..io.fields import interlaced_mode, row_offset, split_field
+    from ..io.fields import ONE_EXPOSURE_MODES, interlaced_mode, row_offset, split_field
     from ..io.frames import Frame
     from ..motion.evaluate import rotation_errors_deg
     from ..motion.trajectory import truth_velocity
@@ -1527,7 +1527,7 @@ def run_in_memory(case: Case) -> CaseRun:
                     problems.append(f"{cam.name}/{i:06d}.png: {why}")
                 else:
                     images[cam.name] = (img, full[cam.name])
-            if mode in ("none", "progressive"):
+            if mode in ONE_EXPOSURE_MODES:
                 yield Frame(i, float(case.t_s[i]), images, tuple(problems))
                 continue
             for k in (0, 1):  # the fields, as gridvision.io.sources.iter_frames splits them

@@ -369,9 +369,7 @@ class Tracker:
         self._amb_run = 0  # ambiguous frames running (alpha cells it may slip)
         # frames taken as one exposure are tested for combing; fields of interlaced video are not,
         # nor the frames of a camera declared progressive
-        self._one_exposure = self.config.combing and all(
-            s.interlaced == "none" for s in rig.sensors
-        )  # not "progressive"
+        self._one_exposure = self.config.combing and all(s.interlaced == "none" for s in rig.sensors)
         self._one_exposure_proofs = 0  # frames whose fields agreed while moving fast (_PROVEN_FRAMES)
 
     # ------------------------------------------------------------------ predict

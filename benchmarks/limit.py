@@ -1,6 +1,7 @@
 """The tracker against the Cramér-Rao bound (issue 20), and the line-centre bias curve.
 
-    python benchmarks/limit.py table [--frames 30] [--quick] [--line-fit profile] [--json out.json] [--force]
+    python benchmarks/limit.py table [--frames 30] [--quick] [--line-fit profile] [--refine photometric]
+                                     [--json out.json] [--force]
     python benchmarks/limit.py bias [--steps 40] [--png docs/img/limit-bias.png] [--force]
     python benchmarks/limit.py ml [--n 200]
     python benchmarks/limit.py speed [--frames 40] [--repeat 3]
@@ -10,7 +11,8 @@
 window and shaft inclination (:func:`gridvision.tools.limitbench.efficiency_sweep`), patent-dual.
 ``bias``: the line-centre error of ``extract.measure_lines`` against the line's sub-pixel
 phase, noiseless frames, sharp and 0.7 px blur (:func:`gridvision.tools.limitbench.line_bias_curve`).
-``speed``: the tracker's milliseconds per frame set, centroid against the profile fit, one core.
+``speed``: the tracker's milliseconds per frame set, one core: the centroid (default), the
+profile fit, and the centroid with the photometric refinement (``--refine photometric``).
 ``align``: the tracker followed by a photometric alignment of the windows it read
 (:func:`gridvision.tools.limitbench.photometric_case`), against the bound and its cost.
 ``ml``: the spread of direct maximum-likelihood fits of N noisy renders of one pose against
@@ -60,7 +62,9 @@ def cmd_table(args) -> int:
         )
 
     t0 = time.perf_counter()
-    rows = lb.efficiency_sweep(rig, frames=args.frames, quick=args.quick, progress=row, line_fit=args.line_fit)
+    rows = lb.efficiency_sweep(
+        rig, frames=args.frames, quick=args.quick, progress=row, line_fit=args.line_fit, refine=args.refine
+    )
     eff = np.array([r["efficiency"] for r in rows])
     at2 = np.array([r["efficiency"] for r in rows if r["read_noise_dn"] == 2.0 and not r["full_well_e"]])
     print(
@@ -143,20 +147,23 @@ def cmd_speed(args) -> int:
     traj = lb.spin_trajectory(20.0, args.frames)
     frames = list(rendered(rig, traj))
     w0 = truth_velocity(traj.R_stator_from_rotor, traj.t_s)
-    print("| window | line fit | ms per frame set | frames/s |")
-    print("|---|---|---|---|")
+    print("| window | line fit | refine | ms per frame set | frames/s | x the 482 fps readout |")
+    print("|---|---|---|---|---|---|")
     for window in ("quarter", "full"):
-        for fit in ("centroid", "profile"):
+        for fit, refine in (("centroid", "none"), ("profile", "none"), ("centroid", "photometric")):
             best = float("inf")
             for _ in range(args.repeat):
-                tr = Tracker(
-                    rig, RecoverConfig(window=window, line_fit=fit), init_R=traj.R_stator_from_rotor[0], init_w_rad_s=w0
-                )
+                cfg = RecoverConfig(window=window, line_fit=fit, refine=refine)
+                tr = Tracker(rig, cfg, init_R=traj.R_stator_from_rotor[0], init_w_rad_s=w0)
+                tr.step(frames[0].images, frames[0].t_s)  # the first frame builds what is kept
                 t0 = time.perf_counter()
-                for fr in frames:
+                for fr in frames[1:]:
                     tr.step(fr.images, fr.t_s)
-                best = min(best, (time.perf_counter() - t0) / len(frames))
-            print(f"| {window} | {fit} | {1e3 * best:.2f} | {1 / best:.0f} |", flush=True)
+                best = min(best, (time.perf_counter() - t0) / (len(frames) - 1))
+            print(
+                f"| {window} | {fit} | {refine} | {1e3 * best:.2f} | {1 / best:.0f} | {1 / best / 482.1:.2f} |",
+                flush=True,
+            )
     return 0
 
 
@@ -210,6 +217,7 @@ def main(argv=None) -> int:
         default="centroid",
         help="the tracker's line-centre estimator (profile: gridvision.encoder.linefit, the prototype)",
     )
+    t.add_argument("--refine", choices=("none", "photometric"), default="none", help="the tracker's last step")
     t.add_argument("--force", action="store_true")
     b = sub.add_parser("bias", help="line-centre bias against sub-pixel phase, PNG")
     b.add_argument("--steps", type=int, default=40)

@@ -73,7 +73,8 @@ def test_the_declared_layers_are_one_way():
     order = ["core", "rig", "io", "motion", "render"]
     for i, p in enumerate(order):
         assert allowed[p] <= set(order[:i]), p
-    assert "render" not in allowed["encoder"]  # the encoder never needs the renderer
+    assert "render" in allowed["encoder"]  # for the photometric refinement's forward model only:
+    # test_the_encoder_uses_only_the_renderers_forward_model
     assert all("tools" not in (d or set()) for p, d in allowed.items() if p not in ("cli", "tools"))
 
 
@@ -81,6 +82,21 @@ def test_every_import_keeps_to_the_declared_layers():
     edges, _ = graph()
     assert "gridvision.encoder.judge" in edges["gridvision.encoder.tracking"]  # it read the graph
     assert violations(edges, declared()) == []
+
+
+def test_the_encoder_uses_only_the_renderers_forward_model():
+    """The encoder turns frames into poses; the renderer makes frames.  The one thing of the
+    renderer the encoder may use is the expected image (gridvision.render.expected), the forward
+    model its photometric refinement fits, and only from gridvision.encoder.refine."""
+    edges, _ = graph()
+    uses = sorted(
+        (m, t)
+        for m, targets in edges.items()
+        if package_of(m) == "encoder"
+        for t in targets
+        if package_of(t) == "render"
+    )
+    assert uses == [("gridvision.encoder.refine", "gridvision.render.expected")]
 
 
 def test_no_walls():

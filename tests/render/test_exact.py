@@ -160,3 +160,26 @@ def test_distorted_mis_mounted_rig_nodes_where_opencv_projects_them():
         project(rig, rig.sensors[0], R, a, b)[0] - project(nominal, nominal.sensors[0], R, a, b)[0], axis=1
     )
     assert moved.min() > 3.0
+
+
+def test_a_cropped_renderer_renders_what_a_renderer_of_the_window_renders():
+    """ExactRenderer.crop / ImageFormation.crop (the photometric refinement's models cut out of
+    the full frame) against renderers built for the window itself, on a distorting lens."""
+    from gridvision.core.conventions import exp_so3
+    from gridvision.render import ExactRenderer, ImageFormation
+    from gridvision.rig import Window, preset
+
+    rig = preset("patent-dual-misbuilt")
+    cam = rig.cameras[1]
+    full = Window.full(cam.width_px, cam.height_px)
+    win = Window(17, 101, 40, 150)
+    R = exp_so3(np.array([0.3, -0.2, 0.1]))
+    cut = ExactRenderer(rig, cam, full).crop(win)
+    np.testing.assert_array_equal(cut.reflectance(R), ExactRenderer(rig, cam, win).reflectance(R))
+    np.testing.assert_array_equal(cut.reflectance(R), ExactRenderer(rig, cam, full).reflectance(R)[win.slices])
+    form = ImageFormation(rig, cam, full).crop(win)
+    own = ImageFormation(rig, cam, win)
+    np.testing.assert_array_equal(form.gain_map, own.gain_map)
+    np.testing.assert_array_equal(form.add_map, own.add_map)
+    with pytest.raises(ValueError, match="does not lie within"):
+        ExactRenderer(rig, cam, win).crop(full)

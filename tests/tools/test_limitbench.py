@@ -37,11 +37,16 @@ def test_bench_suite_limit_writes_its_table_and_plot(tmp_path):
     assert main(["bench", "--quick", "--suite", "limit", "--out", str(out), "--no-progress"]) == 0
     data = json.loads((out / "results.json").read_text())
     cases = [c for c in data["cases"] if c["suite"] == "limit"]
-    assert len(cases) == 4 and {c["window"] for c in cases} == {"quarter", "full"}
+    assert len(cases) == 8 and {c["window"] for c in cases} == {"quarter", "full"}
+    assert sorted(c["refine"] for c in cases) == ["none"] * 4 + ["photometric"] * 4
     for c in cases:
         assert c["efficiency"] == pytest.approx(c["rms_deg"][0] / c["bound_deg"], rel=0.02)
+        assert c["wrong_ok"] == 0
+        # the refinement reaches the bound (issue 20's goal: <= 1.5); the default stays above it
+        assert (c["efficiency"] <= 1.5) == (c["refine"] == "photometric"), c
     text = (out / "report.md").read_text()
     assert "## The physical limit" in text and "plots/limit.png" in text
+    assert "lines + photometric refinement" in text
     assert (out / "plots" / "limit.png").stat().st_size > 10_000
 
 

@@ -65,7 +65,9 @@ def _cmd_recover(args) -> int:
     workers = clamp_workers(args.workers or 1, n)
     if engine is None and args.workers and workers < args.workers:
         print(f"gridvision: --workers {args.workers} clamped to {workers} (usable CPUs, {n} frames)", file=sys.stderr)
-    cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver, line_fit=args.line_fit)
+    cfg = RecoverConfig(
+        window="full" if args.full_frame else "quarter", solver=args.solver, line_fit=args.line_fit, refine=args.refine
+    )
     try:
         # keep=False: the rows go to the CSV as the chunks come; memory does not grow with the recording
         s, _ = recover_folder(
@@ -205,6 +207,14 @@ def register(sub) -> None:
         help="line-centre estimator: centroid (default) or profile (a fit of each line's "
         "pixel-integrated profile: less pixel-phase bias, but ~200x slower per frame in this "
         "numpy prototype; docs/limit.md)",
+    )
+    rc.add_argument(
+        "--refine",
+        choices=("none", "photometric"),
+        default="none",
+        help="last step of every ok frame's pose: none (default) or photometric (a Gauss-Newton fit of the "
+        "windows' pixels against the rig's expected image, gain and offset estimated: at the Cramer-Rao bound "
+        "on gridvision's frames, about 10-20 ms a frame set in the quarter window; docs/limit.md)",
     )
     rc.add_argument(
         "--full-frame",

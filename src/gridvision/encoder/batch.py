@@ -288,6 +288,8 @@ def pose_columns(rig: Rig) -> list[str]:
         "symmetry",
         "solver",
         "identity",
+        "refine",
+        "refine_shift_deg",
     ]
     for c in rig.cameras:
         cols += [
@@ -313,6 +315,8 @@ def _row(rig: Rig, frame: int, t: float, est: PoseEstimate, pose: dict | None = 
         "symmetry": est.symmetry,
         "solver": est.solver,
         "identity": est.identity,
+        "refine": est.refine,
+        "refine_shift_deg": f"{est.refine_shift_deg:.7f}" if np.isfinite(est.refine_shift_deg) else "",
         "protection_deg": f"{est.protection_deg:.6f}" if np.isfinite(est.protection_deg) else "",
     }
     if est.R_stator_from_rotor is not None:

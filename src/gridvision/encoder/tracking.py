@@ -57,6 +57,7 @@ from . import extract, identify, judge, patent, solvers
 from .combing import combing_reason, field_fits, site_keys
 from .judge import Evidence, Thresholds
 from .protection import rig_model
+from .refine import REFINE_MODES, PhotometricRefiner, refine_reason
 from .symmetry import symmetry_label
 
 __all__ = [
@@ -102,6 +103,10 @@ class RecoverConfig:
     reacquire: bool = True
     thresholds: Thresholds = field(default_factory=Thresholds)
     line_fit: str = "centroid"  # line-centre estimator: centroid (extract) or profile (linefit)
+    #: the last step of an ok frame's pose: "none", or "photometric" (a Gauss-Newton alignment of
+    #: the windows against the rig's expected image, gridvision.encoder.refine; about 10 ms a
+    #: frame set in the quarter window)
+    refine: str = "none"
     #: test every ok / ambiguous frame of a rig that is not interlaced for combing (its even and
     #: odd rows fitted on their own: gridvision.encoder.combing; about 0.4 ms a frame pair); False
     #: only for a camera known to expose each frame at once
@@ -112,6 +117,8 @@ class RecoverConfig:
             raise ValueError(f"window must be 'quarter' or 'full', got {self.window!r}")
         if self.line_fit not in ("centroid", "profile"):
             raise ValueError(f"line_fit must be 'centroid' or 'profile', got {self.line_fit!r}")
+        if self.refine not in REFINE_MODES:
+            raise ValueError(f"refine must be one of {', '.join(REFINE_MODES)}, got {self.refine!r}")
         if self.solver not in ("lsq", "patent"):
             raise ValueError(f"solver must be 'lsq' or 'patent', got {self.solver!r}")
 
@@ -142,6 +149,9 @@ class PoseEstimate:
     identity: str = ""
     evidence: Evidence | None = None
     symmetry: str = ""  # ambiguous: the set the pose is right modulo (gridvision.encoder.symmetry)
+    #: RecoverConfig.refine asked: "photometric" (the pose refined), or "skipped: why"; "" not asked
+    refine: str = ""
+    refine_shift_deg: float = float("nan")  # refined: angle from the solver's pose to the refined one
 
     @property
     def rotation(self):
@@ -371,6 +381,8 @@ class Tracker:
         # nor the frames of a camera declared progressive
         self._one_exposure = self.config.combing and all(s.interlaced == "none" for s in rig.sensors)
         self._one_exposure_proofs = 0  # frames whose fields agreed while moving fast (_PROVEN_FRAMES)
+        self._refiner = PhotometricRefiner(rig) if self.config.refine == "photometric" else None
+        self._fields = any(s.interlaced in ("even-first", "odd-first") for s in rig.sensors)
 
     # ------------------------------------------------------------------ predict
     def predict(self, t_s: float) -> np.ndarray | None:
@@ -436,7 +448,7 @@ class Tracker:
             # a frame lost to the rig file's uncertainty alone: its image evidence held, and an
             # acquisition is judged against the same rig (it cannot do better; it cost 50-100 ms)
             if est.status != "lost" or not self.config.reacquire or judge.rig_limited(est.reason):
-                return self._commit(cand, est, t_s)
+                return self._commit(cand, self._refined(est, frames), t_s)
         acq = self._acquire(frames, t_s)
         est_acq = self._judge(acq, t_s) if acq.solved else acq.est
         if (
@@ -444,8 +456,31 @@ class Tracker:
             or _RANK[est_acq.status] < _RANK[est.status]
             or (_RANK[est_acq.status] == _RANK[est.status] and not cand.solved)
         ):
-            return self._commit(acq, est_acq, t_s)
-        return self._commit(cand, est, t_s)
+            return self._commit(acq, self._refined(est_acq, frames), t_s)
+        return self._commit(cand, self._refined(est, frames), t_s)
+
+    def _refined(self, est: PoseEstimate, frames: dict) -> PoseEstimate:
+        """An ok estimate after the configured refinement (gridvision.encoder.refine): the
+        refined pose with the protection level ``PL + |shift|``, or the solver's pose with the
+        reason it was kept."""
+        if self._refiner is None or est.status != "ok":
+            return est
+        if self._fields:
+            return dataclasses.replace(est, refine="skipped: the fields of interlaced video are not modelled")
+        ref = self._refiner(frames, est.windows, est.R_stator_from_rotor)
+        pl = math.radians(est.protection_deg)
+        why = refine_reason(ref, pl)
+        if why:
+            return dataclasses.replace(est, refine="skipped: " + why)
+        std = tuple(math.degrees(math.sqrt(max(v, 0.0))) for v in np.diag(ref.cov_stator_rad2))
+        return dataclasses.replace(
+            est,
+            R_stator_from_rotor=ref.R_stator_from_rotor,
+            protection_deg=math.degrees(pl + ref.shift_rad),
+            std_deg=std,
+            refine="photometric",
+            refine_shift_deg=math.degrees(ref.shift_rad),
+        )
 
     # ------------------------------------------------------------------ measure
     def _measure(self, frames, R, search, windows=None):

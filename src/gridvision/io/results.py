@@ -21,7 +21,7 @@ from ..core.resources import file_mode
 __all__ = ["table_from_csv", "write_parquet", "read_parquet", "TEXT_COLUMNS"]
 
 #: the poses CSV's text columns (docs/schema.md); ``window_*`` and ``element_*`` are text too
-TEXT_COLUMNS = ("status", "reason", "identity", "solver", "label", "symmetry")
+TEXT_COLUMNS = ("status", "reason", "identity", "solver", "label", "symmetry", "refine")
 
 
 def table_from_csv(path: str | Path) -> dict:

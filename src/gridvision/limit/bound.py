@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..core.conventions import as_rotation_matrix, exp_so3
+from ..render.expected import DEFAULT_STEP_RAD, QUANTISATION_VAR_DN2, ExpectedImage
 from ..rig import Rig
 from ..rig.window import Window
 
@@ -73,22 +74,6 @@ __all__ = [
     "DEFAULT_STEP_RAD",
     "QUANTISATION_VAR_DN2",
 ]
-
-#: variance of the ADC's rounding to whole DN (uniform over one DN), DN^2
-QUANTISATION_VAR_DN2 = 1.0 / 12.0
-
-#: Central-difference step on so(3), rad.  At the presets' optics a rotation of 1 rad moves the
-#: image by about R1 * f / d = 50 mm * 582 px / 60 mm ~ 490 px, so 2e-5 rad moves lines by
-#: ~0.01 px.  The rendered pixel response to a moving edge is piecewise linear with kinks where
-#: one of the pixel's stratified samples starts or ends its (prefiltered) ramp; with 4 samples
-#: per pixel these kinks are ~1e-5 to 1e-4 rad apart, and a step of 1e-4 rad or more averages
-#: the derivative over them (measured: the information of the presets' quarter window falls by
-#: 10 % from h = 5e-5 to 2e-4 at 4 samples, 1.5 % at 16).  2e-5 rad is the local derivative of
-#: the model as rendered (the information changes by under 0.5 % between 1e-5 and 5e-5 rad at
-#: the rest pose; ``tests/test_limit.py`` checks 2 % at another pose), and still far above the float32 rounding of the
-#: renderer (sample positions to ~1e-7 rad: a relative error of the per-pixel derivative
-#: ~0.5 %, random from pixel to pixel, so of ~1e-5 in the summed information).
-DEFAULT_STEP_RAD = 2e-5
 
 
 def inclined_pose(inclination_deg: float, spin_deg: float = 0.0, azimuth_deg: float = 45.0) -> np.ndarray:
@@ -125,110 +110,6 @@ def readout_windows(rig: Rig, R_stator_from_rotor: np.ndarray, windows="quarter"
         R = as_rotation_matrix(R_stator_from_rotor, "R_stator_from_rotor")
         return {c.name: choose_window(rig, c, R, "quarter", full[c.name]) for c in rig.cameras}
     raise ValueError(f"windows {windows!r}: expected 'quarter', 'full' or a mapping sensor -> Window")
-
-
-class ExpectedImage:
-    """The noiseless expected image of every sensor's readout window, its derivative on so(3)
-    and its noise variance (the model behind :func:`fisher_information`).
-
-    Each window is rendered with a margin for the blur (``ceil(4 sigma) + 2`` px, clipped to the
-    sensor, so the blurred window equals that window cut out of a blurred full frame), then
-    cropped.  All images are float64 DN, ``(h, w)`` of the readout window.
-
-    Parameters
-    ----------
-    rig : Rig
-    windows : mapping sensor name -> Window
-        The readout windows (:func:`readout_windows`).
-    """
-
-    def __init__(self, rig: Rig, windows: Mapping[str, Window]):
-        from ..render import ExactRenderer, ImageFormation
-
-        self.rig = rig
-        self.windows = dict(windows)
-        sigma = rig.blur.defocus_sigma_px
-        margin = int(math.ceil(4.0 * sigma)) + 2 if sigma > 0 else 0
-        self._parts = []
-        for cam in rig.cameras:
-            if cam.name not in self.windows:
-                continue
-            w = self.windows[cam.name]
-            big = Window(
-                max(w.row0 - margin, 0),
-                min(w.row1 + margin, cam.height_px - 1),
-                max(w.col0 - margin, 0),
-                min(w.col1 + margin, cam.width_px - 1),
-            )
-            crop = (slice(w.row0 - big.row0, w.row1 - big.row0 + 1), slice(w.col0 - big.col0, w.col1 - big.col0 + 1))
-            form = ImageFormation(rig, cam, big)
-            self._parts.append((cam.name, ExactRenderer(rig, cam, big), form, crop))
-        self.full_scale = {p[0]: p[2].full_scale for p in self._parts}
-
-    @property
-    def names(self) -> list[str]:
-        """Sensor names, in the rig's order."""
-        return [p[0] for p in self._parts]
-
-    def _blur(self, img: np.ndarray) -> np.ndarray:
-        sigma = self.rig.blur.defocus_sigma_px
-        if sigma <= 0:
-            return img
-        import cv2
-
-        return cv2.GaussianBlur(img, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT)
-
-    def mean_dn(self, R_stator_from_rotor: np.ndarray) -> dict[str, np.ndarray]:
-        """Expected DN of every pixel (before noise and rounding), float64 ``(h, w)`` per sensor."""
-        R = np.asarray(R_stator_from_rotor, float)
-        out = {}
-        for name, geom, form, crop in self._parts:
-            irr = form.irradiance(geom.reflectance(R)).astype(np.float64)
-            out[name] = self._blur(irr)[crop] * form.full_scale + self.rig.noise.dark_dn
-        return out
-
-    def jacobian_dn(self, R_stator_from_rotor: np.ndarray, step_rad: float = DEFAULT_STEP_RAD) -> dict[str, np.ndarray]:
-        """d mu / d theta, float64 ``(h, w, 3)`` DN/rad per sensor, for ``R = exp([theta]x) R0``
-        (stator-frame rotation vector theta): central differences of the noiseless render with
-        ``step_rad``.  Gain and blur are linear, so the difference is taken in reflectance
-        (float32 renders, differenced in float64) and then scaled and blurred."""
-        if not step_rad > 0:
-            raise ValueError(f"step_rad = {step_rad!r}: must be > 0")
-        R = np.asarray(R_stator_from_rotor, float)
-        out = {}
-        for name, geom, form, crop in self._parts:
-            cols = []
-            for k in range(3):
-                e = np.zeros(3)
-                e[k] = step_rad
-                d = (
-                    geom.reflectance(exp_so3(e) @ R).astype(np.float64)
-                    - geom.reflectance(exp_so3(-e) @ R).astype(np.float64)
-                ) / (2.0 * step_rad)
-                cols.append(self._blur(d * form.gain_map)[crop] * form.full_scale)
-            out[name] = np.stack(cols, axis=-1)
-        return out
-
-    def variance_dn2(self, mean_dn: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Per-pixel noise variance, DN^2: shot noise ``mu / (e-/DN)`` (when ``full_well_e`` >
-        0), read noise squared, rounding 1/12."""
-        nz = self.rig.noise
-        out = {}
-        for name, _, form, _ in self._parts:
-            v = np.full(mean_dn[name].shape, nz.read_noise_dn**2 + QUANTISATION_VAR_DN2)
-            if nz.full_well_e > 0:
-                v = v + np.clip(mean_dn[name], 0.0, None) / (nz.full_well_e / form.full_scale)
-            out[name] = v
-        return out
-
-    def usable(self, mean_dn: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Pixels that carry information: on the sphere and not saturated (mean below full
-        scale - 0.5 DN), bool ``(h, w)`` per sensor."""
-        out = {}
-        for name, geom, form, crop in self._parts:
-            hit = geom.hit.reshape(geom.shape + (geom.spp,)).all(axis=-1)[crop]
-            out[name] = hit & (mean_dn[name] < form.full_scale - 0.5)
-        return out
 
 
 @dataclass(frozen=True)

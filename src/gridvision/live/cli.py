@@ -95,6 +95,12 @@ def register(subparsers) -> argparse.ArgumentParser:
         default="lsq",
         help="pose solver, as for recover: lsq (default) or patent",
     )
+    p.add_argument(
+        "--refine",
+        choices=("none", "photometric"),
+        default="none",
+        help="as for recover: none (default) or photometric (about 12 ms a frame set: for slow cameras)",
+    )
     p.add_argument("--full-frame", action="store_true", help="as for recover")
     p.add_argument("--no-progress", action="store_true", help="no status line on stderr")
     p.set_defaults(func=run)
@@ -222,7 +228,7 @@ def run(args) -> int:
     from .streams import FileStream, record_of
 
     rig, sources, init_R, streams, fields = _prepare(args)
-    cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver)
+    cfg = RecoverConfig(window="full" if args.full_frame else "quarter", solver=args.solver, refine=args.refine)
     stop = threading.Event()
     stats = LiveStats()
     got = {"signal": None}

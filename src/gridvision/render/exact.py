@@ -91,6 +91,34 @@ class ExactRenderer:
         self._tmp = np.empty(1024 * spp, np.float32)
         self._hit_f32 = self.hit.astype(np.float32)
 
+    def crop(self, window: Window) -> ExactRenderer:
+        """A renderer of a sub-window of this one's, sharing nothing mutable: its per-sample
+        hit points and footprints are this renderer's, cut out (no ray is traced again, so a
+        crop costs a copy of the window's samples; renders equal this renderer's cut out)."""
+        w = window.check_fits(self.camera.width_px, self.camera.height_px)
+        me = self.window
+        if w.row0 < me.row0 or w.row1 > me.row1 or w.col0 < me.col0 or w.col1 > me.col1:
+            raise ValueError(f"crop {w} does not lie within the renderer's window {me}")
+        rows = slice(w.row0 - me.row0, w.row1 - me.row0 + 1)
+        cols = slice(w.col0 - me.col0, w.col1 - me.col0 + 1)
+        h0, w0 = self.shape
+
+        def cut(a):  # (..., h0 * w0 * spp) -> (..., h * w * spp), C-contiguous
+            lead = a.shape[:-1]
+            return np.ascontiguousarray(a.reshape(lead + (h0, w0, self.spp))[..., rows, cols, :].reshape(lead + (-1,)))
+
+        out = object.__new__(ExactRenderer)
+        out.__dict__.update(self.__dict__)
+        out.window = w
+        out.shape = w.shape
+        out.hit = cut(self.hit)
+        out.all_hit = bool(out.hit.all())
+        out.p_unit_stator_T = cut(self.p_unit_stator_T)
+        out.footprint_mm = cut(self.footprint_mm)
+        out._hit_f32 = cut(self._hit_f32)
+        out._tmp = np.empty_like(self._tmp)
+        return out
+
     def reflectance(self, R_stator_from_rotor: np.ndarray) -> np.ndarray:
         """Mean reflectance per pixel, ``(h, w)`` float32, for one pose."""
         if self._fast:

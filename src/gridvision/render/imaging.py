@@ -50,6 +50,21 @@ class ImageFormation:
         self.full_scale = float(2**camera.spec.bit_depth - 1)
         self.dtype = np.uint8 if camera.spec.bit_depth == 8 else np.uint16
 
+    def crop(self, window: Window) -> ImageFormation:
+        """The image formation of a sub-window of this one's (its gain and additive maps cut
+        out: equal to ``ImageFormation(rig, camera, window)``)."""
+        me = self.window
+        if window.row0 < me.row0 or window.row1 > me.row1 or window.col0 < me.col0 or window.col1 > me.col1:
+            raise ValueError(f"crop {window} does not lie within the image formation's window {me}")
+        rows = slice(window.row0 - me.row0, window.row1 - me.row0 + 1)
+        cols = slice(window.col0 - me.col0, window.col1 - me.col0 + 1)
+        out = object.__new__(ImageFormation)
+        out.__dict__.update(self.__dict__)
+        out.window = window
+        out.gain_map = np.ascontiguousarray(self.gain_map[rows, cols])
+        out.add_map = np.ascontiguousarray(self.add_map[rows, cols])
+        return out
+
     def irradiance(self, reflectance: np.ndarray) -> np.ndarray:
         """Fraction of full scale before blur and noise, ``(h, w)`` float32."""
         return reflectance * self.gain_map + self.add_map

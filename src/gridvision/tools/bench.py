@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextvars
 import dataclasses
+import itertools
 import sys
 import time
 from dataclasses import dataclass, field
@@ -719,7 +720,8 @@ def limit_cases(rig: Rig, quick: bool = False, frames: int = 30) -> list:
     """``bench --suite limit``: :func:`efficiency_sweep`'s cases on ``rig`` (its noise and blur
     replaced by each case's), as :class:`gridvision.tools.bench.CaseResult` rows whose ``extra``
     holds the case's settings, ``bound_deg`` and ``efficiency``.  Inclinations above the rig's
-    ``max_inclination_deg`` are left out."""
+    ``max_inclination_deg`` are left out.  Every case runs twice: the tracker's default estimator
+    and with ``refine="photometric"`` (:mod:`gridvision.encoder.refine`), ``extra["refine"]``."""
     from .limitbench import SWEEP, error_summary, frames_against_bound, noisy_rig
 
     noise = SWEEP["noise"][1::4] if quick else SWEEP["noise"]
@@ -732,29 +734,29 @@ def limit_cases(rig: Rig, quick: bool = False, frames: int = 30) -> list:
     out = []
     for read, fw, blur in noise:
         r = noisy_rig(rig, read, blur, fw, seed=rig.noise.seed or 1)
-        for window in SWEEP["window"]:
-            for inc in incl:
-                shot = f", {fw:g} e- full well" if fw else ""
-                res = CaseResult("limit", f"{read:g} DN{shot}, blur {blur:g} px, {window}, shaft {inc:g} deg")
-                errs, traces = [], []
-                for status, e, prot, tr in frames_against_bound(r, window, inc, frames):
-                    err4 = None if e is None else np.degrees(np.concatenate([[np.linalg.norm(e)], np.abs(e)]))
-                    res.record(status, err4, prot)
-                    if e is not None:
-                        errs.append(e)
-                        traces.append(tr)
-                s = error_summary(errs, traces, res.frames)
-                res.extra.update(
-                    read_noise_dn=read,
-                    full_well_e=fw,
-                    blur_px=blur,
-                    window=window,
-                    inclination_deg=inc,
-                    bound_deg=s["bound_deg"],
-                    efficiency=s["efficiency"],
-                    mean_err_deg=s["mean_err_deg"],
-                )
-                out.append(res)
+        for window, inc, refine in itertools.product(SWEEP["window"], incl, ("none", "photometric")):
+            shot = f", {fw:g} e- full well" if fw else ""
+            res = CaseResult("limit", f"{read:g} DN{shot}, blur {blur:g} px, {window}, shaft {inc:g} deg")
+            errs, traces = [], []
+            for status, e, prot, tr in frames_against_bound(r, window, inc, frames, refine=refine):
+                err4 = None if e is None else np.degrees(np.concatenate([[np.linalg.norm(e)], np.abs(e)]))
+                res.record(status, err4, prot)
+                if e is not None:
+                    errs.append(e)
+                    traces.append(tr)
+            s = error_summary(errs, traces, res.frames)
+            res.extra.update(
+                read_noise_dn=read,
+                full_well_e=fw,
+                blur_px=blur,
+                window=window,
+                inclination_deg=inc,
+                refine=refine,
+                bound_deg=s["bound_deg"],
+                efficiency=s["efficiency"],
+                mean_err_deg=s["mean_err_deg"],
+            )
+            out.append(res)
     return out
 
 

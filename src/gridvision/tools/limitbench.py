@@ -62,10 +62,17 @@ def spin_trajectory(inclination_deg: float, frames: int, rate_deg_s: float = 20.
 
 
 def frames_against_bound(
-    rig: Rig, window: str, inclination_deg: float, frames: int, solver: str = "lsq", line_fit: str = "centroid"
+    rig: Rig,
+    window: str,
+    inclination_deg: float,
+    frames: int,
+    solver: str = "lsq",
+    line_fit: str = "centroid",
+    refine: str = "none",
 ):
     """Per frame of :func:`spin_trajectory`: (status, rotation-vector error (3,) rad or None,
-    protection_deg, trace of the CRLB over the windows read (rad^2) or NaN)."""
+    protection_deg, trace of the CRLB over the windows read (rad^2) or NaN).  ``line_fit``,
+    ``refine``: the tracker's :class:`~gridvision.encoder.tracking.RecoverConfig` settings."""
     from ..core.conventions import rotvec_from_matrix
     from ..encoder.sequence import drive
     from ..encoder.tracking import RecoverConfig, Tracker
@@ -74,9 +81,7 @@ def frames_against_bound(
 
     traj = spin_trajectory(inclination_deg, frames)
     w0 = truth_velocity(traj.R_stator_from_rotor, traj.t_s)
-    cfg = RecoverConfig(window=window, solver=solver)
-    if line_fit != "centroid":
-        cfg = dataclasses.replace(cfg, line_fit=line_fit)
+    cfg = RecoverConfig(window=window, solver=solver, line_fit=line_fit, refine=refine)
     tracker = Tracker(rig, cfg, init_R=traj.R_stator_from_rotor[0], init_w_rad_s=w0)
     for step in drive(rendered(rig, traj), {"t": tracker}):
         est = step.estimates["t"]
@@ -115,6 +120,7 @@ def efficiency_case(
     frames: int = 30,
     solver: str = "lsq",
     line_fit: str = "centroid",
+    refine: str = "none",
 ) -> dict:
     """Track a spin (:func:`spin_trajectory`) and compare with the bound, frame by frame.
 
@@ -122,10 +128,11 @@ def efficiency_case(
     (sqrt of the mean trace of the per-frame CRLB, over the same frames and the windows read),
     ``efficiency`` (their ratio) and ``mean_err_deg`` (the mean error vector's length, deg: a
     part of the error that does not average out is bias).  ``line_fit``: the tracker's
-    line-centre estimator (:data:`gridvision.encoder.linefit.LINE_FITS`).
+    line-centre estimator (:data:`gridvision.encoder.linefit.LINE_FITS`); ``refine``: its last
+    step (:data:`gridvision.encoder.refine.REFINE_MODES`).
     """
     errs, traces, n = [], [], 0
-    for _status, e, _, tr in frames_against_bound(rig, window, inclination_deg, frames, solver, line_fit):
+    for _status, e, _, tr in frames_against_bound(rig, window, inclination_deg, frames, solver, line_fit, refine):
         n += 1
         if e is not None:
             errs.append(e)
@@ -191,14 +198,22 @@ def rig_bound_deg(rig: Rig, window: str = "quarter", inclinations_deg=(0.0, 20.0
     return math.degrees(math.sqrt(float(np.mean(traces))))
 
 
+def estimator_label(refine: str) -> str:
+    """The limit suite's name of the estimator a case ran: the solver alone, or refined."""
+    return "lines (default)" if refine == "none" else f"lines + {refine} refinement"
+
+
 def limit_table(cases: list) -> list[str]:
     """Markdown rows of the ``limit`` suite: case, RMS, bound, efficiency."""
-    lines = ["| case | ok / frames | RMS (deg) | bound (deg) | efficiency (RMS / bound) |", "|---|---|---|---|---|"]
+    lines = [
+        "| case | estimator | ok / frames | RMS (deg) | bound (deg) | efficiency (RMS / bound) | wrong-ok |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for c in cases:
         rms = c.errors.summary()["rms"][0]
         lines.append(
-            f"| {c.case} | {c.counts['ok']} / {c.frames} | {rms:.5f} | {c.extra['bound_deg']:.5f} | "
-            f"{c.extra['efficiency']:.2f} |"
+            f"| {c.case} | {estimator_label(c.extra.get('refine', 'none'))} | {c.counts['ok']} / {c.frames} | "
+            f"{rms:.5f} | {c.extra['bound_deg']:.5f} | {c.extra['efficiency']:.2f} | {c.wrong_ok} |"
         )
     return lines
 
@@ -212,15 +227,18 @@ def limit_plot(cases: list, path):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.6, 4.2), dpi=110)
-    for window, mk in (("quarter", "o"), ("full", "s")):
-        cs = [c for c in cases if c.extra["window"] == window]
-        if cs:
-            ax.scatter(
-                [c.extra["bound_deg"] for c in cs],
-                [c.errors.summary()["rms"][0] for c in cs],
-                marker=mk,
-                label=f"{window} window",
-            )
+    for refine, filled in (("none", True), ("photometric", False)):
+        for window, mk, col in (("quarter", "o", "C0"), ("full", "s", "C1")):
+            cs = [c for c in cases if c.extra["window"] == window and c.extra.get("refine", "none") == refine]
+            if cs:
+                ax.scatter(
+                    [c.extra["bound_deg"] for c in cs],
+                    [c.errors.summary()["rms"][0] for c in cs],
+                    marker=mk,
+                    facecolors=col if filled else "none",
+                    edgecolors=col,
+                    label=f"{window} window, {estimator_label(refine)}",
+                )
     b = np.array([c.extra["bound_deg"] for c in cases])
     b = b[np.isfinite(b)]
     if len(b):
@@ -259,7 +277,7 @@ SWEEP = {
 
 
 def efficiency_sweep(
-    rig: Rig, frames: int = 30, quick: bool = False, progress=None, line_fit: str = "centroid"
+    rig: Rig, frames: int = 30, quick: bool = False, progress=None, line_fit: str = "centroid", refine: str = "none"
 ) -> list[dict]:
     """:func:`efficiency_case` over :data:`SWEEP` (quick: 2 DN, blur 0.7 and sharp, one inclination,
     10 frames).  Rows carry the case's settings."""
@@ -277,7 +295,7 @@ def efficiency_sweep(
                     "blur_px": blur,
                     "window": window,
                     "inclination_deg": inc,
-                    **efficiency_case(r, window, inc, frames, line_fit=line_fit),
+                    **efficiency_case(r, window, inc, frames, line_fit=line_fit, refine=refine),
                 }
                 rows.append(row)
                 if progress:

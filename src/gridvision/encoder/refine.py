@@ -21,8 +21,10 @@ maximum-likelihood estimator of the rotation under the rig's Gaussian noise mode
 Cramér-Rao bound of :mod:`gridvision.limit` is the limit of (its efficiency: ``docs/limit.md``).
 
 Gross outliers (a finger, dirt, a glint the model does not have) are pixels whose residual
-after an iteration exceeds both 5 sigma of the noise model and a quarter of the grid's contrast;
-they get no weight in the next.
+exceeds both 5 sigma of the noise model and a quarter of the grid's contrast, and the pixels
+next to them (an occluder's soft rim); they get no weight.  The test is made at every iteration,
+the first included: the gain and offset are fitted first, at the solver's pose, which is close
+enough (~0.01 deg) for the residuals to show what the model does not explain.
 
 What it promises is bounded by what it starts from: the solver's pose carries a protection
 level ``PL`` from independent evidence (:mod:`gridvision.encoder.judge`).  The tracker accepts the
@@ -117,8 +119,10 @@ def photometric_refine(
     contrast = {n: ink * model.full_scale[n] for n in names}
     k = len(names)
     p = np.zeros(3 + 2 * k)  # theta (3), then per sensor (a, b)
+    if estimate_gain:  # the lighting first, at the start's pose, so that the first outlier test is fair
+        for i, n in enumerate(names):
+            p[3 + 2 * i : 5 + 2 * i] = _lighting(data[n] - dark, mu[n][keep[n]] - dark, w[n], contrast[n])
     R = R0
-    inl = {n: np.ones(data[n].shape, bool) for n in names}
     it, chi2, npx, nout, H = 0, float("nan"), 0, 0, None
     for it in range(1, iters + 1):
         if it > 1:
@@ -130,10 +134,7 @@ def photometric_refine(
             a, b = p[3 + 2 * i], p[4 + 2 * i]
             m0 = mu[n][keep[n]]
             res = data[n] - ((1.0 + a) * (m0 - dark) + dark + b)
-            if it > 1:  # outliers of the last iteration's fit
-                big = np.abs(res)
-                inl[n] = (big * np.sqrt(w[n]) <= _OUTLIER_SIGMA) | (big <= _OUTLIER_CONTRAST * contrast[n])
-            sel = inl[n]
+            sel = _inliers(res, w[n], contrast[n], keep[n])
             ww, rr = w[n][sel], res[sel]
             cols = [Jr[n][sel] * (1.0 + a)]
             if estimate_gain:
@@ -174,6 +175,43 @@ def photometric_refine(
         gain={n: float(p[3 + 2 * i]) for i, n in enumerate(names)},
         offset_dn={n: float(p[4 + 2 * i]) for i, n in enumerate(names)},
     )
+
+
+def _outlying(res: np.ndarray, w: np.ndarray, contrast_dn: float) -> np.ndarray:
+    """Pixels whose residual exceeds both 5 sigma of the noise model and a quarter of the grid's
+    contrast."""
+    big = np.abs(res)
+    return (big * np.sqrt(w) > _OUTLIER_SIGMA) & (big > _OUTLIER_CONTRAST * contrast_dn)
+
+
+def _inliers(res: np.ndarray, w: np.ndarray, contrast_dn: float, keep: np.ndarray) -> np.ndarray:
+    """The pixels (of those ``keep`` selects in the window) that are not outliers and do not touch
+    one: an occluder's soft rim, below the threshold, is dropped with it (a 3 x 3 dilation)."""
+    out = _outlying(res, w, contrast_dn)
+    if not out.any():
+        return ~out
+    import cv2
+
+    img = np.zeros(keep.shape, np.uint8)
+    img[keep] = out
+    return ~cv2.dilate(img, np.ones((3, 3), np.uint8)).astype(bool)[keep]
+
+
+def _lighting(data: np.ndarray, signal: np.ndarray, w: np.ndarray, contrast_dn: float) -> np.ndarray:
+    """Gain and offset ``(a, b)`` of ``data ~ (1 + a) signal + b`` (both above the dark level),
+    weighted least squares, refitted once without the outliers of the first fit."""
+    y = data - signal
+    ww = w
+    ab = np.zeros(2)
+    for _ in range(2):
+        wx, wy = ww * signal, ww * y
+        H = np.array([[wx @ signal, wx.sum()], [wx.sum(), ww.sum()]])
+        g = np.array([wx @ y, wy.sum()])
+        if abs(np.linalg.det(H)) <= 1e-12 * max(H[0, 0] * H[1, 1], 1e-300):
+            return np.zeros(2)
+        ab = np.linalg.solve(H, g)
+        ww = np.where(_outlying(y - ab[0] * signal - ab[1], w, contrast_dn), 0.0, w)
+    return ab
 
 
 class PhotometricRefiner:

@@ -89,6 +89,8 @@ CLASSES = (
     "ambiguous",
     "weak-no-start",
     "interlaced",
+    # issue 20: the photometric refinement on hostile frames
+    "refine",
 )
 #: classes that only make sense through files (the bench's in-memory run skips them)
 FILE_CLASSES = ("bad-file",)
@@ -228,6 +230,8 @@ class Case:
     #: rows per stored frame: 2 where recovery splits interlaced frames into fields (the truth,
     #: its times and the poses CSV are then per field, numbered 2 frame + field)
     fields: int = 1
+    #: RecoverConfig.refine (``--refine``): the class ``refine`` reruns cases with "photometric"
+    refine: str = "none"
 
     @cached_property
     def frames(self) -> list[dict]:
@@ -1273,12 +1277,32 @@ def _interlaced(quick: bool, seed: int = 2):
     ]
 
 
+def _refine(quick: bool, seed: int = 2):
+    """Issue 20: hostile frames through the photometric refinement, whose pixels see what the
+    line fit's outlier tests drop: occluders, a rig file within its stated tolerance (the
+    expected image is then drawn from the wrong geometry), a teleport, glare.  Same frames and
+    expectations as the cases they rerun."""
+    picks = [
+        *_occlusion(quick, seed)[:2],
+        *_saturation(quick, seed)[:1],
+        *_teleport(quick, seed)[:1],
+        *_rig_cases("rig-tolerance", 1.0, True, seed)[:2],
+    ]
+    return [
+        dataclasses.replace(
+            c, name=f"refine-{c.name}", cls="refine", refine="photometric", note=f"{c.note}; --refine photometric"
+        )
+        for c in picks
+    ]
+
+
 _BUILDERS19 = {
     "rig-tolerance": _rig_tolerance,
     "rig-beyond": _rig_beyond,
     "ambiguous": _ambiguous,
     "weak-no-start": _weak_no_start,
     "interlaced": _interlaced,
+    "refine": _refine,
 }
 
 
@@ -1424,6 +1448,8 @@ def recover_args(case: Case, case_dir: str | Path, out_csv: str | Path) -> list[
     ]
     if case.window == "full":
         args.append("--full-frame")
+    if case.refine != "none":
+        args += ["--refine", case.refine]
     return args
 
 
@@ -1503,7 +1529,7 @@ def run_in_memory(case: Case) -> CaseRun:
     from ..motion.trajectory import truth_velocity
 
     rig = case.rig_for_recovery
-    cfg = RecoverConfig(window=case.window, solver=case.solver)
+    cfg = RecoverConfig(window=case.window, solver=case.solver, refine=case.refine)
     full = {c.name: Window.full(c.width_px, c.height_px) for c in rig.cameras}
     init_w = None
     if case.init == "truth":

@@ -81,3 +81,11 @@ NODE_SHIFT_PX = 0.05
 #: protection level (~0.02-0.03 deg on patent-dual, 2 DN, 0.7 px) of the pose it shows, so
 #: the two fields' disagreement matches the motion between them to about the sum of the two
 COMBING_FIELD_DEG = 0.05
+#: the independent ray tracer against the exact renderer (tests/tools/test_raytrace.py): share
+#: of the pixels an edge crosses, an upper bound for 3.4 px lines 4.4 mm apart (measured
+#: 0.11-0.12 of a frame); line centroids per row and column, mean and RMS of the differences:
+#: measured |mean| <= 0.002 px and RMS 0.002-0.012 px at 16 x 16 samples (point-sampled edges
+#: against prefiltered ones); a 0.1 px shift gives a mean of 0.1 px
+RAYTRACE_EDGE_SHARE = 0.25
+RAYTRACE_CENTROID_MEAN_PX = 0.01
+RAYTRACE_CENTROID_RMS_PX = 0.03

@@ -170,3 +170,36 @@ def test_a_preloaded_recording_delivers_what_one_decoded_frame_by_frame_does(rig
         assert a.index == b.index and a.t_capture_s == b.t_capture_s and a.problem == b.problem == ""
         np.testing.assert_array_equal(a.image, b.image)
         np.testing.assert_array_equal(a.image, gio.read_frame(demo_dir / "Q1" / f"{a.index:06d}.png"))
+
+
+def test_the_refinement_runs_live_as_it_runs_in_recover(rig, demo_dir, tmp_path):
+    """``--refine photometric`` through the live pipeline (30 fps replay, from the rest pose):
+    every frame reaches the tracker and is refined as ``recover`` refines it."""
+    from gridvision import live
+    from gridvision.encoder.batch import recover_folder
+    from gridvision.encoder.tracking import RecoverConfig
+    from gridvision.live import sources
+
+    cfg = RecoverConfig(refine="photometric")
+    keep, sources.SKIP_AFTER_S = sources.SKIP_AFTER_S, 1e9  # a loaded machine must not skip frames
+    try:
+        stats = live.LiveStats()
+        out = list(
+            live.track(
+                rig,
+                {"Q1": f"replay:{demo_dir}", "Q2": f"replay:{demo_dir}"},
+                init="1,0,0,0",
+                start_at_rest=True,
+                config=cfg,
+                stats=stats,
+                queue_frames=1000,
+            )
+        )
+    finally:
+        sources.SKIP_AFTER_S = keep
+    _, ref = recover_folder(demo_dir, rig, tmp_path / "poses.csv", init="1,0,0,0", start_at_rest=True, config=cfg)
+    assert len(out) == len(ref) == 70 and stats.dropped == 0
+    assert [le.estimate.refine for le in out] == [e.refine for e in ref] == ["photometric"] * 70
+    for e, le in zip(ref, out):
+        np.testing.assert_allclose(le.estimate.R_stator_from_rotor, e.R_stator_from_rotor, atol=1e-9)
+        assert le.estimate.protection_deg == pytest.approx(e.protection_deg, abs=1e-9)

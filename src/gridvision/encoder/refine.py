@@ -226,7 +226,8 @@ class PhotometricRefiner:
     def __init__(self, rig: Rig, cache: int = 8, iters: int = 4):
         self.rig = rig
         self.iters = iters
-        self._sensors: SensorModels | None = None  # built on first use (about 0.1 s)
+        # built now (about 0.1-0.3 s), not at the first ok frame: a live run must not stall then
+        self._sensors = SensorModels(rig)
         self._cache: dict = {}
         self._size = cache
 
@@ -234,8 +235,6 @@ class PhotometricRefiner:
         key = tuple(sorted((n, w.row0, w.row1, w.col0, w.col1) for n, w in windows.items()))
         m = self._cache.pop(key, None)
         if m is None:
-            if self._sensors is None:
-                self._sensors = SensorModels(self.rig)
             m = ExpectedImage(self.rig, windows, self._sensors)
         self._cache[key] = m  # most recent last
         while len(self._cache) > self._size:

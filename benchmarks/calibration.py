@@ -6,14 +6,16 @@
 2. ``gridvision calibrate`` it, starting from the nominal ``patent-dual``.
 3. Render a second recording (another hand motion at 250 fps, fast enough for the rated
    360 deg/s to settle the plain grid's identity by continuity) and ``gridvision recover`` it
-   with the true rig, the nominal rig and the calibrated rig (``--init truth``).
+   with the true rig, the nominal rig and the calibrated rig (``--init truth``; ``--line-fit
+   profile``: with the profile line-centre estimator instead of the centroid).
 4. Print, per rig: frames ok / ambiguous / lost, RMS and largest error of the ok frames
    against the rendered truth (scipy rotations), wrong-ok (error > protection level), and the
    ratio calibrated / true.
 
-Run: ``.venv/bin/python benchmarks/calibration.py [--out DIR] [--no-home]`` (about a minute here;
-``--no-home`` calibrates without the known first pose, and then also reports the error after
-removing the one constant rotation the images cannot show).
+Run: ``.venv/bin/python benchmarks/calibration.py [--out DIR] [--no-home] [--line-fit profile] [--refine photometric]``
+(about a minute here, 4 with ``--line-fit profile``; ``--no-home`` calibrates without the known
+first pose; the last column is the error after removing one constant rotation, the one the
+images cannot show without ``--home``).
 """
 
 from __future__ import annotations
@@ -46,6 +48,18 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=None, help="work folder (default a temporary one)")
     ap.add_argument("--no-home", action="store_true", help="calibrate without --home")
+    ap.add_argument(
+        "--line-fit",
+        choices=("centroid", "profile"),
+        default="centroid",
+        help="the line-centre estimator of the recovery step (recover --line-fit; default centroid)",
+    )
+    ap.add_argument(
+        "--refine",
+        choices=("none", "photometric"),
+        default="none",
+        help="the recovery step's last step (recover --refine; default none)",
+    )
     a = ap.parse_args()
     work = Path(a.out or tempfile.mkdtemp(prefix="gv-calibration-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -116,6 +130,10 @@ def main() -> int:
                 str(out),
                 "--init",
                 "truth",
+                "--line-fit",
+                a.line_fit,
+                "--refine",
+                a.refine,
                 "--force",
                 "--no-progress",
             ]
@@ -149,7 +167,8 @@ def main() -> int:
     print()
     print(
         f"check recording: {results['true']['n']} frames, hand motion at 250 fps, patent-dual-misbuilt "
-        f"(2 DN, 0.7 px), --init truth, least squares, quarter window; calibration "
+        f"(2 DN, 0.7 px), --init truth, least squares, quarter window, --line-fit {a.line_fit}, "
+        f"--refine {a.refine}; calibration "
         f"{'without' if a.no_home else 'with'} --home"
     )
     print(

@@ -222,6 +222,23 @@ def test_thin_keeps_at_most_so_many_points_per_sensor_and_frame():
     np.testing.assert_array_equal(B.thin(a, 5).uv_px, B.thin(a, 5, seed=0).uv_px)
 
 
+def test_thin_keeps_every_point_of_the_whole_frames():
+    """The home frame's points alone fix the stator frame: ``whole`` frames are not thinned, the
+    others are as without it (the same seeded choice)."""
+    a = _counted([(0, 0, 10), (0, 1, 8), (1, 0, 9), (2, 1, 7)])
+    t = B.thin(a, per_sensor_frame=3, seed=1, whole=(0,))
+    _aligned(t)
+    k = t.uv_px[:, 0].astype(int)
+    assert np.all(np.diff(k) > 0)  # the kept points, in their order
+    np.testing.assert_array_equal(k[t.frame == 0], np.flatnonzero(a.frame == 0))  # all 18
+    plain = B.thin(a, per_sensor_frame=3, seed=1)
+    np.testing.assert_array_equal(t.uv_px[t.frame > 0], plain.uv_px[plain.frame > 0])
+    assert int((plain.frame == 0).sum()) == 6
+    two = B.thin(a, 3, seed=1, whole=(0, 2))
+    assert int((two.frame == 0).sum()) == 18 and int((two.frame == 2).sum()) == 7 and int((two.frame == 1).sum()) == 3
+    np.testing.assert_array_equal(B.thin(a, 3, seed=1, whole=()).uv_px, plain.uv_px)
+
+
 def test_thin_keeps_the_first_points_of_each_group_in_the_seeded_order():
     """The choice, independently: walk the seeded permutation and keep a point while its
     (frame, sensor) has fewer than the cap (groups of hundreds: a sort that is not stable
@@ -694,12 +711,18 @@ def test_calibrate_a_few_rendered_frames_with_home(recording):
         progress_factory=lambda stage: stages.append(stage) or (lambda i: None),
     )
     assert stages == ["associate (nominal rig)", "associate (pass 2)", "associate (calibrated rig)"]
-    assert len(reads) == 3
+    # the three associations, the frames whose lines give the blur, and the home frame refined
+    assert len(reads) == 5
+    # sharp frames, from the line profiles of 4 frames: the renderer's 2 x 2-sample pixel is a
+    # little softer than a box pixel (tests/calibrate/test_defocus.py), and what is written is the estimate
+    assert cal.defocus.frames == 4 and 0.0 <= cal.defocus.sigma_px < 0.3
+    assert cal.rig.blur.defocus_sigma_px == round(cal.defocus.sigma_px, 3)
     assert cal.residual_px["after"] < 0.5 * cal.residual_px["before"]
     assert cal.residual_px["before"] == pytest.approx(np.sqrt(np.mean(cal.residuals_before**2)))
     assert cal.residual_px["after"] == pytest.approx(np.sqrt(np.mean(cal.residuals_after**2)))
     assert len(cal.residuals_before) == len(cal.first_association) and len(cal.residuals_after) == len(cal.association)
     assert cal.gauge.startswith("home: the stator frame is the one in which the first frame's pose is")
+    assert "stator frame turned" in cal.gauge  # set by the home frame's refined pose (calibrate.gauge)
     assert cal.R_stator_from_rotor.shape == (len(frames), 3, 3) and list(cal.frame_ids) == [f.index for f in frames]
     assert list(cal.params) == ["Q1", "Q2"] and list(cal.params["Q1"]) == list(PARAMETERS)
     assert cal.nominal["Q1"]["fx"] == NOMINAL.camera("Q1").fx_px and cal.params["Q1"]["k3"] == 0.0
@@ -732,7 +755,7 @@ def test_associate_searches_where_it_is_told_with_the_thresholds_given(recording
 def _glue(monkeypatch, assoc):
     """calibrate with associate replaced (it returns ``assoc``) and adjust, subset_frames and thin
     recorded: what calibrate asks of each."""
-    calls = {"associate": [], "adjust": [], "subset": [], "thin": []}
+    calls = {"associate": [], "adjust": [], "subset": [], "thin": [], "thinned": None}
     adjust, subset, thin = B.adjust, B.subset_frames, B.thin
 
     def fake_associate(rig, frames, home=None, progress=None):
@@ -747,9 +770,11 @@ def _glue(monkeypatch, assoc):
         calls["subset"].append(n)
         return subset(a, n)
 
-    def rec_thin(a, n):
-        calls["thin"].append(n)
-        return thin(a, n)
+    def rec_thin(a, n, whole=()):
+        calls["thin"].append((n, whole))
+        out = thin(a, n, whole=whole)
+        calls["thinned"] = out
+        return out
 
     monkeypatch.setattr(B, "associate", fake_associate)
     monkeypatch.setattr(B, "adjust", rec_adjust)
@@ -760,14 +785,19 @@ def _glue(monkeypatch, assoc):
 
 def test_calibrate_passes_its_defaults_and_the_home_pose_on(monkeypatch, capsys):
     R = _poses(3, seed=6)
-    calls = _glue(monkeypatch, _synthetic(TRUE, R, per_line=2))
+    assoc = _synthetic(TRUE, R, per_line=10)
+    calls = _glue(monkeypatch, assoc)
     home = R[0]
     cal = B.calibrate(NOMINAL, lambda: iter(()), home=home)
     # two passes: the nominal rig's association, a second with the first pass's rig, a last one
     assert len(calls["associate"]) == 3 and all(h is home for _, h, _ in calls["associate"])
     assert calls["associate"][0][0] is NOMINAL and calls["associate"][2][0] is cal.rig
     assert all(p is None for _, _, p in calls["associate"])
-    assert calls["subset"] == [120, 120] and calls["thin"] == [48, 48]
+    # the home frame (it alone fixes the stator frame) keeps every point, the others 48 per sensor
+    assert calls["subset"] == [120, 120] and calls["thin"] == [(48, (0,)), (48, (0,))]
+    t = calls["thinned"]
+    assert int((t.frame == 0).sum()) == int((assoc.frame == 0).sum()) > 2 * 48
+    assert max(int(((t.frame == f) & (t.sensor == s)).sum()) for f in range(1, len(R)) for s in (0, 1)) == 48
     assert calls["adjust"] == [dict(home=home, fix=("k3",), verbose=0, with_covariance=True)] * 2
     assert capsys.readouterr().out == ""
     assert cal.gauge.startswith("home: ") and cal.rig.uncertainty.stator_rotation_deg == 0.0
@@ -778,7 +808,7 @@ def test_calibrate_without_home_states_the_mean_mounting_gauge(monkeypatch):
     calls = _glue(monkeypatch, _synthetic(TRUE, R, per_line=2))
     cal = B.calibrate(NOMINAL, lambda: iter(()), passes=1, fix=("k3", "k1"), max_frames=2, points_per_frame=30)
     assert len(calls["associate"]) == 2 and all(h is None for _, h, _ in calls["associate"])
-    assert calls["subset"] == [2] and calls["thin"] == [30]
+    assert calls["subset"] == [2] and calls["thin"] == [(30, ())]  # no home frame to keep whole
     assert calls["adjust"] == [dict(home=None, fix=("k3", "k1"), verbose=0, with_covariance=True)]
     for c in NOMINAL.cameras:
         assert cal.params[c.name]["k1"] == B._sensor_params(c)[10]  # fixed
@@ -788,3 +818,12 @@ def test_calibrate_without_home_states_the_mean_mounting_gauge(monkeypatch):
     assert "(1-sigma " in cal.gauge and " deg per axis from the nominal rig's tolerances" in cal.gauge
     assert cal.gauge.endswith("give --home to fix it by a known first pose)")
     assert cal.rig.uncertainty.stator_rotation_deg > 0.0  # the gauge's freedom, stated
+
+
+def test_calibrate_refuses_zero_passes():
+    """No pass would leave nothing adjusted (it used to fail later, in the warnings, with a KeyError)."""
+    from gridvision.calibrate.bundle import calibrate
+    from gridvision.rig import preset
+
+    with pytest.raises(ValueError, match="at least one associate-adjust pass"):
+        calibrate(preset("patent-dual"), lambda: iter(()), passes=0)

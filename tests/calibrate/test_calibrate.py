@@ -174,6 +174,10 @@ def test_calibrate_command_on_a_rendered_recording(tmp_path):
     }
     text = (rep / "report.md").read_text()
     assert "| Q1 | k1 |" in text and "Stator frame (home)" in text
+    # the frames' 0.7 px blur, which the nominal rig (0 px) does not know, estimated and written
+    assert cal.blur.defocus_sigma_px == pytest.approx(0.7, abs=0.03)
+    assert f"- Defocus blur: sigma {cal.blur.defocus_sigma_px:.3f} px (nominal 0 px), from the line profiles" in text
+    assert r.stdout.splitlines()[0].endswith(f"; defocus blur sigma {cal.blur.defocus_sigma_px:g} px (estimated)")
     after = float(r.stdout.split("->")[1].split("px")[0])
     assert after < 0.05
     # nothing replaced without --force

@@ -86,6 +86,33 @@ def test_wrong_blur_model_leaves_a_bias():
     assert np.max(np.abs(errs)) > 4e-3
 
 
+# the site outside the window starts its fit from an empty profile (non-finite start values)
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+def test_the_fit_residual_is_smallest_at_the_blur_that_made_the_line():
+    """``return_rms``: each site's RMS residual (the image's units), ~0 for a noise-free line fitted
+    with the blur that drew it, larger with any other; the centres are those of the plain call;
+    a site that cannot be fitted (no pixels of it in the window) is NaN; no sites, no residuals."""
+    cam = preset("patent-dual").cameras[0]
+    n = np.array([np.cos(np.radians(7.0)), np.sin(np.radians(7.0))])
+    c = np.array([16.2, 15.9])
+    img = _line_image(c, n, 3.4, 0.7, "discrete")
+    lp = _points([c + 0.1 * n, c - 0.1 * n], n)
+    rms = {}
+    for sigma in (0.0, 0.5, 0.7, 0.9):
+        out, r = refine_lines(img, WIN, lp, cam, 50.0, 3.2, sigma, return_rms=True)
+        assert r.shape == (2,)
+        np.testing.assert_array_equal(out.uv_px, refine_lines(img, WIN, lp, cam, 50.0, 3.2, sigma).uv_px)
+        rms[sigma] = float(r.max())
+    assert rms[0.7] < 2e-4  # of full scale; the line's contrast is 0.72
+    assert min(rms[0.0], rms[0.5], rms[0.9]) > 10 * rms[0.7], rms
+    outside = _points([c, [-9.0, 16.0]], n)  # the second site's pixels lie outside the window
+    _, r = refine_lines(img, WIN, outside, cam, 50.0, 3.2, 0.7, return_rms=True)
+    assert r[0] < 2e-4 and np.isnan(r[1])
+    none = _points(np.zeros((0, 2)), n)
+    out, r = refine_lines(img, WIN, none, cam, 50.0, 3.2, 0.7, return_rms=True)
+    assert out is none and r.shape == (0,)
+
+
 def test_profile_is_the_box_integral():
     """The closed form against brute-force integration of the same box over a tilted pixel."""
     x = np.linspace(-4, 4, 81)[None]

@@ -1,5 +1,7 @@
 """Calibration of a real rig from a hand-turned recording: bundle adjustment
-(:mod:`~gridvision.calibrate.bundle`, re-exported here) and its report
+(:mod:`~gridvision.calibrate.bundle`, re-exported here), the defocus blur from the line
+profiles (:mod:`~gridvision.calibrate.defocus`), the stator frame set by the home frame's
+refined pose (:mod:`~gridvision.calibrate.gauge`) and the report
 (:mod:`~gridvision.calibrate.report`).
 
 May import: core, rig, io, motion, encoder.
@@ -20,6 +22,7 @@ from .bundle import (
     subset_frames,
     thin,
 )
+from .defocus import DefocusEstimate, estimate_defocus
 
 __all__ = [
     "PARAMETERS",
@@ -27,10 +30,12 @@ __all__ = [
     "UNITS",
     "Association",
     "Calibration",
+    "DefocusEstimate",
     "associate",
     "adjust",
     "calibrate",
     "calibrated_rig",
+    "estimate_defocus",
     "observability_advice",
     "observability_warnings",
     "thin",

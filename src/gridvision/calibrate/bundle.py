@@ -20,11 +20,19 @@ Two stages, repeated:
    :func:`gridvision.encoder.solvers.normal_equations`, through the candidate camera: undistort,
    ray, sphere, rotor frame); weak priors at the nominal rig
    (:data:`PRIOR_SIGMA`), so a parameter the recording cannot see stays nominal instead of
-   wandering.
+   wandering.  At most ``max_frames`` evenly spaced frames, thinned to ``points_per_frame``
+   points per sensor and frame -- except the home frame, which keeps all its points (below).
+
+Last, the rig's defocus blur, which centroids do not need but the profile line estimator does,
+is estimated from the line profiles of a few frames (:mod:`gridvision.calibrate.defocus`) and
+written to the calibrated rig's ``[blur]``.
 
 Gauge: images cannot tell a turn of the whole stator frame (every camera and every pose
 turned together).  With ``home`` the first frame's pose fixes it (the stator frame is the
-one in which the ball started at ``home``); without, the mean of the sensors' mounting
+one in which the ball started at ``home``): that one frame's line points alone decide the
+turn, so its measurement error -- noise and the pixel-phase bias of the line centres, which
+adds up at the rest pose, where the lines lie along the pixel axes -- becomes a constant error
+of every pose recovered with the calibrated rig; without, the mean of the sensors' mounting
 rotations (in the stator frame) is held at zero: the calibrated stator frame is then the
 nominal one up to the constant rotation of the true mean mounting error, which the report
 states.  Grid print offsets: a rotation of the print about the shaft is the rotor frame's
@@ -44,6 +52,8 @@ from ..encoder.judge import Thresholds
 from ..rig.camera import Camera, CameraModel
 from ..rig.optics import cell_px, line_width_px
 from ..rig.spec import Rig
+from .defocus import DefocusEstimate, estimate_defocus
+from .gauge import home_turn, turned_stator
 
 __all__ = [
     "PARAMETERS",
@@ -154,7 +164,9 @@ class Calibration:
     ``nominal``: the same for the nominal rig; ``prior_share``: sensor -> {parameter: posterior
     sigma over prior sigma} (near 1: the recording does not see it); ``residual_px``: RMS
     before (nominal rig) and after; ``gauge``: how the stator frame was fixed;
-    ``R_stator_from_rotor``: the recording's poses (m, 3, 3) in the calibrated stator frame.
+    ``R_stator_from_rotor``: the recording's poses (m, 3, 3) in the calibrated stator frame;
+    ``defocus``: the blur estimate written to the rig's ``[blur] defocus_sigma_px``
+    (:class:`gridvision.calibrate.defocus.DefocusEstimate`; None when not estimated).
     """
 
     rig: Rig
@@ -171,6 +183,7 @@ class Calibration:
     residuals_after: np.ndarray
     warnings: list = field(default_factory=list)
     first_association: Association | None = None  # the nominal rig's (for residuals_before)
+    defocus: DefocusEstimate | None = None  # the estimate written to the rig's [blur]
 
 
 # --------------------------------------------------------------------------- parameters <-> rig
@@ -341,10 +354,10 @@ def _free_mask(rig: Rig, fix: tuple[str, ...]) -> np.ndarray:
     return mask
 
 
-def thin(assoc: Association, per_sensor_frame: int = 48, seed: int = 0) -> Association:
+def thin(assoc: Association, per_sensor_frame: int = 48, seed: int = 0, whole: tuple[int, ...] = ()) -> Association:
     """At most ``per_sensor_frame`` points of each sensor in each frame (a fixed random choice):
     neighbouring points on a line carry nearly the same information, and the adjustment's cost
-    grows with the points."""
+    grows with the points.  The frames ``whole`` keep all their points."""
     rng = np.random.default_rng(seed)
     key = assoc.frame * 64 + assoc.sensor
     order = rng.permutation(len(assoc))
@@ -353,7 +366,8 @@ def thin(assoc: Association, per_sensor_frame: int = 48, seed: int = 0) -> Assoc
     k2 = k_sorted[srt]
     first = np.r_[0, np.flatnonzero(np.diff(k2)) + 1]
     rank = np.arange(len(k2)) - np.repeat(first, np.diff(np.r_[first, len(k2)]))
-    keep = np.sort(order[srt][rank < per_sensor_frame])
+    keep = order[srt][rank < per_sensor_frame]
+    keep = np.sort(np.union1d(keep, np.flatnonzero(np.isin(assoc.frame, whole))))
     return dataclasses.replace(
         assoc,
         frame=assoc.frame[keep],
@@ -659,6 +673,8 @@ def calibrate(
     points_per_frame: int = 48,
     progress_factory=None,
     verbose: int = 0,
+    defocus_frames: int = 4,
+    refine_home: bool = True,
 ) -> Calibration:
     """Calibrate ``rig`` (nominal) from a recording (module docstring).
 
@@ -667,10 +683,19 @@ def calibrate(
     (3, 3) when known (fixes the stator frame), else the mean-mounting gauge.  ``fix``:
     parameter names held at their nominal values (default k3).  ``passes``: associate-adjust
     rounds, each associating with the rig the last one made.  The adjustment uses at most
-    ``max_frames`` evenly spaced frames and ``points_per_frame`` points per sensor and frame;
+    ``max_frames`` evenly spaced frames and ``points_per_frame`` points per sensor and frame
+    (with ``home``, the first frame keeps all its points: it alone fixes the stator frame);
     a last association with the calibrated rig gives every frame's pose and the residuals after.
+    ``defocus_frames``: frames (evenly spaced) whose line profiles estimate the rig's defocus
+    blur (:func:`gridvision.calibrate.defocus.estimate_defocus`), written to the calibrated
+    rig's ``[blur]`` (0: keep the nominal rig's).  ``refine_home`` (with ``home``): the stator
+    frame is then set by the home frame's photometric refinement with the calibrated rig
+    (:mod:`gridvision.calibrate.gauge`), not by its line points alone.
     ``progress_factory(stage)``: a callable taking the frame count done (optional).
     """
+
+    if passes < 1:
+        raise ValueError(f"passes = {passes!r}: calibration needs at least one associate-adjust pass")
 
     def assoc_with(r, stage):
         return associate(r, frames_factory(), home=home, progress=progress_factory(stage) if progress_factory else None)
@@ -680,12 +705,17 @@ def calibrate(
     cur, sigma, share = rig, {}, {}
     post = ((), np.zeros((0, 0)))
     params = {c.name: _sensor_params(c) for c in rig.cameras}
+    # with home the first frame's pose is held: its points alone decide the turn of the whole
+    # stator frame, which every pose recovered with the calibrated rig carries, so all of them
+    # are used (thinned to 48 per sensor, benchmarks/calibration.py's stator frame came out
+    # 0.00044 deg off, 0.00023 deg with all: docs/guide/calibrating.md)
+    whole = (0,) if home is not None else ()
     for p in range(passes):
         if p > 0:
             assoc = assoc_with(cur, f"associate (pass {p + 1})")
         params, _, sigma, share, _, _, post = adjust(
             rig,
-            thin(subset_frames(assoc, max_frames), points_per_frame),
+            thin(subset_frames(assoc, max_frames), points_per_frame, whole=whole),
             home=home,
             fix=fix,
             verbose=verbose,
@@ -699,11 +729,30 @@ def calibrate(
     cur = dataclasses.replace(cur, uncertainty=unc)
     final = assoc_with(cur, "associate (calibrated rig)")
     after = _residuals_for(cur, final)
+    blur = None
+    if defocus_frames > 0:
+        m = len(final.frame_ids)
+        pick = np.unique(np.round(np.linspace(0, m - 1, min(defocus_frames, m))).astype(int))
+        blur = estimate_defocus(
+            cur, frames_factory(), {int(final.frame_ids[i]): final.R_stator_from_rotor[i] for i in pick}
+        )
+        if blur is not None:
+            cur = dataclasses.replace(cur, blur=dataclasses.replace(cur.blur, defocus_sigma_px=round(blur.sigma_px, 3)))
+    gauge_note = ""
+    if home is not None and refine_home:
+        # the stator frame from the home frame's best estimate, not from its line points alone
+        first = next((fr for fr in frames_factory() if fr.images), None)
+        C, gauge_note = (None, "no home frame") if first is None else home_turn(cur, first.images, home)
+        if C is not None:
+            cur = turned_stator(cur, C)
+            params = {c.name: _sensor_params(c) for c in cur.cameras}
+            final = dataclasses.replace(final, R_stator_from_rotor=C @ final.R_stator_from_rotor)
     names = [c.name for c in rig.cameras]
     x_nom = {c.name: _sensor_params(c) for c in rig.cameras}
     warnings = observability_warnings(rig, share, fix)
     gauge = (
         "home: the stator frame is the one in which the first frame's pose is the given home pose"
+        + (f" ({gauge_note})" if gauge_note else "")
         if home is not None
         else "mean mounting: the stator frame is the nominal one turned so that the sensors' mean mounting rotation "
         "is zero; it differs from the true stator frame by the true mean mounting rotation, which images cannot "
@@ -725,6 +774,7 @@ def calibrate(
         after,
         warnings,
         assoc0,
+        blur,
     )
 
 

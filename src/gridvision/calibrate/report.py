@@ -110,6 +110,18 @@ def _figures(cal: Calibration, nominal: Rig, tmp: Path) -> list[str]:
     return names
 
 
+def _defocus_line(cal: Calibration, nominal: Rig) -> str:
+    """The report's line on the rig's defocus blur (what ``recover --line-fit profile`` models)."""
+    d, nom = cal.defocus, nominal.blur.defocus_sigma_px
+    if d is None:
+        return f"- Defocus blur: not estimated; the nominal rig's sigma {nom:g} px is kept."
+    return (
+        f"- Defocus blur: sigma {cal.rig.blur.defocus_sigma_px:.3f} px (nominal {nom:g} px), from the line "
+        f"profiles of {d.sites} sites in {d.frames} frames (median profile-fit residual {100 * d.residual:.2f} % "
+        "of full scale)."
+    )
+
+
 def write_report(cal: Calibration, nominal: Rig, out_dir: str | Path, force: bool = False, command: str = "") -> Path:
     """Write the calibration report into ``out_dir`` (nothing replaced without ``force``)."""
     cov = coverage(cal.R_stator_from_rotor, nominal.max_inclination_deg)
@@ -118,6 +130,11 @@ def write_report(cal: Calibration, nominal: Rig, out_dir: str | Path, force: boo
         "gauge": cal.gauge,
         "residual_px": cal.residual_px,
         "warnings": cal.warnings,
+        "defocus_sigma_px": {
+            "nominal": float(nominal.blur.defocus_sigma_px),
+            "calibrated": float(cal.rig.blur.defocus_sigma_px),
+            "estimated": cal.defocus is not None,
+        },
         "frames": int(len(cal.R_stator_from_rotor)),
         "points": int(len(cal.association)),
         "skipped_frames": [list(x) for x in cal.association.skipped],
@@ -147,6 +164,7 @@ def write_report(cal: Calibration, nominal: Rig, out_dir: str | Path, force: boo
         f"- Pose cone coverage: {cov['cells_visited']} of {cov['cells']} cells (6 inclination rings x 12 "
         f"sectors out to {nominal.max_inclination_deg:g} deg), largest inclination "
         f"{cov['max_inclination_deg']:.1f} deg, spin range {cov['spin_range_deg']:.0f} deg.",
+        _defocus_line(cal, nominal),
         "",
     ]
     lines += [

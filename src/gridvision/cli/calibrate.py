@@ -77,7 +77,9 @@ def _cmd_calibrate(args) -> int:
     gio.atomic_write_text(out, header + rig_to_toml(rig))
     print(
         f"wrote {out}: residual RMS {cal.residual_px['before']:.4f} px (nominal) -> "
-        f"{cal.residual_px['after']:.4f} px (calibrated) over {len(cal.frame_ids)} frames"
+        f"{cal.residual_px['after']:.4f} px (calibrated) over {len(cal.frame_ids)} frames; defocus blur "
+        f"sigma {rig.blur.defocus_sigma_px:g} px"
+        + (" (estimated)" if cal.defocus is not None else " (the nominal rig's)")
     )
     if args.report:
         from ..calibrate.report import write_report

@@ -128,7 +128,8 @@ def refine_lines(
     bit_depth: int | None = None,
     iters: int = 6,
     blur_model: str = "discrete",
-) -> LinePoints:
+    return_rms: bool = False,
+):
     """``lp`` with every site's centre re-estimated by the profile fit (module docstring).
 
     Arguments as :func:`gridvision.encoder.extract.measure_lines`: ``img_window`` the pixels of
@@ -136,13 +137,15 @@ def refine_lines(
     scale); ``line_px`` the line's nominal width (px), the fit's start.  ``blur_model``:
     ``discrete`` (the blur as gridvision's image formation applies it, on the pixel grid) or
     ``continuous`` (before pixel integration, as a lens does).  Fields other than the centre
-    (``uv_px``, ``offset_px``, ``d_stator``) are kept.
+    (``uv_px``, ``offset_px``, ``d_stator``) are kept.  With ``return_rms``: ``(LinePoints, rms)``,
+    ``rms`` (n,) each site's RMS fit residual over its pixels, in the image's units, NaN where the
+    fit failed (how well the profile -- the blur among it -- explains the pixels).
     """
     if blur_model not in ("discrete", "continuous"):
         raise ValueError(f"blur_model {blur_model!r}: expected 'discrete' or 'continuous'")
     n = len(lp)
     if n == 0:
-        return lp
+        return (lp, np.zeros(0)) if return_rms else lp
     img = normalise_image(img_window, bit_depth) if bit_depth is not None else np.asarray(img_window, np.float32)
     img = img.astype(np.float64)
     o = image_window or window
@@ -211,7 +214,7 @@ def refine_lines(
     if good.any():
         p, _ = camera.intersect_sphere(uv[good])
         d[good] = p / radius_mm
-    return LinePoints(
+    out = LinePoints(
         uv,
         lp.family,
         lp.index,
@@ -224,3 +227,10 @@ def refine_lines(
         d,
         lp.mm_per_px,
     )
+    if not return_rms:
+        return out
+    with np.errstate(invalid="ignore", over="ignore"):  # a failed site's parameters may not be finite
+        ink, _, _ = _ink(s - P[:, :1], P[:, 1:2], a, b, taps, tw, sig_c)
+        res = (y - (P[:, 3:4] + P[:, 4:5] * s - P[:, 2:3] * ink)) * w
+        rms = np.sqrt((res * res).sum(1) / np.maximum(w.sum(1), 1.0))
+    return out, np.where(good, rms, np.nan)

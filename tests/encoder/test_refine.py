@@ -80,19 +80,24 @@ def test_gain_and_offset_that_drifted_from_the_rig_file_are_estimated():
     assert held.chi2_per_pixel > 5 * ref.chi2_per_pixel
 
 
-def test_an_occluded_block_of_pixels_gets_no_weight():
-    """A 14 x 14 px black blot on Q1's window (a finger, dirt): its pixels are outliers, and the
-    pose stays within a few bounds of the truth."""
+def test_an_occluded_block_of_pixels_and_its_soft_rim_get_no_weight():
+    """A dark blot of radius 9 px on Q1's window (a finger, dirt), its rim blurred over ~2 px as a
+    lens blurs an occluder: its pixels and the rim's are outliers, and the pose stays at the
+    bound's scale."""
+    import cv2
+
     rig = with_sensor_noise(preset("patent-dual"))
     wins = limit.readout_windows(rig, R0, "quarter")
     model = ExpectedImage(rig, wins)
     pix = _window_pixels(RigRenderer(rig).render(R0, frame_index=5), wins)
-    pix["Q1"] = pix["Q1"].copy()
-    pix["Q1"][20:34, 30:44] = 3
+    h, w = pix["Q1"].shape
+    vv, uu = np.mgrid[0:h, 0:w]
+    cover = cv2.GaussianBlur(((uu - 37) ** 2 + (vv - 27) ** 2 <= 81).astype(np.float64), (0, 0), 1.2)
+    pix["Q1"] = np.rint(pix["Q1"] * (1.0 - cover) + 3.0 * cover).astype(np.uint8)
     ref = rf.photometric_refine(model, pix, START @ R0)
-    assert ref.outliers >= 150
+    assert ref.outliers >= 250
     bound = limit.rms_deg(limit.crlb(rig, R0, wins))
-    assert math.degrees(angle_between_rotations(ref.R_stator_from_rotor, R0)) < 5 * bound
+    assert math.degrees(angle_between_rotations(ref.R_stator_from_rotor, R0)) < 2.5 * bound
 
 
 def _track(rig, cfg, inclination_deg=20.0, frames=8):
@@ -164,6 +169,8 @@ def test_a_refinement_beyond_the_solvers_protection_level_keeps_the_solvers_pose
         assert b.protection_deg == a.protection_deg
     assert rf.refine_reason(rf.Refinement(None, why="x"), 1.0) == "x"
     assert rf.refine_reason(rf.Refinement(np.eye(3), shift_rad=0.5), 0.6) == ""
+    assert rf.refine_reason(rf.Refinement(np.eye(3), shift_rad=0.5), 0.4) != ""  # just beyond
+    assert rf.refine_reason(rf.Refinement(np.eye(3), shift_rad=float("nan")), 0.4) != ""
 
 
 def test_refine_is_validated_and_off_by_default():

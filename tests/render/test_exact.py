@@ -170,6 +170,9 @@ def test_a_cropped_renderer_renders_what_a_renderer_of_the_window_renders():
     from gridvision.rig import Window, preset
 
     rig = preset("patent-dual-misbuilt")
+    # a lighting map that is not flat: vignetting and a specular spot (a shifted cut would show)
+    il = dataclasses.replace(rig.illumination, vignetting=0.3, spot_amplitude=0.2, spot_center_px=(80.0, 60.0))
+    rig = dataclasses.replace(rig, illumination=il)
     cam = rig.cameras[1]
     full = Window.full(cam.width_px, cam.height_px)
     win = Window(17, 101, 40, 150)

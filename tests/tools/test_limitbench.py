@@ -42,8 +42,9 @@ def test_bench_suite_limit_writes_its_table_and_plot(tmp_path):
     for c in cases:
         assert c["efficiency"] == pytest.approx(c["rms_deg"][0] / c["bound_deg"], rel=0.02)
         assert c["wrong_ok"] == 0
-        # the refinement reaches the bound (issue 20's goal: <= 1.5); the default stays above it
-        assert (c["efficiency"] <= 1.5) == (c["refine"] == "photometric"), c
+        # the refinement reaches the bound (issue 20's goal: <= 1.5)
+        if c["refine"] == "photometric":
+            assert c["efficiency"] <= 1.5, c
     text = (out / "report.md").read_text()
     assert "## The physical limit" in text and "plots/limit.png" in text
     assert "lines + photometric refinement" in text

@@ -10,7 +10,7 @@ where the frames have 0.7 px recovers 5.8x less accurately than the true rig).  
 sites of a few frames, measured where the calibrated rig at the frames' fitted poses puts them,
 are fitted by the profile fit for a trial sigma; the sigma whose fits leave the smallest
 residual (the median over the sites of each site's mean square) is the estimate (bounded
-Brent search on [0, 2] px, to 0.005 px).  The blur model is the one the tracker's profile fit
+Brent search on [0, 2] px, to 0.01 px).  The blur model is the one the tracker's profile fit
 uses (``discrete``: gridvision's image formation, a Gaussian kernel on the pixel grid).
 """
 
@@ -46,7 +46,7 @@ def estimate_defocus(
     frames,
     poses: dict,
     search_px: float = 2.0,
-    sites_per_sensor: int = 100,
+    sites_per_sensor: int = 40,
     bounds: tuple[float, float] = (0.0, 2.0),
     thresholds: Thresholds | None = None,
     seed: int = 0,
@@ -95,7 +95,7 @@ def estimate_defocus(
         rms = rms[np.isfinite(rms)]
         return float(np.median(rms * rms)) if len(rms) else np.inf
 
-    best = minimize_scalar(misfit, bounds=bounds, method="bounded", options={"xatol": 0.005})
+    best = minimize_scalar(misfit, bounds=bounds, method="bounded", options={"xatol": 0.01})
     sigma, fun = float(best.x), float(best.fun)
     # below ~0.21 px the discrete kernel's side taps vanish (under 1e-5 of the sum): every such
     # sigma is the same model as no blur, and then no blur is the answer

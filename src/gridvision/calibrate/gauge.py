@@ -53,7 +53,9 @@ def home_turn(rig: Rig, frame_images: dict, home: np.ndarray) -> tuple[np.ndarra
     and refined (the line-fit gauge is then kept).  ``frame_images``: the home frame's images as
     :class:`gridvision.io.Frame` holds them (sensor -> (image, Window))."""
     home = np.asarray(home, float)
-    est = Tracker(rig, RecoverConfig(window="full", refine="photometric"), init_R=home).step(frame_images, 0.0)
+    names = {c.name for c in rig.cameras}
+    images = {n: v for n, v in frame_images.items() if n in names}  # as associate: other folders ignored
+    est = Tracker(rig, RecoverConfig(window="full", refine="photometric"), init_R=home).step(images, 0.0)
     if est.status != "ok" or est.refine != "photometric":
         why = est.reason if est.status != "ok" else est.refine
         return None, f"home frame not refined ({est.status}: {why}); the stator frame is the line fit's"

@@ -214,7 +214,7 @@ def register(sub) -> None:
         default="none",
         help="last step of every ok frame's pose: none (default) or photometric (a Gauss-Newton fit of the "
         "windows' pixels against the rig's expected image, gain and offset estimated: at the Cramer-Rao bound "
-        "on gridvision's frames, about 10-20 ms a frame set in the quarter window; docs/limit.md)",
+        "on gridvision's frames, about 12 ms a frame set in the quarter window; docs/limit.md)",
     )
     rc.add_argument(
         "--full-frame",

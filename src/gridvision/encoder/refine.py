@@ -68,8 +68,9 @@ class Refinement:
     ``R_stator_from_rotor`` (3, 3): the refined pose (None when it failed: ``why`` says why).
     ``shift_rad``: angle between it and the start.  ``cov_stator_rad2`` (3, 3): the inverse of
     the fit's information for the rotation (nuisance gain and offset profiled out), rad^2, stator
-    frame, scaled by nothing (the noise model's).  ``chi2_per_pixel``: the weighted residual's
-    mean square over the pixels used (about 1 when the model and the noise model hold).
+    frame, scaled by ``max(1, chi2_per_pixel)`` (a bias of the model is not in it).
+    ``chi2_per_pixel``: the weighted residual's mean square over the pixels used (about 1 when
+    the model and the noise model hold).
     ``gain``, ``offset_dn``: per sensor, the estimated ``a_s`` and ``b_s``.
     """
 
@@ -160,7 +161,9 @@ def photometric_refine(
         if float(np.linalg.norm(d[:3])) < tol_rad:
             break
     try:
-        cov_full = np.linalg.inv(H)
+        # scaled by the fit's own residual where it exceeds the noise model (a model that does
+        # not quite fit: the solvers' covariances are scaled by their residuals likewise)
+        cov_full = np.linalg.inv(H) * max(1.0, chi2 / max(npx, 1))
     except np.linalg.LinAlgError:
         return Refinement(None, why="the windows do not constrain the rotation (singular information)")
     shift = float(angle_between_rotations(R0, R))

@@ -104,7 +104,7 @@ class RecoverConfig:
     thresholds: Thresholds = field(default_factory=Thresholds)
     line_fit: str = "centroid"  # line-centre estimator: centroid (extract) or profile (linefit)
     #: the last step of an ok frame's pose: "none", or "photometric" (a Gauss-Newton alignment of
-    #: the windows against the rig's expected image, gridvision.encoder.refine; about 10 ms a
+    #: the windows against the rig's expected image, gridvision.encoder.refine; about 12 ms a
     #: frame set in the quarter window)
     refine: str = "none"
     #: test every ok / ambiguous frame of a rig that is not interlaced for combing (its even and
@@ -149,7 +149,8 @@ class PoseEstimate:
     identity: str = ""
     evidence: Evidence | None = None
     symmetry: str = ""  # ambiguous: the set the pose is right modulo (gridvision.encoder.symmetry)
-    #: RecoverConfig.refine asked: "photometric" (the pose refined), or "skipped: why"; "" not asked
+    #: an ok frame with RecoverConfig.refine asked: "photometric" (the pose refined), or
+    #: "skipped: why"; "" when not asked or the frame is not ok
     refine: str = ""
     refine_shift_deg: float = float("nan")  # refined: angle from the solver's pose to the refined one
 
@@ -1063,7 +1064,14 @@ class Tracker:
             if jump:
                 self._reset()
                 return dataclasses.replace(
-                    est, status="lost", reason=jump, R_stator_from_rotor=None, protection_deg=float("nan"), identity=""
+                    est,
+                    status="lost",
+                    reason=jump,
+                    R_stator_from_rotor=None,
+                    protection_deg=float("nan"),
+                    identity="",
+                    refine="",
+                    refine_shift_deg=float("nan"),
                 )
             # an ok acquisition passed the motion check against the history, so it continues it
             self._start_w = self._init_w if cand.source == "init" else None

@@ -105,7 +105,7 @@ class ExactRenderer:
 
         def cut(a):  # (..., h0 * w0 * spp) -> (..., h * w * spp), C-contiguous
             lead = a.shape[:-1]
-            return np.ascontiguousarray(a.reshape(lead + (h0, w0, self.spp))[..., rows, cols, :].reshape(lead + (-1,)))
+            return a.reshape(lead + (h0, w0, self.spp))[..., rows, cols, :].reshape(lead + (-1,)).copy()
 
         out = object.__new__(ExactRenderer)
         out.__dict__.update(self.__dict__)

@@ -61,8 +61,8 @@ class ImageFormation:
         out = object.__new__(ImageFormation)
         out.__dict__.update(self.__dict__)
         out.window = window
-        out.gain_map = np.ascontiguousarray(self.gain_map[rows, cols])
-        out.add_map = np.ascontiguousarray(self.add_map[rows, cols])
+        out.gain_map = self.gain_map[rows, cols].copy()
+        out.add_map = self.add_map[rows, cols].copy()
         return out
 
     def irradiance(self, reflectance: np.ndarray) -> np.ndarray:

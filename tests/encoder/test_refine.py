@@ -179,3 +179,17 @@ def test_refine_is_validated_and_off_by_default():
         RecoverConfig(refine="ml")
     (est, _), *_ = _track(with_sensor_noise(preset("patent-dual")), RecoverConfig(), frames=1)
     assert est.refine == "" and math.isnan(est.refine_shift_deg)
+
+
+def test_the_fields_of_interlaced_video_are_not_refined():
+    """A field holds every other row of its frame; the expected image is of whole windows, so an
+    interlaced rig's frames keep the solver's pose and say why."""
+    rig = with_sensor_noise(preset("patent-dual"))
+    fields = dataclasses.replace(
+        rig, sensors=tuple(dataclasses.replace(s, interlaced="even-first") for s in rig.sensors)
+    )
+    frames = RigRenderer(rig).render(np.eye(3))
+    est = Tracker(fields, RecoverConfig(refine="photometric"), init_R=np.eye(3)).step(frames, 0.0)
+    assert est.status == "ok" and est.refine == "skipped: the fields of interlaced video are not modelled"
+    plain = Tracker(fields, RecoverConfig(), init_R=np.eye(3)).step(frames, 0.0)
+    np.testing.assert_array_equal(est.R_stator_from_rotor, plain.R_stator_from_rotor)

@@ -193,3 +193,16 @@ def test_the_fields_of_interlaced_video_are_not_refined():
     assert est.status == "ok" and est.refine == "skipped: the fields of interlaced video are not modelled"
     plain = Tracker(fields, RecoverConfig(), init_R=np.eye(3)).step(frames, 0.0)
     np.testing.assert_array_equal(est.R_stator_from_rotor, plain.R_stator_from_rotor)
+
+
+def test_a_sensor_with_no_usable_pixel_leaves_the_other_to_refine():
+    """Q2's window saturated white (a glare over the whole view): its pixels carry nothing, and
+    the rotation is refined from Q1's alone, within a few of Q1's own bounds."""
+    rig = with_sensor_noise(preset("patent-dual"))
+    wins = limit.readout_windows(rig, R0, "quarter")
+    pix = _window_pixels(RigRenderer(rig).render(R0, frame_index=2), wins)
+    pix["Q2"] = np.full_like(pix["Q2"], 255)
+    ref = rf.photometric_refine(ExpectedImage(rig, wins), pix, START @ R0)
+    assert ref.R_stator_from_rotor is not None, ref.why
+    bound_q1 = limit.rms_deg(limit.crlb(rig, R0, wins, sensor="Q1"))
+    assert math.degrees(angle_between_rotations(ref.R_stator_from_rotor, R0)) < 4 * bound_q1

@@ -150,6 +150,11 @@ def photometric_refine(
             nout += int((~sel).sum())
         if not estimate_gain:
             H[3:, 3:] += np.eye(2 * k)  # the nuisance rows are empty: hold them at zero
+        else:
+            # a sensor with no usable pixel left has empty nuisance rows: hold its lighting, and
+            # refine the rotation from the other sensors
+            empty = np.flatnonzero(np.diag(H)[3:] <= 0) + 3
+            H[empty, empty] = 1.0
         try:
             d = np.linalg.solve(H, rhs)
         except np.linalg.LinAlgError:

@@ -679,11 +679,18 @@ def test_associate_skips_what_it_cannot_measure_and_says_why(recording):
         (blank.index, "only 0 line points"),
     )
     assert list(a.frame_ids) == [frames[0].index, frames[2].index] and set(a.frame) == {0, 1}
+    # with home the first frame is the home frame: unusable, it is refused, not replaced by the next
     with pytest.raises(ValueError) as e:
         B.associate(TRUE, [lost, empty, blank, blank], home=R[0])
     assert str(e.value) == (
+        "the first frame (frame 90), whose pose --home gives, has no usable image: "
+        "Q1/000090.png: unreadable; Q2: missing"
+    )
+    with pytest.raises(ValueError) as e:
+        B.associate(TRUE, [lost, empty, blank, blank])
+    assert str(e.value).startswith(
         "no frame of the recording could be measured: frame 90: Q1/000090.png: unreadable; Q2: missing; "
-        f"frame 91: no image; frame {blank.index}: only 0 line points"
+        f"frame 91: no image; frame {blank.index}: acquisition: "
     )
     with pytest.raises(ValueError, match=r"measured: no frames$"):
         B.associate(TRUE, [], home=R[0])
@@ -748,7 +755,7 @@ def test_associate_searches_where_it_is_told_with_the_thresholds_given(recording
     assert narrow.residual_px[0] > 0.2 and len(narrow) < 0.9 * len(wide)
     # a contrast no line reaches: nothing measured
     strict = Thresholds(min_contrast=0.9)
-    with pytest.raises(ValueError, match=r"frame 0: only 0 line points$"):
+    with pytest.raises(ValueError, match=r"\(frame 0\), whose pose --home gives, could not be measured: only 0 line"):
         B.associate(TRUE, frames[:1], home=R[0], thresholds=strict)
 
 
@@ -827,3 +834,18 @@ def test_calibrate_refuses_zero_passes():
 
     with pytest.raises(ValueError, match="at least one associate-adjust pass"):
         calibrate(preset("patent-dual"), lambda: iter(()), passes=0)
+
+
+def test_a_home_frame_that_cannot_be_measured_is_refused_not_moved_to_the_next(recording):
+    """--home gives the first frame's pose; if that frame shows no lines where the home pose puts
+    them (a blank frame, a wrong home), a later frame must not be held at it."""
+    from gridvision.io.frames import Frame
+
+    R, frames = recording
+    first = frames[0]
+    blank = Frame(first.index, first.t_s, {n: (np.zeros_like(img), w) for n, (img, w) in first.images.items()})
+    with pytest.raises(ValueError, match=r"the first frame \(frame 0\), whose pose --home gives, could not be"):
+        B.associate(NOMINAL, [blank, *frames[1:]], home=R[0])
+    gone = Frame(first.index, first.t_s, {}, problems=("Q1/000000.png: truncated",))
+    with pytest.raises(ValueError, match="has no usable image: Q1/000000.png: truncated"):
+        B.associate(NOMINAL, [gone, *frames[1:]], home=R[0])

@@ -257,6 +257,11 @@ def associate(
             progress(i)
         imgs = {n: v for n, v in fr.images.items() if n in cams}
         if not imgs:
+            if home is not None and not hist and poses is None:
+                raise ValueError(
+                    f"the first frame (frame {fr.index}), whose pose --home gives, has no usable image: "
+                    + ("; ".join(fr.problems) or "no image")
+                )
             skipped.append((fr.index, "; ".join(fr.problems) or "no image"))
             continue
         if poses is not None:
@@ -302,6 +307,12 @@ def associate(
             R = fit.R_stator_from_rotor
         obs = observations(lines, rig)
         if len(obs) < 12:
+            if home is not None and not hist and poses is None:
+                # the home pose is the first frame's: a later frame must not be held at it
+                raise ValueError(
+                    f"the first frame (frame {fr.index}), whose pose --home gives, could not be measured: "
+                    f"only {len(obs)} line points at the home pose (is it the home frame, and the home pose right?)"
+                )
             skipped.append((fr.index, f"only {len(obs)} line points"))
             continue
         fit = solvers.fit_rotation(R, obs, rig.grid, rig.radius_mm, huber_px=0.5, outlier_px=5.0)

@@ -51,7 +51,7 @@ from ..core.kernels import (
 )
 from ..rig.camera import Camera
 from ..rig.optics import cell_px, line_width_px, search_radius_px
-from ..rig.spec import Rig
+from ..rig.spec import ONE_EXPOSURE_MODES, Rig
 from ..rig.window import Window
 from . import extract, identify, judge, patent, solvers
 from .combing import combing_reason, field_fits, site_keys
@@ -383,7 +383,7 @@ class Tracker:
         self._one_exposure = self.config.combing and all(s.interlaced == "none" for s in rig.sensors)
         self._one_exposure_proofs = 0  # frames whose fields agreed while moving fast (_PROVEN_FRAMES)
         self._refiner = PhotometricRefiner(rig) if self.config.refine == "photometric" else None
-        self._fields = any(s.interlaced in ("even-first", "odd-first") for s in rig.sensors)
+        self._fields = any(s.interlaced not in ONE_EXPOSURE_MODES for s in rig.sensors)
 
     # ------------------------------------------------------------------ predict
     def predict(self, t_s: float) -> np.ndarray | None:
@@ -449,7 +449,7 @@ class Tracker:
             # a frame lost to the rig file's uncertainty alone: its image evidence held, and an
             # acquisition is judged against the same rig (it cannot do better; it cost 50-100 ms)
             if est.status != "lost" or not self.config.reacquire or judge.rig_limited(est.reason):
-                return self._commit(cand, self._refined(est, frames), t_s)
+                return self._commit(cand, est, t_s, frames)
         acq = self._acquire(frames, t_s)
         est_acq = self._judge(acq, t_s) if acq.solved else acq.est
         if (
@@ -457,8 +457,8 @@ class Tracker:
             or _RANK[est_acq.status] < _RANK[est.status]
             or (_RANK[est_acq.status] == _RANK[est.status] and not cand.solved)
         ):
-            return self._commit(acq, self._refined(est_acq, frames), t_s)
-        return self._commit(cand, self._refined(est, frames), t_s)
+            return self._commit(acq, est_acq, t_s, frames)
+        return self._commit(cand, est, t_s, frames)
 
     def _refined(self, est: PoseEstimate, frames: dict) -> PoseEstimate:
         """An ok estimate after the configured refinement (gridvision.encoder.refine): the
@@ -1055,8 +1055,9 @@ class Tracker:
         return False, cand.ambiguity_why or "identity not settled", ""
 
     # ------------------------------------------------------------------ state
-    def _commit(self, cand: _Candidate, est: PoseEstimate, t_s: float) -> PoseEstimate:
-        """Update the tracker's state from the judged estimate and return it."""
+    def _commit(self, cand: _Candidate, est: PoseEstimate, t_s: float, frames: dict) -> PoseEstimate:
+        """Update the tracker's state from the judged estimate (an ok one refined, when asked,
+        once it has passed the element check) and return it."""
         if cand.solved:
             self._init = None  # a start is used for the first frame that could be solved
         if est.status == "ok":
@@ -1070,9 +1071,8 @@ class Tracker:
                     R_stator_from_rotor=None,
                     protection_deg=float("nan"),
                     identity="",
-                    refine="",
-                    refine_shift_deg=float("nan"),
                 )
+            est = self._refined(est, frames)
             # an ok acquisition passed the motion check against the history, so it continues it
             self._start_w = self._init_w if cand.source == "init" else None
             self._ok = (self._ok + [(t_s, est.R_stator_from_rotor, math.radians(est.protection_deg))])[-2:]

@@ -129,6 +129,12 @@ def test_render_interrupted_is_clean(tmp_path, scheduler, at):
     assert not (tmp_path / "out").exists()
 
 
+#: the tests reading :func:`recording` run on one worker, which renders it once (./run test:
+#: --dist loadgroup), not once on each
+ONE_RECORDING = pytest.mark.xdist_group("interrupt-recording")
+
+
+@ONE_RECORDING
 @pytest.mark.parametrize("at", [2.5, 3.5, 4.5])
 def test_recover_interrupted_is_clean(recording, at):
     before = _listing(recording)
@@ -155,6 +161,7 @@ def test_recover_interrupted_is_clean(recording, at):
     assert not (recording / "poses.csv").exists()
 
 
+@ONE_RECORDING
 @pytest.mark.parametrize("at", [3.0, 8.0, 15.0])
 def test_calibrate_interrupted_is_clean(recording, at):
     before = _listing(recording)

@@ -98,3 +98,20 @@ def test_detect_nodes_without_a_pose():
     inner, _ = project(rig, spec, R, A2, B2)
     d2 = np.linalg.norm(found[:, None] - inner[None], axis=2)
     assert (d2.min(axis=0) < 1.5).all()
+
+
+def test_the_ridge_filter_is_scikit_images_hessian_eigenvalue():
+    """detect_nodes' ridge filter, written out to keep ``skimage.feature`` (and ``scipy.stats``)
+    out of a command's start, equals scikit-image's own Hessian and eigenvalue, to the bit."""
+    from skimage.feature import hessian_matrix, hessian_matrix_eigvals
+
+    _, _, frames = setup(5)
+    img = extract.normalise_image(next(iter(frames.values())), 8)
+    rng = np.random.default_rng(1)
+    for image in (img, img.astype(np.float64), rng.random((40, 31))):
+        for sigma in (0.8, 1.3, 2.6):
+            ref = -hessian_matrix_eigvals(
+                hessian_matrix(image, sigma=sigma, order="rc", use_gaussian_derivatives=False)
+            )[1]
+            got = extract.ridge_strength(image, sigma)
+            assert got.dtype == ref.dtype and np.array_equal(got, ref), (image.dtype, sigma)

@@ -186,3 +186,41 @@ def test_a_cropped_renderer_renders_what_a_renderer_of_the_window_renders():
     np.testing.assert_array_equal(form.add_map, own.add_map)
     with pytest.raises(ValueError, match="does not lie within"):
         ExactRenderer(rig, cam, win).crop(full)
+
+
+def test_print_defects_are_found_from_the_fixed_samples_as_a_search_over_all_defects_finds_them():
+    """The renderer finds each sample's nearest print defect with a tree over its fixed stator
+    samples (the defects turned into the stator frame); the same answer as a brute-force search
+    of every sample among every defect in rotor coordinates, overlapping defects included, and
+    the same image as pattern.reflectance's own search from the rotor points."""
+    from gridvision.rig import pattern
+
+    base = preset("patent-dual")
+    grid = dataclasses.replace(base.grid, defect_count=4000, defect_radius_mm=1.5, texture_amplitude=0.1)
+    rig = dataclasses.replace(base, grid=grid)
+    er = ExactRenderer(rig, rig.cameras[0], Window(60, 75, 80, 95))
+    centres, _ = pattern.defects(grid, rig.radius_mm)
+    overlapping = 0
+    for R in random_cone(4, 40.0, seed=5).R_stator_from_rotor:
+        hit, idx = er._nearest_defects(R)
+        p_rotor = (R.T @ er.p_unit_stator_T.astype(np.float64)).T * rig.radius_mm  # (N, 3)
+        d = np.sqrt(((p_rotor[:, None, :] - centres[None]) ** 2).sum(2))  # every sample to every defect
+        within = d <= grid.defect_radius_mm
+        overlapping += int((within.sum(1) > 1).sum())
+        assert np.array_equal(hit, within.any(1))
+        assert np.array_equal(idx[hit], d.argmin(1)[hit])
+        # the image: as pattern.reflectance's own k-d search from the rotor points makes it
+        Rf = np.asarray(R, np.float32)
+        u, v, w = Rf.T @ er.p_unit_stator_T
+        ref = pattern.reflectance(
+            np.arctan2(np.hypot(v, w).astype(np.float64), u.astype(np.float64)),
+            np.mod(np.arctan2(w, v).astype(np.float64), 2 * np.pi),
+            er.footprint_mm.astype(np.float64),
+            grid,
+            rig.radius_mm,
+            er.table,
+            p_rotor_mm=np.stack([u, v, w], -1).astype(np.float64) * rig.radius_mm,
+        ).astype(np.float32)
+        ref = ref.reshape(er.shape + (er.spp,)).mean(axis=-1, dtype=np.float32)
+        assert np.array_equal(er.reflectance(R), ref)
+    assert overlapping > 50  # the nearest of several defects was chosen, not any of them

@@ -38,6 +38,7 @@ __all__ = [
     "count_nodes",
     "kernel_camera",
     "detect_nodes",
+    "ridge_strength",
     "normalise_image",
     "SITE_FRACTIONS",
 ]
@@ -380,25 +381,38 @@ def nodes_from_lines(
 # --------------------------------------------------------------------------- acquisition
 
 
+def ridge_strength(image: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Minus the smaller eigenvalue of the image's Hessian at scale ``sigma_px`` (px), per pixel:
+    large on a bright ridge (here: a line's ink).  The Hessian is finite differences of the
+    image smoothed by a Gaussian (zero outside), exactly what
+    ``skimage.feature.hessian_matrix(image, sigma, order="rc", use_gaussian_derivatives=False)``
+    and ``hessian_matrix_eigvals`` compute (``tests/encoder/test_extract.py`` holds them equal);
+    written out here because importing ``skimage.feature`` imports ``scipy.stats``, 0.6 s of
+    every command's start."""
+    from scipy import ndimage
+
+    g = ndimage.gaussian_filter(image, sigma_px, mode="constant", cval=0.0, truncate=4.0)
+    g_r, g_c = np.gradient(g)
+    h_rr, h_rc, h_cc = np.gradient(g_r, axis=0), np.gradient(g_r, axis=1), np.gradient(g_c, axis=1)
+    return -((h_rr + h_cc) / 2 - np.sqrt(h_rc**2 + ((h_rr - h_cc) / 2) ** 2))
+
+
 def detect_nodes(img_window: np.ndarray, window: Window, line_px: float, min_separation_px: float = 6.0) -> np.ndarray:
     """Grid-line junctions without any pose (acquisition), ``(n, 2)`` full-frame uv, about 1 px.
 
     Ink is the image below its local background (a morphological closing removes the thin
-    dark lines); a Hessian ridge filter (``skimage.feature.hessian_matrix``) at the line's
-    scale marks line pixels; the skeleton's branch points, merged within
+    dark lines); a Hessian ridge filter (:func:`ridge_strength`) at the line's scale marks
+    line pixels; the skeleton's branch points, merged within
     ``min_separation_px``, are the junctions.
     """
     import cv2
-    from skimage.feature import hessian_matrix, hessian_matrix_eigvals
     from skimage.morphology import skeletonize
 
     k = int(2 * np.ceil(line_px) + 3) | 1
     bg = cv2.morphologyEx(img_window, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
     ink = np.clip(bg - img_window, 0, None) / np.maximum(bg, 1e-3)
     sigma = max(0.8, line_px / (2 * np.sqrt(3)))
-    H = hessian_matrix(ink, sigma=sigma, order="rc", use_gaussian_derivatives=False)
-    lam = hessian_matrix_eigvals(H)[1]  # most negative: bright ridge of ink
-    ridge = -lam
+    ridge = ridge_strength(ink, sigma)
     thr = 0.25 * np.percentile(ridge, 99.5)
     mask = ridge > thr
     skel = skeletonize(mask)

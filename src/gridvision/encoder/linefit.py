@@ -99,7 +99,8 @@ def _Hp(z: np.ndarray, sigma: float) -> np.ndarray:
 
 def _ink(x, W, a, b, taps, weights, sigma):
     """Blurred pixel ink fraction at x (n, M) for widths W (n, 1), the taps' weighted sum, and
-    its derivatives with respect to x and W (analytic); taps and kinks are array axes."""
+    its derivatives with respect to x and W (analytic); taps and kinks are array axes, summed
+    as one matrix product."""
     b = np.maximum(b, 0.02)
     xj = np.stack([-(a + b) / 2, -(a - b) / 2, (a - b) / 2, (a + b) / 2], -1)[:, :, None, :]  # (n, 1, 1, 4)
     sj = np.array([1.0, -1.0, -1.0, 1.0])
@@ -107,11 +108,20 @@ def _ink(x, W, a, b, taps, weights, sigma):
     half = (W / 2)[:, :, None, None]
     zp, zm = xt + half, xt - half
     hp, hm = _Hp(zp, sigma), _Hp(zm, sigma)
-    wk = weights[None, None, :, None] * sj  # (1, 1, T, 4)
+    if sigma <= 0:  # _H is hp^2 / 2: no second pass over the taps
+        Hp_, Hm_ = 0.5 * hp * hp, 0.5 * hm * hm
+    else:
+        Hp_, Hm_ = _H(zp, sigma), _H(zm, sigma)
+    wk = (weights[:, None] * sj).ravel()  # (T * 4,)
+    n, M = x.shape
     ab = a * b
-    P = ((_H(zp, sigma) - _H(zm, sigma)) * wk).sum(axis=(2, 3)) / ab
-    dx = ((hp - hm) * wk).sum(axis=(2, 3)) / ab
-    dW = 0.5 * ((hp + hm) * wk).sum(axis=(2, 3)) / ab
+
+    def tapsum(v):
+        return v.reshape(n, M, -1) @ wk
+
+    P = tapsum(Hp_ - Hm_) / ab
+    dx = tapsum(hp - hm) / ab
+    dW = 0.5 * tapsum(hp + hm) / ab
     return P, dx, dW
 
 

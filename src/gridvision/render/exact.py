@@ -90,6 +90,7 @@ class ExactRenderer:
         )
         self._tmp = np.empty(1024 * spp, np.float32)
         self._hit_f32 = self.hit.astype(np.float32)
+        self._defect_tree = None  # built on the first frame of a grid with print defects
 
     def crop(self, window: Window) -> ExactRenderer:
         """A renderer of a sub-window of this one's, sharing nothing mutable: its per-sample
@@ -117,6 +118,7 @@ class ExactRenderer:
         out.footprint_mm = cut(self.footprint_mm)
         out._hit_f32 = cut(self._hit_f32)
         out._tmp = np.empty_like(self._tmp)
+        out._defect_tree = None  # over the crop's own samples
         return out
 
     def reflectance(self, R_stator_from_rotor: np.ndarray) -> np.ndarray:
@@ -136,18 +138,51 @@ class ExactRenderer:
             return out.reshape(self.shape)
         R = np.asarray(R_stator_from_rotor, np.float32)
         u, v, w = R.T @ self.p_unit_stator_T
-        rho = self._general_eval(u, v, w)
+        rho = self._general_eval(u, v, w, self._nearest_defects(R_stator_from_rotor))
         if not self.all_hit:
             rho = np.where(self.hit, rho, 0.0).astype(np.float32)
         return rho.reshape(self.shape + (self.spp,)).mean(axis=-1, dtype=np.float32)
 
-    def _general_eval(self, u, v, w):
+    def _nearest_defects(self, R_stator_from_rotor) -> tuple[np.ndarray, np.ndarray] | None:
+        """Each sample's nearest print defect within its radius (``pattern.reflectance``'s
+        ``nearest_defect``), None without defects.  The samples' stator points are fixed, so a
+        k-d tree over them is built once, and each frame asks it only for the samples near the
+        defects turned into the stator frame (the few the window sees), rather than searching
+        every sample among all defects."""
+        g = self.rig.grid
+        if g.defect_count == 0:
+            return None
+        from scipy.spatial import cKDTree
+
+        R1 = self.rig.radius_mm
+        if self._defect_tree is None:
+            self._defect_pts = self.p_unit_stator_T.T.astype(np.float64) * R1  # missed samples at 0: never near
+            self._defect_tree = cKDTree(self._defect_pts)
+            self._defect_c_rotor, _ = pattern.defects(g, R1)
+        c = self._defect_c_rotor @ np.asarray(R_stator_from_rotor, np.float64).T  # stator mm
+        near = self._defect_tree.query_ball_point(c, r=g.defect_radius_mm)
+        counts = np.fromiter((len(x) for x in near), int, len(near))
+        hit = np.zeros(self.hit.size, bool)
+        idx = np.zeros(self.hit.size, np.intp)
+        if counts.sum():
+            sample = np.concatenate([np.asarray(x, np.intp) for x in near if len(x)])
+            defect = np.repeat(np.arange(len(near)), counts)
+            d = np.linalg.norm(self._defect_pts[sample] - c[defect], axis=1)
+            order = np.lexsort((d, sample))  # by sample, nearest first
+            first = np.ones(len(order), bool)
+            first[1:] = sample[order][1:] != sample[order][:-1]
+            pick = order[first]
+            hit[sample[pick]] = True
+            idx[sample[pick]] = defect[pick]
+        return hit, idx
+
+    def _general_eval(self, u, v, w, nearest_defect=None):
         u64 = u.astype(np.float64)
         rho = np.hypot(v, w).astype(np.float64)
         alpha = np.arctan2(rho, u64)
         beta = np.mod(np.arctan2(w, v).astype(np.float64), 2 * np.pi)
         p = None
-        if self.rig.grid.texture_amplitude > 0 or self.rig.grid.defect_count > 0:
+        if self.rig.grid.texture_amplitude > 0:
             p = np.stack([u, v, w], -1).astype(np.float64) * self.rig.radius_mm
         return pattern.reflectance(
             alpha,
@@ -157,4 +192,5 @@ class ExactRenderer:
             self.rig.radius_mm,
             self.table,
             p_rotor_mm=p,
+            nearest_defect=nearest_defect,
         ).astype(np.float32)

@@ -56,8 +56,9 @@ def distort(xy: np.ndarray, lens: str, coeffs) -> np.ndarray:
 
 def undistort(xy_d: np.ndarray, lens: str, coeffs, iterations: int = 20) -> np.ndarray:
     """Inverse of :func:`distort` ``(..., 2)`` by Newton's method from the distorted point (exact
-    to ~1e-15 for any distortion whose map is monotone over the image).  Points where Newton does
-    not converge (outside the model's monotone range) come back NaN."""
+    to ~1e-15 for any distortion whose map is monotone over the image), at most ``iterations``
+    steps, fewer once every point's step is below 1e-15.  Points where Newton does not converge
+    (outside the model's monotone range) come back NaN."""
     xy_d = np.asarray(xy_d, float)
     if not np.any(coeffs):
         return xy_d.copy()
@@ -69,7 +70,10 @@ def undistort(xy_d: np.ndarray, lens: str, coeffs, iterations: int = 20) -> np.n
             t2 = th * th
             f = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - rd
             df = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-            th = th - f / df
+            step = f / df
+            th = th - step
+            if np.all(np.abs(step) < 1e-15):
+                break  # every point converged (quadratic: 3 to 5 steps for a real lens)
         t2 = th * th
         res = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - rd
         bad = (np.abs(res) > 1e-9) | (th < 0) | (th >= np.pi / 2)
@@ -89,8 +93,11 @@ def undistort(xy_d: np.ndarray, lens: str, coeffs, iterations: int = 20) -> np.n
         b = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
         d = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
         det = a * d - b * b
-        x = x - (d * fx - b * fy) / det
-        y = y - (a * fy - b * fx) / det
+        sx, sy = (d * fx - b * fy) / det, (a * fy - b * fx) / det
+        x = x - sx
+        y = y - sy
+        if np.all(np.abs(sx) + np.abs(sy) < 1e-15):
+            break  # every point converged, as the compiled kernel stops (3 to 5 steps for a real lens)
     out = np.stack([x, y], -1)
     back = distort(out, lens, coeffs)
     bad = ~(np.abs(back - xy_d).max(axis=-1) < 1e-9)

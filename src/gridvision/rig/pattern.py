@@ -16,7 +16,16 @@ from scipy.special import erf
 
 from .spec import GridSpec
 
-__all__ = ["LineTable", "line_table", "de_bruijn", "ink_coverage", "reflectance", "node_angles", "equirectangular"]
+__all__ = [
+    "LineTable",
+    "line_table",
+    "de_bruijn",
+    "ink_coverage",
+    "reflectance",
+    "defects",
+    "node_angles",
+    "equirectangular",
+]
 
 
 def de_bruijn(k: int, n: int) -> np.ndarray:
@@ -128,6 +137,7 @@ def reflectance(
     radius_mm: float,
     table: LineTable | None = None,
     p_rotor_mm: np.ndarray | None = None,
+    nearest_defect: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Surface reflectance at rotor grid angles, prefiltered over ``footprint_mm``.
 
@@ -135,6 +145,9 @@ def reflectance(
     the nearest beta-line R * sin(alpha) * |beta - beta_j| (the great-circle distance
     R asin(sin a sin db) to first order; the neglected term is below 1e-6 of a line width).
     Texture and defects need ``p_rotor_mm`` (their positions are rotor-fixed points).
+    ``nearest_defect``: ``(hit, index)`` shaped like the output, each point's nearest defect of
+    :func:`defects` within ``defect_radius_mm`` where ``hit``, when the caller found them faster
+    than a search from ``p_rotor_mm`` (:class:`gridvision.render.exact.ExactRenderer`).
     All inputs broadcast; output float32 like the inputs.
     """
     table = line_table(grid) if table is None else table
@@ -160,8 +173,10 @@ def reflectance(
         ca = ink_coverage(dist_a, table.alpha_half_width_mm[ia], footprint_mm, grid.line_profile)
         cb = ink_coverage(dist_b, table.beta_half_width_mm[ib], footprint_mm, grid.line_profile)
         rho = np.minimum(bg - ca * (bg - table.alpha_reflectance[ia]), bg - cb * (bg - table.beta_reflectance[ib]))
-    if p_rotor_mm is not None and grid.defect_count > 0:
-        rho = _apply_defects(rho, p_rotor_mm, grid, radius_mm, bg)
+    if grid.defect_count > 0 and (p_rotor_mm is not None or nearest_defect is not None):
+        if nearest_defect is None:
+            nearest_defect = _nearest_defects(p_rotor_mm, grid, radius_mm)
+        rho = _apply_defects(rho, nearest_defect, grid, bg)
     return np.asarray(rho, dtype=np.result_type(alpha_rad, np.float32))
 
 
@@ -182,18 +197,32 @@ def random_field(p_rotor_mm: np.ndarray, scale_mm: float, seed: int, n_waves: in
     return (np.cos(arg).sum(axis=-1) * np.sqrt(2.0 / n_waves)).astype(np.float32)
 
 
-def _apply_defects(rho, p_rotor_mm, grid: GridSpec, radius_mm: float, bg):
-    """Print defects: round spots, half missing ink (back to background), half ink blots."""
-    from scipy.spatial import cKDTree
-
+def defects(grid: GridSpec, radius_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The grid's print defects (``defect_count`` of them, placed by ``seed``): their centres
+    ``(n, 3)`` rotor mm on the sphere of ``radius_mm``, and which are ink blots ``(n,)`` (the
+    others are missing ink, back to background)."""
     rng = np.random.default_rng([grid.seed, 202])
     c = rng.normal(size=(grid.defect_count, 3))
     c *= radius_mm / np.linalg.norm(c, axis=1, keepdims=True)
     blot = rng.random(grid.defect_count) < 0.5
+    return c, blot
+
+
+def _nearest_defects(p_rotor_mm, grid: GridSpec, radius_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """(hit, index) of each point's nearest defect within ``defect_radius_mm`` (a k-d tree)."""
+    from scipy.spatial import cKDTree
+
+    c, _ = defects(grid, radius_mm)
     p = np.asarray(p_rotor_mm, np.float64)
     dist, idx = cKDTree(c).query(p.reshape(-1, 3), distance_upper_bound=grid.defect_radius_mm)
     hit = np.isfinite(dist).reshape(p.shape[:-1])
-    idx = np.where(hit.ravel(), idx, 0).reshape(p.shape[:-1])
+    return hit, np.where(hit.ravel(), idx, 0).reshape(p.shape[:-1])
+
+
+def _apply_defects(rho, nearest_defect, grid: GridSpec, bg):
+    """Print defects: round spots, half missing ink (back to background), half ink blots."""
+    hit, idx = nearest_defect
+    _, blot = defects(grid, 1.0)
     bg_arr = np.broadcast_to(bg, np.shape(rho))
     value = np.where(blot[idx], grid.line_reflectance, bg_arr)
     return np.where(hit, value, rho)

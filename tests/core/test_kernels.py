@@ -266,3 +266,32 @@ def test_node_counts_match_dense_bincounts():
     for s in range(2):
         m = sensor == s
         assert points[s] == m.sum() and nodes[s] == _count_nodes_reference(fam[m], idx[m], edge[m], frac[m], 72)
+
+
+@pytest.mark.parametrize(
+    "sigma_px,model", [(0.0, "discrete"), (0.7, "discrete"), (1.6, "discrete"), (0.7, "continuous")]
+)
+def test_profile_ink_is_the_profile_summed_over_the_blur_taps(sigma_px, model):
+    """The profile fit's compiled model pixel: linefit.profile (the closed form, numpy) at each
+    blur tap, weighted and summed; its x and W derivatives are the central differences of that."""
+    from gridvision.encoder import linefit
+
+    rng = np.random.default_rng(3)
+    n, M = 7, 11
+    nrm = rng.normal(size=(n, 2))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    taps, w, sig = linefit._blur_taps(sigma_px, nrm[:, 0], nrm[:, 1], model)
+    x = rng.uniform(-5, 5, (n, M))
+    W = rng.uniform(1.5, 3.5, (n, 1))
+    a = np.maximum(np.abs(nrm[:, 0]), np.abs(nrm[:, 1]))[:, None]
+    b = np.minimum(np.abs(nrm[:, 0]), np.abs(nrm[:, 1]))[:, None]
+    P, dx, dW = k.profile_ink(x, W, a, b, np.ascontiguousarray(taps), w, float(sig))
+
+    def ref(x, W):
+        return sum(wt * linefit.profile(x - taps[:, t : t + 1], W, a, b, sig) for t, wt in enumerate(w))
+
+    assert np.abs(P - ref(x, W)).max() < 1e-12
+    h = 1e-6
+    assert np.abs(dx - (ref(x + h, W) - ref(x - h, W)) / (2 * h)).max() < 1e-6
+    assert np.abs(dW - (ref(x, W + h) - ref(x, W - h)) / (2 * h)).max() < 1e-6
+    assert len(w) > 1 or sigma_px == 0.0 or model == "continuous"  # the taps were exercised

@@ -16,6 +16,10 @@ from gridvision.rig.spec import NoiseSpec, preset
 
 from tolerances import CHUNK_VS_ONE_WORKER_DEG, NOISY_MAX_DEG, SINGLE_SENSOR_MAX_DEG
 
+#: one worker renders the dataset and recovers it with one and two workers once, for every
+#: test here (./run test: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("batch-dataset")
+
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):

@@ -7,7 +7,12 @@ import pytest
 
 from gridvision import io as gio
 
+#: the tests of the one real-rate run (tests/live/conftest.py: replay_run) on one worker, which
+#: makes the run once (./run test: --dist loadgroup)
+ONE_RUN = pytest.mark.xdist_group("live-replay-run")
 
+
+@ONE_RUN
 def test_replay_delivers_every_frame_at_the_recordings_rate(replay_run, demo_dir):
     out, stats, wall = replay_run
     f_idx, t_truth, _ = gio.read_truth(demo_dir / "truth.csv")
@@ -64,6 +69,7 @@ def test_replay_at_a_given_rate(rig, demo_dir):
     assert stats.t_end_s - stats.t_start_s >= 69 / 120 - 0.005
 
 
+@ONE_RUN
 def test_live_equals_recover(replay_run, rig, demo_dir, tmp_path):
     from gridvision.encoder.batch import recover_folder
 
@@ -81,6 +87,7 @@ def test_live_equals_recover(replay_run, rig, demo_dir, tmp_path):
         assert le.estimate.protection_deg == pytest.approx(e.protection_deg, abs=1e-9)
 
 
+@ONE_RUN
 def test_file_stream_rows_equal_recovers_csv(replay_run, rig, demo_dir, tmp_path):
     """The --out file written from the live estimates holds recover's CSV row for row (but t_s,
     which is the capture time since the run's start)."""

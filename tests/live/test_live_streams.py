@@ -12,6 +12,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+#: with the tests of tests/live/test_live_replay.py that read the same real-rate run, on one
+#: worker, which makes the run once (./run test: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("live-replay-run")
+
 
 def _records(replay_run):
     from gridvision import live

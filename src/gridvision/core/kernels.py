@@ -17,6 +17,8 @@ for the user's first command.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -1169,3 +1171,56 @@ def expose(refl, gain, offset, full_scale, dark_dn, out):
             dn = dn if dn < fs else fs
             out[i, j] = dn
     return out
+
+
+@njit(cache=True)
+def _ink_H(z, sigma):
+    """E[max(z + sigma N, 0)^2] / 2 and its derivative E[max(z + sigma N, 0)] for a standard
+    normal N (max(z, 0)^2 / 2 and max(z, 0) at sigma = 0): gridvision.encoder.linefit's _H, _Hp."""
+    if sigma <= 0.0:
+        m = z if z > 0.0 else 0.0
+        return 0.5 * m * m, m
+    r = z / sigma
+    cdf = 0.5 * math.erfc(-r / math.sqrt(2.0))
+    pdf = math.exp(-0.5 * r * r) / math.sqrt(2.0 * math.pi)
+    return 0.5 * ((z * z + sigma * sigma) * cdf + z * sigma * pdf), z * cdf + sigma * pdf
+
+
+@njit(cache=True)
+def profile_ink(x, W, a, b, taps, weights, sigma):
+    """The profile line fit's model pixel (gridvision.encoder.linefit): the ink fraction of
+    pixels at ``x`` (n, M) px along each site's normal from a box line of width ``W`` (n, 1)
+    px, the box convolved with the pixel aperture's projection (boxes of ``a``, ``b`` (n, 1)
+    px: four kinks) and the blur (``taps`` (n, T) px with ``weights`` (T,), and a Gaussian of
+    ``sigma`` px); with its derivatives with respect to x and W.  The same sums as linefit's
+    numpy form, in one pass with no (n, M, T, 4) temporaries.  Returns (P, dP/dx, dP/dW)."""
+    n, M = x.shape
+    T = weights.shape[0]
+    P = np.empty((n, M))
+    dx = np.empty((n, M))
+    dW = np.empty((n, M))
+    sj = (1.0, -1.0, -1.0, 1.0)
+    for i in range(n):
+        ai = a[i, 0]
+        bi = b[i, 0] if b[i, 0] > 0.02 else 0.02
+        xj = (-(ai + bi) / 2, -(ai - bi) / 2, (ai - bi) / 2, (ai + bi) / 2)
+        half = W[i, 0] / 2
+        ab = ai * bi
+        for m in range(M):
+            sp = 0.0
+            sx = 0.0
+            sw = 0.0
+            for t in range(T):
+                base = x[i, m] - taps[i, t]
+                for j in range(4):
+                    c = weights[t] * sj[j]
+                    z = base - xj[j]
+                    Hp, hp = _ink_H(z + half, sigma)
+                    Hm, hm = _ink_H(z - half, sigma)
+                    sp += c * (Hp - Hm)
+                    sx += c * (hp - hm)
+                    sw += c * (hp + hm)
+            P[i, m] = sp / ab
+            dx[i, m] = sx / ab
+            dW[i, m] = 0.5 * sw / ab
+    return P, dx, dW

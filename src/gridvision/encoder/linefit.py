@@ -37,6 +37,7 @@ import math
 import numpy as np
 from scipy.special import ndtr
 
+from ..core.kernels import profile_ink
 from ..rig.camera import Camera
 from ..rig.window import Window
 from .extract import LinePoints, normalise_image
@@ -89,40 +90,19 @@ def _blur_taps(sigma_px: float, nu: np.ndarray, nv: np.ndarray, blur_model: str)
     return nu[:, None] * ki[None] + nv[:, None] * kj[None], w / w.sum(), 0.0
 
 
-def _Hp(z: np.ndarray, sigma: float) -> np.ndarray:
-    """d/dz of :func:`_H`: E[max(z + sigma N, 0)] = z Phi(z/sigma) + sigma phi(z/sigma)."""
-    if sigma <= 0:
-        return np.maximum(z, 0.0)
-    r = z / sigma
-    return z * ndtr(r) + sigma * np.exp(-0.5 * r * r) / _SQRT2PI
-
-
 def _ink(x, W, a, b, taps, weights, sigma):
     """Blurred pixel ink fraction at x (n, M) for widths W (n, 1), the taps' weighted sum, and
-    its derivatives with respect to x and W (analytic); taps and kinks are array axes, summed
-    as one matrix product."""
-    b = np.maximum(b, 0.02)
-    xj = np.stack([-(a + b) / 2, -(a - b) / 2, (a - b) / 2, (a + b) / 2], -1)[:, :, None, :]  # (n, 1, 1, 4)
-    sj = np.array([1.0, -1.0, -1.0, 1.0])
-    xt = x[:, :, None, None] - taps[:, None, :, None] - xj  # (n, M, T, 4)
-    half = (W / 2)[:, :, None, None]
-    zp, zm = xt + half, xt - half
-    hp, hm = _Hp(zp, sigma), _Hp(zm, sigma)
-    if sigma <= 0:  # _H is hp^2 / 2: no second pass over the taps
-        Hp_, Hm_ = 0.5 * hp * hp, 0.5 * hm * hm
-    else:
-        Hp_, Hm_ = _H(zp, sigma), _H(zm, sigma)
-    wk = (weights[:, None] * sj).ravel()  # (T * 4,)
-    n, M = x.shape
-    ab = a * b
-
-    def tapsum(v):
-        return v.reshape(n, M, -1) @ wk
-
-    P = tapsum(Hp_ - Hm_) / ab
-    dx = tapsum(hp - hm) / ab
-    dW = 0.5 * tapsum(hp + hm) / ab
-    return P, dx, dW
+    its derivatives with respect to x and W (analytic): :func:`profile` summed over the blur's
+    taps, compiled (:func:`gridvision.core.kernels.profile_ink`)."""
+    return profile_ink(
+        np.ascontiguousarray(x, np.float64),
+        np.ascontiguousarray(W, np.float64),
+        np.ascontiguousarray(a, np.float64),
+        np.ascontiguousarray(b, np.float64),
+        np.ascontiguousarray(taps, np.float64),
+        np.ascontiguousarray(weights, np.float64),
+        float(sigma),
+    )
 
 
 def refine_lines(

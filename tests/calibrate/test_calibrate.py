@@ -3,8 +3,6 @@ Camera.project of the grid's lines at known poses), the stator-frame gauge, the 
 warnings, and the command on a rendered recording of a mis-built rig."""
 
 import dataclasses
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -136,33 +134,23 @@ def test_a_recording_without_motion_warns_that_the_mounting_is_not_observable():
 
 
 @pytest.mark.slow
-def test_calibrate_command_on_a_rendered_recording(tmp_path):
-    gv = [sys.executable, "-m", "gridvision.cli"]
+def test_calibrate_command_on_a_rendered_recording(tmp_path, capsys):
+    """The command as a user types it (in this process: ``gridvision.cli.main``), on the real-rig
+    tutorial's recording: a 1.2 s hand motion of the mis-built rig at 50 fps, 61 frames."""
+    from gridvision.cli import main
+    from gridvision.motion.trajectory import load_trajectory
+    from gridvision.render.dataset import render_dataset
+
     traj = tmp_path / "hand.toml"
-    traj.write_text('[trajectory]\nkind = "hand"\nframe_rate_hz = 40.0\nduration_s = 2.0\nseed = 3\n')
+    traj.write_text('[trajectory]\nkind = "hand"\nframe_rate_hz = 50.0\nduration_s = 1.2\nseed = 3\n')
     rec = tmp_path / "rec"
-    subprocess.run(
-        [*gv, "render", "--rig", "patent-dual-misbuilt", "--trajectory", str(traj), "--out", str(rec), "--no-progress"],
-        check=True,
-        capture_output=True,
-    )
+    render_dataset(preset("patent-dual-misbuilt"), load_trajectory(traj), rec)
     out, rep = tmp_path / "cal.toml", tmp_path / "report"
-    args = [
-        *gv,
-        "calibrate",
-        str(rec),
-        "--rig",
-        "patent-dual",
-        "--out",
-        str(out),
-        "--report",
-        str(rep),
-        "--home",
-        "1,0,0,0",
-        "--no-progress",
-    ]
-    r = subprocess.run(args, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
+    args = ["calibrate", str(rec), "--rig", "patent-dual", "--out", str(out), "--report", str(rep)]
+    args += ["--home", "1,0,0,0", "--no-progress"]
+    capsys.readouterr()
+    assert main(args) == 0
+    stdout = capsys.readouterr().out
     cal = load_rig(out)
     assert [c.name for c in cal.cameras] == ["Q1", "Q2"] and all(c.distorted for c in cal.cameras)
     assert {p.name for p in rep.iterdir()} >= {
@@ -177,13 +165,12 @@ def test_calibrate_command_on_a_rendered_recording(tmp_path):
     # the frames' 0.7 px blur, which the nominal rig (0 px) does not know, estimated and written
     assert cal.blur.defocus_sigma_px == pytest.approx(0.7, abs=0.03)
     assert f"- Defocus blur: sigma {cal.blur.defocus_sigma_px:.3f} px (nominal 0 px), from the line profiles" in text
-    assert r.stdout.splitlines()[0].endswith(f"; defocus blur sigma {cal.blur.defocus_sigma_px:g} px (estimated)")
-    after = float(r.stdout.split("->")[1].split("px")[0])
+    assert stdout.splitlines()[0].endswith(f"; defocus blur sigma {cal.blur.defocus_sigma_px:g} px (estimated)")
+    after = float(stdout.split("->")[1].split("px")[0])
     assert after < 0.05
     # nothing replaced without --force
     before = out.read_text()
-    r2 = subprocess.run(args, capture_output=True, text=True)
-    assert r2.returncode == 2 and "--force" in r2.stderr and out.read_text() == before
+    assert main(args) == 2 and "--force" in capsys.readouterr().err and out.read_text() == before
     # a second, fast recording: the calibrated rig recovers it within 2x of the true rig's error
     from gridvision.encoder.sequence import drive
     from gridvision.encoder.tracking import Tracker
@@ -209,24 +196,14 @@ def test_calibrate_command_on_a_rendered_recording(tmp_path):
 
 
 @pytest.mark.parametrize("bad, why", [(["--home", "1,0,0"], "quaternion"), (["--fix", "k9"], "not a parameter")])
-def test_calibrate_refuses_bad_options(tmp_path, bad, why):
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "gridvision.cli",
-            "calibrate",
-            str(tmp_path),
-            "--rig",
-            "patent-dual",
-            "--out",
-            str(tmp_path / "x.toml"),
-            *bad,
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert r.returncode == 2 and why in r.stderr
+def test_calibrate_refuses_bad_options(tmp_path, capsys, bad, why):
+    from gridvision.cli import main
+
+    try:
+        code = main(["calibrate", str(tmp_path), "--rig", "patent-dual", "--out", str(tmp_path / "x.toml"), *bad])
+    except SystemExit as exc:  # argparse's own refusals
+        code = exc.code
+    assert code == 2 and why in capsys.readouterr().err
 
 
 def _tilted(rig):

@@ -41,30 +41,40 @@ def rated(rig, speed_deg_s=100.0, accel_deg_s2=400.0):
 
 def track(rig, traj, config=None, init=True, every=1, n_frames=None):
     """Render and recover ``traj`` through the one sequence driver; (estimate, error deg) per
-    frame, the error computed with scipy (independent of gridvision's rotation helpers)."""
+    frame, the error computed with scipy (independent of gridvision's rotation helpers).
+    ``config`` a list of configs: the frames rendered once and tracked by one tracker each, a
+    list of results in the same order."""
     from scipy.spatial.transform import Rotation
 
     from gridvision.encoder.sequence import drive
     from gridvision.motion.trajectory import truth_velocity
     from gridvision.render.frames import rendered
 
+    configs = config if isinstance(config, list) else [config]
     # a start from the truth knows its state: pose and angular velocity
-    trk = Tracker(
-        rig,
-        config,
-        init_R=traj.R_stator_from_rotor[0] if init else None,
-        init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s) if init else None,
-    )
-    out = []
-    for step in drive(rendered(rig, traj, frames=range(0, n_frames or len(traj), every)), {"t": trk}):
-        est, R_true = step.estimates["t"], traj.R_stator_from_rotor[step.frame.index]
-        err = (
-            np.rad2deg((Rotation.from_matrix(est.R_stator_from_rotor) * Rotation.from_matrix(R_true).inv()).magnitude())
-            if est.R_stator_from_rotor is not None
-            else np.nan
+    trackers = {
+        k: Tracker(
+            rig,
+            c,
+            init_R=traj.R_stator_from_rotor[0] if init else None,
+            init_w_rad_s=truth_velocity(traj.R_stator_from_rotor, traj.t_s) if init else None,
         )
-        out.append((est, err))
-    return out
+        for k, c in enumerate(configs)
+    }
+    out = [[] for _ in configs]
+    for step in drive(rendered(rig, traj, frames=range(0, n_frames or len(traj), every)), trackers):
+        R_true = traj.R_stator_from_rotor[step.frame.index]
+        for k in trackers:
+            est = step.estimates[k]
+            err = (
+                np.rad2deg(
+                    (Rotation.from_matrix(est.R_stator_from_rotor) * Rotation.from_matrix(R_true).inv()).magnitude()
+                )
+                if est.R_stator_from_rotor is not None
+                else np.nan
+            )
+            out[k].append((est, err))
+    return out if isinstance(config, list) else out[0]
 
 
 def test_noise_free_tracking_meets_target():
@@ -75,11 +85,13 @@ def test_noise_free_tracking_meets_target():
 
 def test_noisy_tracking_meets_target_both_window_modes():
     traj = table2(("Yz",), frame_rate_hz=30.0)
-    for window in ("quarter", "full"):
-        res = track(noisy(preset("patent-dual")), traj, RecoverConfig(window=window))
+    windows = ("quarter", "full")
+    for window, res in zip(
+        windows, track(noisy(preset("patent-dual")), traj, [RecoverConfig(window=w) for w in windows])
+    ):
         errs = np.array([err for _, err in res])
-        assert all(e.status == "ok" for e, _ in res)
-        assert np.sqrt(np.mean(errs**2)) < NOISY_RMS_DEG and errs.max() < NOISY_MAX_DEG
+        assert all(e.status == "ok" for e, _ in res), window
+        assert np.sqrt(np.mean(errs**2)) < NOISY_RMS_DEG and errs.max() < NOISY_MAX_DEG, window
         est = res[10][0]
         assert est.residual_px < NOISY_RESIDUAL_PX and all(v > 0 for v in est.nodes.values())
         assert all(np.isfinite(est.std_deg)) and max(est.std_deg) < FIT_STD_DEG
@@ -94,8 +106,10 @@ def test_a_distorted_mis_mounted_rig_tracks_with_its_own_model_and_never_ok_with
     errs = np.array([err for _, err in res])
     assert all(e.status == "ok" for e, _ in res)
     assert np.sqrt(np.mean(errs**2)) < NOISY_RMS_DEG and errs.max() < NOISY_MAX_DEG
-    for solver in ("lsq", "patent"):
-        res = track(true, traj, RecoverConfig(solver=solver, window="full"), every=3)
+    solvers = ("lsq", "patent")
+    for solver, res in zip(
+        solvers, track(true, traj, [RecoverConfig(solver=s, window="full") for s in solvers], every=3)
+    ):
         assert all(e.status in ("ok", "ambiguous") for e, _ in res), solver
         assert max(err for _, err in res) < NOISY_MAX_DEG
     # the same frames through the nominal model: whatever comes back ok is within its protection level
@@ -114,8 +128,7 @@ def test_a_distorted_mis_mounted_rig_tracks_with_its_own_model_and_never_ok_with
 
 def test_patent_closed_forms_agree_with_least_squares():
     traj = table2(("XY",), frame_rate_hz=30.0)
-    lsq = track(rated(preset("patent-dual")), traj, RecoverConfig(solver="lsq"))
-    pat = track(rated(preset("patent-dual")), traj, RecoverConfig(solver="patent"))
+    lsq, pat = track(rated(preset("patent-dual")), traj, [RecoverConfig(solver="lsq"), RecoverConfig(solver="patent")])
     for (a, _), (b, _) in zip(lsq, pat):
         assert a.status == b.status == "ok" and b.solver == "patent"
         ang = np.rad2deg(cv.angle_between_rotations(a.R_stator_from_rotor, b.R_stator_from_rotor))
@@ -132,13 +145,14 @@ def test_patent_single_sensor_closed_form_is_judged_by_the_image():
 
     traj = table2(("XYz",), frame_rate_hz=30.0)
     rig = rated(preset("patent-single"))
-    res = track(rig, traj, RecoverConfig(solver="patent"), init=True)
+    # with the judge's image and alert tests off (the second tracker) every frame is "ok": the
+    # protection level from the closed forms' own sensitivity still bounds every error, and the
+    # errors are real
+    off = Thresholds(residual_floor_px=1e9, max_residual_px=1e9, alert_limit_deg=1e9)
+    res, res_off = track(rig, traj, [RecoverConfig(solver="patent"), RecoverConfig(solver="patent", thresholds=off)])
     assert all(e.status != "ok" or err <= e.protection_deg for e, err in res)
     assert any(e.status == "lost" and ("residual" in e.reason or "protection level" in e.reason) for e, _ in res)
-    # with the judge's image and alert tests off every frame is "ok": the protection level
-    # from the closed forms' own sensitivity still bounds every error, and the errors are real
-    off = Thresholds(residual_floor_px=1e9, max_residual_px=1e9, alert_limit_deg=1e9)
-    res = track(rig, traj, RecoverConfig(solver="patent", thresholds=off), init=True)
+    res = res_off
     assert all(e.status == "ok" and err <= e.protection_deg for e, err in res)
     assert max(err for _, err in res) > NOISY_MAX_DEG
 

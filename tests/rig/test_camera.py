@@ -126,10 +126,11 @@ def test_compiled_lens_matches_numpy():
         d5[: len(dist)] = dist
         xy = rng.uniform(-0.2, 0.2, (50, 2))
         fwd = distort(xy, lens, dist)
-        inv = undistort(xy, lens, dist)
         for i in range(len(xy)):
             assert np.allclose(_distort(xy[i, 0], xy[i, 1], code, d5), fwd[i], atol=1e-13)
-            assert np.allclose(_undistort(xy[i, 0], xy[i, 1], code, d5), inv[i], atol=1e-12)
+            # the compiled inverse (undistort's too) inverts numpy's forward model
+            inv = np.array(_undistort(xy[i, 0], xy[i, 1], code, d5))
+            assert np.abs(distort(inv, lens, dist) - xy[i]).max() < 1e-13
 
 
 def test_no_mounting_error_is_the_nominal_camera_and_q_is_where_the_axis_meets_the_sphere():

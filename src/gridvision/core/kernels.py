@@ -92,8 +92,9 @@ def _distort(x, y, code, d):
 
 
 @njit(cache=True)
-def _undistort(xd, yd, code, d):
-    """Inverse of :func:`_distort` by Newton's method (gridvision.rig.camera.undistort)."""
+def _undistort(xd, yd, code, d, iterations=20):
+    """Inverse of :func:`_distort` by Newton's method from the distorted point, at most
+    ``iterations`` steps, fewer once the step is below 1e-15 (gridvision.rig.camera.undistort)."""
     if code == 0:
         return xd, yd
     if code == 2:
@@ -101,16 +102,19 @@ def _undistort(xd, yd, code, d):
         if rd < 1e-12:
             return xd, yd
         th = min(rd, 1.5)
-        for _ in range(20):
+        for _ in range(iterations):
             t2 = th * th
             f = th * (1.0 + t2 * (d[0] + t2 * (d[1] + t2 * (d[2] + t2 * d[3])))) - rd
             df = 1.0 + t2 * (3.0 * d[0] + t2 * (5.0 * d[1] + t2 * (7.0 * d[2] + t2 * 9.0 * d[3])))
-            th -= f / df
+            step = f / df
+            th -= step
+            if abs(step) < 1e-15:
+                break
         sc = np.tan(th) / rd
         return xd * sc, yd * sc
     x = xd
     y = yd
-    for _ in range(20):
+    for _ in range(iterations):
         r2 = x * x + y * y
         radial = 1.0 + r2 * (d[0] + r2 * (d[1] + r2 * d[4]))
         dr = d[0] + r2 * (2.0 * d[1] + 3.0 * d[4] * r2)
@@ -1224,3 +1228,25 @@ def profile_ink(x, W, a, b, taps, weights, sigma):
             dx[i, m] = sx / ab
             dW[i, m] = 0.5 * sw / ab
     return P, dx, dW
+
+
+@njit(cache=True)
+def undistort_points(xy_d, code, d, iterations):
+    """:func:`gridvision.rig.camera.undistort` for ``(n, 2)`` distorted normalised points
+    (:func:`_undistort` for each; code 1 pinhole k1 k2 p1 p2 k3, 2 fisheye k1..k4).  A point
+    where Newton did not converge (outside the model's monotone range, where the fisheye's angle
+    leaves [0, pi/2)) distorts back more than 1e-9 from where it came and comes back NaN."""
+    n = xy_d.shape[0]
+    out = np.empty((n, 2))
+    for i in range(n):
+        xd = xy_d[i, 0]
+        yd = xy_d[i, 1]
+        x, y = _undistort(xd, yd, code, d, iterations)
+        bx, by = _distort(x, y, code, d)
+        if abs(bx - xd) < 1e-9 and abs(by - yd) < 1e-9:
+            out[i, 0] = x
+            out[i, 1] = y
+        else:
+            out[i, 0] = np.nan
+            out[i, 1] = np.nan
+    return out

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core import kernels as _k
 from ..core.conventions import exp_so3
 
 __all__ = ["Camera", "CameraModel", "check_view", "placement_direction", "distort", "undistort", "LENS_MODELS"]
@@ -57,52 +58,16 @@ def distort(xy: np.ndarray, lens: str, coeffs) -> np.ndarray:
 def undistort(xy_d: np.ndarray, lens: str, coeffs, iterations: int = 20) -> np.ndarray:
     """Inverse of :func:`distort` ``(..., 2)`` by Newton's method from the distorted point (exact
     to ~1e-15 for any distortion whose map is monotone over the image), at most ``iterations``
-    steps, fewer once every point's step is below 1e-15.  Points where Newton does not converge
+    steps, fewer once a point's step is below 1e-15; compiled
+    (:func:`gridvision.core.kernels.undistort_points`).  Points where Newton does not converge
     (outside the model's monotone range) come back NaN."""
     xy_d = np.asarray(xy_d, float)
     if not np.any(coeffs):
         return xy_d.copy()
-    if lens == "fisheye":
-        k1, k2, k3, k4 = _coeffs(lens, coeffs)
-        rd = np.hypot(xy_d[..., 0], xy_d[..., 1])
-        th = np.minimum(rd, 1.5)
-        for _ in range(iterations):
-            t2 = th * th
-            f = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - rd
-            df = 1.0 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
-            step = f / df
-            th = th - step
-            if np.all(np.abs(step) < 1e-15):
-                break  # every point converged (quadratic: 3 to 5 steps for a real lens)
-        t2 = th * th
-        res = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - rd
-        bad = (np.abs(res) > 1e-9) | (th < 0) | (th >= np.pi / 2)
-        scale = np.where(rd > 1e-12, np.tan(th) / np.where(rd > 1e-12, rd, 1.0), 1.0)
-        out = xy_d * scale[..., None]
-        out[bad] = np.nan
-        return out
-    k1, k2, p1, p2, k3 = _coeffs(lens, coeffs)
-    x, y = xy_d[..., 0].copy(), xy_d[..., 1].copy()
-    for _ in range(iterations):
-        r2 = x * x + y * y
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-        fx = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x) - xy_d[..., 0]
-        fy = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y - xy_d[..., 1]
-        a = radial + 2.0 * x * x * dr + 2.0 * p1 * y + 6.0 * p2 * x
-        b = 2.0 * x * y * dr + 2.0 * p1 * x + 2.0 * p2 * y
-        d = radial + 2.0 * y * y * dr + 6.0 * p1 * y + 2.0 * p2 * x
-        det = a * d - b * b
-        sx, sy = (d * fx - b * fy) / det, (a * fy - b * fx) / det
-        x = x - sx
-        y = y - sy
-        if np.all(np.abs(sx) + np.abs(sy) < 1e-15):
-            break  # every point converged, as the compiled kernel stops (3 to 5 steps for a real lens)
-    out = np.stack([x, y], -1)
-    back = distort(out, lens, coeffs)
-    bad = ~(np.abs(back - xy_d).max(axis=-1) < 1e-9)
-    out[bad] = np.nan
-    return out
+    d = _coeffs(lens, coeffs)
+    flat = np.ascontiguousarray(xy_d.reshape(-1, 2))
+    out = _k.undistort_points(flat, 2 if lens == "fisheye" else 1, np.pad(d, (0, 5 - len(d))), int(iterations))
+    return out.reshape(xy_d.shape)
 
 
 def _distortion_jacobian_det(xy: np.ndarray, lens: str, coeffs, h: float = 1e-7) -> np.ndarray:

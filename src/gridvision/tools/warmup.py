@@ -90,6 +90,8 @@ def warm_up() -> float:
     solvers.residuals_px(R, obs, g, base.radius_mm)
     judge.protection_rad(H, r, judge.Thresholds())
     judge.local_scatter_px(r, lp.index, lp.frac, np.ones(len(lp), bool))
+    # a lens's inverse (rigs with distortion: rendering, calibration, the rig term of protection)
+    k.undistort_points(np.zeros((1, 2)), 1, np.zeros(5), 20)
     # the profile line fit's model pixel (recover --line-fit profile, calibrate's blur estimate)
     x2 = np.zeros((2, 3))
     k.profile_ink(x2, np.ones((2, 1)), np.ones((2, 1)), np.ones((2, 1)), x2, np.ones(3), 0.0)

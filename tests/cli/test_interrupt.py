@@ -35,8 +35,12 @@ def _cpu_s(pid: int) -> float:
 
 
 def _due(pid: int, cwd, at) -> bool:
-    """``at``: CPU seconds of the process (a number), or ``(GLOB, N)``: N files matching GLOB
-    under ``cwd`` (how far the work has come, whatever the machine's speed)."""
+    """``at``: CPU seconds of the process (a number), ``(GLOB, N)``: N files matching GLOB under
+    ``cwd``, or ``(GLOB, "bytes", N)``: N bytes in them (how far the work has come, whatever the
+    machine's speed)."""
+    if isinstance(at, tuple) and len(at) == 3:
+        pattern, _, n = at
+        return sum(f.stat().st_size for f in Path(cwd).glob(pattern) if f.is_file()) >= n
     if isinstance(at, tuple):
         pattern, n = at
         return sum(1 for _ in Path(cwd).glob(pattern)) >= n
@@ -134,8 +138,11 @@ def test_render_interrupted_is_clean(tmp_path, scheduler, at):
 ONE_RECORDING = pytest.mark.xdist_group("interrupt-recording")
 
 
+#: recover on this recording takes about 5 CPU s (imports to 1): twice in the tracking, and once
+#: the first 2,000 rows are in the output's staging file (recover writes each chunk of 2,000
+#: frames as it comes; the interrupt must take the half-written file away)
 @ONE_RECORDING
-@pytest.mark.parametrize("at", [2.5, 3.5, 4.5])
+@pytest.mark.parametrize("at", [2.5, 3.5, (".poses.csv.*.tmp", "bytes", 100_000)])
 def test_recover_interrupted_is_clean(recording, at):
     before = _listing(recording)
     # in this process (--scheduler none): with 2,822 frames auto would track on Dask workers, whose
@@ -161,8 +168,12 @@ def test_recover_interrupted_is_clean(recording, at):
     assert not (recording / "poses.csv").exists()
 
 
+#: calibrate's stages on this recording, in CPU s of the command (./run test's one BLAS thread, a
+#: 2-CPU AMD EPYC VM): the first association 0.9-7.3, the adjustment 7.7-10.0, the second
+#: association 10.0-16.3, the blur estimate 16.8-19.1, the report 19.1-20.9 (of about 21): one
+#: point in each of the first three, the last well before the end on a faster machine
 @ONE_RECORDING
-@pytest.mark.parametrize("at", [3.0, 8.0, 15.0])
+@pytest.mark.parametrize("at", [3.0, 8.0, 12.0])
 def test_calibrate_interrupted_is_clean(recording, at):
     before = _listing(recording)
     rc, err, running = _interrupt(

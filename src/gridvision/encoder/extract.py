@@ -10,8 +10,9 @@ Two modes share the output types:
   (family, line index) from the prediction.  Nodes are the intersections of the locally fitted
   alpha- and beta-lines (:func:`nodes_from_lines`).
 * **Acquisition** (:func:`detect_nodes`): without a pose, ridge filtering (Hessian of a
-  Gaussian, scikit-image) and a skeleton find the lines and their junctions over the full frame,
-  with pixel-level positions for the identification search in :mod:`gridvision.encoder.identify`.
+  Gaussian, :func:`ridge_strength`) and a skeleton (scikit-image) find the lines and their
+  junctions over the full frame, with pixel-level positions for the identification search in
+  :mod:`gridvision.encoder.identify`.
 
 All positions are full-frame pixel coordinates (integer at pixel centres), whatever window the
 image holds.

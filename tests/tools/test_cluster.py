@@ -38,6 +38,11 @@ cloudpickle = pytest.importorskip("cloudpickle")
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
 
+#: one worker runs this file: it starts the LocalCluster (two worker processes) and renders the
+#: dataset once, rather than each pytest worker starting its own cluster beside the other's
+pytestmark = pytest.mark.xdist_group("cluster-engine")
+
+
 @pytest.fixture(scope="module")
 def engine():
     """A LocalCluster of two single-threaded worker processes (processes=True)."""

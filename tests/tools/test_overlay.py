@@ -31,6 +31,10 @@ ON_POLYLINE_PX = 0.5 + ON_MODEL_PX
 BAD = 4  # the frame blanked in the "broken" copy (a lens cap, the light off)
 
 
+#: one worker renders and inspects the folder once for every test here (./run test: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("overlay-folder")
+
+
 @pytest.fixture(scope="module")
 def rig():
     return dataclasses.replace(preset("patent-dual"), noise=NoiseSpec(read_noise_dn=2.0, seed=7))

@@ -139,8 +139,9 @@ ONE_RECORDING = pytest.mark.xdist_group("interrupt-recording")
 
 
 #: recover on this recording takes about 5 CPU s (imports to 1): twice in the tracking, and once
-#: the first 2,000 rows are in the output's staging file (recover writes each chunk of 2,000
-#: frames as it comes; the interrupt must take the half-written file away)
+#: rows are in the output's staging file (recover writes each chunk of 2,000 frames as it comes,
+#: about 620 kB in one burst at 3.7 CPU s of 4.75; 100 kB is within it; the interrupt must take
+#: the half-written file away).  The recording must stay longer than one chunk for this point.
 @ONE_RECORDING
 @pytest.mark.parametrize("at", [2.5, 3.5, (".poses.csv.*.tmp", "bytes", 100_000)])
 def test_recover_interrupted_is_clean(recording, at):

@@ -610,6 +610,16 @@ def test_undistort_gives_nan_outside_the_lens_range_and_leaves_the_rest():
     out = undistort(np.array([[0.1, 0.05], [0.9, 0.0]]), "pinhole", (-0.3,))
     assert np.isfinite(out[0]).all() and np.isnan(out[1]).all()
     np.testing.assert_allclose(distort(out[:1], "pinhole", (-0.3,)), [[0.1, 0.05]], atol=1e-14)
+    # theta (1 - theta^2) = 0.528 has its Newton root from min(rd, 1.5) at a negative angle,
+    # which the odd polynomial distorts back exactly to the point: still no point
+    assert np.isnan(undistort(np.array([[0.528, 0.0]]), "fisheye", (-1.0,))).all()
+    # a zero Jacobian on the way (pinhole 1 + 0.5 r^2 - 0.5 r^4 at r = 1; fisheye 1 - theta^2 at
+    # theta = 1) is that point's NaN, not an error for the whole call
+    assert np.isnan(undistort(np.array([[1.0, 0.0]]), "pinhole", (0.5, -0.5))).all()
+    out = undistort(np.array([[1.0, 0.0], [0.1, 0.1]]), "fisheye", (-1 / 3,))
+    assert np.isnan(out[0]).all() and np.isfinite(out[1]).all()
+    with pytest.raises(ValueError, match="lens 'weird'"):
+        undistort(np.array([[0.1, 0.0]]), "weird", (0.1,))
     # an ideal lens: the same points, as floats
     out = undistort(np.array([[3, 4]]), "pinhole", ())
     assert out.dtype == np.float64 and out.tolist() == [[3.0, 4.0]]

@@ -91,26 +91,35 @@ def _distort(x, y, code, d):
     return x * sc, y * sc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _fisheye_angle(rd, d, iterations):
+    """The fisheye's incidence angle theta (rad) with theta (1 + k1 theta^2 + ... + k4 theta^8) = rd
+    by Newton's method from min(rd, 1.5), at most ``iterations`` steps, fewer once the step is
+    below 1e-15."""
+    th = min(rd, 1.5)
+    for _ in range(iterations):
+        t2 = th * th
+        f = th * (1.0 + t2 * (d[0] + t2 * (d[1] + t2 * (d[2] + t2 * d[3])))) - rd
+        df = 1.0 + t2 * (3.0 * d[0] + t2 * (5.0 * d[1] + t2 * (7.0 * d[2] + t2 * 9.0 * d[3])))
+        step = f / df
+        th -= step
+        if abs(step) < 1e-15:
+            break
+    return th
+
+
+@njit(cache=True, error_model="numpy")
 def _undistort(xd, yd, code, d, iterations=20):
     """Inverse of :func:`_distort` by Newton's method from the distorted point, at most
-    ``iterations`` steps, fewer once the step is below 1e-15 (gridvision.rig.camera.undistort)."""
+    ``iterations`` steps, fewer once the step is below 1e-15 (gridvision.rig.camera.undistort).
+    A zero Jacobian gives inf / NaN (``error_model="numpy"``), never an exception."""
     if code == 0:
         return xd, yd
     if code == 2:
         rd = np.sqrt(xd * xd + yd * yd)
         if rd < 1e-12:
             return xd, yd
-        th = min(rd, 1.5)
-        for _ in range(iterations):
-            t2 = th * th
-            f = th * (1.0 + t2 * (d[0] + t2 * (d[1] + t2 * (d[2] + t2 * d[3])))) - rd
-            df = 1.0 + t2 * (3.0 * d[0] + t2 * (5.0 * d[1] + t2 * (7.0 * d[2] + t2 * 9.0 * d[3])))
-            step = f / df
-            th -= step
-            if abs(step) < 1e-15:
-                break
-        sc = np.tan(th) / rd
+        sc = np.tan(_fisheye_angle(rd, d, iterations)) / rd
         return xd * sc, yd * sc
     x = xd
     y = yd
@@ -1230,23 +1239,33 @@ def profile_ink(x, W, a, b, taps, weights, sigma):
     return P, dx, dW
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def undistort_points(xy_d, code, d, iterations):
-    """:func:`gridvision.rig.camera.undistort` for ``(n, 2)`` distorted normalised points
-    (:func:`_undistort` for each; code 1 pinhole k1 k2 p1 p2 k3, 2 fisheye k1..k4).  A point
-    where Newton did not converge (outside the model's monotone range, where the fisheye's angle
-    leaves [0, pi/2)) distorts back more than 1e-9 from where it came and comes back NaN."""
+    """:func:`gridvision.rig.camera.undistort` for ``(n, 2)`` distorted normalised points (code 1
+    pinhole k1 k2 p1 p2 k3: :func:`_undistort`; 2 fisheye k1..k4: :func:`_fisheye_angle`).  A
+    point where Newton did not converge, outside the model's monotone range, comes back NaN: a
+    pinhole point that distorts back more than 1e-9 from where it came; a fisheye angle whose
+    residual is over 1e-9 or that lies outside [0, pi/2)."""
     n = xy_d.shape[0]
     out = np.empty((n, 2))
     for i in range(n):
         xd = xy_d[i, 0]
         yd = xy_d[i, 1]
-        x, y = _undistort(xd, yd, code, d, iterations)
-        bx, by = _distort(x, y, code, d)
-        if abs(bx - xd) < 1e-9 and abs(by - yd) < 1e-9:
-            out[i, 0] = x
-            out[i, 1] = y
+        good = True
+        if code == 2:
+            rd = math.sqrt(xd * xd + yd * yd)
+            x, y = xd, yd
+            if rd >= 1e-12:
+                th = _fisheye_angle(rd, d, iterations)
+                t2 = th * th
+                res = th * (1.0 + t2 * (d[0] + t2 * (d[1] + t2 * (d[2] + t2 * d[3])))) - rd
+                good = not (abs(res) > 1e-9 or th < 0 or th >= math.pi / 2)
+                sc = math.tan(th) / rd
+                x, y = xd * sc, yd * sc
         else:
-            out[i, 0] = np.nan
-            out[i, 1] = np.nan
+            x, y = _undistort(xd, yd, code, d, iterations)
+            bx, by = _distort(x, y, code, d)
+            good = abs(bx - xd) < 1e-9 and abs(by - yd) < 1e-9
+        out[i, 0] = x if good else np.nan
+        out[i, 1] = y if good else np.nan
     return out

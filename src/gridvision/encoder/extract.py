@@ -383,9 +383,10 @@ def nodes_from_lines(
 
 
 def ridge_strength(image: np.ndarray, sigma_px: float) -> np.ndarray:
-    """Minus the smaller eigenvalue of the image's Hessian at scale ``sigma_px`` (px), per pixel:
-    large on a bright ridge (here: a line's ink).  The Hessian is finite differences of the
-    image smoothed by a Gaussian (zero outside), exactly what
+    """Minus the smaller eigenvalue of the image's Hessian at scale ``sigma_px`` (px), per pixel,
+    of a float image (float32 or float64; same dtype out): large on a bright ridge (here: a
+    line's ink).  The Hessian is finite differences of the image smoothed by a Gaussian (zero
+    outside), for float images exactly what
     ``skimage.feature.hessian_matrix(image, sigma, order="rc", use_gaussian_derivatives=False)``
     and ``hessian_matrix_eigvals`` compute (``tests/encoder/test_extract.py`` holds them equal);
     written out here because importing ``skimage.feature`` imports ``scipy.stats``, 0.6 s of

@@ -61,6 +61,8 @@ def undistort(xy_d: np.ndarray, lens: str, coeffs, iterations: int = 20) -> np.n
     steps, fewer once a point's step is below 1e-15; compiled
     (:func:`gridvision.core.kernels.undistort_points`).  Points where Newton does not converge
     (outside the model's monotone range) come back NaN."""
+    if lens not in LENS_MODELS:
+        raise ValueError(f"lens {lens!r}: expected one of {', '.join(LENS_MODELS)}")
     xy_d = np.asarray(xy_d, float)
     if not np.any(coeffs):
         return xy_d.copy()

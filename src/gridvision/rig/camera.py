@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core import kernels as _k
 from ..core.conventions import exp_so3
 
 __all__ = ["Camera", "CameraModel", "check_view", "placement_direction", "distort", "undistort", "LENS_MODELS"]
@@ -66,6 +65,8 @@ def undistort(xy_d: np.ndarray, lens: str, coeffs, iterations: int = 20) -> np.n
     xy_d = np.asarray(xy_d, float)
     if not np.any(coeffs):
         return xy_d.copy()
+    from ..core import kernels as _k  # numba: imported by the first distorted lens, not with the package
+
     d = _coeffs(lens, coeffs)
     flat = np.ascontiguousarray(xy_d.reshape(-1, 2))
     out = _k.undistort_points(flat, 2 if lens == "fisheye" else 1, np.pad(d, (0, 5 - len(d))), int(iterations))

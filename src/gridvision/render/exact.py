@@ -138,14 +138,16 @@ class ExactRenderer:
             return out.reshape(self.shape)
         R = np.asarray(R_stator_from_rotor, np.float32)
         u, v, w = R.T @ self.p_unit_stator_T
-        rho = self._general_eval(u, v, w, self._nearest_defects(R_stator_from_rotor))
+        near = self._nearest_defects(R_stator_from_rotor)
+        rho = self._general_eval(u, v, w, None if near is None else (near[0], self._defect_blot[near[1]]))
         if not self.all_hit:
             rho = np.where(self.hit, rho, 0.0).astype(np.float32)
         return rho.reshape(self.shape + (self.spp,)).mean(axis=-1, dtype=np.float32)
 
     def _nearest_defects(self, R_stator_from_rotor) -> tuple[np.ndarray, np.ndarray] | None:
-        """Each sample's nearest print defect within its radius (``pattern.reflectance``'s
-        ``nearest_defect``), None without defects.  The samples' stator points are fixed, so a
+        """Each sample's nearest print defect within its radius, ``(hit, index)`` into
+        :func:`gridvision.rig.pattern.defects` (``pattern.reflectance``'s ``nearest_defect`` is
+        ``(hit, blot[index])``), None without defects.  The samples' stator points are fixed, so a
         k-d tree over them is built once, and each frame asks it only for the samples near the
         defects turned into the stator frame (the few the window sees), rather than searching
         every sample among all defects."""
@@ -158,7 +160,7 @@ class ExactRenderer:
         if self._defect_tree is None:
             self._defect_pts = self.p_unit_stator_T.T.astype(np.float64) * R1  # missed samples at 0: never near
             self._defect_tree = cKDTree(self._defect_pts)
-            self._defect_c_rotor, _ = pattern.defects(g, R1)
+            self._defect_c_rotor, self._defect_blot = pattern.defects(g, R1)
         c = self._defect_c_rotor @ np.asarray(R_stator_from_rotor, np.float64).T  # stator mm
         near = self._defect_tree.query_ball_point(c, r=g.defect_radius_mm)
         counts = np.fromiter((len(x) for x in near), int, len(near))

@@ -145,9 +145,10 @@ def reflectance(
     the nearest beta-line R * sin(alpha) * |beta - beta_j| (the great-circle distance
     R asin(sin a sin db) to first order; the neglected term is below 1e-6 of a line width).
     Texture and defects need ``p_rotor_mm`` (their positions are rotor-fixed points).
-    ``nearest_defect``: ``(hit, index)`` shaped like the output, each point's nearest defect of
-    :func:`defects` within ``defect_radius_mm`` where ``hit``, when the caller found them faster
-    than a search from ``p_rotor_mm`` (:class:`gridvision.render.exact.ExactRenderer`).
+    ``nearest_defect``: ``(hit, blot)`` shaped like the output: the point lies within
+    ``defect_radius_mm`` of a defect of :func:`defects`, and its nearest is an ink blot, when
+    the caller found them faster than a search from ``p_rotor_mm``
+    (:class:`gridvision.render.exact.ExactRenderer`).
     All inputs broadcast; output float32 like the inputs.
     """
     table = line_table(grid) if table is None else table
@@ -209,22 +210,21 @@ def defects(grid: GridSpec, radius_mm: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _nearest_defects(p_rotor_mm, grid: GridSpec, radius_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """(hit, index) of each point's nearest defect within ``defect_radius_mm`` (a k-d tree)."""
+    """(hit, blot) of each point: within ``defect_radius_mm`` of a defect, and its nearest one an
+    ink blot (a k-d tree over the defects)."""
     from scipy.spatial import cKDTree
 
-    c, _ = defects(grid, radius_mm)
+    c, blot = defects(grid, radius_mm)
     p = np.asarray(p_rotor_mm, np.float64)
     dist, idx = cKDTree(c).query(p.reshape(-1, 3), distance_upper_bound=grid.defect_radius_mm)
-    hit = np.isfinite(dist).reshape(p.shape[:-1])
-    return hit, np.where(hit.ravel(), idx, 0).reshape(p.shape[:-1])
+    hit = np.isfinite(dist)
+    return hit.reshape(p.shape[:-1]), blot[np.where(hit, idx, 0)].reshape(p.shape[:-1])
 
 
 def _apply_defects(rho, nearest_defect, grid: GridSpec, bg):
     """Print defects: round spots, half missing ink (back to background), half ink blots."""
-    hit, idx = nearest_defect
-    _, blot = defects(grid, 1.0)
-    bg_arr = np.broadcast_to(bg, np.shape(rho))
-    value = np.where(blot[idx], grid.line_reflectance, bg_arr)
+    hit, blot = nearest_defect
+    value = np.where(blot, grid.line_reflectance, np.broadcast_to(bg, np.shape(rho)))
     return np.where(hit, value, rho)
 
 
